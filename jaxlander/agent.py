@@ -1,0 +1,348 @@
+"""The agent: a state of arrays and the pure functions that advance it.
+
+Everything here is written for ONE agent. A population (several seeds) is `jax.vmap` over a stacked
+state (see `Population`), and the fused step runs as one jitted, state-donating call per vector-env
+step: add the transitions, run `updates_per_step` gradient steps with `lax.scan`, update the target
+net, and pick ε-greedy actions for the next observations.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import struct
+
+from jaxlander import losses, policy, replay
+from jaxlander.config import Config
+from jaxlander.networks import QNetwork
+from jaxlander.packing import Packer
+
+
+class HParams(struct.PyTreeNode):
+    """Per-agent hyperparameters kept as arrays, so agents of one population may differ."""
+
+    lr: jnp.ndarray
+    gamma: jnp.ndarray
+    tau: jnp.ndarray  # soft: Polyak rate each gradient step; hard: 1.0 (copy when due)
+    target_period: jnp.ndarray  # gradient steps between target updates (1 for soft)
+    eps_start: jnp.ndarray
+    eps_min: jnp.ndarray
+    eps_decay: jnp.ndarray
+    eps_decay_steps: jnp.ndarray
+
+
+def hparams(config: Config) -> HParams:
+    """The per-agent hyperparameters of `config` as scalar arrays."""
+    soft = config.target_update == "soft"
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    return HParams(
+        lr=f32(config.lr),
+        gamma=f32(config.gamma),
+        tau=f32(config.tau if soft else 1.0),
+        target_period=jnp.asarray(1 if soft else config.target_period, jnp.int32),
+        eps_start=f32(config.eps_start),
+        eps_min=f32(config.eps_min),
+        eps_decay=f32(config.eps_decay),
+        eps_decay_steps=f32(config.eps_decay_steps),
+    )
+
+
+class AgentState(struct.PyTreeNode):
+    """All of one agent's mutable state; only arrays, so it vmaps, donates and saves cleanly."""
+
+    params: Any
+    target_params: Any
+    opt_state: Any
+    buffer: replay.ReplayBuffer
+    key: jnp.ndarray  # PRNGKey (2,) uint32: exploration and minibatch sampling
+    env_steps: jnp.ndarray  # () int32, transitions added
+    grad_steps: jnp.ndarray  # () int32, gradient steps taken
+    episodes: jnp.ndarray  # () int32, episodes finished (drives per-episode ε decay)
+    hp: HParams
+
+
+class StepMetrics(struct.PyTreeNode):
+    """What one fused step reports; cheap to return, fetched by the host only now and then."""
+
+    loss: jnp.ndarray  # mean TD loss over this call's gradient steps (0 before learning starts)
+    q_mean: jnp.ndarray  # mean Q(s, a) of the sampled minibatches
+    epsilon: jnp.ndarray  # ε used for the returned actions
+    learned: jnp.ndarray  # bool: gradient steps were taken in this call
+    finite: jnp.ndarray  # bool: loss and params are all finite
+
+
+class Learner(NamedTuple):
+    """The parts of AgentState that gradient steps change."""
+
+    params: Any
+    target_params: Any
+    opt_state: Any
+    grad_steps: jnp.ndarray
+
+    @classmethod
+    def of(cls, state: AgentState) -> "Learner":
+        return cls(*(getattr(state, f) for f in cls._fields))
+
+    def into(self, state: AgentState) -> AgentState:
+        return state.replace(**self._asdict())
+
+
+class Agent(NamedTuple):
+    """Static parts of an agent (config, network, optimizer) and its pure functions."""
+
+    config: Config
+    obs_dim: int
+    num_actions: int
+    network: QNetwork
+    optimizer: optax.GradientTransformation
+
+    # ---- construction -------------------------------------------------------------------------
+    def init(self, key: jax.Array, hp: HParams | None = None) -> AgentState:
+        """A fresh agent: params from `key`, empty buffer, counters at zero."""
+        hp = hparams(self.config) if hp is None else hp
+        k_params, k_run = jax.random.split(key)
+        params = self.network.init(k_params, jnp.zeros((1, self.obs_dim), jnp.float32))
+        return AgentState(
+            params=params,
+            target_params=jax.tree.map(jnp.copy, params),  # distinct buffers: both are donated
+            opt_state=self.optimizer.init(params),
+            buffer=replay.init(self.config.buffer_size, self.obs_dim),
+            key=k_run,
+            env_steps=jnp.zeros((), jnp.int32),
+            grad_steps=jnp.zeros((), jnp.int32),
+            episodes=jnp.zeros((), jnp.int32),
+            hp=hp,
+        )
+
+    # ---- acting -------------------------------------------------------------------------------
+    def epsilon(self, state: AgentState) -> jnp.ndarray:
+        """The current exploration rate ()."""
+        c, hp = self.config, state.hp
+        if c.eps_schedule == "linear":
+            return policy.linear_epsilon(state.env_steps, hp.eps_start, hp.eps_min, hp.eps_decay_steps)
+        count = state.episodes if c.eps_decay_unit == "episode" else state.grad_steps
+        return policy.exponential_epsilon(count, hp.eps_start, hp.eps_min, hp.eps_decay)
+
+    def q_values(self, params, obs: jnp.ndarray) -> jnp.ndarray:
+        """Q-values (..., num_actions) for obs (..., obs_dim)."""
+        return self.network.apply(params, obs)
+
+    def act(self, state: AgentState, obs: jnp.ndarray):
+        """ε-greedy actions (N,) int32 for obs (N, obs_dim); returns (state with advanced key, actions)."""
+        key, k_act = jax.random.split(state.key)
+        actions = policy.epsilon_greedy(k_act, self.q_values(state.params, obs), self.epsilon(state))
+        return state.replace(key=key), actions
+
+    def greedy_action(self, params, obs: jnp.ndarray) -> jnp.ndarray:
+        """argmax_a Q(obs, a) as int32, shape obs.shape[:-1]."""
+        return jnp.argmax(self.q_values(params, obs), axis=-1).astype(jnp.int32)
+
+    # ---- learning -----------------------------------------------------------------------------
+    def loss(self, params, target_params, batch: replay.Transition, hp: HParams):
+        """TD loss of a minibatch (B rows); returns (loss, q_taken (B,))."""
+        c = self.config
+        use_target = c.target_update != "none"
+        double = c.algo == "double_dqn"
+        q = self.q_values(params, batch.obs)
+        q_next_online = jax.lax.stop_gradient(self.q_values(params, batch.next_obs))
+        # With no target net the online values stand in; XLA then computes them once.
+        q_next_target = self.q_values(target_params, batch.next_obs) if use_target else q_next_online
+        discount = hp.gamma * (1.0 - batch.terminated.astype(jnp.float32))
+        target = jax.vmap(losses.td_target, in_axes=(0, 0, 0, 0, None, None))(
+            batch.reward, discount, q_next_online, q_next_target, use_target, double
+        )
+        return losses.td_loss(q, batch.action, target, c.loss)
+
+    def sample(self, state: AgentState):
+        """(state with advanced key, minibatches with leading (updates_per_step, batch_size))."""
+        c = self.config
+        key, k_sample = jax.random.split(state.key)
+        batches = replay.sample(state.buffer, k_sample, (c.updates_per_step, c.batch_size))
+        return state.replace(key=key), batches
+
+    def learn(self, learner: Learner, batches: replay.Transition, hp: HParams):
+        """One gradient step per leading slice of `batches`, scanned.
+
+        The target net follows each gradient step: a copy every `target_period` steps (hard) or
+        Polyak averaging with `tau` (soft), with no Python branch on traced values.
+        Returns (Learner, (mean loss, mean Q)).
+        """
+
+        def sgd_step(learner: Learner, batch):
+            (loss, q_taken), grads = jax.value_and_grad(self.loss, has_aux=True)(
+                learner.params, learner.target_params, batch, hp
+            )
+            updates, opt_state = self.optimizer.update(grads, learner.opt_state, learner.params)
+            params = optax.apply_updates(learner.params, jax.tree.map(lambda u: -hp.lr * u, updates))
+            grad_steps = learner.grad_steps + 1
+            rate = jnp.where(grad_steps % hp.target_period == 0, hp.tau, 0.0)
+            target_params = jax.tree.map(
+                lambda t, o: jnp.where(rate >= 1.0, o, t + rate * (o - t)), learner.target_params, params
+            )
+            return Learner(params, target_params, opt_state, grad_steps), (loss, jnp.mean(q_taken))
+
+        learner, (loss, q_mean) = jax.lax.scan(sgd_step, learner, batches)
+        return learner, (jnp.mean(loss), jnp.mean(q_mean))
+
+    def update(self, state: AgentState):
+        """Sample `updates_per_step` minibatches at once and take a gradient step on each.
+
+        Returns (state, (mean loss, mean Q)).
+        """
+        state, batches = self.sample(state)
+        learner, metrics = self.learn(Learner.of(state), batches, state.hp)
+        return learner.into(state), metrics
+
+    def step(self, state: AgentState, batch: replay.Transition, done, next_obs, active=True):
+        """The fused per-vector-step call.
+
+        batch: the N transitions just taken, a Transition with leading dim N or replay rows
+        (N, row_width); done (N,) bool: the episode ended there;
+        next_obs (N, obs_dim): the observations to act on next (already reset where done).
+        active () bool: False freezes the agent (nothing stored, learned or counted).
+        Returns (state, actions (N,) int32, StepMetrics).
+        """
+        c = self.config
+        n = done.shape[0]
+        active = jnp.asarray(active, jnp.bool_)
+        new = state.replace(
+            buffer=replay.add(state.buffer, batch, active),
+            env_steps=state.env_steps + jnp.where(active, n, 0),
+            episodes=state.episodes + jnp.where(active, jnp.sum(done.astype(jnp.int32)), 0),
+        )
+        learn = active & (new.buffer.size >= max(c.learning_starts, c.batch_size))
+        # Sample outside the cond so the buffer never enters it: XLA copies large cond operands.
+        new, batches = self.sample(new)
+        learner, (loss, q_mean) = jax.lax.cond(
+            learn,
+            self.learn,
+            lambda l, b, h: (l, (jnp.zeros(()), jnp.zeros(()))),
+            Learner.of(new), batches, new.hp,
+        )
+        new, actions = self.act(learner.into(new), next_obs)
+        # A frozen agent keeps everything; its buffer write was already dropped, so only the
+        # small leaves need selecting.
+        keep = lambda a, b: jnp.where(active, a, b)  # noqa: E731
+        state = new.replace(
+            key=keep(new.key, state.key),
+            **{f: jax.tree.map(keep, getattr(new, f), getattr(state, f)) for f in Learner._fields},
+        )
+        # A non-finite parameter shows up in the next loss; checking the loss alone is cheap.
+        finite = jnp.isfinite(loss) & jnp.isfinite(q_mean)
+        metrics = StepMetrics(
+            loss=loss, q_mean=q_mean, epsilon=self.epsilon(state), learned=learn, finite=finite
+        )
+        return state, actions, metrics
+
+
+def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
+    """Build the agent for `config` and an env with `obs_dim` observations and `num_actions` actions."""
+    chain = []
+    if config.max_grad_norm is not None:
+        chain.append(optax.clip_by_global_norm(config.max_grad_norm))
+    chain.append(optax.scale_by_adam())  # the learning rate is per agent, applied in `update`
+    return Agent(
+        config=config,
+        obs_dim=obs_dim,
+        num_actions=num_actions,
+        network=QNetwork(num_actions=num_actions, hidden=tuple(config.hidden)),
+        optimizer=optax.chain(*chain),
+    )
+
+
+def host_rows(batch: replay.Transition, done, next_obs) -> np.ndarray:
+    """One float32 array (..., row_width + 1 + obs_dim) holding a vector step's inputs, so they
+    cross to the device as one transfer: the replay rows, the done flags, the obs to act on next."""
+    return np.concatenate(
+        [replay.to_rows(batch, xp=np), np.asarray(done, np.float32)[..., None], np.asarray(next_obs, np.float32)],
+        axis=-1,
+    )
+
+
+def split_rows(rows: jnp.ndarray, obs_dim: int):
+    """Inverse of `host_rows`: (replay rows, done, next_obs)."""
+    w = replay.row_width(obs_dim)
+    return rows[..., :w], rows[..., w] > 0.5, rows[..., w + 1 :]
+
+
+OUT_FIELDS = ("epsilon", "loss", "q_mean", "learned", "finite", "grad_steps")
+
+
+class Population:
+    """P agents of one `Agent`, stacked on a leading axis, with jitted vmapped functions.
+
+    The training loop keeps the state packed (a few arrays, see `packing.Packer`) between calls,
+    because dispatch cost grows with the number of argument leaves. `step` and `act` donate the
+    packed state: use the returned one and drop the old. A population of one is packed without the
+    agent axis and runs unbatched: XLA's CPU code for a batch of one is slower, and reshaping the
+    donated buffer inside the call made XLA copy it.
+    """
+
+    def __init__(self, agent: Agent, num_agents: int):
+        self.agent = agent
+        self.num_agents = num_agents
+        self.batched = num_agents > 1
+        self._init = jax.jit(jax.vmap(agent.init))
+        template = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
+        if self.batched:
+            template = jax.tree.map(lambda x: jax.ShapeDtypeStruct((num_agents,) + x.shape, x.dtype), template)
+        self.packer = Packer(template, batch_ndim=int(self.batched))
+        self._act_jit = jax.jit(self._act, donate_argnums=0)
+        self._step_jit = jax.jit(self._step, donate_argnums=0)
+        self.greedy_action = jax.jit(jax.vmap(agent.greedy_action))
+        self.q_values = jax.jit(jax.vmap(agent.q_values))
+
+    def init_from_seeds(self, seeds, hps: HParams | None = None) -> AgentState:
+        """Stacked initial states, agent i from PRNGKey(seeds[i]); the same seed gives the same agent."""
+        keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
+        if hps is None:
+            hps = _stack([hparams(self.agent.config)] * len(seeds))
+        return self._init(keys, hps)
+
+    def pack(self, state: AgentState):
+        """The training loop's form of a stacked state."""
+        if not self.batched:
+            state = jax.tree.map(lambda x: jnp.squeeze(x, 0), state)
+        return self.packer.pack(state)
+
+    def unpack(self, packed) -> AgentState:
+        """The stacked AgentState of a packed one."""
+        state = self.packer.unpack(packed)
+        if not self.batched:
+            state = jax.tree.map(lambda x: jnp.expand_dims(x, 0), state)
+        return state
+
+    def act(self, packed, obs):
+        """ε-greedy actions (P, N) for obs (P, N, obs_dim); returns (packed, actions)."""
+        return self._act_jit(packed, obs if self.batched else obs[0])
+
+    def step(self, packed, rows, active):
+        """The fused step of every agent. rows (P, N, 3*obs_dim+4) from `host_rows`; active (P,) bool.
+
+        Returns (packed, out (P, N + len(OUT_FIELDS)) float32): the N next actions, then OUT_FIELDS.
+        """
+        if self.batched:
+            return self._step_jit(packed, rows, active)
+        return self._step_jit(packed, rows[0], active[0])
+
+    def _act(self, packed, obs):
+        fn = jax.vmap(self.agent.act) if self.batched else self.agent.act
+        state, actions = fn(self.packer.unpack(packed), obs)
+        return self.packer.pack(state), actions if self.batched else actions[None]
+
+    def _step(self, packed, rows, active):
+        batch, done, next_obs = split_rows(rows, self.agent.obs_dim)
+        fn = jax.vmap(self.agent.step) if self.batched else self.agent.step
+        state, actions, m = fn(self.packer.unpack(packed), batch, done, next_obs, active)
+        extra = jnp.stack([getattr(m, f).astype(jnp.float32) for f in OUT_FIELDS[:-1]]
+                          + [state.grad_steps.astype(jnp.float32)], axis=-1)
+        out = jnp.concatenate([actions.astype(jnp.float32), extra], axis=-1)
+        return self.packer.pack(state), out if self.batched else out[None]
+
+
+def _stack(trees):
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)

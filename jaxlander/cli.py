@@ -1,0 +1,187 @@
+"""`jaxlander train | evaluate | plot`.
+
+Every Config field is a flat flag of its own name. `--preset` picks the starting values; flags given
+explicitly override them. Bad input ends with one line on stderr and exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+import typing
+from pathlib import Path
+
+from jaxlander.config import PRESET_NAMES, Config, ConfigError, field_docs, preset, validate
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """Bad input from the user: one line, exit code 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line instead of usage + message
+        raise UsageError(message)
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _bool(text: str) -> bool:
+    low = text.lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def _optional(kind):
+    def parse(text: str):
+        return None if text.lower() in ("none", "null", "") else kind(text)
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def _seed_list(values) -> tuple:
+    """Seeds given as numbers or inclusive ranges: `0 1 2`, `0-9`."""
+    seeds = []
+    for v in values:
+        if "-" in v.strip("-"):
+            lo, hi = v.split("-", 1)
+            seeds.extend(range(int(lo), int(hi) + 1))
+        else:
+            seeds.append(int(v))
+    return tuple(seeds)
+
+
+def _add_config_flags(parser: argparse.ArgumentParser) -> None:
+    docs = field_docs()
+    hints = typing.get_type_hints(Config)
+    for f in dataclasses.fields(Config):
+        if f.name == "preset":
+            continue
+        hint = hints[f.name]
+        help_text = docs.get(f.name, "")
+        kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_text)
+        origin, args = typing.get_origin(hint), typing.get_args(hint)
+        if hint is bool:
+            parser.add_argument(_flag(f.name), action=argparse.BooleanOptionalAction, **kw)
+        elif origin is typing.Literal:
+            parser.add_argument(_flag(f.name), choices=args, **kw)
+        elif origin is tuple:
+            parser.add_argument(_flag(f.name), nargs="+", metavar="N", **kw)
+        elif origin is typing.Union:  # Optional[x]
+            inner = next(a for a in args if a is not type(None))
+            parser.add_argument(_flag(f.name), type=_optional(inner), metavar=inner.__name__.upper(), **kw)
+        else:
+            parser.add_argument(_flag(f.name), type=hint, metavar=hint.__name__.upper(), **kw)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="jaxlander", description="Fast functional DQN / Double DQN for Gymnasium envs.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    tr = sub.add_parser("train", help="train agents (one per seed) and write a run directory")
+    tr.add_argument("--preset", choices=PRESET_NAMES, default="fast", help="starting hyperparameters (default fast)")
+    tr.add_argument("--out", default=None, help="run directory to create (default runs/<time>)")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_config_flags(tr)
+
+    ev = sub.add_parser("evaluate", help="evaluate a run's final agents; prints JSON")
+    ev.add_argument("run_dir")
+    ev.add_argument("--episodes", type=int, default=100)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--epsilon", type=float, default=0.0, help="ε-greedy evaluation (default greedy)")
+    ev.add_argument("--video", default=None, metavar="FILE.mp4", help="also render one episode of agent 0")
+
+    pl = sub.add_parser("plot", help="plot episode returns of runs (report Figures 2-4)")
+    pl.add_argument("run_dirs", nargs="+")
+    pl.add_argument("--out", required=True, metavar="FIG.png")
+    return parser
+
+
+def config_from_args(ns: argparse.Namespace) -> Config:
+    """The preset for the chosen algo, overridden by every flag given explicitly."""
+    given = {f.name: getattr(ns, f.name) for f in dataclasses.fields(Config) if hasattr(ns, f.name)}
+    base = preset(ns.preset, given.get("algo", "double_dqn"))
+    try:
+        if "seeds" in given:
+            given["seeds"] = _seed_list(given["seeds"])
+        if "hidden" in given:
+            given["hidden"] = tuple(int(h) for h in given["hidden"])
+    except ValueError as exc:
+        raise UsageError(f"--seeds and --hidden take integers (seeds also ranges like 0-9): {exc}") from None
+    return validate(base.replace(**given))
+
+
+def _train(ns) -> int:
+    from jaxlander.train import train
+
+    config = config_from_args(ns)
+    out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
+    result = train(config, out=out, progress=not ns.no_progress)
+    s = result.summary
+    print(f"run: {out}  ({s['env_steps']:,} env steps in {s['wall_s']:.1f} s, "
+          f"{s['env_steps_per_s'] or 0:,.0f} env steps/s)")
+    for a in s["agents"]:
+        solved = (f"solved at episode {a['solved_episode']} ({a['solved_env_steps']:,} steps, {a['solved_wall_s']:.1f} s)"
+                  if a["solved_episode"] is not None else "not solved")
+        ev = f", eval {a['eval_mean']:.1f} ± {a['eval_std']:.1f}" if a["eval_mean"] is not None else ""
+        m100 = a["final_mean100"]
+        print(f"  seed {a['seed']}: {a['episodes']} episodes, mean100 {m100 if m100 is None else round(m100, 1)}, {solved}{ev}")
+    return 0
+
+
+def _evaluate(ns) -> int:
+    from jaxlander import checkpoint
+    from jaxlander.evaluate import evaluate, record_video, summarize
+
+    if ns.episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {ns.episodes}")
+    if not 0.0 <= ns.epsilon <= 1.0:
+        raise UsageError(f"--epsilon must be in [0, 1], got {ns.epsilon}")
+    state, config, spec, population = checkpoint.load(Path(ns.run_dir) / "checkpoint")
+    returns = evaluate(population, state.params, spec, ns.episodes, seed=ns.seed, epsilon=ns.epsilon)
+    report = summarize(returns.reshape(-1))
+    report["agents"] = [dict(seed=s, **summarize(r)) for s, r in zip(config.seeds, returns)]
+    if ns.video:
+        report["video"] = ns.video
+        report["video_return"] = record_video(population, state.params, spec, ns.video, seed=ns.seed, epsilon=ns.epsilon)
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+def _plot(ns) -> int:
+    from jaxlander.plot import plot_runs
+
+    plot_runs([Path(d) for d in ns.run_dirs], Path(ns.out))
+    print(ns.out)
+    return 0
+
+
+def main(argv=None) -> int:
+    from jaxlander.checkpoint import CheckpointError
+    from jaxlander.envs import EnvError
+    from jaxlander.evaluate import MissingDependency
+
+    try:
+        ns = build_parser().parse_args(argv)
+        return {"train": _train, "evaluate": _evaluate, "plot": _plot}[ns.command](ns)
+    except (UsageError, ConfigError, EnvError, CheckpointError, MissingDependency, FileNotFoundError) as exc:
+        print(f"jaxlander: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("jaxlander: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

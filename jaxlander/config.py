@@ -1,0 +1,218 @@
+"""Run configuration: one frozen dataclass, the presets, and validation.
+
+Every field is a flat CLI flag of the same name (``lr`` -> ``--lr``, ``batch_size`` -> ``--batch-size``).
+The docstring under each field is its ``--help`` text.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import textwrap
+from dataclasses import dataclass, field
+from typing import Literal, Optional, Tuple
+
+ALGOS = ("dqn", "double_dqn")
+TARGET_UPDATES = ("none", "hard", "soft")
+LOSSES = ("mse", "huber")
+EPS_SCHEDULES = ("exp", "linear")
+EPS_DECAY_UNITS = ("episode", "update")
+PRESET_NAMES = ("fast", "report")
+
+
+class ConfigError(ValueError):
+    """A configuration that cannot be trained; its message is one line for the user."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything that decides a training run."""
+
+    env_id: str = "LunarLander-v3"
+    """Gymnasium env id; needs a flat Box observation space and a Discrete action space."""
+    algo: Literal["dqn", "double_dqn"] = "double_dqn"
+    """TD target: `dqn` (max over the bootstrap net) or `double_dqn` (online selects, target evaluates)."""
+    target_update: Literal["none", "hard", "soft"] = "soft"
+    """`none` bootstraps from the online net (the report's DQN); `hard` copies every --target-period
+    gradient steps; `soft` is Polyak averaging with --tau every gradient step."""
+    target_period: int = 100
+    """Gradient steps between hard target copies."""
+    tau: float = 0.005
+    """Polyak rate of soft target updates, in (0, 1]."""
+    loss: Literal["mse", "huber"] = "huber"
+    """TD loss: squared error (the report's) or Huber with delta 1."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    gamma: float = 0.99
+    """Discount factor in [0, 1]."""
+    batch_size: int = 64
+    """Minibatch size of each gradient step."""
+    buffer_size: int = 100_000
+    """Replay capacity in transitions, per agent."""
+    hidden: Tuple[int, ...] = (128, 128)
+    """Hidden layer widths of the Q-network MLP (ReLU, linear output)."""
+    max_grad_norm: Optional[float] = None
+    """Clip gradients to this global norm; unset means no clipping."""
+    eps_schedule: Literal["exp", "linear"] = "exp"
+    """Exploration schedule: multiplicative decay (`exp`) or linear over env steps (`linear`)."""
+    eps_start: float = 1.0
+    """Initial exploration rate."""
+    eps_min: float = 0.01
+    """Final exploration rate."""
+    eps_decay: float = 0.996
+    """Multiplicative decay per --eps-decay-unit (`exp` schedule)."""
+    eps_decay_unit: Literal["episode", "update"] = "update"
+    """What one multiplicative decay is applied per: a finished episode or a gradient step."""
+    eps_decay_steps: int = 50_000
+    """Env steps (per agent) over which the `linear` schedule goes from --eps-start to --eps-min."""
+    learning_starts: int = 1_000
+    """Transitions in the buffer before gradient steps begin (at least --batch-size)."""
+    updates_per_step: int = 1
+    """Gradient steps per vector-env step (run inside one jitted call by lax.scan)."""
+    num_envs: int = 1
+    """Gymnasium sub-envs per agent."""
+    async_envs: bool = False
+    """Step the envs in subprocesses (gymnasium AsyncVectorEnv) instead of in-process."""
+    seeds: Tuple[int, ...] = (0,)
+    """One agent per seed, trained together in one vmapped program."""
+    total_steps: int = 1_000_000
+    """Stop each agent after this many env steps."""
+    max_episodes: Optional[int] = None
+    """Stop each agent after this many episodes; unset means no episode limit."""
+    stop_when_solved: bool = True
+    """Stop each agent once the mean return of its last 100 episodes reaches --solved-threshold."""
+    solved_threshold: float = 200.0
+    """Mean-100 return that counts as solved."""
+    eval_episodes: int = 100
+    """Greedy evaluation episodes per agent at the end of training (0 skips it)."""
+    log_every: int = 5_000
+    """Env steps (per agent) between rows of metrics.csv."""
+    preset: str = "fast"
+    """The preset this config started from (`fast` or `report`); explicit flags override it."""
+
+    def replace(self, **changes) -> "Config":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Config":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ConfigError(f"unknown config keys: {', '.join(sorted(unknown))}")
+        d = dict(d)
+        for key in ("hidden", "seeds"):
+            if key in d:
+                d[key] = tuple(d[key])
+        return cls(**d)
+
+
+def preset(name: str, algo: str = "double_dqn") -> Config:
+    """The named preset for `algo`.
+
+    `report`: the research report's Keras settings. Its DQN has no target network; its Double DQN
+    copies the target every 100 steps.
+    `fast`: tuned to solve LunarLander-v3 in few env steps (see BENCHMARKS.md for what and why).
+    """
+    if name not in PRESET_NAMES:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
+    if algo not in ALGOS:
+        raise ConfigError(f"unknown algo {algo!r}; choose one of {', '.join(ALGOS)}")
+    if name == "report":
+        return Config(
+            algo=algo,
+            target_update="none" if algo == "dqn" else "hard",
+            target_period=100,
+            loss="mse",
+            lr=1e-3,
+            gamma=0.99,
+            batch_size=64,
+            buffer_size=1_000_000,
+            hidden=(128, 128),
+            eps_schedule="exp",
+            eps_start=1.0,
+            eps_min=0.01,
+            eps_decay=0.996,
+            eps_decay_unit="update",
+            learning_starts=64,
+            updates_per_step=1,
+            num_envs=1,
+            preset="report",
+        )
+    return Config(algo=algo, preset="fast")
+
+
+def validate(c: Config) -> Config:
+    """Return `c` if it can be trained; raise ConfigError with a one-line reason otherwise."""
+
+    def check(ok: bool, msg: str) -> None:
+        if not ok:
+            raise ConfigError(msg)
+
+    check(c.algo in ALGOS, f"--algo must be one of {', '.join(ALGOS)}, got {c.algo!r}")
+    check(
+        c.target_update in TARGET_UPDATES,
+        f"--target-update must be one of {', '.join(TARGET_UPDATES)}, got {c.target_update!r}",
+    )
+    check(
+        not (c.algo == "double_dqn" and c.target_update == "none"),
+        "--algo double_dqn needs a target network: use --target-update hard or soft",
+    )
+    check(c.loss in LOSSES, f"--loss must be one of {', '.join(LOSSES)}, got {c.loss!r}")
+    check(c.lr > 0, f"--lr must be > 0, got {c.lr}")
+    check(0.0 <= c.gamma <= 1.0, f"--gamma must be in [0, 1], got {c.gamma}")
+    check(c.target_period >= 1, f"--target-period must be >= 1, got {c.target_period}")
+    check(0.0 < c.tau <= 1.0, f"--tau must be in (0, 1], got {c.tau}")
+    check(c.batch_size >= 1, f"--batch-size must be >= 1, got {c.batch_size}")
+    check(c.buffer_size >= 1, f"--buffer-size must be >= 1, got {c.buffer_size}")
+    check(
+        c.batch_size <= c.buffer_size,
+        f"--batch-size ({c.batch_size}) cannot exceed --buffer-size ({c.buffer_size})",
+    )
+    check(
+        c.num_envs <= c.buffer_size,
+        f"--num-envs ({c.num_envs}) cannot exceed --buffer-size ({c.buffer_size})",
+    )
+    check(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), f"--hidden needs positive widths, got {c.hidden}")
+    check(
+        c.max_grad_norm is None or c.max_grad_norm > 0,
+        f"--max-grad-norm must be > 0, got {c.max_grad_norm}",
+    )
+    check(c.eps_schedule in EPS_SCHEDULES, f"--eps-schedule must be one of {', '.join(EPS_SCHEDULES)}")
+    check(c.eps_decay_unit in EPS_DECAY_UNITS, f"--eps-decay-unit must be one of {', '.join(EPS_DECAY_UNITS)}")
+    check(0.0 <= c.eps_min <= 1.0, f"--eps-min must be in [0, 1], got {c.eps_min}")
+    check(0.0 <= c.eps_start <= 1.0, f"--eps-start must be in [0, 1], got {c.eps_start}")
+    check(c.eps_min <= c.eps_start, f"--eps-min ({c.eps_min}) cannot exceed --eps-start ({c.eps_start})")
+    check(0.0 < c.eps_decay <= 1.0, f"--eps-decay must be in (0, 1], got {c.eps_decay}")
+    check(c.eps_decay_steps >= 1, f"--eps-decay-steps must be >= 1, got {c.eps_decay_steps}")
+    check(c.learning_starts >= 0, f"--learning-starts must be >= 0, got {c.learning_starts}")
+    check(c.updates_per_step >= 1, f"--updates-per-step must be >= 1, got {c.updates_per_step}")
+    check(c.num_envs >= 1, f"--num-envs must be >= 1, got {c.num_envs}")
+    check(len(c.seeds) >= 1, "--seeds needs at least one seed")
+    check(len(set(c.seeds)) == len(c.seeds), f"--seeds must be distinct, got {list(c.seeds)}")
+    check(all(s >= 0 for s in c.seeds), f"--seeds must be >= 0, got {list(c.seeds)}")
+    check(c.total_steps >= 1, f"--total-steps must be >= 1, got {c.total_steps}")
+    check(c.max_episodes is None or c.max_episodes >= 1, f"--max-episodes must be >= 1, got {c.max_episodes}")
+    check(c.eval_episodes >= 0, f"--eval-episodes must be >= 0, got {c.eval_episodes}")
+    check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
+    check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")
+    return c
+
+
+def field_docs(cls=Config) -> dict:
+    """Map each field of `cls` to the docstring written under it (the CLI help text)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs

@@ -1,0 +1,110 @@
+"""Host side: Gymnasium vector envs, autoreset handling, transition batches and episode stats.
+
+We rely on Gymnasium's SAME_STEP autoreset: when a sub-env's episode ends, `step` returns the
+first observation of the next episode and puts the true last observation in
+`info["final_obs"]`. Every step is then one valid transition, and none spans an episode boundary.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+
+
+class EnvError(ValueError):
+    """An env that cannot be used; its message is one line for the user."""
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """What the agent needs to know about an env."""
+
+    env_id: str
+    obs_dim: int
+    num_actions: int
+    action_start: int  # Discrete(n, start): actions sent to the env are agent actions + start
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def check_env(env_id: str) -> EnvSpec:
+    """The spec of `env_id`, or EnvError if it is unknown or not flat-Box -> Discrete."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            env = gym.make(env_id)
+    except Exception as exc:  # gymnasium raises several error types for unknown or broken ids
+        raise EnvError(f"cannot make env {env_id!r}: {_one_line(exc)}") from None
+    try:
+        obs_space, act_space = env.observation_space, env.action_space
+    finally:
+        env.close()
+    if not isinstance(act_space, gym.spaces.Discrete):
+        raise EnvError(f"env {env_id!r} has action space {act_space}; jaxlander needs a Discrete action space")
+    if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
+        raise EnvError(
+            f"env {env_id!r} has observation space {obs_space}; jaxlander needs a flat (1-D) Box observation"
+        )
+    return EnvSpec(env_id, int(obs_space.shape[0]), int(act_space.n), int(act_space.start))
+
+
+def make_vector_env(env_id: str, num_envs: int, async_envs: bool = False, **make_kwargs) -> gym.vector.VectorEnv:
+    """A vector env of `num_envs` sub-envs with SAME_STEP autoreset (asserted)."""
+    mode = "async" if async_envs else "sync"
+    envs = gym.make_vec(
+        env_id,
+        num_envs=num_envs,
+        vectorization_mode=mode,
+        vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
+        **make_kwargs,
+    )
+    if envs.metadata.get("autoreset_mode") != AutoresetMode.SAME_STEP:
+        envs.close()
+        raise EnvError(f"vector env for {env_id!r} does not use SAME_STEP autoreset")
+    return envs
+
+
+def env_seeds(seeds, num_envs: int, stream: int = 0) -> list[int]:
+    """Reset seeds for sub-env j of agent `seeds[i]`, flattened agent-major.
+
+    Each depends only on (agent seed, j, stream), so an agent's envs are the same whether it trains
+    alone or in a population. `stream` separates training (0) from evaluation (1).
+    """
+    return [
+        int(np.random.SeedSequence([int(s), j, stream]).generate_state(1)[0])
+        for s in seeds
+        for j in range(num_envs)
+    ]
+
+
+def true_next_obs(next_obs: np.ndarray, done: np.ndarray, info: dict) -> np.ndarray:
+    """The observation each transition really ended in: `final_obs` where an episode ended."""
+    if not done.any():
+        return next_obs
+    fixed = next_obs.copy()
+    for i in np.flatnonzero(done):
+        fixed[i] = info["final_obs"][i]
+    return fixed
+
+
+class EpisodeTracker:
+    """Running return and length of each sub-env's unfinished episode."""
+
+    def __init__(self, num_envs: int):
+        self.returns = np.zeros(num_envs, np.float64)
+        self.lengths = np.zeros(num_envs, np.int64)
+
+    def step(self, rewards: np.ndarray, done: np.ndarray):
+        """Add one step; return [(sub_env, return, length)] for the episodes that ended."""
+        self.returns += rewards
+        self.lengths += 1
+        finished = [(int(i), float(self.returns[i]), int(self.lengths[i])) for i in np.flatnonzero(done)]
+        self.returns[done] = 0.0
+        self.lengths[done] = 0
+        return finished

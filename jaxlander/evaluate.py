@@ -1,0 +1,111 @@
+"""Greedy (or ε-greedy) evaluation of trained agents, and a rendered episode as video."""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxlander import policy
+from jaxlander.agent import Population
+from jaxlander.envs import EnvSpec, env_seeds, make_vector_env
+
+EVAL_ENVS_PER_AGENT = 10
+
+
+class MissingDependency(RuntimeError):
+    """An optional dependency is not installed; one line for the user."""
+
+
+def evaluate(
+    population: Population,
+    params,
+    spec: EnvSpec,
+    episodes: int,
+    seed: int = 0,
+    epsilon: float = 0.0,
+    envs_per_agent: int = EVAL_ENVS_PER_AGENT,
+) -> np.ndarray:
+    """Returns (P, episodes) float: the return of each evaluation episode of each of P agents.
+
+    `params` is stacked over agents. Every agent plays the same seeded start states; each sub-env
+    plays a fixed quota of episodes, so short episodes are not over-represented.
+    """
+    num_agents = jax.tree.leaves(params)[0].shape[0]
+    m = max(1, min(episodes, envs_per_agent))
+    quota = np.array([episodes // m + (j < episodes % m) for j in range(m)])
+    envs = make_vector_env(spec.env_id, num_agents * m)
+    key = jax.random.PRNGKey(seed)
+    act = _make_eval_act(population)
+    try:
+        obs, _ = envs.reset(seed=env_seeds([seed] * num_agents, m, stream=1))
+        returns = [[[] for _ in range(m)] for _ in range(num_agents)]
+        running = np.zeros(num_agents * m)
+        while any(len(returns[p][j]) < quota[j] for p in range(num_agents) for j in range(m)):
+            key, k = jax.random.split(key)
+            actions = np.asarray(act(params, obs.reshape(num_agents, m, -1), k, epsilon))
+            obs, reward, term, trunc, _ = envs.step(actions.reshape(-1) + spec.action_start)
+            running += reward
+            for i in np.flatnonzero(term | trunc):
+                p, j = divmod(int(i), m)
+                if len(returns[p][j]) < quota[j]:
+                    returns[p][j].append(running[i])
+                running[i] = 0.0
+    finally:
+        envs.close()
+    return np.array([[r for j in range(m) for r in returns[p][j]] for p in range(num_agents)])
+
+
+def _make_eval_act(population: Population):
+    agent = population.agent
+
+    @jax.jit
+    def act(params, obs, key, epsilon):
+        q = jax.vmap(agent.q_values)(params, obs)
+        return policy.epsilon_greedy(key, q, epsilon)
+
+    return act
+
+
+def summarize(returns: np.ndarray) -> dict:
+    """Mean, std, min, max and count of a 1-D array of episode returns."""
+    return {
+        "mean": float(np.mean(returns)),
+        "std": float(np.std(returns)),
+        "min": float(np.min(returns)),
+        "max": float(np.max(returns)),
+        "episodes": int(len(returns)),
+    }
+
+
+def record_video(population, params, spec: EnvSpec, path, seed: int = 0, epsilon: float = 0.0, agent: int = 0):
+    """Render one episode of agent `agent` to an mp4 at `path`; returns the episode return."""
+    try:
+        import imageio.v2 as imageio
+    except ImportError:
+        raise MissingDependency("video needs imageio and imageio-ffmpeg: pip install 'jaxlander[video]'") from None
+    import gymnasium as gym
+
+    one = jax.tree.map(lambda x: x[agent], params)
+    env = gym.make(spec.env_id, render_mode="rgb_array")
+    key = jax.random.PRNGKey(seed)
+    q_fn = jax.jit(population.agent.q_values)
+    frames, total = [], 0.0
+    try:
+        obs, _ = env.reset(seed=env_seeds([seed], 1, stream=2)[0])
+        frames.append(env.render())
+        done = False
+        while not done:
+            key, k = jax.random.split(key)
+            a = int(policy.epsilon_greedy(k, q_fn(one, jnp.asarray(obs)[None]), epsilon)[0])
+            obs, reward, term, trunc, _ = env.step(a + spec.action_start)
+            total += float(reward)
+            frames.append(env.render())
+            done = term or trunc
+    finally:
+        env.close()
+    fps = env.metadata.get("render_fps", 30) or 30
+    imageio.mimsave(str(path), frames, fps=fps, macro_block_size=1)
+    return total if math.isfinite(total) else float("nan")

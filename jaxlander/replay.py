@@ -1,0 +1,115 @@
+"""A pure ring buffer of explicit transitions held in one device array.
+
+Each row is one whole transition `(obs, action, reward, next_obs, terminated)`, so a sampled row can
+never pair steps from two episodes. The fields share one float32 matrix, `[obs | action | reward |
+next_obs | terminated]`, so adding and sampling are one scatter and one gather (per-op cost, not
+bytes, dominates at these sizes). `init`, `add` and `sample` are pure: they take a buffer state and
+return a new one; `add` under `jit` with the state donated writes in place.
+"""
+
+from __future__ import annotations
+
+import chex
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+
+class Transition(struct.PyTreeNode):
+    """A batch of transitions; every field shares the leading batch shape."""
+
+    obs: jnp.ndarray  # (..., obs_dim) float32
+    action: jnp.ndarray  # (...,) int32
+    reward: jnp.ndarray  # (...,) float32
+    next_obs: jnp.ndarray  # (..., obs_dim) float32: the true next obs, also at episode ends
+    terminated: jnp.ndarray  # (...,) bool: no bootstrapping from next_obs (not set on truncation)
+
+
+def row_width(obs_dim: int) -> int:
+    """Floats per stored transition."""
+    return 2 * obs_dim + 3
+
+
+def to_rows(batch: Transition, xp=jnp) -> jnp.ndarray:
+    """Transitions (..., fields) as rows (..., row_width) float32; `xp` may be numpy on the host."""
+    f32 = lambda x: xp.asarray(x, xp.float32)  # noqa: E731
+    return xp.concatenate(
+        [f32(batch.obs), f32(batch.action)[..., None], f32(batch.reward)[..., None], f32(batch.next_obs),
+         f32(batch.terminated)[..., None]],
+        axis=-1,
+    )
+
+
+def from_rows(rows: jnp.ndarray, obs_dim: int) -> Transition:
+    """Inverse of `to_rows` (actions are small integers, exact in float32)."""
+    d = obs_dim
+    return Transition(
+        obs=rows[..., :d],
+        action=rows[..., d].astype(jnp.int32),
+        reward=rows[..., d + 1],
+        next_obs=rows[..., d + 2 : 2 * d + 2],
+        terminated=rows[..., 2 * d + 2] > 0.5,
+    )
+
+
+class ReplayBuffer(struct.PyTreeNode):
+    """Ring-buffer state: `rows` of transitions, the next write position and the filled count."""
+
+    rows: jnp.ndarray  # (capacity, row_width) float32
+    index: jnp.ndarray  # () int32, next row to write
+    size: jnp.ndarray  # () int32, filled rows, <= capacity
+
+    @property
+    def capacity(self) -> int:
+        return self.rows.shape[0]
+
+    @property
+    def obs_dim(self) -> int:
+        return (self.rows.shape[1] - 3) // 2
+
+
+def init(capacity: int, obs_dim: int) -> ReplayBuffer:
+    """An empty buffer of `capacity` rows of `obs_dim`-dimensional observations."""
+    return ReplayBuffer(
+        rows=jnp.zeros((capacity, row_width(obs_dim)), jnp.float32),
+        index=jnp.zeros((), jnp.int32),
+        size=jnp.zeros((), jnp.int32),
+    )
+
+
+def add(buffer: ReplayBuffer, batch: Transition | jnp.ndarray, write: jnp.ndarray | bool = True) -> ReplayBuffer:
+    """Append the n transitions of `batch` (a Transition or rows (n, row_width)), overwriting the oldest.
+
+    `write` (a scalar bool, may be traced) turns the whole add into a no-op without a Python branch.
+    """
+    new = to_rows(batch) if isinstance(batch, Transition) else batch
+    n = new.shape[0]
+    chex.assert_shape(new, (n, buffer.rows.shape[1]))
+    capacity = buffer.capacity
+    write = jnp.asarray(write, jnp.bool_)
+    idx = (buffer.index + jnp.arange(n, dtype=jnp.int32)) % capacity
+    # A frozen writer rewrites the rows' old contents: every index stays in range, which keeps the
+    # scatter in place under donation (an out-of-range "drop" scatter made XLA copy the buffer).
+    new = jnp.where(write, new, buffer.rows[idx])
+    added = jnp.where(write, n, 0).astype(jnp.int32)
+    return ReplayBuffer(
+        rows=buffer.rows.at[idx].set(new, unique_indices=True),
+        index=(buffer.index + added) % capacity,
+        size=jnp.minimum(buffer.size + added, capacity),
+    )
+
+
+def sample(buffer: ReplayBuffer, key: jax.Array, shape: tuple[int, ...]) -> Transition:
+    """Transitions drawn uniformly with replacement from the filled rows; fields lead with `shape`.
+
+    The buffer must hold at least one row; callers gate learning on `size` (see `agent.step`).
+    """
+    idx = jax.random.randint(key, shape, 0, jnp.maximum(buffer.size, 1))
+    return from_rows(buffer.rows[idx], buffer.obs_dim)
+
+
+def contents(buffer: ReplayBuffer) -> Transition:
+    """The filled rows, oldest first (for tests and inspection; not for the hot path)."""
+    start = jnp.where(buffer.size < buffer.capacity, 0, buffer.index)
+    order = (start + jnp.arange(buffer.capacity)) % buffer.capacity
+    return from_rows(buffer.rows[order[: int(buffer.size)]], buffer.obs_dim)

@@ -1,0 +1,253 @@
+"""The host loop: step the vector envs, feed the fused device step, log, stop, evaluate, save.
+
+One jitted call per vector step: the host sends the transition batch and gets back the actions for
+the next observations (and ε); loss and Q are fetched only every `log_every` env steps.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxlander import checkpoint
+from jaxlander.agent import OUT_FIELDS, AgentState, Population, host_rows, make_agent
+from jaxlander.config import Config, ConfigError, validate
+from jaxlander.envs import EnvSpec, EpisodeTracker, check_env, env_seeds, make_vector_env, true_next_obs
+from jaxlander.evaluate import evaluate
+from jaxlander.replay import Transition
+
+EPISODE_COLUMNS = ["agent", "seed", "episode", "env_steps", "return", "length", "epsilon", "wall_s"]
+METRIC_COLUMNS = ["agent", "seed", "env_steps", "grad_steps", "loss", "q_mean", "epsilon", "env_steps_per_s", "wall_s"]
+
+
+@dataclass
+class AgentRecord:
+    """Host-side bookkeeping of one agent."""
+
+    index: int
+    seed: int
+    returns: list = field(default_factory=list)
+    env_steps: int = 0
+    active: bool = True
+    solved_episode: int | None = None
+    solved_env_steps: int | None = None
+    solved_wall_s: float | None = None
+    last100: deque = field(default_factory=lambda: deque(maxlen=100))
+
+    @property
+    def mean100(self) -> float | None:
+        return float(np.mean(self.last100)) if self.last100 else None
+
+
+@dataclass
+class TrainResult:
+    """What `train` returns: the config, final stacked state, per-agent records and the summary."""
+
+    config: Config
+    spec: EnvSpec
+    population: Population
+    state: AgentState
+    agents: list
+    summary: dict
+    run_dir: Path | None
+
+
+def prepare_run_dir(out) -> Path:
+    """Create `out` for a new run; refuse one that already holds files (nothing is overwritten)."""
+    run_dir = Path(out)
+    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+        raise ConfigError(f"--out {run_dir} already exists and is not empty; choose a new run directory")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return run_dir
+
+
+class _Logs:
+    """episodes.csv and metrics.csv, appended as training goes (or nothing without a run dir)."""
+
+    def __init__(self, run_dir: Path | None):
+        self.files = []
+        self.episodes = self.metrics = None
+        if run_dir is not None:
+            for name, cols in (("episodes.csv", EPISODE_COLUMNS), ("metrics.csv", METRIC_COLUMNS)):
+                f = open(run_dir / name, "w", newline="")
+                w = csv.writer(f)
+                w.writerow(cols)
+                self.files.append(f)
+                setattr(self, name.split(".")[0], w)
+
+    def flush(self):
+        for f in self.files:
+            f.flush()
+
+    def close(self):
+        for f in self.files:
+            f.close()
+
+
+def _progress(config: Config, num_agents: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=config.total_steps * num_agents, unit="step", unit_scale=True, dynamic_ncols=True,
+                mininterval=0.5, desc="train")
+
+
+def _postfix(records, eps, rate) -> str:
+    parts = [f"{rate:,.0f} steps/s"]
+    for r in records[:8]:
+        m = r.mean100
+        parts.append(f"s{r.seed}: ep {len(r.returns)} ε {eps[r.index]:.2f} m100 {m:.0f}" if m is not None
+                     else f"s{r.seed}: ep 0 ε {eps[r.index]:.2f}")
+    if len(records) > 8:
+        parts.append(f"... {len(records) - 8} more")
+    return " | ".join(parts)
+
+
+def train(config: Config, out=None, progress: bool = False) -> TrainResult:
+    """Train one agent per seed in `config.seeds` together; write the run to `out` if given.
+
+    Returns a TrainResult whose `summary` is what summary.json holds.
+    """
+    config = validate(config)
+    spec = check_env(config.env_id)
+    run_dir = prepare_run_dir(out) if out is not None else None
+    if run_dir is not None:
+        (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+
+    num_agents, n = len(config.seeds), config.num_envs
+    population = Population(make_agent(config, spec.obs_dim, spec.num_actions), num_agents)
+    records = [AgentRecord(i, s) for i, s in enumerate(config.seeds)]
+    logs = _Logs(run_dir)
+    bar = _progress(config, num_agents, progress)
+    envs = make_vector_env(config.env_id, num_agents * n, config.async_envs)
+    try:
+        t_start = time.perf_counter()
+        obs, _ = envs.reset(seed=env_seeds(config.seeds, n))
+        packed = population.pack(population.init_from_seeds(config.seeds))
+        packed, actions = population.act(packed, obs.reshape(num_agents, n, -1))
+        actions = np.asarray(actions)
+        tracker = EpisodeTracker(num_agents * n)
+        active = np.ones(num_agents, bool)
+        compile_s = None
+        t_timed = steps_timed = 0
+        next_log = config.log_every
+        last_postfix = 0.0
+        eps = np.full(num_agents, config.eps_start)
+        while active.any():
+            next_obs, reward, term, trunc, info = envs.step(actions.reshape(-1) + spec.action_start)
+            done = term | trunc
+            batch = Transition(
+                obs=obs.reshape(num_agents, n, -1),
+                action=actions,
+                reward=reward.astype(np.float32).reshape(num_agents, n),
+                next_obs=true_next_obs(next_obs, done, info).reshape(num_agents, n, -1),
+                terminated=term.reshape(num_agents, n),
+            )
+            rows = host_rows(batch, done.reshape(num_agents, n), next_obs.reshape(num_agents, n, -1))
+            packed, out = population.step(packed, rows, active)
+            out = np.asarray(out)  # waits for the step: the next actions are needed now
+            actions = out[:, :n].astype(np.int64)
+            eps = out[:, n + OUT_FIELDS.index("epsilon")]
+            obs = next_obs
+            now = time.perf_counter()
+            if compile_s is None:
+                compile_s = now - t_start
+                t_timed = now
+            else:
+                steps_timed += int(active.sum()) * n
+            wall = now - t_start
+
+            stepped = active.copy()
+            for i, ret, length in tracker.step(reward, done):
+                p = i // n
+                rec = records[p]
+                if not stepped[p] or not rec.active:
+                    continue
+                rec.returns.append(ret)
+                rec.last100.append(ret)
+                if logs.episodes:
+                    logs.episodes.writerow([p, rec.seed, len(rec.returns), rec.env_steps + n, f"{ret:.3f}", length,
+                                            f"{float(eps[p]):.5f}", f"{wall:.3f}"])
+                if (rec.solved_episode is None and len(rec.last100) == 100
+                        and rec.mean100 >= config.solved_threshold):
+                    rec.solved_episode, rec.solved_env_steps, rec.solved_wall_s = (
+                        len(rec.returns), rec.env_steps + n, wall)
+                    if config.stop_when_solved:
+                        rec.active = False
+                if config.max_episodes is not None and len(rec.returns) >= config.max_episodes:
+                    rec.active = False
+            for p, rec in enumerate(records):
+                if stepped[p]:
+                    rec.env_steps += n
+                    if rec.env_steps >= config.total_steps:
+                        rec.active = False
+                active[p] = rec.active
+
+            if bar is not None:
+                bar.update(int(stepped.sum()) * n)
+                if now - last_postfix > 0.5:
+                    rate = steps_timed / max(now - t_timed, 1e-9)
+                    bar.set_postfix_str(_postfix(records, eps, rate), refresh=False)
+                    last_postfix = now
+            if max(r.env_steps for r in records) >= next_log or not active.any():
+                next_log += config.log_every
+                _log_metrics(logs, records, population, packed, out[:, n:], steps_timed / max(now - t_timed, 1e-9), wall)
+                logs.flush()
+        train_end = time.perf_counter()
+    finally:
+        envs.close()
+        if bar is not None:
+            bar.close()
+        logs.close()
+
+    state = population.unpack(packed)
+    wall_train = train_end - t_start
+    timed = train_end - t_timed
+    if run_dir is not None:
+        checkpoint.save(run_dir / "checkpoint", state, config, spec)
+    eval_returns = None
+    if config.eval_episodes > 0:
+        eval_returns = evaluate(population, state.params, spec, config.eval_episodes, seed=max(config.seeds) + 10_000)
+    summary = {
+        "wall_s": wall_train,
+        "compile_s": compile_s,
+        "env_steps_per_s": steps_timed / timed if timed > 0 else None,
+        "env_steps": int(sum(r.env_steps for r in records)),
+        "agents": [
+            {
+                "agent": r.index,
+                "seed": r.seed,
+                "episodes": len(r.returns),
+                "env_steps": r.env_steps,
+                "solved_episode": r.solved_episode,
+                "solved_env_steps": r.solved_env_steps,
+                "solved_wall_s": r.solved_wall_s,
+                "final_mean100": r.mean100,
+                "eval_mean": float(np.mean(eval_returns[r.index])) if eval_returns is not None else None,
+                "eval_std": float(np.std(eval_returns[r.index])) if eval_returns is not None else None,
+            }
+            for r in records
+        ],
+    }
+    if run_dir is not None:
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return TrainResult(config, spec, population, state, records, summary, run_dir)
+
+
+def _log_metrics(logs: _Logs, records, population, packed, extra, rate: float, wall: float) -> None:
+    if logs.metrics is None:
+        return
+    grad_steps = np.asarray(population.unpack(packed).grad_steps)
+    loss, q_mean, eps = (extra[:, OUT_FIELDS.index(f)] for f in ("loss", "q_mean", "epsilon"))
+    for r in records:
+        p = r.index
+        logs.metrics.writerow([p, r.seed, r.env_steps, int(grad_steps[p]), f"{float(loss[p]):.6g}",
+                               f"{float(q_mean[p]):.6g}", f"{float(eps[p]):.5f}", f"{rate:.1f}", f"{wall:.3f}"])
