@@ -197,46 +197,68 @@ class Agent(NamedTuple):
         learner, metrics = self.learn(Learner.of(state), batches, state.hp)
         return learner.into(state), metrics
 
-    def step(self, state: AgentState, batch: replay.Transition, done, next_obs, active=True):
-        """The fused per-vector-step call.
+    def observe(self, state: AgentState, batch, done, active=True) -> AgentState:
+        """Store the N transitions just taken and count steps and finished episodes.
 
-        batch: the N transitions just taken, a Transition with leading dim N or replay rows
-        (N, row_width); done (N,) bool: the episode ended there;
-        next_obs (N, obs_dim): the observations to act on next (already reset where done).
-        active () bool: False freezes the agent (nothing stored, learned or counted).
-        Returns (state, actions (N,) int32, StepMetrics).
+        batch: a Transition with leading dim N, or replay rows (N, row_width); done (N,) bool: the
+        episode ended there. active () bool: False stores and counts nothing.
         """
-        c = self.config
         n = done.shape[0]
         active = jnp.asarray(active, jnp.bool_)
-        new = state.replace(
+        return state.replace(
             buffer=replay.add(state.buffer, batch, active),
             env_steps=state.env_steps + jnp.where(active, n, 0),
             episodes=state.episodes + jnp.where(active, jnp.sum(done.astype(jnp.int32)), 0),
         )
-        learn = active & (new.buffer.size >= max(c.learning_starts, c.batch_size))
+
+    def train_step(self, state: AgentState, active=True):
+        """`updates_per_step` gradient steps once the buffer holds `learning_starts` transitions.
+
+        Returns (state, StepMetrics); inactive agents are left as they were.
+        """
+        c = self.config
+        learn = jnp.asarray(active, jnp.bool_) & (state.buffer.size >= max(c.learning_starts, c.batch_size))
         # Sample outside the cond so the buffer never enters it: XLA copies large cond operands.
-        new, batches = self.sample(new)
+        new, batches = self.sample(state)
         learner, (loss, q_mean) = jax.lax.cond(
             learn,
             self.learn,
             lambda l, b, h: (l, (jnp.zeros(()), jnp.zeros(()))),
             Learner.of(new), batches, new.hp,
         )
-        new, actions = self.act(learner.into(new), next_obs)
-        # A frozen agent keeps everything; its buffer write was already dropped, so only the
-        # small leaves need selecting.
-        keep = lambda a, b: jnp.where(active, a, b)  # noqa: E731
-        state = new.replace(
-            key=keep(new.key, state.key),
-            **{f: jax.tree.map(keep, getattr(new, f), getattr(state, f)) for f in Learner._fields},
-        )
+        new = _keep_if_inactive(learner.into(new), state, active)
         # A non-finite parameter shows up in the next loss; checking the loss alone is cheap.
         finite = jnp.isfinite(loss) & jnp.isfinite(q_mean)
-        metrics = StepMetrics(
-            loss=loss, q_mean=q_mean, epsilon=self.epsilon(state), learned=learn, finite=finite
-        )
+        metrics = StepMetrics(loss=loss, q_mean=q_mean, epsilon=self.epsilon(new), learned=learn, finite=finite)
+        return new, metrics
+
+    def act_if_active(self, state: AgentState, obs, active=True):
+        """`act`, except that an inactive agent's key does not advance."""
+        new, actions = self.act(state, obs)
+        return _keep_if_inactive(new, state, active), actions
+
+    def step(self, state: AgentState, batch, done, next_obs, active=True):
+        """The fused per-vector-step call: observe, train_step, then act on `next_obs`.
+
+        next_obs (N, obs_dim): the observations to act on next (already reset where done).
+        Returns (state, actions (N,) int32, StepMetrics).
+        """
+        state = self.observe(state, batch, done, active)
+        state, metrics = self.train_step(state, active)
+        state, actions = self.act_if_active(state, next_obs, active)
         return state, actions, metrics
+
+
+def _keep_if_inactive(new: AgentState, old: AgentState, active) -> AgentState:
+    """`new`, or `old` where the agent is frozen. Only the small leaves that learning and acting
+    change are selected; the buffer is not touched by either."""
+    if active is True:  # static: nothing to select
+        return new
+    keep = lambda a, b: jnp.where(active, a, b)  # noqa: E731
+    return new.replace(
+        key=keep(new.key, old.key),
+        **{f: jax.tree.map(keep, getattr(new, f), getattr(old, f)) for f in Learner._fields},
+    )
 
 
 def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
@@ -292,7 +314,11 @@ class Population:
             template = jax.tree.map(lambda x: jax.ShapeDtypeStruct((num_agents,) + x.shape, x.dtype), template)
         self.packer = Packer(template, batch_ndim=int(self.batched))
         self._act_jit = jax.jit(self._act, donate_argnums=0)
-        self._step_jit = jax.jit(self._step, donate_argnums=0)
+        # `active` is static for a population of one (always True), traced otherwise.
+        static = () if self.batched else (2,)
+        self._step_jit = jax.jit(self._step, donate_argnums=0, static_argnums=static)
+        self._observe_act_jit = jax.jit(self._observe_act, donate_argnums=0, static_argnums=static)
+        self._train_jit = jax.jit(self._train, donate_argnums=0, static_argnums=() if self.batched else (1,))
         self.greedy_action = jax.jit(jax.vmap(agent.greedy_action))
         self.q_values = jax.jit(jax.vmap(agent.q_values))
 
@@ -324,24 +350,69 @@ class Population:
         """The fused step of every agent. rows (P, N, 3*obs_dim+4) from `host_rows`; active (P,) bool.
 
         Returns (packed, out (P, N + len(OUT_FIELDS)) float32): the N next actions, then OUT_FIELDS.
+        A population of one is never called inactive (its loop ends first), so it compiles
+        without the frozen-agent selects.
         """
         if self.batched:
             return self._step_jit(packed, rows, active)
-        return self._step_jit(packed, rows[0], active[0])
+        return self._step_jit(packed, rows[0], True)
+
+    def observe_act(self, packed, rows, active):
+        """Overlapped schedule, first half: store the transitions, act on the next observations.
+
+        Returns (packed, out (P, N + 1)): the N actions and ε.
+        """
+        if self.batched:
+            return self._observe_act_jit(packed, rows, active)
+        return self._observe_act_jit(packed, rows[0], True)
+
+    def train(self, packed, active):
+        """Overlapped schedule, second half: the gradient steps, dispatched while the host steps
+        the envs. Returns (packed, out (P, len(OUT_FIELDS) - 1)): OUT_FIELDS after epsilon."""
+        if self.batched:
+            return self._train_jit(packed, active)
+        return self._train_jit(packed, True)
+
+    def _vmapped(self, fn, in_axes):
+        return jax.vmap(fn, in_axes=in_axes) if self.batched else fn
 
     def _act(self, packed, obs):
-        fn = jax.vmap(self.agent.act) if self.batched else self.agent.act
+        fn = self._vmapped(self.agent.act, (0, 0))
         state, actions = fn(self.packer.unpack(packed), obs)
         return self.packer.pack(state), actions if self.batched else actions[None]
 
+    def _out(self, *columns):
+        out = jnp.stack([jnp.asarray(c).astype(jnp.float32) for c in columns], axis=-1)
+        return out if self.batched else out[None]
+
+    def _learn_columns(self, state, m):
+        return (m.loss, m.q_mean, m.learned, m.finite, state.grad_steps)
+
     def _step(self, packed, rows, active):
         batch, done, next_obs = split_rows(rows, self.agent.obs_dim)
-        fn = jax.vmap(self.agent.step) if self.batched else self.agent.step
+        fn = self._vmapped(self.agent.step, (0, 0, 0, 0, 0 if self.batched else None))
         state, actions, m = fn(self.packer.unpack(packed), batch, done, next_obs, active)
-        extra = jnp.stack([getattr(m, f).astype(jnp.float32) for f in OUT_FIELDS[:-1]]
-                          + [state.grad_steps.astype(jnp.float32)], axis=-1)
-        out = jnp.concatenate([actions.astype(jnp.float32), extra], axis=-1)
-        return self.packer.pack(state), out if self.batched else out[None]
+        extra = self._out(m.epsilon, *self._learn_columns(state, m))
+        acts = actions.astype(jnp.float32) if self.batched else actions.astype(jnp.float32)[None]
+        return self.packer.pack(state), jnp.concatenate([acts, extra], axis=-1)
+
+    def _observe_act(self, packed, rows, active):
+        batch, done, next_obs = split_rows(rows, self.agent.obs_dim)
+        ax = 0 if self.batched else None
+
+        def one(state, batch, done, next_obs, active):
+            state = self.agent.observe(state, batch, done, active)
+            state, actions = self.agent.act_if_active(state, next_obs, active)
+            return state, actions, self.agent.epsilon(state)
+
+        state, actions, eps = self._vmapped(one, (0, 0, 0, 0, ax))(self.packer.unpack(packed), batch, done, next_obs, active)
+        acts = actions.astype(jnp.float32) if self.batched else actions.astype(jnp.float32)[None]
+        return self.packer.pack(state), jnp.concatenate([acts, self._out(eps)], axis=-1)
+
+    def _train(self, packed, active):
+        fn = self._vmapped(self.agent.train_step, (0, 0 if self.batched else None))
+        state, m = fn(self.packer.unpack(packed), active)
+        return self.packer.pack(state), self._out(*self._learn_columns(state, m))
 
 
 def _stack(trees):

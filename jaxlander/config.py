@@ -10,7 +10,7 @@ import ast
 import dataclasses
 import inspect
 import textwrap
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal, Optional, Tuple
 
 ALGOS = ("dqn", "double_dqn")
@@ -27,20 +27,20 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Config:
-    """Everything that decides a training run."""
+    """Everything that decides a training run. The defaults are the `fast` preset."""
 
     env_id: str = "LunarLander-v3"
     """Gymnasium env id; needs a flat Box observation space and a Discrete action space."""
     algo: Literal["dqn", "double_dqn"] = "double_dqn"
     """TD target: `dqn` (max over the bootstrap net) or `double_dqn` (online selects, target evaluates)."""
-    target_update: Literal["none", "hard", "soft"] = "soft"
+    target_update: Literal["none", "hard", "soft"] = "hard"
     """`none` bootstraps from the online net (the report's DQN); `hard` copies every --target-period
     gradient steps; `soft` is Polyak averaging with --tau every gradient step."""
     target_period: int = 100
     """Gradient steps between hard target copies."""
     tau: float = 0.005
     """Polyak rate of soft target updates, in (0, 1]."""
-    loss: Literal["mse", "huber"] = "huber"
+    loss: Literal["mse", "huber"] = "mse"
     """TD loss: squared error (the report's) or Huber with delta 1."""
     lr: float = 1e-3
     """Adam learning rate."""
@@ -48,7 +48,7 @@ class Config:
     """Discount factor in [0, 1]."""
     batch_size: int = 64
     """Minibatch size of each gradient step."""
-    buffer_size: int = 100_000
+    buffer_size: int = 1_000_000
     """Replay capacity in transitions, per agent."""
     hidden: Tuple[int, ...] = (128, 128)
     """Hidden layer widths of the Q-network MLP (ReLU, linear output)."""
@@ -66,14 +66,18 @@ class Config:
     """What one multiplicative decay is applied per: a finished episode or a gradient step."""
     eps_decay_steps: int = 50_000
     """Env steps (per agent) over which the `linear` schedule goes from --eps-start to --eps-min."""
-    learning_starts: int = 1_000
+    learning_starts: int = 64
     """Transitions in the buffer before gradient steps begin (at least --batch-size)."""
-    updates_per_step: int = 1
+    updates_per_step: int = 4
     """Gradient steps per vector-env step (run inside one jitted call by lax.scan)."""
-    num_envs: int = 1
+    num_envs: int = 4
     """Gymnasium sub-envs per agent."""
     async_envs: bool = False
     """Step the envs in subprocesses (gymnasium AsyncVectorEnv) instead of in-process."""
+    overlap: bool = False
+    """Dispatch each vector step's gradient steps before stepping the envs, so envs and learner run
+    at once. Actions still come from the freshest params; the minibatches are drawn from the buffer
+    as it was before the newest vector step (a one-step lag in the replay pool)."""
     seeds: Tuple[int, ...] = (0,)
     """One agent per seed, trained together in one vmapped program."""
     total_steps: int = 1_000_000
@@ -121,28 +125,33 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
         raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
     if algo not in ALGOS:
         raise ConfigError(f"unknown algo {algo!r}; choose one of {', '.join(ALGOS)}")
+    report = Config(
+        algo=algo,
+        target_update="none" if algo == "dqn" else "hard",
+        target_period=100,
+        loss="mse",
+        lr=1e-3,
+        gamma=0.99,
+        batch_size=64,
+        buffer_size=1_000_000,
+        hidden=(128, 128),
+        eps_schedule="exp",
+        eps_start=1.0,
+        eps_min=0.01,
+        eps_decay=0.996,
+        eps_decay_unit="update",
+        learning_starts=64,
+        updates_per_step=1,
+        num_envs=1,
+        preset="report",
+    )
     if name == "report":
-        return Config(
-            algo=algo,
-            target_update="none" if algo == "dqn" else "hard",
-            target_period=100,
-            loss="mse",
-            lr=1e-3,
-            gamma=0.99,
-            batch_size=64,
-            buffer_size=1_000_000,
-            hidden=(128, 128),
-            eps_schedule="exp",
-            eps_start=1.0,
-            eps_min=0.01,
-            eps_decay=0.996,
-            eps_decay_unit="update",
-            learning_starts=64,
-            updates_per_step=1,
-            num_envs=1,
-            preset="report",
-        )
-    return Config(algo=algo, preset="fast")
+        return report
+    # fast: the report's learner on 4 envs with 4 gradient steps per vector step (the same replay
+    # ratio), and a target net for DQN too. Measured in BENCHMARKS.md: 5/5 seeds solve, median
+    # 152k env steps (the report preset: 148k-298k), with a 4x shorter host loop per env step.
+    # The Config defaults are this preset (a test checks the two stay equal).
+    return Config(algo=algo)
 
 
 def validate(c: Config) -> Config:

@@ -24,6 +24,8 @@ from jaxlander.evaluate import evaluate
 from jaxlander.replay import Transition
 
 EPISODE_COLUMNS = ["agent", "seed", "episode", "env_steps", "return", "length", "epsilon", "wall_s"]
+# Every agent is evaluated on the same seeded episodes, whatever population it trained in.
+EVAL_SEED = 10_000
 METRIC_COLUMNS = ["agent", "seed", "env_steps", "grad_steps", "loss", "q_mean", "epsilon", "env_steps_per_s", "wall_s"]
 
 
@@ -141,7 +143,10 @@ def train(config: Config, out=None, progress: bool = False) -> TrainResult:
         next_log = config.log_every
         last_postfix = 0.0
         eps = np.full(num_agents, config.eps_start)
+        learn_out = None
         while active.any():
+            if config.overlap:  # the learner works on the device while the host steps the envs
+                packed, learn_out = population.train(packed, active)
             next_obs, reward, term, trunc, info = envs.step(actions.reshape(-1) + spec.action_start)
             done = term | trunc
             batch = Transition(
@@ -152,11 +157,15 @@ def train(config: Config, out=None, progress: bool = False) -> TrainResult:
                 terminated=term.reshape(num_agents, n),
             )
             rows = host_rows(batch, done.reshape(num_agents, n), next_obs.reshape(num_agents, n, -1))
-            packed, out = population.step(packed, rows, active)
+            if config.overlap:
+                packed, out = population.observe_act(packed, rows, active)
+            else:
+                packed, out = population.step(packed, rows, active)  # returns at once; the device works on
+            finished = tracker.step(reward, done)  # host bookkeeping overlaps the device step
+            obs = next_obs
             out = np.asarray(out)  # waits for the step: the next actions are needed now
             actions = out[:, :n].astype(np.int64)
             eps = out[:, n + OUT_FIELDS.index("epsilon")]
-            obs = next_obs
             now = time.perf_counter()
             if compile_s is None:
                 compile_s = now - t_start
@@ -166,7 +175,7 @@ def train(config: Config, out=None, progress: bool = False) -> TrainResult:
             wall = now - t_start
 
             stepped = active.copy()
-            for i, ret, length in tracker.step(reward, done):
+            for i, ret, length in finished:
                 p = i // n
                 rec = records[p]
                 if not stepped[p] or not rec.active:
@@ -199,7 +208,8 @@ def train(config: Config, out=None, progress: bool = False) -> TrainResult:
                     last_postfix = now
             if max(r.env_steps for r in records) >= next_log or not active.any():
                 next_log += config.log_every
-                _log_metrics(logs, records, population, packed, out[:, n:], steps_timed / max(now - t_timed, 1e-9), wall)
+                extra = out[:, n:] if learn_out is None else np.concatenate([out[:, n:], np.asarray(learn_out)], axis=1)
+                _log_metrics(logs, records, extra, steps_timed / max(now - t_timed, 1e-9), wall)
                 logs.flush()
         train_end = time.perf_counter()
     finally:
@@ -215,7 +225,7 @@ def train(config: Config, out=None, progress: bool = False) -> TrainResult:
         checkpoint.save(run_dir / "checkpoint", state, config, spec)
     eval_returns = None
     if config.eval_episodes > 0:
-        eval_returns = evaluate(population, state.params, spec, config.eval_episodes, seed=max(config.seeds) + 10_000)
+        eval_returns = evaluate(population, state.params, spec, config.eval_episodes, seed=EVAL_SEED)
     summary = {
         "wall_s": wall_train,
         "compile_s": compile_s,
@@ -242,11 +252,11 @@ def train(config: Config, out=None, progress: bool = False) -> TrainResult:
     return TrainResult(config, spec, population, state, records, summary, run_dir)
 
 
-def _log_metrics(logs: _Logs, records, population, packed, extra, rate: float, wall: float) -> None:
+def _log_metrics(logs: _Logs, records, extra: np.ndarray, rate: float, wall: float) -> None:
+    """One metrics.csv row per agent; `extra` (P, len(OUT_FIELDS)) holds the latest step's outputs."""
     if logs.metrics is None:
         return
-    grad_steps = np.asarray(population.unpack(packed).grad_steps)
-    loss, q_mean, eps = (extra[:, OUT_FIELDS.index(f)] for f in ("loss", "q_mean", "epsilon"))
+    loss, q_mean, eps, grad_steps = (extra[:, OUT_FIELDS.index(f)] for f in ("loss", "q_mean", "epsilon", "grad_steps"))
     for r in records:
         p = r.index
         logs.metrics.writerow([p, r.seed, r.env_steps, int(grad_steps[p]), f"{float(loss[p]):.6g}",

@@ -1,0 +1,26 @@
+"""jaxlander: fast functional DQN and Double DQN in JAX for Gymnasium envs (LunarLander-v3 first).
+
+Library use:
+    config = jaxlander.preset("fast")            # or jaxlander.Config(...)
+    result = jaxlander.train(config, out="runs/x")
+The pure pieces (one agent; vmap them for populations) are importable too:
+    agent = jaxlander.make_agent(config, obs_dim, num_actions)
+    state = agent.init(key); state, actions = agent.act(state, obs)
+    state, actions, metrics = agent.step(state, transitions, done, next_obs)
+    jaxlander.td_target / q_learning_target / double_q_target
+"""
+
+from jaxlander.agent import AgentState, HParams, Population, StepMetrics, hparams, make_agent
+from jaxlander.config import Config, ConfigError, preset, validate
+from jaxlander.losses import double_q_target, q_learning_target, td_loss, td_target
+from jaxlander.policy import epsilon_greedy, exponential_epsilon, linear_epsilon
+from jaxlander.replay import ReplayBuffer, Transition
+from jaxlander.train import TrainResult, train
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "AgentState", "Config", "ConfigError", "HParams", "Population", "ReplayBuffer", "StepMetrics",
+    "TrainResult", "Transition", "double_q_target", "epsilon_greedy", "exponential_epsilon", "hparams",
+    "linear_epsilon", "make_agent", "preset", "q_learning_target", "td_loss", "td_target", "train", "validate",
+]
