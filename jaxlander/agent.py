@@ -355,6 +355,7 @@ class Population:
         """
         if self.batched:
             return self._step_jit(packed, rows, active)
+        _check_active(active)
         return self._step_jit(packed, rows[0], True)
 
     def observe_act(self, packed, rows, active):
@@ -364,6 +365,7 @@ class Population:
         """
         if self.batched:
             return self._observe_act_jit(packed, rows, active)
+        _check_active(active)
         return self._observe_act_jit(packed, rows[0], True)
 
     def train(self, packed, active):
@@ -371,6 +373,7 @@ class Population:
         the envs. Returns (packed, out (P, len(OUT_FIELDS) - 1)): OUT_FIELDS after epsilon."""
         if self.batched:
             return self._train_jit(packed, active)
+        _check_active(active)
         return self._train_jit(packed, True)
 
     def _vmapped(self, fn, in_axes):
@@ -413,6 +416,11 @@ class Population:
         fn = self._vmapped(self.agent.train_step, (0, 0 if self.batched else None))
         state, m = fn(self.packer.unpack(packed), active)
         return self.packer.pack(state), self._out(*self._learn_columns(state, m))
+
+
+def _check_active(active) -> None:
+    if not np.asarray(active).reshape(-1)[0]:
+        raise ValueError("a population of one is compiled always-active: stop calling it instead of freezing it")
 
 
 def _stack(trees):

@@ -198,6 +198,10 @@ def validate(c: Config) -> Config:
     check(0.0 < c.eps_decay <= 1.0, f"--eps-decay must be in (0, 1], got {c.eps_decay}")
     check(c.eps_decay_steps >= 1, f"--eps-decay-steps must be >= 1, got {c.eps_decay_steps}")
     check(c.learning_starts >= 0, f"--learning-starts must be >= 0, got {c.learning_starts}")
+    check(
+        c.learning_starts <= c.buffer_size,
+        f"--learning-starts ({c.learning_starts}) cannot exceed --buffer-size ({c.buffer_size})",
+    )
     check(c.updates_per_step >= 1, f"--updates-per-step must be >= 1, got {c.updates_per_step}")
     check(c.num_envs >= 1, f"--num-envs must be >= 1, got {c.num_envs}")
     check(len(c.seeds) >= 1, "--seeds needs at least one seed")

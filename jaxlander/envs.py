@@ -57,13 +57,10 @@ def check_env(env_id: str) -> EnvSpec:
 def make_vector_env(env_id: str, num_envs: int, async_envs: bool = False, **make_kwargs) -> gym.vector.VectorEnv:
     """A vector env of `num_envs` sub-envs with SAME_STEP autoreset (asserted)."""
     mode = "async" if async_envs else "sync"
-    envs = gym.make_vec(
-        env_id,
-        num_envs=num_envs,
-        vectorization_mode=mode,
-        vector_kwargs={"autoreset_mode": AutoresetMode.SAME_STEP},
-        **make_kwargs,
-    )
+    vector_kwargs = {"autoreset_mode": AutoresetMode.SAME_STEP}
+    if async_envs:  # forking a process that runs JAX's threads can deadlock; spawn fresh workers
+        vector_kwargs["context"] = "spawn"
+    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, vector_kwargs=vector_kwargs, **make_kwargs)
     if envs.metadata.get("autoreset_mode") != AutoresetMode.SAME_STEP:
         envs.close()
         raise EnvError(f"vector env for {env_id!r} does not use SAME_STEP autoreset")

@@ -1,0 +1,13 @@
+"""Shared test setup.
+
+Rank promotion is made an error at import, so any implicit broadcast between arrays of different
+(non-scalar) ranks inside the library fails loudly in every test.
+"""
+
+import os
+
+import jax
+
+jax.config.update("jax_numpy_rank_promotion", "raise")
+# Subprocess tests (CLI) inherit the same setting through the environment.
+os.environ["JAX_NUMPY_RANK_PROMOTION"] = "raise"

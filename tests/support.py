@@ -1,0 +1,49 @@
+"""Test helpers: configs with every hyperparameter spelled out.
+
+Tests must not depend on Config's defaults (they are the `fast` preset and get retuned), so every
+config a test trains with starts from PINNED.
+"""
+
+from jaxlander.config import Config
+
+PINNED = dict(
+    env_id="CartPole-v1",
+    algo="double_dqn",
+    target_update="hard",
+    target_period=100,
+    tau=0.005,
+    loss="huber",
+    lr=1e-3,
+    gamma=0.99,
+    batch_size=64,
+    buffer_size=10_000,
+    hidden=(32, 32),
+    max_grad_norm=None,
+    eps_schedule="exp",
+    eps_start=1.0,
+    eps_min=0.01,
+    eps_decay=0.996,
+    eps_decay_unit="update",
+    eps_decay_steps=50_000,
+    learning_starts=1_000,
+    updates_per_step=1,
+    num_envs=1,
+    async_envs=False,
+    seeds=(0,),
+    total_steps=10_000,
+    max_episodes=None,
+    stop_when_solved=False,
+    solved_threshold=200.0,
+    eval_episodes=0,
+    log_every=5_000,
+    preset="fast",
+)
+if "overlap" in Config.__dataclass_fields__:  # newer field: pin it too where it exists
+    PINNED["overlap"] = False
+
+
+def pinned_config(**changes) -> Config:
+    """A Config with every field given explicitly: PINNED overridden by `changes`."""
+    unknown = set(changes) - set(PINNED)
+    assert not unknown, unknown
+    return Config(**dict(PINNED, **changes))

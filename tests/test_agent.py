@@ -1,0 +1,371 @@
+"""The agent's pure step (target updates, freezing, learning gate) and the vmapped Population."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxlander import agent as agent_lib
+from jaxlander import replay
+from jaxlander.agent import OUT_FIELDS, Agent, Population, host_rows, make_agent
+from jaxlander.train import train
+
+from support import pinned_config
+
+OBS_DIM, N_ACTIONS = 3, 2
+
+
+def tiny_config(**kw):
+    base = dict(env_id="CartPole-v1", buffer_size=8, batch_size=2, learning_starts=2, hidden=(8,),
+                algo="dqn", target_update="hard", target_period=3, seeds=(0,))
+    base.update(kw)
+    return pinned_config(**base)
+
+
+def random_step_inputs(key, n=2, obs_dim=OBS_DIM, done=None):
+    k1, k2, k3, k4 = jax.random.split(key, 4)
+    batch = replay.Transition(
+        obs=jax.random.normal(k1, (n, obs_dim)),
+        action=jax.random.randint(k2, (n,), 0, N_ACTIONS, dtype=jnp.int32),
+        reward=jax.random.normal(k3, (n,)),
+        next_obs=jax.random.normal(k4, (n, obs_dim)),
+        terminated=jnp.zeros(n, bool) if done is None else jnp.asarray(done),
+    )
+    done = jnp.zeros(n, bool) if done is None else jnp.asarray(done)
+    return batch, done, batch.next_obs
+
+
+def leaves_equal(a, b):
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def leaves_all_differ(a, b):
+    """Every leaf differs (biases start at zero, so compare initial params via kernels_differ)."""
+    return all(not np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+# ---- initialisation ----------------------------------------------------------------------------
+
+def test_same_seed_same_params_different_seed_different_params():
+    pop = Population(make_agent(tiny_config(), OBS_DIM, N_ACTIONS), 3)
+    state = pop.init_from_seeds([0, 0, 1])
+    one = lambda i: jax.tree.map(lambda x: x[i], state.params)  # noqa: E731
+    assert leaves_equal(one(0), one(1))
+    # Flax initialises biases to zero; every kernel differs between seeds.
+    kernels = lambda p: [x for path, x in jax.tree_util.tree_flatten_with_path(p)[0]  # noqa: E731
+                         if "kernel" in jax.tree_util.keystr(path)]
+    assert len(kernels(one(0))) == 2
+    assert leaves_all_differ(kernels(one(0)), kernels(one(2)))
+    # The same seed gives the same agent in another population, and for the plain agent.init.
+    again = Population(make_agent(tiny_config(), OBS_DIM, N_ACTIONS), 2).init_from_seeds([1, 0])
+    assert leaves_equal(jax.tree.map(lambda x: x[0], again.params), one(2))
+    assert leaves_equal(jax.tree.map(lambda x: x[1], again), jax.tree.map(lambda x: x[0], state))
+    plain = make_agent(tiny_config(), OBS_DIM, N_ACTIONS).init(jax.random.PRNGKey(1))
+    assert leaves_equal(plain.params, one(2))
+    # Fresh state: target is a copy of params, counters zero, buffer empty.
+    assert leaves_equal(state.params, state.target_params)
+    assert np.all(np.asarray(state.env_steps) == 0) and np.all(np.asarray(state.grad_steps) == 0)
+    assert np.all(np.asarray(state.buffer.size) == 0)
+
+
+# ---- compile once ------------------------------------------------------------------------------
+
+class CountingAgent(Agent):
+    """An Agent that counts how often its step is traced (Python runs only while tracing)."""
+
+    traces = 0
+
+    def step(self, *args, **kwargs):
+        type(self).traces += 1
+        return Agent.step(self, *args, **kwargs)
+
+
+@pytest.mark.parametrize("num_agents", [1, 3])
+def test_population_step_compiles_once(num_agents):
+    CountingAgent.traces = 0
+    cfg = tiny_config(buffer_size=16, batch_size=4, learning_starts=4, seeds=tuple(range(num_agents)))
+    agent = CountingAgent(*make_agent(cfg, OBS_DIM, N_ACTIONS))
+    pop = Population(agent, num_agents)
+    packed = pop.pack(pop.init_from_seeds(cfg.seeds))
+    rng = np.random.default_rng(0)
+    n = 2
+    for i in range(12):
+        batch = replay.Transition(
+            obs=rng.normal(size=(num_agents, n, OBS_DIM)).astype(np.float32),
+            action=rng.integers(0, N_ACTIONS, (num_agents, n)),
+            reward=rng.normal(size=(num_agents, n)).astype(np.float32),
+            next_obs=rng.normal(size=(num_agents, n, OBS_DIM)).astype(np.float32),
+            terminated=rng.random((num_agents, n)) < 0.3,
+        )
+        done = batch.terminated | (rng.random((num_agents, n)) < 0.2)
+        rows = host_rows(batch, done, rng.normal(size=(num_agents, n, OBS_DIM)))
+        active = np.ones(num_agents, bool)
+        if i >= 8 and num_agents > 1:
+            active[0] = False  # freezing an agent is data, not a new program
+            # (A population of one is documented as never called inactive.)
+        packed, out = pop.step(packed, rows, active)
+        out = np.asarray(out)
+        assert out.shape == (num_agents, n + len(OUT_FIELDS))
+    assert CountingAgent.traces == 1
+    state = pop.unpack(packed)
+    grad_steps = np.asarray(state.grad_steps)
+    # Learning starts at the 2nd call (4 rows); agent 0 froze after 8 calls, the others ran 12.
+    assert grad_steps[0] == (7 if num_agents > 1 else 11)
+    assert np.all(grad_steps[1:] == 11)
+    np.testing.assert_array_equal(out[:, n + OUT_FIELDS.index("grad_steps")], grad_steps)
+    assert np.all(out[:, :n] >= 0) and np.all(out[:, :n] < N_ACTIONS)
+    np.testing.assert_array_equal(np.asarray(state.env_steps), [16 if num_agents > 1 else 24] + [24] * (num_agents - 1))
+
+
+# ---- target updates ----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("algo", ["dqn", "double_dqn"])
+def test_hard_target_update_every_period(algo):
+    agent = make_agent(tiny_config(algo=algo, target_update="hard", target_period=3), OBS_DIM, N_ACTIONS)
+    step = jax.jit(agent.step)
+    state = agent.init(jax.random.PRNGKey(0))
+    initial = state.params
+    last_copy = initial
+    for k in range(1, 10):
+        batch, done, next_obs = random_step_inputs(jax.random.PRNGKey(100 + k))
+        prev_params = state.params
+        state, actions, metrics = step(state, batch, done, next_obs)
+        assert bool(metrics.learned)
+        assert int(state.grad_steps) == k
+        assert leaves_all_differ(state.params, prev_params)  # a real gradient step each call
+        if k % 3 == 0:
+            assert leaves_equal(state.target_params, state.params), k
+            last_copy = state.params
+        else:
+            assert leaves_equal(state.target_params, last_copy), k
+            assert leaves_all_differ(state.target_params, state.params), k
+    assert not leaves_equal(last_copy, initial)
+
+
+def test_soft_target_tau_one_copies_every_step():
+    agent = make_agent(tiny_config(algo="double_dqn", target_update="soft", tau=1.0), OBS_DIM, N_ACTIONS)
+    step = jax.jit(agent.step)
+    state = agent.init(jax.random.PRNGKey(1))
+    for k in range(1, 5):
+        state, _, metrics = step(state, *random_step_inputs(jax.random.PRNGKey(k)))
+        assert bool(metrics.learned)
+        assert leaves_equal(state.target_params, state.params)
+
+
+def test_soft_target_polyak_average():
+    agent = make_agent(tiny_config(algo="double_dqn", target_update="soft", tau=0.25), OBS_DIM, N_ACTIONS)
+    step = jax.jit(agent.step)
+    state = agent.init(jax.random.PRNGKey(2))
+    for k in range(1, 4):
+        old_target = state.target_params
+        state, _, _ = step(state, *random_step_inputs(jax.random.PRNGKey(k)))
+        want = jax.tree.map(lambda t, p: t + 0.25 * (p - t), old_target, state.params)
+        for got, w in zip(jax.tree.leaves(state.target_params), jax.tree.leaves(want)):
+            np.testing.assert_allclose(np.asarray(got), np.asarray(w), rtol=1e-6, atol=1e-7)
+
+
+def test_no_target_net_bootstraps_from_online_params():
+    """target_update none: the TD target ignores target_params (the report's DQN)."""
+    agent = make_agent(tiny_config(algo="dqn", target_update="none"), OBS_DIM, N_ACTIONS)
+    state = agent.init(jax.random.PRNGKey(3))
+    other = make_agent(tiny_config(), OBS_DIM, N_ACTIONS).init(jax.random.PRNGKey(99)).params
+    batch, _, _ = random_step_inputs(jax.random.PRNGKey(0), n=5)
+    loss_self, _ = agent.loss(state.params, state.params, batch, state.hp)
+    loss_other, _ = agent.loss(state.params, other, batch, state.hp)
+    assert float(loss_self) == float(loss_other)
+    # ...whereas with a target net the same swap changes the loss.
+    with_target = make_agent(tiny_config(algo="dqn", target_update="hard"), OBS_DIM, N_ACTIONS)
+    assert float(with_target.loss(state.params, other, batch, state.hp)[0]) != float(loss_self)
+
+
+# ---- freezing and gating -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("jit", [False, True], ids=["eager", "jit"])
+def test_inactive_agent_is_unchanged(jit):
+    agent = make_agent(tiny_config(target_update="soft", algo="double_dqn"), OBS_DIM, N_ACTIONS)
+    step = jax.jit(agent.step) if jit else agent.step
+    state = agent.init(jax.random.PRNGKey(4))
+    for k in range(3):  # past learning_starts, with a partly filled buffer
+        state, _, _ = step(state, *random_step_inputs(jax.random.PRNGKey(k)))
+    before = jax.tree.map(lambda x: np.asarray(x).copy(), state)
+    batch, done, next_obs = random_step_inputs(jax.random.PRNGKey(9), done=[True, False])
+    after, actions, metrics = step(state, batch, done, next_obs, False)
+    assert not bool(metrics.learned)
+    assert actions.shape == (2,)
+    assert jax.tree.structure(after) == jax.tree.structure(state)
+    for path_x, y in zip(jax.tree_util.tree_flatten_with_path(before)[0], jax.tree.leaves(after)):
+        path, x = path_x
+        np.testing.assert_array_equal(np.asarray(y), x, err_msg=jax.tree_util.keystr(path))
+
+
+def test_learning_waits_for_learning_starts_and_counts_steps_and_episodes():
+    agent = make_agent(tiny_config(buffer_size=16, batch_size=2, learning_starts=5), OBS_DIM, N_ACTIONS)
+    step = jax.jit(agent.step)
+    state = agent.init(jax.random.PRNGKey(5))
+    initial = state.params
+    learned = []
+    for k in range(4):
+        state, _, m = step(state, *random_step_inputs(jax.random.PRNGKey(k), done=[k % 2 == 0, True]))
+        learned.append(bool(m.learned))
+    # Buffer sizes after each call: 2, 4, 6, 8; learning needs 5 rows.
+    assert learned == [False, False, True, True]
+    assert int(state.grad_steps) == 2
+    assert int(state.env_steps) == 8
+    assert int(state.episodes) == 2 + 4
+    assert int(state.buffer.size) == 8
+    assert not leaves_equal(state.params, initial)
+
+
+def test_exponential_epsilon_per_update_in_metrics():
+    cfg = tiny_config(eps_schedule="exp", eps_decay_unit="update", eps_start=1.0, eps_min=0.5, eps_decay=0.9)
+    agent = make_agent(cfg, OBS_DIM, N_ACTIONS)
+    step = jax.jit(agent.step)
+    state = agent.init(jax.random.PRNGKey(6))
+    eps = []
+    for k in range(9):
+        state, _, m = step(state, *random_step_inputs(jax.random.PRNGKey(k)))
+        eps.append(float(m.epsilon))
+    # One gradient step per call from the first call (2 rows >= learning_starts 2).
+    want = [max(0.5, 0.9 ** (k + 1)) for k in range(9)]
+    np.testing.assert_allclose(eps, want, rtol=1e-6)
+    assert float(agent.epsilon(state)) == pytest.approx(0.5)
+
+
+def test_first_adam_step_moves_params_by_lr_times_sign_of_gradient():
+    """With a buffer of one repeated transition every minibatch is known, so the first update is
+    Adam's first step: -lr * g / (|g| + 1e-8), i.e. -lr * sign(g) wherever g is not tiny."""
+    lr = 0.01
+    agent = make_agent(tiny_config(lr=lr, buffer_size=2, batch_size=2, learning_starts=2, loss="mse"),
+                       OBS_DIM, N_ACTIONS)
+    state = agent.init(jax.random.PRNGKey(7))
+    one = replay.Transition(obs=jnp.array([[0.3, -1.0, 2.0]]), action=jnp.array([1], jnp.int32),
+                            reward=jnp.array([1.5]), next_obs=jnp.array([[0.1, 0.2, -0.3]]),
+                            terminated=jnp.array([False]))
+    two = jax.tree.map(lambda x: jnp.concatenate([x, x]), one)
+    grads, _ = jax.grad(agent.loss, has_aux=True)(state.params, state.target_params, two, state.hp)
+    new, _, m = jax.jit(agent.step)(state, two, jnp.zeros(2, bool), two.next_obs)
+    assert bool(m.learned)
+    for p0, p1, g in zip(jax.tree.leaves(state.params), jax.tree.leaves(new.params), jax.tree.leaves(grads)):
+        g = np.asarray(g)
+        want = np.asarray(p0) - lr * g / (np.abs(g) + 1e-8)
+        np.testing.assert_allclose(np.asarray(p1), want, rtol=1e-5, atol=1e-7)
+
+
+def test_hparams_of_config():
+    hp = agent_lib.hparams(tiny_config(target_update="soft", tau=0.3, target_period=7, lr=0.5))
+    assert float(hp.tau) == pytest.approx(0.3) and int(hp.target_period) == 1 and float(hp.lr) == 0.5
+    hp = agent_lib.hparams(tiny_config(target_update="hard", tau=0.3, target_period=7))
+    assert float(hp.tau) == 1.0 and int(hp.target_period) == 7
+
+
+def test_updates_per_step_takes_several_gradient_steps_per_call():
+    agent = make_agent(tiny_config(updates_per_step=3, target_update="hard", target_period=3), OBS_DIM, N_ACTIONS)
+    step = jax.jit(agent.step)
+    state = agent.init(jax.random.PRNGKey(8))
+    for k in range(1, 4):
+        state, _, m = step(state, *random_step_inputs(jax.random.PRNGKey(k)))
+        assert int(state.grad_steps) == 3 * k
+        assert leaves_equal(state.target_params, state.params)  # period 3 = one copy per call
+        assert float(m.loss) > 0.0
+
+
+def test_epsilon_decays_per_episode():
+    cfg = tiny_config(eps_decay_unit="episode", eps_start=0.8, eps_min=0.1, eps_decay=0.5)
+    agent = make_agent(cfg, OBS_DIM, N_ACTIONS)
+    step = jax.jit(agent.step)
+    state = agent.init(jax.random.PRNGKey(9))
+    eps = []
+    for done in ([False, False], [True, False], [True, True], [False, True]):
+        state, _, m = step(state, *random_step_inputs(jax.random.PRNGKey(0), done=done))
+        eps.append(float(m.epsilon))
+    # Finished episodes after each call: 0, 1, 3, 4.
+    np.testing.assert_allclose(eps, [0.8, 0.4, 0.1, 0.1], rtol=1e-6)
+
+
+def test_linear_epsilon_follows_env_steps():
+    cfg = tiny_config(eps_schedule="linear", eps_start=1.0, eps_min=0.2, eps_decay_steps=8)
+    agent = make_agent(cfg, OBS_DIM, N_ACTIONS)
+    step = jax.jit(agent.step)
+    state = agent.init(jax.random.PRNGKey(10))
+    eps = []
+    for k in range(5):
+        state, _, m = step(state, *random_step_inputs(jax.random.PRNGKey(k)))
+        eps.append(float(m.epsilon))
+    np.testing.assert_allclose(eps, [0.8, 0.6, 0.4, 0.2, 0.2], rtol=1e-6)  # 2 env steps a call
+
+
+def test_per_agent_hparams_in_one_population():
+    """Agents of one vmapped population may differ in hyperparameters: lr 0 leaves params fixed."""
+    cfg = tiny_config(seeds=(0, 1))
+    pop = Population(make_agent(cfg, OBS_DIM, N_ACTIONS), 2)
+    hp = agent_lib.hparams(cfg)
+    hps = jax.tree.map(lambda x: jnp.stack([x, x]), hp).replace(lr=jnp.array([0.0, 0.01], jnp.float32))
+    state0 = pop.init_from_seeds([5, 5], hps)
+    packed = pop.pack(state0)
+    rng = np.random.default_rng(1)
+    for _ in range(4):
+        batch = replay.Transition(obs=rng.normal(size=(2, 2, OBS_DIM)), action=rng.integers(0, 2, (2, 2)),
+                                  reward=rng.normal(size=(2, 2)), next_obs=rng.normal(size=(2, 2, OBS_DIM)),
+                                  terminated=np.zeros((2, 2), bool))
+        packed, _ = pop.step(packed, host_rows(batch, np.zeros((2, 2), bool), batch.next_obs), np.ones(2, bool))
+    state = pop.unpack(packed)
+    np.testing.assert_array_equal(np.asarray(state.grad_steps), [4, 4])
+    frozen = jax.tree.map(lambda x: x[0], state.params)
+    moved = jax.tree.map(lambda x: x[1], state.params)
+    assert leaves_equal(frozen, jax.tree.map(lambda x: x[0], state0.params))
+    assert not leaves_equal(moved, frozen)
+
+
+def test_population_greedy_action_and_q_values():
+    pop = Population(make_agent(tiny_config(), OBS_DIM, N_ACTIONS), 2)
+    params = pop.init_from_seeds([0, 1]).params
+    obs = jax.random.normal(jax.random.PRNGKey(0), (2, 5, OBS_DIM))
+    q = pop.q_values(params, obs)
+    assert q.shape == (2, 5, N_ACTIONS)
+    np.testing.assert_array_equal(np.asarray(pop.greedy_action(params, obs)), np.argmax(np.asarray(q), -1))
+
+
+# ---- population equivalence --------------------------------------------------------------------
+
+EQUIV = pinned_config(env_id="CartPole-v1", algo="double_dqn", target_update="soft", tau=0.005, loss="huber",
+                      buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32), total_steps=3000,
+                      eval_episodes=0, stop_when_solved=False, log_every=1000)
+
+
+@pytest.fixture(scope="module")
+def equivalence_runs():
+    return {seeds: train(EQUIV.replace(seeds=seeds)) for seeds in [(0, 1, 2), (1, 5), (1,)]}
+
+
+def agent_of(result, seed):
+    i = result.config.seeds.index(seed)
+    return result.agents[i], jax.tree.map(lambda x: x[i], result.state)
+
+
+def test_population_equivalence_across_batched_populations(equivalence_runs):
+    """Seed 1 inside two different vmapped populations: bitwise the same agent."""
+    rec_a, state_a = agent_of(equivalence_runs[(0, 1, 2)], 1)
+    rec_b, state_b = agent_of(equivalence_runs[(1, 5)], 1)
+    assert rec_a.returns == rec_b.returns
+    assert len(rec_a.returns) > 20 and rec_a.env_steps == rec_b.env_steps == 3000
+    assert leaves_equal(state_a, state_b)
+
+
+def test_population_equivalence_alone_vs_in_population(equivalence_runs):
+    """Seed 1 trained alone vs inside seeds (0, 1, 2).
+
+    A population of one runs un-vmapped (see Population), so XLA compiles different matmul kernels
+    (batched dot_general vs plain dot) with a different float reduction order: the parameters agree
+    only to ~1e-6 after 3000 steps, not bitwise. Every action still came out the same, so the
+    episode returns, replay contents, keys and counters are bitwise equal.
+    """
+    rec_pop, state_pop = agent_of(equivalence_runs[(0, 1, 2)], 1)
+    rec_one, state_one = agent_of(equivalence_runs[(1,)], 1)
+    assert rec_pop.returns == rec_one.returns
+    assert rec_pop.env_steps == rec_one.env_steps == 3000
+    for name in ("key", "env_steps", "grad_steps", "episodes"):
+        np.testing.assert_array_equal(np.asarray(getattr(state_pop, name)), np.asarray(getattr(state_one, name)))
+    np.testing.assert_array_equal(np.asarray(state_pop.buffer.rows), np.asarray(state_one.buffer.rows))
+    for tree in ("params", "target_params"):
+        for x, y in zip(jax.tree.leaves(getattr(state_pop, tree)), jax.tree.leaves(getattr(state_one, tree))):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)

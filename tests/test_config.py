@@ -1,0 +1,131 @@
+"""Config validation, presets and serialisation."""
+
+import dataclasses
+
+import pytest
+
+from jaxlander.config import Config, ConfigError, field_docs, preset, validate
+
+from support import pinned_config
+
+BAD = [
+    pytest.param(dict(lr=0.0), "--lr", id="lr-zero"),
+    pytest.param(dict(lr=-1e-3), "--lr", id="lr-negative"),
+    pytest.param(dict(gamma=1.5), "--gamma", id="gamma-above-1"),
+    pytest.param(dict(gamma=-0.1), "--gamma", id="gamma-below-0"),
+    pytest.param(dict(batch_size=128, buffer_size=64), "cannot exceed --buffer-size", id="batch-over-buffer"),
+    pytest.param(dict(target_period=0), "--target-period", id="target-period-0"),
+    pytest.param(dict(tau=0.0), "--tau", id="tau-0"),
+    pytest.param(dict(tau=1.5), "--tau", id="tau-above-1"),
+    pytest.param(dict(algo="double_dqn", target_update="none"), "needs a target network", id="ddqn-no-target"),
+    pytest.param(dict(num_envs=0), "--num-envs", id="num-envs-0"),
+    pytest.param(dict(num_envs=10, buffer_size=8, batch_size=4), "--num-envs", id="num-envs-over-buffer"),
+    pytest.param(dict(hidden=()), "--hidden", id="no-hidden"),
+    pytest.param(dict(hidden=(8, 0)), "--hidden", id="zero-width"),
+    pytest.param(dict(seeds=()), "--seeds", id="no-seeds"),
+    pytest.param(dict(seeds=(1, 1)), "distinct", id="repeated-seeds"),
+    pytest.param(dict(seeds=(-1,)), "--seeds", id="negative-seed"),
+    pytest.param(dict(eps_min=0.5, eps_start=0.2), "--eps-min", id="eps-min-over-start"),
+    pytest.param(dict(eps_decay=0.0), "--eps-decay", id="eps-decay-0"),
+    pytest.param(dict(max_grad_norm=0.0), "--max-grad-norm", id="grad-norm-0"),
+    pytest.param(dict(total_steps=0), "--total-steps", id="total-steps-0"),
+    pytest.param(dict(eval_episodes=-1), "--eval-episodes", id="eval-negative"),
+    pytest.param(dict(loss="l1"), "--loss", id="unknown-loss"),
+    pytest.param(dict(algo="sarsa"), "--algo", id="unknown-algo"),
+]
+
+
+@pytest.mark.parametrize("changes, fragment", BAD)
+def test_validation_errors(changes, fragment):
+    with pytest.raises(ConfigError) as info:
+        validate(pinned_config(**changes))
+    msg = str(info.value)
+    assert fragment in msg
+    assert "\n" not in msg
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {},
+        dict(gamma=0.0), dict(gamma=1.0), dict(tau=1.0), dict(target_period=1),
+        dict(batch_size=64, buffer_size=64, learning_starts=64), dict(algo="dqn", target_update="none"),
+        dict(algo="dqn", target_update="hard"), dict(max_grad_norm=10.0), dict(max_episodes=3),
+    ],
+)
+def test_valid_configs_pass(changes):
+    c = pinned_config(**changes)
+    assert validate(c) is c
+
+
+def test_defaults_and_presets_are_valid():
+    for c in (Config(), preset("fast"), preset("fast", "dqn"), preset("report"), preset("report", "dqn")):
+        assert validate(c) is c
+
+
+def test_config_error_is_value_error():
+    assert issubclass(ConfigError, ValueError)
+
+
+def test_report_preset():
+    dqn = preset("report", "dqn")
+    assert (dqn.algo, dqn.target_update, dqn.loss, dqn.buffer_size) == ("dqn", "none", "mse", 1_000_000)
+    assert (dqn.lr, dqn.gamma, dqn.batch_size, dqn.hidden) == (1e-3, 0.99, 64, (128, 128))
+    assert (dqn.eps_schedule, dqn.eps_decay, dqn.eps_min, dqn.eps_decay_unit) == ("exp", 0.996, 0.01, "update")
+    assert dqn.preset == "report"
+    ddqn = preset("report", "double_dqn")
+    assert (ddqn.target_update, ddqn.target_period) == ("hard", 100)
+    validate(dqn)
+    validate(ddqn)
+
+
+def test_fast_preset_and_unknown_presets():
+    assert preset("fast") == Config(preset="fast")
+    assert preset("fast", "dqn").algo == "dqn"
+    validate(preset("fast"))
+    with pytest.raises(ConfigError, match="unknown preset"):
+        preset("slow")
+    with pytest.raises(ConfigError, match="unknown algo"):
+        preset("fast", "sarsa")
+
+
+def test_fast_preset_is_the_report_learner_on_four_envs():
+    # The tuned preset measured in BENCHMARKS.md: the report's learner with a target net for DQN
+    # too, on 4 envs with 4 gradient steps per vector step (the report's replay ratio of 1).
+    for algo in ("dqn", "double_dqn"):
+        expected = preset("report", algo).replace(target_update="hard", num_envs=4, updates_per_step=4, preset="fast")
+        assert preset("fast", algo) == expected
+
+
+def test_dict_round_trip():
+    c = pinned_config(hidden=(32, 16), seeds=(4, 2), max_grad_norm=5.0)
+    d = c.to_dict()
+    assert d["hidden"] == (32, 16)
+    # JSON turns tuples into lists; from_dict restores them.
+    d = dict(d, hidden=[32, 16], seeds=[4, 2])
+    assert Config.from_dict(d) == c
+    with pytest.raises(ConfigError, match="unknown config keys: bogus"):
+        Config.from_dict(dict(d, bogus=1))
+
+
+def test_replace_is_frozen_copy():
+    c = pinned_config(lr=1e-3)
+    d = c.replace(lr=0.5)
+    assert d.lr == 0.5 and c.lr == 1e-3 and d.gamma == c.gamma
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        c.lr = 0.1  # type: ignore[misc]
+
+
+def test_every_field_has_help_text():
+    docs = field_docs()
+    assert set(docs) == {f.name for f in dataclasses.fields(Config)}
+    assert all(docs.values())
+    assert docs["tau"] == "Polyak rate of soft target updates, in (0, 1]."
+
+
+def test_learning_starts_beyond_buffer_is_rejected():
+    """The buffer never holds more than buffer_size rows, and learning waits for learning_starts
+    rows, so learning_starts > buffer_size trains nothing: 0 gradient steps, silently.
+    (Fails against jaxlander/config.py validate(), which has no such check: library bug.)"""
+    with pytest.raises(ConfigError, match="--learning-starts"):
+        validate(pinned_config(buffer_size=100, batch_size=32, learning_starts=1000))

@@ -1,0 +1,156 @@
+"""TD targets and the TD loss, checked against hand-computed values."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxlander import losses
+
+JIT = [pytest.param(False, id="eager"), pytest.param(True, id="jit")]
+
+
+def maybe_jit(fn, jit):
+    if not jit:
+        return fn
+    return jax.jit(fn, static_argnames=("kind",)) if fn is losses.td_loss else jax.jit(fn)
+
+
+f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+
+# One transition: online and target nets disagree on which action is best, so the three targets differ.
+R = f32(1.0)
+GAMMA = f32(0.9)
+Q_ONLINE = f32([1.0, 3.0, 2.0])  # argmax 1
+Q_TARGET = f32([5.0, 0.5, 4.0])  # argmax 0, value at online's argmax: 0.5
+
+
+@pytest.mark.parametrize("jit", JIT)
+def test_q_learning_target(jit):
+    fn = maybe_jit(losses.q_learning_target, jit)
+    assert float(fn(R, GAMMA, Q_ONLINE)) == pytest.approx(1.0 + 0.9 * 3.0)
+    assert float(fn(R, GAMMA, Q_TARGET)) == pytest.approx(1.0 + 0.9 * 5.0)
+    # Terminal: discount 0 leaves the reward alone.
+    assert float(fn(f32(-2.5), f32(0.0), Q_TARGET)) == -2.5
+
+
+@pytest.mark.parametrize("jit", JIT)
+def test_double_q_target(jit):
+    fn = maybe_jit(losses.double_q_target, jit)
+    # The selector (online) picks action 1; the value net (target) gives 0.5 there.
+    assert float(fn(R, GAMMA, Q_TARGET, Q_ONLINE)) == pytest.approx(1.0 + 0.9 * 0.5)
+    # Swapped roles: target selects action 0, online evaluates it: 1.0.
+    assert float(fn(R, GAMMA, Q_ONLINE, Q_TARGET)) == pytest.approx(1.0 + 0.9 * 1.0)
+    assert float(fn(f32(3.0), f32(0.0), Q_TARGET, Q_ONLINE)) == 3.0
+
+
+@pytest.mark.parametrize("jit", JIT)
+@pytest.mark.parametrize(
+    "use_target, double, expected",
+    [
+        pytest.param(False, False, 1.0 + 0.9 * 3.0, id="dqn-online-bootstrap"),  # max of online
+        pytest.param(True, False, 1.0 + 0.9 * 5.0, id="dqn-target-net"),  # max of target
+        pytest.param(True, True, 1.0 + 0.9 * 0.5, id="double-dqn"),  # target at online argmax
+    ],
+)
+def test_td_target_modes(jit, use_target, double, expected):
+    fn = maybe_jit(losses.td_target, jit)
+    got = fn(R, GAMMA, Q_ONLINE, Q_TARGET, jnp.asarray(use_target), jnp.asarray(double))
+    assert got.shape == ()
+    assert float(got) == pytest.approx(expected)
+    # Terminal transition: no bootstrap in any mode.
+    got = fn(f32(0.25), f32(0.0), Q_ONLINE, Q_TARGET, jnp.asarray(use_target), jnp.asarray(double))
+    assert float(got) == 0.25
+
+
+@pytest.mark.parametrize("jit", JIT)
+def test_td_target_vmapped_over_batch_with_terminal(jit):
+    """Per-transition discounts, vmapped as the agent does; the flags are shared (in_axes None)."""
+    reward = f32([1.0, 2.0])
+    discount = f32([0.5, 0.0])  # the second transition is terminal
+    q_online = f32([[1.0, 4.0], [7.0, 8.0]])
+    q_target = f32([[3.0, 2.0], [9.0, 1.0]])
+    fn = jax.vmap(losses.td_target, in_axes=(0, 0, 0, 0, None, None))
+    fn = jax.jit(fn) if jit else fn
+    np.testing.assert_allclose(fn(reward, discount, q_online, q_target, False, False), [1.0 + 0.5 * 4.0, 2.0])
+    np.testing.assert_allclose(fn(reward, discount, q_online, q_target, True, False), [1.0 + 0.5 * 3.0, 2.0])
+    np.testing.assert_allclose(fn(reward, discount, q_online, q_target, True, True), [1.0 + 0.5 * 2.0, 2.0])
+
+
+Q = f32([[1.0, 2.0], [0.0, -1.0], [3.0, 3.0]])
+ACTION = jnp.asarray([1, 0, 0], jnp.int32)
+TARGET = f32([2.5, 2.0, 3.5])
+# q_taken = [2, 0, 3]; errors = q_taken - target = [-0.5, -2, -0.5]
+
+
+@pytest.mark.parametrize("jit", JIT)
+def test_td_loss_mse(jit):
+    fn = maybe_jit(losses.td_loss, jit)
+    loss, q_taken = fn(Q, ACTION, TARGET, kind="mse")
+    np.testing.assert_array_equal(q_taken, [2.0, 0.0, 3.0])
+    assert float(loss) == pytest.approx((0.25 + 4.0 + 0.25) / 3)
+
+
+@pytest.mark.parametrize("jit", JIT)
+def test_td_loss_huber(jit):
+    fn = maybe_jit(losses.td_loss, jit)
+    loss, _ = fn(Q, ACTION, TARGET, kind="huber")
+    # |e| <= 1: 0.5 e^2 = 0.125 (twice); |e| = 2 > 1: |e| - 0.5 = 1.5.
+    assert float(loss) == pytest.approx((0.125 + 1.5 + 0.125) / 3)
+
+
+def test_td_loss_huber_boundary_and_unknown_kind():
+    q = f32([[1.0], [0.0]])
+    a = jnp.zeros(2, jnp.int32)
+    loss, _ = losses.td_loss(q, a, f32([0.0, 0.0]), "huber")  # errors 1 and 0: 0.5 * 1 and 0
+    assert float(loss) == pytest.approx(0.25)
+    with pytest.raises(ValueError, match="unknown loss"):
+        losses.td_loss(q, a, f32([0.0, 0.0]), "l1")
+
+
+@pytest.mark.parametrize("kind", ["mse", "huber"])
+@pytest.mark.parametrize("jit", JIT)
+def test_no_gradient_through_target(kind, jit):
+    def loss_of(q, target):
+        return losses.td_loss(q, ACTION, target, kind)[0]
+
+    grad = jax.grad(loss_of, argnums=(0, 1))
+    grad = jax.jit(grad) if jit else grad
+    g_q, g_target = grad(Q, TARGET)
+    np.testing.assert_array_equal(g_target, np.zeros(3))
+    # The gradient wrt q is only on the taken actions: mse 2 e / B, huber clip(e, -1, 1) / B.
+    e = np.array([-0.5, -2.0, -0.5])
+    per = 2 * e if kind == "mse" else np.clip(e, -1, 1)
+    want = np.zeros((3, 2))
+    want[np.arange(3), np.asarray(ACTION)] = per / 3
+    np.testing.assert_allclose(g_q, want, rtol=1e-6)
+
+
+def test_rank_assertions():
+    """chex rank checks reject wrong ranks (they raise AssertionError), eagerly and at trace time."""
+    with pytest.raises(AssertionError):
+        losses.q_learning_target(f32([1.0]), GAMMA, Q_ONLINE)  # reward must be rank 0
+    with pytest.raises(AssertionError):
+        losses.q_learning_target(R, GAMMA, f32([[1.0, 2.0]]))  # q_next must be rank 1
+    with pytest.raises(AssertionError):
+        losses.double_q_target(R, f32([0.9]), Q_TARGET, Q_ONLINE)
+    with pytest.raises(AssertionError):
+        losses.double_q_target(R, GAMMA, Q_TARGET, f32(1.0))
+    with pytest.raises(AssertionError):
+        losses.td_target(R, GAMMA, f32([[1.0, 2.0]]), f32([[1.0, 2.0]]), True, True)
+    with pytest.raises(AssertionError):
+        losses.td_loss(f32([1.0, 2.0]), ACTION, TARGET, "mse")  # q must be rank 2
+    with pytest.raises(AssertionError):
+        losses.td_loss(Q, ACTION[:, None], TARGET, "mse")  # action must be rank 1
+    with pytest.raises(AssertionError):
+        losses.td_loss(Q, ACTION, TARGET[:2], "mse")  # batch sizes must agree
+    # Under jit the same checks fire at trace time.
+    with pytest.raises(AssertionError):
+        jax.jit(losses.q_learning_target)(f32([1.0]), GAMMA, Q_ONLINE)
+
+
+def test_rank_promotion_is_an_error_in_this_suite():
+    """conftest.py makes implicit rank promotion raise, so the library is tested under it."""
+    assert jax.config.jax_numpy_rank_promotion == "raise"
+    with pytest.raises(ValueError, match="jax_numpy_rank_promotion"):
+        jnp.ones((2, 3)) + jnp.ones(3)
