@@ -1,14 +1,15 @@
 """End-to-end training throughput against measured ceilings, all in one run.
 
-    python benchmarks/throughput.py [--steps 30000] [--repeats 3]
+    python benchmarks/throughput.py [--preset report|fast] [--steps 30000] [--repeats 3] [--no-pin]
 
 Measures, each as the median of `--repeats` runs after a warm-up:
   env-only      the same vector env with random actions (steps/s)
   device-only   the fused jitted step (add + updates + act) with the host waiting on every call,
-                as the training loop does (calls/s)
+                as the training loop does (as env steps/s: calls/s x envs per agent)
   end-to-end    `jaxlander.train` with the report preset (env steps/s, compile and eval excluded)
 and the serial ceiling 1 / (1/env + 1/device) that a loop with no overlap can reach.
-Writes throughput.json next to this file.
+The process is pinned to one core, as `jaxlander train` does for in-process envs (--no-pin to
+compare). Writes throughput-<preset>[-unpinned].json next to this file.
 """
 
 from __future__ import annotations
@@ -73,24 +74,37 @@ def end_to_end(config, steps: int) -> float:
     return train(cfg).summary["env_steps_per_s"]
 
 
+def pin_process_to_one_core() -> None:
+    """What `jaxlander train` does for in-process envs; must run before JAX starts its threads."""
+    cores = sorted(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cores[-1]})
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--steps", type=int, default=30_000, help="env steps per end-to-end repeat")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--no-pin", action="store_true", help="let JAX's threads use every core (the CLI pins)")
+    ap.add_argument("--preset", choices=["report", "fast"], default="report")
     args = ap.parse_args()
+    if not args.no_pin:
+        pin_process_to_one_core()
 
     spec = check_env("LunarLander-v3")
-    config = preset("report", "double_dqn")
-    env_only(spec.env_id, 1, 2000)  # warm-up
-    env_rates = [env_only(spec.env_id, 1, 10_000) for _ in range(args.repeats)]
-    dev_rates = [device_only(config, spec.obs_dim, spec.num_actions, 3000) for _ in range(args.repeats)]
+    config = preset(args.preset, "double_dqn")
+    n = config.num_envs
+    env_only(spec.env_id, n, 2000)  # warm-up
+    env_rates = [env_only(spec.env_id, n, 10_000 // n) for _ in range(args.repeats)]
+    # calls/s x env steps per call = the env steps/s the device alone could sustain
+    dev_rates = [n * device_only(config, spec.obs_dim, spec.num_actions, 3000) for _ in range(args.repeats)]
     e2e_rates = [end_to_end(config, args.steps) for _ in range(args.repeats)]
     env_r, dev_r, e2e_r = (statistics.median(x) for x in (env_rates, dev_rates, e2e_rates))
     serial = 1.0 / (1.0 / env_r + 1.0 / dev_r)
     result = {
         "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                     "python": platform.python_version(), "jax": jax.__version__},
-        "config": "report preset, double_dqn, 1 seed, 1 env, 1 update per env step, batch 64, buffer 1e6",
+        "config": f"{args.preset} preset, double_dqn, 1 seed, {n} env(s), {config.updates_per_step} update(s) per vector step",
+        "pinned_to_one_core": not args.no_pin,
         "env_only_steps_per_s": env_rates,
         "device_only_calls_per_s": dev_rates,
         "end_to_end_env_steps_per_s": e2e_rates,
@@ -98,12 +112,12 @@ def main():
         "end_to_end_fraction_of_serial_ceiling": e2e_r / serial,
     }
     print(f"{'measure':<28}{'median':>12}   runs")
-    for name, med, runs in (("env-only steps/s", env_r, env_rates), ("device-only calls/s", dev_r, dev_rates),
+    for name, med, runs in (("env-only steps/s", env_r, env_rates), ("device-only env steps/s", dev_r, dev_rates),
                             ("end-to-end env steps/s", e2e_r, e2e_rates)):
         print(f"{name:<28}{med:>12,.0f}   {', '.join(f'{r:,.0f}' for r in runs)}")
     print(f"{'serial ceiling':<28}{serial:>12,.0f}")
     print(f"end-to-end / serial ceiling: {e2e_r / serial:.2f}")
-    out = Path(__file__).with_name("throughput.json")
+    out = Path(__file__).with_name(f"throughput-{args.preset}{'-unpinned' if args.no_pin else ''}.json")
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")
 

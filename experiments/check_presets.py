@@ -52,7 +52,7 @@ def main():
     for name, make in RUNS.items():
         if args.only and name != args.only:
             continue
-        result = train(make(), out=out / name, progress=True)
+        result = train(make(), out=out / name, progress=True, pin_cpu=True)
         lines += table(f"{name} preset", result.summary)
     (out / "presets.md").write_text("\n".join(lines))
     print("\n".join(lines))

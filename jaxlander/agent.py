@@ -379,14 +379,17 @@ class Population:
     def _vmapped(self, fn, in_axes):
         return jax.vmap(fn, in_axes=in_axes) if self.batched else fn
 
+    def _lead(self, x):
+        """Give an unbatched output its agent axis (inside jit, where it is free)."""
+        return x if self.batched else x[None]
+
     def _act(self, packed, obs):
         fn = self._vmapped(self.agent.act, (0, 0))
         state, actions = fn(self.packer.unpack(packed), obs)
-        return self.packer.pack(state), actions if self.batched else actions[None]
+        return self.packer.pack(state), self._lead(actions)
 
     def _out(self, *columns):
-        out = jnp.stack([jnp.asarray(c).astype(jnp.float32) for c in columns], axis=-1)
-        return out if self.batched else out[None]
+        return self._lead(jnp.stack([jnp.asarray(c).astype(jnp.float32) for c in columns], axis=-1))
 
     def _learn_columns(self, state, m):
         return (m.loss, m.q_mean, m.learned, m.finite, state.grad_steps)
@@ -395,9 +398,8 @@ class Population:
         batch, done, next_obs = split_rows(rows, self.agent.obs_dim)
         fn = self._vmapped(self.agent.step, (0, 0, 0, 0, 0 if self.batched else None))
         state, actions, m = fn(self.packer.unpack(packed), batch, done, next_obs, active)
-        extra = self._out(m.epsilon, *self._learn_columns(state, m))
-        acts = actions.astype(jnp.float32) if self.batched else actions.astype(jnp.float32)[None]
-        return self.packer.pack(state), jnp.concatenate([acts, extra], axis=-1)
+        out = [self._lead(actions.astype(jnp.float32)), self._out(m.epsilon, *self._learn_columns(state, m))]
+        return self.packer.pack(state), jnp.concatenate(out, axis=-1)
 
     def _observe_act(self, packed, rows, active):
         batch, done, next_obs = split_rows(rows, self.agent.obs_dim)
@@ -409,8 +411,8 @@ class Population:
             return state, actions, self.agent.epsilon(state)
 
         state, actions, eps = self._vmapped(one, (0, 0, 0, 0, ax))(self.packer.unpack(packed), batch, done, next_obs, active)
-        acts = actions.astype(jnp.float32) if self.batched else actions.astype(jnp.float32)[None]
-        return self.packer.pack(state), jnp.concatenate([acts, self._out(eps)], axis=-1)
+        out = [self._lead(actions.astype(jnp.float32)), self._out(eps)]
+        return self.packer.pack(state), jnp.concatenate(out, axis=-1)
 
     def _train(self, packed, active):
         fn = self._vmapped(self.agent.train_step, (0, 0 if self.batched else None))

@@ -93,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--preset", choices=PRESET_NAMES, default="fast", help="starting hyperparameters (default fast)")
     tr.add_argument("--out", default=None, help="run directory to create (default runs/<time>)")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr.add_argument("--no-pin-cpu", action="store_true",
+                    help="do not run the (serial) training loop on one CPU core; pinning is skipped anyway "
+                         "with --async-envs or --overlap")
     _add_config_flags(tr)
 
     ev = sub.add_parser("evaluate", help="evaluate a run's final agents; prints JSON")
@@ -127,7 +130,8 @@ def _train(ns) -> int:
 
     config = config_from_args(ns)
     out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
-    result = train(config, out=out, progress=not ns.no_progress)
+    pin = not (ns.no_pin_cpu or config.async_envs or config.overlap)
+    result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin)
     s = result.summary
     print(f"run: {out}  ({s['env_steps']:,} env steps in {s['wall_s']:.1f} s, "
           f"{s['env_steps_per_s'] or 0:,.0f} env steps/s)")

@@ -6,8 +6,10 @@ the next observations (and ε); loss and Q are fetched only every `log_every` en
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
+import os
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -113,12 +115,33 @@ def _postfix(records, eps, rate) -> str:
     return " | ".join(parts)
 
 
-def train(config: Config, out=None, progress: bool = False) -> TrainResult:
+def train(config: Config, out=None, progress: bool = False, pin_cpu: bool = False) -> TrainResult:
     """Train one agent per seed in `config.seeds` together; write the run to `out` if given.
 
+    pin_cpu: run this thread (and the threads JAX starts from it) on one core for the duration.
+    The loop is serial (envs, then device), and on a 2-core machine cross-core hand-offs cost more
+    than XLA's parallel kernels gain (BENCHMARKS.md). It only reaches JAX's threads if JAX has not
+    run anything yet in this process; the CLI sets it for in-process envs without --overlap.
     Returns a TrainResult whose `summary` is what summary.json holds.
     """
-    config = validate(config)
+    with _pinned(pin_cpu):
+        return _train(validate(config), out, progress)
+
+
+@contextlib.contextmanager
+def _pinned(enabled: bool):
+    if not enabled or not hasattr(os, "sched_setaffinity"):
+        yield
+        return
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {max(before)})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, before)
+
+
+def _train(config: Config, out, progress: bool) -> TrainResult:
     spec = check_env(config.env_id)
     run_dir = prepare_run_dir(out) if out is not None else None
     if run_dir is not None:
