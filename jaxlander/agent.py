@@ -279,10 +279,18 @@ def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
 def host_rows(batch: replay.Transition, done, next_obs) -> np.ndarray:
     """One float32 array (..., row_width + 1 + obs_dim) holding a vector step's inputs, so they
     cross to the device as one transfer: the replay rows, the done flags, the obs to act on next."""
-    return np.concatenate(
-        [replay.to_rows(batch, xp=np), np.asarray(done, np.float32)[..., None], np.asarray(next_obs, np.float32)],
-        axis=-1,
-    )
+    obs = np.asarray(batch.obs)
+    d = obs.shape[-1]
+    w = replay.row_width(d)
+    rows = np.empty(obs.shape[:-1] + (w + 1 + d,), np.float32)  # filled by slices: no concatenate
+    rows[..., :d] = obs
+    rows[..., d] = batch.action
+    rows[..., d + 1] = batch.reward
+    rows[..., d + 2 : 2 * d + 2] = batch.next_obs
+    rows[..., 2 * d + 2] = batch.terminated
+    rows[..., w] = done
+    rows[..., w + 1 :] = next_obs
+    return rows
 
 
 def split_rows(rows: jnp.ndarray, obs_dim: int):

@@ -101,6 +101,8 @@ class EpisodeTracker:
         """Add one step; return [(sub_env, return, length)] for the episodes that ended."""
         self.returns += rewards
         self.lengths += 1
+        if not done.any():
+            return []
         finished = [(int(i), float(self.returns[i]), int(self.lengths[i])) for i in np.flatnonzero(done)]
         self.returns[done] = 0.0
         self.lengths[done] = 0
