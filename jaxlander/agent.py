@@ -188,15 +188,6 @@ class Agent(NamedTuple):
         learner, (loss, q_mean) = jax.lax.scan(sgd_step, learner, batches)
         return learner, (jnp.mean(loss), jnp.mean(q_mean))
 
-    def update(self, state: AgentState):
-        """Sample `updates_per_step` minibatches at once and take a gradient step on each.
-
-        Returns (state, (mean loss, mean Q)).
-        """
-        state, batches = self.sample(state)
-        learner, metrics = self.learn(Learner.of(state), batches, state.hp)
-        return learner.into(state), metrics
-
     def observe(self, state: AgentState, batch, done, active=True) -> AgentState:
         """Store the N transitions just taken and count steps and finished episodes.
 

@@ -12,7 +12,6 @@ import math
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 LARGE = 1 << 16  # elements per agent from which a leaf travels on its own
 
