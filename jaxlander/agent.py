@@ -313,13 +313,16 @@ class Population:
             template = jax.tree.map(lambda x: jax.ShapeDtypeStruct((num_agents,) + x.shape, x.dtype), template)
         self.packer = Packer(template, batch_ndim=int(self.batched))
         self._act_jit = jax.jit(self._act, donate_argnums=0)
-        # `active` is static for a population of one (always True), traced otherwise.
-        static = () if self.batched else (2,)
-        self._step_jit = jax.jit(self._step, donate_argnums=0, static_argnums=static)
-        self._observe_act_jit = jax.jit(self._observe_act, donate_argnums=0, static_argnums=static)
-        self._train_jit = jax.jit(self._train, donate_argnums=0, static_argnums=() if self.batched else (1,))
+        # `active` (the last argument) is static for a population of one (always True), traced otherwise.
+        self._step_jit = self._jit_with_active(self._step, 2)
+        self._observe_act_jit = self._jit_with_active(self._observe_act, 2)
+        self._train_jit = self._jit_with_active(self._train, 1)
         self.greedy_action = jax.jit(jax.vmap(agent.greedy_action))
         self.q_values = jax.jit(jax.vmap(agent.q_values))
+
+    def _jit_with_active(self, fn, active_index: int):
+        static = () if self.batched else (active_index,)
+        return jax.jit(fn, donate_argnums=0, static_argnums=static)
 
     def init_from_seeds(self, seeds, hps: HParams | None = None) -> AgentState:
         """Stacked initial states, agent i from PRNGKey(seeds[i]); the same seed gives the same agent."""
@@ -352,28 +355,28 @@ class Population:
         A population of one is never called inactive (its loop ends first), so it compiles
         without the frozen-agent selects.
         """
-        if self.batched:
-            return self._step_jit(packed, rows, active)
-        _check_active(active)
-        return self._step_jit(packed, rows[0], True)
+        return self._call(self._step_jit, packed, rows, active=active)
 
     def observe_act(self, packed, rows, active):
         """Overlapped schedule, first half: store the transitions, act on the next observations.
 
         Returns (packed, out (P, N + 1)): the N actions and ε.
         """
-        if self.batched:
-            return self._observe_act_jit(packed, rows, active)
-        _check_active(active)
-        return self._observe_act_jit(packed, rows[0], True)
+        return self._call(self._observe_act_jit, packed, rows, active=active)
 
     def train(self, packed, active):
         """Overlapped schedule, second half: the gradient steps, dispatched while the host steps
         the envs. Returns (packed, out (P, len(OUT_FIELDS) - 1)): OUT_FIELDS after epsilon."""
+        return self._call(self._train_jit, packed, active=active)
+
+    def _call(self, jitted, packed, *per_agent, active):
+        """Call a jitted population function (its last argument is `active`). A population of one
+        gets its inputs without the agent axis and a static, always-True `active`."""
         if self.batched:
-            return self._train_jit(packed, active)
-        _check_active(active)
-        return self._train_jit(packed, True)
+            return jitted(packed, *per_agent, active)
+        if not np.asarray(active).reshape(-1)[0]:
+            raise ValueError("a population of one is compiled always-active: stop calling it instead of freezing it")
+        return jitted(packed, *(x[0] for x in per_agent), True)
 
     def _vmapped(self, fn, in_axes):
         return jax.vmap(fn, in_axes=in_axes) if self.batched else fn
@@ -417,11 +420,6 @@ class Population:
         fn = self._vmapped(self.agent.train_step, (0, 0 if self.batched else None))
         state, m = fn(self.packer.unpack(packed), active)
         return self.packer.pack(state), self._out(*self._learn_columns(state, m))
-
-
-def _check_active(active) -> None:
-    if not np.asarray(active).reshape(-1)[0]:
-        raise ValueError("a population of one is compiled always-active: stop calling it instead of freezing it")
 
 
 def _stack(trees):

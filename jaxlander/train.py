@@ -200,7 +200,7 @@ def _train(config: Config, out, progress: bool) -> TrainResult:
             for i, ret, length in finished:
                 p = i // n
                 rec = records[p]
-                if not stepped[p] or not rec.active:
+                if not rec.active:  # stopped before this step, or earlier in it
                     continue
                 rec.returns.append(ret)
                 rec.last100.append(ret)
