@@ -29,6 +29,7 @@ PINNED = dict(
     updates_per_step=1,
     num_envs=1,
     async_envs=False,
+    overlap=False,
     seeds=(0,),
     total_steps=10_000,
     max_episodes=None,
@@ -38,8 +39,6 @@ PINNED = dict(
     log_every=5_000,
     preset="fast",
 )
-if "overlap" in Config.__dataclass_fields__:  # newer field: pin it too where it exists
-    PINNED["overlap"] = False
 
 
 def pinned_config(**changes) -> Config:

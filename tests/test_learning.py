@@ -14,26 +14,13 @@ from support import pinned_config
 
 SOLVED = 195.0
 
+# Everything else (Double DQN, hard copy every 100, lr 1e-3, ε x0.996 per update, 1000 warm-up,
+# batch 64, 1 env, 1 update per step) is support.PINNED.
 CONFIG = pinned_config(
     env_id="CartPole-v1",
-    algo="double_dqn",
-    target_update="hard",
-    target_period=100,
     loss="mse",
-    lr=1e-3,
-    gamma=0.99,
     buffer_size=50_000,
-    learning_starts=1000,
-    batch_size=64,
     hidden=(64, 64),
-    eps_schedule="exp",
-    eps_decay_unit="update",
-    eps_decay=0.996,
-    eps_min=0.01,
-    eps_start=1.0,
-    max_grad_norm=None,
-    updates_per_step=1,
-    num_envs=1,
     total_steps=60_000,
     stop_when_solved=True,
     solved_threshold=SOLVED,
