@@ -17,7 +17,7 @@ import optax
 from flax import struct
 
 from jaxlander import losses, policy, replay
-from jaxlander.config import Config
+from jaxlander.config import Config, variant_configs
 from jaxlander.networks import QNetwork
 from jaxlander.packing import Packer
 
@@ -33,13 +33,20 @@ class HParams(struct.PyTreeNode):
     eps_min: jnp.ndarray
     eps_decay: jnp.ndarray
     eps_decay_steps: jnp.ndarray
+    # Selectors, read only where a population mixes them (see Agent.modes); else the config decides.
+    double: jnp.ndarray  # () bool: Double DQN target (online selects, target evaluates)
+    use_target: jnp.ndarray  # () bool: bootstrap from the target net (False: the report's DQN)
+    eps_per_episode: jnp.ndarray  # () bool: exponential ε decays per episode (False: per gradient step)
 
 
 def hparams(config: Config) -> HParams:
-    """The per-agent hyperparameters of `config` as scalar arrays."""
+    """The per-agent hyperparameters of `config` (a single variant) as scalar arrays."""
     soft = config.target_update == "soft"
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     return HParams(
+        double=jnp.asarray(config.algo == "double_dqn"),
+        use_target=jnp.asarray(config.target_update != "none"),
+        eps_per_episode=jnp.asarray(config.eps_decay_unit == "episode"),
         lr=f32(config.lr),
         gamma=f32(config.gamma),
         tau=f32(config.tau if soft else 1.0),
@@ -91,14 +98,45 @@ class Learner(NamedTuple):
         return state.replace(**self._asdict())
 
 
+class Modes(NamedTuple):
+    """The algorithm, bootstrap net and ε unit, each fixed for the whole population (a Python
+    value, compiled in) or None where its agents differ (read from HParams per agent)."""
+
+    double: bool | None
+    use_target: bool | None
+    eps_per_episode: bool | None
+
+    @classmethod
+    def of(cls, config: Config) -> "Modes":
+        vs = variant_configs(config)
+
+        def common(values):
+            values = set(values)
+            return values.pop() if len(values) == 1 else None
+
+        return cls(
+            double=common(v.algo == "double_dqn" for v in vs),
+            use_target=common(v.target_update != "none" for v in vs),
+            eps_per_episode=common(v.eps_decay_unit == "episode" for v in vs),
+        )
+
+
 class Agent(NamedTuple):
-    """Static parts of an agent (config, network, optimizer) and its pure functions."""
+    """Static parts of an agent (config, network, optimizer) and its pure functions.
+
+    `config` holds what all agents share; per-agent values come from `AgentState.hp`.
+    """
 
     config: Config
     obs_dim: int
     num_actions: int
     network: QNetwork
     optimizer: optax.GradientTransformation
+    modes: Modes
+
+    def _mode(self, name: str, hp: HParams):
+        fixed = getattr(self.modes, name)
+        return getattr(hp, name) if fixed is None else fixed
 
     # ---- construction -------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: HParams | None = None) -> AgentState:
@@ -124,7 +162,11 @@ class Agent(NamedTuple):
         c, hp = self.config, state.hp
         if c.eps_schedule == "linear":
             return policy.linear_epsilon(state.env_steps, hp.eps_start, hp.eps_min, hp.eps_decay_steps)
-        count = state.episodes if c.eps_decay_unit == "episode" else state.grad_steps
+        per_episode = self._mode("eps_per_episode", hp)
+        if per_episode is True or per_episode is False:
+            count = state.episodes if per_episode else state.grad_steps
+        else:
+            count = jnp.where(per_episode, state.episodes, state.grad_steps)
         return policy.exponential_epsilon(count, hp.eps_start, hp.eps_min, hp.eps_decay)
 
     def q_values(self, params, obs: jnp.ndarray) -> jnp.ndarray:
@@ -145,12 +187,12 @@ class Agent(NamedTuple):
     def loss(self, params, target_params, batch: replay.Transition, hp: HParams):
         """TD loss of a minibatch (B rows); returns (loss, q_taken (B,))."""
         c = self.config
-        use_target = c.target_update != "none"
-        double = c.algo == "double_dqn"
+        use_target = self._mode("use_target", hp)
+        double = self._mode("double", hp)
         q = self.q_values(params, batch.obs)
         q_next_online = jax.lax.stop_gradient(self.q_values(params, batch.next_obs))
-        # With no target net the online values stand in; XLA then computes them once.
-        q_next_target = self.q_values(target_params, batch.next_obs) if use_target else q_next_online
+        # With no target net anywhere in the population the online values stand in, computed once.
+        q_next_target = q_next_online if use_target is False else self.q_values(target_params, batch.next_obs)
         discount = hp.gamma * (1.0 - batch.terminated.astype(jnp.float32))
         target = jax.vmap(losses.td_target, in_axes=(0, 0, 0, 0, None, None))(
             batch.reward, discount, q_next_online, q_next_target, use_target, double
@@ -253,7 +295,9 @@ def _keep_if_inactive(new: AgentState, old: AgentState, active) -> AgentState:
 
 
 def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
-    """Build the agent for `config` and an env with `obs_dim` observations and `num_actions` actions."""
+    """Build the agent for `config` and an env with `obs_dim` observations and `num_actions` actions.
+
+    With `config.variants`, the selectors the variants differ in are read per agent (see Modes)."""
     chain = []
     if config.max_grad_norm is not None:
         chain.append(optax.clip_by_global_norm(config.max_grad_norm))
@@ -264,6 +308,7 @@ def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
         num_actions=num_actions,
         network=QNetwork(num_actions=num_actions, hidden=tuple(config.hidden)),
         optimizer=optax.chain(*chain),
+        modes=Modes.of(config),
     )
 
 
@@ -325,11 +370,16 @@ class Population:
         return jax.jit(fn, donate_argnums=0, static_argnums=static)
 
     def init_from_seeds(self, seeds, hps: HParams | None = None) -> AgentState:
-        """Stacked initial states, agent i from PRNGKey(seeds[i]); the same seed gives the same agent."""
+        """Stacked initial states, agent i from PRNGKey(seeds[i]); the same seed gives the same agent.
+        `hps` (stacked) defaults to the config's own hyperparameters for every agent."""
         keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
         if hps is None:
             hps = _stack([hparams(self.agent.config)] * len(seeds))
         return self._init(keys, hps)
+
+    def init_members(self, members) -> AgentState:
+        """Stacked initial states of `config.members(...)`: each agent from its seed and its variant."""
+        return self.init_from_seeds([m.seeds[0] for m in members], _stack([hparams(m) for m in members]))
 
     def pack(self, state: AgentState):
         """The training loop's form of a stacked state."""

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 from jaxlander.agent import AgentState, Population, make_agent
-from jaxlander.config import Config
+from jaxlander.config import Config, members
 from jaxlander.envs import EnvSpec
 
 FORMAT_VERSION = 1
@@ -74,8 +74,9 @@ def load(path: str | os.PathLike):
         raise CheckpointError(f"checkpoint {path} has format version {version}; this jaxlander reads {FORMAT_VERSION}")
     config = Config.from_dict(meta["config"])
     spec = EnvSpec(**meta["env"])
-    population = Population(make_agent(config, spec.obs_dim, spec.num_actions), len(config.seeds))
-    template = jax.eval_shape(lambda: population.init_from_seeds(config.seeds))
+    agents = members(config)
+    population = Population(make_agent(config, spec.obs_dim, spec.num_actions), len(agents))
+    template = jax.eval_shape(lambda: population.init_members(agents))
     names = _leaf_names(template)
     if names != meta["leaves"]:
         raise CheckpointError(f"checkpoint {path} does not match this jaxlander's agent state layout")

@@ -15,7 +15,9 @@ import time
 import typing
 from pathlib import Path
 
-from jaxlander.config import PRESET_NAMES, Config, ConfigError, field_docs, preset, validate
+from jaxlander.config import (
+    PRESET_NAMES, VARIABLE_FIELDS, Config, ConfigError, field_docs, grid, members, preset, validate,
+)
 
 EXIT_USAGE = 2
 
@@ -66,11 +68,13 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
     docs = field_docs()
     hints = typing.get_type_hints(Config)
     for f in dataclasses.fields(Config):
-        if f.name == "preset":
+        if f.name in ("preset", "variants"):
             continue
         hint = hints[f.name]
         help_text = docs.get(f.name, "")
         kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_text)
+        if f.name in VARIABLE_FIELDS:  # several values train a grid
+            kw.update(nargs="+", help=help_text + " Several values: one agent per combination (a grid).")
         origin, args = typing.get_origin(hint), typing.get_args(hint)
         if hint is bool:
             parser.add_argument(_flag(f.name), action=argparse.BooleanOptionalAction, **kw)
@@ -112,9 +116,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(ns: argparse.Namespace) -> Config:
-    """The preset for the chosen algo, overridden by every flag given explicitly."""
+    """The preset for the chosen algo, overridden by every flag given explicitly.
+
+    Hyperparameters of VARIABLE_FIELDS given several values make a grid: the population trains
+    their product (with the preset of each combination's algo), each with every seed.
+    """
     given = {f.name: getattr(ns, f.name) for f in dataclasses.fields(Config) if hasattr(ns, f.name)}
-    base = preset(ns.preset, given.get("algo", "double_dqn"))
     try:
         if "seeds" in given:
             given["seeds"] = _seed_list(given["seeds"])
@@ -122,7 +129,11 @@ def config_from_args(ns: argparse.Namespace) -> Config:
             given["hidden"] = tuple(int(h) for h in given["hidden"])
     except ValueError as exc:
         raise UsageError(f"--seeds and --hidden take integers (seeds also ranges like 0-9): {exc}") from None
-    return validate(base.replace(**given))
+    lists = {k: tuple(given.pop(k)) for k in VARIABLE_FIELDS if k in given and len(given[k]) > 1}
+    given.update({k: given[k][0] for k in VARIABLE_FIELDS if k in given})
+    if lists:
+        return validate(grid(lambda algo: preset(ns.preset, algo), given, lists))
+    return validate(preset(ns.preset, given.get("algo", "double_dqn")).replace(**given))
 
 
 def _train(ns) -> int:
@@ -140,7 +151,8 @@ def _train(ns) -> int:
                   if a["solved_episode"] is not None else "not solved")
         ev = f", eval {a['eval_mean']:.1f} ± {a['eval_std']:.1f}" if a["eval_mean"] is not None else ""
         m100 = a["final_mean100"]
-        print(f"  seed {a['seed']}: {a['episodes']} episodes, mean100 {m100 if m100 is None else round(m100, 1)}, {solved}{ev}")
+        label = " ".join(f"{k}={a[k]}" for k in s["varied"] if a[k] != "")
+        print(f"  {label + ' ' if label else ''}seed {a['seed']}: {a['episodes']} episodes, mean100 {m100 if m100 is None else round(m100, 1)}, {solved}{ev}")
     return 0
 
 
@@ -155,7 +167,7 @@ def _evaluate(ns) -> int:
     state, config, spec, population = checkpoint.load(Path(ns.run_dir) / "checkpoint")
     returns = evaluate(population, state.params, spec, ns.episodes, seed=ns.seed, epsilon=ns.epsilon)
     report = summarize(returns.reshape(-1))
-    report["agents"] = [dict(seed=s, **summarize(r)) for s, r in zip(config.seeds, returns)]
+    report["agents"] = [dict(seed=m.seeds[0], **summarize(r)) for m, r in zip(members(config), returns)]
     if ns.video:
         report["video"] = ns.video
         report["video_return"] = record_video(population, state.params, spec, ns.video, seed=ns.seed, epsilon=ns.epsilon)

@@ -11,7 +11,8 @@ import dataclasses
 import inspect
 import textwrap
 from dataclasses import dataclass
-from typing import Literal, Optional, Tuple
+import itertools
+from typing import Any, Literal, Optional, Tuple
 
 ALGOS = ("dqn", "double_dqn")
 TARGET_UPDATES = ("none", "hard", "soft")
@@ -19,6 +20,12 @@ LOSSES = ("mse", "huber")
 EPS_SCHEDULES = ("exp", "linear")
 EPS_DECAY_UNITS = ("episode", "update")
 PRESET_NAMES = ("fast", "report")
+# Hyperparameters that may differ between the agents of one population. They live in the agent
+# state as arrays (agent.HParams); the algorithm, target mode and ε unit become per-agent selectors.
+VARIABLE_FIELDS = (
+    "algo", "target_update", "target_period", "tau", "lr", "gamma",
+    "eps_start", "eps_min", "eps_decay", "eps_decay_unit", "eps_decay_steps",
+)
 
 
 class ConfigError(ValueError):
@@ -78,6 +85,9 @@ class Config:
     """Dispatch each vector step's gradient steps before stepping the envs, so envs and learner run
     at once. Actions still come from the freshest params; the minibatches are drawn from the buffer
     as it was before the newest vector step (a one-step lag in the replay pool)."""
+    compact: bool = True
+    """Drop stopped agents from the vmapped program once at most half of it still trains (at least
+    2 stay), so a population's cost follows the agents still training. Results are unchanged."""
     seeds: Tuple[int, ...] = (0,)
     """One agent per seed, trained together in one vmapped program."""
     total_steps: int = 1_000_000
@@ -94,6 +104,10 @@ class Config:
     """Env steps (per agent) between rows of metrics.csv."""
     preset: str = "fast"
     """The preset this config started from (`fast` or `report`); explicit flags override it."""
+    variants: Tuple[Tuple[Tuple[str, Any], ...], ...] = ()
+    """Per-agent overrides of VARIABLE_FIELDS, as ((name, value), ...) per variant: the population
+    trains every variant with every seed. Empty means one variant, this config itself. The CLI
+    fills it from flags given several values (a grid)."""
 
     def replace(self, **changes) -> "Config":
         return dataclasses.replace(self, **changes)
@@ -111,7 +125,83 @@ class Config:
         for key in ("hidden", "seeds"):
             if key in d:
                 d[key] = tuple(d[key])
+        if "variants" in d:
+            d["variants"] = tuple(tuple((str(k), v) for k, v in variant) for variant in d["variants"])
         return cls(**d)
+
+
+def relevant(c: Config, name: str) -> bool:
+    """Whether hyperparameter `name` has any effect in config `c` (e.g. --tau only with soft updates)."""
+    if name == "target_period":
+        return c.target_update == "hard"
+    if name == "tau":
+        return c.target_update == "soft"
+    if name in ("eps_decay", "eps_decay_unit"):
+        return c.eps_schedule == "exp"
+    if name == "eps_decay_steps":
+        return c.eps_schedule == "linear"
+    return True
+
+
+def variant_configs(c: Config) -> list:
+    """One Config per variant (all seeds, no variants of its own)."""
+    if not c.variants:
+        return [c]
+    return [c.replace(variants=(), **dict(v)) for v in c.variants]
+
+
+def members(c: Config) -> list:
+    """The population's agents in order, variant-major: one single-seed Config each."""
+    return [v.replace(seeds=(s,)) for v in variant_configs(c) for s in c.seeds]
+
+
+def varied(c: Config) -> list:
+    """The VARIABLE_FIELDS whose values differ between the variants, in VARIABLE_FIELDS order."""
+    vs = variant_configs(c)
+    return [f for f in VARIABLE_FIELDS if len({getattr(v, f) for v in vs}) > 1]
+
+
+def describe(c: Config, fields=None) -> str:
+    """A short label of a variant, e.g. `double_dqn hard 200`, for logs and figures."""
+    fields = VARIABLE_FIELDS if fields is None else fields
+    return " ".join(f"{f}={getattr(c, f)}" for f in fields if relevant(c, f))
+
+
+def grid(base_for, given: dict, lists: dict) -> Config:
+    """The Config of the product of `lists` (field -> values; fields of VARIABLE_FIELDS).
+
+    base_for(algo) gives the preset for an algorithm; `given` holds the single-valued overrides.
+    Values of a field that has no effect in a combination (a --target-period without hard target
+    updates, say) are set to the preset's, so such combinations collapse into one. A field given
+    several values that has an effect in no combination, a duplicate value, or a combination that
+    cannot be trained is a ConfigError.
+    """
+    names = [f for f in VARIABLE_FIELDS if f in lists]
+    for f in names:
+        if len(set(lists[f])) != len(lists[f]):
+            raise ConfigError(f"--{f.replace('_', '-')} lists a value twice: {list(lists[f])}")
+    combos, variants = [], []
+    for values in itertools.product(*(lists[f] for f in names)):
+        combo = dict(zip(names, values))
+        base = base_for(combo.get("algo", given.get("algo", "double_dqn")))
+        member = base.replace(**given, **combo)
+        try:
+            _validate_one(member)
+        except ConfigError as exc:
+            label = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in combo.items())
+            raise ConfigError(f"the combination {label} cannot be trained: {exc}") from None
+        member = member.replace(**{f: getattr(base, f) for f in VARIABLE_FIELDS if not relevant(member, f)})
+        combos.append(member)
+        variant = tuple((f, getattr(member, f)) for f in VARIABLE_FIELDS)
+        if variant not in variants:
+            variants.append(variant)
+    for f in names:
+        if len(lists[f]) > 1 and not any(relevant(m, f) for m in combos):
+            raise ConfigError(f"--{f.replace('_', '-')} is given several values but has no effect in any combination")
+    first = combos[0]
+    if len(variants) == 1:
+        return first
+    return first.replace(variants=tuple(variants))
 
 
 def preset(name: str, algo: str = "double_dqn") -> Config:
@@ -156,7 +246,29 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
 
 def validate(c: Config) -> Config:
     """Return `c` if it can be trained; raise ConfigError with a one-line reason otherwise."""
+    if not c.variants:
+        return _validate_one(c)
+    seen = set()
+    for variant in c.variants:
+        names = [k for k, _ in variant]
+        bad = sorted(set(names) - set(VARIABLE_FIELDS))
+        if bad:
+            raise ConfigError(f"a population cannot vary {', '.join(bad)}; only {', '.join(VARIABLE_FIELDS)}")
+        if len(set(names)) != len(names):
+            raise ConfigError(f"variant {dict(variant)} names a field twice")
+        key = tuple(sorted(variant, key=lambda kv: kv[0]))
+        if key in seen:
+            raise ConfigError(f"variant {dict(variant)} is listed twice")
+        seen.add(key)
+    for v in variant_configs(c):
+        try:
+            _validate_one(v)
+        except ConfigError as exc:
+            raise ConfigError(f"variant {describe(v)}: {exc}") from None
+    return c
 
+
+def _validate_one(c: Config) -> Config:
     def check(ok: bool, msg: str) -> None:
         if not ok:
             raise ConfigError(msg)

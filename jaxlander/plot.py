@@ -67,3 +67,88 @@ def plot_runs(run_dirs, out: Path, threshold: float = 200.0) -> Path:
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
+
+
+def _median_curve(curves: list) -> np.ndarray:
+    """Median over seeds of their moving averages, at each episode reached by at least half of them."""
+    length = int(np.sort([len(c) for c in curves])[::-1][(len(curves) - 1) // 2]) if curves else 0
+    stacked = np.full((len(curves), length), np.nan)
+    for i, c in enumerate(curves):
+        stacked[i, : min(len(c), length)] = c[:length]
+    return np.nanmedian(stacked, axis=0) if length else np.array([])
+
+
+def plot_study(groups: dict, solved_episodes: dict, out_dir: Path, cap: int, threshold: float = 200.0) -> list:
+    """The figures of a multi-seed comparison; returns their paths.
+
+    groups: {configuration: [per-seed episode returns]}; solved_episodes: {configuration: [episode
+    solved at, or None, per seed]}. Writes `returns_per_config.png` (every seed's 100-episode moving
+    average faint, the median bold: the report's Figures 2-3), `moving_averages.png` (the medians
+    overlaid: its Figure 4) and `episodes_to_solve.png` (one point per seed).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    labels = list(groups)
+    colors = {lab: plt.cm.tab10(i % 10) for i, lab in enumerate(labels)}
+    medians = {}
+    cols = min(len(labels), 3)
+    rows = -(-len(labels) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.8 * rows), squeeze=False, sharey=True,
+                             constrained_layout=True)
+    for ax, lab in zip(axes.flat, labels):
+        curves = [moving_average(r) for r in groups[lab] if len(r)]
+        for c in curves:
+            ax.plot(np.arange(1, len(c) + 1), c, lw=0.8, alpha=0.3, color=colors[lab])
+        medians[lab] = _median_curve(curves)
+        ax.plot(np.arange(1, len(medians[lab]) + 1), medians[lab], lw=2.4, color=colors[lab],
+                label=f"median of {len(curves)} seeds")
+        ax.plot([], [], lw=0.8, alpha=0.5, color=colors[lab], label="each seed")
+        ax.axhline(threshold, ls="--", lw=1, color="gray", label=f"solved ({threshold:g})")
+        ax.set(title=lab, xlabel="episode", ylabel="100-episode mean return", ylim=(-400, 300))
+        ax.grid(alpha=0.3)
+        ax.legend(loc="lower right", fontsize=8)
+    for ax in list(axes.flat)[len(labels):]:
+        ax.axis("off")
+    paths = [out_dir / "returns_per_config.png"]
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
+    for lab in labels:
+        ax.plot(np.arange(1, len(medians[lab]) + 1), medians[lab], lw=2, color=colors[lab], label=lab)
+    ax.axhline(threshold, ls="--", lw=1, color="gray", label=f"solved ({threshold:g})")
+    ax.set(title="100-episode mean return, median over seeds", xlabel="episode", ylabel="100-episode mean return",
+           ylim=(-400, 300))
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    paths.append(out_dir / "moving_averages.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
+    rng = np.random.default_rng(0)
+    for i, lab in enumerate(labels):
+        eps = solved_episodes[lab]
+        got = np.array([e for e in eps if e is not None], float)
+        jitter = rng.uniform(-0.15, 0.15, len(eps))
+        ax.scatter(i + jitter[: len(got)], got, color=colors[lab], s=36, zorder=3)
+        missing = len(eps) - len(got)
+        if missing:
+            ax.scatter(i + jitter[len(got):], np.full(missing, cap), marker="x", color=colors[lab], s=44, zorder=3)
+        if len(got):
+            ax.hlines(np.median(got), i - 0.3, i + 0.3, color="black", lw=1.5, zorder=2)
+    ax.scatter([], [], marker="x", color="gray", label=f"not solved in {cap:,} episodes")
+    ax.hlines([], 0, 0, color="black", lw=1.5, label="median of solved seeds")
+    ax.set_xticks(range(len(labels)), labels)
+    ax.set(ylabel="episodes to solve (mean-100 ≥ 200)", title="Episodes to solve, one point per seed")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(loc="upper left", fontsize=8)
+    paths.append(out_dir / "episodes_to_solve.png")
+    fig.savefig(paths[-1], dpi=110)
+    plt.close(fig)
+    return paths

@@ -30,6 +30,7 @@ PINNED = dict(
     num_envs=1,
     async_envs=False,
     overlap=False,
+    compact=True,
     seeds=(0,),
     total_steps=10_000,
     max_episodes=None,
@@ -38,6 +39,7 @@ PINNED = dict(
     eval_episodes=0,
     log_every=5_000,
     preset="fast",
+    variants=(),
 )
 
 

@@ -44,6 +44,11 @@ BAD_TRAIN_FLAGS = [
     pytest.param(["--seeds", "1", "1"], "distinct", id="repeated-seeds"),
     pytest.param(["--hidden", "0"], "--hidden", id="zero-width"),
     pytest.param(["--preset", "slow"], "--preset", id="bad-preset"),
+    pytest.param(["--algo", "dqn", "double_dqn", "--target-update", "none"], "combination --algo double_dqn",
+                 id="grid-ddqn-none"),
+    pytest.param(["--target-update", "soft", "--target-period", "100", "200"], "no effect", id="grid-no-effect"),
+    pytest.param(["--lr", "1e-3", "1e-3"], "twice", id="grid-duplicate"),
+    pytest.param(["--lr", "1e-3", "-1"], "--lr must be > 0", id="grid-bad-value"),
 ]
 
 
@@ -123,6 +128,34 @@ def test_explicit_flags_override_preset():
     assert (c.gamma, c.batch_size, c.eps_decay, c.preset) == (0.99, 64, 0.996, "report")
 
 
+def test_grid_of_the_report_study():
+    """DQN has no target net in the report preset, so --target-period does not apply to it: the
+    grid of the issue's example is the report's four configurations, each with every seed."""
+    from jaxlander.config import describe, members, variant_configs, varied
+
+    c = parse_config("--preset", "report", "--algo", "dqn", "double_dqn", "--target-period", "100", "200", "400",
+                     "--seeds", "0-9")
+    assert varied(c) == ["algo", "target_update", "target_period"]
+    assert [describe(v, varied(c)) for v in variant_configs(c)] == [
+        "algo=dqn target_update=none",
+        "algo=double_dqn target_update=hard target_period=100",
+        "algo=double_dqn target_update=hard target_period=200",
+        "algo=double_dqn target_update=hard target_period=400",
+    ]
+    ms = members(c)
+    assert len(ms) == 40 and [m.seeds[0] for m in ms[:11]] == list(range(10)) + [0]
+    assert all(m.buffer_size == 1_000_000 and m.updates_per_step == 1 for m in ms)
+
+
+def test_grid_product_with_single_values():
+    from jaxlander.config import variant_configs
+
+    c = parse_config("--lr", "1e-3", "5e-4", "--gamma", "0.9", "0.99", "--tau", "0.01", "--target-update", "soft")
+    vs = variant_configs(c)
+    assert [(v.lr, v.gamma) for v in vs] == [(1e-3, 0.9), (1e-3, 0.99), (5e-4, 0.9), (5e-4, 0.99)]
+    assert all(v.tau == 0.01 and v.target_update == "soft" for v in vs)
+
+
 def test_every_config_field_is_a_flag_with_help(capsys):
     import dataclasses
 
@@ -131,6 +164,8 @@ def test_every_config_field_is_a_flag_with_help(capsys):
     assert info.value.code == 0
     help_text = capsys.readouterr().out
     for f in dataclasses.fields(cli.Config):
+        if f.name == "variants":  # filled from flags given several values, not a flag itself
+            continue
         assert "--" + f.name.replace("_", "-") in help_text, f.name
     assert "--no-stop-when-solved" in help_text
     assert "Polyak rate of soft target updates" in help_text

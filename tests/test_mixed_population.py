@@ -1,0 +1,107 @@
+"""Heterogeneous populations: agents that differ in algorithm, target mode and hyperparameters
+train in one vmapped program, and each gets what its own config trained alone gets."""
+
+import jax
+import numpy as np
+import pytest
+
+from jaxlander.config import ConfigError, members, validate, varied
+from jaxlander.train import train
+from support import pinned_config
+
+BASE = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32),
+                     total_steps=2000, log_every=1000, seeds=(3, 4))
+MIXED_VARIANTS = (
+    (("algo", "dqn"), ("target_update", "none")),
+    (("algo", "double_dqn"), ("target_update", "hard"), ("target_period", 50)),
+    (("algo", "double_dqn"), ("target_update", "soft"), ("tau", 0.05), ("lr", 3e-3)),
+    (("algo", "dqn"), ("target_update", "hard"), ("eps_decay_unit", "episode"), ("eps_decay", 0.9)),
+)
+MIXED = BASE.replace(variants=MIXED_VARIANTS)
+
+
+def test_members_are_variant_major_with_one_seed_each():
+    ms = members(MIXED)
+    assert [(m.algo, m.target_update, m.seeds) for m in ms[:3]] == [
+        ("dqn", "none", (3,)), ("dqn", "none", (4,)), ("double_dqn", "hard", (3,))]
+    assert len(ms) == 8 and all(m.variants == () for m in ms)
+    assert ms[4].tau == 0.05 and ms[4].lr == 3e-3 and ms[2].target_period == 50
+    assert varied(MIXED) == ["algo", "target_update", "target_period", "tau", "lr", "eps_decay", "eps_decay_unit"]
+
+
+@pytest.mark.parametrize("variants, fragment", [
+    (((("algo", "double_dqn"), ("target_update", "none")),), "needs a target network"),
+    (((("batch_size", 16),),), "cannot vary batch_size"),
+    (((("lr", 0.1),), (("lr", 0.1),)), "listed twice"),
+    (((("lr", -1.0),),), "--lr must be > 0"),
+])
+def test_bad_variants_are_one_line_errors(variants, fragment):
+    with pytest.raises(ConfigError, match=fragment) as err:
+        validate(BASE.replace(variants=variants))
+    assert "\n" not in str(err.value)
+
+
+@pytest.fixture(scope="module")
+def mixed_and_alone():
+    mixed = train(MIXED)
+    alone = {}
+    for i in (0, 3, 4, 7):  # dqn/none seed 3, double hard seed 4, double soft seed 3, dqn per-episode seed 4
+        m = members(MIXED)[i]
+        alone[i] = train(m)
+    return mixed, alone
+
+
+def test_agent_in_mixed_population_matches_its_config_alone(mixed_and_alone):
+    """As in test_agent's alone-vs-population test: every action, return, replay row and counter is
+    bitwise equal; the params agree to float tolerance only, since a population of one runs
+    un-vmapped and XLA adds the matmul products in a different order. The mixed population reads
+    its algorithm and target mode from per-agent selectors; alone they are compiled in."""
+    mixed, alone = mixed_and_alone
+    for i, one in alone.items():
+        rec_mix, rec_one = mixed.agents[i], one.agents[0]
+        assert rec_mix.returns == rec_one.returns, i
+        assert len(rec_mix.returns) > 10 and rec_mix.env_steps == rec_one.env_steps == 2000
+        s_mix = jax.tree.map(lambda x: x[i], mixed.state)
+        s_one = jax.tree.map(lambda x: x[0], one.state)
+        for name in ("key", "env_steps", "grad_steps", "episodes"):
+            np.testing.assert_array_equal(np.asarray(getattr(s_mix, name)), np.asarray(getattr(s_one, name)))
+        np.testing.assert_array_equal(np.asarray(s_mix.buffer.rows), np.asarray(s_one.buffer.rows))
+        for tree in ("params", "target_params"):
+            for x, y in zip(jax.tree.leaves(getattr(s_mix, tree)), jax.tree.leaves(getattr(s_one, tree))):
+                np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
+
+
+def test_variants_really_differ(mixed_and_alone):
+    """Same seed, different variant: different training (the selectors are not ignored)."""
+    mixed, _ = mixed_and_alone
+    by_variant = [mixed.agents[i].returns for i in (0, 2, 4, 6)]  # seed 3 of each variant
+    assert len({tuple(r) for r in by_variant}) == 4
+    s = mixed.state
+    # No target net for variant 0; the others copy or average; the per-episode ε variant decays fast.
+    eps_row = [float(np.asarray(s.hp.eps_per_episode)[i]) for i in range(8)]
+    assert eps_row == [0, 0, 0, 0, 0, 0, 1, 1]
+    assert mixed.summary["varied"] == varied(MIXED)
+    a = mixed.summary["agents"][4]
+    assert (a["algo"], a["target_update"], a["tau"], a["target_period"]) == ("double_dqn", "soft", 0.05, "")
+
+
+def test_compaction_keeps_every_agents_results():
+    """Stopped agents leave the vmapped program (10 -> 5 -> 2 agents here). The agents still training
+    take exactly the same actions, so returns, replay rows and counters are bitwise those of the
+    uncompacted run; params agree to float tolerance, because XLA's batched matmul rounds
+    differently for a different number of agents."""
+    cfg = BASE.replace(seeds=(0, 1, 2, 3, 4), total_steps=4000, max_episodes=60,
+                       variants=((("lr", 1e-3),), (("lr", 3e-3),)))
+    a, b = train(cfg.replace(compact=True)), train(cfg.replace(compact=False))
+    steps = [r.env_steps for r in a.agents]
+    assert sum(s < 4000 for s in steps) >= 6  # most stopped early, so compaction happened
+    for ra, rb in zip(a.agents, b.agents):
+        assert ra.returns == rb.returns and ra.env_steps == rb.env_steps
+    for name in ("buffer", "key", "env_steps", "grad_steps", "episodes", "hp"):
+        for x, y in zip(jax.tree.leaves(getattr(a.state, name)), jax.tree.leaves(getattr(b.state, name))):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    for x, y in zip(jax.tree.leaves(a.state.params), jax.tree.leaves(b.state.params)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
+    for x, y in zip(a.summary["agents"], b.summary["agents"]):
+        assert (x["episodes"], x["solved_episode"], x["final_mean100"]) == (y["episodes"], y["solved_episode"],
+                                                                            y["final_mean100"])
