@@ -79,7 +79,7 @@ class StepMetrics(struct.PyTreeNode):
     q_mean: jnp.ndarray  # mean Q(s, a) of the sampled minibatches
     epsilon: jnp.ndarray  # ε used for the returned actions
     learned: jnp.ndarray  # bool: gradient steps were taken in this call
-    finite: jnp.ndarray  # bool: loss and params are all finite
+    finite: jnp.ndarray  # bool: every gradient step had a finite loss and gradient (the others were discarded)
 
 
 class Learner(NamedTuple):
@@ -211,7 +211,7 @@ class Agent(NamedTuple):
 
         The target net follows each gradient step: a copy every `target_period` steps (hard) or
         Polyak averaging with `tau` (soft), with no Python branch on traced values.
-        Returns (Learner, (mean loss, mean Q)).
+        Returns (Learner, (mean loss, mean Q, all steps finite)).
         """
 
         def sgd_step(learner: Learner, batch):
@@ -225,10 +225,16 @@ class Agent(NamedTuple):
             target_params = jax.tree.map(
                 lambda t, o: jnp.where(rate >= 1.0, o, t + rate * (o - t)), learner.target_params, params
             )
-            return Learner(params, target_params, opt_state, grad_steps), (loss, jnp.mean(q_taken))
+            new = Learner(params, target_params, opt_state, grad_steps)
+            # A non-finite loss (or gradient) discards the step, so the state stays the last finite
+            # one: a diverged agent is frozen there and never checkpointed with NaNs. The select
+            # fuses into the elementwise update.
+            ok = jnp.isfinite(loss) & jnp.isfinite(optax.tree.norm(grads))
+            new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, learner)
+            return new, (loss, jnp.mean(q_taken), ok)
 
-        learner, (loss, q_mean) = jax.lax.scan(sgd_step, learner, batches)
-        return learner, (jnp.mean(loss), jnp.mean(q_mean))
+        learner, (loss, q_mean, ok) = jax.lax.scan(sgd_step, learner, batches)
+        return learner, (jnp.mean(loss), jnp.mean(q_mean), jnp.all(ok))
 
     def observe(self, state: AgentState, batch, done, active=True) -> AgentState:
         """Store the N transitions just taken and count steps and finished episodes.
@@ -253,15 +259,14 @@ class Agent(NamedTuple):
         learn = jnp.asarray(active, jnp.bool_) & (state.buffer.size >= max(c.learning_starts, c.batch_size))
         # Sample outside the cond so the buffer never enters it: XLA copies large cond operands.
         new, batches = self.sample(state)
-        learner, (loss, q_mean) = jax.lax.cond(
+        learner, (loss, q_mean, finite) = jax.lax.cond(
             learn,
             self.learn,
-            lambda l, b, h: (l, (jnp.zeros(()), jnp.zeros(()))),
+            lambda l, b, h: (l, (jnp.zeros(()), jnp.zeros(()), jnp.ones((), jnp.bool_))),
             Learner.of(new), batches, new.hp,
         )
         new = _keep_if_inactive(learner.into(new), state, active)
-        # A non-finite parameter shows up in the next loss; checking the loss alone is cheap.
-        finite = jnp.isfinite(loss) & jnp.isfinite(q_mean)
+        finite = finite & jnp.isfinite(q_mean)
         metrics = StepMetrics(loss=loss, q_mean=q_mean, epsilon=self.epsilon(new), learned=learn, finite=finite)
         return new, metrics
 

@@ -1,15 +1,29 @@
-"""Saving and loading the whole population state with its config.
+"""Checkpoints: the whole run state, written atomically, verified on load, the last K kept.
 
-A checkpoint is a directory holding `state.npz` (every leaf of the stacked AgentState, named by its
-tree path) and `meta.json` (format version, config, env spec). It is written to a temporary
-directory and renamed into place, so a reader never sees half a checkpoint.
+A run directory holds `checkpoints/ckpt-<env steps>/`, each with
+  state.npz   every leaf of the stacked AgentState (replay rows only up to the fullest buffer)
+  host.npz    the host loop's arrays (current observations, pending actions, ...)
+  host.json   the host loop's bookkeeping (episode returns, counters, env snapshots, log offsets)
+  meta.json   format version, config and its hash, env spec, leaf names, and a SHA-256 per file
+It is written to `.tmp-ckpt-*`, each file and the directory fsynced, then renamed into place, so a
+reader never sees half a checkpoint; leftovers of an interrupted save are removed on the next
+save or load. `load_latest` verifies every checksum, skips a bad checkpoint with a warning naming
+it, and raises CheckpointError (never restarts silently) when none is usable.
+
+Orbax's CheckpointManager was considered: it needs ~50 packages (tensorstore, grpc, google-cloud
+storage, aiohttp; 182 MB here), and the parts we need beyond its atomic rename (checksums,
+fallback to the previous good checkpoint, one-line errors) would still be ours.
 """
 
 from __future__ import annotations
 
+import errno
+import hashlib
 import json
 import os
 import shutil
+import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import jax
@@ -19,59 +33,161 @@ from jaxlander.agent import AgentState, Population, make_agent
 from jaxlander.config import Config, members
 from jaxlander.envs import EnvSpec
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+FILES = ("state.npz", "host.npz", "host.json")
+PREFIX = "ckpt-"
+TMP_PREFIX = ".tmp-"
 
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot be loaded; one line for the user."""
 
 
+class CheckpointSaveError(RuntimeError):
+    """A checkpoint could not be written (disk full, say); the previous ones are intact."""
+
+
+@dataclass
+class Loaded:
+    """A verified checkpoint: its directory, config, env spec, population, state and host state."""
+
+    path: Path
+    config: Config
+    spec: EnvSpec
+    population: Population
+    state: AgentState
+    host: dict  # host.json
+    host_arrays: dict  # host.npz
+
+
+def config_hash(config: Config) -> str:
+    return hashlib.sha256(json.dumps(config.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+
+
 def _leaf_names(tree) -> list[str]:
     return [jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
 
 
-def save(path: str | os.PathLike, state: AgentState, config: Config, spec: EnvSpec) -> Path:
-    """Write `state` (stacked over agents) and its config to directory `path`, atomically."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    leaves = jax.device_get(jax.tree.leaves(state))
-    arrays = {f"{i:04d}": np.asarray(x) for i, x in enumerate(leaves)}
-    with open(tmp / "state.npz", "wb") as f:
-        np.savez(f, **arrays)
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 22), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _write(path: Path, write) -> None:
+    with open(path, "wb") as f:
+        write(f)
         f.flush()
         os.fsync(f.fileno())
-    meta = {
-        "format_version": FORMAT_VERSION,
-        "config": config.to_dict(),
-        "env": {"env_id": spec.env_id, "obs_dim": spec.obs_dim, "num_actions": spec.num_actions,
-                "action_start": spec.action_start},
-        "leaves": _leaf_names(state),
-    }
-    with open(tmp / "meta.json", "w") as f:
-        json.dump(meta, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    old = path.with_name(path.name + ".old")
-    if path.exists():
+
+
+def checkpoints(run_dir: Path, clean: bool = False) -> list[Path]:
+    """The run's checkpoint directories, newest first; `clean` first removes leftovers of an
+    interrupted save."""
+    root = Path(run_dir) / "checkpoints"
+    if clean:
+        _remove_leftovers(root)
+    if not root.is_dir():
+        return []
+    return sorted((p for p in root.iterdir() if p.is_dir() and p.name.startswith(PREFIX)),
+                  key=lambda p: p.name, reverse=True)
+
+
+def _remove_leftovers(root: Path) -> None:
+    if root.is_dir():
+        for p in root.iterdir():
+            if p.name.startswith(TMP_PREFIX):
+                shutil.rmtree(p, ignore_errors=True)
+
+
+def _trimmed(state: AgentState):
+    """Replay rows past the fullest buffer are zeros never written; they are not saved."""
+    filled = int(np.max(np.asarray(state.buffer.size))) if state.buffer.size.size else 0
+    rows = state.buffer.rows
+    return state.replace(buffer=state.buffer.replace(rows=rows[..., : max(filled, 1), :])), rows.shape[-2]
+
+
+def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, host_arrays: dict,
+         step: int, keep: int) -> Path:
+    """Write a checkpoint named by `step` into `run_dir/checkpoints`; keep the newest `keep`.
+
+    Raises CheckpointSaveError (the temporary directory removed, older checkpoints untouched) if
+    anything cannot be written.
+    """
+    root = Path(run_dir) / "checkpoints"
+    name = f"{PREFIX}{step:012d}"
+    tmp = root / f"{TMP_PREFIX}{name}"
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        _remove_leftovers(root)
+        tmp.mkdir()
+        trimmed, capacity = _trimmed(state)
+        leaves = [np.asarray(x) for x in jax.device_get(jax.tree.leaves(trimmed))]
+        _write(tmp / "state.npz", lambda f: np.savez(f, **{f"{i:04d}": x for i, x in enumerate(leaves)}))
+        _write(tmp / "host.npz", lambda f: np.savez(f, **host_arrays))
+        _write(tmp / "host.json", lambda f: f.write(json.dumps(host).encode()))
+        meta = {
+            "format_version": FORMAT_VERSION,
+            "step": step,
+            "config": config.to_dict(),
+            "config_hash": config_hash(config),
+            "env": {"env_id": spec.env_id, "obs_dim": spec.obs_dim, "num_actions": spec.num_actions,
+                    "action_start": spec.action_start},
+            "leaves": _leaf_names(state),
+            "buffer_capacity": capacity,
+            "sha256": {f: _sha256(tmp / f) for f in FILES},
+        }
+        _write(tmp / "meta.json", lambda f: f.write(json.dumps(meta, indent=1).encode()))
+        _fsync_dir(tmp)
+        final = root / name
+        if final.exists():  # the same step saved again (a final save right after a periodic one)
+            shutil.rmtree(final)
+        os.rename(tmp, final)
+        _fsync_dir(root)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        reason = "disk full" if exc.errno == errno.ENOSPC else (exc.strerror or str(exc))
+        raise CheckpointSaveError(f"could not save checkpoint {root / name} ({reason}); "
+                                  f"the previous checkpoints are intact") from None
+    for old in checkpoints(run_dir)[keep:]:
         shutil.rmtree(old, ignore_errors=True)
-        os.replace(path, old)
-    os.replace(tmp, path)
-    shutil.rmtree(old, ignore_errors=True)
-    return path
+    return final
 
 
-def load(path: str | os.PathLike):
-    """Read a checkpoint; returns (state, config, spec, population)."""
-    path = Path(path)
+def _verify(path: Path) -> dict:
+    """meta.json of checkpoint `path` if every file is there and matches its checksum."""
     try:
         meta = json.loads((path / "meta.json").read_text())
+    except FileNotFoundError:
+        raise CheckpointError("meta.json is missing") from None
     except (OSError, ValueError) as exc:
-        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from None
-    version = meta.get("format_version")
-    if version != FORMAT_VERSION:
-        raise CheckpointError(f"checkpoint {path} has format version {version}; this jaxlander reads {FORMAT_VERSION}")
+        raise CheckpointError(f"meta.json is unreadable ({' '.join(str(exc).split())})") from None
+    version = meta.get("format_version") if isinstance(meta, dict) else None
+    if not isinstance(version, int):
+        raise CheckpointError("meta.json has no format version")
+    if version > FORMAT_VERSION:
+        raise CheckpointError(f"format version {version} is from a newer jaxlander (this one reads {FORMAT_VERSION})")
+    if version < FORMAT_VERSION:
+        raise CheckpointError(f"format version {version} is older than this jaxlander reads ({FORMAT_VERSION})")
+    for f in FILES:
+        if not (path / f).exists():
+            raise CheckpointError(f"{f} is missing")
+        if _sha256(path / f) != meta["sha256"].get(f):
+            raise CheckpointError(f"{f} does not match its checksum (truncated or corrupted)")
+    return meta
+
+
+def _read(path: Path, meta: dict) -> Loaded:
     config = Config.from_dict(meta["config"])
     spec = EnvSpec(**meta["env"])
     agents = members(config)
@@ -79,15 +195,52 @@ def load(path: str | os.PathLike):
     template = jax.eval_shape(lambda: population.init_members(agents))
     names = _leaf_names(template)
     if names != meta["leaves"]:
-        raise CheckpointError(f"checkpoint {path} does not match this jaxlander's agent state layout")
-    try:
-        with np.load(path / "state.npz") as data:
-            leaves = [data[f"{i:04d}"] for i in range(len(names))]
-    except (OSError, ValueError, KeyError) as exc:
-        raise CheckpointError(f"cannot read checkpoint {path}: {exc}") from None
+        raise CheckpointError("its agent state layout differs from this jaxlander's")
+    with np.load(path / "state.npz") as data:
+        leaves = [data[f"{i:04d}"] for i in range(len(names))]
     expected = jax.tree.leaves(template)
+    rows_index = names.index(".buffer.rows")
+    rows = leaves[rows_index]
+    full = np.zeros(expected[rows_index].shape, expected[rows_index].dtype)
+    full[..., : rows.shape[-2], :] = rows
+    leaves[rows_index] = full
     for name, got, want in zip(names, leaves, expected):
         if got.shape != want.shape or got.dtype != want.dtype:
-            raise CheckpointError(f"checkpoint {path}: leaf {name} is {got.dtype}{got.shape}, expected {want.dtype}{want.shape}")
+            raise CheckpointError(f"leaf {name} is {got.dtype}{got.shape}, expected {want.dtype}{want.shape}")
     state = jax.tree.unflatten(jax.tree.structure(template), [jax.numpy.asarray(x) for x in leaves])
-    return state, config, spec, population
+    host = json.loads((path / "host.json").read_text())
+    with np.load(path / "host.npz") as data:
+        host_arrays = {k: data[k] for k in data.files}
+    return Loaded(path, config, spec, population, state, host, host_arrays)
+
+
+def load(path) -> Loaded:
+    """Read and verify one checkpoint directory; CheckpointError says what is wrong with it."""
+    path = Path(path)
+    try:
+        return _read(path, _verify(path))
+    except CheckpointError as exc:
+        raise CheckpointError(f"checkpoint {path}: {exc}") from None
+    except (OSError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"checkpoint {path}: unreadable ({' '.join(str(exc).split())})") from None
+
+
+def load_latest(run_dir, warn=None) -> Loaded:
+    """The newest checkpoint of `run_dir` that verifies. Each bad one is reported through `warn`
+    (default: a line on stderr) and skipped; none usable is a CheckpointError."""
+    warn = warn or (lambda msg: print(f"jaxlander: warning: {msg}", file=sys.stderr))
+    _remove_leftovers(Path(run_dir) / "checkpoints")
+    found = checkpoints(run_dir)
+    if not found:
+        raise CheckpointError(f"no checkpoint in {run_dir}: is it a jaxlander run directory?")
+    problems = []
+    for i, path in enumerate(found):
+        try:
+            loaded = load(path)
+        except CheckpointError as exc:
+            problems.append(str(exc))
+            nxt = f"falling back to {found[i + 1].name}" if i + 1 < len(found) else "no older checkpoint left"
+            warn(f"{exc}; {nxt}")
+            continue
+        return loaded
+    raise CheckpointError(f"no usable checkpoint in {run_dir}: {'; '.join(problems)}")

@@ -94,8 +94,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     tr = sub.add_parser("train", help="train agents (one per seed) and write a run directory")
-    tr.add_argument("--preset", choices=PRESET_NAMES, default="fast", help="starting hyperparameters (default fast)")
+    tr.add_argument("--preset", choices=PRESET_NAMES, default=None, help="starting hyperparameters (default fast)")
     tr.add_argument("--out", default=None, help="run directory to create (default runs/<time>)")
+    tr.add_argument("--resume", default=None, metavar="RUN_DIR",
+                    help="continue RUN_DIR from its newest good checkpoint, exactly as if never stopped; "
+                         "config flags, if given, must match the run's")
     tr.add_argument("--no-progress", action="store_true", help="no progress bar")
     tr.add_argument("--no-pin-cpu", action="store_true",
                     help="do not run the (serial) training loop on one CPU core; pinning is skipped anyway "
@@ -115,13 +118,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _explicit_config_flags(ns) -> dict:
+    """The Config fields given as flags (not --preset, which has its own default)."""
+    return {f.name: getattr(ns, f.name) for f in dataclasses.fields(Config)
+            if f.name != "preset" and hasattr(ns, f.name)}
+
+
 def config_from_args(ns: argparse.Namespace) -> Config:
     """The preset for the chosen algo, overridden by every flag given explicitly.
 
     Hyperparameters of VARIABLE_FIELDS given several values make a grid: the population trains
     their product (with the preset of each combination's algo), each with every seed.
     """
-    given = {f.name: getattr(ns, f.name) for f in dataclasses.fields(Config) if hasattr(ns, f.name)}
+    given = _explicit_config_flags(ns)
+    given["preset"] = ns.preset or "fast"
     try:
         if "seeds" in given:
             given["seeds"] = _seed_list(given["seeds"])
@@ -131,24 +141,56 @@ def config_from_args(ns: argparse.Namespace) -> Config:
         raise UsageError(f"--seeds and --hidden take integers (seeds also ranges like 0-9): {exc}") from None
     lists = {k: tuple(given.pop(k)) for k in VARIABLE_FIELDS if k in given and len(given[k]) > 1}
     given.update({k: given[k][0] for k in VARIABLE_FIELDS if k in given})
+    name = ns.preset or "fast"
     if lists:
-        return validate(grid(lambda algo: preset(ns.preset, algo), given, lists))
-    return validate(preset(ns.preset, given.get("algo", "double_dqn")).replace(**given))
+        return validate(grid(lambda algo: preset(name, algo), given, lists))
+    return validate(preset(name, given.get("algo", "double_dqn")).replace(**given))
+
+
+def _check_same_config(ns, saved: Config) -> None:
+    """Refuse a resume whose explicitly given flags differ from the run's config."""
+    from jaxlander.config import variant_configs
+
+    names = list(_explicit_config_flags(ns)) + (["preset"] if ns.preset is not None else [])
+    if not names:
+        return
+    wanted = config_from_args(argparse.Namespace(**{**vars(ns), "preset": ns.preset or saved.preset}))
+    for name in names:
+        if name == "seeds":
+            ours, theirs = [str(list(saved.seeds))], [str(list(wanted.seeds))]
+        else:
+            ours = sorted({str(getattr(v, name)) for v in variant_configs(saved)})
+            theirs = sorted({str(getattr(v, name)) for v in variant_configs(wanted)})
+        if ours != theirs:
+            raise ConfigError(f"{_flag(name)} {' '.join(theirs)} differs from the run's {' '.join(ours)}; "
+                              f"resuming with a different config is not allowed")
 
 
 def _train(ns) -> int:
-    from jaxlander.train import train
+    from jaxlander.train import resume, train
 
-    config = config_from_args(ns)
-    out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
-    pin = not (ns.no_pin_cpu or config.async_envs or config.overlap)
-    result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin)
+    if ns.resume is not None:
+        if ns.out is not None:
+            raise UsageError("--resume continues RUN_DIR in place; do not give --out with it")
+        saved_async = json.loads((Path(ns.resume) / "config.json").read_text()).get("async_envs", False) \
+            if (Path(ns.resume) / "config.json").exists() else False
+        pin = not (ns.no_pin_cpu or saved_async)
+        result = resume(ns.resume, progress=not ns.no_progress, pin_cpu=pin,
+                        check=lambda saved: _check_same_config(ns, saved))
+        out = ns.resume
+    else:
+        config = config_from_args(ns)
+        out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
+        pin = not (ns.no_pin_cpu or config.async_envs or config.overlap)
+        result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin)
     s = result.summary
     print(f"run: {out}  ({s['env_steps']:,} env steps in {s['wall_s']:.1f} s, "
           f"{s['env_steps_per_s'] or 0:,.0f} env steps/s)")
     for a in s["agents"]:
         solved = (f"solved at episode {a['solved_episode']} ({a['solved_env_steps']:,} steps, {a['solved_wall_s']:.1f} s)"
                   if a["solved_episode"] is not None else "not solved")
+        if a.get("diverged_at") is not None:
+            solved += f", diverged at env step {a['diverged_at']}"
         ev = f", eval {a['eval_mean']:.1f} ± {a['eval_std']:.1f}" if a["eval_mean"] is not None else ""
         m100 = a["final_mean100"]
         label = " ".join(f"{k}={a[k]}" for k in s["varied"] if a[k] != "")
@@ -164,7 +206,8 @@ def _evaluate(ns) -> int:
         raise UsageError(f"--episodes must be >= 1, got {ns.episodes}")
     if not 0.0 <= ns.epsilon <= 1.0:
         raise UsageError(f"--epsilon must be in [0, 1], got {ns.epsilon}")
-    state, config, spec, population = checkpoint.load(Path(ns.run_dir) / "checkpoint")
+    loaded = checkpoint.load_latest(Path(ns.run_dir))
+    state, config, spec, population = loaded.state, loaded.config, loaded.spec, loaded.population
     returns = evaluate(population, state.params, spec, ns.episodes, seed=ns.seed, epsilon=ns.epsilon)
     report = summarize(returns.reshape(-1))
     report["agents"] = [dict(seed=m.seeds[0], **summarize(r)) for m, r in zip(members(config), returns)]
@@ -183,17 +226,37 @@ def _plot(ns) -> int:
     return 0
 
 
+EXIT_FAILURE = 1
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
 def main(argv=None) -> int:
-    from jaxlander.checkpoint import CheckpointError
+    """Exit codes: 0 done (or nothing left to resume), 1 training failed (env error, every agent
+    diverged, a checkpoint could not be written), 2 bad input, 128 + signal after SIGINT/SIGTERM."""
+    from jaxlander.checkpoint import CheckpointError, CheckpointSaveError
     from jaxlander.envs import EnvError
     from jaxlander.evaluate import MissingDependency
+    from jaxlander.train import AlreadyFinished, Interrupted, TrainingError
 
     try:
         ns = build_parser().parse_args(argv)
         return {"train": _train, "evaluate": _evaluate, "plot": _plot}[ns.command](ns)
     except (UsageError, ConfigError, EnvError, CheckpointError, MissingDependency, FileNotFoundError) as exc:
-        print(f"jaxlander: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        print(f"jaxlander: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
+    except (TrainingError, CheckpointSaveError) as exc:
+        print(f"jaxlander: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_FAILURE
+    except AlreadyFinished as exc:
+        print(f"jaxlander: {_one_line(exc)}")
+        return 0
+    except Interrupted as exc:
+        print(f"jaxlander: {_one_line(exc)}; continue with: jaxlander train --resume {exc.path.parent.parent}",
+              file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print("jaxlander: interrupted", file=sys.stderr)
         return 130

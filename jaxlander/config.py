@@ -102,6 +102,11 @@ class Config:
     """Greedy evaluation episodes per agent at the end of training (0 skips it)."""
     log_every: int = 5_000
     """Env steps (per agent) between rows of metrics.csv."""
+    checkpoint_every: int = 50_000
+    """Env steps (of the furthest agent) between checkpoints of the whole run state; one is always
+    saved at the end. 0 saves only at the end."""
+    keep_checkpoints: int = 2
+    """How many of the newest checkpoints to keep (older ones are deleted after each save)."""
     preset: str = "fast"
     """The preset this config started from (`fast` or `report`); explicit flags override it."""
     variants: Tuple[Tuple[Tuple[str, Any], ...], ...] = ()
@@ -323,6 +328,8 @@ def _validate_one(c: Config) -> Config:
     check(c.max_episodes is None or c.max_episodes >= 1, f"--max-episodes must be >= 1, got {c.max_episodes}")
     check(c.eval_episodes >= 0, f"--eval-episodes must be >= 0, got {c.eval_episodes}")
     check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
+    check(c.checkpoint_every >= 0, f"--checkpoint-every must be >= 0, got {c.checkpoint_every}")
+    check(c.keep_checkpoints >= 1, f"--keep-checkpoints must be >= 1, got {c.keep_checkpoints}")
     check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")
     return c
 

@@ -7,6 +7,8 @@ first observation of the next episode and puts the true last observation in
 
 from __future__ import annotations
 
+import copy
+import re
 import warnings
 from dataclasses import dataclass
 
@@ -54,17 +56,90 @@ def check_env(env_id: str) -> EnvSpec:
     return EnvSpec(env_id, int(obs_space.shape[0]), int(act_space.n), int(act_space.start))
 
 
+class SubEnvError(RuntimeError):
+    """A sub-env raised in reset or step; the message starts with `sub-env <index>`."""
+
+
+def failed_sub_env(exc: BaseException) -> int | None:
+    """The index of the sub-env a SubEnvError (possibly re-raised by an async worker) names."""
+    m = re.match(r"sub-env (\d+)", str(exc))
+    return int(m.group(1)) if m else None
+
+
+class Replayable(gym.Wrapper):
+    """Keeps what rebuilds this env's exact state: the seed or RNG state its current episode was
+    reset from, and the actions taken since. Box2D and classic-control physics are deterministic,
+    so replaying them restores the episode mid-way (a resumed run continues it bit for bit).
+    Errors from the env are re-raised as SubEnvError naming this sub-env."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self.env_index = -1
+        self.pending = None
+        self._seed = None
+        self._rng_state = None
+        self._actions: list = []
+
+    def _guard(self, fn, *args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except SubEnvError:
+            raise
+        except Exception as exc:
+            name = self.env.spec.id if self.env.spec is not None else type(self.env.unwrapped).__name__
+            raise SubEnvError(f"sub-env {self.env_index} ({name}) raised {type(exc).__name__}: "
+                              f"{' '.join(str(exc).split())}") from exc
+
+    def reset(self, *, seed=None, options=None):
+        self._rng_state = None if seed is not None else copy.deepcopy(self.env.unwrapped.np_random.bit_generator.state)
+        self._seed, self._actions = seed, []
+        return self._guard(self.env.reset, seed=seed, options=options)
+
+    def step(self, action):
+        self._actions.append(int(action))
+        return self._guard(self.env.step, action)
+
+    def snapshot(self) -> dict:
+        """JSON-able: how to rebuild the current episode up to now."""
+        return {"seed": self._seed, "rng_state": self._rng_state, "actions": list(self._actions)}
+
+    def restore_pending(self):
+        """Rebuild the episode of the snapshot in `self.pending` (set per sub-env with
+        `set_attr`); returns the observation it is at."""
+        snap, self.pending = self.pending, None
+        if snap["seed"] is None:
+            self.env.unwrapped.np_random.bit_generator.state = snap["rng_state"]
+        obs, _ = self.reset(seed=snap["seed"])
+        for a in snap["actions"]:
+            obs, *_ = self.step(a)
+        return obs
+
+
 def make_vector_env(env_id: str, num_envs: int, async_envs: bool = False, **make_kwargs) -> gym.vector.VectorEnv:
-    """A vector env of `num_envs` sub-envs with SAME_STEP autoreset (asserted)."""
+    """A vector env of `num_envs` sub-envs with SAME_STEP autoreset (asserted), each wrapped in
+    Replayable."""
     mode = "async" if async_envs else "sync"
     vector_kwargs = {"autoreset_mode": AutoresetMode.SAME_STEP}
     if async_envs:  # forking a process that runs JAX's threads can deadlock; spawn fresh workers
         vector_kwargs["context"] = "spawn"
-    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, vector_kwargs=vector_kwargs, **make_kwargs)
+    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, vector_kwargs=vector_kwargs,
+                        wrappers=[Replayable], **make_kwargs)
     if envs.metadata.get("autoreset_mode") != AutoresetMode.SAME_STEP:
         envs.close()
         raise EnvError(f"vector env for {env_id!r} does not use SAME_STEP autoreset")
+    envs.set_attr("env_index", list(range(num_envs)))
     return envs
+
+
+def snapshot(envs: gym.vector.VectorEnv) -> list:
+    """Every sub-env's Replayable snapshot."""
+    return list(envs.call("snapshot"))
+
+
+def restore(envs: gym.vector.VectorEnv, snapshots: list) -> np.ndarray:
+    """Rebuild every sub-env from its snapshot; returns the stacked observations (num_envs, obs_dim)."""
+    envs.set_attr("pending", list(snapshots))
+    return np.stack([np.asarray(o, np.float32) for o in envs.call("restore_pending")])
 
 
 def env_seeds(seeds, num_envs: int, stream: int = 0) -> list[int]:

@@ -1,7 +1,12 @@
-"""The host loop: step the vector envs, feed the fused device step, log, stop, evaluate, save.
+"""The host loop: step the vector envs, feed the fused device step, log, stop, checkpoint, evaluate.
 
 One jitted call per vector step: the host sends the transition batch and gets back the actions for
 the next observations (and ε); loss and Q are fetched only every `log_every` env steps.
+
+A run killed at any moment resumes exactly (`resume`): a checkpoint holds the whole AgentState,
+the host loop's bookkeeping, each sub-env's replayable snapshot (see envs.Replayable) and the byte
+length of each log, so a resumed run repeats nothing, loses nothing, and reaches the same result
+as an uninterrupted one.
 """
 
 from __future__ import annotations
@@ -9,7 +14,11 @@ from __future__ import annotations
 import contextlib
 import csv
 import json
+import math
 import os
+import signal
+import sys
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -24,7 +33,10 @@ from gymnasium.vector import AutoresetMode
 from jaxlander import checkpoint
 from jaxlander.agent import OUT_FIELDS, AgentState, Population, host_rows, make_agent
 from jaxlander.config import Config, ConfigError, members, relevant, validate, varied
-from jaxlander.envs import EnvSpec, EpisodeTracker, check_env, env_seeds, make_vector_env, true_next_obs
+from jaxlander.envs import (
+    EnvSpec, EpisodeTracker, check_env, env_seeds, failed_sub_env, make_vector_env, restore, snapshot,
+    true_next_obs,
+)
 from jaxlander.evaluate import evaluate
 from jaxlander.replay import Transition
 
@@ -32,6 +44,23 @@ EPISODE_COLUMNS = ["agent", "seed", "episode", "env_steps", "return", "length", 
 # Every agent is evaluated on the same seeded episodes, whatever population it trained in.
 EVAL_SEED = 10_000
 METRIC_COLUMNS = ["agent", "seed", "env_steps", "grad_steps", "loss", "q_mean", "epsilon", "env_steps_per_s", "wall_s"]
+LOG_FILES = ("episodes.csv", "metrics.csv")
+
+
+class TrainingError(RuntimeError):
+    """Training stopped on a failure (an env raised, every agent diverged); one line; exit 1."""
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM arrived: a checkpoint was saved and training stopped."""
+
+    def __init__(self, signum: int, path):
+        self.signum, self.path = signum, path
+        super().__init__(f"interrupted by {signal.Signals(signum).name}: checkpoint saved to {path}")
+
+
+class AlreadyFinished(Exception):
+    """`resume` of a run that has finished (its summary.json is written)."""
 
 
 @dataclass
@@ -47,11 +76,24 @@ class AgentRecord:
     solved_episode: int | None = None
     solved_env_steps: int | None = None
     solved_wall_s: float | None = None
+    diverged_at: int | None = None  # env step at which a non-finite loss, gradient or reward stopped it
+    diverged_reason: str | None = None
     last100: deque = field(default_factory=lambda: deque(maxlen=100))
 
     @property
     def mean100(self) -> float | None:
         return float(np.mean(self.last100)) if self.last100 else None
+
+    STATE = ("returns", "env_steps", "active", "solved_episode", "solved_env_steps", "solved_wall_s",
+             "diverged_at", "diverged_reason")
+
+    def to_json(self) -> dict:
+        return {k: getattr(self, k) for k in self.STATE}
+
+    def load_json(self, d: dict) -> None:
+        for k in self.STATE:
+            setattr(self, k, d[k])
+        self.last100 = deque(self.returns[-100:], maxlen=100)
 
 
 @dataclass
@@ -71,42 +113,65 @@ def prepare_run_dir(out) -> Path:
     """Create `out` for a new run; refuse one that already holds files (nothing is overwritten)."""
     run_dir = Path(out)
     if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
-        raise ConfigError(f"--out {run_dir} already exists and is not empty; choose a new run directory")
+        raise ConfigError(f"--out {run_dir} already exists and is not empty; choose a new run directory "
+                          f"(or continue it with --resume {run_dir})")
     run_dir.mkdir(parents=True, exist_ok=True)
     return run_dir
 
 
 class _Logs:
-    """episodes.csv and metrics.csv, appended as training goes (or nothing without a run dir)."""
+    """episodes.csv and metrics.csv, appended as training goes (or nothing without a run dir).
 
-    def __init__(self, run_dir: Path | None, varied_columns=()):
-        self.files = []
+    With `offsets` (from a checkpoint) each file is first cut back to that many bytes, so rows
+    written after the checkpoint are dropped and the resumed run appends from there.
+    """
+
+    def __init__(self, run_dir: Path | None, varied_columns=(), offsets: dict | None = None):
+        self.files = {}
         self.episodes = self.metrics = None
-        if run_dir is not None:
-            for name, cols in (("episodes.csv", EPISODE_COLUMNS), ("metrics.csv", METRIC_COLUMNS)):
-                cols = cols[:2] + list(varied_columns) + cols[2:]  # after agent, seed
-                f = open(run_dir / name, "w", newline="")
+        if run_dir is None:
+            return
+        for name, cols in zip(LOG_FILES, (EPISODE_COLUMNS, METRIC_COLUMNS)):
+            path = run_dir / name
+            if offsets is not None:
+                if not path.exists() or path.stat().st_size < offsets[name]:
+                    raise checkpoint.CheckpointError(
+                        f"{path} is shorter than at the checkpoint ({offsets[name]} bytes); cannot resume")
+                os.truncate(path, offsets[name])
+                f = open(path, "a", newline="")
                 w = csv.writer(f)
-                w.writerow(cols)
-                self.files.append(f)
-                setattr(self, name.split(".")[0], w)
+            else:
+                f = open(path, "w", newline="")
+                w = csv.writer(f)
+                w.writerow(cols[:2] + list(varied_columns) + cols[2:])  # varied columns after agent, seed
+            self.files[name] = f
+            setattr(self, name.split(".")[0], w)
 
     def flush(self):
-        for f in self.files:
+        for f in self.files.values():
             f.flush()
 
+    def offsets(self) -> dict:
+        """Flush, fsync and return each file's length: what a checkpoint records."""
+        out = {}
+        for name, f in self.files.items():
+            f.flush()
+            os.fsync(f.fileno())
+            out[name] = f.tell()
+        return out
+
     def close(self):
-        for f in self.files:
+        for f in self.files.values():
             f.close()
 
 
-def _progress(config: Config, num_agents: int, enabled: bool):
+def _progress(config: Config, num_agents: int, enabled: bool, initial: int = 0):
     if not enabled:
         return None
     from tqdm import tqdm
 
-    return tqdm(total=config.total_steps * num_agents, unit="step", unit_scale=True, dynamic_ncols=True,
-                mininterval=0.5, desc="train")
+    return tqdm(total=config.total_steps * num_agents, initial=initial, unit="step", unit_scale=True,
+                dynamic_ncols=True, mininterval=0.5, desc="train")
 
 
 def _postfix(records, eps, rate, by_index: bool) -> str:
@@ -126,19 +191,63 @@ def varied_values(rec: "AgentRecord", fields) -> list:
     return [getattr(rec.config, f) if relevant(rec.config, f) else "" for f in fields]
 
 
+def _warn(msg: str) -> None:
+    print(f"jaxlander: warning: {msg}", file=sys.stderr, flush=True)
+
+
 def train(config: Config, out=None, progress: bool = False, pin_cpu: bool | int = False) -> TrainResult:
     """Train one agent per seed in `config.seeds` (and per variant in `config.variants`) together,
-    as one vmapped program; write the run to `out` if given.
+    as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
 
     pin_cpu: run this thread (and the threads JAX starts from it) on one core for the duration
     (True: the last allowed core; an int: that one of the allowed cores).
     The loop is serial (envs, then device), and on a 2-core machine cross-core hand-offs cost more
     than XLA's parallel kernels gain (BENCHMARKS.md). It only reaches JAX's threads if JAX has not
     run anything yet in this process; the CLI sets it for in-process envs without --overlap.
-    Returns a TrainResult whose `summary` is what summary.json holds.
+    Returns a TrainResult whose `summary` is what summary.json holds. Raises TrainingError when an
+    env fails or every agent diverges, Interrupted after SIGINT/SIGTERM (a checkpoint saved).
     """
+    config = validate(config)
     with _pinned(pin_cpu):
-        return _train(validate(config), out, progress)
+        spec = check_env(config.env_id)
+        run_dir = prepare_run_dir(out) if out is not None else None
+        if run_dir is not None:
+            (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+        run = _Run(config, spec, run_dir)
+        run.start()
+        return run.execute(progress)
+
+
+def resume(run_dir, progress: bool = False, pin_cpu: bool | int = False, check=None) -> TrainResult:
+    """Continue the run in `run_dir` from its newest good checkpoint, exactly as if never stopped.
+
+    check(saved_config): called before anything is changed; raise ConfigError there to refuse a
+    resume with other settings. Raises AlreadyFinished for a finished run, CheckpointError when
+    no checkpoint is usable.
+    """
+    run_dir = Path(run_dir)
+    if not (run_dir / "config.json").exists():
+        raise checkpoint.CheckpointError(f"{run_dir} is not a jaxlander run directory (no config.json)")
+    if (run_dir / "summary.json").exists():
+        raise AlreadyFinished(f"{run_dir} has already finished (summary.json is written); nothing to resume")
+    with _pinned(pin_cpu):
+        saved = validate(Config.from_dict(json.loads((run_dir / "config.json").read_text())))
+        if not checkpoint.checkpoints(run_dir, clean=True):
+            # Stopped before its first checkpoint: nothing was kept, so it starts over, and says so.
+            if check is not None:
+                check(saved)
+            _warn(f"{run_dir} has no checkpoint yet (it stopped before the first); starting it from the beginning")
+            run = _Run(saved, check_env(saved.env_id), run_dir)
+            run.start()
+            return run.execute(progress)
+        loaded = checkpoint.load_latest(run_dir, warn=_warn)
+        if checkpoint.config_hash(saved) != checkpoint.config_hash(loaded.config):
+            raise checkpoint.CheckpointError(f"{loaded.path} was written with another config than {run_dir}/config.json")
+        if check is not None:
+            check(saved)
+        run = _Run(saved, loaded.spec, run_dir, population=loaded.population)
+        run.restore(loaded)
+        return run.execute(progress)
 
 
 @contextlib.contextmanager
@@ -156,156 +265,303 @@ def _pinned(enabled):
         os.sched_setaffinity(0, before)
 
 
-def _train(config: Config, out, progress: bool) -> TrainResult:
-    spec = check_env(config.env_id)
-    run_dir = prepare_run_dir(out) if out is not None else None
-    if run_dir is not None:
-        (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+@contextlib.contextmanager
+def _signals_to(run: "_Run"):
+    """SIGINT and SIGTERM set a flag the loop checks once per vector step (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    def handler(signum, frame):
+        run.stop_signal = signum
 
-    agent_configs, columns = members(config), varied(config)
-    num_agents, n = len(agent_configs), config.num_envs
-    population = Population(make_agent(config, spec.obs_dim, spec.num_actions), num_agents)
-    records = [AgentRecord(i, m.seeds[0], m) for i, m in enumerate(agent_configs)]
-    logs = _Logs(run_dir, columns)
-    bar = _progress(config, num_agents, progress)
-    envs = make_vector_env(config.env_id, num_agents * n, config.async_envs)
-    # The agents still in the vmapped program, by global index; see _compact.
-    live = _Live(population, list(range(num_agents)), envs)
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        t_start = time.perf_counter()
-        obs, _ = envs.reset(seed=env_seeds([r.seed for r in records], n))
-        packed = population.pack(population.init_members(agent_configs))
-        packed, actions = population.act(packed, obs.reshape(num_agents, n, -1))
-        actions = np.asarray(actions)
-        tracker = EpisodeTracker(num_agents * n)
-        active = np.ones(num_agents, bool)
-        compile_s = None
-        t_timed = steps_timed = 0
-        next_log = config.log_every
-        last_postfix = 0.0
-        eps = np.full(num_agents, config.eps_start)
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+class _Run:
+    """One training run's loop state: everything a checkpoint must hold to continue it exactly."""
+
+    def __init__(self, config: Config, spec: EnvSpec, run_dir: Path | None, population: Population | None = None):
+        self.config, self.spec, self.run_dir = config, spec, run_dir
+        self.agent_configs, self.columns = members(config), varied(config)
+        self.num_agents, self.n = len(self.agent_configs), config.num_envs
+        self.population = population or Population(make_agent(config, spec.obs_dim, spec.num_actions), self.num_agents)
+        self.records = [AgentRecord(i, m.seeds[0], m) for i, m in enumerate(self.agent_configs)]
+        self.next_log = config.log_every
+        self.next_checkpoint = config.checkpoint_every if config.checkpoint_every > 0 else math.inf
+        self.wall_before = 0.0  # wall-clock seconds of the sessions before a resume
+        self.compile_s = None
+        self.finished = False
+        self.stop_signal = None
+        self.logs = None
+
+    # ---- starting ------------------------------------------------------------------------------
+    def start(self) -> None:
+        c, n = self.config, self.n
+        envs = make_vector_env(c.env_id, self.num_agents * n, c.async_envs)
+        self.live = _Live(self.population, list(range(self.num_agents)), envs)
+        self.t_start = time.perf_counter()
+        obs, _ = envs.reset(seed=env_seeds([r.seed for r in self.records], n))
+        packed = self.population.pack(self.population.init_members(self.agent_configs))
+        packed, actions = self.population.act(packed, obs.reshape(self.num_agents, n, -1))
+        self.packed, self.obs, self.actions = packed, obs, np.asarray(actions)
+        self.tracker = EpisodeTracker(self.num_agents * n)
+        self.active = np.ones(self.num_agents, bool)
+        self.eps = np.full(self.num_agents, c.eps_start)
+        self.logs = _Logs(self.run_dir, self.columns)
+
+    def restore(self, loaded: checkpoint.Loaded) -> None:
+        h, arrays, n = loaded.host, loaded.host_arrays, self.n
+        for rec, d in zip(self.records, h["records"]):
+            rec.load_json(d)
+        self.next_log, self.wall_before, self.compile_s = h["next_log"], h["wall_s"], h["compile_s"]
+        self.next_checkpoint = h["next_checkpoint"] if h["next_checkpoint"] is not None else math.inf
+        self.finished = h["finished"]
+        live_index = h["live"]
+        envs = make_vector_env(self.config.env_id, len(live_index) * n, self.config.async_envs)
+        self.live = _Live(self.population, list(range(self.num_agents)), envs)
+        self.t_start = time.perf_counter()
+        obs = restore(envs, h["envs"])
+        if not np.array_equal(obs, arrays["obs"]):
+            _warn(f"replaying the envs of {loaded.path.name} did not reproduce their observations: "
+                  f"{self.config.env_id} is not deterministic, so the resumed run will differ")
+        state = loaded.state
+        if live_index != list(range(self.num_agents)):
+            self.live.dropped = {g: jax.tree.map(lambda x, g=g: x[g], state)
+                                 for g in range(self.num_agents) if g not in live_index}
+            self.live.population = Population(self.population.agent, len(live_index))
+            self.live.index = list(live_index)
+            state = jax.tree.map(lambda x: x[np.array(live_index)], state)
+        self.packed = self.live.population.pack(state)
+        self.obs, self.actions = arrays["obs"], arrays["actions"]
+        self.active, self.eps = arrays["active"], arrays["eps"]
+        self.tracker = EpisodeTracker(len(live_index) * n)
+        self.tracker.returns, self.tracker.lengths = arrays["tracker_returns"], arrays["tracker_lengths"]
+        self.logs = _Logs(self.run_dir, self.columns, offsets=h["logs"]) if self.run_dir is not None else _Logs(None)
+
+    # ---- checkpoints ---------------------------------------------------------------------------
+    def save_checkpoint(self, finished: bool = False):
+        if self.run_dir is None:
+            return None
+        step = max(r.env_steps for r in self.records)
+        host = {
+            "records": [r.to_json() for r in self.records],
+            "next_log": self.next_log,
+            "next_checkpoint": None if math.isinf(self.next_checkpoint) else self.next_checkpoint,
+            "wall_s": self.wall(),
+            "compile_s": self.compile_s,
+            "finished": finished,
+            "live": list(self.live.index),
+            "envs": snapshot(self.live.envs),
+            "logs": self.logs.offsets(),
+        }
+        arrays = {"obs": np.asarray(self.obs), "actions": np.asarray(self.actions), "active": self.active,
+                  "eps": np.asarray(self.eps), "tracker_returns": self.tracker.returns,
+                  "tracker_lengths": self.tracker.lengths}
+        state = self.live.state_of_all(self.packed)
+        return checkpoint.save(self.run_dir, state, self.config, self.spec, host, arrays, step,
+                               keep=self.config.keep_checkpoints)
+
+    def wall(self) -> float:
+        return self.wall_before + time.perf_counter() - self.t_start
+
+    # ---- the loop ------------------------------------------------------------------------------
+    def execute(self, progress: bool) -> TrainResult:
+        c = self.config
+        bar = _progress(c, self.num_agents, progress, initial=sum(r.env_steps for r in self.records))
+        try:
+            if not self.finished:
+                with _signals_to(self):
+                    self._loop(bar)
+                    self.save_checkpoint(finished=True)
+                    self.finished = True
+        finally:
+            self.live.envs.close()
+            if bar is not None:
+                bar.close()
+            self.logs.close()
+        return self._finish()
+
+    def _env_step(self, actions):
+        envs = self.live.envs
+        quiet = self.config.async_envs  # gymnasium logs a worker's traceback before re-raising it
+        level = gym.logger.min_level
+        try:
+            if quiet:
+                gym.logger.min_level = gym.logger.ERROR + 10  # above ERROR: silent
+            return envs.step(actions)
+        except Exception as exc:
+            i = failed_sub_env(exc)
+            who = ""
+            if i is not None:
+                rec = self.records[self.live.index[i // self.n]]
+                who = f" of agent {rec.index} (seed {rec.seed}) at its env step {rec.env_steps}"
+            kept = ("; the last checkpoint is kept" if self.run_dir is not None and checkpoint.checkpoints(self.run_dir)
+                    else "")
+            msg = " ".join(str(exc).split())
+            if self.config.async_envs:
+                with contextlib.suppress(Exception):
+                    envs.close(terminate=True)
+            raise TrainingError(f"env {self.config.env_id}{who} failed: {msg}{kept}") from None
+        finally:
+            gym.logger.min_level = level
+
+    def _freeze(self, p: int, reason: str) -> None:
+        rec = self.records[self.live.index[p]]
+        if rec.active:
+            rec.active = False
+            rec.diverged_at, rec.diverged_reason = rec.env_steps, reason
+            self.active[p] = False
+            _warn(f"agent {rec.index} (seed {rec.seed}) diverged at env step {rec.env_steps} ({reason}); "
+                  f"it is frozen at its last finite state")
+
+    def _loop(self, bar) -> None:
+        c, spec, n, records, logs = self.config, self.spec, self.n, self.records, self.logs
+        t_timed, steps_timed, last_postfix = None, 0, 0.0
         learn_out = None
-        while active.any():
-            pop, p_now, envs = live.population, len(live.index), live.envs
-            if config.overlap:  # the learner works on the device while the host steps the envs
-                packed, learn_out = pop.train(packed, active)
-            next_obs, reward, term, trunc, info = envs.step(actions.reshape(-1) + spec.action_start)
+        while self.active.any():
+            if self.stop_signal is not None:
+                raise Interrupted(self.stop_signal, self.save_checkpoint())
+            pop, p_now = self.live.population, len(self.live.index)
+            active = self.active
+            if c.overlap:  # the learner works on the device while the host steps the envs
+                self.packed, learn_out = pop.train(self.packed, active)
+            next_obs, reward, term, trunc, info = self._env_step(self.actions.reshape(-1) + spec.action_start)
+            bad_reward = ~np.isfinite(reward).reshape(p_now, n).all(axis=1)
+            for p in np.flatnonzero(bad_reward & active):
+                self._freeze(int(p), "non-finite reward from its env")
+            if not active.any():
+                break
             done = term | trunc
             batch = Transition(
-                obs=obs.reshape(p_now, n, -1),
-                action=actions,
+                obs=self.obs.reshape(p_now, n, -1),
+                action=self.actions,
                 reward=reward.astype(np.float32).reshape(p_now, n),
                 next_obs=true_next_obs(next_obs, done, info).reshape(p_now, n, -1),
                 terminated=term.reshape(p_now, n),
             )
             rows = host_rows(batch, done.reshape(p_now, n), next_obs.reshape(p_now, n, -1))
-            if config.overlap:
-                packed, out = pop.observe_act(packed, rows, active)
+            if c.overlap:
+                self.packed, out = pop.observe_act(self.packed, rows, active)
             else:
-                packed, out = pop.step(packed, rows, active)  # returns at once; the device works on
-            finished = tracker.step(reward, done)  # host bookkeeping overlaps the device step
-            obs = next_obs
+                self.packed, out = pop.step(self.packed, rows, active)  # returns at once; the device works on
+            finished = self.tracker.step(reward, done)  # host bookkeeping overlaps the device step
+            self.obs = next_obs
             out = np.asarray(out)  # waits for the step: the next actions are needed now
-            actions = out[:, :n].astype(np.int64)
-            eps = out[:, n + OUT_FIELDS.index("epsilon")]
+            self.actions = out[:, :n].astype(np.int64)
+            self.eps = out[:, n + OUT_FIELDS.index("epsilon")]
+            finite = out[:, n + OUT_FIELDS.index("finite")] if learn_out is None else np.asarray(learn_out)[:, 3]
             now = time.perf_counter()
-            if compile_s is None:
-                compile_s = now - t_start
+            if t_timed is None:  # the first call compiles
+                if self.compile_s is None:
+                    self.compile_s = now - self.t_start
                 t_timed = now
             else:
                 steps_timed += int(active.sum()) * n
-            wall = now - t_start
+            wall = self.wall()
 
             stepped = active.copy()
             for i, ret, length in finished:
                 p = i // n
-                rec = records[live.index[p]]
+                rec = records[self.live.index[p]]
                 if not rec.active:  # stopped before this step, or earlier in it
                     continue
                 rec.returns.append(ret)
                 rec.last100.append(ret)
                 if logs.episodes:
-                    logs.episodes.writerow([rec.index, rec.seed, *varied_values(rec, columns), len(rec.returns),
-                                            rec.env_steps + n, f"{ret:.3f}", length, f"{float(eps[p]):.5f}",
+                    logs.episodes.writerow([rec.index, rec.seed, *varied_values(rec, self.columns), len(rec.returns),
+                                            rec.env_steps + n, f"{ret:.3f}", length, f"{float(self.eps[p]):.5f}",
                                             f"{wall:.3f}"])
                 if (rec.solved_episode is None and len(rec.last100) == 100
-                        and rec.mean100 >= config.solved_threshold):
+                        and rec.mean100 >= c.solved_threshold):
                     rec.solved_episode, rec.solved_env_steps, rec.solved_wall_s = (
                         len(rec.returns), rec.env_steps + n, wall)
-                    if config.stop_when_solved:
+                    if c.stop_when_solved:
                         rec.active = False
-                if config.max_episodes is not None and len(rec.returns) >= config.max_episodes:
+                if c.max_episodes is not None and len(rec.returns) >= c.max_episodes:
                     rec.active = False
-            for p, g in enumerate(live.index):
+            for p, g in enumerate(self.live.index):
                 rec = records[g]
                 if stepped[p]:
                     rec.env_steps += n
-                    if rec.env_steps >= config.total_steps:
+                    if rec.env_steps >= c.total_steps:
                         rec.active = False
                 active[p] = rec.active
+            for p in np.flatnonzero(stepped & (finite < 0.5)):
+                self._freeze(int(p), "non-finite loss or gradient; the step was discarded")
 
+            rate = steps_timed / max(now - t_timed, 1e-9)
             if bar is not None:
                 bar.update(int(stepped.sum()) * n)
                 if now - last_postfix > 0.5:
-                    rate = steps_timed / max(now - t_timed, 1e-9)
-                    bar.set_postfix_str(_postfix(records, _global(eps, live, num_agents), rate, bool(columns)),
-                                        refresh=False)
+                    bar.set_postfix_str(_postfix(records, _global(self.eps, self.live, self.num_agents), rate,
+                                                 bool(self.columns)), refresh=False)
                     last_postfix = now
-            if max(r.env_steps for r in records) >= next_log or not active.any():
-                next_log += config.log_every
+            top = max(r.env_steps for r in records)
+            if top >= self.next_log or not active.any():
+                self.next_log += c.log_every
                 extra = out[:, n:] if learn_out is None else np.concatenate([out[:, n:], np.asarray(learn_out)], axis=1)
-                live_records = [records[g] for g in live.index]
-                _log_metrics(logs, live_records, columns, extra, steps_timed / max(now - t_timed, 1e-9), wall)
+                _log_metrics(logs, [records[g] for g in self.live.index], self.columns, extra, rate, wall)
                 logs.flush()
-            if config.compact and not config.async_envs and 2 * active.sum() <= p_now and p_now >= 4:
-                packed, keep = _compact(live, packed, active)
-                obs, actions, active, eps = obs.reshape(p_now, n, -1)[keep].reshape(-1, obs.shape[-1]), \
-                    actions[keep], active[keep], eps[keep]
-                tracker.returns = tracker.returns.reshape(p_now, n)[keep].reshape(-1)
-                tracker.lengths = tracker.lengths.reshape(p_now, n)[keep].reshape(-1)
+            if c.compact and not c.async_envs and 2 * active.sum() <= p_now and p_now >= 4:
+                self.packed, keep = _compact(self.live, self.packed, active)
+                self.obs = self.obs.reshape(p_now, n, -1)[keep].reshape(-1, self.obs.shape[-1])
+                self.actions, self.active, self.eps = self.actions[keep], active[keep], self.eps[keep]
+                self.tracker.returns = self.tracker.returns.reshape(p_now, n)[keep].reshape(-1)
+                self.tracker.lengths = self.tracker.lengths.reshape(p_now, n)[keep].reshape(-1)
                 learn_out = None
-        train_end = time.perf_counter()
-    finally:
-        live.envs.close()
-        if bar is not None:
-            bar.close()
-        logs.close()
+            if top >= self.next_checkpoint and self.active.any():
+                while self.next_checkpoint <= top:
+                    self.next_checkpoint += c.checkpoint_every
+                self.save_checkpoint()
+        self.rate = steps_timed / max(time.perf_counter() - t_timed, 1e-9) if t_timed is not None else None
 
-    packed = live.state_of_all(packed)
-    state = packed
-    wall_train = train_end - t_start
-    timed = train_end - t_timed
-    if run_dir is not None:
-        checkpoint.save(run_dir / "checkpoint", state, config, spec)
-    eval_returns = None
-    if config.eval_episodes > 0:
-        eval_returns = evaluate(population, state.params, spec, config.eval_episodes, seed=EVAL_SEED)
-    summary = {
-        "wall_s": wall_train,
-        "compile_s": compile_s,
-        "env_steps_per_s": steps_timed / timed if timed > 0 else None,
-        "env_steps": int(sum(r.env_steps for r in records)),
-        "varied": columns,
-        "agents": [
-            {
-                "agent": r.index,
-                "seed": r.seed,
-                **dict(zip(columns, varied_values(r, columns))),
-                "episodes": len(r.returns),
-                "env_steps": r.env_steps,
-                "solved_episode": r.solved_episode,
-                "solved_env_steps": r.solved_env_steps,
-                "solved_wall_s": r.solved_wall_s,
-                "final_mean100": r.mean100,
-                "eval_mean": float(np.mean(eval_returns[r.index])) if eval_returns is not None else None,
-                "eval_std": float(np.std(eval_returns[r.index])) if eval_returns is not None else None,
-            }
-            for r in records
-        ],
-    }
-    if run_dir is not None:
-        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return TrainResult(config, spec, population, state, records, summary, run_dir)
+    # ---- the end -------------------------------------------------------------------------------
+    def _finish(self) -> TrainResult:
+        c, records = self.config, self.records
+        state = self.live.state_of_all(self.packed)
+        wall_train = self.wall()
+        eval_returns = None
+        if c.eval_episodes > 0:
+            eval_returns = evaluate(self.population, state.params, self.spec, c.eval_episodes, seed=EVAL_SEED)
+        summary = {
+            "wall_s": wall_train,
+            "compile_s": self.compile_s,
+            "env_steps_per_s": getattr(self, "rate", None),
+            "env_steps": int(sum(r.env_steps for r in records)),
+            "varied": self.columns,
+            "agents": [
+                {
+                    "agent": r.index,
+                    "seed": r.seed,
+                    **dict(zip(self.columns, varied_values(r, self.columns))),
+                    "episodes": len(r.returns),
+                    "env_steps": r.env_steps,
+                    "solved_episode": r.solved_episode,
+                    "solved_env_steps": r.solved_env_steps,
+                    "solved_wall_s": r.solved_wall_s,
+                    "final_mean100": r.mean100,
+                    "diverged_at": r.diverged_at,
+                    "eval_mean": float(np.mean(eval_returns[r.index])) if eval_returns is not None else None,
+                    "eval_std": float(np.std(eval_returns[r.index])) if eval_returns is not None else None,
+                }
+                for r in records
+            ],
+        }
+        if self.run_dir is not None:
+            tmp = self.run_dir / "summary.json.tmp"
+            tmp.write_text(json.dumps(summary, indent=2) + "\n")
+            os.replace(tmp, self.run_dir / "summary.json")
+        diverged = [r for r in records if r.diverged_at is not None]
+        if diverged and len(diverged) == len(records):
+            r = diverged[0]
+            raise TrainingError(f"training stopped: every agent diverged (agent {r.index}, seed {r.seed}, at env step "
+                                f"{r.diverged_at}: {r.diverged_reason})")
+        return TrainResult(c, self.spec, self.population, state, records, summary, self.run_dir)
 
 
 class _Live:

@@ -38,6 +38,8 @@ PINNED = dict(
     solved_threshold=200.0,
     eval_episodes=0,
     log_every=5_000,
+    checkpoint_every=50_000,
+    keep_checkpoints=2,
     preset="fast",
     variants=(),
 )

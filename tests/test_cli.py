@@ -68,7 +68,7 @@ def test_bad_train_flags_exit_2_with_one_line(capsys, tmp_path, flags, fragment)
     [
         pytest.param([], "command", id="no-command"),
         pytest.param(["fly"], "invalid choice", id="unknown-command"),
-        pytest.param(["evaluate", "{tmp}/missing"], "cannot read checkpoint", id="evaluate-missing"),
+        pytest.param(["evaluate", "{tmp}/missing"], "no checkpoint in", id="evaluate-missing"),
         pytest.param(["evaluate", "{tmp}", "--episodes", "0"], "--episodes", id="evaluate-episodes"),
         pytest.param(["evaluate", "{tmp}", "--epsilon", "2"], "--epsilon", id="evaluate-epsilon"),
         pytest.param(["plot", "{tmp}/missing", "--out", "{tmp}/f.png"], "episodes.csv not found", id="plot-missing"),
@@ -192,7 +192,7 @@ def test_cli_end_to_end(tmp_path):
     assert f"run: {run}" in p.stdout
     assert "seed 0:" in p.stdout and "seed 1:" in p.stdout
 
-    assert {"config.json", "episodes.csv", "metrics.csv", "summary.json", "checkpoint"} <= {
+    assert {"config.json", "episodes.csv", "metrics.csv", "summary.json", "checkpoints"} <= {
         x.name for x in run.iterdir()}
     config = json.loads((run / "config.json").read_text())
     assert config["preset"] == "report" and config["seeds"] == [0, 1] and config["buffer_size"] == 5000
@@ -219,7 +219,8 @@ def test_cli_end_to_end(tmp_path):
         assert a["env_steps"] == 600
         assert a["eval_mean"] is not None and a["eval_std"] is not None
         assert a["episodes"] == sum(1 for r in episodes if int(r[1]) == a["seed"])
-    assert (run / "checkpoint" / "meta.json").is_file() and (run / "checkpoint" / "state.npz").is_file()
+    final = run / "checkpoints" / "ckpt-000000000600"  # the final checkpoint, named by env steps
+    assert (final / "meta.json").is_file() and (final / "state.npz").is_file()
 
     video = run / "v.mp4"
     p = run_cli("evaluate", run, "--episodes", 2, "--video", video)

@@ -1,0 +1,43 @@
+"""Faulty envs for the reliability tests. Importing this module registers them, so they can be
+made as `fake_envs:<id>` by name, in this process and in async env workers alike."""
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.envs.classic_control.cartpole import CartPoleEnv
+
+CRASH_ID = "jaxlander-test/Crash-v0"
+NAN_REWARD_ID = "jaxlander-test/NanReward-v0"
+CRASH_AT = 400  # the env's own step count (over all its episodes) at which it raises
+NAN_AT = 150
+
+
+class CrashEnv(CartPoleEnv):
+    """CartPole that raises mid-episode on its CRASH_AT-th step."""
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.total_steps = 0
+
+    def step(self, action):
+        self.total_steps += 1
+        if self.total_steps == CRASH_AT:
+            raise RuntimeError(f"simulated physics failure at step {self.total_steps}")
+        return super().step(action)
+
+
+class NanRewardEnv(CartPoleEnv):
+    """CartPole whose NAN_AT-th step returns a NaN reward."""
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.total_steps = 0
+
+    def step(self, action):
+        self.total_steps += 1
+        obs, reward, terminated, truncated, info = super().step(action)
+        return obs, (np.nan if self.total_steps == NAN_AT else reward), terminated, truncated, info
+
+
+if CRASH_ID not in gym.registry:
+    gym.register(id=CRASH_ID, entry_point=CrashEnv, max_episode_steps=500)
+    gym.register(id=NAN_REWARD_ID, entry_point=NanRewardEnv, max_episode_steps=500)

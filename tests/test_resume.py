@@ -1,0 +1,248 @@
+"""A run stopped at any moment resumes exactly: from any checkpoint, after kill -9 (ten times in a
+row), after SIGINT or SIGTERM. Faults (an env raising, a diverging agent) stop or freeze cleanly."""
+
+import csv
+import glob
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jaxlander import checkpoint, cli
+from jaxlander.train import resume, train
+
+import fake_envs
+from support import pinned_config
+
+TESTS = Path(__file__).parent
+# A mixed population whose agents stop at different times (so it is compacted mid-run).
+MIXED = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32),
+                      seeds=(0, 1, 2), total_steps=3000, max_episodes=None, log_every=400, checkpoint_every=400,
+                      keep_checkpoints=100, eval_episodes=3,
+                      variants=((("lr", 1e-3),), (("lr", 3e-3), ("target_update", "soft")),))
+
+
+def without(rows, *names):
+    return [{k: v for k, v in r.items() if k not in names} for r in rows]
+
+
+def read_rows(run, name):
+    with open(run / name, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def assert_same_run(a: Path, b: Path):
+    """Everything but wall-clock times and rates is identical, the final state bit for bit."""
+    assert without(read_rows(a, "episodes.csv"), "wall_s") == without(read_rows(b, "episodes.csv"), "wall_s")
+    assert (without(read_rows(a, "metrics.csv"), "wall_s", "env_steps_per_s")
+            == without(read_rows(b, "metrics.csv"), "wall_s", "env_steps_per_s"))
+    sa, sb = (json.loads((r / "summary.json").read_text()) for r in (a, b))
+    assert without(sa["agents"], "solved_wall_s") == without(sb["agents"], "solved_wall_s")
+    la, lb = checkpoint.load_latest(a), checkpoint.load_latest(b)
+    assert la.path.name == lb.path.name
+    for x, y in zip(jax.tree.leaves(la.state), jax.tree.leaves(lb.state)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def rewind(run: Path, to: Path, keep_step: int) -> None:
+    """A copy of `run` as it was when checkpoint `keep_step` was the newest (later rows stay in the
+    logs, as after a crash: the resume must cut them)."""
+    shutil.copytree(run, to)
+    (to / "summary.json").unlink()
+    for ckpt in checkpoint.checkpoints(to):
+        if int(ckpt.name.split("-")[1]) > keep_step:
+            shutil.rmtree(ckpt)
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    run = tmp_path_factory.mktemp("ref") / "run"
+    cfg = MIXED.replace(max_episodes=90)  # agents stop between ~1000 and 3000 steps: compacted 6 -> 3
+    result = train(cfg, out=run)
+    steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(run))
+    return run, result, steps
+
+
+def test_reference_run_compacted(reference):
+    run, result, steps = reference
+    stops = sorted(r.env_steps for r in result.agents)
+    assert stops[0] < 1500 and stops[-1] > stops[0]  # agents stopped at different times
+    assert len(steps) >= 5
+
+
+@pytest.mark.parametrize("which", ["first", "middle", "last-before-end"])
+def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(reference, tmp_path, which):
+    run, _, steps = reference
+    step = {"first": steps[0], "middle": steps[len(steps) // 2], "last-before-end": steps[-2]}[which]
+    copy = tmp_path / "copy"
+    rewind(run, copy, step)
+    resume(copy)
+    assert_same_run(run, copy)
+
+
+def test_resume_with_overlap_and_two_envs(tmp_path):
+    cfg = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(16,),
+                        num_envs=2, overlap=True, updates_per_step=2, total_steps=2000, checkpoint_every=300,
+                        keep_checkpoints=50, log_every=300)
+    train(cfg, out=tmp_path / "run")
+    steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
+    rewind(tmp_path / "run", tmp_path / "copy", steps[len(steps) // 2])
+    resume(tmp_path / "copy")
+    assert_same_run(tmp_path / "run", tmp_path / "copy")
+
+
+# ---- the CLI, in subprocesses ----------------------------------------------------------------------
+
+CLI_RUN = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "20000", "--hidden", "32", "32",
+           "--total-steps", "5000", "--checkpoint-every", "250", "--log-every", "100", "--eval-episodes", "5",
+           "--no-stop-when-solved",
+           "--no-progress"]
+
+
+def cli_env():
+    return dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(TESTS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+
+
+def start(*args):
+    return subprocess.Popen([sys.executable, "-m", "jaxlander.cli", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=cli_env())
+
+
+def run_cli(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "jaxlander.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout, env=cli_env())
+
+
+@pytest.fixture(scope="module")
+def cli_reference(tmp_path_factory):
+    run = tmp_path_factory.mktemp("cliref") / "run"
+    p = run_cli("train", *CLI_RUN, "--out", run)
+    assert p.returncode == 0, p.stderr
+    return run
+
+
+def log_size(run: Path) -> int:
+    path = run / "episodes.csv"
+    return path.stat().st_size if path.exists() else 0
+
+
+@pytest.mark.slow
+def test_kill_9_ten_times_then_the_same_result(cli_reference, tmp_path):
+    """Killed at random moments (mid-checkpoint included: one is written every 250 env steps),
+    resumed each time; the finished run equals the uninterrupted one."""
+    run = tmp_path / "run"
+    rng = random.Random(0)
+    proc = start("train", *CLI_RUN, "--out", run)
+    kills = 0
+    while kills < 10:
+        before = log_size(run)
+        t = time.time()
+        while log_size(run) <= before and proc.poll() is None:  # training (not starting up) again
+            assert time.time() - t < 120
+            time.sleep(0.02)
+        time.sleep(rng.uniform(0.0, 0.8))
+        if proc.poll() is not None:  # finished before the kill
+            break
+        proc.kill()  # SIGKILL
+        proc.wait()
+        kills += 1
+        proc = start("train", "--resume", run, "--no-progress")
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert kills == 10, f"only {kills} kills before the run finished"
+    episodes = [int(r["episode"]) for r in read_rows(run, "episodes.csv")]
+    assert episodes == list(range(1, len(episodes) + 1))  # contiguous, no duplicates
+    assert_same_run(cli_reference, run)
+    assert not glob.glob(str(run / "checkpoints" / ".tmp-*"))
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_saves_a_checkpoint_and_exits_cleanly(cli_reference, tmp_path, sig, code):
+    run = tmp_path / "run"
+    proc = start("train", *CLI_RUN, "--checkpoint-every", "100000", "--out", run)
+    while not (run / "episodes.csv").exists() or len(read_rows(run, "episodes.csv")) < 20:
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == code, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and f"interrupted by {sig.name}" in lines[0] and "--resume" in lines[0], err
+    assert len(checkpoint.checkpoints(run)) == 1
+    p = run_cli("train", "--resume", run, "--no-progress", "--checkpoint-every", "100000")
+    assert p.returncode == 0, p.stderr
+    # Checkpoint cadence differs from the reference, the results may not.
+    assert_same_run_except_checkpoints(cli_reference, run)
+
+
+def assert_same_run_except_checkpoints(a, b):
+    assert without(read_rows(a, "episodes.csv"), "wall_s") == without(read_rows(b, "episodes.csv"), "wall_s")
+    sa, sb = (json.loads((r / "summary.json").read_text()) for r in (a, b))
+    assert without(sa["agents"], "solved_wall_s") == without(sb["agents"], "solved_wall_s")
+
+
+def test_resume_refuses_another_config_and_a_finished_run(cli_reference, capsys, tmp_path):
+    copy = tmp_path / "copy"
+    oldest = checkpoint.checkpoints(cli_reference)[-1]
+    rewind(cli_reference, copy, int(oldest.name.split("-")[1]))
+    code = cli.main(["train", "--resume", str(copy), "--lr", "0.01", "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "--lr 0.01 differs from the run's 0.001" in err
+    assert [c.name for c in checkpoint.checkpoints(copy)] == [oldest.name]  # nothing changed
+    code = cli.main(["train", "--resume", str(cli_reference), "--no-progress"])
+    out = capsys.readouterr().out
+    assert code == 0 and "already finished" in out
+
+
+# ---- faults ----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("async_envs", [False, True])
+def test_env_raising_mid_episode_names_env_and_agent(tmp_path, async_envs):
+    run = tmp_path / "run"
+    p = run_cli("train", "--env-id", f"fake_envs:{fake_envs.CRASH_ID}", "--preset", "report", "--seeds", "5", "6",
+                "--buffer-size", "5000", "--hidden", "16", "--total-steps", "5000", "--checkpoint-every", "100",
+                "--no-progress", "--out", run, *(["--async-envs"] if async_envs else []), timeout=180)
+    assert p.returncode == 1, p.stderr
+    lines = [l for l in p.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1, p.stderr
+    assert f"env fake_envs:{fake_envs.CRASH_ID} of agent 0 (seed 5) at its env step {fake_envs.CRASH_AT - 1}" in lines[0]
+    assert "simulated physics failure" in lines[0] and "last checkpoint is kept" in lines[0]
+    loaded = checkpoint.load_latest(run)  # the last checkpoint is intact
+    assert max(r["env_steps"] for r in loaded.host["records"]) == 300
+
+
+def test_diverging_agent_is_frozen_and_reported_others_go_on(tmp_path, capfd):
+    cfg = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(16,),
+                        seeds=(0,), total_steps=2000, checkpoint_every=500, keep_checkpoints=10,
+                        loss="mse", variants=((("lr", 1e-3),), (("lr", 1e30),)))
+    result = train(cfg, out=tmp_path / "run")
+    err = capfd.readouterr().err
+    good, bad = result.summary["agents"]
+    assert good["diverged_at"] is None and good["env_steps"] == 2000
+    assert bad["diverged_at"] is not None and bad["env_steps"] == bad["diverged_at"] < 2000
+    assert f"agent 1 (seed 0) diverged at env step {bad['diverged_at']}" in err
+    for ckpt in checkpoint.checkpoints(tmp_path / "run"):  # no NaN ever reached a checkpoint
+        state = checkpoint.load(ckpt).state
+        for leaf in jax.tree.leaves((state.params, state.target_params, state.opt_state)):
+            assert np.all(np.isfinite(np.asarray(leaf)))
+
+
+def test_single_agent_nan_reward_stops_with_a_message(tmp_path, capsys):
+    code = cli.main(["train", "--env-id", f"fake_envs:{fake_envs.NAN_REWARD_ID}", "--preset", "report",
+                     "--buffer-size", "5000", "--hidden", "16", "--total-steps", "3000", "--no-progress",
+                     "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert f"agent 0 (seed 0) diverged at env step {fake_envs.NAN_AT - 1} (non-finite reward" in err
+    assert err.strip().splitlines()[-1].startswith("jaxlander: error: training stopped: every agent diverged")
+    state = checkpoint.load_latest(tmp_path / "run").state
+    assert np.all(np.isfinite(np.asarray(state.buffer.rows)))  # the NaN transition was never stored
