@@ -3,6 +3,7 @@
 Library use:
     config = jaxlander.preset("fast")            # or jaxlander.Config(...)
     result = jaxlander.train(config, out="runs/x")
+    result = jaxlander.resume("runs/x")           # continue a stopped run exactly
 The pure pieces (one agent; vmap them for populations) are importable too:
     agent = jaxlander.make_agent(config, obs_dim, num_actions)
     state = agent.init(key); state, actions = agent.act(state, obs)
@@ -11,16 +12,17 @@ The pure pieces (one agent; vmap them for populations) are importable too:
 """
 
 from jaxlander.agent import AgentState, HParams, Population, StepMetrics, hparams, make_agent
-from jaxlander.config import Config, ConfigError, preset, validate
+from jaxlander.config import Config, ConfigError, members, preset, validate, varied
 from jaxlander.losses import double_q_target, q_learning_target, td_loss, td_target
 from jaxlander.policy import epsilon_greedy, exponential_epsilon, linear_epsilon
 from jaxlander.replay import ReplayBuffer, Transition
-from jaxlander.train import TrainResult, train
+from jaxlander.train import TrainResult, resume, train
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AgentState", "Config", "ConfigError", "HParams", "Population", "ReplayBuffer", "StepMetrics",
     "TrainResult", "Transition", "double_q_target", "epsilon_greedy", "exponential_epsilon", "hparams",
-    "linear_epsilon", "make_agent", "preset", "q_learning_target", "td_loss", "td_target", "train", "validate",
+    "linear_epsilon", "make_agent", "members", "preset", "q_learning_target", "resume", "td_loss", "td_target",
+    "train", "validate", "varied",
 ]
