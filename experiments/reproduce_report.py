@@ -183,6 +183,7 @@ def episodes_to_solve(agents, cap: int) -> np.ndarray:
 def analyze(out: Path, cap: int, wall_s: float | None, eps_unit: str, eval_episodes: int) -> dict:
     from jaxlander.plot import plot_study
 
+    np.random.seed(0)  # rliable's bootstrap draws from numpy's global RNG: the same CIs every time
     groups, walls, steps = collect(out)
     if not groups:
         sys.exit(f"reproduce_report: no finished runs under {out / 'runs'}")
@@ -272,20 +273,24 @@ def judge(groups, stats, cap) -> list[dict]:
                            f"evaluation [{v_lo:+.1f}, {v_hi:+.1f}]; 'no difference found' is not proof of equality"})
     if has("DDQN hard 100", "DDQN hard 400"):
         v_lo, v_hi = diff("eval", "DDQN hard 400", "DDQN hard 100")
-        iqr400 = np.subtract(*stats["DDQN hard 400"]["eval_iqr"][::-1])
-        iqr100 = np.subtract(*stats["DDQN hard 100"]["eval_iqr"][::-1])
-        worse = v_hi < 0
-        if worse:
+        e_lo, e_hi = diff("episodes", "DDQN hard 400", "DDQN hard 100")
+        s400 = stats["DDQN hard 400"]
+        iqr400 = s400["eval_iqr"][1] - s400["eval_iqr"][0]
+        iqr100 = stats["DDQN hard 100"]["eval_iqr"][1] - stats["DDQN hard 100"]["eval_iqr"][0]
+        lo400, hi400 = s400["eval_iqm"][1:]
+        if v_hi < 0 and iqr400 > iqr100:
             v = "supports"
-        elif v_lo > 0:
+        elif lo400 > 120 and (v_lo > 0 or iqr400 <= iqr100):  # 120 is excluded, and no sign of more spread
             v = "refutes"
         else:
             v = "cannot tell"
         out.append({"claim": "Double DQN with target update 400 is worse (evaluation 120) and has high variance",
                     "verdict": v,
-                    "why": f"IQM evaluation difference DDQN-400 minus DDQN-100, 95% CI [{v_lo:+.1f}, {v_hi:+.1f}]; "
-                           f"interquartile range of evaluations across seeds {iqr400:.0f} (DDQN-400) vs "
-                           f"{iqr100:.0f} (DDQN-100)"})
+                    "why": f"DDQN-400 evaluation IQM {s400['eval_iqm'][0]:.0f}, 95% CI [{lo400:.0f}, {hi400:.0f}] "
+                           f"(120 {'lies below it' if lo400 > 120 else 'is inside it'}); IQM difference DDQN-400 "
+                           f"minus DDQN-100, 95% CI: evaluation [{v_lo:+.1f}, {v_hi:+.1f}], episodes to solve "
+                           f"[{e_lo:+.0f}, {e_hi:+.0f}]; interquartile range of evaluations across seeds "
+                           f"{iqr400:.0f} (DDQN-400) vs {iqr100:.0f} (DDQN-100)"})
     return out
 
 

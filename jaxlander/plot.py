@@ -70,12 +70,13 @@ def plot_runs(run_dirs, out: Path, threshold: float = 200.0) -> Path:
 
 
 def _median_curve(curves: list) -> np.ndarray:
-    """Median over seeds of their moving averages, at each episode reached by at least half of them."""
-    length = int(np.sort([len(c) for c in curves])[::-1][(len(curves) - 1) // 2]) if curves else 0
-    stacked = np.full((len(curves), length), np.nan)
-    for i, c in enumerate(curves):
-        stacked[i, : min(len(c), length)] = c[:length]
-    return np.nanmedian(stacked, axis=0) if length else np.array([])
+    """Median over seeds of their moving averages. A seed that stopped (it solved, or ran out of
+    episodes) keeps its last value, so seeds that solved early still count as solved later."""
+    if not curves:
+        return np.array([])
+    length = max(len(c) for c in curves)
+    stacked = np.stack([np.concatenate([c, np.full(length - len(c), c[-1])]) for c in curves])
+    return np.median(stacked, axis=0)
 
 
 def plot_study(groups: dict, solved_episodes: dict, out_dir: Path, cap: int, threshold: float = 200.0) -> list:
@@ -106,7 +107,7 @@ def plot_study(groups: dict, solved_episodes: dict, out_dir: Path, cap: int, thr
             ax.plot(np.arange(1, len(c) + 1), c, lw=0.8, alpha=0.3, color=colors[lab])
         medians[lab] = _median_curve(curves)
         ax.plot(np.arange(1, len(medians[lab]) + 1), medians[lab], lw=2.4, color=colors[lab],
-                label=f"median of {len(curves)} seeds")
+                label=f"median of {len(curves)} seeds (a stopped seed keeps its last value)")
         ax.plot([], [], lw=0.8, alpha=0.5, color=colors[lab], label="each seed")
         ax.axhline(threshold, ls="--", lw=1, color="gray", label=f"solved ({threshold:g})")
         ax.set(title=lab, xlabel="episode", ylabel="100-episode mean return", ylim=(-400, 300))
@@ -121,6 +122,9 @@ def plot_study(groups: dict, solved_episodes: dict, out_dir: Path, cap: int, thr
     fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
     for lab in labels:
         ax.plot(np.arange(1, len(medians[lab]) + 1), medians[lab], lw=2, color=colors[lab], label=lab)
+    solved = [e for lab in labels for e in solved_episodes[lab] if e is not None]
+    if solved:  # past the last solve every median is flat (stopped seeds keep their value)
+        ax.set_xlim(0, max(solved) * 1.05)
     ax.axhline(threshold, ls="--", lw=1, color="gray", label=f"solved ({threshold:g})")
     ax.set(title="100-episode mean return, median over seeds", xlabel="episode", ylabel="100-episode mean return",
            ylim=(-400, 300))
@@ -145,9 +149,10 @@ def plot_study(groups: dict, solved_episodes: dict, out_dir: Path, cap: int, thr
     ax.scatter([], [], marker="x", color="gray", label=f"not solved in {cap:,} episodes")
     ax.hlines([], 0, 0, color="black", lw=1.5, label="median of solved seeds")
     ax.set_xticks(range(len(labels)), labels)
-    ax.set(ylabel="episodes to solve (mean-100 ≥ 200)", title="Episodes to solve, one point per seed")
+    ax.set(ylabel="episodes to solve (mean-100 ≥ 200)", title="Episodes to solve, one point per seed",
+           ylim=(0, cap * 1.15))
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="upper right", fontsize=8)
     paths.append(out_dir / "episodes_to_solve.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)

@@ -232,6 +232,9 @@ def resume(run_dir, progress: bool = False, pin_cpu: bool | int = False, check=N
         raise AlreadyFinished(f"{run_dir} has already finished (summary.json is written); nothing to resume")
     with _pinned(pin_cpu):
         saved = validate(Config.from_dict(json.loads((run_dir / "config.json").read_text())))
+        if (run_dir / "checkpoint").is_dir():
+            raise checkpoint.CheckpointError(f"{run_dir} was written by jaxlander 0.1 (checkpoint/ without host "
+                                             f"state); it cannot be resumed")
         if not checkpoint.checkpoints(run_dir, clean=True):
             # Stopped before its first checkpoint: nothing was kept, so it starts over, and says so.
             if check is not None:
