@@ -200,7 +200,8 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu: bool | int 
     as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
 
     pin_cpu: run this thread (and the threads JAX starts from it) on one core for the duration
-    (True: the last allowed core; an int: that one of the allowed cores).
+    (True: the last allowed core; an int: that one of the allowed cores); "split": this thread on
+    one core and JAX's threads on the others (for --overlap).
     The loop is serial (envs, then device), and on a 2-core machine cross-core hand-offs cost more
     than XLA's parallel kernels gain (BENCHMARKS.md). It only reaches JAX's threads if JAX has not
     run anything yet in this process; the CLI sets it for in-process envs without --overlap.
@@ -214,6 +215,7 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu: bool | int 
         if run_dir is not None:
             (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
         run = _Run(config, spec, run_dir)
+        run.split = pin_cpu == "split"
         run.start()
         return run.execute(progress)
 
@@ -249,14 +251,16 @@ def resume(run_dir, progress: bool = False, pin_cpu: bool | int = False, check=N
         if check is not None:
             check(saved)
         run = _Run(saved, loaded.spec, run_dir, population=loaded.population)
+        run.split = pin_cpu == "split"
         run.restore(loaded)
         return run.execute(progress)
 
 
 @contextlib.contextmanager
 def _pinned(enabled):
-    """Pin to one core: the last one allowed for `True`, core `enabled` for an int."""
-    if enabled is False or enabled is None or not hasattr(os, "sched_setaffinity"):
+    """Pin to one core: the last one allowed for `True`, core `enabled` for an int. "split" is
+    applied later, by _split_threads, once JAX has started its threads."""
+    if enabled in (False, None, "split") or not hasattr(os, "sched_setaffinity"):
         yield
         return
     before = os.sched_getaffinity(0)
@@ -266,6 +270,29 @@ def _pinned(enabled):
         yield
     finally:
         os.sched_setaffinity(0, before)
+
+
+@contextlib.contextmanager
+def _split_threads(enabled: bool):
+    """The host loop's thread on one core, every other thread (JAX's dispatch and compute) on
+    another: with --overlap the envs step on the first while the learner runs on the second."""
+    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_setaffinity") else []
+    if not enabled or len(cores) < 2:
+        yield
+        return
+    main = threading.get_native_id()
+    tids = [int(t) for t in os.listdir("/proc/self/task")]
+
+    def set_all(main_cores, other_cores):
+        for tid in tids:
+            with contextlib.suppress(OSError):  # a thread may have exited
+                os.sched_setaffinity(tid, main_cores if tid == main else other_cores)
+
+    set_all({cores[0]}, set(cores[1:]))
+    try:
+        yield
+    finally:
+        set_all(set(cores), set(cores))
 
 
 @contextlib.contextmanager
@@ -301,6 +328,7 @@ class _Run:
         self.finished = False
         self.stop_signal = None
         self.logs = None
+        self.split = False
 
     # ---- starting ------------------------------------------------------------------------------
     def start(self) -> None:
@@ -366,6 +394,11 @@ class _Run:
                   "eps": np.asarray(self.eps), "tracker_returns": self.tracker.returns,
                   "tracker_lengths": self.tracker.lengths}
         state = self.live.state_of_all(self.packed)
+        learner = jax.device_get((state.params, state.target_params, state.opt_state))
+        if not all(np.isfinite(x).all() for x in jax.tree.leaves(learner) if np.issubdtype(x.dtype, np.floating)):
+            _warn(f"not saving the checkpoint at env step {step}: an agent's parameters are not finite; "
+                  f"the previous checkpoint is kept")
+            return None
         return checkpoint.save(self.run_dir, state, self.config, self.spec, host, arrays, step,
                                keep=self.config.keep_checkpoints)
 
@@ -378,7 +411,7 @@ class _Run:
         bar = _progress(c, self.num_agents, progress, initial=sum(r.env_steps for r in self.records))
         try:
             if not self.finished:
-                with _signals_to(self):
+                with _signals_to(self), _split_threads(self.split):
                     self._loop(bar)
                     self.save_checkpoint(finished=True)
                     self.finished = True

@@ -7,6 +7,7 @@ from gymnasium.envs.classic_control.cartpole import CartPoleEnv
 
 CRASH_ID = "jaxlander-test/Crash-v0"
 NAN_REWARD_ID = "jaxlander-test/NanReward-v0"
+IMAGE_ID = "jaxlander-test/ImageObs-v0"
 CRASH_AT = 400  # the env's own step count (over all its episodes) at which it raises
 NAN_AT = 150
 
@@ -38,6 +39,15 @@ class NanRewardEnv(CartPoleEnv):
         return obs, (np.nan if self.total_steps == NAN_AT else reward), terminated, truncated, info
 
 
+class ImageObsEnv(CartPoleEnv):
+    """Discrete actions, but 16x16 RGB image observations."""
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.observation_space = gym.spaces.Box(0, 255, (16, 16, 3), np.uint8)
+
+
 if CRASH_ID not in gym.registry:
     gym.register(id=CRASH_ID, entry_point=CrashEnv, max_episode_steps=500)
     gym.register(id=NAN_REWARD_ID, entry_point=NanRewardEnv, max_episode_steps=500)
+    gym.register(id=IMAGE_ID, entry_point=ImageObsEnv, max_episode_steps=500)

@@ -38,6 +38,7 @@ BAD_TRAIN_FLAGS = [
     pytest.param(["--no-such-flag"], "unrecognized arguments", id="unknown-flag"),
     pytest.param(["--env-id", "NoSuchEnv-v9"], "cannot make env", id="unknown-env"),
     pytest.param(["--env-id", "Pendulum-v1"], "Discrete action space", id="continuous-env"),
+    pytest.param(["--env-id", "fake_envs:jaxlander-test/ImageObs-v0"], "flat (1-D) Box observation", id="image-obs"),
     pytest.param(["--lr", "fast"], "--lr", id="lr-not-a-number"),
     pytest.param(["--algo", "sarsa"], "--algo", id="bad-choice"),
     pytest.param(["--seeds", "a"], "--seeds", id="seed-not-int"),

@@ -246,3 +246,26 @@ def test_single_agent_nan_reward_stops_with_a_message(tmp_path, capsys):
     assert err.strip().splitlines()[-1].startswith("jaxlander: error: training stopped: every agent diverged")
     state = checkpoint.load_latest(tmp_path / "run").state
     assert np.all(np.isfinite(np.asarray(state.buffer.rows)))  # the NaN transition was never stored
+
+
+def test_disk_full_while_training_exits_1_and_keeps_the_last_checkpoint(tmp_path, capsys, monkeypatch):
+    """The second periodic save hits a full disk: one line, exit 1, the first checkpoint intact and
+    resumable, no temporary directory left."""
+    real_write, calls = checkpoint._write, []
+
+    def fill_up(path, write):
+        if path.name == "state.npz":
+            calls.append(path)
+            if len(calls) == 2:
+                raise OSError(28, "No space left on device")
+        real_write(path, write)
+
+    monkeypatch.setattr(checkpoint, "_write", fill_up)
+    run = tmp_path / "run"
+    code = cli.main(["train", *CLI_RUN, "--out", str(run)])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert err.count("\n") == 1 and "disk full" in err and "previous checkpoints are intact" in err
+    assert [p.name for p in (run / "checkpoints").iterdir()] == ["ckpt-000000000250"]
+    monkeypatch.setattr(checkpoint, "_write", real_write)
+    assert checkpoint.load_latest(run).host["records"][0]["env_steps"] == 250
