@@ -213,6 +213,7 @@ def analyze(out: Path, cap: int, wall_s: float | None, eps_unit: str, eval_episo
     result = {"wall_s": wall, "env_steps": steps, "env_steps_per_s": steps / wall if wall else None,
               "eps_decay_unit": eps_unit, "max_episodes": cap, "eval_episodes": eval_episodes, "configs": stats, "verdicts": verdicts,
               "figures": [f.name for f in figures]}
+    result["eps_comparison"] = eps_comparison(result, out)
     (out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "results.md").write_text(markdown(result))
     return result
@@ -297,7 +298,7 @@ def judge(groups, stats, cap) -> list[dict]:
 def markdown(r: dict) -> str:
     fmt = lambda x, spec=",.0f": "—" if x is None else format(x, spec)  # noqa: E731
     lines = [
-        "# The report's comparison, rerun with 10 seeds", "",
+        f"# The report's comparison, rerun with {max(c['n'] for c in r['configs'].values())} seeds per configuration", "",
         f"Report preset (1 env, 1 gradient step per env step, buffer 1,000,000, MSE, Adam 1e-3, batch 64, "
         f"ε 1.0 × 0.996 per {'gradient step' if r['eps_decay_unit'] == 'update' else 'episode'} to 0.01), "
         f"stop at mean-100 ≥ 200 or {r['max_episodes']:,} episodes; greedy evaluation over {r['eval_episodes']} episodes per agent.",
@@ -324,8 +325,54 @@ def markdown(r: dict) -> str:
     lines += ["", "## The report's claims", ""]
     for v in r["verdicts"]:
         lines.append(f"- *{v['claim']}*: **{v['verdict']}**. {v['why']}.")
+    if r.get("eps_comparison"):
+        lines += ["", *eps_section(r["eps_comparison"])]
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in r["figures"]]
     return "\n".join(lines) + "\n"
+
+
+def eps_comparison(ours: dict, out: Path):
+    """Our configurations under the other reading of the report's ε decay, if that study was run."""
+    other_unit = "episode" if ours["eps_decay_unit"] == "update" else "update"
+    path = ROOT / "results" / ("report" if other_unit == "update" else "report-eps-episode") / "results.json"
+    if not path.exists() or path.resolve().parent == out.resolve():
+        return None
+    other = json.loads(path.read_text())
+    runs = {ours["eps_decay_unit"]: ours["configs"], other_unit: other["configs"]}
+    rows = []
+    for label in CONFIGS:
+        want = REPORT[label]["episodes"]
+        if want is None or not all(label in runs[u] for u in runs):
+            continue
+        cells, inside = {}, []
+        for unit in ("update", "episode"):
+            c = runs[unit][label]
+            iqm, lo, hi = c["episodes_iqm"]
+            cells[unit] = f"{c['episodes_median']:.0f}; IQM {iqm:.0f} [{lo:.0f}, {hi:.0f}] ({c['solved']}/{c['n']} solved)"
+            if lo <= want <= hi:
+                inside.append(unit)
+        rows.append({"config": label, "report": want, "cells": cells, "inside": inside})
+    return {"other_dir": str(path.parent.relative_to(ROOT.parent)), "rows": rows}
+
+
+def eps_section(cmp: dict) -> list:
+    lines = ["## ε decay: per gradient step or per episode?", "",
+             "The report multiplies ε by 0.996 without saying per what. Episodes to solve under each reading "
+             f"(the other reading: [{cmp['other_dir']}](../{Path(cmp['other_dir']).name}/results.md)):", "",
+             "| configuration | the report | ε per gradient step: median; IQM [95% CI] | ε per episode: median; IQM [95% CI] | "
+             "report's count inside the CI of |", "| --- | ---: | --- | --- | --- |"]
+    for row in cmp["rows"]:
+        lines.append(f"| {row['config']} | {row['report']} | {row['cells']['update']} | {row['cells']['episode']} | "
+                     f"{', '.join('per ' + u for u in row['inside']) or 'neither'} |")
+    units = {u for row in cmp["rows"] for u in row["inside"]}
+    if units == {"update"}:
+        verdict = ("Decaying ε per gradient step reproduces the report's episode counts; per episode, ε is still "
+                   "0.13 at episode 500 and the agents need far more episodes.")
+    elif units == {"episode"}:
+        verdict = "Decaying ε per episode reproduces the report's episode counts; per gradient step does not."
+    else:
+        verdict = "Neither reading is singled out by the report's episode counts."
+    return lines + ["", verdict]
 
 
 def main():
