@@ -1,15 +1,24 @@
 """End-to-end training throughput against measured ceilings, all in one run.
 
-    python benchmarks/throughput.py [--preset report|fast] [--steps 30000] [--repeats 3] [--no-pin]
+    python benchmarks/throughput.py [--settings report env8 pop8 fast] [--steps 30000] [--repeats 3] [--no-pin]
 
-Measures, each as the median of `--repeats` runs after a warm-up:
-  env-only      the same vector env with random actions (steps/s)
-  device-only   the fused jitted step (add + updates + act) with the host waiting on every call,
-                as the training loop does (as env steps/s: calls/s x envs per agent)
-  end-to-end    `jaxlander.train` with the report preset (env steps/s, compile and eval excluded)
-and the serial ceiling 1 / (1/env + 1/device) that a loop with no overlap can reach.
-The process is pinned to one core, as `jaxlander train` does for in-process envs (--no-pin to
-compare). Writes throughput-<preset>[-unpinned].json next to this file.
+Settings (Double DQN, the report preset unless named):
+  report   1 env, 1 gradient step per env step
+  env8     8 envs, 8 gradient steps per vector step (the same replay ratio)
+  pop8     a population of 8 seeds x 1 env, 1 gradient step per env step (aggregate env steps/s)
+  fast     the fast preset (4 envs, 4 gradient steps per vector step)
+For each, the median of `--repeats` runs after a warm-up of:
+  env-only      the same vector env with random actions (env steps/s)
+  learner-only  the jitted gradient steps over a full buffer (gradient steps/s, all agents)
+  act-only      the jitted ε-greedy action call (calls/s)
+  device-only   the fused step (add + gradient steps + act) with the host waiting on every call,
+                as the training loop does (in env steps/s)
+  end-to-end    `jaxlander.train` (env steps/s, compile and evaluation excluded)
+and the ceilings derived from them, per vector step of N env steps and U gradient steps:
+  serial      N / (N/env + U/learner + 1/act)        envs, then learner, then act, one after the other
+  overlapped  N / max(N/env, U/learner + 1/act)      the envs hidden behind the device work
+The process is pinned to one core, as `jaxlander train` does for in-process envs (--no-pin to compare).
+Writes throughput-<settings>[-unpinned].json next to this file.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxlander.agent import Population, host_rows, make_agent
@@ -30,6 +40,13 @@ from jaxlander.config import preset
 from jaxlander.envs import check_env, make_vector_env
 from jaxlander.replay import Transition
 from jaxlander.train import train
+
+SETTINGS = {
+    "report": lambda: preset("report", "double_dqn"),
+    "env8": lambda: preset("report", "double_dqn").replace(num_envs=8, updates_per_step=8),
+    "pop8": lambda: preset("report", "double_dqn").replace(seeds=tuple(range(8))),
+    "fast": lambda: preset("fast", "double_dqn"),
+}
 
 
 def env_only(env_id: str, num_envs: int, steps: int) -> float:
@@ -44,11 +61,7 @@ def env_only(env_id: str, num_envs: int, steps: int) -> float:
     return rate
 
 
-def device_only(config, obs_dim: int, num_actions: int, calls: int) -> float:
-    """Calls/s of the fused step, waiting on each call's output as the training loop does."""
-    p, n = len(config.seeds), config.num_envs
-    pop = Population(make_agent(config, obs_dim, num_actions), p)
-    packed = pop.pack(pop.init_from_seeds(config.seeds))
+def _random_rows(p: int, n: int, obs_dim: int, num_actions: int):
     rng = np.random.default_rng(0)
     batch = Transition(
         obs=rng.normal(size=(p, n, obs_dim)).astype(np.float32),
@@ -57,21 +70,67 @@ def device_only(config, obs_dim: int, num_actions: int, calls: int) -> float:
         next_obs=rng.normal(size=(p, n, obs_dim)).astype(np.float32),
         terminated=np.zeros((p, n), bool),
     )
-    rows = host_rows(batch, np.zeros((p, n), bool), batch.next_obs)
-    active = np.ones(p, bool)
-    for _ in range(max(config.learning_starts // n + 10, 200)):  # fill past learning_starts, compile
-        packed, out = pop.step(packed, rows, active)
-    np.asarray(out)
+    return host_rows(batch, np.zeros((p, n), bool), batch.next_obs), batch.next_obs
+
+
+def _full_population(config, obs_dim, num_actions):
+    """A population whose buffers are full of random transitions (sampling spans 1M rows)."""
+    p = len(config.seeds)
+    pop = Population(make_agent(config, obs_dim, num_actions), p)
+    state = pop.init_from_seeds(config.seeds)
+    rows = jax.random.normal(jax.random.PRNGKey(1), state.buffer.rows.shape, jnp.float32)
+    rows = rows.at[..., obs_dim].set(jnp.floor(jnp.abs(rows[..., obs_dim])) % num_actions)  # valid actions
+    rows = rows.at[..., 2 * obs_dim + 2].set(0.0)  # not terminated
+    full = jnp.full(state.buffer.size.shape, config.buffer_size, jnp.int32)
+    state = state.replace(buffer=state.buffer.replace(rows=rows, size=full))
+    return pop, pop.pack(state)
+
+
+def _rate(fn, calls: int, warmup: int = 50) -> float:
+    for _ in range(warmup):
+        fn()
     t = time.perf_counter()
     for _ in range(calls):
-        packed, out = pop.step(packed, rows, active)
-        np.asarray(out)
+        fn()
     return calls / (time.perf_counter() - t)
 
 
+def device_rates(config, obs_dim: int, num_actions: int, calls: int) -> dict:
+    """learner-only gradient steps/s, act-only calls/s, device-only env steps/s, over full buffers."""
+    p, n, u = len(config.seeds), config.num_envs, config.updates_per_step
+    pop, packed = _full_population(config, obs_dim, num_actions)
+    rows, next_obs = _random_rows(p, n, obs_dim, num_actions)
+    active = np.ones(p, bool)
+    box = {"packed": packed}
+
+    def learner():
+        box["packed"], out = pop.train(box["packed"], active)
+        np.asarray(out)
+
+    def act():
+        box["packed"], out = pop.act(box["packed"], next_obs)
+        np.asarray(out)
+
+    def fused():
+        box["packed"], out = pop.step(box["packed"], rows, active)
+        np.asarray(out)
+
+    return {
+        "learner_grad_steps_per_s": _rate(learner, calls) * u * p,
+        "act_calls_per_s": _rate(act, calls),
+        "device_env_steps_per_s": _rate(fused, calls) * n * p,
+    }
+
+
 def end_to_end(config, steps: int) -> float:
-    cfg = config.replace(total_steps=steps, eval_episodes=0, stop_when_solved=False)
+    cfg = config.replace(total_steps=steps, eval_episodes=0, stop_when_solved=False, checkpoint_every=0)
     return train(cfg).summary["env_steps_per_s"]
+
+
+def ceilings(env: float, learner: float, act: float, n: int, u: int) -> dict:
+    """Ideal env steps/s for N env steps and U gradient steps per vector step (rates in their units)."""
+    env_t, learn_t, act_t = n / env, u / learner, 1.0 / act
+    return {"serial": n / (env_t + learn_t + act_t), "overlapped": n / max(env_t, learn_t + act_t)}
 
 
 def pin_process_to_one_core() -> None:
@@ -80,46 +139,60 @@ def pin_process_to_one_core() -> None:
     os.sched_setaffinity(0, {cores[-1]})
 
 
+def measure(name: str, steps: int, repeats: int, spec) -> dict:
+    config = SETTINGS[name]()
+    p, n, u = len(config.seeds), config.num_envs, config.updates_per_step
+    env_only(spec.env_id, p * n, 500)  # warm-up
+    env = [env_only(spec.env_id, p * n, max(10_000 // (p * n), 200)) for _ in range(repeats)]
+    dev = [device_rates(config, spec.obs_dim, spec.num_actions, max(2000 // p, 200)) for _ in range(repeats)]
+    e2e = [end_to_end(config, steps) for _ in range(repeats)]
+    med = lambda xs: statistics.median(xs)  # noqa: E731
+    learner = med([d["learner_grad_steps_per_s"] for d in dev])
+    act = med([d["act_calls_per_s"] for d in dev])
+    device = med([d["device_env_steps_per_s"] for d in dev])
+    # Per vector step: p*n env steps, p*u gradient steps, one act call.
+    ceil = ceilings(med(env), learner, act, p * n, p * u)
+    return {
+        "setting": name,
+        "config": f"{config.preset} preset, double_dqn, {p} seed(s), {n} env(s) each, {u} update(s) per vector step",
+        "runs": {"env_only": env, "device": dev, "end_to_end": e2e},
+        "median": {"env_only": med(env), "learner_grad_steps_per_s": learner, "act_calls_per_s": act,
+                   "device_only": device, "end_to_end": med(e2e), **{f"{k}_ceiling": v for k, v in ceil.items()}},
+        "end_to_end_fraction": {k: med(e2e) / v for k, v in ceil.items()},
+    }
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--steps", type=int, default=30_000, help="env steps per end-to-end repeat")
+    ap.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=["report", "env8", "pop8"])
+    ap.add_argument("--steps", type=int, default=30_000, help="env steps (per agent) per end-to-end repeat")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-pin", action="store_true", help="let JAX's threads use every core (the CLI pins)")
-    ap.add_argument("--preset", choices=["report", "fast"], default="report")
     args = ap.parse_args()
     if not args.no_pin:
         pin_process_to_one_core()
-
     spec = check_env("LunarLander-v3")
-    config = preset(args.preset, "double_dqn")
-    n = config.num_envs
-    env_only(spec.env_id, n, 2000)  # warm-up
-    env_rates = [env_only(spec.env_id, n, 10_000 // n) for _ in range(args.repeats)]
-    # calls/s x env steps per call = the env steps/s the device alone could sustain
-    dev_rates = [n * device_only(config, spec.obs_dim, spec.num_actions, 3000) for _ in range(args.repeats)]
-    e2e_rates = [end_to_end(config, args.steps) for _ in range(args.repeats)]
-    env_r, dev_r, e2e_r = (statistics.median(x) for x in (env_rates, dev_rates, e2e_rates))
-    serial = 1.0 / (1.0 / env_r + 1.0 / dev_r)
-    result = {
+    results = [measure(name, args.steps, args.repeats, spec) for name in args.settings]
+    single = next((r["median"]["end_to_end"] for r in results if r["setting"] == "report"), None)
+    header = (f"{'setting':<8}{'env-only':>10}{'learner':>10}{'act':>9}{'device':>9}{'serial':>9}{'overlap':>9}"
+              f"{'e2e':>9}{'e2e/ser':>9}{'e2e/ovl':>9}")
+    print(header)
+    for r in results:
+        m, f = r["median"], r["end_to_end_fraction"]
+        print(f"{r['setting']:<8}{m['env_only']:>10,.0f}{m['learner_grad_steps_per_s']:>10,.0f}{m['act_calls_per_s']:>9,.0f}"
+              f"{m['device_only']:>9,.0f}{m['serial_ceiling']:>9,.0f}{m['overlapped_ceiling']:>9,.0f}"
+              f"{m['end_to_end']:>9,.0f}{f['serial']:>9.2f}{f['overlapped']:>9.2f}")
+        if single and r["setting"] == "pop8":
+            r["aggregate_over_single_seed"] = m["end_to_end"] / single
+            print(f"  population of 8 / single seed (end to end): {r['aggregate_over_single_seed']:.2f}x")
+    out = {
         "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
                     "python": platform.python_version(), "jax": jax.__version__},
-        "config": f"{args.preset} preset, double_dqn, 1 seed, {n} env(s), {config.updates_per_step} update(s) per vector step",
-        "pinned_to_one_core": not args.no_pin,
-        "env_only_steps_per_s": env_rates,
-        "device_only_calls_per_s": dev_rates,
-        "end_to_end_env_steps_per_s": e2e_rates,
-        "median": {"env_only": env_r, "device_only": dev_r, "end_to_end": e2e_r, "serial_ceiling": serial},
-        "end_to_end_fraction_of_serial_ceiling": e2e_r / serial,
+        "pinned_to_one_core": not args.no_pin, "steps": args.steps, "repeats": args.repeats, "results": results,
     }
-    print(f"{'measure':<28}{'median':>12}   runs")
-    for name, med, runs in (("env-only steps/s", env_r, env_rates), ("device-only env steps/s", dev_r, dev_rates),
-                            ("end-to-end env steps/s", e2e_r, e2e_rates)):
-        print(f"{name:<28}{med:>12,.0f}   {', '.join(f'{r:,.0f}' for r in runs)}")
-    print(f"{'serial ceiling':<28}{serial:>12,.0f}")
-    print(f"end-to-end / serial ceiling: {e2e_r / serial:.2f}")
-    out = Path(__file__).with_name(f"throughput-{args.preset}{'-unpinned' if args.no_pin else ''}.json")
-    out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"wrote {out}")
+    path = Path(__file__).with_name(f"throughput-{'-'.join(args.settings)}{'-unpinned' if args.no_pin else ''}.json")
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":

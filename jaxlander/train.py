@@ -467,11 +467,12 @@ class _Run:
             if c.overlap:  # the learner works on the device while the host steps the envs
                 self.packed, learn_out = pop.train(self.packed, active)
             next_obs, reward, term, trunc, info = self._env_step(self.actions.reshape(-1) + spec.action_start)
-            bad_reward = ~np.isfinite(reward).reshape(p_now, n).all(axis=1)
-            for p in np.flatnonzero(bad_reward & active):
-                self._freeze(int(p), "non-finite reward from its env")
-            if not active.any():
-                break
+            if not math.isfinite(reward.sum()):  # one cheap check a step; the per-agent one only on failure
+                bad_reward = ~np.isfinite(reward).reshape(p_now, n).all(axis=1)
+                for p in np.flatnonzero(bad_reward & active):
+                    self._freeze(int(p), "non-finite reward from its env")
+                if not active.any():
+                    break
             done = term | trunc
             batch = Transition(
                 obs=self.obs.reshape(p_now, n, -1),
@@ -527,8 +528,9 @@ class _Run:
                     if rec.env_steps >= c.total_steps:
                         rec.active = False
                 active[p] = rec.active
-            for p in np.flatnonzero(stepped & (finite < 0.5)):
-                self._freeze(int(p), "non-finite loss or gradient; the step was discarded")
+            if finite.min() < 0.5:
+                for p in np.flatnonzero(stepped & (finite < 0.5)):
+                    self._freeze(int(p), "non-finite loss; the step was discarded")
 
             rate = steps_timed / max(now - t_timed, 1e-9)
             if bar is not None:
