@@ -10,9 +10,11 @@ reader never sees half a checkpoint; leftovers of an interrupted save are remove
 save or load. `load_latest` verifies every checksum, skips a bad checkpoint with a warning naming
 it, and raises CheckpointError (never restarts silently) when none is usable.
 
-Orbax's CheckpointManager was considered: it needs ~50 packages (tensorstore, grpc, google-cloud
-storage, aiohttp; 182 MB here), and the parts we need beyond its atomic rename (checksums,
-fallback to the previous good checkpoint, one-line errors) would still be ours.
+Orbax's CheckpointManager was considered (it is installed anyway, as a dependency of flax). It
+gives the temporary-directory commit and keep-last-K. It does not verify content checksums on
+restore or fall back to an older checkpoint when the newest is damaged, so both would still be
+ours, wrapped around it. Its asynchronous, multi-host machinery buys nothing for one CPU process,
+and this format is a few hundred lines of numpy and JSON, readable with numpy alone.
 """
 
 from __future__ import annotations
