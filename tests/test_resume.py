@@ -135,13 +135,25 @@ def log_size(run: Path) -> int:
     return path.stat().st_size if path.exists() else 0
 
 
+# Long enough that ten kill/resume cycles (each killed within 0.8 s of training) cannot finish it.
+KILL_RUN = [a if a != "5000" else "20000" for a in CLI_RUN]
+
+
+@pytest.fixture(scope="module")
+def kill_reference(tmp_path_factory):
+    run = tmp_path_factory.mktemp("killref") / "run"
+    p = run_cli("train", *KILL_RUN, "--out", run)
+    assert p.returncode == 0, p.stderr
+    return run
+
+
 @pytest.mark.slow
-def test_kill_9_ten_times_then_the_same_result(cli_reference, tmp_path):
+def test_kill_9_ten_times_then_the_same_result(kill_reference, tmp_path):
     """Killed at random moments (mid-checkpoint included: one is written every 250 env steps),
     resumed each time; the finished run equals the uninterrupted one."""
     run = tmp_path / "run"
     rng = random.Random(0)
-    proc = start("train", *CLI_RUN, "--out", run)
+    proc = start("train", *KILL_RUN, "--out", run)
     kills = 0
     while kills < 10:
         before = log_size(run)
@@ -161,7 +173,7 @@ def test_kill_9_ten_times_then_the_same_result(cli_reference, tmp_path):
     assert kills == 10, f"only {kills} kills before the run finished"
     episodes = [int(r["episode"]) for r in read_rows(run, "episodes.csv")]
     assert episodes == list(range(1, len(episodes) + 1))  # contiguous, no duplicates
-    assert_same_run(cli_reference, run)
+    assert_same_run(kill_reference, run)
     assert not glob.glob(str(run / "checkpoints" / ".tmp-*"))
 
 

@@ -1,0 +1,58 @@
+"""Wall-clock and env steps until the 100-episode mean reaches 200, one seed at a time.
+
+    python benchmarks/time_to_solve.py [--presets fast report] [--seeds 0-4]
+
+Each seed trains alone (`jaxlander.train`, pinned to one core as the CLI does, Double DQN, stop when
+solved, at most 1,000 episodes, no evaluation). `solved_wall_s` counts from the start of the run,
+compilation included. Prints the median and range per preset; writes time_to_solve.json here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+from pathlib import Path
+
+from jaxlander import preset, train
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--presets", nargs="+", choices=["fast", "report"], default=["fast", "report"])
+    ap.add_argument("--seeds", default="0-4", help="inclusive range, e.g. 0-4")
+    args = ap.parse_args()
+    lo, _, hi = args.seeds.partition("-")
+    seeds = list(range(int(lo), int(hi or lo) + 1))
+    os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})  # before JAX starts its threads
+    out = {}
+    for name in args.presets:
+        runs = []
+        for seed in seeds:
+            cfg = preset(name, "double_dqn").replace(seeds=(seed,), stop_when_solved=True, max_episodes=1000,
+                                                     eval_episodes=0, checkpoint_every=0)
+            a = train(cfg).summary["agents"][0]
+            runs.append({"seed": seed, "solved_episode": a["solved_episode"], "solved_env_steps": a["solved_env_steps"],
+                         "solved_wall_s": a["solved_wall_s"]})
+            print(name, runs[-1], flush=True)
+        solved = [r for r in runs if r["solved_wall_s"] is not None]
+        summary = {"solved": len(solved), "n": len(runs)}
+        for key in ("solved_wall_s", "solved_env_steps", "solved_episode"):
+            vals = [r[key] for r in solved]
+            if vals:
+                summary[key] = {"median": statistics.median(vals), "min": min(vals), "max": max(vals)}
+        out[name] = {"runs": runs, "summary": summary}
+        s = summary
+        if solved:
+            print(f"{name}: {s['solved']}/{s['n']} solved; wall-clock median {s['solved_wall_s']['median']:.0f} s "
+                  f"[{s['solved_wall_s']['min']:.0f}, {s['solved_wall_s']['max']:.0f}], env steps median "
+                  f"{s['solved_env_steps']['median']:,.0f} [{s['solved_env_steps']['min']:,}, "
+                  f"{s['solved_env_steps']['max']:,}]", flush=True)
+    path = Path(__file__).with_name("time_to_solve.json")
+    path.write_text(json.dumps(out, indent=2) + "\n")
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
