@@ -254,8 +254,8 @@ def main(argv=None) -> int:
         print(f"jaxlander: {_one_line(exc)}")
         return 0
     except Interrupted as exc:
-        print(f"jaxlander: {_one_line(exc)}; continue with: jaxlander train --resume {exc.path.parent.parent}",
-              file=sys.stderr)
+        run_dir = exc.path.parent.parent if exc.path is not None else "RUN_DIR"
+        print(f"jaxlander: {_one_line(exc)}; continue with: jaxlander train --resume {run_dir}", file=sys.stderr)
         return 128 + exc.signum
     except KeyboardInterrupt:
         print("jaxlander: interrupted", file=sys.stderr)

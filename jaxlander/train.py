@@ -56,7 +56,8 @@ class Interrupted(Exception):
 
     def __init__(self, signum: int, path):
         self.signum, self.path = signum, path
-        super().__init__(f"interrupted by {signal.Signals(signum).name}: checkpoint saved to {path}")
+        saved = f"checkpoint saved to {path}" if path is not None else "no new checkpoint (see the warning above)"
+        super().__init__(f"interrupted by {signal.Signals(signum).name}: {saved}")
 
 
 class AlreadyFinished(Exception):
