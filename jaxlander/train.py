@@ -215,10 +215,15 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu: bool | int 
         run_dir = prepare_run_dir(out) if out is not None else None
         if run_dir is not None:
             (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-        run = _Run(config, spec, run_dir)
-        run.split = pin_cpu == "split"
-        run.start()
-        return run.execute(progress)
+        return _fresh(config, spec, run_dir, progress, pin_cpu)
+
+
+def _fresh(config: Config, spec: EnvSpec, run_dir, progress: bool, pin_cpu) -> TrainResult:
+    """Start `config` from the beginning in `run_dir` and train it to the end."""
+    run = _Run(config, spec, run_dir)
+    run.split = pin_cpu == "split"
+    run.start()
+    return run.execute(progress)
 
 
 def resume(run_dir, progress: bool = False, pin_cpu: bool | int = False, check=None) -> TrainResult:
@@ -243,9 +248,7 @@ def resume(run_dir, progress: bool = False, pin_cpu: bool | int = False, check=N
             if check is not None:
                 check(saved)
             _warn(f"{run_dir} has no checkpoint yet (it stopped before the first); starting it from the beginning")
-            run = _Run(saved, check_env(saved.env_id), run_dir)
-            run.start()
-            return run.execute(progress)
+            return _fresh(saved, check_env(saved.env_id), run_dir, progress, pin_cpu)
         loaded = checkpoint.load_latest(run_dir, warn=_warn)
         if checkpoint.config_hash(saved) != checkpoint.config_hash(loaded.config):
             raise checkpoint.CheckpointError(f"{loaded.path} was written with another config than {run_dir}/config.json")
@@ -634,8 +637,9 @@ def _compact(live: _Live, packed, active: np.ndarray):
     keep = list(np.flatnonzero(active))
     keep += [i for i in range(len(active)) if not active[i]][: max(0, 2 - len(keep))]
     keep = np.array(sorted(keep))
+    kept_set = set(keep.tolist())
     state = live.population.unpack(packed)
-    for i in set(range(len(active))) - set(keep.tolist()):
+    for i in set(range(len(active))) - kept_set:
         live.dropped[live.index[i]] = jax.tree.map(lambda x, i=i: x[i], state)
     kept = jax.tree.map(lambda x: x[keep], state)
     del state, packed
@@ -643,7 +647,7 @@ def _compact(live: _Live, packed, active: np.ndarray):
     old_envs = live.envs.envs
     sub = [old_envs[i * n + j] for i in keep for j in range(n)]
     for k, e in enumerate(old_envs):
-        if k // n not in set(keep.tolist()):
+        if k // n not in kept_set:
             e.close()
     live.envs = gym.vector.SyncVectorEnv([lambda e=e: e for e in sub], autoreset_mode=AutoresetMode.SAME_STEP)
     live.population = Population(live.full.agent, len(keep))
