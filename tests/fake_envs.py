@@ -12,8 +12,8 @@ CRASH_AT = 400  # the env's own step count (over all its episodes) at which it r
 NAN_AT = 150
 
 
-class CrashEnv(CartPoleEnv):
-    """CartPole that raises mid-episode on its CRASH_AT-th step."""
+class CountingCartPole(CartPoleEnv):
+    """CartPole that counts its steps over all its episodes."""
 
     def __init__(self, **kw):
         super().__init__(**kw)
@@ -21,20 +21,22 @@ class CrashEnv(CartPoleEnv):
 
     def step(self, action):
         self.total_steps += 1
-        if self.total_steps == CRASH_AT:
-            raise RuntimeError(f"simulated physics failure at step {self.total_steps}")
         return super().step(action)
 
 
-class NanRewardEnv(CartPoleEnv):
-    """CartPole whose NAN_AT-th step returns a NaN reward."""
-
-    def __init__(self, **kw):
-        super().__init__(**kw)
-        self.total_steps = 0
+class CrashEnv(CountingCartPole):
+    """CartPole that raises mid-episode on its CRASH_AT-th step."""
 
     def step(self, action):
-        self.total_steps += 1
+        if self.total_steps + 1 == CRASH_AT:
+            raise RuntimeError(f"simulated physics failure at step {CRASH_AT}")
+        return super().step(action)
+
+
+class NanRewardEnv(CountingCartPole):
+    """CartPole whose NAN_AT-th step returns a NaN reward."""
+
+    def step(self, action):
         obs, reward, terminated, truncated, info = super().step(action)
         return obs, (np.nan if self.total_steps == NAN_AT else reward), terminated, truncated, info
 

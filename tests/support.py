@@ -50,3 +50,19 @@ def pinned_config(**changes) -> Config:
     unknown = set(changes) - set(PINNED)
     assert not unknown, unknown
     return Config(**dict(PINNED, **changes))
+
+
+def assert_same_agent_to_float_tolerance(rec_a, state_a, rec_b, state_b):
+    """Two trainings of one agent config: identical returns, counters, keys and replay rows; params
+    equal to float tolerance (a population of one runs un-vmapped, whose matmuls round differently)."""
+    import jax
+    import numpy as np
+
+    assert rec_a.returns == rec_b.returns
+    assert rec_a.env_steps == rec_b.env_steps
+    for name in ("key", "env_steps", "grad_steps", "episodes"):
+        np.testing.assert_array_equal(np.asarray(getattr(state_a, name)), np.asarray(getattr(state_b, name)))
+    np.testing.assert_array_equal(np.asarray(state_a.buffer.rows), np.asarray(state_b.buffer.rows))
+    for tree in ("params", "target_params"):
+        for x, y in zip(jax.tree.leaves(getattr(state_a, tree)), jax.tree.leaves(getattr(state_b, tree))):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)

@@ -10,7 +10,7 @@ from jaxlander import replay
 from jaxlander.agent import OUT_FIELDS, Agent, Population, host_rows, make_agent
 from jaxlander.train import train
 
-from support import pinned_config
+from support import assert_same_agent_to_float_tolerance, pinned_config
 
 OBS_DIM, N_ACTIONS = 3, 2
 
@@ -361,11 +361,5 @@ def test_population_equivalence_alone_vs_in_population(equivalence_runs):
     """
     rec_pop, state_pop = agent_of(equivalence_runs[(0, 1, 2)], 1)
     rec_one, state_one = agent_of(equivalence_runs[(1,)], 1)
-    assert rec_pop.returns == rec_one.returns
-    assert rec_pop.env_steps == rec_one.env_steps == 3000
-    for name in ("key", "env_steps", "grad_steps", "episodes"):
-        np.testing.assert_array_equal(np.asarray(getattr(state_pop, name)), np.asarray(getattr(state_one, name)))
-    np.testing.assert_array_equal(np.asarray(state_pop.buffer.rows), np.asarray(state_one.buffer.rows))
-    for tree in ("params", "target_params"):
-        for x, y in zip(jax.tree.leaves(getattr(state_pop, tree)), jax.tree.leaves(getattr(state_one, tree))):
-            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
+    assert rec_pop.env_steps == 3000
+    assert_same_agent_to_float_tolerance(rec_pop, state_pop, rec_one, state_one)

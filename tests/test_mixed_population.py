@@ -7,7 +7,7 @@ import pytest
 
 from jaxlander.config import ConfigError, members, validate, varied
 from jaxlander.train import train
-from support import pinned_config
+from support import assert_same_agent_to_float_tolerance, pinned_config
 
 BASE = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32),
                      total_steps=2000, log_every=1000, seeds=(3, 4))
@@ -59,16 +59,9 @@ def test_agent_in_mixed_population_matches_its_config_alone(mixed_and_alone):
     mixed, alone = mixed_and_alone
     for i, one in alone.items():
         rec_mix, rec_one = mixed.agents[i], one.agents[0]
-        assert rec_mix.returns == rec_one.returns, i
-        assert len(rec_mix.returns) > 10 and rec_mix.env_steps == rec_one.env_steps == 2000
-        s_mix = jax.tree.map(lambda x: x[i], mixed.state)
-        s_one = jax.tree.map(lambda x: x[0], one.state)
-        for name in ("key", "env_steps", "grad_steps", "episodes"):
-            np.testing.assert_array_equal(np.asarray(getattr(s_mix, name)), np.asarray(getattr(s_one, name)))
-        np.testing.assert_array_equal(np.asarray(s_mix.buffer.rows), np.asarray(s_one.buffer.rows))
-        for tree in ("params", "target_params"):
-            for x, y in zip(jax.tree.leaves(getattr(s_mix, tree)), jax.tree.leaves(getattr(s_one, tree))):
-                np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
+        assert len(rec_mix.returns) > 10 and rec_mix.env_steps == 2000
+        assert_same_agent_to_float_tolerance(rec_mix, jax.tree.map(lambda x: x[i], mixed.state),
+                                             rec_one, jax.tree.map(lambda x: x[0], one.state))
 
 
 def test_variants_really_differ(mixed_and_alone):

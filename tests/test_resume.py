@@ -122,12 +122,16 @@ def run_cli(*args, timeout=300):
                           timeout=timeout, env=cli_env())
 
 
-@pytest.fixture(scope="module")
-def cli_reference(tmp_path_factory):
-    run = tmp_path_factory.mktemp("cliref") / "run"
-    p = run_cli("train", *CLI_RUN, "--out", run)
+def uninterrupted(tmp_path_factory, name, args):
+    run = tmp_path_factory.mktemp(name) / "run"
+    p = run_cli("train", *args, "--out", run)
     assert p.returncode == 0, p.stderr
     return run
+
+
+@pytest.fixture(scope="module")
+def cli_reference(tmp_path_factory):
+    return uninterrupted(tmp_path_factory, "cliref", CLI_RUN)
 
 
 def log_size(run: Path) -> int:
@@ -141,10 +145,7 @@ KILL_RUN = [a if a != "5000" else "20000" for a in CLI_RUN]
 
 @pytest.fixture(scope="module")
 def kill_reference(tmp_path_factory):
-    run = tmp_path_factory.mktemp("killref") / "run"
-    p = run_cli("train", *KILL_RUN, "--out", run)
-    assert p.returncode == 0, p.stderr
-    return run
+    return uninterrupted(tmp_path_factory, "killref", KILL_RUN)
 
 
 @pytest.mark.slow
