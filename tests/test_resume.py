@@ -6,6 +6,7 @@ import glob
 import json
 import os
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -227,7 +228,11 @@ def test_env_raising_mid_episode_names_env_and_agent(tmp_path, async_envs):
     assert p.returncode == 1, p.stderr
     lines = [l for l in p.stderr.splitlines() if l.strip()]
     assert len(lines) == 1, p.stderr
-    assert f"env fake_envs:{fake_envs.CRASH_ID} of agent 0 (seed 5) at its env step {fake_envs.CRASH_AT - 1}" in lines[0]
+    # Both agents' envs fail on the same step; async workers race to report, so either may be named,
+    # but always with its own seed and sub-env.
+    m = re.search(rf"env fake_envs:{re.escape(fake_envs.CRASH_ID)} of agent (\d) \(seed (\d)\) at its env step "
+                  rf"{fake_envs.CRASH_AT - 1} failed: sub-env (\d) ", lines[0])
+    assert m and (m.groups() in {("0", "5", "0"), ("1", "6", "1")} if async_envs else m.groups() == ("0", "5", "0")), lines[0]
     assert "simulated physics failure" in lines[0] and "last checkpoint is kept" in lines[0]
     loaded = checkpoint.load_latest(run)  # the last checkpoint is intact
     assert max(r["env_steps"] for r in loaded.host["records"]) == 300
