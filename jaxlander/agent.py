@@ -8,13 +8,14 @@ net, and pick ε-greedy actions for the next observations.
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
+from jax.flatten_util import ravel_pytree
 
 from jaxlander import losses, policy, replay
 from jaxlander.config import Config, variant_configs
@@ -61,9 +62,9 @@ def hparams(config: Config) -> HParams:
 class AgentState(struct.PyTreeNode):
     """All of one agent's mutable state; only arrays, so it vmaps, donates and saves cleanly."""
 
-    params: Any
-    target_params: Any
-    opt_state: Any
+    params: jnp.ndarray  # (num_params,) float32: the Q-network's weights as one vector (Agent.param_tree)
+    target_params: jnp.ndarray  # (num_params,) float32
+    opt_state: Any  # optax state over the flat vector (Adam: two vectors of num_params)
     buffer: replay.ReplayBuffer
     key: jnp.ndarray  # PRNGKey (2,) uint32: exploration and minibatch sampling
     env_steps: jnp.ndarray  # () int32, transitions added
@@ -125,6 +126,10 @@ class Agent(NamedTuple):
     """Static parts of an agent (config, network, optimizer) and its pure functions.
 
     `config` holds what all agents share; per-agent values come from `AgentState.hp`.
+    Params live as one flat float32 vector: Adam, the target update and the finite-step select
+    are then one fused loop over all weights instead of one small kernel per weight matrix and
+    per moment, and the state crosses the jit boundary as a few arrays (BENCHMARKS.md).
+    `param_tree` gives the flax tree of a flat vector; `flatten` the inverse.
     """
 
     config: Config
@@ -133,6 +138,16 @@ class Agent(NamedTuple):
     network: QNetwork
     optimizer: optax.GradientTransformation
     modes: Modes
+    unravel: Callable  # flat params (num_params,) -> the flax params tree
+
+    def param_tree(self, params: jnp.ndarray):
+        """The flax params tree (`network.apply` takes it) of a flat vector."""
+        return self.unravel(params)
+
+    @staticmethod
+    def flatten(tree) -> jnp.ndarray:
+        """The flat float32 vector of a flax params tree (the inverse of `param_tree`)."""
+        return ravel_pytree(tree)[0]
 
     def _mode(self, name: str, hp: HParams):
         fixed = getattr(self.modes, name)
@@ -143,10 +158,10 @@ class Agent(NamedTuple):
         """A fresh agent: params from `key`, empty buffer, counters at zero."""
         hp = hparams(self.config) if hp is None else hp
         k_params, k_run = jax.random.split(key)
-        params = self.network.init(k_params, jnp.zeros((1, self.obs_dim), jnp.float32))
+        params = self.flatten(self.network.init(k_params, jnp.zeros((1, self.obs_dim), jnp.float32)))
         return AgentState(
             params=params,
-            target_params=jax.tree.map(jnp.copy, params),  # distinct buffers: both are donated
+            target_params=jnp.copy(params),  # distinct buffers: both are donated
             opt_state=self.optimizer.init(params),
             buffer=replay.init(self.config.buffer_size, self.obs_dim),
             key=k_run,
@@ -170,8 +185,8 @@ class Agent(NamedTuple):
         return policy.exponential_epsilon(count, hp.eps_start, hp.eps_min, hp.eps_decay)
 
     def q_values(self, params, obs: jnp.ndarray) -> jnp.ndarray:
-        """Q-values (..., num_actions) for obs (..., obs_dim)."""
-        return self.network.apply(params, obs)
+        """Q-values (..., num_actions) for obs (..., obs_dim); `params` is the flat vector."""
+        return self.network.apply(self.unravel(params), obs)
 
     def act(self, state: AgentState, obs: jnp.ndarray):
         """ε-greedy actions (N,) int32 for obs (N, obs_dim); returns (state with advanced key, actions)."""
@@ -219,12 +234,11 @@ class Agent(NamedTuple):
                 learner.params, learner.target_params, batch, hp
             )
             updates, opt_state = self.optimizer.update(grads, learner.opt_state, learner.params)
-            params = optax.apply_updates(learner.params, jax.tree.map(lambda u: -hp.lr * u, updates))
+            params = learner.params - hp.lr * updates
             grad_steps = learner.grad_steps + 1
             rate = jnp.where(grad_steps % hp.target_period == 0, hp.tau, 0.0)
-            target_params = jax.tree.map(
-                lambda t, o: jnp.where(rate >= 1.0, o, t + rate * (o - t)), learner.target_params, params
-            )
+            t = learner.target_params
+            target_params = jnp.where(rate >= 1.0, params, t + rate * (params - t))
             new = Learner(params, target_params, opt_state, grad_steps)
             # A non-finite loss discards the step, so the state stays the last finite one: a
             # diverged agent is frozen there. The select fuses into the elementwise update; a
@@ -308,13 +322,17 @@ def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
     if config.max_grad_norm is not None:
         chain.append(optax.clip_by_global_norm(config.max_grad_norm))
     chain.append(optax.scale_by_adam())  # the learning rate is per agent, applied in `update`
+    network = QNetwork(num_actions=num_actions, hidden=tuple(config.hidden))
+    template = jax.eval_shape(network.init, jax.random.PRNGKey(0), jnp.zeros((1, obs_dim), jnp.float32))
+    _, unravel = ravel_pytree(jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), template))
     return Agent(
         config=config,
         obs_dim=obs_dim,
         num_actions=num_actions,
-        network=QNetwork(num_actions=num_actions, hidden=tuple(config.hidden)),
+        network=network,
         optimizer=optax.chain(*chain),
         modes=Modes.of(config),
+        unravel=unravel,
     )
 
 

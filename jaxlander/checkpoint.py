@@ -35,7 +35,7 @@ from jaxlander.agent import AgentState, Population, make_agent
 from jaxlander.config import Config, members
 from jaxlander.envs import EnvSpec
 
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 FILES = ("state.npz", "host.npz", "host.json")
 PREFIX = "ckpt-"
 TMP_PREFIX = ".tmp-"

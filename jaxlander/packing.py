@@ -2,8 +2,10 @@
 
 A jitted call costs about 1.3 µs per argument leaf on this CPU, before any work: the 44 leaves of
 an AgentState cost ~60 µs a call, as much as a third of a gradient step. `Packer` groups the small
-leaves by dtype into one flat array each (large leaves, such as replay storage, stay as they are,
-so they can be updated in place); the jitted step unpacks them with static slices, which XLA fuses.
+leaves by dtype into one flat array each; the jitted step unpacks them with static slices. Large
+leaves (replay storage, the flat param, target and Adam vectors) travel as they are: they are
+updated in place under donation, and slicing them out and concatenating them back cost more
+(kernels and copies of every weight, ~60 µs a step for the report's network) than an argument.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import math
 import jax
 import jax.numpy as jnp
 
-LARGE = 1 << 16  # elements per agent from which a leaf travels on its own
+LARGE = 1024  # elements per agent from which a leaf travels on its own
 
 
 class Packer:

@@ -21,10 +21,16 @@ def linear_epsilon(env_steps, eps_start, eps_min, decay_steps):
 
 
 def epsilon_greedy(key, q_values, epsilon):
-    """Actions (...,) int32 for Q-values (..., num_actions): uniform with probability ε, else greedy."""
-    k_explore, k_action = jax.random.split(key)
+    """Actions (...,) int32 for Q-values (..., num_actions): uniform with probability ε, else greedy.
+
+    One draw of random bits gives both coins: the top 24 bits of the first word are a uniform
+    float in [0, 1) for the explore test, the second word modulo num_actions the random action
+    (one threefry call instead of the five of split + uniform + randint; the modulo's bias is
+    num_actions / 2**32).
+    """
     batch_shape = q_values.shape[:-1]
+    bits = jax.random.bits(key, (2,) + batch_shape, jnp.uint32)
     greedy = jnp.argmax(q_values, axis=-1).astype(jnp.int32)
-    random = jax.random.randint(k_action, batch_shape, 0, q_values.shape[-1], dtype=jnp.int32)
-    explore = jax.random.uniform(k_explore, batch_shape) < epsilon
+    random = (bits[1] % q_values.shape[-1]).astype(jnp.int32)
+    explore = (bits[0] >> 8).astype(jnp.float32) * (1.0 / (1 << 24)) < epsilon
     return jnp.where(explore, random, greedy)

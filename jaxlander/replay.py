@@ -103,8 +103,12 @@ def sample(buffer: ReplayBuffer, key: jax.Array, shape: tuple[int, ...]) -> Tran
     """Transitions drawn uniformly with replacement from the filled rows; fields lead with `shape`.
 
     The buffer must hold at least one row; callers gate learning on `size` (see `agent.step`).
+    Indices are 32 random bits modulo `size`: one threefry call, where `jax.random.randint` makes
+    three (a split and two draws), each a 5-round loop of small kernels on the CPU. Rows then
+    differ in probability by at most size / 2**32 relative (2.3e-4 for a 1,000,000-row buffer).
     """
-    idx = jax.random.randint(key, shape, 0, jnp.maximum(buffer.size, 1))
+    bits = jax.random.bits(key, shape, jnp.uint32)
+    idx = (bits % jnp.maximum(buffer.size, 1).astype(jnp.uint32)).astype(jnp.int32)
     return from_rows(buffer.rows[idx], buffer.obs_dim)
 
 

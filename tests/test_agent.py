@@ -52,7 +52,8 @@ def test_same_seed_same_params_different_seed_different_params():
     one = lambda i: jax.tree.map(lambda x: x[i], state.params)  # noqa: E731
     assert leaves_equal(one(0), one(1))
     # Flax initialises biases to zero; every kernel differs between seeds.
-    kernels = lambda p: [x for path, x in jax.tree_util.tree_flatten_with_path(p)[0]  # noqa: E731
+    tree = pop.agent.param_tree
+    kernels = lambda p: [x for path, x in jax.tree_util.tree_flatten_with_path(tree(p))[0]  # noqa: E731
                          if "kernel" in jax.tree_util.keystr(path)]
     assert len(kernels(one(0))) == 2
     assert leaves_all_differ(kernels(one(0)), kernels(one(2)))
@@ -132,13 +133,14 @@ def test_hard_target_update_every_period(algo):
         state, actions, metrics = step(state, batch, done, next_obs)
         assert bool(metrics.learned)
         assert int(state.grad_steps) == k
-        assert leaves_all_differ(state.params, prev_params)  # a real gradient step each call
+        tree = agent.param_tree  # every weight matrix and bias, not just the flat vector as a whole
+        assert leaves_all_differ(tree(state.params), tree(prev_params))  # a real gradient step each call
         if k % 3 == 0:
             assert leaves_equal(state.target_params, state.params), k
             last_copy = state.params
         else:
             assert leaves_equal(state.target_params, last_copy), k
-            assert leaves_all_differ(state.target_params, state.params), k
+            assert leaves_all_differ(tree(state.target_params), tree(state.params)), k
     assert not leaves_equal(last_copy, initial)
 
 
@@ -363,3 +365,19 @@ def test_population_equivalence_alone_vs_in_population(equivalence_runs):
     rec_one, state_one = agent_of(equivalence_runs[(1,)], 1)
     assert rec_pop.env_steps == 3000
     assert_same_agent_to_float_tolerance(rec_pop, state_pop, rec_one, state_one)
+
+
+def test_flat_params_round_trip_the_flax_tree():
+    """Params are one flat vector; param_tree/flatten convert to and from flax's tree exactly,
+    and q_values on the flat vector equal flax's apply on the tree."""
+    agent = make_agent(tiny_config(), OBS_DIM, N_ACTIONS)
+    state = agent.init(jax.random.PRNGKey(4))
+    (h,) = tiny_config().hidden
+    assert state.params.ndim == 1 and state.params.dtype == jnp.float32
+    assert state.params.shape == ((OBS_DIM + 1) * h + (h + 1) * N_ACTIONS,)
+    tree = agent.param_tree(state.params)
+    assert tree["params"]["Dense_0"]["kernel"].shape == (OBS_DIM, h)
+    np.testing.assert_array_equal(np.asarray(agent.flatten(tree)), np.asarray(state.params))
+    obs = jax.random.normal(jax.random.PRNGKey(5), (7, OBS_DIM))
+    np.testing.assert_array_equal(np.asarray(agent.q_values(state.params, obs)),
+                                  np.asarray(agent.network.apply(tree, obs)))

@@ -11,13 +11,18 @@ from support import assert_same_agent_to_float_tolerance, pinned_config
 
 BASE = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32),
                      total_steps=2000, log_every=1000, seeds=(3, 4))
+# The alone-vs-mixed comparison trains 600 steps (500 gradient steps): the un-vmapped program of an
+# agent alone rounds differently (1e-10 after its first gradient step), and training amplifies that
+# (Adam most where gradients are tiny) until, after ~1,400 steps for the lr 3e-3 agent, a near-tie
+# argmax flips an action and the trajectories part, as any float difference eventually makes them.
+ALONE_STEPS = 600
 MIXED_VARIANTS = (
     (("algo", "dqn"), ("target_update", "none")),
     (("algo", "double_dqn"), ("target_update", "hard"), ("target_period", 50)),
     (("algo", "double_dqn"), ("target_update", "soft"), ("tau", 0.05), ("lr", 3e-3)),
     (("algo", "dqn"), ("target_update", "hard"), ("eps_decay_unit", "episode"), ("eps_decay", 0.9)),
 )
-MIXED = BASE.replace(variants=MIXED_VARIANTS)
+MIXED = BASE.replace(variants=MIXED_VARIANTS, total_steps=ALONE_STEPS)
 
 
 def test_members_are_variant_major_with_one_seed_each():
@@ -59,7 +64,7 @@ def test_agent_in_mixed_population_matches_its_config_alone(mixed_and_alone):
     mixed, alone = mixed_and_alone
     for i, one in alone.items():
         rec_mix, rec_one = mixed.agents[i], one.agents[0]
-        assert len(rec_mix.returns) > 10 and rec_mix.env_steps == 2000
+        assert len(rec_mix.returns) > 10 and rec_mix.env_steps == ALONE_STEPS
         assert_same_agent_to_float_tolerance(rec_mix, jax.tree.map(lambda x: x[i], mixed.state),
                                              rec_one, jax.tree.map(lambda x: x[0], one.state))
 

@@ -127,3 +127,16 @@ def test_truncated_steps_are_stored_not_terminated():
     got = replay.contents(buf)
     assert not bool(got.terminated[0])
     np.testing.assert_array_equal(np.asarray(got.next_obs), last_obs)
+
+
+def test_sample_is_uniform_over_filled_rows():
+    """Every filled row is drawn equally often (chi-square), and never an empty one."""
+    buf = replay.init(64, OBS_DIM)
+    buf = replay.add(buf, transitions(list(range(37))))  # 37 of 64 rows filled
+    draws = 37 * 2000
+    batch = jax.jit(replay.sample, static_argnums=2)(buf, jax.random.PRNGKey(5), (draws,))
+    counts = np.bincount(np.round(np.asarray(batch.reward) / 10.0).astype(int), minlength=37)
+    assert counts.shape == (37,) and counts.sum() == draws
+    expected = draws / 37
+    chi2 = float(np.sum((counts - expected) ** 2 / expected))
+    assert chi2 < 80.0  # 36 degrees of freedom: P(chi2 > 80) < 1e-4 for a uniform sampler

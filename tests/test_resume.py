@@ -67,7 +67,7 @@ def rewind(run: Path, to: Path, keep_step: int) -> None:
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     run = tmp_path_factory.mktemp("ref") / "run"
-    cfg = MIXED.replace(max_episodes=90)  # agents stop between ~1000 and 3000 steps: compacted 6 -> 3
+    cfg = MIXED.replace(max_episodes=90)  # agents stop between ~2000 and 3000 steps: compacted 6 -> 3
     result = train(cfg, out=run)
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(run))
     return run, result, steps
@@ -76,7 +76,8 @@ def reference(tmp_path_factory):
 def test_reference_run_compacted(reference):
     run, result, steps = reference
     stops = sorted(r.env_steps for r in result.agents)
-    assert stops[0] < 1500 and stops[-1] > stops[0]  # agents stopped at different times
+    assert stops[2] < stops[-1]  # half the agents stopped before the rest: the program was compacted 6 -> 3
+    assert steps[0] < stops[0] and steps[-2] > stops[2]  # resumes start before and after the compaction
     assert len(steps) >= 5
 
 
