@@ -103,6 +103,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--no-pin-cpu", action="store_true",
                     help="do not run the (serial) training loop on one CPU core; pinning is skipped anyway "
                          "with --async-envs or --overlap")
+    tr.add_argument("--no-env-worker", action="store_true",
+                    help="step the envs in this process. By default, on an x86-64 machine with 2 or more "
+                         "cores, they step in a worker process on another core, handed over through shared "
+                         "memory (both cores busy; same results, faster)")
     _add_config_flags(tr)
 
     ev = sub.add_parser("evaluate", help="evaluate a run's final agents; prints JSON")
@@ -166,6 +170,13 @@ def _check_same_config(ns, saved: Config) -> None:
                               f"resuming with a different config is not allowed")
 
 
+def _placement(ns, pin: bool):
+    """pin_cpu for train/resume: the env worker where it helps and is allowed, else pin or not."""
+    from jaxlander import envworker
+
+    return "worker" if pin and not ns.no_env_worker and envworker.supported() else pin
+
+
 def _train(ns) -> int:
     from jaxlander.train import resume, train
 
@@ -174,14 +185,14 @@ def _train(ns) -> int:
             raise UsageError("--resume continues RUN_DIR in place; do not give --out with it")
         saved_async = json.loads((Path(ns.resume) / "config.json").read_text()).get("async_envs", False) \
             if (Path(ns.resume) / "config.json").exists() else False
-        pin = not (ns.no_pin_cpu or saved_async)
+        pin = _placement(ns, not (ns.no_pin_cpu or saved_async))
         result = resume(ns.resume, progress=not ns.no_progress, pin_cpu=pin,
                         check=lambda saved: _check_same_config(ns, saved))
         out = ns.resume
     else:
         config = config_from_args(ns)
         out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
-        pin = not (ns.no_pin_cpu or config.async_envs or config.overlap)
+        pin = _placement(ns, not (ns.no_pin_cpu or config.async_envs or config.overlap))
         result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin)
     s = result.summary
     print(f"run: {out}  ({s['env_steps']:,} env steps in {s['wall_s']:.1f} s, "

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from jaxlander import checkpoint
+from jaxlander import checkpoint, envworker
 from jaxlander.agent import OUT_FIELDS, AgentState, Population, host_rows, make_agent
 from jaxlander.config import Config, ConfigError, members, relevant, validate, varied
 from jaxlander.envs import (
@@ -201,8 +201,10 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu: bool | int 
     as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
 
     pin_cpu: run this thread (and the threads JAX starts from it) on one core for the duration
-    (True: the last allowed core; an int: that one of the allowed cores); "split": this thread on
-    one core and JAX's threads on the others (for --overlap).
+    (True: the last allowed core; an int: that one of the allowed cores); "worker": as True, with
+    the envs in a child process on the first allowed core, handed each step through shared memory
+    (see envworker: both cores stay busy, and neither side evicts the other's caches); "split":
+    this thread on one core and JAX's threads on the others (for --overlap).
     The loop is serial (envs, then device), and on a 2-core machine cross-core hand-offs cost more
     than XLA's parallel kernels gain (BENCHMARKS.md). It only reaches JAX's threads if JAX has not
     run anything yet in this process; the CLI sets it for in-process envs without --overlap.
@@ -210,18 +212,19 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu: bool | int 
     env fails or every agent diverges, Interrupted after SIGINT/SIGTERM (a checkpoint saved).
     """
     config = validate(config)
+    env_core = _env_worker_core(pin_cpu, config)
     with _pinned(pin_cpu):
         spec = check_env(config.env_id)
         run_dir = prepare_run_dir(out) if out is not None else None
         if run_dir is not None:
             (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-        return _fresh(config, spec, run_dir, progress, pin_cpu)
+        return _fresh(config, spec, run_dir, progress, pin_cpu, env_core)
 
 
-def _fresh(config: Config, spec: EnvSpec, run_dir, progress: bool, pin_cpu) -> TrainResult:
+def _fresh(config: Config, spec: EnvSpec, run_dir, progress: bool, pin_cpu, env_core=None) -> TrainResult:
     """Start `config` from the beginning in `run_dir` and train it to the end."""
     run = _Run(config, spec, run_dir)
-    run.split = pin_cpu == "split"
+    run.split, run.env_core = pin_cpu == "split", env_core
     run.start()
     return run.execute(progress)
 
@@ -238,8 +241,9 @@ def resume(run_dir, progress: bool = False, pin_cpu: bool | int = False, check=N
         raise checkpoint.CheckpointError(f"{run_dir} is not a jaxlander run directory (no config.json)")
     if (run_dir / "summary.json").exists():
         raise AlreadyFinished(f"{run_dir} has already finished (summary.json is written); nothing to resume")
+    saved = validate(Config.from_dict(json.loads((run_dir / "config.json").read_text())))
+    env_core = _env_worker_core(pin_cpu, saved)  # before pinning, which hides the other cores
     with _pinned(pin_cpu):
-        saved = validate(Config.from_dict(json.loads((run_dir / "config.json").read_text())))
         if (run_dir / "checkpoint").is_dir():
             raise checkpoint.CheckpointError(f"{run_dir} was written by jaxlander 0.1 (checkpoint/ without host "
                                              f"state); it cannot be resumed")
@@ -248,27 +252,40 @@ def resume(run_dir, progress: bool = False, pin_cpu: bool | int = False, check=N
             if check is not None:
                 check(saved)
             _warn(f"{run_dir} has no checkpoint yet (it stopped before the first); starting it from the beginning")
-            return _fresh(saved, check_env(saved.env_id), run_dir, progress, pin_cpu)
+            return _fresh(saved, check_env(saved.env_id), run_dir, progress, pin_cpu, env_core)
         loaded = checkpoint.load_latest(run_dir, warn=_warn)
         if checkpoint.config_hash(saved) != checkpoint.config_hash(loaded.config):
             raise checkpoint.CheckpointError(f"{loaded.path} was written with another config than {run_dir}/config.json")
         if check is not None:
             check(saved)
         run = _Run(saved, loaded.spec, run_dir, population=loaded.population)
-        run.split = pin_cpu == "split"
+        run.split, run.env_core = pin_cpu == "split", env_core
         run.restore(loaded)
         return run.execute(progress)
 
 
+def _env_worker_core(pin_cpu, config: Config):
+    """For pin_cpu="worker": the core of the envs' process (the first allowed; this one takes the
+    last). Called before pinning."""
+    if pin_cpu != "worker":
+        return None
+    if not envworker.supported():
+        raise ConfigError("the env worker (pin_cpu=\"worker\") needs an x86-64 CPU with at least 2 usable cores")
+    if config.async_envs:
+        raise ConfigError("the env worker (pin_cpu=\"worker\") steps the envs in one process of its own; "
+                          "it cannot be combined with --async-envs")
+    return min(os.sched_getaffinity(0))
+
+
 @contextlib.contextmanager
 def _pinned(enabled):
-    """Pin to one core: the last one allowed for `True`, core `enabled` for an int. "split" is
-    applied later, by _split_threads, once JAX has started its threads."""
+    """Pin to one core: the last one allowed for `True` (and "worker"), core `enabled` for an int.
+    "split" is applied later, by _split_threads, once JAX has started its threads."""
     if enabled in (False, None, "split") or not hasattr(os, "sched_setaffinity"):
         yield
         return
     before = os.sched_getaffinity(0)
-    core = max(before) if enabled is True else sorted(before)[int(enabled) % len(before)]
+    core = max(before) if enabled in (True, "worker") else sorted(before)[int(enabled) % len(before)]
     os.sched_setaffinity(0, {core})
     try:
         yield
@@ -333,11 +350,17 @@ class _Run:
         self.stop_signal = None
         self.logs = None
         self.split = False
+        self.env_core = None  # set: the envs run in an EnvWorker process on this core
+
+    def _make_envs(self, num_envs: int):
+        if self.env_core is not None:
+            return envworker.EnvWorker(self.config.env_id, num_envs, core=self.env_core)
+        return make_vector_env(self.config.env_id, num_envs, self.config.async_envs)
 
     # ---- starting ------------------------------------------------------------------------------
     def start(self) -> None:
         c, n = self.config, self.n
-        envs = make_vector_env(c.env_id, self.num_agents * n, c.async_envs)
+        envs = self._make_envs(self.num_agents * n)
         self.live = _Live(self.population, list(range(self.num_agents)), envs)
         self.t_start = time.perf_counter()
         obs, _ = envs.reset(seed=env_seeds([r.seed for r in self.records], n))
@@ -357,7 +380,7 @@ class _Run:
         self.next_checkpoint = h["next_checkpoint"] if h["next_checkpoint"] is not None else math.inf
         self.finished = h["finished"]
         live_index = h["live"]
-        envs = make_vector_env(self.config.env_id, len(live_index) * n, self.config.async_envs)
+        envs = self._make_envs(len(live_index) * n)
         self.live = _Live(self.population, list(range(self.num_agents)), envs)
         self.t_start = time.perf_counter()
         obs = restore(envs, h["envs"])
@@ -443,7 +466,7 @@ class _Run:
             kept = ("; the last checkpoint is kept" if self.run_dir is not None and checkpoint.checkpoints(self.run_dir)
                     else "")
             msg = " ".join(str(exc).split())
-            if self.config.async_envs:
+            if self.config.async_envs or self.env_core is not None:
                 with contextlib.suppress(Exception):
                     envs.close(terminate=True)
             raise TrainingError(f"env {self.config.env_id}{who} failed: {msg}{kept}") from None
@@ -549,7 +572,8 @@ class _Run:
                 extra = out[:, n:] if learn_out is None else np.concatenate([out[:, n:], np.asarray(learn_out)], axis=1)
                 _log_metrics(logs, [records[g] for g in self.live.index], self.columns, extra, rate, wall)
                 logs.flush()
-            if c.compact and not c.async_envs and 2 * active.sum() <= p_now and p_now >= 4:
+            if (c.compact and not c.async_envs and self.env_core is None
+                    and 2 * active.sum() <= p_now and p_now >= 4):
                 self.packed, keep = _compact(self.live, self.packed, active)
                 self.obs = self.obs.reshape(p_now, n, -1)[keep].reshape(-1, self.obs.shape[-1])
                 self.actions, self.active, self.eps = self.actions[keep], active[keep], self.eps[keep]

@@ -1,0 +1,101 @@
+"""The env worker: sub-envs in a child process on another core, stepped through shared memory.
+It must give exactly what the in-process vector env gives, and fail loudly, never hang."""
+
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+import fake_envs
+from jaxlander import envworker
+from jaxlander.config import ConfigError
+from jaxlander.envs import SubEnvError, make_vector_env, restore, snapshot
+from jaxlander.train import TrainingError, train
+from support import pinned_config
+
+pytestmark = pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores")
+
+
+def _drive(envs, steps: int, seed: int = 0):
+    """Seeded reset, then random actions; returns every array and info the env gave."""
+    rng = np.random.default_rng(seed)
+    out = [envs.reset(seed=[11, 12, 13])]
+    for _ in range(steps):
+        out.append(envs.step(rng.integers(0, 2, size=envs.num_envs)))
+    return out
+
+
+def test_steps_resets_and_infos_equal_the_in_process_env():
+    local = make_vector_env("CartPole-v1", 3)
+    worker = envworker.EnvWorker("CartPole-v1", 3)
+    try:
+        a, b = _drive(local, 300), _drive(worker, 300)
+        ends = 0
+        for x, y in zip(a, b):
+            assert len(x) == len(y)
+            for u, v in zip(x[:-1], y[:-1]):
+                assert u.dtype == v.dtype
+                np.testing.assert_array_equal(u, v)
+            info_x, info_y = x[-1], y[-1]
+            assert sorted(info_x) == sorted(info_y)
+            if "final_obs" in info_x:
+                ends += 1
+                np.testing.assert_array_equal(np.stack(info_x["final_obs"][info_x["_final_obs"]]),
+                                              np.stack(info_y["final_obs"][info_y["_final_obs"]]))
+        assert ends > 5  # episode ends (and their infos through the pipe) were exercised
+        # Snapshots taken in the child rebuild the same episodes here.
+        obs = restore(local, snapshot(worker))
+        np.testing.assert_array_equal(obs, b[-1][0])
+    finally:
+        local.close()
+        worker.close()
+    assert not worker._process.is_alive()
+
+
+def test_an_env_error_in_the_child_is_reraised_naming_its_sub_env():
+    worker = envworker.EnvWorker(f"fake_envs:{fake_envs.CRASH_ID}", 2)
+    try:
+        worker.reset(seed=[0, 1])
+        with pytest.raises(SubEnvError, match=r"^sub-env 0 .*simulated physics failure"):
+            for _ in range(fake_envs.CRASH_AT + 1):
+                worker.step(np.zeros(2, np.int64))
+    finally:
+        worker.close(terminate=True)
+
+
+def test_a_dead_child_is_an_error_not_a_hang():
+    worker = envworker.EnvWorker("CartPole-v1", 1)
+    worker.reset(seed=[0])
+    os.kill(worker._process.pid, signal.SIGKILL)
+    worker._process.join(timeout=10)
+    t = time.perf_counter()
+    with pytest.raises(envworker.EnvWorkerError, match="died"):
+        worker.step(np.zeros(1, np.int64))
+    assert time.perf_counter() - t < 5
+    worker.close(terminate=True)
+
+
+def test_training_with_the_worker_equals_training_in_process(tmp_path):
+    cfg = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
+                        seeds=(0, 1), num_envs=2, total_steps=1500, checkpoint_every=600)
+    a = train(cfg, out=tmp_path / "a", pin_cpu=True)
+    b = train(cfg, out=tmp_path / "b", pin_cpu="worker")
+    for ra, rb in zip(a.agents, b.agents):
+        assert ra.returns == rb.returns and ra.env_steps == rb.env_steps and len(ra.returns) > 10
+    np.testing.assert_array_equal(np.asarray(a.state.params), np.asarray(b.state.params))
+    np.testing.assert_array_equal(np.asarray(a.state.buffer.rows), np.asarray(b.state.buffer.rows))
+
+
+def test_the_worker_cannot_be_combined_with_async_envs():
+    cfg = pinned_config(env_id="CartPole-v1", async_envs=True, total_steps=100)
+    with pytest.raises(ConfigError, match="cannot be combined with --async-envs"):
+        train(cfg, pin_cpu="worker")
+
+
+def test_an_env_crash_through_the_worker_is_a_training_error(tmp_path):
+    cfg = pinned_config(env_id=f"fake_envs:{fake_envs.CRASH_ID}", buffer_size=2000, hidden=(16,), seeds=(5,),
+                        total_steps=5000, checkpoint_every=100)
+    with pytest.raises(TrainingError, match=r"of agent 0 \(seed 5\) .* failed: sub-env 0 .*last checkpoint is kept"):
+        train(cfg, out=tmp_path / "run", pin_cpu="worker")
