@@ -162,6 +162,7 @@ class EnvWorker(gym.vector.VectorEnv):
         self._hdr = self._a["header"]
         self._hdr[:] = 0
         self._seq = 0
+        self._in_flight = False
         ctx = mp.get_context("spawn")  # forking a process that runs JAX's threads can deadlock
         self._conn, child_conn = ctx.Pipe()
         self._process = ctx.Process(
@@ -183,14 +184,25 @@ class EnvWorker(gym.vector.VectorEnv):
 
     # ---- the hand-over --------------------------------------------------------------------------
     def _request(self, kind: int) -> int:
+        self._send(kind)
+        return self._wait()
+
+    def _send(self, kind: int) -> None:
+        if self._in_flight:
+            raise EnvWorkerError("a step is still in flight: call step_wait first")
         self._seq += 1
         self._hdr[_KIND] = kind
         self._hdr[_REQ] = self._seq  # written last
+        self._in_flight = True
+
+    def _wait(self) -> int:
         spins = 0
         while self._hdr[_REP] != self._seq:
             spins += 1
             if spins % _LIVENESS_EVERY == 0 and not self._process.is_alive():
+                self._in_flight = False
                 raise EnvWorkerError(f"the env worker process died (exit code {self._process.exitcode})")
+        self._in_flight = False
         return int(self._hdr[_STATUS])
 
     def _recv(self):
@@ -202,6 +214,8 @@ class EnvWorker(gym.vector.VectorEnv):
     def _remote(self, name: str, *args, **kwargs):
         if self.closed:
             raise EnvWorkerError("the env worker is closed")
+        if self._in_flight:
+            raise EnvWorkerError("a step is still in flight: call step_wait first")
         self._conn.send((name, args, kwargs))
         status = self._request(_PIPE)
         result = self._recv()
@@ -211,13 +225,27 @@ class EnvWorker(gym.vector.VectorEnv):
 
     # ---- VectorEnv ------------------------------------------------------------------------------
     def step(self, actions):
+        self.step_async(actions)
+        return self.step_wait()
+
+    def step_async(self, actions) -> None:
+        """Start a step and return at once: the host can do other work while the child steps."""
+        self._a["actions"][...] = actions
+        self._send(_STEP)
+
+    def step_wait(self):
+        """The results of the step `step_async` started."""
         a = self._a
-        a["actions"][...] = actions
-        status = self._request(_STEP)
+        status = self._wait()
         info = self._recv() if status != _OK else {}
         if status == _ERROR:
             raise info
         return a["obs"].copy(), a["rewards"].copy(), a["terminated"].copy(), a["truncated"].copy(), info
+
+    @property
+    def in_flight(self) -> bool:
+        """A step was started with `step_async` and not yet collected."""
+        return self._in_flight
 
     def reset(self, *, seed=None, options=None):
         return self._remote("reset", seed=seed, options=options)
@@ -238,6 +266,10 @@ class EnvWorker(gym.vector.VectorEnv):
         self.closed = True
         if not kwargs.get("terminate") and self._process.is_alive():
             try:
+                if self._in_flight:  # collect it, so the child is waiting for the close request
+                    self._wait()
+                    if int(self._hdr[_STATUS]) != _OK:
+                        self._recv()
                 self._seq += 1
                 self._hdr[_KIND] = _CLOSE
                 self._hdr[_REQ] = self._seq

@@ -456,6 +456,8 @@ class _Run:
         try:
             if quiet:
                 gym.logger.min_level = gym.logger.ERROR + 10  # above ERROR: silent
+            if getattr(envs, "in_flight", False):  # started by _prefetch with these actions
+                return envs.step_wait()
             return envs.step(actions)
         except Exception as exc:
             i = failed_sub_env(exc)
@@ -473,6 +475,22 @@ class _Run:
         finally:
             gym.logger.min_level = level
 
+    def _prefetch(self, records, active, n: int) -> None:
+        """With the env worker, start the next env step now, so the child steps while this process
+        does the step's bookkeeping. Only when this step can change nothing the envs depend on: no
+        episode ended (so no agent stops), no agent reaches --total-steps, no checkpoint is due
+        (a snapshot needs the envs at rest), no stop signal."""
+        c = self.config
+        top = 0
+        for p, g in enumerate(self.live.index):
+            steps = records[g].env_steps + (n if active[p] else 0)
+            if active[p] and steps >= c.total_steps:
+                return
+            top = max(top, steps)
+        if top >= self.next_checkpoint:
+            return
+        self.live.envs.step_async(self.actions.reshape(-1) + self.spec.action_start)
+
     def _freeze(self, p: int, reason: str) -> None:
         rec = self.records[self.live.index[p]]
         if rec.active:
@@ -486,8 +504,9 @@ class _Run:
         c, spec, n, records, logs = self.config, self.spec, self.n, self.records, self.logs
         t_timed, steps_timed, last_postfix = None, 0, 0.0
         learn_out = None
+        prefetch = self.env_core is not None and not c.overlap
         while self.active.any():
-            if self.stop_signal is not None:
+            if self.stop_signal is not None and not getattr(self.live.envs, "in_flight", False):
                 raise Interrupted(self.stop_signal, self.save_checkpoint())
             pop, p_now = self.live.population, len(self.live.index)
             active = self.active
@@ -517,6 +536,8 @@ class _Run:
             self.obs = next_obs
             out = np.asarray(out)  # waits for the step: the next actions are needed now
             self.actions = out[:, :n].astype(np.int64)
+            if prefetch and not done.any() and self.stop_signal is None:
+                self._prefetch(records, active, n)
             self.eps = out[:, n + OUT_FIELDS.index("epsilon")]
             finite = out[:, n + OUT_FIELDS.index("finite")] if learn_out is None else np.asarray(learn_out)[:, 3]
             now = time.perf_counter()
@@ -584,6 +605,10 @@ class _Run:
                 while self.next_checkpoint <= top:
                     self.next_checkpoint += c.checkpoint_every
                 self.save_checkpoint()
+        if getattr(self.live.envs, "in_flight", False):
+            # Only when the last training agents diverged in the bookkeeping after a prefetch: the
+            # envs are one step ahead of the (all-frozen) host state; nothing trains on from here.
+            self.live.envs.step_wait()
         self.rate = steps_timed / max(time.perf_counter() - t_timed, 1e-9) if t_timed is not None else None
 
     # ---- the end -------------------------------------------------------------------------------

@@ -99,3 +99,24 @@ def test_an_env_crash_through_the_worker_is_a_training_error(tmp_path):
                         total_steps=5000, checkpoint_every=100)
     with pytest.raises(TrainingError, match=r"of agent 0 \(seed 5\) .* failed: sub-env 0 .*last checkpoint is kept"):
         train(cfg, out=tmp_path / "run", pin_cpu="worker")
+
+
+def test_resume_with_the_worker_equals_the_uninterrupted_in_process_run(tmp_path):
+    """The worker starts each env step before the host's bookkeeping of the last one, except where a
+    checkpoint, an episode end or a stop needs the envs at rest: checkpoints and resumes stay exact."""
+    from test_resume import assert_same_run, rewind
+
+    from jaxlander.train import resume
+    cfg = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
+                        seeds=(0, 1), total_steps=1500, checkpoint_every=300, keep_checkpoints=10)
+    train(cfg, out=tmp_path / "ref", pin_cpu=True)
+    train(cfg, out=tmp_path / "worker", pin_cpu="worker")
+    assert_same_run(tmp_path / "ref", tmp_path / "worker")
+    from jaxlander import checkpoint
+    ref_ckpts, wk_ckpts = (checkpoint.checkpoints(tmp_path / r) for r in ("ref", "worker"))
+    assert [p.name for p in ref_ckpts] == [p.name for p in wk_ckpts] and len(ref_ckpts) == 5
+    for a, b in zip(ref_ckpts, wk_ckpts):  # the envs' snapshots too: no prefetched step leaked into them
+        assert checkpoint.load(a).host["envs"] == checkpoint.load(b).host["envs"]
+    rewind(tmp_path / "worker", tmp_path / "copy", 600)
+    resume(tmp_path / "copy", pin_cpu="worker")
+    assert_same_run(tmp_path / "ref", tmp_path / "copy")
