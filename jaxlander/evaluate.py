@@ -31,7 +31,9 @@ def evaluate(
     """Returns (P, episodes) float: the return of each evaluation episode of each of P agents.
 
     `params` is stacked over agents. Every agent plays the same seeded start states; each sub-env
-    plays a fixed quota of episodes, so short episodes are not over-represented.
+    plays a fixed quota of episodes, so short episodes are not over-represented. A sub-env that has
+    played its quota stops stepping (a vector env would step it on to the slowest one's end); the
+    others autoreset as the vector env does, so the returns are the same.
     """
     num_agents = jax.tree.leaves(params)[0].shape[0]
     m = max(1, min(episodes, envs_per_agent))
@@ -41,21 +43,26 @@ def evaluate(
     act = _make_eval_act(population)
     try:
         obs, _ = envs.reset(seed=env_seeds([seed] * num_agents, m, stream=1))
-        returns = [[[] for _ in range(m)] for _ in range(num_agents)]
+        obs = np.array(obs)
+        subs = envs.envs  # stepped one by one: only those with episodes left
+        left = np.tile(quota, num_agents)
+        returns = [[] for _ in range(num_agents * m)]
         running = np.zeros(num_agents * m)
-        while any(len(returns[p][j]) < quota[j] for p in range(num_agents) for j in range(m)):
+        while left.any():
             key, k = jax.random.split(key)
-            actions = np.asarray(act(params, obs.reshape(num_agents, m, -1), k, epsilon))
-            obs, reward, term, trunc, _ = envs.step(actions.reshape(-1) + spec.action_start)
-            running += reward
-            for i in np.flatnonzero(term | trunc):
-                p, j = divmod(int(i), m)
-                if len(returns[p][j]) < quota[j]:
-                    returns[p][j].append(running[i])
-                running[i] = 0.0
+            actions = np.asarray(act(params, obs.reshape(num_agents, m, -1), k, epsilon)).reshape(-1)
+            for i in np.flatnonzero(left):
+                o, reward, term, trunc, _ = subs[i].step(actions[i] + spec.action_start)
+                running[i] += reward
+                if term or trunc:
+                    returns[i].append(running[i])
+                    running[i], left[i] = 0.0, left[i] - 1
+                    if left[i]:
+                        o, _ = subs[i].reset()
+                obs[i] = o
     finally:
         envs.close()
-    return np.array([[r for j in range(m) for r in returns[p][j]] for p in range(num_agents)])
+    return np.array([[r for j in range(m) for r in returns[p * m + j]] for p in range(num_agents)])
 
 
 def _make_eval_act(population: Population):
