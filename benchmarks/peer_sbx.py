@@ -5,8 +5,10 @@
 Measures env steps/s on one LunarLander-v3 env with the report preset's learner (MLP 128x128,
 Adam 1e-3, batch 64, 1M buffer, learning_starts 64, gamma 0.99, one gradient step per env step,
 hard target copy every 100, epsilon 1.0 -> 0.01), each as the median of `--repeats` runs, alternated:
-  jaxlander       `train(preset("report", "double_dqn"), pin_cpu=True)` in a child process
-                  (summary["env_steps_per_s"]: the compiling first step excluded, no eval)
+  jaxlander       `train(preset("report", "double_dqn"), pin_cpu="worker")` in a child process, as
+                  `jaxlander train` runs: envs in a worker process on one core, the learner on the
+                  other (summary["env_steps_per_s"]: the compiling first step excluded, no eval)
+  jaxlander 1 core  the same with pin_cpu=True (everything on one core, --no-env-worker)
   sbx pinned      `sbx.DQN("MlpPolicy", ...).learn(steps)` after a 1,000-step warm-up learn (JIT
                   excluded), the child pinned to one core before JAX starts, as jaxlander is
   sbx unpinned    the same with JAX and torch free to use every core
@@ -45,13 +47,14 @@ JAXLANDER_CHILD = r"""
 import json, sys
 import gymnasium, jax
 from jaxlander import preset, train
-steps = int(sys.argv[1])
-cfg = preset("report", "double_dqn").replace(total_steps=steps, eval_episodes=0, stop_when_solved=False,
-                                             checkpoint_every=0)
-result = train(cfg, pin_cpu=True)
-print(json.dumps({"env_steps_per_s": result.summary["env_steps_per_s"], "config": cfg.to_dict(),
-                  "versions": {"python": sys.version.split()[0], "jax": jax.__version__,
-                               "gymnasium": gymnasium.__version__}}), flush=True)
+if __name__ == "__main__":  # the env worker's process is spawned
+    steps, pin = int(sys.argv[1]), {"worker": "worker", "pinned": True}[sys.argv[2]]
+    cfg = preset("report", "double_dqn").replace(total_steps=steps, eval_episodes=0, stop_when_solved=False,
+                                                 checkpoint_every=0)
+    result = train(cfg, pin_cpu=pin)
+    print(json.dumps({"env_steps_per_s": result.summary["env_steps_per_s"], "config": cfg.to_dict(),
+                      "versions": {"python": sys.version.split()[0], "jax": jax.__version__,
+                                   "gymnasium": gymnasium.__version__}}), flush=True)
 """
 
 
@@ -88,9 +91,12 @@ def main():
     sbx_python = ensure_sbx_venv()
 
     jl_cmd = [sys.executable, "-c", JAXLANDER_CHILD, str(args.steps)]
+    from jaxlander import envworker
+
+    jl = {"jaxlander": jl_cmd + ["worker" if envworker.supported() else "pinned"], "jaxlander 1 core": jl_cmd + ["pinned"]}
     sbx_cmd = [str(sbx_python), str(SBX_CHILD), "--steps", str(args.steps), "--warmup", str(WARMUP_STEPS),
                "--exploration-fraction", str(EXPLORATION_FRACTION)]
-    measures = {"jaxlander": jl_cmd, "sbx pinned": sbx_cmd + ["--pin"], "sbx unpinned": sbx_cmd}
+    measures = {**jl, "sbx pinned": sbx_cmd + ["--pin"], "sbx unpinned": sbx_cmd}
     runs: dict[str, list[dict]] = {name: [] for name in measures}
     load_before = os.getloadavg()
     for i in range(args.repeats):  # alternated, so drift in the machine's load hits all alike
@@ -102,7 +108,8 @@ def main():
     rates = {name: [r["env_steps_per_s"] for r in rs] for name, rs in runs.items()}
     median = {name: statistics.median(x) for name, x in rates.items()}
     ratio = {"jaxlander / sbx pinned": median["jaxlander"] / median["sbx pinned"],
-             "jaxlander / sbx unpinned": median["jaxlander"] / median["sbx unpinned"]}
+             "jaxlander / sbx unpinned": median["jaxlander"] / median["sbx unpinned"],
+             "jaxlander 1 core / sbx pinned": median["jaxlander 1 core"] / median["sbx pinned"]}
     jl, sb = runs["jaxlander"][0], runs["sbx pinned"][0]
     result = {
         "machine": {"platform": platform.platform(), "cpu": platform.processor() or platform.machine(),
@@ -112,7 +119,8 @@ def main():
         "settings": {"env": "LunarLander-v3, 1 env", "steps": args.steps, "repeats": args.repeats,
                      "sbx_warmup_steps": WARMUP_STEPS, "jaxlander_config": jl["config"],
                      "sbx_dqn_kwargs": sb["settings"],
-                     "jaxlander_pinned_to_one_core": True,
+                     "jaxlander_placement": "as the CLI: env worker process on one core, learner on "
+                                            "the other (x86-64, 2+ cores); 'jaxlander 1 core': --no-env-worker",
                      "differences": "SBX DQN: target-net max bootstrap (no Double DQN), Huber loss, linear "
                                     "epsilon; jaxlander: Double DQN, MSE, epsilon x0.996 per update"},
         "runs_env_steps_per_s": rates,

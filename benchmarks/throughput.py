@@ -13,11 +13,13 @@ For each, the median of `--repeats` runs after a warm-up of:
   act-only      the jitted ε-greedy action call (calls/s)
   device-only   the fused step (add + gradient steps + act) with the host waiting on every call,
                 as the training loop does (in env steps/s)
-  end-to-end    `jaxlander.train` (env steps/s, compile and evaluation excluded)
+  end-to-end    `jaxlander.train` in a fresh process (env steps/s, compile and evaluation excluded),
+                placed as `jaxlander train` places it: the envs in a worker process on one core and
+                the learner on the other (x86-64, 2+ cores), and, as "1 core", with --no-env-worker
 and the ceilings derived from them, per vector step of N env steps and U gradient steps:
   serial      N / (N/env + U/learner + 1/act)        envs, then learner, then act, one after the other
   overlapped  N / max(N/env, U/learner + 1/act)      the envs hidden behind the device work
-The process is pinned to one core, as `jaxlander train` does for in-process envs (--no-pin to compare).
+The ceilings are measured pinned to one core, as `jaxlander train` runs its learner (--no-pin to compare).
 Writes throughput-<settings>[-unpinned].json next to this file.
 """
 
@@ -28,6 +30,8 @@ import json
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -35,11 +39,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxlander import envworker
 from jaxlander.agent import Population, host_rows, make_agent
 from jaxlander.config import preset
 from jaxlander.envs import check_env, make_vector_env
 from jaxlander.replay import Transition
-from jaxlander.train import train
 
 SETTINGS = {
     "report": lambda: preset("report", "double_dqn"),
@@ -122,9 +126,28 @@ def device_rates(config, obs_dim: int, num_actions: int, calls: int) -> dict:
     }
 
 
-def end_to_end(config, steps: int) -> float:
+_E2E_CHILD = """
+import json, os, sys
+os.sched_setaffinity(0, set(json.loads(sys.argv[3])))  # every core again, before JAX starts
+from jaxlander.config import Config
+from jaxlander.train import train
+if __name__ == "__main__":
+    config = Config.from_dict(json.loads(sys.argv[1]))
+    pin = {"worker": "worker", "pinned": True}[sys.argv[2]]
+    print(json.dumps(train(config, pin_cpu=pin).summary["env_steps_per_s"]))
+"""
+ALL_CORES = sorted(os.sched_getaffinity(0))  # before this process pins itself
+WORKER_OK = envworker.supported()  # likewise: pinned, this process sees one core
+
+
+def end_to_end(config, steps: int, placement: str) -> float:
+    """`jaxlander.train` in a fresh process with every core allowed, placed as the CLI places it:
+    "worker" (envs in a worker process on one core, the learner on the other: the CLI's default
+    on x86-64 with 2+ cores) or "pinned" (everything on one core: --no-env-worker)."""
     cfg = config.replace(total_steps=steps, eval_episodes=0, stop_when_solved=False, checkpoint_every=0)
-    return train(cfg).summary["env_steps_per_s"]
+    out = subprocess.run([sys.executable, "-c", _E2E_CHILD, json.dumps(cfg.to_dict()), placement,
+                          json.dumps(ALL_CORES)], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def ceilings(env: float, learner: float, act: float, n: int, u: int) -> dict:
@@ -145,7 +168,12 @@ def measure(name: str, steps: int, repeats: int, spec) -> dict:
     env_only(spec.env_id, p * n, 500)  # warm-up
     env = [env_only(spec.env_id, p * n, max(10_000 // (p * n), 200)) for _ in range(repeats)]
     dev = [device_rates(config, spec.obs_dim, spec.num_actions, max(2000 // p, 200)) for _ in range(repeats)]
-    e2e = [end_to_end(config, steps) for _ in range(repeats)]
+    placements = ["worker", "pinned"] if WORKER_OK else ["pinned"]
+    runs = {k: [] for k in placements}
+    for _ in range(repeats):  # alternated, so both see the same machine
+        for k in placements:
+            runs[k].append(end_to_end(config, steps, k))
+    e2e, e2e_pinned = runs[placements[0]], runs["pinned"]
     med = lambda xs: statistics.median(xs)  # noqa: E731
     learner = med([d["learner_grad_steps_per_s"] for d in dev])
     act = med([d["act_calls_per_s"] for d in dev])
@@ -155,9 +183,11 @@ def measure(name: str, steps: int, repeats: int, spec) -> dict:
     return {
         "setting": name,
         "config": f"{config.preset} preset, double_dqn, {p} seed(s), {n} env(s) each, {u} update(s) per vector step",
-        "runs": {"env_only": env, "device": dev, "end_to_end": e2e},
+        "end_to_end_placement": placements[0],
+        "runs": {"env_only": env, "device": dev, "end_to_end": e2e, "end_to_end_one_core": e2e_pinned},
         "median": {"env_only": med(env), "learner_grad_steps_per_s": learner, "act_calls_per_s": act,
-                   "device_only": device, "end_to_end": med(e2e), **{f"{k}_ceiling": v for k, v in ceil.items()}},
+                   "device_only": device, "end_to_end": med(e2e), "end_to_end_one_core": med(e2e_pinned),
+                   **{f"{k}_ceiling": v for k, v in ceil.items()}},
         "end_to_end_fraction": {k: med(e2e) / v for k, v in ceil.items()},
     }
 
@@ -175,13 +205,13 @@ def main():
     results = [measure(name, args.steps, args.repeats, spec) for name in args.settings]
     single = next((r["median"]["end_to_end"] for r in results if r["setting"] == "report"), None)
     header = (f"{'setting':<8}{'env-only':>10}{'learner':>10}{'act':>9}{'device':>9}{'serial':>9}{'overlap':>9}"
-              f"{'e2e':>9}{'e2e/ser':>9}{'e2e/ovl':>9}")
+              f"{'e2e 1core':>10}{'e2e':>9}{'e2e/ser':>9}{'e2e/ovl':>9}")
     print(header)
     for r in results:
         m, f = r["median"], r["end_to_end_fraction"]
         print(f"{r['setting']:<8}{m['env_only']:>10,.0f}{m['learner_grad_steps_per_s']:>10,.0f}{m['act_calls_per_s']:>9,.0f}"
               f"{m['device_only']:>9,.0f}{m['serial_ceiling']:>9,.0f}{m['overlapped_ceiling']:>9,.0f}"
-              f"{m['end_to_end']:>9,.0f}{f['serial']:>9.2f}{f['overlapped']:>9.2f}")
+              f"{m['end_to_end_one_core']:>10,.0f}{m['end_to_end']:>9,.0f}{f['serial']:>9.2f}{f['overlapped']:>9.2f}")
         if single and r["setting"] == "pop8":
             r["aggregate_over_single_seed"] = m["end_to_end"] / single
             print(f"  population of 8 / single seed (end to end): {r['aggregate_over_single_seed']:.2f}x")
