@@ -2,8 +2,9 @@
 
     python benchmarks/time_to_solve.py [--presets fast report] [--seeds 0-4]
 
-Each seed trains alone (`jaxlander.train`, pinned to one core as the CLI does, Double DQN, stop when
-solved, at most 1,000 episodes, no evaluation). `solved_wall_s` counts from the start of the run,
+Each seed trains alone (`jaxlander.train`, placed as the CLI places it: the envs in a worker
+process on one core and the learner on the other on x86-64 with 2+ cores, else pinned to one core;
+Double DQN, stop when solved, at most 1,000 episodes, no evaluation). `solved_wall_s` counts from the start of the run,
 compilation included. Prints the median and range per preset; writes time_to_solve.json here.
 """
 
@@ -11,11 +12,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 from pathlib import Path
 
-from jaxlander import preset, train
+from jaxlander import envworker, preset, train
 
 
 def main():
@@ -25,14 +25,14 @@ def main():
     args = ap.parse_args()
     lo, _, hi = args.seeds.partition("-")
     seeds = list(range(int(lo), int(hi or lo) + 1))
-    os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})  # before JAX starts its threads
+    placement = "worker" if envworker.supported() else True
     out = {}
     for name in args.presets:
         runs = []
         for seed in seeds:
             cfg = preset(name, "double_dqn").replace(seeds=(seed,), stop_when_solved=True, max_episodes=1000,
                                                      eval_episodes=0, checkpoint_every=0)
-            a = train(cfg).summary["agents"][0]
+            a = train(cfg, pin_cpu=placement).summary["agents"][0]
             runs.append({"seed": seed, "solved_episode": a["solved_episode"], "solved_env_steps": a["solved_env_steps"],
                          "solved_wall_s": a["solved_wall_s"]})
             print(name, runs[-1], flush=True)
@@ -50,6 +50,7 @@ def main():
                   f"{s['solved_env_steps']['median']:,.0f} [{s['solved_env_steps']['min']:,}, "
                   f"{s['solved_env_steps']['max']:,}]", flush=True)
     path = Path(__file__).with_name("time_to_solve.json")
+    out["placement"] = "env worker + learner, one core each" if placement == "worker" else "one core"
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {path}")
 
