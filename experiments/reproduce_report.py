@@ -1,6 +1,6 @@
 """Rerun the report's whole comparison, with 10 seeds per configuration, in one command.
 
-    python experiments/reproduce_report.py [--seeds 0-9] [--workers 2] [--eps-decay-unit update]
+    python experiments/reproduce_report.py [--seeds 0-9] [--workers 2] [--seeds-per-shard 1] [--eps-decay-unit update]
                                            [--configs ...] [--out DIR] [--analyze-only]
 
 Trains, with the report preset (1 env, 1 update per step, buffer 1,000,000, stop when the
@@ -10,10 +10,10 @@ Trains, with the report preset (1 env, 1 update per step, buffer 1,000,000, stop
   DDQN hard 200  ... every 200
   DDQN hard 400  ... every 400
   DDQN soft      Double DQN with Polyak target updates, tau = 0.005 (the report's future work)
-All configurations × seeds are mixed populations: one vmapped program per worker process
-(`--workers 2` on a 2-core machine: each worker gets every configuration and half the seeds, and
-its own core). Writes, under --out: runs/worker*/ (each a jaxlander run directory), results.md,
-results.json and the figures. `--analyze-only` redoes the tables and figures from existing runs.
+All configurations × seeds are mixed populations: each shard of `--seeds-per-shard` seeds is one
+vmapped program of every configuration × those seeds, in its own process pinned to a core; the
+`--workers` cores (2 on a 2-core machine) each take the next shard when theirs finishes. Writes,
+under --out: runs/shard*/ (each a jaxlander run directory), results.md, results.json and figures. `--analyze-only` redoes the tables and figures from existing runs.
 
 Needs the `[experiments]` extra (rliable) for the IQM and its bootstrap confidence intervals.
 """
@@ -85,37 +85,55 @@ def _last_rate(run_dir: Path):
 
 
 def run(args, labels, seeds) -> float:
-    """Train every (configuration, seed) in `args.workers` processes; returns the wall-clock seconds."""
+    """Train every (configuration, seed); returns the wall-clock seconds.
+
+    The seeds are cut into shards of `--seeds-per-shard`; each shard is one mixed population (every
+    configuration × its seeds) in a fresh process pinned to a free core, and a core that finishes
+    takes the next shard. With a fixed half of the agents per core, the core whose agents solved
+    sooner idled (8 of 58 minutes in an earlier run); with small shards it idles at most one shard.
+    """
     runs = args.out / "runs"
     if runs.exists() and any(runs.iterdir()):
         sys.exit(f"reproduce_report: {runs} already holds runs; use --analyze-only or another --out")
-    workers = max(1, min(args.workers, len(seeds)))
-    shards = [seeds[k::workers] for k in range(workers)]
+    k = max(1, args.seeds_per_shard)
+    shards = [seeds[i:i + k] for i in range(0, len(seeds), k)]
+    workers = max(1, min(args.workers, len(shards)))
     ctx = mp.get_context("spawn")  # no fork after JAX has started threads
-    procs = []
-    t0 = time.perf_counter()
-    for k, shard in enumerate(shards):
-        cfg = study_config(labels, shard, args.eps_decay_unit, args.max_episodes, args.eval_episodes)
-        out = runs / f"worker{k}"
-        p = ctx.Process(target=_worker, args=(cfg.to_dict(), str(out), k), daemon=False)
-        p.start()
-        procs.append((p, out))
+    pending = list(enumerate(shards))
+    running: dict = {}  # core -> (process, run dir)
+    done = 0
+    t0 = last_print = time.perf_counter()
     print(f"training {len(labels)} configurations x {len(seeds)} seeds = {len(labels) * len(seeds)} agents "
-          f"in {workers} mixed population(s), one process per core", flush=True)
-    while any(p.is_alive() for p, _ in procs):
-        time.sleep(30)
-        rates = [_last_rate(out) for _, out in procs]
-        alive = sum(p.is_alive() for p, _ in procs)
-        print(f"[{time.perf_counter() - t0:6.0f} s] aggregate {sum(r or 0 for r in rates):,.0f} env steps/s "
-              f"(per worker: {', '.join('-' if r is None else f'{r:,.0f}' for r in rates)}; {alive} running)",
-              flush=True)
-    for p, _ in procs:
-        p.join()
-        if p.exitcode != 0:
-            sys.exit(f"reproduce_report: a worker failed with exit code {p.exitcode}")
+          f"in {len(shards)} mixed populations of {len(labels) * k}, on {workers} cores (one process each)",
+          flush=True)
+    while pending or running:
+        for core in range(workers):
+            if core not in running and pending:
+                i, shard = pending.pop(0)
+                cfg = study_config(labels, shard, args.eps_decay_unit, args.max_episodes, args.eval_episodes)
+                out = runs / f"shard{i:02d}"
+                p = ctx.Process(target=_worker, args=(cfg.to_dict(), str(out), core), daemon=False)
+                p.start()
+                running[core] = (p, out)
+        time.sleep(1)
+        for core, (p, out) in list(running.items()):
+            if not p.is_alive():
+                p.join()
+                if p.exitcode != 0:
+                    for q, _ in running.values():
+                        q.terminate()
+                    sys.exit(f"reproduce_report: the population in {out} failed with exit code {p.exitcode}")
+                del running[core]
+                done += 1
+        if time.perf_counter() - last_print >= 30:
+            last_print = time.perf_counter()
+            rates = [_last_rate(out) for _, out in running.values()]
+            print(f"[{last_print - t0:6.0f} s] aggregate {sum(r or 0 for r in rates):,.0f} env steps/s "
+                  f"(per core: {', '.join('-' if r is None else f'{r:,.0f}' for r in rates)}; "
+                  f"{done}/{len(shards)} populations done)", flush=True)
     wall = time.perf_counter() - t0
     (args.out / "study.json").write_text(json.dumps({"wall_s": wall, "workers": workers, "seeds": seeds,
-                                                     "configs": labels}, indent=2) + "\n")
+                                                     "seeds_per_shard": k, "configs": labels}, indent=2) + "\n")
     return wall
 
 
@@ -381,7 +399,9 @@ def main():
     ap.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS), metavar="LABEL",
                     help=f"configurations to train (default all: {', '.join(CONFIGS)})")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
-                    help="processes, one mixed population and one core each (default 2)")
+                    help="cores, each running one population process at a time (default 2)")
+    ap.add_argument("--seeds-per-shard", type=int, default=1,
+                    help="seeds per population: each is every configuration x this many seeds (default 1)")
     ap.add_argument("--eps-decay-unit", choices=["update", "episode"], default="update",
                     help="what the report's ε decay of 0.996 is applied per (default update)")
     ap.add_argument("--max-episodes", type=int, default=1000)
