@@ -383,9 +383,15 @@ def eps_section(cmp: dict) -> list:
         lines.append(f"| {row['config']} | {row['report']} | {row['cells']['update']} | {row['cells']['episode']} | "
                      f"{', '.join('per ' + u for u in row['inside']) or 'neither'} |")
     units = {u for row in cmp["rows"] for u in row["inside"]}
-    if units == {"update"}:
+    if units == {"update"} and all(row["inside"] for row in cmp["rows"]):
         verdict = ("Decaying ε per gradient step reproduces the report's episode counts; per episode, ε is still "
                    "0.13 at episode 500 and the agents need far more episodes.")
+    elif units == {"update"}:
+        inside = [row["config"] for row in cmp["rows"] if row["inside"]]
+        outside = [row["config"] for row in cmp["rows"] if not row["inside"]]
+        verdict = (f"Decaying ε per gradient step is the reading the report's counts support: they lie inside its "
+                   f"CI for {', '.join(inside)}, and inside neither reading's for {', '.join(outside)}. "
+                   f"Per episode, ε is still 0.13 at episode 500 and the agents need far more episodes.")
     elif units == {"episode"}:
         verdict = "Decaying ε per episode reproduces the report's episode counts; per gradient step does not."
     else:
