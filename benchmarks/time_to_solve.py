@@ -15,7 +15,8 @@ import json
 import statistics
 from pathlib import Path
 
-from jaxlander import envworker, preset, train
+from jaxlander import preset, train
+from jaxlander.train import default_pin_cpu
 
 
 def main():
@@ -25,7 +26,7 @@ def main():
     args = ap.parse_args()
     lo, _, hi = args.seeds.partition("-")
     seeds = list(range(int(lo), int(hi or lo) + 1))
-    placement = "worker" if envworker.supported() else True
+    placement = default_pin_cpu()  # as the CLI places a run
     out = {}
     for name in args.presets:
         runs = []

@@ -170,29 +170,25 @@ def _check_same_config(ns, saved: Config) -> None:
                               f"resuming with a different config is not allowed")
 
 
-def _placement(ns, pin: bool):
-    """pin_cpu for train/resume: the env worker where it helps and is allowed, else pin or not."""
-    from jaxlander import envworker
-
-    return "worker" if pin and not ns.no_env_worker and envworker.supported() else pin
-
-
 def _train(ns) -> int:
-    from jaxlander.train import resume, train
+    from jaxlander.train import default_pin_cpu, resume, train
+
+    def placement(pin: bool):  # pinned runs get the env worker where it is supported and not refused
+        return default_pin_cpu(env_worker=not ns.no_env_worker) if pin else False
 
     if ns.resume is not None:
         if ns.out is not None:
             raise UsageError("--resume continues RUN_DIR in place; do not give --out with it")
         saved_async = json.loads((Path(ns.resume) / "config.json").read_text()).get("async_envs", False) \
             if (Path(ns.resume) / "config.json").exists() else False
-        pin = _placement(ns, not (ns.no_pin_cpu or saved_async))
+        pin = placement(not (ns.no_pin_cpu or saved_async))
         result = resume(ns.resume, progress=not ns.no_progress, pin_cpu=pin,
                         check=lambda saved: _check_same_config(ns, saved))
         out = ns.resume
     else:
         config = config_from_args(ns)
         out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
-        pin = _placement(ns, not (ns.no_pin_cpu or config.async_envs or config.overlap))
+        pin = placement(not (ns.no_pin_cpu or config.async_envs or config.overlap))
         result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin)
     s = result.summary
     print(f"run: {out}  ({s['env_steps']:,} env steps in {s['wall_s']:.1f} s, "

@@ -264,6 +264,12 @@ def resume(run_dir, progress: bool = False, pin_cpu: bool | int = False, check=N
         return run.execute(progress)
 
 
+def default_pin_cpu(env_worker: bool = True):
+    """What `jaxlander train` passes as pin_cpu for in-process envs: "worker" where the env worker
+    is supported (x86-64, 2+ cores) and wanted, else True (everything on one core)."""
+    return "worker" if env_worker and envworker.supported() else True
+
+
 def _env_worker_core(pin_cpu, config: Config):
     """For pin_cpu="worker": the core of the envs' process (the first allowed; this one takes the
     last). Called before pinning."""
@@ -475,15 +481,15 @@ class _Run:
         finally:
             gym.logger.min_level = level
 
-    def _prefetch(self, records, active, n: int) -> None:
+    def _prefetch(self) -> None:
         """With the env worker, start the next env step now, so the child steps while this process
         does the step's bookkeeping. Only when this step can change nothing the envs depend on: no
         episode ended (so no agent stops), no agent reaches --total-steps, no checkpoint is due
         (a snapshot needs the envs at rest), no stop signal."""
-        c = self.config
+        c, n, active = self.config, self.n, self.active
         top = 0
         for p, g in enumerate(self.live.index):
-            steps = records[g].env_steps + (n if active[p] else 0)
+            steps = self.records[g].env_steps + (n if active[p] else 0)
             if active[p] and steps >= c.total_steps:
                 return
             top = max(top, steps)
@@ -537,7 +543,7 @@ class _Run:
             out = np.asarray(out)  # waits for the step: the next actions are needed now
             self.actions = out[:, :n].astype(np.int64)
             if prefetch and not done.any() and self.stop_signal is None:
-                self._prefetch(records, active, n)
+                self._prefetch()
             self.eps = out[:, n + OUT_FIELDS.index("epsilon")]
             finite = out[:, n + OUT_FIELDS.index("finite")] if learn_out is None else np.asarray(learn_out)[:, 3]
             now = time.perf_counter()
