@@ -90,6 +90,10 @@ class Config:
     2 stay), so a population's cost follows the agents still training. Results are unchanged."""
     seeds: Tuple[int, ...] = (0,)
     """One agent per seed, trained together in one vmapped program."""
+    max_live: int = 0
+    """Train at most this many agents at once (0: all). When one stops, the next waiting agent
+    (in population order) starts in its place, so a sweep larger than this keeps the vmapped
+    program full instead of shrinking as its agents finish. Each agent trains as it would alone."""
     total_steps: int = 1_000_000
     """Stop each agent after this many env steps."""
     max_episodes: Optional[int] = None
@@ -103,8 +107,8 @@ class Config:
     log_every: int = 5_000
     """Env steps (per agent) between rows of metrics.csv."""
     checkpoint_every: int = 50_000
-    """Env steps (of the furthest agent) between checkpoints of the whole run state; one is always
-    saved at the end. 0 saves only at the end."""
+    """Env steps (of the furthest agent; with --max-live, of each slot of the program) between
+    checkpoints of the whole run state; one is always saved at the end. 0 saves only at the end."""
     keep_checkpoints: int = 2
     """How many of the newest checkpoints to keep (older ones are deleted after each save)."""
     preset: str = "fast"
@@ -328,6 +332,7 @@ def _validate_one(c: Config) -> Config:
     check(c.max_episodes is None or c.max_episodes >= 1, f"--max-episodes must be >= 1, got {c.max_episodes}")
     check(c.eval_episodes >= 0, f"--eval-episodes must be >= 0, got {c.eval_episodes}")
     check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
+    check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")
     check(c.checkpoint_every >= 0, f"--checkpoint-every must be >= 0, got {c.checkpoint_every}")
     check(c.keep_checkpoints >= 1, f"--keep-checkpoints must be >= 1, got {c.keep_checkpoints}")
     check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")

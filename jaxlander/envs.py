@@ -105,8 +105,10 @@ class Replayable(gym.Wrapper):
 
     def restore_pending(self):
         """Rebuild the episode of the snapshot in `self.pending` (set per sub-env with
-        `set_attr`); returns the observation it is at."""
+        `set_attr`); returns the observation it is at, or None (unchanged) without a snapshot."""
         snap, self.pending = self.pending, None
+        if snap is None:
+            return None
         if snap["seed"] is None:
             self.env.unwrapped.np_random.bit_generator.state = snap["rng_state"]
         obs, _ = self.reset(seed=snap["seed"])
@@ -140,6 +142,15 @@ def restore(envs: gym.vector.VectorEnv, snapshots: list) -> np.ndarray:
     """Rebuild every sub-env from its snapshot; returns the stacked observations (num_envs, obs_dim)."""
     envs.set_attr("pending", list(snapshots))
     return np.stack([np.asarray(o, np.float32) for o in envs.call("restore_pending")])
+
+
+def restart(envs: gym.vector.VectorEnv, first: int, seeds: list) -> np.ndarray:
+    """Reset sub-envs first, first+1, ... from `seeds` (one each) as if freshly made; the others are
+    left as they are. Returns the new observations (len(seeds), obs_dim)."""
+    fresh = {first + j: {"seed": int(s), "rng_state": None, "actions": []} for j, s in enumerate(seeds)}
+    envs.set_attr("pending", [fresh.get(i) for i in range(envs.num_envs)])
+    obs = envs.call("restore_pending")
+    return np.stack([np.asarray(obs[first + j], np.float32) for j in range(len(seeds))])
 
 
 def env_seeds(seeds, num_envs: int, stream: int = 0) -> list[int]:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import json
 import math
 import os
@@ -34,7 +35,8 @@ from jaxlander import checkpoint, envworker
 from jaxlander.agent import OUT_FIELDS, AgentState, Population, host_rows, make_agent
 from jaxlander.config import Config, ConfigError, members, relevant, validate, varied
 from jaxlander.envs import (
-    EnvSpec, EpisodeTracker, check_env, env_seeds, failed_sub_env, make_vector_env, restore, snapshot,
+    EnvSpec, EpisodeTracker, check_env, env_seeds, failed_sub_env, make_vector_env, restart, restore,
+    snapshot,
     true_next_obs,
 )
 from jaxlander.evaluate import evaluate
@@ -76,7 +78,8 @@ class AgentRecord:
     active: bool = True
     solved_episode: int | None = None
     solved_env_steps: int | None = None
-    solved_wall_s: float | None = None
+    solved_wall_s: float | None = None  # seconds from this agent's start to its solve
+    started_wall_s: float = 0.0  # the run's wall-clock when this agent started (later than 0 with --max-live)
     diverged_at: int | None = None  # env step at which a non-finite loss, gradient or reward stopped it
     diverged_reason: str | None = None
     last100: deque = field(default_factory=lambda: deque(maxlen=100))
@@ -86,14 +89,14 @@ class AgentRecord:
         return float(np.mean(self.last100)) if self.last100 else None
 
     STATE = ("returns", "env_steps", "active", "solved_episode", "solved_env_steps", "solved_wall_s",
-             "diverged_at", "diverged_reason")
+             "started_wall_s", "diverged_at", "diverged_reason")
 
     def to_json(self) -> dict:
         return {k: getattr(self, k) for k in self.STATE}
 
     def load_json(self, d: dict) -> None:
         for k in self.STATE:
-            setattr(self, k, d[k])
+            setattr(self, k, d.get(k, 0.0) if k == "started_wall_s" else d[k])
         self.last100 = deque(self.returns[-100:], maxlen=100)
 
 
@@ -346,6 +349,7 @@ class _Run:
         self.config, self.spec, self.run_dir = config, spec, run_dir
         self.agent_configs, self.columns = members(config), varied(config)
         self.num_agents, self.n = len(self.agent_configs), config.num_envs
+        self.num_live = min(config.max_live, self.num_agents) if config.max_live else self.num_agents
         self.population = population or Population(make_agent(config, spec.obs_dim, spec.num_actions), self.num_agents)
         self.records = [AgentRecord(i, m.seeds[0], m) for i, m in enumerate(self.agent_configs)]
         self.next_log = config.log_every
@@ -357,6 +361,9 @@ class _Run:
         self.logs = None
         self.split = False
         self.env_core = None  # set: the envs run in an EnvWorker process on this core
+        self.waiting: list = []  # --max-live: global indices of the agents not started yet, in order
+        self.slot_steps = 0  # env steps of each slot of the program: the loop's steps x num_envs
+        self._solo = None  # a Population of one, for a waiting agent's first action
 
     def _make_envs(self, num_envs: int):
         if self.env_core is not None:
@@ -365,17 +372,23 @@ class _Run:
 
     # ---- starting ------------------------------------------------------------------------------
     def start(self) -> None:
-        c, n = self.config, self.n
-        envs = self._make_envs(self.num_agents * n)
-        self.live = _Live(self.population, list(range(self.num_agents)), envs)
+        c, n, k = self.config, self.n, self.num_live
+        envs = self._make_envs(k * n)
+        self.live = _Live(self.population, list(range(k)), envs)
         self.t_start = time.perf_counter()
-        obs, _ = envs.reset(seed=env_seeds([r.seed for r in self.records], n))
-        packed = self.population.pack(self.population.init_members(self.agent_configs))
-        packed, actions = self.population.act(packed, obs.reshape(self.num_agents, n, -1))
+        obs, _ = envs.reset(seed=env_seeds([r.seed for r in self.records[:k]], n))
+        if k < self.num_agents:  # the waiting agents' initial states wait with the stopped ones'
+            self.live.population = Population(self.population.agent, k)
+            self.live.dropped = {g: jax.tree.map(lambda x: x[0], self.population.init_members([self.agent_configs[g]]))
+                                 for g in range(k, self.num_agents)}
+            self.waiting = list(range(k, self.num_agents))
+        pop = self.live.population
+        packed = pop.pack(self.population.init_members(self.agent_configs[:k]))
+        packed, actions = pop.act(packed, obs.reshape(k, n, -1))
         self.packed, self.obs, self.actions = packed, obs, np.asarray(actions)
-        self.tracker = EpisodeTracker(self.num_agents * n)
-        self.active = np.ones(self.num_agents, bool)
-        self.eps = np.full(self.num_agents, c.eps_start)
+        self.tracker = EpisodeTracker(k * n)
+        self.active = np.ones(k, bool)
+        self.eps = np.full(k, c.eps_start)
         self.logs = _Logs(self.run_dir, self.columns)
 
     def restore(self, loaded: checkpoint.Loaded) -> None:
@@ -386,6 +399,8 @@ class _Run:
         self.next_checkpoint = h["next_checkpoint"] if h["next_checkpoint"] is not None else math.inf
         self.finished = h["finished"]
         live_index = h["live"]
+        self.slot_steps = h.get("slot_steps", max(r.env_steps for r in self.records))
+        self.waiting = [g for g in range(self.num_agents) if g not in live_index and self.records[g].active]
         envs = self._make_envs(len(live_index) * n)
         self.live = _Live(self.population, list(range(self.num_agents)), envs)
         self.t_start = time.perf_counter()
@@ -411,7 +426,7 @@ class _Run:
     def save_checkpoint(self, finished: bool = False):
         if self.run_dir is None:
             return None
-        step = max(r.env_steps for r in self.records)
+        step = self.slot_steps
         host = {
             "records": [r.to_json() for r in self.records],
             "next_log": self.next_log,
@@ -420,6 +435,7 @@ class _Run:
             "compile_s": self.compile_s,
             "finished": finished,
             "live": list(self.live.index),
+            "slot_steps": self.slot_steps,
             "envs": snapshot(self.live.envs),
             "logs": self.logs.offsets(),
         }
@@ -485,17 +501,42 @@ class _Run:
         """With the env worker, start the next env step now, so the child steps while this process
         does the step's bookkeeping. Only when this step can change nothing the envs depend on: no
         episode ended (so no agent stops), no agent reaches --total-steps, no checkpoint is due
-        (a snapshot needs the envs at rest), no stop signal."""
+        (a snapshot needs the envs at rest), no stop signal, no waiting agent to start (--max-live).
+        Called after this step's slot_steps are counted and before its per-agent bookkeeping."""
         c, n, active = self.config, self.n, self.active
-        top = 0
+        if self.slot_steps >= self.next_checkpoint or (self.waiting and not active.all()):
+            return  # a checkpoint or a waiting agent's start needs the envs at rest
         for p, g in enumerate(self.live.index):
-            steps = self.records[g].env_steps + (n if active[p] else 0)
-            if active[p] and steps >= c.total_steps:
+            if active[p] and self.records[g].env_steps + n >= c.total_steps:
                 return
-            top = max(top, steps)
-        if top >= self.next_checkpoint:
-            return
         self.live.envs.step_async(self.actions.reshape(-1) + self.spec.action_start)
+
+    def _start_waiting(self) -> None:
+        """--max-live: start the next waiting agents in the slots of stopped ones, each from its
+        initial state and freshly reset envs, as it would start alone. The envs must be at rest."""
+        live, n = self.live, self.n
+        slots = list(np.flatnonzero(~self.active))[: len(self.waiting)]
+        state = live.population.unpack(self.packed)
+        wall = self.wall()
+        self.obs, self.eps = np.array(self.obs), np.array(self.eps)  # writable copies
+        if self._solo is None:
+            self._solo = Population(self.population.agent, 1)
+        for p in slots:
+            p, g = int(p), self.waiting.pop(0)
+            live.dropped[live.index[p]] = jax.tree.map(lambda x, p=p: x[p], state)
+            obs = restart(live.envs, p * n, env_seeds([self.records[g].seed], n))
+            solo = self._solo.pack(jax.tree.map(lambda x: x[None], live.dropped.pop(g)))
+            solo, actions = self._solo.act(solo, obs[None])
+            state = _put_agent(state, jax.tree.map(lambda x: x[0], self._solo.unpack(solo)), p)
+            live.index[p] = g
+            self.obs[p * n:(p + 1) * n] = obs
+            self.actions[p] = np.asarray(actions)[0]
+            self.active[p] = True
+            self.eps[p] = self.agent_configs[g].eps_start
+            self.tracker.returns[p * n:(p + 1) * n] = 0.0
+            self.tracker.lengths[p * n:(p + 1) * n] = 0
+            self.records[g].started_wall_s = wall
+        self.packed = live.population.pack(state)
 
     def _freeze(self, p: int, reason: str) -> None:
         rec = self.records[self.live.index[p]]
@@ -524,7 +565,10 @@ class _Run:
                 for p in np.flatnonzero(bad_reward & active):
                     self._freeze(int(p), "non-finite reward from its env")
                 if not active.any():
-                    break
+                    if not self.waiting:
+                        break
+                    self._start_waiting()  # the envs are at rest: nothing was prefetched
+                    continue
             done = term | trunc
             batch = Transition(
                 obs=self.obs.reshape(p_now, n, -1),
@@ -540,12 +584,13 @@ class _Run:
                 self.packed, out = pop.step(self.packed, rows, active)  # returns at once; the device works on
             finished = self.tracker.step(reward, done)  # host bookkeeping overlaps the device step
             self.obs = next_obs
+            self.slot_steps += n
             out = np.asarray(out)  # waits for the step: the next actions are needed now
             self.actions = out[:, :n].astype(np.int64)
-            if prefetch and not done.any() and self.stop_signal is None:
+            finite = out[:, n + OUT_FIELDS.index("finite")] if learn_out is None else np.asarray(learn_out)[:, 3]
+            if prefetch and not done.any() and self.stop_signal is None and finite.min() >= 0.5:
                 self._prefetch()
             self.eps = out[:, n + OUT_FIELDS.index("epsilon")]
-            finite = out[:, n + OUT_FIELDS.index("finite")] if learn_out is None else np.asarray(learn_out)[:, 3]
             now = time.perf_counter()
             if t_timed is None:  # the first call compiles
                 if self.compile_s is None:
@@ -570,7 +615,7 @@ class _Run:
                 if (rec.solved_episode is None and len(rec.last100) == 100
                         and rec.mean100 >= c.solved_threshold):
                     rec.solved_episode, rec.solved_env_steps, rec.solved_wall_s = (
-                        len(rec.returns), rec.env_steps + n, wall)
+                        len(rec.returns), rec.env_steps + n, wall - rec.started_wall_s)
                     if c.stop_when_solved:
                         rec.active = False
                 if c.max_episodes is not None and len(rec.returns) >= c.max_episodes:
@@ -593,13 +638,15 @@ class _Run:
                     bar.set_postfix_str(_postfix(records, _global(self.eps, self.live, self.num_agents), rate,
                                                  bool(self.columns)), refresh=False)
                     last_postfix = now
-            top = max(r.env_steps for r in records)
+            top = self.slot_steps
             if top >= self.next_log or not active.any():
                 self.next_log += c.log_every
                 extra = out[:, n:] if learn_out is None else np.concatenate([out[:, n:], np.asarray(learn_out)], axis=1)
                 _log_metrics(logs, [records[g] for g in self.live.index], self.columns, extra, rate, wall)
                 logs.flush()
-            if (c.compact and not c.async_envs and self.env_core is None
+            if self.waiting and not active.all():
+                self._start_waiting()
+            elif (c.compact and not c.async_envs and self.env_core is None
                     and 2 * active.sum() <= p_now and p_now >= 4):
                 self.packed, keep = _compact(self.live, self.packed, active)
                 self.obs = self.obs.reshape(p_now, n, -1)[keep].reshape(-1, self.obs.shape[-1])
@@ -641,6 +688,7 @@ class _Run:
                     "solved_episode": r.solved_episode,
                     "solved_env_steps": r.solved_env_steps,
                     "solved_wall_s": r.solved_wall_s,
+                    "started_wall_s": r.started_wall_s,
                     "final_mean100": r.mean100,
                     "diverged_at": r.diverged_at,
                     "eval_mean": float(np.mean(eval_returns[r.index])) if eval_returns is not None else None,
@@ -708,6 +756,12 @@ def _compact(live: _Live, packed, active: np.ndarray):
     live.population = Population(live.full.agent, len(keep))
     live.index = [live.index[i] for i in keep]
     return live.population.pack(kept), keep
+
+
+@functools.partial(jax.jit, donate_argnums=0)
+def _put_agent(state: AgentState, one: AgentState, p) -> AgentState:
+    """`state` (stacked) with agent `p` replaced by `one`, in place."""
+    return jax.tree.map(lambda x, y: x.at[p].set(y), state, one)
 
 
 def _global(values: np.ndarray, live: _Live, num_agents: int) -> np.ndarray:

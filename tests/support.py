@@ -32,6 +32,7 @@ PINNED = dict(
     overlap=False,
     compact=True,
     seeds=(0,),
+    max_live=0,
     total_steps=10_000,
     max_episodes=None,
     stop_when_solved=False,

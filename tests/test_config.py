@@ -30,6 +30,7 @@ BAD = [
     pytest.param(dict(max_grad_norm=0.0), "--max-grad-norm", id="grad-norm-0"),
     pytest.param(dict(total_steps=0), "--total-steps", id="total-steps-0"),
     pytest.param(dict(eval_episodes=-1), "--eval-episodes", id="eval-negative"),
+    pytest.param(dict(max_live=-1), "--max-live", id="max-live-negative"),
     pytest.param(dict(loss="l1"), "--loss", id="unknown-loss"),
     pytest.param(dict(algo="sarsa"), "--algo", id="unknown-algo"),
 ]

@@ -175,6 +175,29 @@ def test_env_seeds():
     assert all(isinstance(s, int) and s >= 0 for s in pop)
 
 
+def test_restart_resets_only_the_named_sub_envs_as_if_fresh():
+    vec = envs.make_vector_env("CartPole-v1", 3)
+    fresh = envs.make_vector_env("CartPole-v1", 1)
+    try:
+        vec.reset(seed=[10, 11, 12])
+        for _ in range(5):
+            vec.step(np.zeros(3, np.int64))
+        before = vec.call("snapshot")
+        obs = envs.restart(vec, 1, [99])
+        want, _ = fresh.reset(seed=[99])
+        assert obs.shape == (1, 4)
+        np.testing.assert_array_equal(obs, want)
+        after = vec.call("snapshot")
+        assert after[1] == {"seed": 99, "rng_state": None, "actions": []}
+        assert after[0] == before[0] and after[2] == before[2]  # the others untouched
+        got, *_ = vec.step(np.ones(3, np.int64))
+        want, *_ = fresh.step(np.ones(1, np.int64))
+        np.testing.assert_array_equal(got[1], want[0])
+    finally:
+        vec.close()
+        fresh.close()
+
+
 def test_make_vector_env_uses_same_step_autoreset():
     vec = envs.make_vector_env(COUNTER_ID, 2)
     try:

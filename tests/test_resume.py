@@ -18,7 +18,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxlander import checkpoint, cli
+from jaxlander import checkpoint, cli, envworker
 from jaxlander.train import resume, train
 
 import fake_envs
@@ -47,7 +47,8 @@ def assert_same_run(a: Path, b: Path):
     assert (without(read_rows(a, "metrics.csv"), "wall_s", "env_steps_per_s")
             == without(read_rows(b, "metrics.csv"), "wall_s", "env_steps_per_s"))
     sa, sb = (json.loads((r / "summary.json").read_text()) for r in (a, b))
-    assert without(sa["agents"], "solved_wall_s") == without(sb["agents"], "solved_wall_s")
+    assert without(sa["agents"], "solved_wall_s", "started_wall_s") == without(sb["agents"], "solved_wall_s",
+                                                                                 "started_wall_s")
     la, lb = checkpoint.load_latest(a), checkpoint.load_latest(b)
     assert la.path.name == lb.path.name
     for x, y in zip(jax.tree.leaves(la.state), jax.tree.leaves(lb.state)):
@@ -100,6 +101,26 @@ def test_resume_with_overlap_and_two_envs(tmp_path):
     rewind(tmp_path / "run", tmp_path / "copy", steps[len(steps) // 2])
     resume(tmp_path / "copy")
     assert_same_run(tmp_path / "run", tmp_path / "copy")
+
+
+@pytest.mark.parametrize("placement", [True, "worker"])
+def test_resume_with_max_live_equals_the_uninterrupted_run(tmp_path, placement):
+    """--max-live 2 over 4 agents: checkpoints from before and after waiting agents started (their
+    slots, initial states and fresh envs) resume to the same run, in-process and with the worker."""
+    if placement == "worker" and not envworker.supported():
+        pytest.skip("the env worker needs x86-64 and 2 cores")
+    cfg = MIXED.replace(seeds=(0, 1), max_live=2, max_episodes=40, total_steps=2500, checkpoint_every=200,
+                        eval_episodes=0)
+    result = train(cfg, out=tmp_path / "run", pin_cpu=placement)
+    started = [r.started_wall_s for r in result.agents]
+    assert started[:2] == [0.0, 0.0] and min(started[2:]) > 0  # agents 2 and 3 waited for a slot
+    steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
+    first_stop = min(r.env_steps for r in result.agents[:2])
+    for step in (steps[0], [s for s in steps if s > first_stop][0]):
+        copy = tmp_path / f"copy{step}"
+        rewind(tmp_path / "run", copy, step)
+        resume(copy, pin_cpu=placement)
+        assert_same_run(tmp_path / "run", copy)
 
 
 # ---- the CLI, in subprocesses ----------------------------------------------------------------------
@@ -202,7 +223,8 @@ def test_signal_saves_a_checkpoint_and_exits_cleanly(cli_reference, tmp_path, si
 def assert_same_run_except_checkpoints(a, b):
     assert without(read_rows(a, "episodes.csv"), "wall_s") == without(read_rows(b, "episodes.csv"), "wall_s")
     sa, sb = (json.loads((r / "summary.json").read_text()) for r in (a, b))
-    assert without(sa["agents"], "solved_wall_s") == without(sb["agents"], "solved_wall_s")
+    assert without(sa["agents"], "solved_wall_s", "started_wall_s") == without(sb["agents"], "solved_wall_s",
+                                                                                 "started_wall_s")
 
 
 def test_resume_refuses_another_config_and_a_finished_run(cli_reference, capsys, tmp_path):
