@@ -1,7 +1,7 @@
 """Rerun the report's whole comparison, with 10 seeds per configuration, in one command.
 
-    python experiments/reproduce_report.py [--seeds 0-9] [--workers 2] [--seeds-per-shard 1] [--eps-decay-unit update]
-                                           [--configs ...] [--out DIR] [--analyze-only]
+    python experiments/reproduce_report.py [--seeds 0-9] [--workers 2] [--seeds-per-shard N] [--max-live 5]
+                                           [--eps-decay-unit update] [--configs ...] [--out DIR] [--analyze-only]
 
 Trains, with the report preset (1 env, 1 update per step, buffer 1,000,000, stop when the
 100-episode mean reaches 200, at most 1,000 episodes):
@@ -10,9 +10,12 @@ Trains, with the report preset (1 env, 1 update per step, buffer 1,000,000, stop
   DDQN hard 200  ... every 200
   DDQN hard 400  ... every 400
   DDQN soft      Double DQN with Polyak target updates, tau = 0.005 (the report's future work)
-All configurations × seeds are mixed populations: each shard of `--seeds-per-shard` seeds is one
-vmapped program of every configuration × those seeds, in its own process pinned to a core; the
-`--workers` cores (2 on a 2-core machine) each take the next shard when theirs finishes. Writes,
+All configurations × seeds are mixed populations: each shard of `--seeds-per-shard` seeds (by
+default the seeds split evenly over the workers: 5 on a 2-core machine, so 2 populations of 25
+agents) is one vmapped program of every configuration × those seeds, in its own process pinned to
+a core; a core that finishes takes the next shard. Each program trains `--max-live` of its agents
+at a time, and a waiting agent starts in the slot of each one that solves (jaxlander's
+--max-live), so the program stays at its most efficient width (6 here) until its last agents. Writes,
 under --out: runs/shard*/ (each a jaxlander run directory), results.md, results.json and figures. `--analyze-only` redoes the tables and figures from existing runs.
 
 Needs the `[experiments]` extra (rliable) for the IQM and its bootstrap confidence intervals.
@@ -58,13 +61,16 @@ def parse_seeds(values) -> list[int]:
     return seeds
 
 
-def study_config(labels, seeds, eps_unit: str, max_episodes: int, eval_episodes: int):
+def study_config(labels, seeds, eps_unit: str, max_episodes: int, eval_episodes: int, max_live: int = 0):
     from jaxlander import preset
 
     variants = tuple(CONFIGS[label] + (("eps_decay_unit", eps_unit),) for label in labels)
+    # Checkpoints every 250,000 steps of each slot: a checkpoint writes every agent of the program
+    # (25 replay buffers here), so the default 50,000 would spend about a minute per worker saving.
     return preset("report", "double_dqn").replace(
         seeds=tuple(seeds), variants=variants, stop_when_solved=True, max_episodes=max_episodes,
-        total_steps=max_episodes * 1000, eval_episodes=eval_episodes, log_every=2_000,
+        total_steps=max_episodes * 1000, eval_episodes=eval_episodes, log_every=2_000, max_live=max_live,
+        checkpoint_every=250_000,
     )
 
 
@@ -89,13 +95,14 @@ def run(args, labels, seeds) -> float:
 
     The seeds are cut into shards of `--seeds-per-shard`; each shard is one mixed population (every
     configuration × its seeds) in a fresh process pinned to a free core, and a core that finishes
-    takes the next shard. With a fixed half of the agents per core, the core whose agents solved
-    sooner idled (8 of 58 minutes in an earlier run); with small shards it idles at most one shard.
+    takes the next shard. Within a shard, `--max-live` agents train at once and the next waiting
+    agent takes the slot of each that stops: a program whose agents stop one by one shrinks (a
+    population of 2 runs at ~2,300 env steps/s a core here, one of 5 or 6 at ~2,900).
     """
     runs = args.out / "runs"
     if runs.exists() and any(runs.iterdir()):
         sys.exit(f"reproduce_report: {runs} already holds runs; use --analyze-only or another --out")
-    k = max(1, args.seeds_per_shard)
+    k = max(1, args.seeds_per_shard or -(-len(seeds) // max(1, args.workers)))
     shards = [seeds[i:i + k] for i in range(0, len(seeds), k)]
     workers = max(1, min(args.workers, len(shards)))
     ctx = mp.get_context("spawn")  # no fork after JAX has started threads
@@ -104,13 +111,15 @@ def run(args, labels, seeds) -> float:
     done = 0
     t0 = last_print = time.perf_counter()
     print(f"training {len(labels)} configurations x {len(seeds)} seeds = {len(labels) * len(seeds)} agents "
-          f"in {len(shards)} mixed populations of {len(labels) * k}, on {workers} cores (one process each)",
+          f"in {len(shards)} mixed populations of {len(labels) * k} ({args.max_live or 'all'} training at once), "
+          f"on {workers} cores (one process each)",
           flush=True)
     while pending or running:
         for core in range(workers):
             if core not in running and pending:
                 i, shard = pending.pop(0)
-                cfg = study_config(labels, shard, args.eps_decay_unit, args.max_episodes, args.eval_episodes)
+                cfg = study_config(labels, shard, args.eps_decay_unit, args.max_episodes, args.eval_episodes,
+                                   args.max_live)
                 out = runs / f"shard{i:02d}"
                 p = ctx.Process(target=_worker, args=(cfg.to_dict(), str(out), core), daemon=False)
                 p.start()
@@ -133,7 +142,8 @@ def run(args, labels, seeds) -> float:
                   f"{done}/{len(shards)} populations done)", flush=True)
     wall = time.perf_counter() - t0
     (args.out / "study.json").write_text(json.dumps({"wall_s": wall, "workers": workers, "seeds": seeds,
-                                                     "seeds_per_shard": k, "configs": labels}, indent=2) + "\n")
+                                                     "seeds_per_shard": k, "max_live": args.max_live,
+                                                     "configs": labels}, indent=2) + "\n")
     return wall
 
 
@@ -324,8 +334,8 @@ def markdown(r: dict) -> str:
         f"({fmt(r['env_steps_per_s'])} env steps/s aggregate).", "",
         "Episodes to solve count an unsolved seed as the cap (a lower bound on its true value). "
         "IQM = interquartile mean over seeds; [CI] = 95% stratified-bootstrap interval (rliable). "
-        "Env steps and wall-clock are medians over the seeds that solved; wall-clock is from the start of "
-        "the population they trained in.", "",
+        "Env steps and wall-clock are medians over the seeds that solved; wall-clock is from the agent's "
+        "own start, while it shared its core with the other agents training at once.", "",
         "| configuration | solved | episodes to solve: median | IQM [95% CI] | env steps to solve | "
         "wall-clock to solve (s) | greedy eval IQM [95% CI] | the report |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
@@ -406,8 +416,12 @@ def main():
                     help=f"configurations to train (default all: {', '.join(CONFIGS)})")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
                     help="cores, each running one population process at a time (default 2)")
-    ap.add_argument("--seeds-per-shard", type=int, default=1,
-                    help="seeds per population: each is every configuration x this many seeds (default 1)")
+    ap.add_argument("--seeds-per-shard", type=int, default=None,
+                    help="seeds per population: each is every configuration x this many seeds "
+                         "(default: the seeds split evenly over the workers)")
+    ap.add_argument("--max-live", type=int, default=6,
+                    help="agents of a population training at once; a waiting one starts in the slot of "
+                         "each that stops (default 6; 0: all at once)")
     ap.add_argument("--eps-decay-unit", choices=["update", "episode"], default="update",
                     help="what the report's ε decay of 0.996 is applied per (default update)")
     ap.add_argument("--max-episodes", type=int, default=1000)
