@@ -1,6 +1,6 @@
 """Rerun the report's whole comparison, with 10 seeds per configuration, in one command.
 
-    python experiments/reproduce_report.py [--seeds 0-9] [--workers 2] [--seeds-per-shard N] [--max-live 5]
+    python experiments/reproduce_report.py [--seeds 0-9] [--workers 2] [--seeds-per-shard N] [--max-live 6]
                                            [--eps-decay-unit update] [--configs ...] [--out DIR] [--analyze-only]
 
 Trains, with the report preset (1 env, 1 update per step, buffer 1,000,000, stop when the

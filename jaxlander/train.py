@@ -500,9 +500,10 @@ class _Run:
     def _prefetch(self) -> None:
         """With the env worker, start the next env step now, so the child steps while this process
         does the step's bookkeeping. Only when this step can change nothing the envs depend on: no
-        episode ended (so no agent stops), no agent reaches --total-steps, no checkpoint is due
-        (a snapshot needs the envs at rest), no stop signal, no waiting agent to start (--max-live).
-        Called after this step's slot_steps are counted and before its per-agent bookkeeping."""
+        episode ended (so no agent stops), no agent diverged or reaches --total-steps, no checkpoint
+        is due (a snapshot needs the envs at rest), no stop signal, no waiting agent to start
+        (--max-live). So the loop never ends with a step in flight. Called after this step's
+        slot_steps are counted and before its per-agent bookkeeping."""
         c, n, active = self.config, self.n, self.active
         if self.slot_steps >= self.next_checkpoint or (self.waiting and not active.all()):
             return  # a checkpoint or a waiting agent's start needs the envs at rest
@@ -658,10 +659,6 @@ class _Run:
                 while self.next_checkpoint <= top:
                     self.next_checkpoint += c.checkpoint_every
                 self.save_checkpoint()
-        if getattr(self.live.envs, "in_flight", False):
-            # Only when the last training agents diverged in the bookkeeping after a prefetch: the
-            # envs are one step ahead of the (all-frozen) host state; nothing trains on from here.
-            self.live.envs.step_wait()
         self.rate = steps_timed / max(time.perf_counter() - t_timed, 1e-9) if t_timed is not None else None
 
     # ---- the end -------------------------------------------------------------------------------
