@@ -2,27 +2,29 @@
 
 Library use:
     config = jaxlander.preset("fast")            # or jaxlander.Config(...)
-    result = jaxlander.train(config, out="runs/x")
+    result = jaxlander.train(config, out="runs/x", callbacks=[...])
     result = jaxlander.resume("runs/x")           # continue a stopped run exactly
 The pure pieces (one agent; vmap them for populations) are importable too:
     agent = jaxlander.make_agent(config, obs_dim, num_actions)
     state = agent.init(key); state, actions = agent.act(state, obs)
     state, actions, metrics = agent.step(state, transitions, done, next_obs)
-    jaxlander.td_target / q_learning_target / double_q_target
+    jaxlander.register_td_target(name, fn)        # a new --algo: fn(r, discount, q_next_online, q_next_target)
 """
 
-from jaxlander.agent import AgentState, HParams, Population, StepMetrics, hparams, make_agent
+from jaxlander.agent import AgentState, HParams, StepMetrics, hparams, make_agent
+from jaxlander.callbacks import Callback, RunView
 from jaxlander.config import Config, ConfigError, members, preset, validate, varied
-from jaxlander.losses import double_q_target, q_learning_target, td_loss, td_target
+from jaxlander.losses import TD_TARGETS, double_q_target, q_learning_target, register_td_target, td_loss
 from jaxlander.policy import epsilon_greedy, exponential_epsilon, linear_epsilon
+from jaxlander.population import Population
 from jaxlander.replay import ReplayBuffer, Transition
 from jaxlander.train import TrainResult, resume, train
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "AgentState", "Config", "ConfigError", "HParams", "Population", "ReplayBuffer", "StepMetrics",
-    "TrainResult", "Transition", "double_q_target", "epsilon_greedy", "exponential_epsilon", "hparams",
-    "linear_epsilon", "make_agent", "members", "preset", "q_learning_target", "resume", "td_loss", "td_target",
-    "train", "validate", "varied",
+    "AgentState", "Callback", "Config", "ConfigError", "HParams", "Population", "ReplayBuffer", "RunView",
+    "StepMetrics", "TD_TARGETS", "TrainResult", "Transition", "double_q_target", "epsilon_greedy",
+    "exponential_epsilon", "hparams", "linear_epsilon", "make_agent", "members", "preset", "q_learning_target",
+    "register_td_target", "resume", "td_loss", "train", "validate", "varied",
 ]

@@ -1,9 +1,10 @@
-"""The agent: a state of arrays and the pure functions that advance it.
+"""One agent: a state of arrays and the pure functions that advance it.
 
-Everything here is written for ONE agent. A population (several seeds) is `jax.vmap` over a stacked
-state (see `Population`), and the fused step runs as one jitted, state-donating call per vector-env
-step: add the transitions, run `updates_per_step` gradient steps with `lax.scan`, update the target
-net, and pick ε-greedy actions for the next observations.
+Everything here is written for ONE agent; `population.Population` vmaps and jits it over a stacked
+state. The fused step (`Agent.step`) adds a vector step's transitions to the replay buffer, runs
+`updates_per_step` gradient steps with `lax.scan`, updates the target net, and picks ε-greedy
+actions for the next observations. The TD target comes from `losses.TD_TARGETS` by name; the
+buffer is a `replay.Replay` record.
 """
 
 from __future__ import annotations
@@ -20,7 +21,6 @@ from jax.flatten_util import ravel_pytree
 from jaxlander import losses, policy, replay
 from jaxlander.config import Config, variant_configs
 from jaxlander.networks import QNetwork
-from jaxlander.packing import Packer
 
 
 class HParams(struct.PyTreeNode):
@@ -34,8 +34,8 @@ class HParams(struct.PyTreeNode):
     eps_min: jnp.ndarray
     eps_decay: jnp.ndarray
     eps_decay_steps: jnp.ndarray
-    # Selectors, read only where a population mixes them (see Agent.modes); else the config decides.
-    double: jnp.ndarray  # () bool: Double DQN target (online selects, target evaluates)
+    # Selectors, read only where a population mixes them (see Choices); else the config decides.
+    td_target: jnp.ndarray  # () int32: the algorithm's position in losses.TD_TARGETS
     use_target: jnp.ndarray  # () bool: bootstrap from the target net (False: the report's DQN)
     eps_per_episode: jnp.ndarray  # () bool: exponential ε decays per episode (False: per gradient step)
 
@@ -45,7 +45,7 @@ def hparams(config: Config) -> HParams:
     soft = config.target_update == "soft"
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     return HParams(
-        double=jnp.asarray(config.algo == "double_dqn"),
+        td_target=jnp.asarray(losses.td_target_id(config.algo), jnp.int32),
         use_target=jnp.asarray(config.target_update != "none"),
         eps_per_episode=jnp.asarray(config.eps_decay_unit == "episode"),
         lr=f32(config.lr),
@@ -99,31 +99,39 @@ class Learner(NamedTuple):
         return state.replace(**self._asdict())
 
 
-class Modes(NamedTuple):
-    """The algorithm, bootstrap net and ε unit, each fixed for the whole population (a Python
-    value, compiled in) or None where its agents differ (read from HParams per agent)."""
+class LearnOut(NamedTuple):
+    """What `Agent.learn` reports over its scanned gradient steps."""
 
-    double: bool | None
-    use_target: bool | None
-    eps_per_episode: bool | None
+    loss: jnp.ndarray  # () mean TD loss
+    q_mean: jnp.ndarray  # () mean Q(s, a) of the minibatches
+    finite: jnp.ndarray  # () bool: every step's loss was finite
+    td_error: jnp.ndarray  # (updates, batch) per-sample TD errors (for prioritized replay)
+
+
+class Choices(NamedTuple):
+    """For each per-agent choice, the options a population's agents use (in order of first use).
+    A single option is compiled in; several are selected per agent from its HParams."""
+
+    td_target: tuple  # algorithm names (keys of losses.TD_TARGETS)
+    use_target: tuple  # bools: bootstrap from the target net
+    eps_per_episode: tuple  # bools: ε decays per episode
 
     @classmethod
-    def of(cls, config: Config) -> "Modes":
+    def of(cls, config: Config) -> "Choices":
         vs = variant_configs(config)
 
-        def common(values):
-            values = set(values)
-            return values.pop() if len(values) == 1 else None
+        def options(values):
+            return tuple(dict.fromkeys(values))
 
         return cls(
-            double=common(v.algo == "double_dqn" for v in vs),
-            use_target=common(v.target_update != "none" for v in vs),
-            eps_per_episode=common(v.eps_decay_unit == "episode" for v in vs),
+            td_target=options(v.algo for v in vs),
+            use_target=options(v.target_update != "none" for v in vs),
+            eps_per_episode=options(v.eps_decay_unit == "episode" for v in vs),
         )
 
 
 class Agent(NamedTuple):
-    """Static parts of an agent (config, network, optimizer) and its pure functions.
+    """Static parts of an agent (config, network, optimizer, replay record) and its pure functions.
 
     `config` holds what all agents share; per-agent values come from `AgentState.hp`.
     Params live as one flat float32 vector: Adam, the target update and the finite-step select
@@ -137,8 +145,9 @@ class Agent(NamedTuple):
     num_actions: int
     network: QNetwork
     optimizer: optax.GradientTransformation
-    modes: Modes
+    choices: Choices
     unravel: Callable  # flat params (num_params,) -> the flax params tree
+    replay: replay.Replay
 
     def param_tree(self, params: jnp.ndarray):
         """The flax params tree (`network.apply` takes it) of a flat vector."""
@@ -149,36 +158,28 @@ class Agent(NamedTuple):
         """The flat float32 vector of a flax params tree (the inverse of `param_tree`)."""
         return ravel_pytree(tree)[0]
 
-    def _mode(self, name: str, hp: HParams):
-        fixed = getattr(self.modes, name)
-        return getattr(hp, name) if fixed is None else fixed
+    def _choice(self, name: str, hp: HParams):
+        """A bool choice: a Python bool where the population agrees, else the agent's array."""
+        options = getattr(self.choices, name)
+        return options[0] if len(options) == 1 else getattr(hp, name)
 
-    # ---- construction -------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: HParams | None = None) -> AgentState:
         """A fresh agent: params from `key`, empty buffer, counters at zero."""
         hp = hparams(self.config) if hp is None else hp
         k_params, k_run = jax.random.split(key)
         params = self.flatten(self.network.init(k_params, jnp.zeros((1, self.obs_dim), jnp.float32)))
-        return AgentState(
-            params=params,
-            target_params=jnp.copy(params),  # distinct buffers: both are donated
-            opt_state=self.optimizer.init(params),
-            buffer=replay.init(self.config.buffer_size, self.obs_dim),
-            key=k_run,
-            env_steps=jnp.zeros((), jnp.int32),
-            grad_steps=jnp.zeros((), jnp.int32),
-            episodes=jnp.zeros((), jnp.int32),
-            hp=hp,
-        )
+        zero = jnp.zeros((), jnp.int32)
+        return AgentState(params=params, target_params=jnp.copy(params),  # distinct buffers: both are donated
+                          opt_state=self.optimizer.init(params), buffer=self.replay.init(), key=k_run,
+                          env_steps=zero, grad_steps=zero, episodes=zero, hp=hp)
 
-    # ---- acting -------------------------------------------------------------------------------
     def epsilon(self, state: AgentState) -> jnp.ndarray:
         """The current exploration rate ()."""
-        c, hp = self.config, state.hp
-        if c.eps_schedule == "linear":
+        hp = state.hp
+        if self.config.eps_schedule == "linear":
             return policy.linear_epsilon(state.env_steps, hp.eps_start, hp.eps_min, hp.eps_decay_steps)
-        per_episode = self._mode("eps_per_episode", hp)
-        if per_episode is True or per_episode is False:
+        per_episode = self._choice("eps_per_episode", hp)
+        if isinstance(per_episode, bool):
             count = state.episodes if per_episode else state.grad_steps
         else:
             count = jnp.where(per_episode, state.episodes, state.grad_steps)
@@ -198,41 +199,47 @@ class Agent(NamedTuple):
         """argmax_a Q(obs, a) as int32, shape obs.shape[:-1]."""
         return jnp.argmax(self.q_values(params, obs), axis=-1).astype(jnp.int32)
 
-    # ---- learning -----------------------------------------------------------------------------
+    def td_target(self, hp: HParams, reward, discount, q_next_online, q_next_target):
+        """One transition's TD target from the agent's registered algorithm (lax.switch where the
+        population mixes algorithms). Returns ()."""
+        fns = [losses.TD_TARGETS[name].fn for name in self.choices.td_target]
+        if len(fns) == 1:
+            return fns[0](reward, discount, q_next_online, q_next_target)
+        local = np.zeros(len(losses.TD_TARGETS), np.int32)  # registry id -> branch
+        for i, name in enumerate(self.choices.td_target):
+            local[losses.td_target_id(name)] = i
+        return jax.lax.switch(jnp.asarray(local)[hp.td_target], fns, reward, discount, q_next_online, q_next_target)
+
     def loss(self, params, target_params, batch: replay.Transition, hp: HParams):
-        """TD loss of a minibatch (B rows); returns (loss, q_taken (B,))."""
-        c = self.config
-        use_target = self._mode("use_target", hp)
-        double = self._mode("double", hp)
+        """TD loss of a minibatch (B rows); returns (loss, (q_taken (B,), td_error (B,)))."""
+        use_target = self._choice("use_target", hp)
         q = self.q_values(params, batch.obs)
         q_next_online = jax.lax.stop_gradient(self.q_values(params, batch.next_obs))
         # With no target net anywhere in the population the online values stand in, computed once.
         q_next_target = q_next_online if use_target is False else self.q_values(target_params, batch.next_obs)
+        if not isinstance(use_target, bool):
+            q_next_target = jnp.where(use_target, q_next_target, q_next_online)
         discount = hp.gamma * (1.0 - batch.terminated.astype(jnp.float32))
-        target = jax.vmap(losses.td_target, in_axes=(0, 0, 0, 0, None, None))(
-            batch.reward, discount, q_next_online, q_next_target, use_target, double
-        )
-        return losses.td_loss(q, batch.action, target, c.loss)
+        target = jax.vmap(lambda *t: self.td_target(hp, *t))(batch.reward, discount, q_next_online, q_next_target)
+        loss, q_taken = losses.td_loss(q, batch.action, target, self.config.loss)
+        return loss, (q_taken, q_taken - target)
 
     def sample(self, state: AgentState):
-        """(state with advanced key, minibatches with leading (updates_per_step, batch_size))."""
+        """(state with advanced key, replay.Sample leading with (updates_per_step, batch_size))."""
         c = self.config
         key, k_sample = jax.random.split(state.key)
-        batches = replay.sample(state.buffer, k_sample, (c.updates_per_step, c.batch_size))
-        return state.replace(key=key), batches
+        return state.replace(key=key), self.replay.sample(state.buffer, k_sample, (c.updates_per_step, c.batch_size))
 
     def learn(self, learner: Learner, batches: replay.Transition, hp: HParams):
-        """One gradient step per leading slice of `batches`, scanned.
+        """One gradient step per leading slice of `batches`, scanned; returns (Learner, LearnOut).
 
         The target net follows each gradient step: a copy every `target_period` steps (hard) or
         Polyak averaging with `tau` (soft), with no Python branch on traced values.
-        Returns (Learner, (mean loss, mean Q, all steps finite)).
         """
 
         def sgd_step(learner: Learner, batch):
-            (loss, q_taken), grads = jax.value_and_grad(self.loss, has_aux=True)(
-                learner.params, learner.target_params, batch, hp
-            )
+            (loss, (q_taken, td_error)), grads = jax.value_and_grad(self.loss, has_aux=True)(
+                learner.params, learner.target_params, batch, hp)
             updates, opt_state = self.optimizer.update(grads, learner.opt_state, learner.params)
             params = learner.params - hp.lr * updates
             grad_steps = learner.grad_steps + 1
@@ -246,10 +253,10 @@ class Agent(NamedTuple):
             # non-finite params show up in the next loss anyway (checkpoints check them too).
             ok = jnp.isfinite(loss)
             new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, learner)
-            return new, (loss, jnp.mean(q_taken), ok)
+            return new, (loss, jnp.mean(q_taken), ok, td_error)
 
-        learner, (loss, q_mean, ok) = jax.lax.scan(sgd_step, learner, batches)
-        return learner, (jnp.mean(loss), jnp.mean(q_mean), jnp.all(ok))
+        learner, (loss, q_mean, ok, td_error) = jax.lax.scan(sgd_step, learner, batches)
+        return learner, LearnOut(jnp.mean(loss), jnp.mean(q_mean), jnp.all(ok), td_error)
 
     def observe(self, state: AgentState, batch, done, active=True) -> AgentState:
         """Store the N transitions just taken and count steps and finished episodes.
@@ -260,29 +267,28 @@ class Agent(NamedTuple):
         n = done.shape[0]
         active = jnp.asarray(active, jnp.bool_)
         return state.replace(
-            buffer=replay.add(state.buffer, batch, active),
+            buffer=self.replay.add(state.buffer, batch, active),
             env_steps=state.env_steps + jnp.where(active, n, 0),
             episodes=state.episodes + jnp.where(active, jnp.sum(done.astype(jnp.int32)), 0),
         )
 
     def train_step(self, state: AgentState, active=True):
-        """`updates_per_step` gradient steps once the buffer holds `learning_starts` transitions.
+        """`updates_per_step` gradient steps once the buffer can be sampled (`learning_starts`).
 
         Returns (state, StepMetrics); inactive agents are left as they were.
         """
         c = self.config
-        learn = jnp.asarray(active, jnp.bool_) & (state.buffer.size >= max(c.learning_starts, c.batch_size))
+        learn = jnp.asarray(active, jnp.bool_) & self.replay.can_sample(state.buffer)
         # Sample outside the cond so the buffer never enters it: XLA copies large cond operands.
-        new, batches = self.sample(state)
-        learner, (loss, q_mean, finite) = jax.lax.cond(
-            learn,
-            self.learn,
-            lambda l, b, h: (l, (jnp.zeros(()), jnp.zeros(()), jnp.ones((), jnp.bool_))),
-            Learner.of(new), batches, new.hp,
-        )
+        new, samples = self.sample(state)
+        skipped = LearnOut(jnp.zeros(()), jnp.zeros(()), jnp.ones((), jnp.bool_),
+                           jnp.zeros((c.updates_per_step, c.batch_size)))
+        learner, out = jax.lax.cond(learn, self.learn, lambda l, b, h: (l, skipped),
+                                    Learner.of(new), samples.batch, new.hp)
         new = _keep_if_inactive(learner.into(new), state, active)
-        finite = finite & jnp.isfinite(q_mean)
-        metrics = StepMetrics(loss=loss, q_mean=q_mean, epsilon=self.epsilon(new), learned=learn, finite=finite)
+        finite = out.finite & jnp.isfinite(out.q_mean)
+        metrics = StepMetrics(loss=out.loss, q_mean=out.q_mean, epsilon=self.epsilon(new), learned=learn,
+                              finite=finite)
         return new, metrics
 
     def act_if_active(self, state: AgentState, obs, active=True):
@@ -317,184 +323,14 @@ def _keep_if_inactive(new: AgentState, old: AgentState, active) -> AgentState:
 def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
     """Build the agent for `config` and an env with `obs_dim` observations and `num_actions` actions.
 
-    With `config.variants`, the selectors the variants differ in are read per agent (see Modes)."""
+    With `config.variants`, the choices the variants differ in are read per agent (see Choices)."""
     chain = []
     if config.max_grad_norm is not None:
         chain.append(optax.clip_by_global_norm(config.max_grad_norm))
-    chain.append(optax.scale_by_adam())  # the learning rate is per agent, applied in `update`
+    chain.append(optax.scale_by_adam())  # the learning rate is per agent, applied in `learn`
     network = QNetwork(num_actions=num_actions, hidden=tuple(config.hidden))
     template = jax.eval_shape(network.init, jax.random.PRNGKey(0), jnp.zeros((1, obs_dim), jnp.float32))
     _, unravel = ravel_pytree(jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), template))
-    return Agent(
-        config=config,
-        obs_dim=obs_dim,
-        num_actions=num_actions,
-        network=network,
-        optimizer=optax.chain(*chain),
-        modes=Modes.of(config),
-        unravel=unravel,
-    )
-
-
-def host_rows(batch: replay.Transition, done, next_obs) -> np.ndarray:
-    """One float32 array (..., row_width + 1 + obs_dim) holding a vector step's inputs, so they
-    cross to the device as one transfer: the replay rows, the done flags, the obs to act on next."""
-    obs = np.asarray(batch.obs)
-    d = obs.shape[-1]
-    w = replay.row_width(d)
-    rows = np.empty(obs.shape[:-1] + (w + 1 + d,), np.float32)  # filled by slices: no concatenate
-    rows[..., :d] = obs
-    rows[..., d] = batch.action
-    rows[..., d + 1] = batch.reward
-    rows[..., d + 2 : 2 * d + 2] = batch.next_obs
-    rows[..., 2 * d + 2] = batch.terminated
-    rows[..., w] = done
-    rows[..., w + 1 :] = next_obs
-    return rows
-
-
-def split_rows(rows: jnp.ndarray, obs_dim: int):
-    """Inverse of `host_rows`: (replay rows, done, next_obs)."""
-    w = replay.row_width(obs_dim)
-    return rows[..., :w], rows[..., w] > 0.5, rows[..., w + 1 :]
-
-
-OUT_FIELDS = ("epsilon", "loss", "q_mean", "learned", "finite", "grad_steps")
-
-
-class Population:
-    """P agents of one `Agent`, stacked on a leading axis, with jitted vmapped functions.
-
-    The training loop keeps the state packed (a few arrays, see `packing.Packer`) between calls,
-    because dispatch cost grows with the number of argument leaves. `step` and `act` donate the
-    packed state: use the returned one and drop the old. A population of one is packed without the
-    agent axis and runs unbatched: XLA's CPU code for a batch of one is slower, and reshaping the
-    donated buffer inside the call made XLA copy it.
-    """
-
-    def __init__(self, agent: Agent, num_agents: int):
-        self.agent = agent
-        self.num_agents = num_agents
-        self.batched = num_agents > 1
-        self._init = jax.jit(jax.vmap(agent.init))
-        template = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
-        if self.batched:
-            template = jax.tree.map(lambda x: jax.ShapeDtypeStruct((num_agents,) + x.shape, x.dtype), template)
-        self.packer = Packer(template, batch_ndim=int(self.batched))
-        self._act_jit = jax.jit(self._act, donate_argnums=0)
-        # `active` (the last argument) is static for a population of one (always True), traced otherwise.
-        self._step_jit = self._jit_with_active(self._step, 2)
-        self._observe_act_jit = self._jit_with_active(self._observe_act, 2)
-        self._train_jit = self._jit_with_active(self._train, 1)
-        self.greedy_action = jax.jit(jax.vmap(agent.greedy_action))
-        self.q_values = jax.jit(jax.vmap(agent.q_values))
-
-    def _jit_with_active(self, fn, active_index: int):
-        static = () if self.batched else (active_index,)
-        return jax.jit(fn, donate_argnums=0, static_argnums=static)
-
-    def init_from_seeds(self, seeds, hps: HParams | None = None) -> AgentState:
-        """Stacked initial states, agent i from PRNGKey(seeds[i]); the same seed gives the same agent.
-        `hps` (stacked) defaults to the config's own hyperparameters for every agent."""
-        keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
-        if hps is None:
-            hps = _stack([hparams(self.agent.config)] * len(seeds))
-        return self._init(keys, hps)
-
-    def init_members(self, members) -> AgentState:
-        """Stacked initial states of `config.members(...)`: each agent from its seed and its variant."""
-        return self.init_from_seeds([m.seeds[0] for m in members], _stack([hparams(m) for m in members]))
-
-    def pack(self, state: AgentState):
-        """The training loop's form of a stacked state."""
-        if not self.batched:
-            state = jax.tree.map(lambda x: jnp.squeeze(x, 0), state)
-        return self.packer.pack(state)
-
-    def unpack(self, packed) -> AgentState:
-        """The stacked AgentState of a packed one."""
-        state = self.packer.unpack(packed)
-        if not self.batched:
-            state = jax.tree.map(lambda x: jnp.expand_dims(x, 0), state)
-        return state
-
-    def act(self, packed, obs):
-        """ε-greedy actions (P, N) for obs (P, N, obs_dim); returns (packed, actions)."""
-        return self._act_jit(packed, obs if self.batched else obs[0])
-
-    def step(self, packed, rows, active):
-        """The fused step of every agent. rows (P, N, 3*obs_dim+4) from `host_rows`; active (P,) bool.
-
-        Returns (packed, out (P, N + len(OUT_FIELDS)) float32): the N next actions, then OUT_FIELDS.
-        A population of one is never called inactive (its loop ends first), so it compiles
-        without the frozen-agent selects.
-        """
-        return self._call(self._step_jit, packed, rows, active=active)
-
-    def observe_act(self, packed, rows, active):
-        """Overlapped schedule, first half: store the transitions, act on the next observations.
-
-        Returns (packed, out (P, N + 1)): the N actions and ε.
-        """
-        return self._call(self._observe_act_jit, packed, rows, active=active)
-
-    def train(self, packed, active):
-        """Overlapped schedule, second half: the gradient steps, dispatched while the host steps
-        the envs. Returns (packed, out (P, len(OUT_FIELDS) - 1)): OUT_FIELDS after epsilon."""
-        return self._call(self._train_jit, packed, active=active)
-
-    def _call(self, jitted, packed, *per_agent, active):
-        """Call a jitted population function (its last argument is `active`). A population of one
-        gets its inputs without the agent axis and a static, always-True `active`."""
-        if self.batched:
-            return jitted(packed, *per_agent, active)
-        if not np.asarray(active).reshape(-1)[0]:
-            raise ValueError("a population of one is compiled always-active: stop calling it instead of freezing it")
-        return jitted(packed, *(x[0] for x in per_agent), True)
-
-    def _vmapped(self, fn, in_axes):
-        return jax.vmap(fn, in_axes=in_axes) if self.batched else fn
-
-    def _lead(self, x):
-        """Give an unbatched output its agent axis (inside jit, where it is free)."""
-        return x if self.batched else x[None]
-
-    def _act(self, packed, obs):
-        fn = self._vmapped(self.agent.act, (0, 0))
-        state, actions = fn(self.packer.unpack(packed), obs)
-        return self.packer.pack(state), self._lead(actions)
-
-    def _out(self, *columns):
-        return self._lead(jnp.stack([jnp.asarray(c).astype(jnp.float32) for c in columns], axis=-1))
-
-    def _learn_columns(self, state, m):
-        return (m.loss, m.q_mean, m.learned, m.finite, state.grad_steps)
-
-    def _step(self, packed, rows, active):
-        batch, done, next_obs = split_rows(rows, self.agent.obs_dim)
-        fn = self._vmapped(self.agent.step, (0, 0, 0, 0, 0 if self.batched else None))
-        state, actions, m = fn(self.packer.unpack(packed), batch, done, next_obs, active)
-        out = [self._lead(actions.astype(jnp.float32)), self._out(m.epsilon, *self._learn_columns(state, m))]
-        return self.packer.pack(state), jnp.concatenate(out, axis=-1)
-
-    def _observe_act(self, packed, rows, active):
-        batch, done, next_obs = split_rows(rows, self.agent.obs_dim)
-        ax = 0 if self.batched else None
-
-        def one(state, batch, done, next_obs, active):
-            state = self.agent.observe(state, batch, done, active)
-            state, actions = self.agent.act_if_active(state, next_obs, active)
-            return state, actions, self.agent.epsilon(state)
-
-        state, actions, eps = self._vmapped(one, (0, 0, 0, 0, ax))(self.packer.unpack(packed), batch, done, next_obs, active)
-        out = [self._lead(actions.astype(jnp.float32)), self._out(eps)]
-        return self.packer.pack(state), jnp.concatenate(out, axis=-1)
-
-    def _train(self, packed, active):
-        fn = self._vmapped(self.agent.train_step, (0, 0 if self.batched else None))
-        state, m = fn(self.packer.unpack(packed), active)
-        return self.packer.pack(state), self._out(*self._learn_columns(state, m))
-
-
-def _stack(trees):
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+    buffer = replay.uniform(config.buffer_size, obs_dim, max(config.learning_starts, config.batch_size))
+    return Agent(config=config, obs_dim=obs_dim, num_actions=num_actions, network=network,
+                 optimizer=optax.chain(*chain), choices=Choices.of(config), unravel=unravel, replay=buffer)

@@ -20,22 +20,25 @@ and this format is a few hundred lines of numpy and JSON, readable with numpy al
 from __future__ import annotations
 
 import errno
+import functools
 import hashlib
 import json
 import os
 import shutil
 import sys
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from jaxlander.agent import AgentState, Population, make_agent
+from jaxlander.agent import Agent, AgentState, make_agent
 from jaxlander.config import Config, members
 from jaxlander.envs import EnvSpec
+from jaxlander.population import Population
 
-FORMAT_VERSION = 3
+# 4: per-agent TD target ids (losses.TD_TARGETS) replaced the Double-DQN flag in the agent state.
+FORMAT_VERSION = 4
 FILES = ("state.npz", "host.npz", "host.json")
 PREFIX = "ckpt-"
 TMP_PREFIX = ".tmp-"
@@ -60,6 +63,32 @@ class Loaded:
     state: AgentState
     host: dict  # host.json
     host_arrays: dict  # host.npz
+
+
+@dataclass
+class HostState:
+    """The host loop's state that a checkpoint saves next to the AgentState (host.json + host.npz)."""
+
+    records: list  # records.AgentRecord.to_json() of every agent
+    next_log: int
+    next_checkpoint: int | None  # None: no periodic checkpoints
+    wall_s: float  # wall-clock of the run so far
+    compile_s: float | None
+    finished: bool  # the loop had ended (only the summary was left to write)
+    live: list  # global agent index of each slot
+    slot_steps: int  # env steps of each slot
+    envs: list  # each sub-env's Replayable snapshot
+    logs: dict  # byte length of each log file
+    arrays: dict = field(default_factory=dict)  # slots.Slots.host_arrays()
+
+    def to_json(self) -> dict:
+        return {k: v for k, v in asdict(self).items() if k != "arrays"}
+
+    @classmethod
+    def of(cls, loaded: "Loaded") -> "HostState":
+        h = dict(loaded.host)
+        h.setdefault("slot_steps", max((r["env_steps"] for r in h["records"]), default=0))
+        return cls(**{k: h[k] for k in cls.__dataclass_fields__ if k != "arrays"}, arrays=loaded.host_arrays)
 
 
 def config_hash(config: Config) -> str:
@@ -112,11 +141,20 @@ def _remove_leftovers(root: Path) -> None:
                 shutil.rmtree(p, ignore_errors=True)
 
 
-def _trimmed(state: AgentState):
-    """Replay rows past the fullest buffer are zeros never written; they are not saved."""
-    filled = int(np.max(np.asarray(state.buffer.size))) if state.buffer.size.size else 0
-    rows = state.buffer.rows
-    return state.replace(buffer=state.buffer.replace(rows=rows[..., : max(filled, 1), :])), rows.shape[-2]
+@functools.lru_cache(maxsize=8)
+def _agent(config: Config, spec: EnvSpec) -> Agent:
+    return make_agent(config, spec.obs_dim, spec.num_actions)
+
+
+def save_run(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: HostState, keep: int, warn):
+    """`save` of a training run's state at its slot step, unless a parameter is not finite (then
+    the previous checkpoint is kept, `warn` says so, and None is returned)."""
+    learner = jax.device_get((state.params, state.target_params, state.opt_state))
+    if not all(np.isfinite(x).all() for x in jax.tree.leaves(learner) if np.issubdtype(x.dtype, np.floating)):
+        warn(f"not saving the checkpoint at env step {host.slot_steps}: an agent's parameters are not finite; "
+             f"the previous checkpoint is kept")
+        return None
+    return save(run_dir, state, config, spec, host.to_json(), host.arrays, host.slot_steps, keep=keep)
 
 
 def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, host_arrays: dict,
@@ -133,7 +171,8 @@ def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, 
         root.mkdir(parents=True, exist_ok=True)
         _remove_leftovers(root)
         tmp.mkdir()
-        trimmed, capacity = _trimmed(state)
+        capacity = state.buffer.capacity
+        trimmed = state.replace(buffer=_agent(config, spec).replay.trim(state.buffer))
         leaves = [np.asarray(x) for x in jax.device_get(jax.tree.leaves(trimmed))]
         _write(tmp / "state.npz", lambda f: np.savez(f, **{f"{i:04d}": x for i, x in enumerate(leaves)}))
         _write(tmp / "host.npz", lambda f: np.savez(f, **host_arrays))
@@ -199,17 +238,15 @@ def _read(path: Path, meta: dict) -> Loaded:
     if names != meta["leaves"]:
         raise CheckpointError("its agent state layout differs from this jaxlander's")
     with np.load(path / "state.npz") as data:
-        leaves = [data[f"{i:04d}"] for i in range(len(names))]
-    expected = jax.tree.leaves(template)
-    rows_index = names.index(".buffer.rows")
-    rows = leaves[rows_index]
-    full = np.zeros(expected[rows_index].shape, expected[rows_index].dtype)
-    full[..., : rows.shape[-2], :] = rows
-    leaves[rows_index] = full
-    for name, got, want in zip(names, leaves, expected):
+        stored = jax.tree.unflatten(jax.tree.structure(template), [data[f"{i:04d}"] for i in range(len(names))])
+    try:
+        stored = stored.replace(buffer=population.agent.replay.untrim(stored.buffer))
+    except ValueError as exc:
+        raise CheckpointError(f"its replay buffer does not fit: {exc}") from None
+    for name, got, want in zip(names, jax.tree.leaves(stored), jax.tree.leaves(template)):
         if got.shape != want.shape or got.dtype != want.dtype:
             raise CheckpointError(f"leaf {name} is {got.dtype}{got.shape}, expected {want.dtype}{want.shape}")
-    state = jax.tree.unflatten(jax.tree.structure(template), [jax.numpy.asarray(x) for x in leaves])
+    state = jax.tree.map(jax.numpy.asarray, stored)
     host = json.loads((path / "host.json").read_text())
     with np.load(path / "host.npz") as data:
         host_arrays = {k: data[k] for k in data.files}

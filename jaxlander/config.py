@@ -14,7 +14,6 @@ from dataclasses import dataclass
 import itertools
 from typing import Any, Literal, Optional, Tuple
 
-ALGOS = ("dqn", "double_dqn")
 TARGET_UPDATES = ("none", "hard", "soft")
 LOSSES = ("mse", "huber")
 EPS_SCHEDULES = ("exp", "linear")
@@ -38,8 +37,9 @@ class Config:
 
     env_id: str = "LunarLander-v3"
     """Gymnasium env id; needs a flat Box observation space and a Discrete action space."""
-    algo: Literal["dqn", "double_dqn"] = "double_dqn"
-    """TD target: `dqn` (max over the bootstrap net) or `double_dqn` (online selects, target evaluates)."""
+    algo: str = "double_dqn"
+    """TD target: `dqn` (max over the bootstrap net) or `double_dqn` (online selects, target evaluates),
+    or any target added with jaxlander.losses.register_td_target."""
     target_update: Literal["none", "hard", "soft"] = "hard"
     """`none` bootstraps from the online net (the report's DQN); `hard` copies every --target-period
     gradient steps; `soft` is Polyak averaging with --tau every gradient step."""
@@ -222,8 +222,8 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
     """
     if name not in PRESET_NAMES:
         raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
-    if algo not in ALGOS:
-        raise ConfigError(f"unknown algo {algo!r}; choose one of {', '.join(ALGOS)}")
+    if algo not in _td_targets():
+        raise ConfigError(f"unknown algo {algo!r}; choose one of {', '.join(_td_targets())}")
     report = Config(
         algo=algo,
         target_update="none" if algo == "dqn" else "hard",
@@ -282,14 +282,15 @@ def _validate_one(c: Config) -> Config:
         if not ok:
             raise ConfigError(msg)
 
-    check(c.algo in ALGOS, f"--algo must be one of {', '.join(ALGOS)}, got {c.algo!r}")
+    targets = _td_targets()
+    check(c.algo in targets, f"--algo must be one of {', '.join(targets)}, got {c.algo!r}")
     check(
         c.target_update in TARGET_UPDATES,
         f"--target-update must be one of {', '.join(TARGET_UPDATES)}, got {c.target_update!r}",
     )
     check(
-        not (c.algo == "double_dqn" and c.target_update == "none"),
-        "--algo double_dqn needs a target network: use --target-update hard or soft",
+        not (targets[c.algo].needs_target_net and c.target_update == "none"),
+        f"--algo {c.algo} needs a target network: use --target-update hard or soft",
     )
     check(c.loss in LOSSES, f"--loss must be one of {', '.join(LOSSES)}, got {c.loss!r}")
     check(c.lr > 0, f"--lr must be > 0, got {c.lr}")
@@ -337,6 +338,13 @@ def _validate_one(c: Config) -> Config:
     check(c.keep_checkpoints >= 1, f"--keep-checkpoints must be >= 1, got {c.keep_checkpoints}")
     check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")
     return c
+
+
+def _td_targets() -> dict:
+    """The registered TD targets (imported here: the registry needs jax, the CLI's parser does not)."""
+    from jaxlander.losses import TD_TARGETS
+
+    return TD_TARGETS
 
 
 def field_docs(cls=Config) -> dict:

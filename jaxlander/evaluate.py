@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxlander import policy
-from jaxlander.agent import Population
+from jaxlander.population import Population
 from jaxlander.envs import EnvSpec, env_seeds, make_vector_env
 
 EVAL_ENVS_PER_AGENT = 10

@@ -1,13 +1,19 @@
-"""Per-transition TD targets and the batch TD loss.
+"""TD targets, one function per algorithm in a registry, and the batch TD loss.
 
-Each target function takes one transition's arrays (rlax style) and is vmapped over the batch:
-  q_learning_target:  r + discount * max_a q_next(a)
-  double_q_target:    r + discount * q_next_value(argmax_a q_next_selector(a))
-`td_target` picks between the report's three targets with per-agent flags, so DQN, DQN with a
-target net and Double DQN are one compiled program.
+Every target is written for ONE transition, rlax style, with the same signature:
+
+    target(reward, discount, q_next_online, q_next_target) -> ()
+
+`q_next_online` are the online net's Q-values at the next observation, `q_next_target` the
+bootstrap net's: the target net, or the online net again for agents without one (the report's
+DQN). The agent vmaps the function over the minibatch. `TD_TARGETS` maps each `--algo` name to its
+function; `register_td_target` adds one, and a population that mixes algorithms selects per agent
+with `lax.switch` (see agent.td_targets), so a new algorithm is one function and one entry.
 """
 
 from __future__ import annotations
+
+from typing import Callable, NamedTuple
 
 import chex
 import jax
@@ -16,7 +22,7 @@ import optax
 
 
 def q_learning_target(reward, discount, q_next):
-    """One-step Q-learning target. reward, discount: (); q_next: (num_actions,). Returns ()."""
+    """One-step Q-learning target r + discount * max_a q_next(a). reward, discount: (); q_next: (A,)."""
     chex.assert_rank([reward, discount, q_next], [0, 0, 1])
     return reward + discount * jnp.max(q_next)
 
@@ -27,22 +33,49 @@ def double_q_target(reward, discount, q_next_value, q_next_selector):
     return reward + discount * q_next_value[jnp.argmax(q_next_selector)]
 
 
-def td_target(reward, discount, q_next_online, q_next_target, use_target, double):
-    """The TD target of one transition for any of the three algorithms.
+class TDTarget(NamedTuple):
+    """A registered TD target: its per-transition function and whether it needs a target network."""
 
-    use_target=False, double=False: DQN as in the report, bootstrapping from the online net.
-    use_target=True,  double=False: DQN with a target network (max over the target net).
-    use_target=True,  double=True:  Double DQN (online selects, target evaluates).
-    The flags are () bool arrays, so agents of a vmapped population may differ. Returns ().
+    fn: Callable  # (reward, discount, q_next_online, q_next_target) -> ()
+    needs_target_net: bool
+
+
+def _dqn(reward, discount, q_next_online, q_next_target):
+    """DQN: max over the bootstrap net (the target net, or the online net without one)."""
+    del q_next_online
+    return q_learning_target(reward, discount, q_next_target)
+
+
+def _double_dqn(reward, discount, q_next_online, q_next_target):
+    """Double DQN: the online net selects, the target net evaluates."""
+    return double_q_target(reward, discount, q_next_target, q_next_online)
+
+
+TD_TARGETS: dict[str, TDTarget] = {
+    "dqn": TDTarget(_dqn, needs_target_net=False),
+    "double_dqn": TDTarget(_double_dqn, needs_target_net=True),
+}
+
+
+def register_td_target(name: str, fn: Callable, needs_target_net: bool = True) -> None:
+    """Make `fn(reward, discount, q_next_online, q_next_target) -> ()` trainable as `--algo name`.
+
+    Register it before building a config that names it (and again before resuming such a run).
     """
-    q_value = jnp.where(use_target, q_next_target, q_next_online)
-    q_selector = jnp.where(double, q_next_online, q_value)
-    return double_q_target(reward, discount, q_value, q_selector)
+    if name in TD_TARGETS:
+        raise ValueError(f"a TD target named {name!r} is already registered")
+    TD_TARGETS[name] = TDTarget(fn, needs_target_net)
 
 
-def td_loss(q, action, target, kind: str):
+def td_target_id(name: str) -> int:
+    """The registry position of target `name` (what an agent's hyperparameters store)."""
+    return list(TD_TARGETS).index(name)
+
+
+def td_loss(q, action, target, kind: str, weights=None):
     """Mean TD loss over a batch. q: (B, A); action: (B,); target: (B,), gradient stopped here.
 
+    weights (B,): per-example importance weights (prioritized replay); None is the plain mean.
     Returns (loss, q_taken) with q_taken (B,) the Q-values of the actions taken.
     """
     chex.assert_rank([q, action, target], [2, 1, 1])
@@ -55,4 +88,7 @@ def td_loss(q, action, target, kind: str):
         per_example = optax.huber_loss(error, delta=1.0)
     else:
         raise ValueError(f"unknown loss {kind!r}")
+    if weights is not None:
+        chex.assert_equal_shape([weights, per_example])
+        per_example = weights * per_example
     return jnp.mean(per_example), q_taken

@@ -5,13 +5,22 @@ never pair steps from two episodes. The fields share one float32 matrix, `[obs |
 next_obs | terminated]`, so adding and sampling are one scatter and one gather (per-op cost, not
 bytes, dominates at these sizes). `init`, `add` and `sample` are pure: they take a buffer state and
 return a new one; `add` under `jit` with the state donated writes in place.
+
+`uniform` bundles them as a `Replay` record (flashbax's shape: `init / add / sample / can_sample`,
+plus the `trim / untrim` that checkpoints use). `sample` returns the rows with their indices and
+the probability each had of being drawn, so a prioritized buffer is another record of the same
+shape (with `set_priorities`) and the learner's importance weights come from `probs`.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Callable, NamedTuple
+
 import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 
@@ -38,6 +47,17 @@ def to_rows(batch: Transition, xp=jnp) -> jnp.ndarray:
          f32(batch.terminated)[..., None]],
         axis=-1,
     )
+
+
+def write_rows(batch: Transition, out: np.ndarray) -> np.ndarray:
+    """`to_rows` on the host into `out[..., :row_width]` by slices (no concatenate); returns `out`."""
+    d = np.shape(batch.obs)[-1]
+    out[..., :d] = batch.obs
+    out[..., d] = batch.action
+    out[..., d + 1] = batch.reward
+    out[..., d + 2 : 2 * d + 2] = batch.next_obs
+    out[..., 2 * d + 2] = batch.terminated
+    return out
 
 
 def from_rows(rows: jnp.ndarray, obs_dim: int) -> Transition:
@@ -99,7 +119,15 @@ def add(buffer: ReplayBuffer, batch: Transition | jnp.ndarray, write: jnp.ndarra
     )
 
 
-def sample(buffer: ReplayBuffer, key: jax.Array, shape: tuple[int, ...]) -> Transition:
+class Sample(NamedTuple):
+    """Sampled transitions with where they came from; every field leads with the sample shape."""
+
+    batch: Transition
+    indices: jnp.ndarray  # int32: the buffer row of each sample
+    probs: jnp.ndarray  # float32: the probability that row had of being drawn (1/size, uniform)
+
+
+def sample(buffer: ReplayBuffer, key: jax.Array, shape: tuple[int, ...]) -> Sample:
     """Transitions drawn uniformly with replacement from the filled rows; fields lead with `shape`.
 
     The buffer must hold at least one row; callers gate learning on `size` (see `agent.step`).
@@ -108,8 +136,56 @@ def sample(buffer: ReplayBuffer, key: jax.Array, shape: tuple[int, ...]) -> Tran
     differ in probability by at most size / 2**32 relative (2.3e-4 for a 1,000,000-row buffer).
     """
     bits = jax.random.bits(key, shape, jnp.uint32)
-    idx = (bits % jnp.maximum(buffer.size, 1).astype(jnp.uint32)).astype(jnp.int32)
-    return from_rows(buffer.rows[idx], buffer.obs_dim)
+    size = jnp.maximum(buffer.size, 1)
+    idx = (bits % size.astype(jnp.uint32)).astype(jnp.int32)
+    probs = jnp.broadcast_to(1.0 / size.astype(jnp.float32), shape)
+    return Sample(from_rows(buffer.rows[idx], buffer.obs_dim), idx, probs)
+
+
+def can_sample(buffer: ReplayBuffer, min_size: int) -> jnp.ndarray:
+    """() bool: the buffer holds at least `min_size` transitions."""
+    return buffer.size >= min_size
+
+
+def trim(buffer: ReplayBuffer) -> ReplayBuffer:
+    """The buffer (possibly stacked over agents) without the rows past the fullest one: those were
+    never written, so a checkpoint need not store them. `untrim` restores the capacity."""
+    filled = int(np.max(np.asarray(buffer.size))) if buffer.size.size else 0
+    return buffer.replace(rows=buffer.rows[..., : max(filled, 1), :])
+
+
+def untrim(buffer: ReplayBuffer, capacity: int) -> ReplayBuffer:
+    """Inverse of `trim`: zero rows appended up to `capacity` (host arrays in, host arrays out)."""
+    rows = np.asarray(buffer.rows)
+    if rows.shape[-2] > capacity:
+        raise ValueError(f"{rows.shape[-2]} replay rows do not fit a capacity of {capacity}")
+    full = np.zeros(rows.shape[:-2] + (capacity, rows.shape[-1]), rows.dtype)
+    full[..., : rows.shape[-2], :] = rows
+    return buffer.replace(rows=full)
+
+
+@dataclass(frozen=True)
+class Replay:
+    """A replay buffer as a record of pure functions over its state (see `uniform`)."""
+
+    init: Callable[[], ReplayBuffer]
+    add: Callable[..., ReplayBuffer]  # (state, transitions or rows (n, row_width), write) -> state
+    sample: Callable[..., Sample]  # (state, key, shape) -> Sample
+    can_sample: Callable[[ReplayBuffer], jnp.ndarray]  # state -> () bool: learning may start
+    trim: Callable[[ReplayBuffer], ReplayBuffer]  # what a checkpoint stores (host side)
+    untrim: Callable[[ReplayBuffer], ReplayBuffer]  # a stored buffer back to its full shape
+
+
+def uniform(capacity: int, obs_dim: int, min_size: int) -> Replay:
+    """The uniform ring buffer of `capacity` rows; learning may start from `min_size` rows."""
+    return Replay(
+        init=lambda: init(capacity, obs_dim),
+        add=add,
+        sample=sample,
+        can_sample=lambda buffer: can_sample(buffer, min_size),
+        trim=trim,
+        untrim=lambda buffer: untrim(buffer, capacity),
+    )
 
 
 def contents(buffer: ReplayBuffer) -> Transition:

@@ -1,0 +1,176 @@
+"""What a run writes as it goes: episodes.csv and metrics.csv (the source of truth for resume), the
+progress bar, and any further sinks (trackers), all fed the same rows.
+
+A row is a dict of raw values keyed by column name. `RunLog.episode` and `RunLog.metrics` build
+the rows once and hand them to every sink; the CSV sink formats them (returns to 3 decimals, loss
+and Q to 6 significant digits) and, on resume, first cuts each file back to the byte length its
+checkpoint recorded, so rows written after the checkpoint are dropped and appended again.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import time
+from pathlib import Path
+from typing import Protocol
+
+EPISODE_COLUMNS = ["agent", "seed", "episode", "env_steps", "return", "length", "epsilon", "wall_s"]
+METRIC_COLUMNS = ["agent", "seed", "env_steps", "grad_steps", "loss", "q_mean", "epsilon", "env_steps_per_s",
+                  "wall_s"]
+LOG_FILES = ("episodes.csv", "metrics.csv")
+_FORMATS = {"return": ".3f", "epsilon": ".5f", "wall_s": ".3f", "loss": ".6g", "q_mean": ".6g",
+            "env_steps_per_s": ".1f"}
+
+
+class LogError(ValueError):
+    """A log file cannot be resumed (shorter than its checkpoint says); one line."""
+
+
+class Sink(Protocol):
+    """Receives every row the run logs: `write("episodes" | "metrics", row)`, then `close()`."""
+
+    def write(self, table: str, row: dict) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class CsvSink:
+    """episodes.csv and metrics.csv in `run_dir`; `offsets` (from a checkpoint) resumes them."""
+
+    def __init__(self, run_dir: Path, varied_columns=(), offsets: dict | None = None):
+        self.files, self.writers, self.columns = {}, {}, {}
+        for name, cols in zip(LOG_FILES, (EPISODE_COLUMNS, METRIC_COLUMNS)):
+            path, table = run_dir / name, name.split(".")[0]
+            self.columns[table] = cols[:2] + list(varied_columns) + cols[2:]  # varied after agent, seed
+            if offsets is not None:
+                if not path.exists() or path.stat().st_size < offsets[name]:
+                    raise LogError(f"{path} is shorter than at the checkpoint ({offsets[name]} bytes); cannot resume")
+                os.truncate(path, offsets[name])
+                f = open(path, "a", newline="")
+                self.writers[table] = csv.writer(f)
+            else:
+                f = open(path, "w", newline="")
+                self.writers[table] = csv.writer(f)
+                self.writers[table].writerow(self.columns[table])
+            self.files[name] = f
+
+    def write(self, table: str, row: dict) -> None:
+        self.writers[table].writerow([_cell(row[c], _FORMATS.get(c)) for c in self.columns[table]])
+
+    def flush(self) -> None:
+        for f in self.files.values():
+            f.flush()
+
+    def offsets(self) -> dict:
+        """Flush, fsync and return each file's length: what a checkpoint records."""
+        out = {}
+        for name, f in self.files.items():
+            f.flush()
+            os.fsync(f.fileno())
+            out[name] = f.tell()
+        return out
+
+    def close(self) -> None:
+        for f in self.files.values():
+            f.close()
+
+
+def _cell(value, fmt):
+    return format(float(value), fmt) if fmt is not None else value
+
+
+class ProgressBar:
+    """A tqdm bar over every agent's env steps, with a postfix of rate and the first agents."""
+
+    def __init__(self, total: int, initial: int, by_index: bool):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, initial=initial, unit="step", unit_scale=True, dynamic_ncols=True,
+                        mininterval=0.5, desc="train")
+        self.by_index, self.last_postfix = by_index, 0.0
+
+    def update(self, steps: int, records, eps_by_agent, rate: float) -> None:
+        self.bar.update(steps)
+        now = time.perf_counter()
+        if now - self.last_postfix > 0.5:
+            self.bar.set_postfix_str(postfix(records, eps_by_agent, rate, self.by_index), refresh=False)
+            self.last_postfix = now
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def postfix(records, eps, rate, by_index: bool) -> str:
+    """`N steps/s | k/P training | a0: ep .. ε .. m100 ..` for the first 8 agents."""
+    parts = [f"{rate:,.0f} steps/s", f"{sum(r.active for r in records)}/{len(records)} training"]
+    for r in records[:8]:
+        m = r.mean100
+        name = f"a{r.index}" if by_index else f"s{r.seed}"
+        parts.append(f"{name}: ep {len(r.returns)} ε {eps[r.index]:.2f} m100 {m:.0f}" if m is not None
+                     else f"{name}: ep 0 ε {eps[r.index]:.2f}")
+    if len(records) > 8:
+        parts.append(f"... {len(records) - 8} more")
+    return " | ".join(parts)
+
+
+class Throughput:
+    """Env steps per second of the loop, from its second step on (the first compiles)."""
+
+    def __init__(self, t_start: float):
+        self.t_start, self.t0, self.steps = t_start, None, 0
+        self.compile_s = self.final = None
+
+    def tick(self, steps: int) -> float:
+        """Count a loop step of `steps` env steps (after its device call returned); the rate so far."""
+        now = time.perf_counter()
+        if self.t0 is None:
+            self.compile_s, self.t0 = now - self.t_start, now
+        else:
+            self.steps += steps
+        return self.steps / max(now - self.t0, 1e-9)
+
+    def stop(self) -> None:
+        """The loop ended: freeze the rate (a final checkpoint and the evaluation do not count)."""
+        self.final = self.rate()
+
+    def rate(self) -> float | None:
+        if self.final is not None:
+            return self.final
+        return self.steps / max(time.perf_counter() - self.t0, 1e-9) if self.t0 is not None else None
+
+
+class RunLog:
+    """The run's sinks (the CSV files first, where there is a run directory) and its progress bar."""
+
+    def __init__(self, csv_sink: CsvSink | None, sinks=(), bar: ProgressBar | None = None):
+        self.csv, self.bar = csv_sink, bar
+        self.sinks = ([csv_sink] if csv_sink is not None else []) + list(sinks)
+
+    def episode(self, rec, values: list, columns: list, ep, epsilon: float, wall: float) -> dict:
+        row = {"agent": rec.index, "seed": rec.seed, **dict(zip(columns, values)), "episode": ep.number,
+               "env_steps": ep.env_steps, "return": ep.ret, "length": ep.length, "epsilon": epsilon, "wall_s": wall}
+        for s in self.sinks:
+            s.write("episodes", row)
+        return row
+
+    def metrics(self, rec, values: list, columns: list, fields: dict, rate: float, wall: float) -> dict:
+        row = {"agent": rec.index, "seed": rec.seed, **dict(zip(columns, values)), "env_steps": rec.env_steps,
+               "grad_steps": int(fields["grad_steps"]), "loss": fields["loss"], "q_mean": fields["q_mean"],
+               "epsilon": fields["epsilon"], "env_steps_per_s": rate, "wall_s": wall}
+        for s in self.sinks:
+            s.write("metrics", row)
+        return row
+
+    def flush(self) -> None:
+        if self.csv is not None:
+            self.csv.flush()
+
+    def offsets(self) -> dict:
+        return self.csv.offsets() if self.csv is not None else {}
+
+    def close(self) -> None:
+        for s in self.sinks:
+            s.close()
+        if self.bar is not None:
+            self.bar.close()
