@@ -1,0 +1,42 @@
+"""Scripted envs whose returns depend on the actions, so a test can see the policy. Importing this
+module registers them, so they can be made as `scripted_envs:<id>` by name, in this process and in
+async env workers alike."""
+
+import gymnasium as gym
+import numpy as np
+
+REWARDED_ID = "jaxlander-test/RewardedAction-v0"
+NUM_ACTIONS = 4
+REWARDED_ACTION = 2  # not 0: an argmax over all-equal Q-values (params ignored) picks 0
+EPISODE_LENGTH = 10
+
+
+class RewardedActionEnv(gym.Env):
+    """Reward 1 for REWARDED_ACTION, 0 for any other; every episode terminates after EPISODE_LENGTH
+    steps, so a return counts the rewarded actions of its episode (at most EPISODE_LENGTH).
+    obs = [t / EPISODE_LENGTH, 1]: the same in every episode, whatever the seed."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(0.0, 1.0, (2,), np.float32)
+        self.action_space = gym.spaces.Discrete(NUM_ACTIONS)
+        self.t = 0
+
+    def _obs(self):
+        return np.array([self.t / EPISODE_LENGTH, 1.0], np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self._obs(), {}
+
+    def step(self, action):
+        assert self.action_space.contains(int(action)), action
+        self.t += 1
+        reward = 1.0 if int(action) == REWARDED_ACTION else 0.0
+        return self._obs(), reward, self.t == EPISODE_LENGTH, False, {}
+
+
+if REWARDED_ID not in gym.registry:
+    gym.register(id=REWARDED_ID, entry_point=RewardedActionEnv)
