@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import csv
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -79,13 +80,42 @@ def _median_curve(curves: list) -> np.ndarray:
     return np.median(stacked, axis=0)
 
 
+@dataclass(frozen=True)
+class StudyCurves:
+    """What `plot_study` draws, per configuration label (in `labels` order)."""
+
+    labels: list
+    seed_curves: dict  # label -> [(episodes,) 100-episode moving average of each seed that played]
+    medians: dict  # label -> (longest,) median of seed_curves, a stopped seed held at its last value
+    solved: dict  # label -> (k,) episodes to solve of the seeds that solved, in seed order
+    unsolved: dict  # label -> how many seeds did not solve (drawn at the episode cap)
+    last_solve: int | None  # the latest solve of any seed: past it every median is flat
+
+
+def study_curves(groups: dict, solved_episodes: dict) -> StudyCurves:
+    """The arrays of a multi-seed comparison's figures (see `plot_study` for the arguments)."""
+    labels = list(groups)
+    seed_curves = {lab: [moving_average(r) for r in groups[lab] if len(r)] for lab in labels}
+    solved = {lab: np.array([e for e in solved_episodes[lab] if e is not None], float) for lab in labels}
+    every_solve = [e for lab in labels for e in solved[lab]]
+    return StudyCurves(
+        labels=labels,
+        seed_curves=seed_curves,
+        medians={lab: _median_curve(seed_curves[lab]) for lab in labels},
+        solved=solved,
+        unsolved={lab: len(solved_episodes[lab]) - len(solved[lab]) for lab in labels},
+        last_solve=int(max(every_solve)) if every_solve else None,
+    )
+
+
 def plot_study(groups: dict, solved_episodes: dict, out_dir: Path, cap: int, threshold: float = 200.0) -> list:
     """The figures of a multi-seed comparison; returns their paths.
 
     groups: {configuration: [per-seed episode returns]}; solved_episodes: {configuration: [episode
     solved at, or None, per seed]}. Writes `returns_per_config.png` (every seed's 100-episode moving
     average faint, the median bold: the report's Figures 2-3), `moving_averages.png` (the medians
-    overlaid: its Figure 4) and `episodes_to_solve.png` (one point per seed).
+    overlaid: its Figure 4) and `episodes_to_solve.png` (one point per seed). The plotted arrays
+    are `study_curves(groups, solved_episodes)`.
     """
     import matplotlib
 
@@ -94,20 +124,29 @@ def plot_study(groups: dict, solved_episodes: dict, out_dir: Path, cap: int, thr
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    labels = list(groups)
-    colors = {lab: plt.cm.tab10(i % 10) for i, lab in enumerate(labels)}
-    medians = {}
+    curves = study_curves(groups, solved_episodes)
+    colors = {lab: plt.cm.tab10(i % 10) for i, lab in enumerate(curves.labels)}
+    paths = [out_dir / "returns_per_config.png", out_dir / "moving_averages.png", out_dir / "episodes_to_solve.png"]
+    for draw, path in zip((_draw_returns_per_config, _draw_median_overlay, _draw_episodes_to_solve), paths):
+        fig = draw(plt, curves, colors, cap=cap, threshold=threshold)
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return paths
+
+
+def _draw_returns_per_config(plt, curves: StudyCurves, colors: dict, cap: int, threshold: float):
+    """One panel per configuration: each seed's moving average faint, their median bold."""
+    labels = curves.labels
     cols = min(len(labels), 3)
     rows = -(-len(labels) // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.8 * rows), squeeze=False, sharey=True,
                              constrained_layout=True)
     for ax, lab in zip(axes.flat, labels):
-        curves = [moving_average(r) for r in groups[lab] if len(r)]
-        for c in curves:
+        for c in curves.seed_curves[lab]:
             ax.plot(np.arange(1, len(c) + 1), c, lw=0.8, alpha=0.3, color=colors[lab])
-        medians[lab] = _median_curve(curves)
-        ax.plot(np.arange(1, len(medians[lab]) + 1), medians[lab], lw=2.4, color=colors[lab],
-                label=f"median of {len(curves)} seeds (a stopped seed keeps its last value)")
+        median = curves.medians[lab]
+        ax.plot(np.arange(1, len(median) + 1), median, lw=2.4, color=colors[lab],
+                label=f"median of {len(curves.seed_curves[lab])} seeds (a stopped seed keeps its last value)")
         ax.plot([], [], lw=0.8, alpha=0.5, color=colors[lab], label="each seed")
         ax.axhline(threshold, ls="--", lw=1, color="gray", label=f"solved ({threshold:g})")
         ax.set(title=lab, xlabel="episode", ylabel="100-episode mean return", ylim=(-400, 300))
@@ -115,45 +154,42 @@ def plot_study(groups: dict, solved_episodes: dict, out_dir: Path, cap: int, thr
         ax.legend(loc="lower right", fontsize=8)
     for ax in list(axes.flat)[len(labels):]:
         ax.axis("off")
-    paths = [out_dir / "returns_per_config.png"]
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    return fig
 
+
+def _draw_median_overlay(plt, curves: StudyCurves, colors: dict, cap: int, threshold: float):
+    """Every configuration's median moving average on one axis."""
     fig, ax = plt.subplots(figsize=(8, 5), constrained_layout=True)
-    for lab in labels:
-        ax.plot(np.arange(1, len(medians[lab]) + 1), medians[lab], lw=2, color=colors[lab], label=lab)
-    solved = [e for lab in labels for e in solved_episodes[lab] if e is not None]
-    if solved:  # past the last solve every median is flat (stopped seeds keep their value)
-        ax.set_xlim(0, max(solved) * 1.05)
+    for lab in curves.labels:
+        median = curves.medians[lab]
+        ax.plot(np.arange(1, len(median) + 1), median, lw=2, color=colors[lab], label=lab)
+    if curves.last_solve is not None:  # past the last solve every median is flat (stopped seeds keep their value)
+        ax.set_xlim(0, curves.last_solve * 1.05)
     ax.axhline(threshold, ls="--", lw=1, color="gray", label=f"solved ({threshold:g})")
     ax.set(title="100-episode mean return, median over seeds", xlabel="episode", ylabel="100-episode mean return",
            ylim=(-400, 300))
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right")
-    paths.append(out_dir / "moving_averages.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    return fig
 
+
+def _draw_episodes_to_solve(plt, curves: StudyCurves, colors: dict, cap: int, threshold: float):
+    """One point per seed (an unsolved one as an x at the cap), a bar at the solved seeds' median."""
     fig, ax = plt.subplots(figsize=(8, 4.5), constrained_layout=True)
-    rng = np.random.default_rng(0)
-    for i, lab in enumerate(labels):
-        eps = solved_episodes[lab]
-        got = np.array([e for e in eps if e is not None], float)
-        jitter = rng.uniform(-0.15, 0.15, len(eps))
+    rng = np.random.default_rng(0)  # the jitter: the same figure every time
+    for i, lab in enumerate(curves.labels):
+        got, missing = curves.solved[lab], curves.unsolved[lab]
+        jitter = rng.uniform(-0.15, 0.15, len(got) + missing)
         ax.scatter(i + jitter[: len(got)], got, color=colors[lab], s=36, zorder=3)
-        missing = len(eps) - len(got)
         if missing:
             ax.scatter(i + jitter[len(got):], np.full(missing, cap), marker="x", color=colors[lab], s=44, zorder=3)
         if len(got):
             ax.hlines(np.median(got), i - 0.3, i + 0.3, color="black", lw=1.5, zorder=2)
     ax.scatter([], [], marker="x", color="gray", label=f"not solved in {cap:,} episodes")
     ax.hlines([], 0, 0, color="black", lw=1.5, label="median of solved seeds")
-    ax.set_xticks(range(len(labels)), labels)
+    ax.set_xticks(range(len(curves.labels)), curves.labels)
     ax.set(ylabel="episodes to solve (mean-100 ≥ 200)", title="Episodes to solve, one point per seed",
            ylim=(0, cap * 1.15))
     ax.grid(alpha=0.3, axis="y")
     ax.legend(loc="upper right", fontsize=8)
-    paths.append(out_dir / "episodes_to_solve.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
-    return paths
+    return fig
