@@ -58,7 +58,8 @@ CAP = 40
 def study(tmp_path):
     """(groups, solved_episodes) of plot_study, read back from a hand-written run directory."""
     run = tmp_path / "run"
-    write_episodes(run, [(a, STUDY_AGENTS[a][1], e + 1, r) for a, rs in STUDY_RETURNS.items() for e, r in enumerate(rs)])
+    rows = [(a, STUDY_AGENTS[a][1], e + 1, r) for a, returns in STUDY_RETURNS.items() for e, r in enumerate(returns)]
+    write_episodes(run, rows)
     series = read_episodes(run)
     groups = {"A": [], "B": []}
     for agent, (label, seed) in STUDY_AGENTS.items():
@@ -70,12 +71,15 @@ def test_study_curves_values(study):
     curves = study_curves(*study)
     assert curves.labels == ["A", "B"]
     a, b = curves.seed_curves["A"], curves.seed_curves["B"]
-    for got, want in zip(a, [[0, 15, 30], [10, 15], [4]]):
+    for got, want in zip(a, [[0, 15, 30], [10, 15], [4]], strict=True):
         np.testing.assert_allclose(got, want)
     np.testing.assert_allclose(curves.medians["A"], [4, 15, 15])
     assert len(b) == 2  # the seed without episodes is left out
     assert (b[0][99], b[0][149]) == (0.5, 1.0)  # a 100-episode window
-    want_b = np.concatenate([[-1.0], np.full(49, -1.5), (np.arange(1, 101) / np.minimum(np.arange(51, 151), 100) - 3) / 2])
+    # Two seeds: the median is their mean. Seed 4 is -2, then -3 from episode 2 on; seed 3 is 0 until
+    # episode 50, then (k - 50) ones among the last min(k, 100) episodes at episode k.
+    k = np.arange(51, 151)
+    want_b = np.concatenate([[-1.0], np.full(49, -1.5), ((k - 50) / np.minimum(k, 100) - 3) / 2])
     np.testing.assert_allclose(curves.medians["B"], want_b)
     np.testing.assert_array_equal(curves.solved["A"], [3, 1])
     assert curves.solved["B"].shape == (0,)
