@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from jaxlander import checkpoint, envs
 from jaxlander.train import resume, train
@@ -77,12 +78,14 @@ def test_mid_episode_snapshot_restores_bitwise_in_a_new_process():
     assert restored["steps"] == then_steps  # rewards (as float64) and episode ends too
 
 
-# About 6 s (train, then resume from step 1200 of 1600), most of it compiling: not marked slow.
+# Train, then resume from step 1200 of 1600: 6 s on an idle 2-core machine, 10-16 s while it is shared
+# (most of it compiling), so marked slow.
 RUN = pinned_config(env_id=ENV_ID, buffer_size=2000, hidden=(16,), batch_size=32, learning_starts=200,
                     target_period=100, total_steps=1600, checkpoint_every=400, keep_checkpoints=100, log_every=400,
                     eval_episodes=1, seeds=(0,))
 
 
+@pytest.mark.slow
 def test_resume_from_a_mid_episode_checkpoint_equals_the_uninterrupted_run(tmp_path):
     run = tmp_path / "run"
     train(RUN, out=run)
