@@ -10,8 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from jaxlander import checkpoint, envs
-from jaxlander.train import resume, train
+from jaxlander import checkpoint, envs, resume, train
 
 from support import pinned_config
 from test_resume import assert_same_run, rewind
