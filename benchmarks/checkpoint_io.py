@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxlander import checkpoint
-from jaxlander.agent import Population, make_agent
+from jaxlander import Population, make_agent
 from jaxlander.config import preset
 from jaxlander.envs import check_env
 

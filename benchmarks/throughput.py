@@ -40,7 +40,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxlander import envworker
-from jaxlander.agent import Population, host_rows, make_agent
+from jaxlander.agent import make_agent
+from jaxlander.population import Population, host_rows
 from jaxlander.config import preset
 from jaxlander.envs import check_env, make_vector_env
 from jaxlander.replay import Transition
@@ -109,15 +110,15 @@ def device_rates(config, obs_dim: int, num_actions: int, calls: int) -> dict:
 
     def learner():
         box["packed"], out = pop.train(box["packed"], active)
-        np.asarray(out)
+        out.host() if hasattr(out, "host") else np.asarray(out)
 
     def act():
         box["packed"], out = pop.act(box["packed"], next_obs)
-        np.asarray(out)
+        out.host() if hasattr(out, "host") else np.asarray(out)
 
     def fused():
         box["packed"], out = pop.step(box["packed"], rows, active)
-        np.asarray(out)
+        out.host() if hasattr(out, "host") else np.asarray(out)
 
     return {
         "learner_grad_steps_per_s": _rate(learner, calls) * u * p,

@@ -77,6 +77,7 @@ class HostState:
     finished: bool  # the loop had ended (only the summary was left to write)
     live: list  # global agent index of each slot
     slot_steps: int  # env steps of each slot
+    peak_training: int  # the most agents trained at once so far
     envs: list  # each sub-env's Replayable snapshot
     logs: dict  # byte length of each log file
     arrays: dict = field(default_factory=dict)  # slots.Slots.host_arrays()
@@ -88,6 +89,7 @@ class HostState:
     def of(cls, loaded: "Loaded") -> "HostState":
         h = dict(loaded.host)
         h.setdefault("slot_steps", max((r["env_steps"] for r in h["records"]), default=0))
+        h.setdefault("peak_training", 0)
         return cls(**{k: h[k] for k in cls.__dataclass_fields__ if k != "arrays"}, arrays=loaded.host_arrays)
 
 

@@ -130,8 +130,8 @@ def varied_values(rec: AgentRecord, fields) -> list:
     return [getattr(rec.config, f) if relevant(rec.config, f) else "" for f in fields]
 
 
-def summary(records: list, columns: list, eval_returns, timing: dict) -> dict:
-    """summary.json: `timing` (wall_s, compile_s, env_steps_per_s), totals and one entry per agent."""
+def summary(records: list, columns: list, eval_returns, run: dict) -> dict:
+    """summary.json: `run` (timings, the peak of agents training at once), totals and one entry per agent."""
     def agent(r: AgentRecord) -> dict:
         ev = eval_returns[r.index] if eval_returns is not None else None
         return {
@@ -143,5 +143,5 @@ def summary(records: list, columns: list, eval_returns, timing: dict) -> dict:
             "eval_std": float(np.std(ev)) if ev is not None else None,
         }
 
-    return {**timing, "env_steps": int(sum(r.env_steps for r in records)), "varied": columns,
+    return {**run, "env_steps": int(sum(r.env_steps for r in records)), "varied": columns,
             "agents": [agent(r) for r in records]}

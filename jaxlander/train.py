@@ -192,6 +192,7 @@ class _Run:
         self.solo = Population(self.population.agent, 1)  # a waiting agent's first action, as alone
         self.callbacks = list(callbacks)
         self.latest_metrics: dict = {}  # agent -> its latest metrics row (for callbacks)
+        self.peak_training = 0  # the most agents that trained in one vector step (--max-live caps it)
         self.view = RunView(self.records, self.latest_metrics)
 
     def _make_envs(self, num_envs: int):
@@ -221,7 +222,7 @@ class _Run:
             rec.load_json(d)
         self.next_log, self.wall_before, self.clock.compile_s = h.next_log, h.wall_s, h.compile_s
         self.next_checkpoint = h.next_checkpoint if h.next_checkpoint is not None else math.inf
-        self.finished, self.slot_steps = h.finished, h.slot_steps
+        self.finished, self.slot_steps, self.peak_training = h.finished, h.slot_steps, h.peak_training
         self.waiting = [g for g in range(self.num_agents) if g not in h.live and self.records[g].active]
         envs = self._make_envs(len(h.live) * self.n)
         self.t_start = self.clock.t_start = time.perf_counter()
@@ -238,7 +239,8 @@ class _Run:
             records=[r.to_json() for r in self.records], next_log=self.next_log,
             next_checkpoint=None if math.isinf(self.next_checkpoint) else self.next_checkpoint, wall_s=self.wall(),
             compile_s=self.clock.compile_s, finished=finished, live=list(self.slots.index),
-            slot_steps=self.slot_steps, envs=snapshot(self.slots.envs), logs=self.log.offsets(),
+            slot_steps=self.slot_steps, peak_training=self.peak_training, envs=snapshot(self.slots.envs),
+            logs=self.log.offsets(),
             arrays=self.slots.host_arrays())
         path = checkpoint.save_run(self.run_dir, self.slots.state_of_all(), self.config, self.spec, host,
                                    keep=self.config.keep_checkpoints, warn=_warn)
@@ -371,6 +373,7 @@ class _Run:
     def _log(self, events, out, learned, stepped: np.ndarray, rate: float, wall: float) -> None:
         """Episode rows and callbacks; metrics rows every --log-every slot steps; the progress bar."""
         s = self.slots
+        self.peak_training = max(self.peak_training, int(stepped.sum()))
         for ep in events.episodes:
             rec = self.records[ep.agent]
             self.log.episode(rec, varied_values(rec, self.columns), self.columns, ep, float(s.eps[ep.slot]), wall)
@@ -432,7 +435,8 @@ class _Run:
         if self.config.eval_episodes > 0:
             eval_returns = evaluate(self.population, state.params, self.spec, self.config.eval_episodes, seed=EVAL_SEED)
         result = summary(records, self.columns, eval_returns,
-                         {"wall_s": wall_train, "compile_s": self.clock.compile_s, "env_steps_per_s": self.clock.rate()})
+                         {"wall_s": wall_train, "compile_s": self.clock.compile_s, "env_steps_per_s": self.clock.rate(),
+                          "peak_training_agents": self.peak_training})
         if self.run_dir is not None:
             tmp = self.run_dir / "summary.json.tmp"
             tmp.write_text(json.dumps(result, indent=2) + "\n")

@@ -7,7 +7,8 @@ import pytest
 
 from jaxlander import agent as agent_lib
 from jaxlander import replay
-from jaxlander.agent import OUT_FIELDS, Agent, Population, host_rows, make_agent
+from jaxlander.agent import Agent, make_agent
+from jaxlander.population import STEP_FIELDS, Population, host_rows
 from jaxlander.train import train
 
 from support import assert_same_agent_to_float_tolerance, pinned_config
@@ -105,16 +106,15 @@ def test_population_step_compiles_once(num_agents):
             active[0] = False  # freezing an agent is data, not a new program
             # (A population of one is documented as never called inactive.)
         packed, out = pop.step(packed, rows, active)
-        out = np.asarray(out)
-        assert out.shape == (num_agents, n + len(OUT_FIELDS))
+        assert out.host().shape == (num_agents, n + len(STEP_FIELDS))
     assert CountingAgent.traces == 1
     state = pop.unpack(packed)
     grad_steps = np.asarray(state.grad_steps)
     # Learning starts at the 2nd call (4 rows); agent 0 froze after 8 calls, the others ran 12.
     assert grad_steps[0] == (7 if num_agents > 1 else 11)
     assert np.all(grad_steps[1:] == 11)
-    np.testing.assert_array_equal(out[:, n + OUT_FIELDS.index("grad_steps")], grad_steps)
-    assert np.all(out[:, :n] >= 0) and np.all(out[:, :n] < N_ACTIONS)
+    np.testing.assert_array_equal(out["grad_steps"], grad_steps)
+    assert np.all(out.actions >= 0) and np.all(out.actions < N_ACTIONS)
     np.testing.assert_array_equal(np.asarray(state.env_steps), [16 if num_agents > 1 else 24] + [24] * (num_agents - 1))
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from jaxlander import checkpoint, cli
-from jaxlander.agent import Population, make_agent
+from jaxlander import Population, make_agent
 from jaxlander.envs import EnvSpec
 
 from support import pinned_config

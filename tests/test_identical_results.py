@@ -34,8 +34,14 @@ def rows(path: Path, *drop):
         return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
 
 
-def summary(path: Path) -> dict:
-    s = {k: v for k, v in json.loads(path.read_text()).items() if k not in TIMING_KEYS}
+def summary(path: Path, keys=None) -> dict:
+    """summary.json without timings; with `keys` (the fixture's summary), only what 6986649 wrote:
+    keys added since (new summary fields) are not part of the comparison."""
+    s = json.loads(path.read_text())
+    if keys is not None:
+        s = {k: s[k] for k in keys}
+        s["agents"] = [{k: a[k] for k in keys["agents"][0]} for a in s["agents"]]
+    s = {k: v for k, v in s.items() if k not in TIMING_KEYS}
     s["agents"] = [{k: v for k, v in a.items() if k not in AGENT_TIMING_KEYS} for a in s["agents"]]
     return s
 
@@ -45,7 +51,8 @@ def assert_matches_fixture(run: Path, name: str) -> None:
     assert rows(run / "episodes.csv", "wall_s") == rows(want / "episodes.csv", "wall_s")
     assert (rows(run / "metrics.csv", "wall_s", "env_steps_per_s")
             == rows(want / "metrics.csv", "wall_s", "env_steps_per_s"))
-    assert summary(run / "summary.json") == summary(want / "summary.json")
+    fixture = json.loads((want / "summary.json").read_text())
+    assert summary(run / "summary.json", keys=fixture) == summary(want / "summary.json")
 
 
 @pytest.fixture(scope="module")

@@ -46,35 +46,46 @@ def test_double_q_target(jit):
 
 @pytest.mark.parametrize("jit", JIT)
 @pytest.mark.parametrize(
-    "use_target, double, expected",
+    "algo, bootstrap, expected",
     [
-        pytest.param(False, False, 1.0 + 0.9 * 3.0, id="dqn-online-bootstrap"),  # max of online
-        pytest.param(True, False, 1.0 + 0.9 * 5.0, id="dqn-target-net"),  # max of target
-        pytest.param(True, True, 1.0 + 0.9 * 0.5, id="double-dqn"),  # target at online argmax
+        pytest.param("dqn", Q_ONLINE, 1.0 + 0.9 * 3.0, id="dqn-online-bootstrap"),  # max of online (no target net)
+        pytest.param("dqn", Q_TARGET, 1.0 + 0.9 * 5.0, id="dqn-target-net"),  # max of target
+        pytest.param("double_dqn", Q_TARGET, 1.0 + 0.9 * 0.5, id="double-dqn"),  # target at online argmax
     ],
 )
-def test_td_target_modes(jit, use_target, double, expected):
-    fn = maybe_jit(losses.td_target, jit)
-    got = fn(R, GAMMA, Q_ONLINE, Q_TARGET, jnp.asarray(use_target), jnp.asarray(double))
+def test_registered_td_targets(jit, algo, bootstrap, expected):
+    """Each registry entry takes (reward, discount, q_next_online, q_next_target): the agent passes the
+    online values as q_next_target when it has no target net."""
+    fn = maybe_jit(losses.TD_TARGETS[algo].fn, jit)
+    got = fn(R, GAMMA, Q_ONLINE, bootstrap)
     assert got.shape == ()
     assert float(got) == pytest.approx(expected)
     # Terminal transition: no bootstrap in any mode.
-    got = fn(f32(0.25), f32(0.0), Q_ONLINE, Q_TARGET, jnp.asarray(use_target), jnp.asarray(double))
-    assert float(got) == 0.25
+    assert float(fn(f32(0.25), f32(0.0), Q_ONLINE, bootstrap)) == 0.25
+
+
+def test_registry_needs_target_net_and_refuses_a_second_entry_of_a_name():
+    assert not losses.TD_TARGETS["dqn"].needs_target_net and losses.TD_TARGETS["double_dqn"].needs_target_net
+    assert [losses.td_target_id(n) for n in ("dqn", "double_dqn")] == [0, 1]
+    with pytest.raises(ValueError, match="already registered"):
+        losses.register_td_target("dqn", losses.TD_TARGETS["dqn"].fn)
 
 
 @pytest.mark.parametrize("jit", JIT)
-def test_td_target_vmapped_over_batch_with_terminal(jit):
-    """Per-transition discounts, vmapped as the agent does; the flags are shared (in_axes None)."""
+def test_td_targets_vmapped_over_batch_with_terminal(jit):
+    """Per-transition discounts, vmapped over the minibatch as the agent does."""
     reward = f32([1.0, 2.0])
     discount = f32([0.5, 0.0])  # the second transition is terminal
     q_online = f32([[1.0, 4.0], [7.0, 8.0]])
     q_target = f32([[3.0, 2.0], [9.0, 1.0]])
-    fn = jax.vmap(losses.td_target, in_axes=(0, 0, 0, 0, None, None))
-    fn = jax.jit(fn) if jit else fn
-    np.testing.assert_allclose(fn(reward, discount, q_online, q_target, False, False), [1.0 + 0.5 * 4.0, 2.0])
-    np.testing.assert_allclose(fn(reward, discount, q_online, q_target, True, False), [1.0 + 0.5 * 3.0, 2.0])
-    np.testing.assert_allclose(fn(reward, discount, q_online, q_target, True, True), [1.0 + 0.5 * 2.0, 2.0])
+
+    def batched(name):
+        fn = jax.vmap(losses.TD_TARGETS[name].fn)
+        return jax.jit(fn) if jit else fn
+
+    np.testing.assert_allclose(batched("dqn")(reward, discount, q_online, q_online), [1.0 + 0.5 * 4.0, 2.0])
+    np.testing.assert_allclose(batched("dqn")(reward, discount, q_online, q_target), [1.0 + 0.5 * 3.0, 2.0])
+    np.testing.assert_allclose(batched("double_dqn")(reward, discount, q_online, q_target), [1.0 + 0.5 * 2.0, 2.0])
 
 
 Q = f32([[1.0, 2.0], [0.0, -1.0], [3.0, 3.0]])
@@ -137,7 +148,7 @@ def test_rank_assertions():
     with pytest.raises(AssertionError):
         losses.double_q_target(R, GAMMA, Q_TARGET, f32(1.0))
     with pytest.raises(AssertionError):
-        losses.td_target(R, GAMMA, f32([[1.0, 2.0]]), f32([[1.0, 2.0]]), True, True)
+        losses.TD_TARGETS["double_dqn"].fn(R, GAMMA, f32([[1.0, 2.0]]), f32([[1.0, 2.0]]))
     with pytest.raises(AssertionError):
         losses.td_loss(f32([1.0, 2.0]), ACTION, TARGET, "mse")  # q must be rank 2
     with pytest.raises(AssertionError):
@@ -154,3 +165,9 @@ def test_rank_promotion_is_an_error_in_this_suite():
     assert jax.config.jax_numpy_rank_promotion == "raise"
     with pytest.raises(ValueError, match="jax_numpy_rank_promotion"):
         jnp.ones((2, 3)) + jnp.ones(3)
+
+
+def test_td_loss_importance_weights():
+    """weights scale each example's loss before the mean (prioritized replay's correction)."""
+    loss, _ = losses.td_loss(Q, ACTION, TARGET, "mse", weights=f32([1.0, 0.5, 0.0]))
+    assert float(loss) == pytest.approx((0.25 + 0.5 * 4.0 + 0.0) / 3)

@@ -110,8 +110,6 @@ def test_max_live_starts_waiting_agents_in_freed_slots_as_they_would_train_alone
     one that stopped, from its own initial state and freshly seeded envs. Every agent's actions,
     returns, replay rows and counters are bitwise those of the run with all 6 at once; params agree
     to float tolerance (XLA's batched matmul rounds differently for 2 agents than for 6)."""
-    import csv
-
     cfg = BASE.replace(seeds=(0, 1, 2), total_steps=1500, max_episodes=40, compact=False,
                        variants=((("lr", 1e-3),), (("lr", 3e-3), ("target_update", "soft"))))
     capped = train(cfg.replace(max_live=2), out=tmp_path / "capped")
@@ -123,15 +121,7 @@ def test_max_live_starts_waiting_agents_in_freed_slots_as_they_would_train_alone
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     for x, y in zip(jax.tree.leaves(capped.state.params), jax.tree.leaves(full.state.params)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
-    # Never more than 2 at once: each agent's episodes lie between its start and its last episode,
-    # and at any moment at most 2 of these spans are open.
-    with open(tmp_path / "capped" / "episodes.csv", newline="") as f:
-        rows = list(csv.DictReader(f))
-    spans = []
-    for r in capped.agents:
-        walls = [float(x["wall_s"]) for x in rows if int(x["agent"]) == r.index]
-        spans.append((r.started_wall_s, max(walls)))
-    assert [s for s, _ in spans[:2]] == [0.0, 0.0] and all(s > 0 for s, _ in spans[2:])
-    for t, _ in spans:
-        assert sum(start <= t < end for start, end in spans) <= 2
-    assert capped.summary["agents"][5]["started_wall_s"] == spans[5][0]
+    # Never more than 2 at once, by the run's own count of the agents it trained in one step.
+    assert capped.summary["peak_training_agents"] == 2 and full.summary["peak_training_agents"] == 6
+    started = [a["started_wall_s"] for a in capped.summary["agents"]]
+    assert started[:2] == [0.0, 0.0] and all(s > 0 for s in started[2:])

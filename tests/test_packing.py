@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxlander.agent import Population, make_agent
+from jaxlander import Population, make_agent
 from jaxlander.packing import LARGE, Packer
 
 from support import pinned_config

@@ -93,8 +93,12 @@ def test_write_false_is_a_noop(jit):
 def test_sample_only_from_filled_rows():
     buf = replay.init(100, OBS_DIM)
     buf = replay.add(buf, transitions([1, 2, 3, 4]))
-    batch = jax.jit(replay.sample, static_argnums=2)(buf, jax.random.PRNGKey(0), (50, 40))
+    sample = jax.jit(replay.sample, static_argnums=2)(buf, jax.random.PRNGKey(0), (50, 40))
+    batch = sample.batch
     assert batch.reward.shape == (50, 40)
+    # Each sample says where it came from (row i holds reward 10 * (i + 1)) and with what probability.
+    np.testing.assert_array_equal(np.asarray(sample.indices), np.asarray(batch.reward) / 10.0 - 1)
+    np.testing.assert_allclose(np.asarray(sample.probs), np.full((50, 40), 1 / 4))
     assert batch.obs.shape == (50, 40, OBS_DIM)
     got = np.unique(np.asarray(batch.reward))
     np.testing.assert_array_equal(got, [10.0, 20.0, 30.0, 40.0])  # only filled rows, and all of them
@@ -134,9 +138,28 @@ def test_sample_is_uniform_over_filled_rows():
     buf = replay.init(64, OBS_DIM)
     buf = replay.add(buf, transitions(list(range(37))))  # 37 of 64 rows filled
     draws = 37 * 2000
-    batch = jax.jit(replay.sample, static_argnums=2)(buf, jax.random.PRNGKey(5), (draws,))
+    batch = jax.jit(replay.sample, static_argnums=2)(buf, jax.random.PRNGKey(5), (draws,)).batch
     counts = np.bincount(np.round(np.asarray(batch.reward) / 10.0).astype(int), minlength=37)
     assert counts.shape == (37,) and counts.sum() == draws
     expected = draws / 37
     chi2 = float(np.sum((counts - expected) ** 2 / expected))
     assert chi2 < 80.0  # 36 degrees of freedom: P(chi2 > 80) < 1e-4 for a uniform sampler
+
+
+def test_uniform_record_and_checkpoint_trim_round_trip():
+    """The Replay record wraps the pure functions; trim keeps the rows up to the fullest of a stacked
+    buffer and untrim restores the capacity with zero rows, leaving index and size alone."""
+    rec = replay.uniform(capacity=8, obs_dim=OBS_DIM, min_size=3)
+    buf = rec.add(rec.init(), transitions([1, 2]))
+    assert not bool(rec.can_sample(buf))
+    buf = rec.add(buf, transitions([3]))
+    assert bool(rec.can_sample(buf)) and int(buf.size) == 3
+    other = rec.add(rec.init(), transitions([4, 5, 6, 7, 8]))
+    stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), buf, other)
+    trimmed = rec.trim(stacked)
+    assert trimmed.rows.shape == (2, 5, replay.row_width(OBS_DIM))
+    back = rec.untrim(jax.device_get(trimmed))
+    np.testing.assert_array_equal(np.asarray(back.rows), np.asarray(stacked.rows))
+    np.testing.assert_array_equal(np.asarray(back.size), [3, 5])
+    with pytest.raises(ValueError, match="do not fit"):
+        replay.untrim(jax.device_get(trimmed), capacity=4)
