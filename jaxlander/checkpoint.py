@@ -6,8 +6,9 @@ A run directory holds `checkpoints/ckpt-<env steps>/`, each with
   host.json   the host loop's bookkeeping (episode returns, counters, env snapshots, log offsets)
   meta.json   format version, config and its hash, env spec, leaf names, and a SHA-256 per file
 It is written to `.tmp-ckpt-*`, each file and the directory fsynced, then renamed into place, so a
-reader never sees half a checkpoint; leftovers of an interrupted save are removed on the next
-save or load. `load_latest` verifies every checksum, skips a bad checkpoint with a warning naming
+reader never sees half a checkpoint; leftovers of an interrupted save are removed by the next
+save or resume (the run directory's writer, see rundir), never by a reader such as `evaluate`, which
+may be looking while a save is in progress. `load_latest` verifies every checksum, skips a bad checkpoint with a warning naming
 it, and raises CheckpointError (never restarts silently) when none is usable.
 
 Orbax's CheckpointManager was considered (it is installed anyway, as a dependency of flax). It
@@ -39,6 +40,7 @@ FORMAT_VERSION = 3
 FILES = ("state.npz", "host.npz", "host.json")
 PREFIX = "ckpt-"
 TMP_PREFIX = ".tmp-"
+RELISTS = 5  # a reader lists the checkpoints again this often when the writer pruned what it read
 
 
 class CheckpointError(ValueError):
@@ -229,20 +231,26 @@ def load(path) -> Loaded:
 
 def load_latest(run_dir, warn=None) -> Loaded:
     """The newest checkpoint of `run_dir` that verifies. Each bad one is reported through `warn`
-    (default: a line on stderr) and skipped; none usable is a CheckpointError."""
+    (default: a line on stderr) and skipped; none usable is a CheckpointError.
+
+    A reader may run while the run trains (`evaluate`): a checkpoint the writer prunes while it is
+    being read is not bad, only gone, so it is skipped silently and the directory listed again."""
     warn = warn or (lambda msg: print(f"jaxlander: warning: {msg}", file=sys.stderr))
-    _remove_leftovers(Path(run_dir) / "checkpoints")
-    found = checkpoints(run_dir)
-    if not found:
-        raise CheckpointError(f"no checkpoint in {run_dir}: is it a jaxlander run directory?")
-    problems = []
-    for i, path in enumerate(found):
-        try:
-            loaded = load(path)
-        except CheckpointError as exc:
-            problems.append(str(exc))
-            nxt = f"falling back to {found[i + 1].name}" if i + 1 < len(found) else "no older checkpoint left"
-            warn(f"{exc}; {nxt}")
-            continue
-        return loaded
-    raise CheckpointError(f"no usable checkpoint in {run_dir}: {'; '.join(problems)}")
+    for _ in range(RELISTS):
+        found = checkpoints(run_dir)
+        if not found:
+            raise CheckpointError(f"no checkpoint in {run_dir}: is it a jaxlander run directory?")
+        problems, pruned = [], False
+        for i, path in enumerate(found):
+            try:
+                return load(path)
+            except CheckpointError as exc:
+                if not path.exists():  # removed by the run's writer (keep-last-K) while we read it
+                    pruned = True
+                    continue
+                problems.append(str(exc))
+                nxt = f"falling back to {found[i + 1].name}" if i + 1 < len(found) else "no older checkpoint left"
+                warn(f"{exc}; {nxt}")
+        if not pruned:
+            break
+    raise CheckpointError(f"no usable checkpoint in {run_dir}: {'; '.join(problems) or 'each was removed while read'}")

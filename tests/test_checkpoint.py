@@ -58,12 +58,14 @@ def test_keeps_the_newest_k(tmp_path, state):
     assert [p.name for p in checkpoint.checkpoints(tmp_path)] == ["ckpt-000000000040", "ckpt-000000000030"]
 
 
-def test_leftovers_of_an_interrupted_save_are_ignored_and_removed(tmp_path, state):
+def test_leftovers_of_an_interrupted_save_are_ignored_and_removed_by_the_next_save(tmp_path, state):
     save(tmp_path, state, 10)
     tmp = tmp_path / "checkpoints" / ".tmp-ckpt-000000000020"
     tmp.mkdir()
     (tmp / "state.npz").write_bytes(b"half a file")
     assert checkpoint.load_latest(tmp_path).host["step"] == 10
+    assert tmp.exists()  # a reader leaves it: the run's writer may be in the middle of that save
+    save(tmp_path, state, 30)
     assert not tmp.exists()
 
 
