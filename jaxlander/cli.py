@@ -7,6 +7,7 @@ explicitly override them. Bad input ends with one line on stderr and exit code 2
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -170,6 +171,26 @@ def _check_same_config(ns, saved: Config) -> None:
                               f"resuming with a different config is not allowed")
 
 
+@contextlib.contextmanager
+def _out_of_memory_is_one_line(run_dir, config: Config | None = None):
+    """An allocation failure mid-run (another process took the memory) becomes a TrainingError
+    (one line, exit 1) naming the agents and buffer size; the checkpoints are left as they are."""
+    import jax
+
+    from jaxlander import checkpoint, memory
+    from jaxlander.train import TrainingError
+
+    try:
+        yield
+    except (jax.errors.JaxRuntimeError, MemoryError) as exc:
+        if not (isinstance(exc, MemoryError) or memory.is_out_of_memory(exc)):
+            raise
+        if config is None:
+            config = Config.from_dict(json.loads((Path(run_dir) / "config.json").read_text()))
+        found = checkpoint.checkpoints(run_dir) if Path(run_dir).is_dir() else []
+        raise TrainingError(memory.oom_message(config, found[0] if found else None)) from None
+
+
 def _train(ns) -> int:
     from jaxlander.train import default_pin_cpu, resume, train
 
@@ -182,14 +203,16 @@ def _train(ns) -> int:
         saved_async = json.loads((Path(ns.resume) / "config.json").read_text()).get("async_envs", False) \
             if (Path(ns.resume) / "config.json").exists() else False
         pin = placement(not (ns.no_pin_cpu or saved_async))
-        result = resume(ns.resume, progress=not ns.no_progress, pin_cpu=pin,
-                        check=lambda saved: _check_same_config(ns, saved))
+        with _out_of_memory_is_one_line(ns.resume):
+            result = resume(ns.resume, progress=not ns.no_progress, pin_cpu=pin,
+                            check=lambda saved: _check_same_config(ns, saved))
         out = ns.resume
     else:
         config = config_from_args(ns)
         out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
         pin = placement(not (ns.no_pin_cpu or config.async_envs or config.overlap))
-        result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin)
+        with _out_of_memory_is_one_line(out, config):
+            result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin)
     s = result.summary
     print(f"run: {out}  ({s['env_steps']:,} env steps in {s['wall_s']:.1f} s, "
           f"{s['env_steps_per_s'] or 0:,.0f} env steps/s)")
@@ -242,16 +265,20 @@ def _one_line(exc: BaseException) -> str:
 
 def main(argv=None) -> int:
     """Exit codes: 0 done (or nothing left to resume), 1 training failed (env error, every agent
-    diverged, a checkpoint could not be written), 2 bad input, 128 + signal after SIGINT/SIGTERM."""
+    diverged, a checkpoint could not be written, out of memory mid-run), 2 bad input (a run that
+    cannot fit in memory, a run directory another process is training in), 128 + signal after
+    SIGINT/SIGTERM."""
     from jaxlander.checkpoint import CheckpointError, CheckpointSaveError
     from jaxlander.envs import EnvError
     from jaxlander.evaluate import MissingDependency
+    from jaxlander.rundir import RunDirLocked
     from jaxlander.train import AlreadyFinished, Interrupted, TrainingError
 
     try:
         ns = build_parser().parse_args(argv)
         return {"train": _train, "evaluate": _evaluate, "plot": _plot}[ns.command](ns)
-    except (UsageError, ConfigError, EnvError, CheckpointError, MissingDependency, FileNotFoundError) as exc:
+    except (UsageError, ConfigError, EnvError, CheckpointError, MissingDependency, FileNotFoundError,
+            RunDirLocked) as exc:
         print(f"jaxlander: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except (TrainingError, CheckpointSaveError) as exc:

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
-from jaxlander import checkpoint, envworker
+from jaxlander import checkpoint, envworker, memory, rundir
 from jaxlander.agent import OUT_FIELDS, AgentState, Population, host_rows, make_agent
 from jaxlander.config import Config, ConfigError, members, relevant, validate, varied
 from jaxlander.envs import (
@@ -218,10 +218,12 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu: bool | int 
     env_core = _env_worker_core(pin_cpu, config)
     with _pinned(pin_cpu):
         spec = check_env(config.env_id)
+        memory.check(config, spec.obs_dim, spec.num_actions)  # before the run dir or any buffer exists
         run_dir = prepare_run_dir(out) if out is not None else None
-        if run_dir is not None:
-            (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-        return _fresh(config, spec, run_dir, progress, pin_cpu, env_core)
+        with rundir.run_lock(run_dir) if run_dir is not None else contextlib.nullcontext():
+            if run_dir is not None:
+                (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+            return _fresh(config, spec, run_dir, progress, pin_cpu, env_core)
 
 
 def _fresh(config: Config, spec: EnvSpec, run_dir, progress: bool, pin_cpu, env_core=None) -> TrainResult:
@@ -246,16 +248,18 @@ def resume(run_dir, progress: bool = False, pin_cpu: bool | int = False, check=N
         raise AlreadyFinished(f"{run_dir} has already finished (summary.json is written); nothing to resume")
     saved = validate(Config.from_dict(json.loads((run_dir / "config.json").read_text())))
     env_core = _env_worker_core(pin_cpu, saved)  # before pinning, which hides the other cores
-    with _pinned(pin_cpu):
+    with _pinned(pin_cpu), rundir.run_lock(run_dir):  # one writer: a second resume stops here (exit 2)
         if (run_dir / "checkpoint").is_dir():
             raise checkpoint.CheckpointError(f"{run_dir} was written by jaxlander 0.1 (checkpoint/ without host "
                                              f"state); it cannot be resumed")
+        spec = check_env(saved.env_id)
+        memory.check(saved, spec.obs_dim, spec.num_actions, resume=True)  # before a checkpoint is loaded
         if not checkpoint.checkpoints(run_dir, clean=True):
             # Stopped before its first checkpoint: nothing was kept, so it starts over, and says so.
             if check is not None:
                 check(saved)
             _warn(f"{run_dir} has no checkpoint yet (it stopped before the first); starting it from the beginning")
-            return _fresh(saved, check_env(saved.env_id), run_dir, progress, pin_cpu, env_core)
+            return _fresh(saved, spec, run_dir, progress, pin_cpu, env_core)
         loaded = checkpoint.load_latest(run_dir, warn=_warn)
         if checkpoint.config_hash(saved) != checkpoint.config_hash(loaded.config):
             raise checkpoint.CheckpointError(f"{loaded.path} was written with another config than {run_dir}/config.json")
