@@ -116,8 +116,9 @@ def _gb(n: int) -> str:
 
 def _verdict(where: str, need: int, have: int, est: Estimate, config: Config) -> str | None:
     """The refusal (or None) for one memory; warns when under WARN_FREE would be left."""
+    twice = ", held twice for one agent" if est.replay_copies == 2 else ""
     what = (f"{where} memory for {est.agents} agent{'s' if est.agents > 1 else ''} with --buffer-size "
-            f"{config.buffer_size:,} (replay {_gb(est.replay)}{', held twice for one agent' if est.replay_copies == 2 else ''})")
+            f"{config.buffer_size:,} (replay {_gb(est.replay)}{twice})")
     if need > have:
         return (f"the run needs about {_gb(need)} of {what} but {_gb(have)} is available; lower --buffer-size "
                 f"or train fewer agents (--seeds, grid values)")
@@ -154,7 +155,8 @@ def is_out_of_memory(exc: BaseException) -> bool:
 def oom_message(config: Config, newest_checkpoint: Path | None) -> str:
     """One line for an out-of-memory failure mid-run (another process took the memory)."""
     agents = len(members(config))
-    kept = f"the newest checkpoint {newest_checkpoint} is kept" if newest_checkpoint else "no checkpoint was written yet"
+    kept = (f"the newest checkpoint {newest_checkpoint} is kept" if newest_checkpoint
+            else "no checkpoint was written yet")
     return (f"ran out of memory while training {agents} agent{'s' if agents > 1 else ''} with --buffer-size "
             f"{config.buffer_size:,} (another process may have taken the memory); {kept}; free memory or "
             f"lower --buffer-size, then resume")

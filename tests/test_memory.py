@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import pytest
 
 from jaxlander import agent, checkpoint, cli, memory
@@ -60,14 +61,14 @@ def test_out_of_memory_mid_run_is_one_line_exit_1_and_keeps_the_checkpoint(tmp_p
     def exhausted(self, packed, rows, active):
         calls.append(1)
         if len(calls) == 700:  # after the checkpoints at 250 and 500 env steps
-            raise __import__("jax").errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 76000000 bytes")
+            raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 76000000 bytes")
         return real_step(self, packed, rows, active)
 
     monkeypatch.setattr(agent.Population, "step", exhausted)
     run = tmp_path / "run"
-    code = cli.main(["train", "--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "5000", "--hidden", "16",
-                     "--total-steps", "3000", "--checkpoint-every", "250", "--no-progress", "--no-pin-cpu",
-                     "--out", str(run)])
+    code = cli.main(["train", "--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "5000",
+                     "--hidden", "16", "--total-steps", "3000", "--checkpoint-every", "250", "--no-progress",
+                     "--no-pin-cpu", "--out", str(run)])
     err = capsys.readouterr().err
     assert code == 1 and err.count("\n") == 1 and "Traceback" not in err, err
     assert "out of memory" in err and "1 agent with --buffer-size 5,000" in err and "ckpt-000000000500 is kept" in err
