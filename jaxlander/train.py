@@ -27,7 +27,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from jaxlander import checkpoint, envworker
+from jaxlander import checkpoint, envworker, memory, rundir
 from jaxlander.agent import AgentState, make_agent
 from jaxlander.callbacks import EpisodeView, RunView
 from jaxlander.config import Config, ConfigError, members, validate, varied
@@ -104,12 +104,14 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callb
     env_core = env_worker_core(pin_cpu, config)
     with pinned(pin_cpu):
         spec = check_env(config.env_id)
+        memory.check(config, spec.obs_dim, spec.num_actions)  # before the run dir or any buffer exists
         run_dir = prepare_run_dir(out) if out is not None else None
-        if run_dir is not None:
-            (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-        run = _Run(config, spec, run_dir, None, pin_cpu == "split", env_core, callbacks)
-        run.start()
-        return run.execute(progress)
+        with rundir.run_lock(run_dir) if run_dir is not None else contextlib.nullcontext():
+            if run_dir is not None:
+                (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+            run = _Run(config, spec, run_dir, None, pin_cpu == "split", env_core, callbacks)
+            run.start()
+            return run.execute(progress)
 
 
 def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks=()) -> TrainResult:
@@ -122,14 +124,16 @@ def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks
     run_dir = Path(run_dir)
     if not (run_dir / "config.json").exists():
         raise checkpoint.CheckpointError(f"{run_dir} is not a jaxlander run directory (no config.json)")
-    if (run_dir / "summary.json").exists():
-        raise AlreadyFinished(f"{run_dir} has already finished (summary.json is written); nothing to resume")
     saved = validate(Config.from_dict(json.loads((run_dir / "config.json").read_text())))
     env_core = env_worker_core(pin_cpu, saved)  # before pinning, which hides the other cores
-    with pinned(pin_cpu):
+    with pinned(pin_cpu), rundir.run_lock(run_dir):  # one writer: a second resume stops here (exit 2)
+        if (run_dir / "summary.json").exists():
+            raise AlreadyFinished(f"{run_dir} has already finished (summary.json is written); nothing to resume")
         if (run_dir / "checkpoint").is_dir():
             raise checkpoint.CheckpointError(f"{run_dir} was written by jaxlander 0.1 (checkpoint/ without host "
                                              f"state); it cannot be resumed")
+        spec = check_env(saved.env_id)
+        memory.check(saved, spec.obs_dim, spec.num_actions, resume=True)  # before a checkpoint is loaded
         loaded = None
         if checkpoint.checkpoints(run_dir, clean=True):
             loaded = checkpoint.load_latest(run_dir, warn=_warn)
@@ -138,7 +142,7 @@ def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks
                                                  f"{run_dir}/config.json")
         if check is not None:
             check(saved)
-        spec = loaded.spec if loaded is not None else check_env(saved.env_id)
+        spec = loaded.spec if loaded is not None else spec
         run = _Run(saved, spec, run_dir, loaded and loaded.population, pin_cpu == "split", env_core, callbacks)
         if loaded is None:  # stopped before its first checkpoint: nothing was kept, so it starts over
             _warn(f"{run_dir} has no checkpoint yet (it stopped before the first); starting it from the beginning")
