@@ -11,6 +11,7 @@ import dataclasses
 import json
 import os
 import sys
+import tempfile
 import time
 import typing
 from pathlib import Path
@@ -170,6 +171,37 @@ def _check_same_config(ns, saved: Config) -> None:
                               f"resuming with a different config is not allowed")
 
 
+def _run_config(run_dir: Path) -> Config | None:
+    """RUN_DIR/config.json of a run to resume (None if there is none: resume says so); one line
+    (a UsageError) if it is not JSON or not a valid config."""
+    path = run_dir / "config.json"
+    if not path.is_file():
+        return None
+    try:
+        saved = json.loads(path.read_text())
+        if not isinstance(saved, dict):
+            raise ValueError(f"a JSON {type(saved).__name__}, not an object")
+        return validate(Config.from_dict(saved))
+    except (OSError, ValueError, TypeError) as exc:  # ConfigError and JSON errors are ValueErrors
+        raise UsageError(f"--resume {run_dir}: {path} is not a readable jaxlander config ({exc}); "
+                         f"it cannot be resumed") from None
+
+
+def _check_creatable(out: Path) -> None:
+    """Refuse an --out that cannot be created or written, before anything starts. Train makes the
+    directory; this only makes and removes a probe in its nearest existing ancestor (permission
+    bits do not tell for root, read-only mounts or /proc)."""
+    existing = next(p for p in (out.absolute(), *out.absolute().parents) if p.exists())
+    if not existing.is_dir():
+        if existing == out.absolute():
+            return  # train refuses an --out that exists, in its own words
+        raise UsageError(f"--out {out}: {existing} is not a directory")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".jaxlander-probe-", dir=existing))
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot write in {existing} ({exc.strerror or exc})") from None
+
+
 def _train(ns) -> int:
     from jaxlander.train import default_pin_cpu, resume, train
 
@@ -179,15 +211,15 @@ def _train(ns) -> int:
     if ns.resume is not None:
         if ns.out is not None:
             raise UsageError("--resume continues RUN_DIR in place; do not give --out with it")
-        saved_async = json.loads((Path(ns.resume) / "config.json").read_text()).get("async_envs", False) \
-            if (Path(ns.resume) / "config.json").exists() else False
-        pin = placement(not (ns.no_pin_cpu or saved_async))
+        saved_config = _run_config(Path(ns.resume))
+        pin = placement(not (ns.no_pin_cpu or (saved_config is not None and saved_config.async_envs)))
         result = resume(ns.resume, progress=not ns.no_progress, pin_cpu=pin,
                         check=lambda saved: _check_same_config(ns, saved))
         out = ns.resume
     else:
         config = config_from_args(ns)
         out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
+        _check_creatable(Path(out))
         pin = placement(not (ns.no_pin_cpu or config.async_envs or config.overlap))
         result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin)
     s = result.summary

@@ -1,0 +1,102 @@
+"""Bad input to `jaxlander train` that only shows on disk: a broken run directory to resume, an
+--out that cannot be created. Each is one line on stderr and exit 2, never a traceback."""
+
+import json
+import os
+import shutil
+
+import pytest
+
+from jaxlander import checkpoint, cli
+
+EXIT_USAGE = 2
+TINY = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "500", "--hidden", "8",
+        "--learning-starts", "64", "--batch-size", "32", "--total-steps", "200", "--checkpoint-every", "100",
+        "--eval-episodes", "0", "--no-stop-when-solved", "--no-progress", "--no-pin-cpu", "--no-env-worker"]
+
+
+def run_main(capsys, argv):
+    code = cli.main([str(a) for a in argv])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def assert_one_line_error(err, fragment):
+    lines = err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("jaxlander: error:"), err
+    assert "Traceback" not in err and fragment in err, err
+
+
+@pytest.fixture(scope="module")
+def stopped_run(tmp_path_factory):
+    """A run with checkpoints but no summary.json, as one killed before its end leaves it."""
+    run = tmp_path_factory.mktemp("stopped") / "run"
+    assert cli.main(["train", *TINY, "--out", str(run)]) == 0
+    (run / "summary.json").unlink()
+    assert checkpoint.checkpoints(run)
+    return run
+
+
+@pytest.mark.parametrize("text, fragment", [
+    pytest.param('{"lr": 0.001,', "Expecting", id="truncated-json"),
+    pytest.param("[1, 2]", "a JSON list, not an object", id="not-an-object"),
+    pytest.param('{"no_such_field": 1}', "unknown config keys: no_such_field", id="unknown-key"),
+    pytest.param('{"lr": -1}', "--lr must be > 0", id="invalid-value"),
+    pytest.param('{"hidden": 5}', "config.json is not a readable jaxlander config", id="wrong-type"),
+])
+def test_resume_with_a_corrupt_config_json(stopped_run, tmp_path, capsys, text, fragment):
+    run = tmp_path / "run"
+    shutil.copytree(stopped_run, run)
+    (run / "config.json").write_text(text)
+    code, out, err = run_main(capsys, ["train", "--resume", run, "--no-progress"])
+    assert code == EXIT_USAGE and out == ""
+    assert_one_line_error(err, fragment)
+    assert "it cannot be resumed" in err
+
+
+def test_resume_whose_config_hash_differs_from_its_checkpoint(stopped_run, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(stopped_run, run)
+    saved = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps(dict(saved, lr=saved["lr"] * 2)))
+    before = sorted(p.name for p in checkpoint.checkpoints(run))
+    code, out, err = run_main(capsys, ["train", "--resume", run, "--no-progress"])
+    assert code == EXIT_USAGE
+    assert_one_line_error(err, "was written with another config than")
+    assert sorted(p.name for p in checkpoint.checkpoints(run)) == before  # nothing was changed
+
+
+def test_resume_together_with_out(stopped_run, tmp_path, capsys):
+    code, _, err = run_main(capsys, ["train", "--resume", stopped_run, "--out", tmp_path / "other", "--no-progress"])
+    assert code == EXIT_USAGE
+    assert_one_line_error(err, "do not give --out with it")
+    assert not (tmp_path / "other").exists()
+
+
+def test_out_below_a_file(tmp_path, capsys):
+    (tmp_path / "file").write_text("")
+    code, _, err = run_main(capsys, ["train", *TINY, "--out", tmp_path / "file" / "run"])
+    assert code == EXIT_USAGE
+    assert_one_line_error(err, f"{tmp_path / 'file'} is not a directory")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes through directory permissions")
+def test_out_in_a_read_only_directory(tmp_path, capsys):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    try:
+        code, _, err = run_main(capsys, ["train", *TINY, "--out", locked / "run"])
+    finally:
+        locked.chmod(0o700)
+    assert code == EXIT_USAGE
+    assert_one_line_error(err, f"cannot write in {locked} (Permission denied)")
+    assert not list(locked.iterdir())  # not even the probe
+    assert not (locked / "run").exists()
+
+
+def test_out_where_not_even_root_can_write(capsys):
+    """The check does not rely on permission bits: root passes them, yet cannot create under /proc."""
+    code, _, err = run_main(capsys, ["train", *TINY, "--out", "/proc/jaxlander-run"])
+    assert code == EXIT_USAGE
+    assert_one_line_error(err, "--out /proc/jaxlander-run: cannot write in /proc (")
+
