@@ -85,6 +85,10 @@ class Config:
     """Dispatch each vector step's gradient steps before stepping the envs, so envs and learner run
     at once. Actions still come from the freshest params; the minibatches are drawn from the buffer
     as it was before the newest vector step (a one-step lag in the replay pool)."""
+    env_step_timeout: float = 60.0
+    """Seconds an env step may take in the env worker (the default placement on x86-64 with 2+
+    cores) before training stops with an error naming the env, agent and seed (the last checkpoint
+    is kept). In-process and --async-envs steps are not timed."""
     compact: bool = True
     """Drop stopped agents from the vmapped program once at most half of it still trains (at least
     2 stay), so a population's cost follows the agents still training. Results are unchanged."""
@@ -334,6 +338,7 @@ def _validate_one(c: Config) -> Config:
     check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
     check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")
     check(c.checkpoint_every >= 0, f"--checkpoint-every must be >= 0, got {c.checkpoint_every}")
+    check(c.env_step_timeout > 0, f"--env-step-timeout must be > 0 seconds, got {c.env_step_timeout}")
     check(c.keep_checkpoints >= 1, f"--keep-checkpoints must be >= 1, got {c.keep_checkpoints}")
     check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")
     return c

@@ -14,7 +14,12 @@ several pinned side by side.
 `Replayable` sub-envs, SAME_STEP autoreset), built in the child, so every result is bitwise the
 in-process one. `step` goes through shared memory; `reset`, `call`, `set_attr`, `get_attr` and the
 infos of steps that end an episode through a pipe. An exception in the child is re-raised here as
-itself (a SubEnvError still names its sub-env); a child that dies is an EnvWorkerError.
+itself (a SubEnvError still names its sub-env); a child that dies is an EnvWorkerError, and a step
+that takes longer than `timeout` seconds an EnvStepTimeout naming the sub-env it is stuck in (the
+child writes each sub-env's index into the header before stepping it: one store, no syscall); the
+child is then killed. The parent checks the clock only every _LIVENESS_EVERY spins, from the first
+check on, so a step pays nothing for the timeout. A child whose parent died (kill -9) notices it
+(it polls os.getppid()), unlinks the shared memory and exits; otherwise the parent unlinks it.
 The hand-over relies on x86's ordered stores (the data is written before the sequence number),
 so `supported()` is False elsewhere.
 """
@@ -32,8 +37,9 @@ from multiprocessing import shared_memory
 import gymnasium as gym
 import numpy as np
 
-# Header slots (int64): request sequence, reply sequence, request kind, reply status.
-_REQ, _REP, _KIND, _STATUS = range(4)
+# Header slots (int64): request sequence, reply sequence, request kind, reply status, and the index
+# of the sub-env the child is stepping (-1 between steps).
+_REQ, _REP, _KIND, _STATUS, _CURRENT = range(5)
 _STEP, _PIPE, _CLOSE = 1, 2, 3  # request kinds
 _OK, _WITH_INFO, _ERROR = 0, 1, 2  # reply status: infos or an exception follow on the pipe
 _HEADER = 8
@@ -43,6 +49,11 @@ _LIVENESS_EVERY = 1 << 15  # parent spins between checks that the child is still
 
 class EnvWorkerError(RuntimeError):
     """The env worker process died or could not start; one line for the user."""
+
+
+class EnvStepTimeout(EnvWorkerError):
+    """A step took longer than the worker's timeout; the message starts with `sub-env <index>`
+    (like a SubEnvError's) when the child was inside a sub-env's step."""
 
 
 def supported() -> bool:
@@ -87,21 +98,42 @@ def _child(shm_name: str, layout, conn, env_id: str, num_envs: int, make_kwargs:
             conn.send(exc)
             return
         conn.send(None)
-        _serve(_views(shm.buf, layout), conn, envs, parent)
+        views = _views(shm.buf, layout)
+        _mark_sub_envs(envs, views["header"])
+        try:
+            orphaned = _serve(views, conn, envs, parent)
+        finally:
+            for env in envs.envs:  # drop the views they hold, or the buffer cannot close
+                env.__dict__.pop("step", None)
+            del views
     finally:
         shm.close()
+    if orphaned:  # the parent was killed: nobody else is left to remove the segment
+        with contextlib.suppress(FileNotFoundError):
+            shm.unlink()
 
 
-def _serve(a: dict, conn, envs, parent: int) -> None:
-    """The child's loop: wait for a request, do it, reply. Spins while requests come often."""
+def _mark_sub_envs(envs, hdr) -> None:
+    """Make each sub-env write its index into the header before it steps (SyncVectorEnv steps them
+    in order, each with its autoreset), so the parent can name the one a step is stuck in."""
+    for env in envs.envs:
+        def step(action, _step=env.step, _index=env.env_index):
+            hdr[_CURRENT] = _index
+            return _step(action)
+        env.step = step
+
+
+def _serve(a: dict, conn, envs, parent: int) -> bool:
+    """The child's loop: wait for a request, do it, reply. Spins while requests come often.
+    Returns True if the parent died without closing it, False after a close request."""
     hdr = a["header"]
     seen, spins, idle, last = 0, 0, False, time.perf_counter()
     while True:
         while hdr[_REQ] == seen:
             spins += 1
-            if spins % 4096 == 0:
+            if idle or spins % 4096 == 0:  # idle: a syscall beside a 0.5 ms sleep costs nothing
                 if os.getppid() != parent:  # the parent died without closing us
-                    return
+                    return True
                 idle = time.perf_counter() - last > _IDLE_SPIN_S
             if idle:  # nothing for a while (a checkpoint, the evaluation): poll gently
                 time.sleep(0.0005)
@@ -132,16 +164,19 @@ def _serve(a: dict, conn, envs, parent: int) -> None:
             envs.close()
             hdr[_STATUS] = _OK
             hdr[_REP] = seen
-            return
+            return False
+        hdr[_CURRENT] = -1
         hdr[_STATUS] = status
         hdr[_REP] = seen  # written last: the results above are in place when this is seen
         idle, last = False, time.perf_counter()
 
 
 class EnvWorker(gym.vector.VectorEnv):
-    """`make_vector_env(env_id, num_envs)` running in a child process pinned to `core`."""
+    """`make_vector_env(env_id, num_envs)` running in a child process pinned to `core`; a step that
+    takes longer than `timeout` seconds (None: no limit) is an EnvStepTimeout."""
 
-    def __init__(self, env_id: str, num_envs: int, core: int | None = None, **make_kwargs):
+    def __init__(self, env_id: str, num_envs: int, core: int | None = None, timeout: float | None = None,
+                 **make_kwargs):
         from jaxlander.envs import make_vector_env
 
         probe = make_vector_env(env_id, 1, **make_kwargs)  # spaces and metadata, in-process
@@ -155,12 +190,14 @@ class EnvWorker(gym.vector.VectorEnv):
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
         self.spec = None
         self.closed = False
+        self.env_id, self.timeout = env_id, timeout
         layout, size = _layout(num_envs, self.single_observation_space.shape,
                                self.single_observation_space.dtype, self.single_action_space.dtype)
         self._shm = shared_memory.SharedMemory(create=True, size=size)
         self._a = _views(self._shm.buf, layout)
         self._hdr = self._a["header"]
         self._hdr[:] = 0
+        self._hdr[_CURRENT] = -1
         self._seq = 0
         self._in_flight = False
         ctx = mp.get_context("spawn")  # forking a process that runs JAX's threads can deadlock
@@ -185,7 +222,7 @@ class EnvWorker(gym.vector.VectorEnv):
     # ---- the hand-over --------------------------------------------------------------------------
     def _request(self, kind: int) -> int:
         self._send(kind)
-        return self._wait()
+        return self._wait(timed=False)  # a reset or a replay may take long: only steps are timed
 
     def _send(self, kind: int) -> None:
         if self._in_flight:
@@ -195,15 +232,32 @@ class EnvWorker(gym.vector.VectorEnv):
         self._hdr[_REQ] = self._seq  # written last
         self._in_flight = True
 
-    def _wait(self) -> int:
-        spins = 0
+    def _wait(self, timed: bool = True) -> int:
+        spins, deadline = 0, None
         while self._hdr[_REP] != self._seq:
             spins += 1
-            if spins % _LIVENESS_EVERY == 0 and not self._process.is_alive():
-                self._in_flight = False
-                raise EnvWorkerError(f"the env worker process died (exit code {self._process.exitcode})")
+            if spins % _LIVENESS_EVERY == 0:  # every few ms: no syscall or clock read per step
+                if not self._process.is_alive():
+                    self._in_flight = False
+                    raise EnvWorkerError(f"the env worker process died (exit code {self._process.exitcode})")
+                if timed and self.timeout is not None:
+                    now = time.perf_counter()
+                    if deadline is None:  # the clock starts at the first check, a few ms in
+                        deadline = now + self.timeout
+                    elif now > deadline:
+                        self._time_out()
         self._in_flight = False
         return int(self._hdr[_STATUS])
+
+    def _time_out(self):
+        """Kill the stuck child, free the shared memory, raise EnvStepTimeout naming the sub-env."""
+        current = int(self._hdr[_CURRENT])
+        self._process.kill()
+        self._in_flight = False
+        self._cleanup()
+        where = f"sub-env {current} ({self.env_id})" if current >= 0 else f"the env worker ({self.env_id})"
+        raise EnvStepTimeout(f"{where} did not finish a step within {self.timeout:g} s (--env-step-timeout); "
+                             f"its process was killed")
 
     def _recv(self):
         try:

@@ -367,7 +367,8 @@ class _Run:
 
     def _make_envs(self, num_envs: int):
         if self.env_core is not None:
-            return envworker.EnvWorker(self.config.env_id, num_envs, core=self.env_core)
+            return envworker.EnvWorker(self.config.env_id, num_envs, core=self.env_core,
+                                       timeout=self.config.env_step_timeout)
         return make_vector_env(self.config.env_id, num_envs, self.config.async_envs)
 
     # ---- starting ------------------------------------------------------------------------------

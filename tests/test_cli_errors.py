@@ -100,3 +100,9 @@ def test_out_where_not_even_root_can_write(capsys):
     assert code == EXIT_USAGE
     assert_one_line_error(err, "--out /proc/jaxlander-run: cannot write in /proc (")
 
+
+def test_env_step_timeout_must_be_positive(tmp_path, capsys):
+    code, _, err = run_main(capsys, ["train", *TINY, "--env-step-timeout", "0", "--out", tmp_path / "run"])
+    assert code == EXIT_USAGE
+    assert_one_line_error(err, "--env-step-timeout must be > 0")
+    assert not (tmp_path / "run").exists()

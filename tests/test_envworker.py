@@ -2,16 +2,20 @@
 It must give exactly what the in-process vector env gives, and fail loudly, never hang."""
 
 import os
+import re
 import signal
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 import fake_envs
-from jaxlander import envworker
+from jaxlander import checkpoint, envworker
 from jaxlander.config import ConfigError
-from jaxlander.envs import SubEnvError, make_vector_env, restore, snapshot
+from jaxlander.envs import SubEnvError, env_seeds, failed_sub_env, make_vector_env, restore, snapshot
 from jaxlander.train import TrainingError, train
 from support import pinned_config
 
@@ -120,3 +124,98 @@ def test_resume_with_the_worker_equals_the_uninterrupted_in_process_run(tmp_path
     rewind(tmp_path / "worker", tmp_path / "copy", 600)
     resume(tmp_path / "copy", pin_cpu="worker")
     assert_same_run(tmp_path / "ref", tmp_path / "copy")
+
+
+def test_a_stuck_step_times_out_naming_its_sub_env():
+    """Sub-env 1 (reset from an odd seed) sleeps inside its step: an EnvStepTimeout naming it, within
+    the timeout and a little, the child killed and the shared memory removed."""
+    worker = envworker.EnvWorker(f"fake_envs:{fake_envs.HANG_ID}", 2, timeout=0.5)
+    shm = Path("/dev/shm") / worker._shm.name
+    worker.reset(seed=[10, 11])
+    for _ in range(fake_envs.HANG_AT - 1):
+        worker.step(np.zeros(2, np.int64))
+    t = time.perf_counter()
+    with pytest.raises(envworker.EnvStepTimeout, match=r"^sub-env 1 \(fake_envs:.*Hang-v0\) did not finish a step "
+                                                       r"within 0.5 s \(--env-step-timeout\)"):
+        worker.step(np.zeros(2, np.int64))
+    assert 0.5 <= time.perf_counter() - t < 3
+    assert failed_sub_env(envworker.EnvStepTimeout("sub-env 1 (x) did not finish")) == 1
+    assert worker.closed and not worker._process.is_alive() and not shm.exists()
+    worker.close()  # closing again is harmless
+
+
+def test_a_stuck_env_in_training_is_a_training_error_naming_agent_and_seed(tmp_path):
+    """Agent 1's env (seed 5: its env seed is odd, agent 0's is even) hangs: the error names it."""
+    assert [s % 2 for s in env_seeds([4, 5], 1)] == [0, 1]
+    cfg = pinned_config(env_id=f"fake_envs:{fake_envs.HANG_ID}", buffer_size=2000, hidden=(16,), seeds=(4, 5),
+                        total_steps=5000, checkpoint_every=100).replace(env_step_timeout=1.0)
+    t = time.perf_counter()
+    with pytest.raises(TrainingError) as err:
+        train(cfg, out=tmp_path / "run", pin_cpu="worker")
+    assert time.perf_counter() - t < 60
+    assert re.fullmatch(rf"env fake_envs:{re.escape(fake_envs.HANG_ID)} of agent 1 \(seed 5\) at its env step "
+                        rf"{fake_envs.HANG_AT - 1} failed: sub-env 1 \(.*\) did not finish a step within 1 s "
+                        rf"\(--env-step-timeout\); its process was killed; the last checkpoint is kept",
+                        str(err.value)), str(err.value)
+    loaded = checkpoint.load_latest(tmp_path / "run")  # intact
+    assert max(r["env_steps"] for r in loaded.host["records"]) == 200
+
+
+ORPHAN_PARENT = """
+import sys, time
+from jaxlander import envworker
+w = envworker.EnvWorker("CartPole-v1", 1)
+w.reset(seed=[0])
+print(w._process.pid, w._shm.name, flush=True)
+if sys.argv[1] == "close":
+    w.close()
+    print("closed", flush=True)
+else:
+    time.sleep(600)  # killed with -9 here
+"""
+
+
+def _exited(pid: int) -> bool:
+    """Gone or a zombie (an orphan's new parent may be slow to reap it)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def _start_worker_parent(how: str):
+    proc = subprocess.Popen([sys.executable, "-c", ORPHAN_PARENT, how], stdout=subprocess.PIPE, text=True)
+    pid, name = proc.stdout.readline().split()
+    return proc, int(pid), Path("/dev/shm") / name
+
+
+def test_the_child_exits_and_removes_the_shared_memory_when_its_parent_is_killed():
+    proc, child, shm = _start_worker_parent("kill")
+    assert shm.exists() and not _exited(child)
+    proc.kill()  # SIGKILL: no close, no atexit
+    proc.wait()
+    t = time.perf_counter()
+    while not (_exited(child) and not shm.exists()):
+        assert time.perf_counter() - t < 5, f"child alive: {not _exited(child)}, {shm} exists: {shm.exists()}"
+        time.sleep(0.02)
+
+
+def test_a_normal_close_removes_the_shared_memory():
+    proc, child, shm = _start_worker_parent("close")
+    assert proc.stdout.readline().strip() == "closed"
+    assert not shm.exists()
+    proc.wait(timeout=30)
+    assert proc.returncode == 0 and _exited(child)
+
+
+def test_a_crashed_child_leaves_no_shared_memory():
+    worker = envworker.EnvWorker("CartPole-v1", 1)
+    shm = Path("/dev/shm") / worker._shm.name
+    worker.reset(seed=[0])
+    os.kill(worker._process.pid, signal.SIGKILL)
+    with pytest.raises(envworker.EnvWorkerError, match="died"):
+        worker.step(np.zeros(1, np.int64))
+    assert shm.exists()  # the parent still owns it ...
+    worker.close(terminate=True)
+    assert not shm.exists()  # ... until it closes the worker
