@@ -24,6 +24,7 @@ import hashlib
 import json
 import os
 import shutil
+import signal
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -39,6 +40,10 @@ FORMAT_VERSION = 3
 FILES = ("state.npz", "host.npz", "host.json")
 PREFIX = "ckpt-"
 TMP_PREFIX = ".tmp-"
+# Test-only (tests/test_resume.py's kill -9 test): JAXLANDER_TEST_KILL_IN_SAVE=n makes this
+# process SIGKILL itself inside its n-th save, its temporary directory half written.
+_KILL_IN_SAVE = "JAXLANDER_TEST_KILL_IN_SAVE"
+_saves = 0
 
 
 class CheckpointError(ValueError):
@@ -119,6 +124,13 @@ def _trimmed(state: AgentState):
     return state.replace(buffer=state.buffer.replace(rows=rows[..., : max(filled, 1), :])), rows.shape[-2]
 
 
+def _test_kill_hook() -> None:
+    global _saves
+    _saves += 1
+    if os.environ.get(_KILL_IN_SAVE) == str(_saves):
+        os.kill(os.getpid(), signal.SIGKILL)
+
+
 def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, host_arrays: dict,
          step: int, keep: int) -> Path:
     """Write a checkpoint named by `step` into `run_dir/checkpoints`; keep the newest `keep`.
@@ -136,6 +148,7 @@ def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, 
         trimmed, capacity = _trimmed(state)
         leaves = [np.asarray(x) for x in jax.device_get(jax.tree.leaves(trimmed))]
         _write(tmp / "state.npz", lambda f: np.savez(f, **{f"{i:04d}": x for i, x in enumerate(leaves)}))
+        _test_kill_hook()
         _write(tmp / "host.npz", lambda f: np.savez(f, **host_arrays))
         _write(tmp / "host.json", lambda f: f.write(json.dumps(host).encode()))
         meta = {

@@ -157,13 +157,19 @@ def cli_reference(tmp_path_factory):
     return uninterrupted(tmp_path_factory, "cliref", CLI_RUN)
 
 
-def log_size(run: Path) -> int:
-    path = run / "episodes.csv"
-    return path.stat().st_size if path.exists() else 0
-
-
-# Long enough that ten kill/resume cycles (each killed within 0.8 s of training) cannot finish it.
-KILL_RUN = [a if a != "5000" else "20000" for a in CLI_RUN]
+# Every kill is triggered by an event of the run, never by the clock, so the machine's speed does
+# not matter. A kill lands either inside a checkpoint save (the test-only hook in checkpoint.save:
+# the n-th save of the process SIGKILLs it with its .tmp- directory half written) or while training
+# (the test SIGKILLs the process once its m-th new checkpoint is on disk and metrics.csv has then
+# grown r more times). A watched process also carries the hook, at its (m + 2)-th save: it cannot
+# outrun its kill. So each kill costs at most 3 of the run's 100 checkpoint intervals, and ten of
+# them can never finish it, at any speed (nor at half the --total-steps).
+KILL_EVERY = 60
+KILL_RUN = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "20000", "--hidden", "32", "32",
+            "--total-steps", "6000", "--checkpoint-every", str(KILL_EVERY), "--log-every", "25",
+            "--eval-episodes", "5", "--no-stop-when-solved", "--no-progress"]
+KILL_IN_SAVE = "JAXLANDER_TEST_KILL_IN_SAVE"
+IN_SAVE, TRAINING = "in-save", "training"
 
 
 @pytest.fixture(scope="module")
@@ -171,30 +177,73 @@ def kill_reference(tmp_path_factory):
     return uninterrupted(tmp_path_factory, "killref", KILL_RUN)
 
 
+def newest_step(run: Path) -> int:
+    found = checkpoint.checkpoints(run)
+    return int(found[0].name.split("-")[1]) if found else 0
+
+
+def kill_plan(rng: random.Random) -> list:
+    """Ten kills, five of each kind, in a seeded order: (IN_SAVE, n) or (TRAINING, m, r)."""
+    plan = [(IN_SAVE, rng.choice([2, 3])) for _ in range(5)]
+    plan += [(TRAINING, rng.choice([1, 2]), rng.choice([0, 1, 2])) for _ in range(5)]
+    rng.shuffle(plan)
+    return plan
+
+
+def start_logged(log: Path, args, kill_in_save: int | None):
+    env = cli_env()
+    if kill_in_save is not None:
+        env[KILL_IN_SAVE] = str(kill_in_save)
+    with open(log, "w") as f:  # a file, not a pipe nobody reads while it runs
+        return subprocess.Popen([sys.executable, "-m", "jaxlander.cli", *map(str, args)], stdout=f,
+                                stderr=subprocess.STDOUT, text=True, env=env)
+
+
+def wait_for(condition, proc, what: str, limit_s: float = 300) -> bool:
+    """Poll `condition` every 5 ms: True once it holds, False if `proc` exits first. The limit is
+    only against a hang (startup and compiling take seconds; this is no race with training)."""
+    t = time.time()
+    while not condition():
+        if proc.poll() is not None:
+            return False
+        assert time.time() - t < limit_s, f"no {what} in {limit_s} s"
+        time.sleep(0.005)
+    return True
+
+
 @pytest.mark.slow
 def test_kill_9_ten_times_then_the_same_result(kill_reference, tmp_path):
-    """Killed at random moments (mid-checkpoint included: one is written every 250 env steps),
-    resumed each time; the finished run equals the uninterrupted one."""
+    """Killed ten times with SIGKILL, at least three times inside a checkpoint write, resumed each
+    time; the finished run equals the uninterrupted one."""
     run = tmp_path / "run"
-    rng = random.Random(0)
-    proc = start("train", *KILL_RUN, "--out", run)
-    kills = 0
-    while kills < 10:
-        before = log_size(run)
-        t = time.time()
-        while log_size(run) <= before and proc.poll() is None:  # training (not starting up) again
-            assert time.time() - t < 120
-            time.sleep(0.02)
-        time.sleep(rng.uniform(0.0, 0.8))
-        if proc.poll() is not None:  # finished before the kill
-            break
-        proc.kill()  # SIGKILL
-        proc.wait()
-        kills += 1
-        proc = start("train", "--resume", run, "--no-progress")
-    out, err = proc.communicate(timeout=300)
-    assert proc.returncode == 0, err
-    assert kills == 10, f"only {kills} kills before the run finished"
+    args = ["train", *KILL_RUN, "--out", run]
+    in_write, seen = 0, []
+    for i, kill in enumerate(kill_plan(random.Random(0))):
+        log = tmp_path / f"process-{i}.log"
+        resumed_from = newest_step(run)
+        if kill[0] == IN_SAVE:
+            proc = start_logged(log, args, kill_in_save=kill[1])
+        else:
+            _, m, r = kill
+            proc = start_logged(log, args, kill_in_save=m + 2)  # the backstop
+            ready = wait_for(lambda: newest_step(run) >= resumed_from + m * KILL_EVERY, proc, f"checkpoint {m}")
+            for _ in range(r if ready else 0):
+                size = (run / "metrics.csv").stat().st_size
+                ready = wait_for(lambda: (run / "metrics.csv").stat().st_size > size, proc, "a metrics row")
+            proc.kill()  # SIGKILL (nothing if the backstop came first)
+        proc.wait(timeout=300)
+        assert proc.returncode == -signal.SIGKILL, log.read_text()
+        half_written = glob.glob(str(run / "checkpoints" / ".tmp-*"))  # frozen as the kill left them
+        in_write += bool(half_written)
+        if kill[0] == IN_SAVE:
+            assert half_written, f"kill {i} did not land inside a save"
+        seen.append(f"{kill[0]} {resumed_from}->{newest_step(run)}{' (half-written save)' if half_written else ''}")
+        assert newest_step(run) > resumed_from, f"kill {i}: no progress"  # no kill was wasted
+        args = ["train", "--resume", run, "--no-progress"]
+    p = run_cli(*args)
+    assert p.returncode == 0, p.stderr
+    print("kills:", "; ".join(seen))
+    assert in_write >= 3, seen
     episodes = [int(r["episode"]) for r in read_rows(run, "episodes.csv")]
     assert episodes == list(range(1, len(episodes) + 1))  # contiguous, no duplicates
     assert_same_run(kill_reference, run)
