@@ -30,6 +30,7 @@ PINNED = dict(
     num_envs=1,
     async_envs=False,
     overlap=False,
+    env_step_timeout=60.0,
     compact=True,
     seeds=(0,),
     max_live=0,
