@@ -65,6 +65,12 @@ class RunView:
         """Stop agent `agent` after this vector step."""
         self.agents_to_stop.add(int(agent))
 
+    def take_requests(self) -> set:
+        """The agents asked to stop since the last call (every agent after `stop()`); clears them."""
+        stop = set(range(len(self._records))) if self.stop_requested else set(self.agents_to_stop)
+        self.stop_requested, self.agents_to_stop = False, set()
+        return stop
+
 
 class Callback:
     """Override any hook; the defaults do nothing."""
@@ -77,3 +83,11 @@ class Callback:
 
     def on_checkpoint(self, run: RunView, path: Path) -> None:
         """A checkpoint was saved to `path`."""
+
+
+def notify(callbacks, hook: str, view: RunView, *args) -> None:
+    """Call `hook` of each callback that has it (duck typing: a subclass of Callback is not required)."""
+    for cb in callbacks:
+        fn = getattr(cb, hook, None)
+        if fn is not None:
+            fn(view, *args)

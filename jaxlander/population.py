@@ -64,8 +64,13 @@ class Outputs:
         """Field `name`, (P,) float32."""
         return self.host()[:, self.n + self.fields.index(name)]
 
-    def __contains__(self, name: str) -> bool:
-        return name in self.fields
+    def joined(self, other: "Outputs | None") -> "Outputs":
+        """These outputs with `other`'s fields after them (the overlapped schedule's two calls)."""
+        if other is None:
+            return self
+        both = Outputs(None, self.fields + other.fields, self.n)
+        both._host = np.concatenate([self.host(), other.host()], axis=1)
+        return both
 
 
 class Population:

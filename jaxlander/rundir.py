@@ -24,6 +24,8 @@ import sys
 import time
 from pathlib import Path
 
+from jaxlander.config import ConfigError
+
 LOCK_FILE = ".lock"
 # flock's answers on a filesystem that does not support it (NFS without lockd, some FUSE mounts).
 _UNSUPPORTED = {errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EINVAL, errno.ENOSYS}
@@ -93,3 +95,13 @@ def _try_lock(fd: int, run_dir: Path) -> bool:
               f"nothing stops a second process from writing into it")
         return False
     return True
+
+
+def prepare_run_dir(out) -> Path:
+    """Create `out` for a new run; refuse one that already holds files (nothing is overwritten)."""
+    run_dir = Path(out)
+    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
+        raise ConfigError(f"--out {run_dir} already exists and is not empty; choose a new run directory "
+                          f"(or continue it with --resume {run_dir})")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return run_dir

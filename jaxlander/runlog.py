@@ -10,10 +10,15 @@ checkpoint recorded, so rows written after the checkpoint are dropped and append
 from __future__ import annotations
 
 import csv
+import json
 import os
 import time
 from pathlib import Path
 from typing import Protocol
+
+import numpy as np
+
+from jaxlander.records import varied_values
 
 EPISODE_COLUMNS = ["agent", "seed", "episode", "env_steps", "return", "length", "epsilon", "wall_s"]
 METRIC_COLUMNS = ["agent", "seed", "env_steps", "grad_steps", "loss", "q_mean", "epsilon", "env_steps_per_s",
@@ -141,26 +146,39 @@ class Throughput:
 
 
 class RunLog:
-    """The run's sinks (the CSV files first, where there is a run directory) and its progress bar."""
+    """The run's sinks (the CSV files first, where there is a run directory) and its progress bar.
+    `columns` are the varied hyperparameters, logged after agent and seed."""
 
-    def __init__(self, csv_sink: CsvSink | None, sinks=(), bar: ProgressBar | None = None):
-        self.csv, self.bar = csv_sink, bar
+    def __init__(self, csv_sink: CsvSink | None, columns: list, sinks=(), bar: ProgressBar | None = None):
+        self.csv, self.columns, self.bar = csv_sink, list(columns), bar
         self.sinks = ([csv_sink] if csv_sink is not None else []) + list(sinks)
 
-    def episode(self, rec, values: list, columns: list, ep, epsilon: float, wall: float) -> dict:
-        row = {"agent": rec.index, "seed": rec.seed, **dict(zip(columns, values)), "episode": ep.number,
-               "env_steps": ep.env_steps, "return": ep.ret, "length": ep.length, "epsilon": epsilon, "wall_s": wall}
+    def _agent(self, rec) -> dict:
+        return {"agent": rec.index, "seed": rec.seed, **dict(zip(self.columns, varied_values(rec, self.columns)))}
+
+    def episode(self, rec, ep, epsilon: float, wall: float) -> dict:
+        """Log records.Episode `ep` of agent record `rec`; returns the row."""
+        row = {**self._agent(rec), "episode": ep.number, "env_steps": ep.env_steps, "return": ep.ret,
+               "length": ep.length, "epsilon": epsilon, "wall_s": wall}
         for s in self.sinks:
             s.write("episodes", row)
         return row
 
-    def metrics(self, rec, values: list, columns: list, fields: dict, rate: float, wall: float) -> dict:
-        row = {"agent": rec.index, "seed": rec.seed, **dict(zip(columns, values)), "env_steps": rec.env_steps,
-               "grad_steps": int(fields["grad_steps"]), "loss": fields["loss"], "q_mean": fields["q_mean"],
-               "epsilon": fields["epsilon"], "env_steps_per_s": rate, "wall_s": wall}
+    def metrics(self, rec, out, p: int, rate: float, wall: float) -> dict:
+        """Log the agent in slot `p` of population.Outputs `out` (its latest step); returns the row."""
+        row = {**self._agent(rec), "env_steps": rec.env_steps, "grad_steps": int(out["grad_steps"][p]),
+               "loss": out["loss"][p], "q_mean": out["q_mean"][p], "epsilon": out["epsilon"][p],
+               "env_steps_per_s": rate, "wall_s": wall}
         for s in self.sinks:
             s.write("metrics", row)
         return row
+
+    def progress(self, steps: int, records, index: list, eps, rate: float) -> None:
+        """Advance the progress bar (if any) by `steps`; ε of the slots' agents (`index`)."""
+        if self.bar is not None:
+            by_agent = np.full(len(records), np.nan)
+            by_agent[index] = eps
+            self.bar.update(steps, records, by_agent, rate)
 
     def flush(self) -> None:
         if self.csv is not None:
@@ -174,3 +192,10 @@ class RunLog:
             s.close()
         if self.bar is not None:
             self.bar.close()
+
+
+def write_summary(run_dir: Path, summary: dict) -> None:
+    """summary.json, atomically (its presence marks the run finished)."""
+    tmp = run_dir / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2) + "\n")
+    tmp.replace(run_dir / "summary.json")

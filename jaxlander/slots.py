@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import Callable, NamedTuple
 
+import gymnasium as gym
 import numpy as np
 
 from jaxlander import envs as envs_lib
@@ -39,9 +40,12 @@ class EnvStep(NamedTuple):
 class Slots:
     """Per-slot host arrays, envs and device states of the agents in the vmapped program."""
 
-    def __init__(self, full: Population, index: list, envs, packed, obs, actions, eps, n: int):
+    def __init__(self, full: Population, index: list, envs, packed, obs, actions, eps, n: int,
+                 population: Population | None = None):
         self.full = full  # the Population of every agent (its Agent builds the smaller ones)
-        self.population = full if len(index) == full.num_agents else Population(full.agent, len(index))
+        if population is None:
+            population = full if len(index) == full.num_agents else Population(full.agent, len(index))
+        self.population = population  # the program of the agents in the slots
         self.index = list(index)  # global agent index of each slot
         self.envs, self.packed, self.n = envs, packed, n
         self.obs, self.actions = np.asarray(obs), np.asarray(actions)  # (slots*n, obs_dim), (slots, n)
@@ -49,6 +53,18 @@ class Slots:
         self.active = np.ones(len(index), bool)
         self.tracker = EpisodeTracker(len(index) * n)
         self.parked: dict = {}  # global index -> unstacked AgentState of an agent outside the program
+
+    @classmethod
+    def fresh(cls, full: Population, members: list, k: int, envs, n: int, eps_start: float) -> "Slots":
+        """The first `k` of `members` (config.members) in the slots, from their initial states and
+        freshly seeded envs, with their first actions taken; the others parked until a slot frees."""
+        obs, _ = envs.reset(seed=envs_lib.env_seeds([m.seeds[0] for m in members[:k]], n))
+        live = full if k == full.num_agents else Population(full.agent, k)
+        packed, actions = live.act(live.pack(full.init_members(members[:k])), obs.reshape(k, n, -1))
+        slots = cls(full, list(range(k)), envs, packed, obs, actions, np.full(k, eps_start), n, population=live)
+        for g in range(k, len(members)):
+            slots.parked[g] = member(full.init_members([members[g]]), 0)
+        return slots
 
     @classmethod
     def restore(cls, full: Population, index: list, envs, state, arrays: dict, snapshots: list, n: int):
@@ -79,6 +95,19 @@ class Slots:
         per_agent = dict(self.parked)
         per_agent.update({g: member(state, i) for i, g in enumerate(self.index)})
         return stack([per_agent[g] for g in range(len(per_agent))])
+
+    def step_envs(self, actions: np.ndarray, quiet: bool = False) -> EnvStep:
+        """Step every sub-env with `actions`, or collect the step already started with them
+        (`envs.step_async`). quiet: silence gymnasium's log of a worker's traceback (it re-raises)."""
+        level = gym.logger.min_level
+        try:
+            if quiet:
+                gym.logger.min_level = gym.logger.ERROR + 10  # above ERROR: silent
+            if getattr(self.envs, "in_flight", False):
+                return EnvStep(*self.envs.step_wait())
+            return EnvStep(*self.envs.step(actions))
+        finally:
+            gym.logger.min_level = level
 
     def rows(self, step: EnvStep) -> np.ndarray:
         """The device step's input (slots, n, ...) for `step`, taken with the pending actions."""
@@ -126,6 +155,7 @@ class Slots:
         self.index[p] = g
         self.obs, self.eps = np.array(self.obs), np.array(self.eps)  # writable copies
         self.obs[p * n:(p + 1) * n] = obs
+        self.actions = np.array(self.actions)
         self.actions[p] = np.asarray(actions)[0]
         self.active[p], self.eps[p] = True, eps
         self.tracker.returns[p * n:(p + 1) * n] = 0.0

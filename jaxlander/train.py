@@ -24,19 +24,21 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 
 from jaxlander import checkpoint, envworker, memory, rundir
+from jaxlander.rundir import prepare_run_dir
 from jaxlander.agent import AgentState, make_agent
-from jaxlander.callbacks import EpisodeView, RunView
-from jaxlander.config import Config, ConfigError, members, validate, varied
-from jaxlander.envs import EnvSpec, check_env, env_seeds, failed_sub_env, make_vector_env, snapshot
+from jaxlander.callbacks import EpisodeView, RunView, notify
+from jaxlander.config import Config, members, validate, varied
+from jaxlander.envs import EnvSpec, check_env, failed_sub_env, make_vector_env, snapshot
 from jaxlander.evaluate import evaluate
 from jaxlander.placement import default_pin_cpu, env_worker_core, pinned, split_threads
-from jaxlander.population import Population, member
-from jaxlander.records import AgentRecord, StopRules, account, freeze, summary, varied_values
-from jaxlander.runlog import EPISODE_COLUMNS, LOG_FILES, METRIC_COLUMNS, CsvSink, ProgressBar, RunLog, Throughput
+from jaxlander.population import Population
+from jaxlander.records import AgentRecord, StopRules, account, freeze, summary
+from jaxlander.runlog import (
+    EPISODE_COLUMNS, LOG_FILES, METRIC_COLUMNS, CsvSink, ProgressBar, RunLog, Throughput, write_summary,
+)
 from jaxlander.slots import EnvStep, Slots
 
 __all__ = ["EPISODE_COLUMNS", "LOG_FILES", "METRIC_COLUMNS", "AlreadyFinished", "Interrupted", "TrainResult",
@@ -74,16 +76,6 @@ class TrainResult:
     agents: list
     summary: dict
     run_dir: Path | None
-
-
-def prepare_run_dir(out) -> Path:
-    """Create `out` for a new run; refuse one that already holds files (nothing is overwritten)."""
-    run_dir = Path(out)
-    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
-        raise ConfigError(f"--out {run_dir} already exists and is not empty; choose a new run directory "
-                          f"(or continue it with --resume {run_dir})")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    return run_dir
 
 
 def _warn(msg: str) -> None:
@@ -207,19 +199,13 @@ class _Run:
 
     # ---- starting ------------------------------------------------------------------------------
     def start(self) -> None:
-        c, n = self.config, self.n
+        c = self.config
         k = min(c.max_live, self.num_agents) if c.max_live else self.num_agents
-        envs = self._make_envs(k * n)
+        envs = self._make_envs(k * self.n)
         self.t_start = self.clock.t_start = time.perf_counter()
-        obs, _ = envs.reset(seed=env_seeds([r.seed for r in self.records[:k]], n))
-        live = self.population if k == self.num_agents else Population(self.population.agent, k)
-        packed, actions = live.act(live.pack(self.population.init_members(self.agent_configs[:k])), obs.reshape(k, n, -1))
-        self.slots = Slots(self.population, list(range(k)), envs, packed, obs, actions, np.full(k, c.eps_start), n)
-        if k < self.num_agents:  # the waiting agents' initial states wait parked
-            self.waiting = list(range(k, self.num_agents))
-            for g in self.waiting:
-                self.slots.parked[g] = member(self.population.init_members([self.agent_configs[g]]), 0)
-        self.log = RunLog(CsvSink(self.run_dir, self.columns) if self.run_dir is not None else None)
+        self.slots = Slots.fresh(self.population, self.agent_configs, k, envs, self.n, c.eps_start)
+        self.waiting = list(range(k, self.num_agents))  # --max-live: they start as slots free
+        self.log = RunLog(CsvSink(self.run_dir, self.columns) if self.run_dir is not None else None, self.columns)
 
     def restore(self, loaded: checkpoint.Loaded) -> None:
         h = checkpoint.HostState.of(loaded)
@@ -235,7 +221,8 @@ class _Run:
         if not same:
             _warn(f"replaying the envs of {loaded.path.name} did not reproduce their observations: "
                   f"{self.config.env_id} is not deterministic, so the resumed run will differ")
-        self.log = RunLog(CsvSink(self.run_dir, self.columns, offsets=h.logs) if self.run_dir is not None else None)
+        self.log = RunLog(CsvSink(self.run_dir, self.columns, offsets=h.logs) if self.run_dir is not None else None,
+                          self.columns)
 
     def save_checkpoint(self, finished: bool = False):
         if self.run_dir is None:
@@ -254,10 +241,7 @@ class _Run:
         return path
 
     def _notify(self, hook: str, *args) -> None:
-        for cb in self.callbacks:
-            fn = getattr(cb, hook, None)
-            if fn is not None:
-                fn(self.view, *args)
+        notify(self.callbacks, hook, self.view, *args)
 
     def wall(self) -> float:
         return self.wall_before + time.perf_counter() - self.t_start
@@ -276,7 +260,7 @@ class _Run:
         finally:
             self.slots.envs.close()
             self.log.close()
-        return self._finish()
+        return _finish(self)
 
     def _loop(self) -> None:
         s, overlap = self.slots, self.config.overlap
@@ -287,14 +271,18 @@ class _Run:
             learned = s.population.train(s.packed, active) if overlap else None  # learner works during the env step
             if learned is not None:
                 s.packed, learned = learned
-            step = self._env_step(s.actions.reshape(-1) + self.spec.action_start)
+            try:
+                step = s.step_envs(s.actions.reshape(-1) + self.spec.action_start, quiet=self.config.async_envs)
+            except Exception as exc:
+                raise self._env_failure(exc) from None
             if not self._rewards_finite(step, active):
                 continue
             call = s.population.observe_act if overlap else s.population.step
             s.packed, out = call(s.packed, s.rows(step), active)  # returns at once; the device works on
             finished = s.tracker.step(step.reward, step.done)  # host bookkeeping overlaps the device step
             s.obs, self.slot_steps = step.next_obs, self.slot_steps + self.n
-            s.actions, finite = out.actions, (learned or out)["finite"]  # waits for the device step
+            out = out.joined(learned)  # waits for the device step
+            s.actions, finite = out.actions, out["finite"]
             if self._may_prefetch(step, finite, active):
                 s.envs.step_async(s.actions.reshape(-1) + self.spec.action_start)
             s.eps = out["epsilon"]
@@ -302,7 +290,7 @@ class _Run:
             events = account(self.records, s.index, finished, active, self.n, self.rules, wall)
             for p in np.flatnonzero(active & (finite < 0.5)):
                 self._freeze(int(p), "non-finite loss; the step was discarded")
-            self._log(events, out, learned, active, rate, wall)
+            self._log(events, out, active, rate, wall)
             self._schedule()
             self._checkpoint_if_due()
         self.clock.stop()
@@ -310,21 +298,6 @@ class _Run:
     def _active(self) -> np.ndarray:
         """Whether each slot's agent trains: the records decide, the device gets the mask."""
         return np.fromiter((self.records[g].active for g in self.slots.index), bool, len(self.slots.index))
-
-    def _env_step(self, actions) -> EnvStep:
-        envs = self.slots.envs
-        quiet = self.config.async_envs  # gymnasium logs a worker's traceback before re-raising it
-        level = gym.logger.min_level
-        try:
-            if quiet:
-                gym.logger.min_level = gym.logger.ERROR + 10  # above ERROR: silent
-            if getattr(envs, "in_flight", False):  # started by the prefetch with these actions
-                return EnvStep(*envs.step_wait())
-            return EnvStep(*envs.step(actions))
-        except Exception as exc:
-            raise self._env_failure(exc) from None
-        finally:
-            gym.logger.min_level = level
 
     def _env_failure(self, exc: Exception) -> TrainingError:
         """One line naming the env, and the agent, seed and env step of the sub-env that failed."""
@@ -375,38 +348,28 @@ class _Run:
             _warn(f"agent {rec.index} (seed {rec.seed}) diverged at env step {rec.env_steps} ({reason}); "
                   f"it is frozen at its last finite state")
 
-    def _log(self, events, out, learned, stepped: np.ndarray, rate: float, wall: float) -> None:
+    def _log(self, events, out, stepped: np.ndarray, rate: float, wall: float) -> None:
         """Episode rows and callbacks; metrics rows every --log-every slot steps; the progress bar."""
         s = self.slots
         self.peak_training = max(self.peak_training, int(stepped.sum()))
         for ep in events.episodes:
             rec = self.records[ep.agent]
-            self.log.episode(rec, varied_values(rec, self.columns), self.columns, ep, float(s.eps[ep.slot]), wall)
+            self.log.episode(rec, ep, float(s.eps[ep.slot]), wall)
             self._notify("on_episode", EpisodeView(rec.index, rec.seed, ep.number, ep.ret, ep.length, ep.env_steps))
-        if self.log.bar is not None:
-            eps = np.full(self.num_agents, np.nan)
-            eps[s.index] = s.eps
-            self.log.bar.update(int(stepped.sum()) * self.n, self.records, eps, rate)
+        self.log.progress(int(stepped.sum()) * self.n, self.records, s.index, s.eps, rate)
         if self.slot_steps >= self.next_log or not self._active().any():
             self.next_log += self.config.log_every
             for p, g in enumerate(s.index):
-                fields = {f: (learned if learned is not None and f in learned else out)[f][p]
-                          for f in ("grad_steps", "loss", "q_mean", "epsilon")}
-                rec = self.records[g]
-                self.latest_metrics[g] = self.log.metrics(rec, varied_values(rec, self.columns), self.columns,
-                                                          fields, rate, wall)
+                self.latest_metrics[g] = self.log.metrics(self.records[g], out, p, rate, wall)
             self.log.flush()
             self._notify("on_log")
         self._apply_stop_requests()
 
     def _apply_stop_requests(self) -> None:
-        view = self.view
-        stop = set(range(self.num_agents)) if view.stop_requested else view.agents_to_stop
-        for g in stop:
+        for g in self.view.take_requests():  # from callbacks; a waiting agent then never starts
             self.records[g].active = False
-        if view.stop_requested:
-            self.waiting = []
-        view.stop_requested, view.agents_to_stop = False, set()
+            if g in self.waiting:
+                self.waiting.remove(g)
 
     def _schedule(self) -> None:
         """--max-live: start waiting agents in freed slots; else compact a half-stopped program."""
@@ -433,22 +396,21 @@ class _Run:
                 self.next_checkpoint += self.config.checkpoint_every
             self.save_checkpoint()
 
-    # ---- the end -------------------------------------------------------------------------------
-    def _finish(self) -> TrainResult:
-        records, state, wall_train = self.records, self.slots.state_of_all(), self.wall()
-        eval_returns = None
-        if self.config.eval_episodes > 0:
-            eval_returns = evaluate(self.population, state.params, self.spec, self.config.eval_episodes, seed=EVAL_SEED)
-        result = summary(records, self.columns, eval_returns,
-                         {"wall_s": wall_train, "compile_s": self.clock.compile_s, "env_steps_per_s": self.clock.rate(),
-                          "peak_training_agents": self.peak_training})
-        if self.run_dir is not None:
-            tmp = self.run_dir / "summary.json.tmp"
-            tmp.write_text(json.dumps(result, indent=2) + "\n")
-            tmp.replace(self.run_dir / "summary.json")
-        diverged = [r for r in records if r.diverged_at is not None]
-        if diverged and len(diverged) == len(records):
-            r = diverged[0]
-            raise TrainingError(f"training stopped: every agent diverged (agent {r.index}, seed {r.seed}, at env step "
-                                f"{r.diverged_at}: {r.diverged_reason})")
-        return TrainResult(self.config, self.spec, self.population, state, records, result, self.run_dir)
+
+def _finish(run: _Run) -> TrainResult:
+    """The end of a run: the final evaluation, summary.json, and an error if every agent diverged."""
+    records, state, wall_train = run.records, run.slots.state_of_all(), run.wall()
+    eval_returns = None
+    if run.config.eval_episodes > 0:
+        eval_returns = evaluate(run.population, state.params, run.spec, run.config.eval_episodes, seed=EVAL_SEED)
+    result = summary(records, run.columns, eval_returns,
+                     {"wall_s": wall_train, "compile_s": run.clock.compile_s, "env_steps_per_s": run.clock.rate(),
+                      "peak_training_agents": run.peak_training})
+    if run.run_dir is not None:
+        write_summary(run.run_dir, result)
+    diverged = [r for r in records if r.diverged_at is not None]
+    if diverged and len(diverged) == len(records):
+        r = diverged[0]
+        raise TrainingError(f"training stopped: every agent diverged (agent {r.index}, seed {r.seed}, at env step "
+                            f"{r.diverged_at}: {r.diverged_reason})")
+    return TrainResult(run.config, run.spec, run.population, state, records, result, run.run_dir)
