@@ -316,6 +316,15 @@ def _validate_one(c: Config) -> Config:
         c.max_grad_norm is None or c.max_grad_norm > 0,
         f"--max-grad-norm must be > 0, got {c.max_grad_norm}",
     )
+    return _validate_run(c)
+
+
+def _validate_run(c: Config) -> Config:
+    """The exploration, schedule and run-length half of `_validate_one`."""
+    def check(ok: bool, msg: str) -> None:
+        if not ok:
+            raise ConfigError(msg)
+
     check(c.eps_schedule in EPS_SCHEDULES, f"--eps-schedule must be one of {', '.join(EPS_SCHEDULES)}")
     check(c.eps_decay_unit in EPS_DECAY_UNITS, f"--eps-decay-unit must be one of {', '.join(EPS_DECAY_UNITS)}")
     check(0.0 <= c.eps_min <= 1.0, f"--eps-min must be in [0, 1], got {c.eps_min}")

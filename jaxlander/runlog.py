@@ -119,32 +119,6 @@ def postfix(records, eps, rate, by_index: bool) -> str:
     return " | ".join(parts)
 
 
-class Throughput:
-    """Env steps per second of the loop, from its second step on (the first compiles)."""
-
-    def __init__(self, t_start: float):
-        self.t_start, self.t0, self.steps = t_start, None, 0
-        self.compile_s = self.final = None
-
-    def tick(self, steps: int) -> float:
-        """Count a loop step of `steps` env steps (after its device call returned); the rate so far."""
-        now = time.perf_counter()
-        if self.t0 is None:
-            self.compile_s, self.t0 = now - self.t_start, now
-        else:
-            self.steps += steps
-        return self.steps / max(now - self.t0, 1e-9)
-
-    def stop(self) -> None:
-        """The loop ended: freeze the rate (a final checkpoint and the evaluation do not count)."""
-        self.final = self.rate()
-
-    def rate(self) -> float | None:
-        if self.final is not None:
-            return self.final
-        return self.steps / max(time.perf_counter() - self.t0, 1e-9) if self.t0 is not None else None
-
-
 class RunLog:
     """The run's sinks (the CSV files first, where there is a run directory) and its progress bar.
     `columns` are the varied hyperparameters, logged after agent and seed."""

@@ -20,7 +20,6 @@ import math
 import signal
 import sys
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,9 +35,8 @@ from jaxlander.evaluate import evaluate
 from jaxlander.placement import default_pin_cpu, env_worker_core, pinned, split_threads
 from jaxlander.population import Population
 from jaxlander.records import AgentRecord, StopRules, account, freeze, summary
-from jaxlander.runlog import (
-    EPISODE_COLUMNS, LOG_FILES, METRIC_COLUMNS, CsvSink, ProgressBar, RunLog, Throughput, write_summary,
-)
+from jaxlander.runlog import EPISODE_COLUMNS, LOG_FILES, METRIC_COLUMNS, CsvSink, ProgressBar, RunLog, write_summary
+from jaxlander.schedule import Clock, Schedule
 from jaxlander.slots import EnvStep, Slots
 
 __all__ = ["EPISODE_COLUMNS", "LOG_FILES", "METRIC_COLUMNS", "AlreadyFinished", "Interrupted", "TrainResult",
@@ -174,21 +172,14 @@ class _Run:
         self.records = [AgentRecord(i, m.seeds[0], m) for i, m in enumerate(self.agent_configs)]
         self.rules = StopRules.of(config)
         self.split, self.env_core = split, env_core  # env_core set: the envs run in an EnvWorker on it
-        self.next_log = config.log_every
-        self.next_checkpoint = config.checkpoint_every if config.checkpoint_every > 0 else math.inf
-        self.wall_before = 0.0  # wall-clock seconds of the sessions before a resume
-        self.t_start = time.perf_counter()
-        self.clock = Throughput(self.t_start)
+        self.schedule, self.clock = Schedule.of(config), Clock()
         self.finished = False
         self.stop_signal = None
         self.slots: Slots | None = None
         self.log: RunLog | None = None
-        self.waiting: list = []  # --max-live: global indices of the agents not started yet, in order
-        self.slot_steps = 0  # env steps of each slot of the program: the loop's steps x num_envs
         self.solo = Population(self.population.agent, 1)  # a waiting agent's first action, as alone
         self.callbacks = list(callbacks)
         self.latest_metrics: dict = {}  # agent -> its latest metrics row (for callbacks)
-        self.peak_training = 0  # the most agents that trained in one vector step (--max-live caps it)
         self.view = RunView(self.records, self.latest_metrics)
 
     def _make_envs(self, num_envs: int):
@@ -202,21 +193,19 @@ class _Run:
         c = self.config
         k = min(c.max_live, self.num_agents) if c.max_live else self.num_agents
         envs = self._make_envs(k * self.n)
-        self.t_start = self.clock.t_start = time.perf_counter()
+        self.clock.restart()
         self.slots = Slots.fresh(self.population, self.agent_configs, k, envs, self.n, c.eps_start)
-        self.waiting = list(range(k, self.num_agents))  # --max-live: they start as slots free
+        self.schedule.waiting = list(range(k, self.num_agents))  # --max-live: they start as slots free
         self.log = RunLog(CsvSink(self.run_dir, self.columns) if self.run_dir is not None else None, self.columns)
 
     def restore(self, loaded: checkpoint.Loaded) -> None:
         h = checkpoint.HostState.of(loaded)
         for rec, d in zip(self.records, h.records):
             rec.load_json(d)
-        self.next_log, self.wall_before, self.clock.compile_s = h.next_log, h.wall_s, h.compile_s
-        self.next_checkpoint = h.next_checkpoint if h.next_checkpoint is not None else math.inf
-        self.finished, self.slot_steps, self.peak_training = h.finished, h.slot_steps, h.peak_training
-        self.waiting = [g for g in range(self.num_agents) if g not in h.live and self.records[g].active]
+        self.schedule.restore(h, [g for g in range(self.num_agents) if g not in h.live and self.records[g].active])
+        self.clock.wall_before, self.clock.compile_s, self.finished = h.wall_s, h.compile_s, h.finished
         envs = self._make_envs(len(h.live) * self.n)
-        self.t_start = self.clock.t_start = time.perf_counter()
+        self.clock.restart()
         self.slots, same = Slots.restore(self.population, h.live, envs, loaded.state, h.arrays, h.envs, self.n)
         if not same:
             _warn(f"replaying the envs of {loaded.path.name} did not reproduce their observations: "
@@ -228,23 +217,14 @@ class _Run:
         if self.run_dir is None:
             return None
         host = checkpoint.HostState(
-            records=[r.to_json() for r in self.records], next_log=self.next_log,
-            next_checkpoint=None if math.isinf(self.next_checkpoint) else self.next_checkpoint, wall_s=self.wall(),
+            records=[r.to_json() for r in self.records], **self.schedule.to_host(), wall_s=self.clock.wall(),
             compile_s=self.clock.compile_s, finished=finished, live=list(self.slots.index),
-            slot_steps=self.slot_steps, peak_training=self.peak_training, envs=snapshot(self.slots.envs),
-            logs=self.log.offsets(),
-            arrays=self.slots.host_arrays())
+            envs=snapshot(self.slots.envs), logs=self.log.offsets(), arrays=self.slots.host_arrays())
         path = checkpoint.save_run(self.run_dir, self.slots.state_of_all(), self.config, self.spec, host,
                                    keep=self.config.keep_checkpoints, warn=_warn)
         if path is not None:
-            self._notify("on_checkpoint", path)
+            notify(self.callbacks, "on_checkpoint", self.view, path)
         return path
-
-    def _notify(self, hook: str, *args) -> None:
-        notify(self.callbacks, hook, self.view, *args)
-
-    def wall(self) -> float:
-        return self.wall_before + time.perf_counter() - self.t_start
 
     # ---- the loop ------------------------------------------------------------------------------
     def execute(self, progress: bool) -> TrainResult:
@@ -274,19 +254,20 @@ class _Run:
             try:
                 step = s.step_envs(s.actions.reshape(-1) + self.spec.action_start, quiet=self.config.async_envs)
             except Exception as exc:
-                raise self._env_failure(exc) from None
+                raise _env_failure(self, exc) from None
             if not self._rewards_finite(step, active):
                 continue
             call = s.population.observe_act if overlap else s.population.step
             s.packed, out = call(s.packed, s.rows(step), active)  # returns at once; the device works on
             finished = s.tracker.step(step.reward, step.done)  # host bookkeeping overlaps the device step
-            s.obs, self.slot_steps = step.next_obs, self.slot_steps + self.n
+            s.obs = step.next_obs
+            self.schedule.advance(self.n, int(active.sum()))
             out = out.joined(learned)  # waits for the device step
             s.actions, finite = out.actions, out["finite"]
             if self._may_prefetch(step, finite, active):
                 s.envs.step_async(s.actions.reshape(-1) + self.spec.action_start)
             s.eps = out["epsilon"]
-            rate, wall = self.clock.tick(int(active.sum()) * self.n), self.wall()
+            rate, wall = self.clock.tick(int(active.sum()) * self.n), self.clock.wall()
             events = account(self.records, s.index, finished, active, self.n, self.rules, wall)
             for p in np.flatnonzero(active & (finite < 0.5)):
                 self._freeze(int(p), "non-finite loss; the step was discarded")
@@ -299,19 +280,6 @@ class _Run:
         """Whether each slot's agent trains: the records decide, the device gets the mask."""
         return np.fromiter((self.records[g].active for g in self.slots.index), bool, len(self.slots.index))
 
-    def _env_failure(self, exc: Exception) -> TrainingError:
-        """One line naming the env, and the agent, seed and env step of the sub-env that failed."""
-        i = failed_sub_env(exc)
-        who = ""
-        if i is not None:
-            rec = self.records[self.slots.index[i // self.n]]
-            who = f" of agent {rec.index} (seed {rec.seed}) at its env step {rec.env_steps}"
-        kept = "; the last checkpoint is kept" if self.run_dir is not None and checkpoint.checkpoints(self.run_dir) else ""
-        if self.config.async_envs or self.env_core is not None:
-            with contextlib.suppress(Exception):
-                self.slots.envs.close(terminate=True)
-        return TrainingError(f"env {self.config.env_id}{who} failed: {' '.join(str(exc).split())}{kept}")
-
     def _rewards_finite(self, step: EnvStep, active: np.ndarray) -> bool:
         """Freeze the agents whose env gave a non-finite reward (one cheap check a step). False:
         skip the rest of this step (none is left training; the next waiting agents start)."""
@@ -323,7 +291,7 @@ class _Run:
             active[p] = False
         if active.any():
             return True
-        if self.waiting:
+        if self.schedule.waiting:
             self._start_waiting()  # the envs are at rest: nothing was prefetched
         return False
 
@@ -335,9 +303,9 @@ class _Run:
         (--max-live). So the loop never ends with a step in flight."""
         if self.env_core is None or self.config.overlap or step.done.any() or self.stop_signal is not None:
             return False
-        if finite.min() < 0.5 or self.slot_steps >= self.next_checkpoint or (self.waiting and not active.all()):
+        if finite.min() < 0.5 or not self.schedule.envs_may_run_ahead(active):
             return False
-        if self.callbacks and self.slot_steps >= self.next_log:  # a callback may stop agents there
+        if self.callbacks and self.schedule.slot_steps >= self.schedule.next_log:  # a callback may stop agents
             return False
         return not any(active[p] and self.records[g].env_steps + self.n >= self.config.total_steps
                        for p, g in enumerate(self.slots.index))
@@ -351,30 +319,29 @@ class _Run:
     def _log(self, events, out, stepped: np.ndarray, rate: float, wall: float) -> None:
         """Episode rows and callbacks; metrics rows every --log-every slot steps; the progress bar."""
         s = self.slots
-        self.peak_training = max(self.peak_training, int(stepped.sum()))
         for ep in events.episodes:
             rec = self.records[ep.agent]
             self.log.episode(rec, ep, float(s.eps[ep.slot]), wall)
-            self._notify("on_episode", EpisodeView(rec.index, rec.seed, ep.number, ep.ret, ep.length, ep.env_steps))
+            notify(self.callbacks, "on_episode", self.view,
+                   EpisodeView(rec.index, rec.seed, ep.number, ep.ret, ep.length, ep.env_steps))
         self.log.progress(int(stepped.sum()) * self.n, self.records, s.index, s.eps, rate)
-        if self.slot_steps >= self.next_log or not self._active().any():
-            self.next_log += self.config.log_every
+        if self.schedule.log_due(self._active().any()):
             for p, g in enumerate(s.index):
                 self.latest_metrics[g] = self.log.metrics(self.records[g], out, p, rate, wall)
             self.log.flush()
-            self._notify("on_log")
+            notify(self.callbacks, "on_log", self.view)
         self._apply_stop_requests()
 
     def _apply_stop_requests(self) -> None:
         for g in self.view.take_requests():  # from callbacks; a waiting agent then never starts
             self.records[g].active = False
-            if g in self.waiting:
-                self.waiting.remove(g)
+            if g in self.schedule.waiting:
+                self.schedule.waiting.remove(g)
 
     def _schedule(self) -> None:
         """--max-live: start waiting agents in freed slots; else compact a half-stopped program."""
         active = self._active()
-        if self.waiting and not active.all():
+        if self.schedule.waiting and not active.all():
             self._start_waiting()
         elif self.config.compact and 2 * active.sum() <= len(active) and len(active) >= 4:
             # At least 2 stay, so the program remains vmapped (a population of one rounds differently).
@@ -384,28 +351,40 @@ class _Run:
 
     def _start_waiting(self) -> None:
         """Start the next waiting agents in the slots of stopped ones, each as it would start alone."""
-        wall = self.wall()
-        for p in list(np.flatnonzero(~self._active()))[: len(self.waiting)]:
-            g = self.waiting.pop(0)
+        wall = self.clock.wall()
+        for p in list(np.flatnonzero(~self._active()))[: len(self.schedule.waiting)]:
+            g = self.schedule.waiting.pop(0)
             self.slots.put(int(p), g, self.records[g].seed, self.agent_configs[g].eps_start, self.solo)
             self.records[g].started_wall_s = wall
 
     def _checkpoint_if_due(self) -> None:
-        if self.slot_steps >= self.next_checkpoint and self._active().any():
-            while self.next_checkpoint <= self.slot_steps:
-                self.next_checkpoint += self.config.checkpoint_every
+        if self.schedule.checkpoint_due(self._active().any()):
             self.save_checkpoint()
+
+
+def _env_failure(run: _Run, exc: Exception) -> TrainingError:
+    """One line naming the env, and the agent, seed and env step of the sub-env that failed."""
+    i = failed_sub_env(exc)
+    who = ""
+    if i is not None:
+        rec = run.records[run.slots.index[i // run.n]]
+        who = f" of agent {rec.index} (seed {rec.seed}) at its env step {rec.env_steps}"
+    kept = "; the last checkpoint is kept" if run.run_dir is not None and checkpoint.checkpoints(run.run_dir) else ""
+    if run.config.async_envs or run.env_core is not None:
+        with contextlib.suppress(Exception):
+            run.slots.envs.close(terminate=True)
+    return TrainingError(f"env {run.config.env_id}{who} failed: {' '.join(str(exc).split())}{kept}")
 
 
 def _finish(run: _Run) -> TrainResult:
     """The end of a run: the final evaluation, summary.json, and an error if every agent diverged."""
-    records, state, wall_train = run.records, run.slots.state_of_all(), run.wall()
+    records, state, wall_train = run.records, run.slots.state_of_all(), run.clock.wall()
     eval_returns = None
     if run.config.eval_episodes > 0:
         eval_returns = evaluate(run.population, state.params, run.spec, run.config.eval_episodes, seed=EVAL_SEED)
     result = summary(records, run.columns, eval_returns,
                      {"wall_s": wall_train, "compile_s": run.clock.compile_s, "env_steps_per_s": run.clock.rate(),
-                      "peak_training_agents": run.peak_training})
+                      "peak_training_agents": run.schedule.peak_training})
     if run.run_dir is not None:
         write_summary(run.run_dir, result)
     diverged = [r for r in records if r.diverged_at is not None]
