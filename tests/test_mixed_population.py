@@ -125,3 +125,23 @@ def test_max_live_starts_waiting_agents_in_freed_slots_as_they_would_train_alone
     assert capped.summary["peak_training_agents"] == 2 and full.summary["peak_training_agents"] == 6
     started = [a["started_wall_s"] for a in capped.summary["agents"]]
     assert started[:2] == [0.0, 0.0] and all(s > 0 for s in started[2:])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("placement", ["worker", "async"])
+def test_compaction_works_with_every_env_placement(placement):
+    """The kept sub-envs move to new envs, mid-episode, through their replayable snapshots, so
+    compaction also runs with the env worker and with async envs, and changes no result."""
+    from jaxlander import envworker
+
+    if placement == "worker" and not envworker.supported():
+        pytest.skip("the env worker needs x86-64 and 2 cores")
+    cfg = BASE.replace(seeds=(0, 1, 2), total_steps=2500, max_episodes=40, variants=((("lr", 1e-3),), (("lr", 3e-3),)))
+    inproc = train(cfg)
+    other = train(cfg.replace(async_envs=True)) if placement == "async" else train(cfg, pin_cpu="worker")
+    steps = [r.env_steps for r in inproc.agents]
+    assert sum(s < 2500 for s in steps) >= 4  # most stopped early: the program of 6 was compacted
+    for ra, rb in zip(inproc.agents, other.agents):
+        assert ra.returns == rb.returns and ra.env_steps == rb.env_steps
+    np.testing.assert_array_equal(np.asarray(inproc.state.buffer.rows), np.asarray(other.state.buffer.rows))
+    np.testing.assert_array_equal(np.asarray(inproc.state.params), np.asarray(other.state.params))
