@@ -343,7 +343,8 @@ class _Run:
         active = self._active()
         if self.schedule.waiting and not active.all():
             self._start_waiting()
-        elif self.config.compact and 2 * active.sum() <= len(active) and len(active) >= 4:
+        elif self.config.compact and active.any() and 2 * active.sum() <= len(active) and len(active) >= 4:
+            # Not once every agent has stopped: the loop ends now, and a smaller program buys nothing.
             # At least 2 stay, so the program remains vmapped (a population of one rounds differently).
             keep = list(np.flatnonzero(active))
             keep += [i for i in range(len(active)) if not active[i]][: max(0, 2 - len(keep))]
