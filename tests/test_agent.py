@@ -8,6 +8,7 @@ import pytest
 from jaxlander import agent as agent_lib
 from jaxlander import replay
 from jaxlander.agent import Agent, make_agent
+from jaxlander.config import members
 from jaxlander.population import STEP_FIELDS, Population, host_rows
 from jaxlander.train import train
 
@@ -178,6 +179,129 @@ def test_no_target_net_bootstraps_from_online_params():
     # ...whereas with a target net the same swap changes the loss.
     with_target = make_agent(tiny_config(algo="dqn", target_update="hard"), OBS_DIM, N_ACTIONS)
     assert float(with_target.loss(state.params, other, batch, state.hp)[0]) != float(loss_self)
+
+
+# ---- TD targets as values, on hand-set params -------------------------------------------------
+# Hidden (2,), so Q(x) = relu(x W1 + b1) W2 + b2 is computed below in numpy. At both next_obs the
+# online net prefers action 1 and the target net action 0, so dqn without a target net, dqn with
+# one, Double DQN and Double DQN with its nets swapped all give different targets.
+HAND = dict(hidden=(2,), gamma=0.9, loss="mse")
+ONLINE = dict(W1=[[1.0, 0.0], [0.0, 1.0], [1.0, -1.0]], b1=[0.0, 0.5], W2=[[1.0, -1.0], [0.5, 2.0]], b2=[0.0, 0.25])
+TARGET = dict(W1=[[0.5, 1.0], [1.0, 0.0], [0.0, 1.0]], b1=[0.25, 0.0], W2=[[2.0, 0.5], [-1.0, 1.0]], b2=[0.5, 0.0])
+# Row 0 is terminated: no bootstrap. Row 1 was truncated: gymnasium's true next_obs is stored with
+# terminated=False, so it bootstraps as usual (the batch has no truncated flag).
+HAND_BATCH = replay.Transition(
+    obs=jnp.asarray([[1.0, 0.0, 0.5], [0.0, 1.0, 1.0]], jnp.float32),
+    action=jnp.asarray([1, 0], jnp.int32),
+    reward=jnp.asarray([1.0, -0.5], jnp.float32),
+    next_obs=jnp.asarray([[0.0, 2.0, 0.0], [1.0, 1.0, 0.0]], jnp.float32),
+    terminated=jnp.asarray([True, False]),
+)
+# (algo, target_update) of the three algorithms; "none" is the report's DQN.
+ALGORITHMS = [("dqn", "none"), ("dqn", "hard"), ("double_dqn", "hard")]
+# The bugs a TD target has been known to hide behind: what each would make the targets.
+PLANTED = {
+    "the online and target nets swapped": dict(swap_nets=True),
+    "q_next computed from obs instead of next_obs": dict(bootstrap_from="obs"),
+    "a discount that ignores terminated": dict(ignore_terminated=True),
+}
+
+
+def np_q(net, x):
+    """numpy Q-values of a hand-set net (ONLINE or TARGET) for obs x (B, obs_dim)."""
+    w1, b1, w2, b2 = (np.asarray(net[k], np.float64) for k in ("W1", "b1", "W2", "b2"))
+    return np.maximum(np.asarray(x, np.float64) @ w1 + b1, 0.0) @ w2 + b2
+
+
+def np_td_targets(algo, target_update, swap_nets=False, bootstrap_from="next_obs", ignore_terminated=False):
+    """The TD targets (B,) of HAND_BATCH, in numpy, optionally as a planted bug computes them."""
+    b = HAND_BATCH
+    x = np.asarray(getattr(b, bootstrap_from))
+    online, bootstrap = np_q(ONLINE, x), np_q(ONLINE if target_update == "none" else TARGET, x)
+    if swap_nets:
+        online, bootstrap = bootstrap, online
+    if algo == "dqn":
+        q_next = bootstrap.max(axis=1)
+    else:  # double_dqn: the online net selects, the bootstrap (target) net evaluates
+        q_next = bootstrap[np.arange(len(x)), online.argmax(axis=1)]
+    not_done = np.ones(len(x)) if ignore_terminated else 1.0 - np.asarray(b.terminated, np.float64)
+    return np.asarray(b.reward, np.float64) + HAND["gamma"] * not_done * q_next
+
+
+def hand_params(agent, net) -> jnp.ndarray:
+    """The flat params vector of a hand-set net."""
+    f32 = lambda k: jnp.asarray(net[k], jnp.float32)  # noqa: E731
+    tree = {"params": {"Dense_0": {"kernel": f32("W1"), "bias": f32("b1")},
+                       "Dense_1": {"kernel": f32("W2"), "bias": f32("b2")}}}
+    flat = agent.flatten(tree)
+    assert flat.shape == agent.init(jax.random.PRNGKey(0)).params.shape
+    return flat
+
+
+def assert_td_values(got_loss, q_taken, td_error, algo, target_update, label):
+    """q_taken, the targets (q_taken - td_error) and the mse loss are the numpy ones; on a wrong
+    target, say which planted bug it matches."""
+    q_taken, td_error = np.asarray(q_taken, np.float64), np.asarray(td_error, np.float64)
+    b = HAND_BATCH
+    want_q = np_q(ONLINE, b.obs)[np.arange(2), np.asarray(b.action)]
+    np.testing.assert_allclose(q_taken, want_q, rtol=1e-6, err_msg=f"{label}: Q(obs, action) of the online net")
+    got = q_taken - td_error
+    want = np_td_targets(algo, target_update)
+    if not np.allclose(got, want, rtol=1e-5, atol=1e-6):
+        matches = [bug for bug, kw in PLANTED.items()
+                   if np.allclose(got, np_td_targets(algo, target_update, **kw), rtol=1e-5, atol=1e-6)]
+        pytest.fail(f"{label}: TD targets {got.tolist()} != {want.tolist()} (row 0 terminated, row 1 truncated); "
+                    f"they are what {' or '.join(matches) if matches else 'no known bug'} gives")
+    assert float(got[0]) == float(b.reward[0]), f"{label}: the terminated row must not bootstrap"
+    assert float(got_loss) == pytest.approx(np.mean(np.square(want_q - want)), rel=1e-5), f"{label}: mse loss"
+
+
+def test_hand_set_batch_tells_the_algorithms_and_every_planted_bug_apart():
+    """The fixture can fail: each algorithm's targets differ from the others' and from each bug's."""
+    correct = {a: np_td_targets(*a) for a in ALGORITHMS}
+    assert len({tuple(np.round(t, 6)) for t in correct.values()}) == 3
+    for a in ALGORITHMS:
+        for bug, kw in PLANTED.items():
+            if a == ("dqn", "none") and "swapped" in bug:
+                continue  # without a target net there is nothing to swap
+            assert not np.allclose(np_td_targets(*a, **kw), correct[a], atol=0.05), (a, bug)
+
+
+@pytest.mark.parametrize("jit", [False, True], ids=["eager", "jit"])
+@pytest.mark.parametrize("algo, target_update", ALGORITHMS, ids=["dqn-no-target", "dqn-target", "double_dqn"])
+def test_td_targets_and_loss_equal_numpy_with_the_algorithm_compiled_in(algo, target_update, jit):
+    cfg = tiny_config(algo=algo, target_update=target_update, **HAND)
+    agent = make_agent(cfg, OBS_DIM, N_ACTIONS)
+    assert agent.choices.td_target == (algo,)  # one option: compiled in, no lax.switch
+    params, target_params = hand_params(agent, ONLINE), hand_params(agent, TARGET)
+    np.testing.assert_allclose(np.asarray(agent.q_values(params, HAND_BATCH.next_obs)),
+                               np_q(ONLINE, HAND_BATCH.next_obs), rtol=1e-6)
+    loss_fn = jax.jit(agent.loss) if jit else agent.loss
+    loss, (q_taken, td_error) = loss_fn(params, target_params, HAND_BATCH, agent_lib.hparams(cfg))
+    assert_td_values(loss, q_taken, td_error, algo, target_update, f"{algo} target_update={target_update}")
+
+
+def test_td_targets_and_loss_equal_numpy_with_per_agent_selectors_in_a_mixed_population():
+    """The three algorithms in one population, listed out of registry order: each agent's lax.switch
+    branch and target-net select give its own numpy targets, and the compiled-in agent's values."""
+    variants = tuple((("algo", a), ("target_update", t)) for a, t in [ALGORITHMS[2], ALGORITHMS[0], ALGORITHMS[1]])
+    cfg = tiny_config(seeds=(0,), variants=variants, **HAND)
+    pop = Population(make_agent(cfg, OBS_DIM, N_ACTIONS), 3)
+    agent = pop.agent
+    assert agent.choices.td_target == ("double_dqn", "dqn") and agent.choices.use_target == (True, False)
+    ms = members(cfg)
+    hps = pop.init_members(ms).hp
+    params = jnp.stack([hand_params(agent, ONLINE)] * 3)
+    target_params = jnp.stack([hand_params(agent, TARGET)] * 3)
+    loss, (q_taken, td_error) = jax.jit(jax.vmap(agent.loss, in_axes=(0, 0, None, 0)))(
+        params, target_params, HAND_BATCH, hps)
+    for i, m in enumerate(ms):
+        label = f"agent {i} ({m.algo} target_update={m.target_update}) of the mixed population"
+        assert_td_values(loss[i], q_taken[i], td_error[i], m.algo, m.target_update, label)
+        alone = make_agent(m, OBS_DIM, N_ACTIONS)
+        want_loss, (_, want_error) = alone.loss(params[i], target_params[i], HAND_BATCH, agent_lib.hparams(m))
+        np.testing.assert_allclose(np.asarray(td_error[i]), np.asarray(want_error), rtol=1e-6, err_msg=label)
+        assert float(loss[i]) == pytest.approx(float(want_loss), rel=1e-6), label
 
 
 # ---- freezing and gating -----------------------------------------------------------------------
