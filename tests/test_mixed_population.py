@@ -11,18 +11,21 @@ from support import assert_same_agent_to_float_tolerance, pinned_config
 
 BASE = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32),
                      total_steps=2000, log_every=1000, seeds=(3, 4))
-# The alone-vs-mixed comparison trains 600 steps (500 gradient steps): the un-vmapped program of an
-# agent alone rounds differently (1e-10 after its first gradient step), and training amplifies that
-# (Adam most where gradients are tiny) until, after ~1,400 steps for the lr 3e-3 agent, a near-tie
-# argmax flips an action and the trajectories part, as any float difference eventually makes them.
-ALONE_STEPS = 600
+# Each agent of the mixed population is compared with its config trained in a population of the
+# same size (its two seeds beside six dummy partners of its own config), so both sides run the same
+# batched program but for the per-agent selectors: bitwise equal, and the run can be long. A
+# population of one (un-vmapped) or of two rounds its matmuls differently (measured: 9e-7 in the
+# params after 400 steps for 2 agents vs 8), and training amplifies that until a near-tie argmax
+# flips an action and the trajectories part (~1,400 steps for the lr 3e-3 agent).
+MIXED_STEPS = 2000
+DUMMY_SEEDS = (90, 91, 92, 93, 94, 95)
 MIXED_VARIANTS = (
     (("algo", "dqn"), ("target_update", "none")),
     (("algo", "double_dqn"), ("target_update", "hard"), ("target_period", 50)),
     (("algo", "double_dqn"), ("target_update", "soft"), ("tau", 0.05), ("lr", 3e-3)),
     (("algo", "dqn"), ("target_update", "hard"), ("eps_decay_unit", "episode"), ("eps_decay", 0.9)),
 )
-MIXED = BASE.replace(variants=MIXED_VARIANTS, total_steps=ALONE_STEPS)
+MIXED = BASE.replace(variants=MIXED_VARIANTS, total_steps=MIXED_STEPS)
 
 
 def test_members_are_variant_major_with_one_seed_each():
@@ -47,31 +50,43 @@ def test_bad_variants_are_one_line_errors(variants, fragment):
 
 
 @pytest.fixture(scope="module")
-def mixed_and_alone():
-    mixed = train(MIXED)
-    alone = {}
-    for i in (0, 3, 4, 7):  # dqn/none seed 3, double hard seed 4, double soft seed 3, dqn per-episode seed 4
-        m = members(MIXED)[i]
-        alone[i] = train(m)
-    return mixed, alone
+def mixed():
+    return train(MIXED)
 
 
-def test_agent_in_mixed_population_matches_its_config_alone(mixed_and_alone):
-    """As in test_agent's alone-vs-population test: every action, return, replay row and counter is
-    bitwise equal; the params agree to float tolerance only, since a population of one runs
-    un-vmapped and XLA adds the matmul products in a different order. The mixed population reads
-    its algorithm and target mode from per-agent selectors; alone they are compiled in."""
-    mixed, alone = mixed_and_alone
-    for i, one in alone.items():
-        rec_mix, rec_one = mixed.agents[i], one.agents[0]
-        assert len(rec_mix.returns) > 10 and rec_mix.env_steps == ALONE_STEPS
-        assert_same_agent_to_float_tolerance(rec_mix, jax.tree.map(lambda x: x[i], mixed.state),
-                                             rec_one, jax.tree.map(lambda x: x[0], one.state))
+def variant_alone(v: int):
+    """Variant v's config (both seeds, its choices compiled in) beside dummy partners, so its
+    population has as many agents as MIXED: the same batched program but for the selectors."""
+    one = members(MIXED)[len(MIXED.seeds) * v]
+    cfg = one.replace(seeds=MIXED.seeds + DUMMY_SEEDS)
+    assert cfg.variants == () and len(members(cfg)) == len(members(MIXED))
+    return train(cfg)
 
 
-def test_variants_really_differ(mixed_and_alone):
+def assert_same_agent_bitwise(state_a, state_b, label):
+    for (path, x), y in zip(jax.tree_util.tree_flatten_with_path(state_a)[0], jax.tree.leaves(state_b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y), err_msg=f"{label}: {jax.tree_util.keystr(path)}")
+
+
+@pytest.mark.parametrize("v", range(len(MIXED_VARIANTS)))
+def test_agent_in_mixed_population_matches_its_config_alone(mixed, v):
+    """Both seeds of variant v, trained in the mixed population (algorithm, target mode and ε unit
+    read from per-agent selectors) and with the variant's config alone (compiled in), in batched
+    populations of the same size: every action, return, replay row, counter and parameter is
+    bitwise equal over the whole run."""
+    alone = variant_alone(v)
+    for j, seed in enumerate(MIXED.seeds):
+        i = len(MIXED.seeds) * v + j
+        rec_mix, rec_one = mixed.agents[i], alone.agents[j]
+        assert rec_one.config.seeds == (seed,) and rec_mix.config.seeds == (seed,)
+        assert len(rec_mix.returns) > 10 and rec_mix.env_steps == MIXED_STEPS
+        state_mix, state_one = (jax.tree.map(lambda x: x[k], r.state) for r, k in ((mixed, i), (alone, j)))
+        assert_same_agent_to_float_tolerance(rec_mix, state_mix, rec_one, state_one)
+        assert_same_agent_bitwise(state_mix, state_one, f"variant {v} seed {seed}")
+
+
+def test_variants_really_differ(mixed):
     """Same seed, different variant: different training (the selectors are not ignored)."""
-    mixed, _ = mixed_and_alone
     by_variant = [mixed.agents[i].returns for i in (0, 2, 4, 6)]  # seed 3 of each variant
     assert len({tuple(r) for r in by_variant}) == 4
     s = mixed.state
