@@ -458,9 +458,16 @@ EQUIV = pinned_config(env_id="CartPole-v1", algo="double_dqn", target_update="so
                       eval_episodes=0, stop_when_solved=False, log_every=1000)
 
 
-@pytest.fixture(scope="module")
-def equivalence_runs():
-    return {seeds: train(EQUIV.replace(seeds=seeds)) for seeds in [(0, 1, 2), (1, 5), (1,)]}
+# (num_envs, updates_per_step): the report's layout and the default preset's agents x envs one.
+LAYOUTS = [pytest.param((1, 1), id="1env-1update"),
+           pytest.param((4, 4), id="4envs-4updates", marks=pytest.mark.slow)]  # ~20 s on 2 shared cores
+
+
+@pytest.fixture(scope="module", params=LAYOUTS)
+def equivalence_runs(request):
+    num_envs, updates_per_step = request.param
+    cfg = EQUIV.replace(num_envs=num_envs, updates_per_step=updates_per_step)
+    return {seeds: train(cfg.replace(seeds=seeds)) for seeds in [(0, 1, 2), (1, 5), (1,)]}
 
 
 def agent_of(result, seed):
@@ -472,6 +479,9 @@ def test_population_equivalence_across_batched_populations(equivalence_runs):
     """Seed 1 inside two different vmapped populations: bitwise the same agent."""
     rec_a, state_a = agent_of(equivalence_runs[(0, 1, 2)], 1)
     rec_b, state_b = agent_of(equivalence_runs[(1, 5)], 1)
+    c = rec_a.config  # the layout really ran: updates_per_step gradient steps a call once learning starts
+    calls, first = 3000 // c.num_envs, -(-EQUIV.learning_starts // c.num_envs)
+    assert int(state_a.grad_steps) == (calls - first + 1) * c.updates_per_step
     assert rec_a.returns == rec_b.returns
     assert len(rec_a.returns) > 20 and rec_a.env_steps == rec_b.env_steps == 3000
     assert leaves_equal(state_a, state_b)
