@@ -65,10 +65,17 @@ def rewind(run: Path, to: Path, keep_step: int) -> None:
             shutil.rmtree(ckpt)
 
 
-@pytest.fixture(scope="module")
-def reference(tmp_path_factory):
+# (num_envs, updates_per_step): the report's layout and the default preset's agents x envs one.
+LAYOUTS = [pytest.param((1, 1), id="1env-1update"),
+           pytest.param((4, 4), id="4envs-4updates", marks=pytest.mark.slow)]  # its reference run: ~23 s
+
+
+@pytest.fixture(scope="module", params=LAYOUTS)
+def reference(tmp_path_factory, request):
+    num_envs, updates_per_step = request.param
     run = tmp_path_factory.mktemp("ref") / "run"
-    cfg = MIXED.replace(max_episodes=90)  # agents stop between ~2000 and 3000 steps: compacted 6 -> 3
+    # Agents stop between ~2000 and 3000 steps: compacted 6 -> 3.
+    cfg = MIXED.replace(max_episodes=90, num_envs=num_envs, updates_per_step=updates_per_step)
     result = train(cfg, out=run)
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(run))
     return run, result, steps
