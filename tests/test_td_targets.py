@@ -1,0 +1,103 @@
+"""A new TD target is one function and one registry entry: expected SARSA over a uniform policy,
+registered here and nowhere else, checked by hand, then trained alone and beside Double DQN."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxlander import losses
+from jaxlander.agent import hparams, make_agent
+from jaxlander.config import members
+from jaxlander.population import Population
+from jaxlander.replay import Transition
+from jaxlander.train import train
+
+from support import pinned_config
+
+NAME = "test_expected_sarsa_uniform"
+
+
+def expected_sarsa_uniform(reward, discount, q_next_online, q_next_target):
+    """r + discount * mean_a q_next_target(a): expected SARSA under the uniform policy. Returns ()."""
+    del q_next_online
+    return reward + discount * jnp.mean(q_next_target)
+
+
+# Registering twice raises, and the registry lives for the whole test session.
+if NAME not in losses.TD_TARGETS:
+    losses.register_td_target(NAME, expected_sarsa_uniform, needs_target_net=True)
+
+f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+TRAIN = pinned_config(env_id="CartPole-v1", algo=NAME, target_update="hard", target_period=50, buffer_size=2000,
+                      learning_starts=100, batch_size=32, hidden=(16,), total_steps=400, log_every=200,
+                      seeds=(0,))
+
+
+@pytest.mark.parametrize("jit", [False, True], ids=["eager", "jit"])
+def test_the_registered_target_by_hand_on_one_transition(jit):
+    entry = losses.TD_TARGETS[NAME]
+    assert entry.fn is expected_sarsa_uniform and entry.needs_target_net
+    fn = jax.jit(entry.fn) if jit else entry.fn
+    # The online values are ignored; the target net's mean is (4 + 1 - 2) / 3 = 1.
+    got = fn(f32(0.5), f32(0.9), f32([10.0, 0.0, 0.0]), f32([4.0, 1.0, -2.0]))
+    assert got.shape == () and float(got) == pytest.approx(0.5 + 0.9 * 1.0)
+    assert float(fn(f32(0.5), f32(0.0), f32([10.0, 0.0, 0.0]), f32([4.0, 1.0, -2.0]))) == 0.5  # terminal
+
+
+def one_transition(agent):
+    """(params, target_params, batch of one transition); target_params = 2 * params, so the nets differ."""
+    params = agent.init(jax.random.PRNGKey(0)).params
+    target_params = 2.0 * params
+    batch = Transition(obs=f32([[0.1, -0.2, 0.3, 0.4]]), action=jnp.asarray([1], jnp.int32), reward=f32([0.5]),
+                       next_obs=f32([[0.2, 0.1, -0.3, 0.0]]), terminated=jnp.asarray([False]))
+    return params, target_params, batch
+
+
+def test_the_agent_bootstraps_from_the_target_nets_mean():
+    """Through Agent.loss (compiled in): target = r + gamma * mean_a Q_target(next_obs, a)."""
+    cfg = TRAIN.replace(loss="mse")
+    agent = make_agent(cfg, 4, 2)
+    params, target_params, batch = one_transition(agent)
+    loss, (q_taken, td_error) = agent.loss(params, target_params, batch, hparams(cfg))
+    q_target_next = np.asarray(agent.q_values(target_params, batch.next_obs))[0]
+    want = 0.5 + cfg.gamma * q_target_next.mean()
+    np.testing.assert_allclose(np.asarray(q_taken - td_error), [want], rtol=1e-6)
+    assert float(loss) == pytest.approx(float(td_error[0]) ** 2, rel=1e-6)
+
+
+def test_trains_as_algo_with_train():
+    result = train(TRAIN)
+    rec = result.agents[0]
+    assert rec.config.algo == NAME and rec.env_steps == 400 and len(rec.returns) > 5
+    state = jax.tree.map(lambda x: x[0], result.state)
+    assert int(state.grad_steps) == 400 - TRAIN.learning_starts + 1
+    assert int(state.hp.td_target) == losses.td_target_id(NAME)
+    assert np.all(np.isfinite(np.asarray(state.params)))
+
+
+def test_a_mixed_population_with_double_dqn_trains_and_selects_per_agent():
+    """The new target beside double_dqn: lax.switch picks each agent's target (checked on one
+    transition against each algorithm compiled in), and the population trains."""
+    cfg = TRAIN.replace(algo="double_dqn", seeds=(0, 1), variants=((("algo", NAME),), (("algo", "double_dqn"),)))
+    agent = make_agent(cfg, 4, 2)
+    assert agent.choices.td_target == (NAME, "double_dqn")  # several options: selected per agent
+    ms = members(cfg)
+    hps = Population(agent, len(ms)).init_members(ms).hp
+    params, target_params, batch = one_transition(agent)
+    stack = lambda x: jnp.stack([x] * len(ms))  # noqa: E731
+    _, (_, td_error) = jax.jit(jax.vmap(agent.loss, in_axes=(0, 0, None, 0)))(
+        stack(params), stack(target_params), batch, hps)
+    for i, m in enumerate(ms):
+        alone = make_agent(m, 4, 2)
+        assert alone.choices.td_target == (m.algo,)
+        _, (_, want) = alone.loss(params, target_params, batch, hparams(m))
+        np.testing.assert_allclose(np.asarray(td_error[i]), np.asarray(want), rtol=1e-6, err_msg=m.algo)
+    assert not np.allclose(np.asarray(td_error[0]), np.asarray(td_error[2]))  # the two targets differ here
+
+    result = train(cfg)
+    assert [r.config.algo for r in result.agents] == [NAME, NAME, "double_dqn", "double_dqn"]
+    grad_steps = np.asarray(result.state.grad_steps)
+    np.testing.assert_array_equal(grad_steps, [400 - TRAIN.learning_starts + 1] * 4)
+    assert np.all(np.isfinite(np.asarray(result.state.params)))
+    assert result.agents[0].returns != result.agents[2].returns  # seed 0 of each algorithm trained differently
