@@ -227,7 +227,7 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
     if name not in PRESET_NAMES:
         raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
     if algo not in _td_targets():
-        raise ConfigError(f"unknown --algo {algo!r}; choose one of {', '.join(_td_targets())}")
+        raise ConfigError(f"unknown algo {algo!r} (--algo); choose one of {', '.join(_td_targets())}")
     report = Config(
         algo=algo,
         target_update="none" if algo == "dqn" else "hard",

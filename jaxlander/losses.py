@@ -8,7 +8,7 @@ Every target is written for ONE transition, rlax style, with the same signature:
 bootstrap net's: the target net, or the online net again for agents without one (the report's
 DQN). The agent vmaps the function over the minibatch. `TD_TARGETS` maps each `--algo` name to its
 function; `register_td_target` adds one, and a population that mixes algorithms selects per agent
-with `lax.switch` (see agent.td_targets), so a new algorithm is one function and one entry.
+with `lax.switch` (see Agent.td_target), so a new algorithm is one function and one entry.
 """
 
 from __future__ import annotations

@@ -2,7 +2,6 @@
 barely fits warns; running out mid-run is one line and exit 1; the estimate matches measured peaks."""
 
 import os
-import re
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +9,7 @@ from pathlib import Path
 import jax
 import pytest
 
-from jaxlander import agent, checkpoint, cli, memory
+from jaxlander import checkpoint, cli, memory, population
 
 from support import pinned_config
 
@@ -56,7 +55,7 @@ def test_oversized_buffer_exits_2_with_one_line_and_writes_nothing(tmp_path, cap
 
 
 def test_out_of_memory_mid_run_is_one_line_exit_1_and_keeps_the_checkpoint(tmp_path, capsys, monkeypatch):
-    real_step, calls = agent.Population.step, []
+    real_step, calls = population.Population.step, []
 
     def exhausted(self, packed, rows, active):
         calls.append(1)
@@ -64,7 +63,7 @@ def test_out_of_memory_mid_run_is_one_line_exit_1_and_keeps_the_checkpoint(tmp_p
             raise jax.errors.JaxRuntimeError("RESOURCE_EXHAUSTED: Out of memory allocating 76000000 bytes")
         return real_step(self, packed, rows, active)
 
-    monkeypatch.setattr(agent.Population, "step", exhausted)
+    monkeypatch.setattr(population.Population, "step", exhausted)
     run = tmp_path / "run"
     code = cli.main(["train", "--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "5000",
                      "--hidden", "16", "--total-steps", "3000", "--checkpoint-every", "250", "--no-progress",
