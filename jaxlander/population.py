@@ -5,6 +5,11 @@ because dispatch cost grows with the number of argument leaves. A vector step's 
 the device as one float32 array (`host_rows`) and its outputs come back as one (`Outputs`, read by
 name). A population of one is packed without the agent axis and runs unbatched: XLA's CPU code
 for a batch of one is slower, and reshaping the donated buffer inside the call made XLA copy it.
+
+An agent's float results depend on the program it runs in: the batched matmuls of this CPU round
+alike for some population sizes and not others (2 agents differ from 8 by ~1e-7 after 400 steps,
+4 and 8 agree bitwise), and a population of one differs from all of them. Equal-size programs are
+bitwise equal; actions, and so returns and replay contents, part only once a near-tie flips.
 """
 
 from __future__ import annotations

@@ -1,9 +1,10 @@
 """Episode accounting: each agent's record, the stop rules, and what one vector step changes.
 
-`account` is the only place a record changes during training, and it touches nothing else: no
-envs, no device, no files. Finished episodes and the slots that stepped go in; the episodes
-closed, the agents that solved and the agents that stopped come out, for the logs, callbacks and
-the schedule to act on. `summary` turns the records into summary.json's content.
+A vector step changes the records through `account` (and `freeze` for a diverged agent), which
+touch nothing else: no envs, no device, no files. Finished episodes and the slots that stepped go
+in; the episodes closed, the agents that solved and the agents that stopped come out, for the logs,
+callbacks and the schedule to act on. (The loop also sets an agent's start time, and a callback's
+stop request stops an agent as a stop rule would.) `summary` turns the records into summary.json.
 """
 
 from __future__ import annotations

@@ -2,8 +2,9 @@
 its sub-envs and their host arrays, and the slots' agent states on the device.
 
 A slot is one agent's place in the program: `n` sub-envs of the vector env, their current
-observations, the pending actions, ε, whether it trains, and each sub-env's running episode
-return and length. Agents outside the program (stopped and compacted away, or waiting for a slot
+observations, the pending actions, ε, and each sub-env's running episode return and length.
+Whether a slot's agent trains is its record's (records.AgentRecord.active), read fresh each step.
+Agents outside the program (stopped and compacted away, or waiting for a slot
 under --max-live) are parked as unstacked states. Compaction (`take`), a waiting agent's start
 (`put`) and a checkpoint's restore (`Slots.restore`) are each one call here, and work with every
 env placement: `take` rebuilds the kept sub-envs in new envs from their replayable snapshots
@@ -50,7 +51,6 @@ class Slots:
         self.envs, self.packed, self.n = envs, packed, n
         self.obs, self.actions = np.asarray(obs), np.asarray(actions)  # (slots*n, obs_dim), (slots, n)
         self.eps = np.asarray(eps)  # (slots,) ε of each slot's last actions
-        self.active = np.ones(len(index), bool)
         self.tracker = EpisodeTracker(len(index) * n)
         self.parked: dict = {}  # global index -> unstacked AgentState of an agent outside the program
 
@@ -77,13 +77,12 @@ class Slots:
         if slots.parked:
             state = stack([member(state, g) for g in index])
         slots.packed = slots.population.pack(state)
-        slots.active = arrays["active"]
         slots.tracker.returns, slots.tracker.lengths = arrays["tracker_returns"], arrays["tracker_lengths"]
         return slots, np.array_equal(replayed, arrays["obs"])
 
     def host_arrays(self) -> dict:
         """What a checkpoint saves of the slots' host state (see `restore`)."""
-        return {"obs": np.asarray(self.obs), "actions": np.asarray(self.actions), "active": self.active,
+        return {"obs": np.asarray(self.obs), "actions": np.asarray(self.actions),
                 "eps": np.asarray(self.eps), "tracker_returns": self.tracker.returns,
                 "tracker_lengths": self.tracker.lengths}
 
@@ -139,7 +138,7 @@ class Slots:
         self.packed = self.population.pack(state)
         self.index = [self.index[int(i)] for i in keep]
         sub = lambda x: x.reshape((-1, n) + x.shape[1:])[keep].reshape((-1,) + x.shape[1:])  # noqa: E731
-        self.obs, self.actions, self.active, self.eps = sub(self.obs), self.actions[keep], self.active[keep], self.eps[keep]
+        self.obs, self.actions, self.eps = sub(self.obs), self.actions[keep], self.eps[keep]
         self.tracker.returns, self.tracker.lengths = sub(self.tracker.returns), sub(self.tracker.lengths)
 
     def put(self, p: int, g: int, seed: int, eps: float, solo: Population) -> None:
@@ -157,6 +156,6 @@ class Slots:
         self.obs[p * n:(p + 1) * n] = obs
         self.actions = np.array(self.actions)
         self.actions[p] = np.asarray(actions)[0]
-        self.active[p], self.eps[p] = True, eps
+        self.eps[p] = eps
         self.tracker.returns[p * n:(p + 1) * n] = 0.0
         self.tracker.lengths[p * n:(p + 1) * n] = 0
