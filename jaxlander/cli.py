@@ -20,6 +20,7 @@ from pathlib import Path
 from jaxlander.config import (
     PRESET_NAMES, VARIABLE_FIELDS, Config, ConfigError, field_docs, grid, members, preset, validate,
 )
+from jaxlander.tracking import TRACKERS, Tracking, TrackingError
 
 EXIT_USAGE = 2
 
@@ -109,6 +110,15 @@ def build_parser() -> argparse.ArgumentParser:
                     help="step the envs in this process. By default, on an x86-64 machine with 2 or more "
                          "cores, they step in a worker process on another core, handed over through shared "
                          "memory (both cores busy; same results, faster)")
+    tr.add_argument("--config", default=None, metavar="FILE",
+                    help="read config fields from FILE (.toml, .yaml or .json; a run's config.json too); "
+                         "it overrides the preset, explicit flags override it; lists make a grid")
+    tr.add_argument("--print-config", action="store_true", help="print the resolved config as TOML and exit")
+    tr.add_argument("--track", action="extend", nargs="+", choices=TRACKERS, default=[],
+                    help="also log to TensorBoard (RUN_DIR/tb) and/or W&B; kept for --resume "
+                         "(needs pip install 'jaxlander[track]')")
+    tr.add_argument("--wandb-project", default=None, help="W&B project (with --track wandb)")
+    tr.add_argument("--wandb-entity", default=None, help="W&B entity (with --track wandb)")
     _add_config_flags(tr)
 
     ev = sub.add_parser("evaluate", help="evaluate a run's final agents; prints JSON")
@@ -136,8 +146,9 @@ def config_from_args(ns: argparse.Namespace) -> Config:
     Hyperparameters of VARIABLE_FIELDS given several values make a grid: the population trains
     their product (with the preset of each combination's algo), each with every seed.
     """
+    from jaxlander.configfile import read_config_file
+
     given = _explicit_config_flags(ns)
-    given["preset"] = ns.preset or "fast"
     try:
         if "seeds" in given:
             given["seeds"] = _seed_list(given["seeds"])
@@ -145,9 +156,16 @@ def config_from_args(ns: argparse.Namespace) -> Config:
             given["hidden"] = tuple(int(h) for h in given["hidden"])
     except ValueError as exc:
         raise UsageError(f"--seeds and --hidden take integers (seeds also ranges like 0-9): {exc}") from None
+    file = read_config_file(ns.config) if getattr(ns, "config", None) else {}
+    variants = file.pop("variants", ())
+    if variants and any(k in given for k in VARIABLE_FIELDS):  # a run's grid is taken as it is
+        raise UsageError(f"--config {ns.config} lists variants (a grid); change {', '.join(VARIABLE_FIELDS)} there")
+    given = {**{k: v if k not in VARIABLE_FIELDS or isinstance(v, list) else [v] for k, v in file.items()}, **given}
+    name = given["preset"] = ns.preset or file.get("preset") or "fast"
     lists = {k: tuple(given.pop(k)) for k in VARIABLE_FIELDS if k in given and len(given[k]) > 1}
     given.update({k: given[k][0] for k in VARIABLE_FIELDS if k in given})
-    name = ns.preset or "fast"
+    if variants:
+        return validate(preset(name, given.get("algo", "double_dqn")).replace(**given, variants=variants))
     if lists:
         return validate(grid(lambda algo: preset(name, algo), given, lists))
     return validate(preset(name, given.get("algo", "double_dqn")).replace(**given))
@@ -230,21 +248,27 @@ def _train(ns) -> int:
         return default_pin_cpu(env_worker=not ns.no_env_worker) if pin else False
 
     if ns.resume is not None:
-        if ns.out is not None:
-            raise UsageError("--resume continues RUN_DIR in place; do not give --out with it")
+        if ns.out is not None or ns.config is not None or ns.print_config:
+            raise UsageError("--resume continues RUN_DIR in place with its own config; do not give --out, "
+                             "--config or --print-config with it")
         saved_config = _run_config(Path(ns.resume))
         pin = placement(not (ns.no_pin_cpu or (saved_config is not None and saved_config.async_envs)))
         with _out_of_memory_is_one_line(ns.resume):
             result = resume(ns.resume, progress=not ns.no_progress, pin_cpu=pin,
-                            check=lambda saved: _check_same_config(ns, saved))
+                            check=lambda saved: _check_same_config(ns, saved), track=_tracking(ns, ns.resume))
         out = ns.resume
     else:
         config = config_from_args(ns)
+        if ns.print_config:
+            from jaxlander.configfile import to_toml
+
+            print(to_toml(config), end="")
+            return 0
         out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
         _check_creatable(Path(out))
         pin = placement(not (ns.no_pin_cpu or config.async_envs or config.overlap))
         with _out_of_memory_is_one_line(out, config):
-            result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin)
+            result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin, track=_tracking(ns))
     s = result.summary
     print(f"run: {out}  ({s['env_steps']:,} env steps in {s['wall_s']:.1f} s, "
           f"{s['env_steps_per_s'] or 0:,.0f} env steps/s)")
@@ -260,22 +284,30 @@ def _train(ns) -> int:
     return 0
 
 
+def _tracking(ns, run_dir=None) -> Tracking | None:
+    """The trackers of --track (None without it: a resume keeps the run's own; its W&B id is kept)."""
+    if not ns.track:
+        return None
+    saved = Tracking.load(Path(run_dir)) if run_dir is not None and Path(run_dir).is_dir() else Tracking()
+    return Tracking(tuple(dict.fromkeys(ns.track)), ns.wandb_project or saved.wandb_project,
+                    ns.wandb_entity or saved.wandb_entity, saved.wandb_id)
+
+
 def _evaluate(ns) -> int:
-    from jaxlander import checkpoint
-    from jaxlander.evaluate import evaluate, record_video, summarize
+    from jaxlander.evaluate import evaluate_policies, record_video, summarize
+    from jaxlander.trained import load_policies
 
     if ns.episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {ns.episodes}")
     if not 0.0 <= ns.epsilon <= 1.0:
         raise UsageError(f"--epsilon must be in [0, 1], got {ns.epsilon}")
-    loaded = checkpoint.load_latest(Path(ns.run_dir))
-    state, config, spec, population = loaded.state, loaded.config, loaded.spec, loaded.population
-    returns = evaluate(population, state.params, spec, ns.episodes, seed=ns.seed, epsilon=ns.epsilon)
+    policies = load_policies(Path(ns.run_dir))
+    returns = evaluate_policies(policies, ns.episodes, seed=ns.seed, epsilon=ns.epsilon)
     report = summarize(returns.reshape(-1))
-    report["agents"] = [dict(seed=m.seeds[0], **summarize(r)) for m, r in zip(members(config), returns)]
+    report["agents"] = [dict(seed=p.config.seeds[0], **summarize(r)) for p, r in zip(policies, returns)]
     if ns.video:
         report["video"] = ns.video
-        report["video_return"] = record_video(population, state.params, spec, ns.video, seed=ns.seed, epsilon=ns.epsilon)
+        report["video_return"] = record_video(policies[0], ns.video, seed=ns.seed, epsilon=ns.epsilon)
     print(json.dumps(report, indent=2))
     return 0
 
@@ -304,13 +336,14 @@ def main(argv=None) -> int:
     from jaxlander.envs import EnvError
     from jaxlander.evaluate import MissingDependency
     from jaxlander.rundir import RunDirLocked
+    from jaxlander.trained import PolicyError
     from jaxlander.train import AlreadyFinished, Interrupted, TrainingError
 
     try:
         ns = build_parser().parse_args(argv)
         return {"train": _train, "evaluate": _evaluate, "plot": _plot}[ns.command](ns)
     except (UsageError, ConfigError, EnvError, CheckpointError, MissingDependency, FileNotFoundError,
-            RunDirLocked) as exc:
+            RunDirLocked, TrackingError, PolicyError) as exc:
         print(f"jaxlander: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except (TrainingError, CheckpointSaveError) as exc:

@@ -86,36 +86,57 @@ def _cell(value, fmt):
 
 
 class ProgressBar:
-    """A tqdm bar over every agent's env steps, with a postfix of rate and the first agents."""
+    """A tqdm bar over every agent's env steps, with a postfix of rate and the first agents.
 
-    def __init__(self, total: int, initial: int, by_index: bool):
+    When agents stop early (`--stop-when-solved`, `--max-episodes`) the total is unknown: the bar
+    then has no total and no ETA (a `609k/3.00M, 37 min` long after most agents stopped misleads),
+    and the postfix lists the agents still training, each with its steps to its own `--total-steps`.
+    """
+
+    def __init__(self, total: int | None, initial: int, by_index: bool, each_to: int | None = None):
         from tqdm import tqdm
 
         self.bar = tqdm(total=total, initial=initial, unit="step", unit_scale=True, dynamic_ncols=True,
                         mininterval=0.5, desc="train")
-        self.by_index, self.last_postfix = by_index, 0.0
+        self.by_index, self.each_to, self.last_postfix = by_index, each_to, 0.0
+
+    @classmethod
+    def of(cls, config, num_agents: int, initial: int, by_index: bool) -> "ProgressBar":
+        """The bar of a run of `num_agents` agents of `config`, `initial` env steps done."""
+        if config.stop_when_solved or config.max_episodes is not None:
+            return cls(None, initial, by_index, each_to=config.total_steps)
+        return cls(config.total_steps * num_agents, initial, by_index)
 
     def update(self, steps: int, records, eps_by_agent, rate: float) -> None:
         self.bar.update(steps)
         now = time.perf_counter()
         if now - self.last_postfix > 0.5:
-            self.bar.set_postfix_str(postfix(records, eps_by_agent, rate, self.by_index), refresh=False)
+            self.bar.set_postfix_str(postfix(records, eps_by_agent, rate, self.by_index, self.each_to),
+                                     refresh=False)
             self.last_postfix = now
 
     def close(self) -> None:
         self.bar.close()
 
 
-def postfix(records, eps, rate, by_index: bool) -> str:
-    """`N steps/s | k/P training | a0: ep .. ε .. m100 ..` for the first 8 agents."""
+def postfix(records, eps, rate, by_index: bool, each_to: int | None = None) -> str:
+    """`N steps/s | k/P training | a0: ep .. ε .. m100 ..` for the first 8 agents. With `each_to`
+    (the total is unknown), only the agents still training, each as `a0: 152k/1.00M ep .. ε ..`."""
+    from tqdm import tqdm
+
     parts = [f"{rate:,.0f} steps/s", f"{sum(r.active for r in records)}/{len(records)} training"]
-    for r in records[:8]:
+    shown = [r for r in records if r.active] if each_to is not None else records
+    for r in shown[:8]:
         m = r.mean100
         name = f"a{r.index}" if by_index else f"s{r.seed}"
-        parts.append(f"{name}: ep {len(r.returns)} ε {eps[r.index]:.2f} m100 {m:.0f}" if m is not None
-                     else f"{name}: ep 0 ε {eps[r.index]:.2f}")
-    if len(records) > 8:
-        parts.append(f"... {len(records) - 8} more")
+        if each_to is not None:
+            name += f": {tqdm.format_sizeof(r.env_steps)}/{tqdm.format_sizeof(each_to)}"
+        else:
+            name += ":"
+        parts.append(f"{name} ep {len(r.returns)} ε {eps[r.index]:.2f} m100 {m:.0f}" if m is not None
+                     else f"{name} ep 0 ε {eps[r.index]:.2f}")
+    if len(shown) > 8:
+        parts.append(f"... {len(shown) - 8} more")
     return " | ".join(parts)
 
 

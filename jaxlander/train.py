@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxlander import checkpoint, envworker, memory, rundir
+from jaxlander import checkpoint, envworker, memory, rundir, tracking
 from jaxlander.rundir import prepare_run_dir
 from jaxlander.agent import AgentState, make_agent
 from jaxlander.callbacks import EpisodeView, RunView, notify
@@ -80,17 +80,18 @@ def _warn(msg: str) -> None:
     print(f"jaxlander: warning: {msg}", file=sys.stderr, flush=True)
 
 
-def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callbacks=()) -> TrainResult:
+def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callbacks=(), track=None) -> TrainResult:
     """Train one agent per seed in `config.seeds` (and per variant in `config.variants`) together,
     as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
 
     pin_cpu: where the loop's threads and the envs run (see placement; the CLI passes "worker",
     the envs in a process of their own on another core). callbacks: `callbacks.Callback`s called
-    at episode ends, log points and checkpoints.
+    at episode ends, log points and checkpoints. track: tracking.Tracking, the trackers of the logs.
     Returns a TrainResult whose `summary` is what summary.json holds. Raises TrainingError when an
     env fails or every agent diverges, Interrupted after SIGINT/SIGTERM (a checkpoint saved).
     """
     config = validate(config)
+    track = tracking.checked(track)
     env_core = env_worker_core(pin_cpu, config)
     with pinned(pin_cpu):
         spec = check_env(config.env_id)
@@ -99,12 +100,13 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callb
         with rundir.run_lock(run_dir) if run_dir is not None else contextlib.nullcontext():
             if run_dir is not None:
                 (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-            run = _Run(config, spec, run_dir, None, pin_cpu == "split", env_core, callbacks)
+                track.save(run_dir)
+            run = _Run(config, spec, run_dir, None, pin_cpu == "split", env_core, callbacks, track)
             run.start()
             return run.execute(progress)
 
 
-def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks=()) -> TrainResult:
+def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks=(), track=None) -> TrainResult:
     """Continue the run in `run_dir` from its newest good checkpoint, exactly as if never stopped.
 
     check(saved_config): called before anything is changed; raise ConfigError there to refuse a
@@ -132,8 +134,9 @@ def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks
                                                  f"{run_dir}/config.json")
         if check is not None:
             check(saved)
+        track = tracking.checked(track, run_dir)  # None: the run's own trackers
         spec = loaded.spec if loaded is not None else spec
-        run = _Run(saved, spec, run_dir, loaded and loaded.population, pin_cpu == "split", env_core, callbacks)
+        run = _Run(saved, spec, run_dir, loaded and loaded.population, pin_cpu == "split", env_core, callbacks, track)
         if loaded is None:  # stopped before its first checkpoint: nothing was kept, so it starts over
             _warn(f"{run_dir} has no checkpoint yet (it stopped before the first); starting it from the beginning")
             run.start()
@@ -164,7 +167,7 @@ class _Run:
     """One training run: its slots, records, logs and schedule, and the loop that advances them."""
 
     def __init__(self, config: Config, spec: EnvSpec, run_dir: Path | None, population: Population | None,
-                 split: bool, env_core, callbacks=()):
+                 split: bool, env_core, callbacks=(), track: tracking.Tracking = tracking.Tracking()):
         self.config, self.spec, self.run_dir = config, spec, run_dir
         self.agent_configs, self.columns = members(config), varied(config)
         self.num_agents, self.n = len(self.agent_configs), config.num_envs
@@ -178,7 +181,7 @@ class _Run:
         self.slots: Slots | None = None
         self.log: RunLog | None = None
         self.solo = Population(self.population.agent, 1)  # a waiting agent's first action, as alone
-        self.callbacks = list(callbacks)
+        self.callbacks, self.track = list(callbacks), track
         self.latest_metrics: dict = {}  # agent -> its latest metrics row (for callbacks)
         self.view = RunView(self.records, self.latest_metrics)
 
@@ -196,7 +199,8 @@ class _Run:
         self.clock.restart()
         self.slots = Slots.fresh(self.population, self.agent_configs, k, envs, self.n, c.eps_start)
         self.schedule.waiting = list(range(k, self.num_agents))  # --max-live: they start as slots free
-        self.log = RunLog(CsvSink(self.run_dir, self.columns) if self.run_dir is not None else None, self.columns)
+        self.log = RunLog(CsvSink(self.run_dir, self.columns) if self.run_dir is not None else None, self.columns,
+                          tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, resumed=False))
 
     def restore(self, loaded: checkpoint.Loaded) -> None:
         h = checkpoint.HostState.of(loaded)
@@ -211,7 +215,7 @@ class _Run:
             _warn(f"replaying the envs of {loaded.path.name} did not reproduce their observations: "
                   f"{self.config.env_id} is not deterministic, so the resumed run will differ")
         self.log = RunLog(CsvSink(self.run_dir, self.columns, offsets=h.logs) if self.run_dir is not None else None,
-                          self.columns)
+                          self.columns, tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, True))
 
     def save_checkpoint(self, finished: bool = False):
         if self.run_dir is None:
@@ -229,8 +233,8 @@ class _Run:
     # ---- the loop ------------------------------------------------------------------------------
     def execute(self, progress: bool) -> TrainResult:
         if progress:
-            self.log.bar = ProgressBar(self.config.total_steps * self.num_agents,
-                                       sum(r.env_steps for r in self.records), bool(self.columns))
+            self.log.bar = ProgressBar.of(self.config, self.num_agents, sum(r.env_steps for r in self.records),
+                                          bool(self.columns))
         try:
             if not self.finished:
                 with _signals_to(self), split_threads(self.split):
