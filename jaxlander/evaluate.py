@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxlander import policy
+from jaxlander import policy as policy_lib  # `policy` is also record_video's argument
 from jaxlander.population import Population
 from jaxlander.envs import EnvSpec, env_seeds, make_vector_env
 
@@ -87,18 +88,23 @@ def summarize(returns: np.ndarray) -> dict:
     }
 
 
-def record_video(population, params, spec: EnvSpec, path, seed: int = 0, epsilon: float = 0.0, agent: int = 0):
-    """Render one episode of agent `agent` to an mp4 at `path`; returns the episode return."""
+def evaluate_policies(policies, episodes: int, seed: int = 0, epsilon: float = 0.0) -> np.ndarray:
+    """`evaluate` of trained.Policy objects of one run (the same agent and env), vmapped together."""
+    params = jax.tree.map(lambda *x: jnp.stack(x), *[p.params for p in policies])
+    population = Population(policies[0].agent, len(policies))
+    return evaluate(population, params, policies[0].spec, episodes, seed=seed, epsilon=epsilon)
+
+
+def record_video(policy, path, seed: int = 0, epsilon: float = 0.0) -> float:
+    """Render one episode of trained.Policy `policy` to an mp4 at `path`; returns the episode return."""
     try:
         import imageio.v2 as imageio
     except ImportError:
         raise MissingDependency("video needs imageio and imageio-ffmpeg: pip install 'jaxlander[video]'") from None
     import gymnasium as gym
 
-    one = jax.tree.map(lambda x: x[agent], params)
-    env = gym.make(spec.env_id, render_mode="rgb_array")
+    env = gym.make(policy.spec.env_id, render_mode="rgb_array")
     key = jax.random.PRNGKey(seed)
-    q_fn = jax.jit(population.agent.q_values)
     frames, total = [], 0.0
     try:
         obs, _ = env.reset(seed=env_seeds([seed], 1, stream=2)[0])
@@ -106,8 +112,9 @@ def record_video(population, params, spec: EnvSpec, path, seed: int = 0, epsilon
         done = False
         while not done:
             key, k = jax.random.split(key)
-            a = int(policy.epsilon_greedy(k, q_fn(one, jnp.asarray(obs)[None]), epsilon)[0])
-            obs, reward, term, trunc, _ = env.step(a + spec.action_start)
+            q = jnp.asarray(policy.q_values(obs))[None]
+            a = int(policy_lib.epsilon_greedy(k, q, epsilon)[0]) + policy.spec.action_start
+            obs, reward, term, trunc, _ = env.step(a)
             total += float(reward)
             frames.append(env.render())
             done = term or trunc
