@@ -248,9 +248,11 @@ def _train(ns) -> int:
         return default_pin_cpu(env_worker=not ns.no_env_worker) if pin else False
 
     if ns.resume is not None:
-        if ns.out is not None or ns.config is not None or ns.print_config:
-            raise UsageError("--resume continues RUN_DIR in place with its own config; do not give --out, "
-                             "--config or --print-config with it")
+        if ns.out is not None:
+            raise UsageError("--resume continues RUN_DIR in place; do not give --out with it")
+        if ns.config is not None or ns.print_config:
+            raise UsageError("--resume continues RUN_DIR with its own config; do not give --config or "
+                             "--print-config with it")
         saved_config = _run_config(Path(ns.resume))
         pin = placement(not (ns.no_pin_cpu or (saved_config is not None and saved_config.async_envs)))
         with _out_of_memory_is_one_line(ns.resume):

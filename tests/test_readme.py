@@ -17,7 +17,8 @@ def example(marker: str) -> str:
     return blocks[0]
 
 
-@pytest.mark.parametrize("marker", ["class StopAt(jaxlander.Callback)", "register_td_target("])
-def test_readme_example_runs(marker):
-    proc = subprocess.run([sys.executable, "-c", example(marker)], capture_output=True, text=True, timeout=300)
+@pytest.mark.parametrize("marker", ["class StopAt(jaxlander.Callback)", "register_td_target(", "load_policy(run"])
+def test_readme_example_runs(marker, tmp_path):
+    proc = subprocess.run([sys.executable, "-c", example(marker)], capture_output=True, text=True, timeout=300,
+                          cwd=tmp_path)  # the policy example writes runs/ in its working directory
     assert proc.returncode == 0, proc.stderr[-2000:]
