@@ -18,7 +18,7 @@ import typing
 from pathlib import Path
 
 from jaxlander.config import (
-    PRESET_NAMES, VARIABLE_FIELDS, Config, ConfigError, field_docs, grid, members, preset, validate,
+    PRESET_NAMES, VARIABLE_FIELDS, Config, ConfigError, field_docs, grid, preset, validate,
 )
 from jaxlander.tracking import TRACKERS, Tracking, TrackingError
 
