@@ -176,13 +176,12 @@ class _Run:
         self.rules = StopRules.of(config)
         self.split, self.env_core = split, env_core  # env_core set: the envs run in an EnvWorker on it
         self.schedule, self.clock = Schedule.of(config), Clock()
-        self.finished = False
-        self.stop_signal = None
-        self.slots: Slots | None = None
+        self.finished, self.stop_signal = False, None
+        self.slots: Slots | None = None  # set by start() or restore(), with the log
         self.log: RunLog | None = None
         self.solo = Population(self.population.agent, 1)  # a waiting agent's first action, as alone
         self.callbacks, self.track = list(callbacks), track
-        self.latest_metrics: dict = {}  # agent -> its latest metrics row (for callbacks)
+        self.latest_metrics: dict = {}  # agent -> its latest metrics row, for the callbacks' view
         self.view = RunView(self.records, self.latest_metrics)
 
     def _make_envs(self, num_envs: int):
@@ -233,8 +232,7 @@ class _Run:
     # ---- the loop ------------------------------------------------------------------------------
     def execute(self, progress: bool) -> TrainResult:
         if progress:
-            self.log.bar = ProgressBar.of(self.config, self.num_agents, sum(r.env_steps for r in self.records),
-                                          bool(self.columns))
+            self.log.bar = ProgressBar.of(self.config, self.num_agents, self.view.env_steps, bool(self.columns))
         try:
             if not self.finished:
                 with _signals_to(self), split_threads(self.split):
