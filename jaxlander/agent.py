@@ -105,7 +105,7 @@ class LearnOut(NamedTuple):
     loss: jnp.ndarray  # () mean TD loss
     q_mean: jnp.ndarray  # () mean Q(s, a) of the minibatches
     finite: jnp.ndarray  # () bool: every step's loss was finite
-    td_error: jnp.ndarray  # (updates, batch) per-sample TD errors (for prioritized replay)
+    td_error: jnp.ndarray | None  # (updates, batch) per-sample TD errors, where the buffer sets priorities
 
 
 class Choices(NamedTuple):
@@ -253,7 +253,7 @@ class Agent(NamedTuple):
             # non-finite params show up in the next loss anyway (checkpoints check them too).
             ok = jnp.isfinite(loss)
             new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, learner)
-            return new, (loss, jnp.mean(q_taken), ok, td_error)
+            return new, (loss, jnp.mean(q_taken), ok, td_error if self.replay.set_priorities else None)
 
         learner, (loss, q_mean, ok, td_error) = jax.lax.scan(sgd_step, learner, batches)
         return learner, LearnOut(jnp.mean(loss), jnp.mean(q_mean), jnp.all(ok), td_error)
@@ -281,8 +281,8 @@ class Agent(NamedTuple):
         learn = jnp.asarray(active, jnp.bool_) & self.replay.can_sample(state.buffer)
         # Sample outside the cond so the buffer never enters it: XLA copies large cond operands.
         new, samples = self.sample(state)
-        skipped = LearnOut(jnp.zeros(()), jnp.zeros(()), jnp.ones((), jnp.bool_),
-                           jnp.zeros((c.updates_per_step, c.batch_size)))
+        no_errors = jnp.zeros((c.updates_per_step, c.batch_size)) if self.replay.set_priorities else None
+        skipped = LearnOut(jnp.zeros(()), jnp.zeros(()), jnp.ones((), jnp.bool_), no_errors)
         learner, out = jax.lax.cond(learn, self.learn, lambda l, b, h: (l, skipped),
                                     Learner.of(new), samples.batch, new.hp)
         new = _keep_if_inactive(learner.into(new), state, active)

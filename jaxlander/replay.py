@@ -174,6 +174,9 @@ class Replay:
     can_sample: Callable[[ReplayBuffer], jnp.ndarray]  # state -> () bool: learning may start
     trim: Callable[[ReplayBuffer], ReplayBuffer]  # what a checkpoint stores (host side)
     untrim: Callable[[ReplayBuffer], ReplayBuffer]  # a stored buffer back to its full shape
+    # (state, indices, td_errors) -> state, for a prioritized buffer; None: the learner need not
+    # compute per-sample TD errors (the uniform buffer's program stays as small as before)
+    set_priorities: Callable[..., ReplayBuffer] | None = None
 
 
 def uniform(capacity: int, obs_dim: int, min_size: int) -> Replay:

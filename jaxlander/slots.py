@@ -32,10 +32,12 @@ class EnvStep(NamedTuple):
     terminated: np.ndarray
     truncated: np.ndarray
     info: dict
+    done: np.ndarray  # terminated | truncated
 
-    @property
-    def done(self) -> np.ndarray:
-        return self.terminated | self.truncated
+    @classmethod
+    def of(cls, next_obs, reward, terminated, truncated, info) -> "EnvStep":
+        """What a vector env's `step` returns, with `done` computed once."""
+        return cls(next_obs, reward, terminated, truncated, info, terminated | truncated)
 
 
 class Slots:
@@ -103,8 +105,8 @@ class Slots:
             if quiet:
                 gym.logger.min_level = gym.logger.ERROR + 10  # above ERROR: silent
             if getattr(self.envs, "in_flight", False):
-                return EnvStep(*self.envs.step_wait())
-            return EnvStep(*self.envs.step(actions))
+                return EnvStep.of(*self.envs.step_wait())
+            return EnvStep.of(*self.envs.step(actions))
         finally:
             gym.logger.min_level = level
 

@@ -246,10 +246,9 @@ class _Run:
 
     def _loop(self) -> None:
         s, overlap = self.slots, self.config.overlap
-        while self._active().any():
+        while (active := self._active()).any():
             if self.stop_signal is not None and not getattr(s.envs, "in_flight", False):
                 raise Interrupted(self.stop_signal, self.save_checkpoint())
-            active = self._active()
             learned = s.population.train(s.packed, active) if overlap else None  # learner works during the env step
             if learned is not None:
                 s.packed, learned = learned
