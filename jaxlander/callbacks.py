@@ -65,11 +65,15 @@ class RunView:
         """Stop agent `agent` after this vector step."""
         self.agents_to_stop.add(int(agent))
 
-    def take_requests(self) -> set:
-        """The agents asked to stop since the last call (every agent after `stop()`); clears them."""
+    def apply_requests(self, waiting: list) -> None:
+        """Stop the agents asked for since the last call (every agent after `stop()`) and clear the
+        requests; an agent still `waiting` for a slot (--max-live) is taken off that list."""
         stop = set(range(len(self._records))) if self.stop_requested else set(self.agents_to_stop)
+        for g in stop:
+            self._records[g].active = False
+            if g in waiting:
+                waiting.remove(g)
         self.stop_requested, self.agents_to_stop = False, set()
-        return stop
 
 
 class Callback:

@@ -325,22 +325,20 @@ class _Run:
             self.log.episode(rec, ep, float(s.eps[ep.slot]), wall)
             notify(self.callbacks, "on_episode", self.view,
                    EpisodeView(rec.index, rec.seed, ep.number, ep.ret, ep.length, ep.env_steps))
-        self.log.progress(int(stepped.sum()) * self.n, self.records, s.index, s.eps, rate)
-        if self.schedule.log_due(self._active().any()):
+        if self.log.bar is not None:
+            self.log.progress(int(stepped.sum()) * self.n, self.records, s.index, s.eps, rate)
+        if self.schedule.log_due(any(self.records[g].active for g in s.index)):
             for p, g in enumerate(s.index):
                 self.latest_metrics[g] = self.log.metrics(self.records[g], out, p, rate, wall)
             self.log.flush()
             notify(self.callbacks, "on_log", self.view)
-        self._apply_stop_requests()
-
-    def _apply_stop_requests(self) -> None:
-        for g in self.view.take_requests():  # from callbacks; a waiting agent then never starts
-            self.records[g].active = False
-            if g in self.schedule.waiting:
-                self.schedule.waiting.remove(g)
+        if self.callbacks:
+            self.view.apply_requests(self.schedule.waiting)
 
     def _schedule(self) -> None:
         """--max-live: start waiting agents in freed slots; else compact a half-stopped program."""
+        if not self.schedule.waiting and (not self.config.compact or len(self.slots.index) < 4):
+            return  # nothing to start, and too few slots to compact
         active = self._active()
         if self.schedule.waiting and not active.all():
             self._start_waiting()
@@ -360,7 +358,8 @@ class _Run:
             self.records[g].started_wall_s = wall
 
     def _checkpoint_if_due(self) -> None:
-        if self.schedule.checkpoint_due(self._active().any()):
+        due = self.schedule.slot_steps >= self.schedule.next_checkpoint  # cheap test first
+        if due and self.schedule.checkpoint_due(self._active().any()):
             self.save_checkpoint()
 
 
