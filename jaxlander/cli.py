@@ -338,6 +338,7 @@ def main(argv=None) -> int:
     from jaxlander.envs import EnvError
     from jaxlander.evaluate import MissingDependency
     from jaxlander.rundir import RunDirLocked
+    from jaxlander.runlog import LogError
     from jaxlander.trained import PolicyError
     from jaxlander.train import AlreadyFinished, Interrupted, TrainingError
 
@@ -345,7 +346,7 @@ def main(argv=None) -> int:
         ns = build_parser().parse_args(argv)
         return {"train": _train, "evaluate": _evaluate, "plot": _plot}[ns.command](ns)
     except (UsageError, ConfigError, EnvError, CheckpointError, MissingDependency, FileNotFoundError,
-            RunDirLocked, TrackingError, PolicyError) as exc:
+            RunDirLocked, TrackingError, PolicyError, LogError) as exc:
         print(f"jaxlander: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except (TrainingError, CheckpointSaveError) as exc:

@@ -106,3 +106,22 @@ def test_env_step_timeout_must_be_positive(tmp_path, capsys):
     assert code == EXIT_USAGE
     assert_one_line_error(err, "--env-step-timeout must be > 0")
     assert not (tmp_path / "run").exists()
+
+
+def test_a_log_shorter_than_its_checkpoint_is_one_line_exit_2(tmp_path, capsys):
+    """episodes.csv cut below the length the newest checkpoint recorded: the resume refuses in one
+    line (the rows it would continue from are gone), and nothing is written."""
+    from support import pinned_config
+    from test_resume import rewind
+
+    from jaxlander.train import train
+
+    cfg = pinned_config(buffer_size=500, learning_starts=50, batch_size=16, hidden=(8,), total_steps=600,
+                        checkpoint_every=200, keep_checkpoints=10, log_every=200)
+    train(cfg, out=tmp_path / "run")
+    rewind(tmp_path / "run", tmp_path / "copy", keep_step=400)
+    (tmp_path / "copy" / "episodes.csv").write_text("agent,seed\n")
+    code = cli.main(["train", "--resume", str(tmp_path / "copy"), "--no-progress", "--no-pin-cpu"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "shorter than at the checkpoint" in err, err
+    assert not (tmp_path / "copy" / "summary.json").exists()
