@@ -1,0 +1,72 @@
+"""Core claims and placement: processes never pick the same cores; pinning only on the CPU backend."""
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from jaxlander import cores, envworker, placement
+from support import pinned_config
+
+needs_two = pytest.mark.skipif(not envworker.supported(), reason="needs x86-64 and 2 cores")
+
+_HOLD = "import sys, time; from jaxlander import cores; print(cores.claim([int(sys.argv[1])], 1), flush=True); time.sleep(60)"
+
+
+@pytest.fixture
+def claims(tmp_path, monkeypatch):
+    monkeypatch.setenv("JAXLANDER_CORES_DIR", str(tmp_path / "cores"))
+    yield tmp_path / "cores"
+    cores.release(cores.held())
+
+
+@needs_two
+def test_a_core_claimed_by_another_process_is_not_picked(claims):
+    top = max(cores.allowed())
+    holder = subprocess.Popen([sys.executable, "-c", _HOLD, str(top)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == f"[{top}]"
+        plan = placement.plan("worker", pinned_config(num_envs=4), backend_name="cpu")
+        assert plan.learner != top and top not in plan.env_cores
+        assert plan.learner in cores.held()
+    finally:
+        holder.kill()
+        holder.wait()
+    time.sleep(0.1)
+    assert cores.claim([top], 1) == [top]  # the kernel dropped the dead holder's lock
+
+
+def test_no_pinning_and_no_loop_core_on_a_gpu_backend(claims):
+    plan = placement.plan(True, pinned_config(num_envs=4), backend_name="gpu")
+    assert plan.learner is None and plan.env_cores == () and plan.claimed == ()
+
+
+def test_gpu_memory_default_respects_the_users_choice(monkeypatch):
+    monkeypatch.delenv("XLA_PYTHON_CLIENT_PREALLOCATE", raising=False)
+    placement.gpu_memory_default()
+    assert os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] == "false"
+    monkeypatch.setenv("XLA_PYTHON_CLIENT_PREALLOCATE", "true")
+    placement.gpu_memory_default()
+    assert os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] == "true"
+
+
+@needs_two
+def test_two_train_processes_started_together_report_disjoint_cores(tmp_path):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", JAXLANDER_CORES_DIR=str(tmp_path / "cores"))
+    args = ["train", "--env-id", "CartPole-v1", "--total-steps", "300", "--buffer-size", "1000", "--hidden", "16",
+            "--eval-episodes", "0", "--no-progress", "--num-envs", "2"]
+    procs = [subprocess.Popen([sys.executable, "-m", "jaxlander.cli", *args, "--out", str(tmp_path / f"r{i}")],
+                              env=env, cwd=Path(__file__).parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                              text=True) for i in range(2)]
+    used = []
+    for i, p in enumerate(procs):
+        out, err = p.communicate(timeout=180)
+        assert p.returncode == 0, err
+        c = json.loads((tmp_path / f"r{i}" / "summary.json").read_text())["cores"]
+        used.append({c["learner"], *c["env_workers"]})
+    assert None not in used[0] | used[1]
+    assert not used[0] & used[1], used
