@@ -1,0 +1,58 @@
+"""--env-workers K: the sub-envs in K env worker processes, each a contiguous slice; every result
+bitwise one worker's (and the in-process run's), and errors name the same sub-env, agent and seed."""
+
+import re
+
+import numpy as np
+import pytest
+
+import fake_envs
+from jaxlander import envworker
+from jaxlander.envs import env_seeds
+from jaxlander.train import TrainingError, train
+from jaxlander.workerpool import merge_infos, slices
+from support import pinned_config
+
+pytestmark = pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores")
+
+
+def test_slices_are_contiguous_and_cover_every_sub_env():
+    assert slices(5, 2) == [slice(0, 3), slice(3, 5)]
+    assert slices(4, 4) == [slice(i, i + 1) for i in range(4)]
+
+
+def test_merged_infos_put_each_worker_at_its_offset():
+    a = {"final_obs": np.array([None, np.ones(2)], object), "_final_obs": np.array([False, True])}
+    merged = merge_infos([{}, a], [3, 2])
+    assert merged["_final_obs"].tolist() == [False, False, False, False, True]
+    assert merged["final_obs"][4].tolist() == [1.0, 1.0] and merged["final_obs"][0] is None
+
+
+def test_two_env_workers_train_bitwise_as_one(tmp_path):
+    """3 sub-envs over 2 workers (slices of 2 and 1), unpinned (this machine has 2 cores), with a
+    checkpoint: the same returns, replay rows, params and env snapshots as one worker."""
+    from jaxlander import checkpoint
+
+    cfg = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,), seeds=(0, 1, 2),
+                        total_steps=600, checkpoint_every=300)
+    one = train(cfg.replace(env_workers=1), out=tmp_path / "one")
+    two = train(cfg.replace(env_workers=2), out=tmp_path / "two")
+    assert (one.summary["env_workers"], two.summary["env_workers"]) == (1, 2)
+    assert [r.returns for r in one.agents] == [r.returns for r in two.agents] and len(one.agents[0].returns) > 10
+    np.testing.assert_array_equal(np.asarray(one.state.params), np.asarray(two.state.params))
+    np.testing.assert_array_equal(np.asarray(one.state.buffer.rows), np.asarray(two.state.buffer.rows))
+    a, b = (checkpoint.load(checkpoint.checkpoints(tmp_path / r)[0]) for r in ("one", "two"))
+    assert a.host["envs"] == b.host["envs"]
+
+
+def test_a_stuck_env_in_the_second_worker_names_its_agent_and_seed(tmp_path):
+    """Agent 1's env (odd env seed) hangs in worker 1: the error names sub-env 1, agent 1, seed 5."""
+    assert [s % 2 for s in env_seeds([4, 5], 1)] == [0, 1]
+    cfg = pinned_config(env_id=f"fake_envs:{fake_envs.HANG_ID}", buffer_size=2000, hidden=(16,), seeds=(4, 5),
+                        total_steps=5000, checkpoint_every=100, env_workers=2, env_step_timeout=1.0)
+    with pytest.raises(TrainingError) as err:
+        train(cfg, out=tmp_path / "run")
+    assert re.fullmatch(rf"env fake_envs:{re.escape(fake_envs.HANG_ID)} of agent 1 \(seed 5\) at its env step "
+                        rf"{fake_envs.HANG_AT - 1} failed: sub-env 1 \(.*\) did not finish a step within 1 s "
+                        rf"\(--env-step-timeout\); its process was killed; the last checkpoint is kept",
+                        str(err.value)), str(err.value)
