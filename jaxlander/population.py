@@ -5,6 +5,14 @@ because dispatch cost grows with the number of argument leaves. A vector step's 
 the device as one float32 array (`host_rows`) and its outputs come back as one (`Outputs`, read by
 name). A population of one is packed without the agent axis and runs unbatched: XLA's CPU code
 for a batch of one is slower, and reshaping the donated buffer inside the call made XLA copy it.
+
+With several local devices (GPUs, or XLA's forced host devices) the agent axis of the packed
+state and of each call's rows is sharded over them (`NamedSharding(Mesh(devices, ("agents",)),
+P("agents"))`); the jitted calls follow their inputs' sharding, donation included, and agents
+never talk to each other, so every result equals the unsharded run's. The population is not
+padded: it uses the largest device count (at most --devices) that divides its number of agents
+(a padded agent would train for nothing). Outputs are read with np.asarray, which gathers the
+shards this process holds: all of them, as there is one process per host.
 """
 
 from __future__ import annotations
@@ -18,6 +26,7 @@ import numpy as np
 from jaxlander import replay
 from jaxlander.agent import Agent, AgentState, HParams, hparams
 from jaxlander.packing import Packer
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 STEP_FIELDS = ("epsilon", "loss", "q_mean", "learned", "finite", "grad_steps")
 LEARN_FIELDS = STEP_FIELDS[1:]  # what the overlapped schedule's `train` call reports
@@ -84,6 +93,7 @@ class Population:
         self.agent = agent
         self.num_agents = num_agents
         self.batched = num_agents > 1
+        self.sharding = agent_sharding(num_agents, getattr(agent.config, "devices", 0)) if self.batched else None
         self._init = jax.jit(jax.vmap(agent.init))
         template = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
         if self.batched:
@@ -117,7 +127,16 @@ class Population:
         """The training loop's form of a stacked state."""
         if not self.batched:
             state = jax.tree.map(lambda x: jnp.squeeze(x, 0), state)
-        return self.packer.pack(state)
+        return self._shard(self.packer.pack(state))
+
+    def _shard(self, tree):
+        """`tree`'s arrays with their agent axis over the devices (unchanged on one device)."""
+        return tree if self.sharding is None else jax.device_put(tree, self.sharding)
+
+    def devices(self) -> dict:
+        """For summary.json: how many devices the population runs on, and their kind."""
+        devs = list(self.sharding.mesh.devices.flat) if self.sharding is not None else jax.local_devices()[:1]
+        return {"count": len(devs), "kind": devs[0].device_kind, "platform": devs[0].platform}
 
     def unpack(self, packed) -> AgentState:
         """The stacked AgentState of a packed one."""
@@ -128,7 +147,7 @@ class Population:
 
     def act(self, packed, obs):
         """ε-greedy actions (P, N) for obs (P, N, obs_dim); returns (packed, actions)."""
-        return self._act_jit(packed, obs if self.batched else obs[0])
+        return self._act_jit(packed, self._shard(obs) if self.batched else obs[0])
 
     def step(self, packed, rows, active):
         """The fused step of every agent. rows (P, N, 3*obs_dim+4) from `host_rows`; active (P,) bool.
@@ -157,7 +176,7 @@ class Population:
         """Call a jitted population function (its last argument is `active`). A population of one
         gets its inputs without the agent axis and a static, always-True `active`."""
         if self.batched:
-            return jitted(packed, *per_agent, active)
+            return jitted(packed, *self._shard(per_agent), self._shard(np.asarray(active)))
         if not np.asarray(active).reshape(-1)[0]:
             raise ValueError("a population of one is compiled always-active: stop calling it instead of freezing it")
         return jitted(packed, *(x[0] for x in per_agent), True)
@@ -204,6 +223,18 @@ class Population:
         fn = self._vmapped(self.agent.train_step, (0, 0 if self.batched else None))
         state, m = fn(self.packer.unpack(packed), active)
         return self.packer.pack(state), self._out(*self._learn_columns(state, m))
+
+
+def agent_sharding(num_agents: int, max_devices: int = 0):
+    """A NamedSharding of the agent axis over the largest number of local devices (at most
+    `max_devices`, 0: all) that divides `num_agents`; None where that is one device."""
+    devs = jax.local_devices()
+    d = min(len(devs), max_devices or len(devs), num_agents)
+    while num_agents % d:
+        d -= 1
+    if d <= 1:
+        return None
+    return NamedSharding(Mesh(np.array(devs[:d]), ("agents",)), PartitionSpec("agents"))
 
 
 def stack(trees):
