@@ -11,14 +11,62 @@ The pure pieces (one agent; vmap them for populations) are importable too:
     jaxlander.register_td_target(name, fn)        # a new --algo: fn(r, discount, q_next_online, q_next_target)
 """
 
-from jaxlander.agent import AgentState, HParams, StepMetrics, hparams, make_agent
-from jaxlander.callbacks import Callback, RunView
-from jaxlander.config import Config, ConfigError, members, preset, validate, varied
-from jaxlander.losses import TD_TARGETS, double_q_target, q_learning_target, register_td_target, td_loss
-from jaxlander.policy import epsilon_greedy, exponential_epsilon, linear_epsilon
-from jaxlander.population import Population
-from jaxlander.replay import ReplayBuffer, Transition
-from jaxlander.train import TrainResult, resume, train
+import importlib
+import sys
+import types
+
+# Names resolve on first use (PEP 562), so `import jaxlander.cli` does not import JAX: the CLI
+# claims its CPU core before the import's second or more (placement.py explains why).
+_LAZY = {
+    "AgentState": "jaxlander.agent",
+    "HParams": "jaxlander.agent",
+    "StepMetrics": "jaxlander.agent",
+    "hparams": "jaxlander.agent",
+    "make_agent": "jaxlander.agent",
+    "Callback": "jaxlander.callbacks",
+    "RunView": "jaxlander.callbacks",
+    "Config": "jaxlander.config",
+    "ConfigError": "jaxlander.config",
+    "members": "jaxlander.config",
+    "preset": "jaxlander.config",
+    "validate": "jaxlander.config",
+    "varied": "jaxlander.config",
+    "TD_TARGETS": "jaxlander.losses",
+    "double_q_target": "jaxlander.losses",
+    "q_learning_target": "jaxlander.losses",
+    "register_td_target": "jaxlander.losses",
+    "td_loss": "jaxlander.losses",
+    "epsilon_greedy": "jaxlander.policy",
+    "exponential_epsilon": "jaxlander.policy",
+    "linear_epsilon": "jaxlander.policy",
+    "Population": "jaxlander.population",
+    "ReplayBuffer": "jaxlander.replay",
+    "Transition": "jaxlander.replay",
+    "TrainResult": "jaxlander.train",
+    "resume": "jaxlander.train",
+    "train": "jaxlander.train",
+}
+
+
+class _Package(types.ModuleType):
+    """Resolves the names of _LAZY on first use. Importing a submodule binds it on the package;
+    where it shares a name with an export (`jaxlander.train`), the export is bound instead, as
+    the eager `from jaxlander.train import train` did."""
+
+    def __getattr__(self, name):
+        if name not in _LAZY:
+            raise AttributeError(f"module 'jaxlander' has no attribute {name!r}")
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        setattr(self, name, value)
+        return value
+
+    def __setattr__(self, name, value):
+        if isinstance(value, types.ModuleType) and _LAZY.get(name) == value.__name__:
+            value = getattr(value, name)
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
 
 __version__ = "0.1.0"
 

@@ -18,7 +18,7 @@ import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
-from jaxlander import losses, policy, replay
+from jaxlander import losses, policy, precision, replay
 from jaxlander.config import Config, variant_configs
 from jaxlander.networks import QNetwork
 
@@ -328,7 +328,8 @@ def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
     if config.max_grad_norm is not None:
         chain.append(optax.clip_by_global_norm(config.max_grad_norm))
     chain.append(optax.scale_by_adam())  # the learning rate is per agent, applied in `learn`
-    network = QNetwork(num_actions=num_actions, hidden=tuple(config.hidden))
+    network = QNetwork(num_actions=num_actions, hidden=tuple(config.hidden),
+                       dtype=precision.compute_dtype(config.precision))
     template = jax.eval_shape(network.init, jax.random.PRNGKey(0), jnp.zeros((1, obs_dim), jnp.float32))
     _, unravel = ravel_pytree(jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), template))
     buffer = replay.uniform(config.buffer_size, obs_dim, max(config.learning_starts, config.batch_size))

@@ -224,6 +224,10 @@ def _check_creatable(out: Path) -> None:
 
 
 def _train(ns) -> int:
+    from jaxlander import placement
+
+    if placement.backend() != "cpu":
+        placement.gpu_memory_default()
     from jaxlander.train import default_pin_cpu, resume, train
 
     def placement(pin: bool):  # pinned runs get the env worker where it is supported and not refused
@@ -300,6 +304,11 @@ def main(argv=None) -> int:
     diverged, a checkpoint could not be written, out of memory mid-run), 2 bad input (a run that
     cannot fit in memory, a run directory another process is training in), 128 + signal after
     SIGINT/SIGTERM."""
+    args = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    if args[:1] == ["train"] and "--no-pin-cpu" not in args:
+        from jaxlander import placement  # before JAX's import: processes started together each get a core
+
+        placement.claim_loop_core()
     from jaxlander.checkpoint import CheckpointError, CheckpointSaveError
     from jaxlander.envs import EnvError
     from jaxlander.evaluate import MissingDependency

@@ -18,6 +18,7 @@ TARGET_UPDATES = ("none", "hard", "soft")
 LOSSES = ("mse", "huber")
 EPS_SCHEDULES = ("exp", "linear")
 EPS_DECAY_UNITS = ("episode", "update")
+PRECISIONS = ("float32", "tf32", "bfloat16")
 PRESET_NAMES = ("fast", "report")
 # Hyperparameters that may differ between the agents of one population. They live in the agent
 # state as arrays (agent.HParams); the algorithm, target mode and ε unit become per-agent selectors.
@@ -59,6 +60,10 @@ class Config:
     """Replay capacity in transitions, per agent."""
     hidden: Tuple[int, ...] = (128, 128)
     """Hidden layer widths of the Q-network MLP (ReLU, linear output)."""
+    precision: Literal["float32", "tf32", "bfloat16"] = "float32"
+    """Matmul precision: `float32` (full float32 on every backend; on a GPU TF32 is turned off),
+    `tf32` (TF32 matmuls where the GPU has them; float32 on a CPU) or `bfloat16` (bf16 matmul
+    inputs; params, accumulation and Adam stay float32). See jaxlander/precision.py."""
     max_grad_norm: Optional[float] = None
     """Clip gradients to this global norm; unset means no clipping."""
     eps_schedule: Literal["exp", "linear"] = "exp"
@@ -89,6 +94,14 @@ class Config:
     """Seconds an env step may take in the env worker (the default placement on x86-64 with 2+
     cores) before training stops with an error naming the env, agent and seed (the last checkpoint
     is kept). In-process and --async-envs steps are not timed."""
+    env_workers: int = 0
+    """Env worker processes stepping the sub-envs, each a contiguous slice of them (results are
+    bitwise those of one). 0: one per free core (up to the number of sub-envs) under the default
+    placement, the envs in this process otherwise. Cores already claimed by other jaxlander
+    processes are not used."""
+    devices: int = 0
+    """Local devices (GPUs, or XLA's forced host devices) to shard the population's agent axis
+    over; 0: all. The largest count not above this that divides the number of agents is used."""
     compact: bool = True
     """Drop stopped agents from the vmapped program once at most half of it still trains (at least
     2 stay), so a population's cost follows the agents still training. Results are unchanged."""
@@ -311,6 +324,7 @@ def _validate_one(c: Config) -> Config:
         c.num_envs <= c.buffer_size,
         f"--num-envs ({c.num_envs}) cannot exceed --buffer-size ({c.buffer_size})",
     )
+    check(c.precision in PRECISIONS, f"--precision must be one of {', '.join(PRECISIONS)}, got {c.precision!r}")
     check(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), f"--hidden needs positive widths, got {c.hidden}")
     check(
         c.max_grad_norm is None or c.max_grad_norm > 0,
@@ -348,6 +362,8 @@ def _validate_run(c: Config) -> Config:
     check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
     check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")
     check(c.checkpoint_every >= 0, f"--checkpoint-every must be >= 0, got {c.checkpoint_every}")
+    check(c.env_workers >= 0, f"--env-workers must be >= 0 (0: from the free cores), got {c.env_workers}")
+    check(c.devices >= 0, f"--devices must be >= 0 (0: all local devices), got {c.devices}")
     check(c.env_step_timeout > 0, f"--env-step-timeout must be > 0 seconds, got {c.env_step_timeout}")
     check(c.keep_checkpoints >= 1, f"--keep-checkpoints must be >= 1, got {c.keep_checkpoints}")
     check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")

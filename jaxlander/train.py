@@ -25,14 +25,14 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxlander import checkpoint, envworker, memory, rundir
+from jaxlander import checkpoint, memory, precision, rundir, workerpool
 from jaxlander.rundir import prepare_run_dir
 from jaxlander.agent import AgentState, make_agent
 from jaxlander.callbacks import EpisodeView, RunView, notify
 from jaxlander.config import Config, members, validate, varied
 from jaxlander.envs import EnvSpec, check_env, failed_sub_env, make_vector_env, snapshot
 from jaxlander.evaluate import evaluate
-from jaxlander.placement import default_pin_cpu, env_worker_core, pinned, split_threads
+from jaxlander.placement import claimed, default_pin_cpu, plan, pinned_to, split_threads
 from jaxlander.population import Population
 from jaxlander.records import AgentRecord, StopRules, account, freeze, summary
 from jaxlander.runlog import EPISODE_COLUMNS, LOG_FILES, METRIC_COLUMNS, CsvSink, ProgressBar, RunLog, write_summary
@@ -91,15 +91,16 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callb
     env fails or every agent diverges, Interrupted after SIGINT/SIGTERM (a checkpoint saved).
     """
     config = validate(config)
-    env_core = env_worker_core(pin_cpu, config)
-    with pinned(pin_cpu):
+    where = plan(pin_cpu, config)
+    precision.apply_backend_precision(config.precision, where.backend)
+    with claimed(where), pinned_to(where.learner):
         spec = check_env(config.env_id)
         memory.check(config, spec.obs_dim, spec.num_actions)  # before the run dir or any buffer exists
         run_dir = prepare_run_dir(out) if out is not None else None
         with rundir.run_lock(run_dir) if run_dir is not None else contextlib.nullcontext():
             if run_dir is not None:
                 (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-            run = _Run(config, spec, run_dir, None, pin_cpu == "split", env_core, callbacks)
+            run = _Run(config, spec, run_dir, None, pin_cpu == "split", where, callbacks)
             run.start()
             return run.execute(progress)
 
@@ -115,8 +116,9 @@ def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks
     if not (run_dir / "config.json").exists():
         raise checkpoint.CheckpointError(f"{run_dir} is not a jaxlander run directory (no config.json)")
     saved = validate(Config.from_dict(json.loads((run_dir / "config.json").read_text())))
-    env_core = env_worker_core(pin_cpu, saved)  # before pinning, which hides the other cores
-    with pinned(pin_cpu), rundir.run_lock(run_dir):  # one writer: a second resume stops here (exit 2)
+    where = plan(pin_cpu, saved)  # before pinning, which hides the other cores
+    precision.apply_backend_precision(saved.precision, where.backend)
+    with claimed(where), pinned_to(where.learner), rundir.run_lock(run_dir):  # one writer: a second resume stops here
         if (run_dir / "summary.json").exists():
             raise AlreadyFinished(f"{run_dir} has already finished (summary.json is written); nothing to resume")
         if (run_dir / "checkpoint").is_dir():
@@ -133,7 +135,7 @@ def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks
         if check is not None:
             check(saved)
         spec = loaded.spec if loaded is not None else spec
-        run = _Run(saved, spec, run_dir, loaded and loaded.population, pin_cpu == "split", env_core, callbacks)
+        run = _Run(saved, spec, run_dir, loaded and loaded.population, pin_cpu == "split", where, callbacks)
         if loaded is None:  # stopped before its first checkpoint: nothing was kept, so it starts over
             _warn(f"{run_dir} has no checkpoint yet (it stopped before the first); starting it from the beginning")
             run.start()
@@ -164,14 +166,14 @@ class _Run:
     """One training run: its slots, records, logs and schedule, and the loop that advances them."""
 
     def __init__(self, config: Config, spec: EnvSpec, run_dir: Path | None, population: Population | None,
-                 split: bool, env_core, callbacks=()):
+                 split: bool, where, callbacks=()):
         self.config, self.spec, self.run_dir = config, spec, run_dir
         self.agent_configs, self.columns = members(config), varied(config)
         self.num_agents, self.n = len(self.agent_configs), config.num_envs
         self.population = population or Population(make_agent(config, spec.obs_dim, spec.num_actions), self.num_agents)
         self.records = [AgentRecord(i, m.seeds[0], m) for i, m in enumerate(self.agent_configs)]
         self.rules = StopRules.of(config)
-        self.split, self.env_core = split, env_core  # env_core set: the envs run in an EnvWorker on it
+        self.split, self.where = split, where  # where.env_cores: the envs run in EnvWorkers on them
         self.schedule, self.clock = Schedule.of(config), Clock()
         self.finished = False
         self.stop_signal = None
@@ -183,9 +185,8 @@ class _Run:
         self.view = RunView(self.records, self.latest_metrics)
 
     def _make_envs(self, num_envs: int):
-        if self.env_core is not None:
-            return envworker.EnvWorker(self.config.env_id, num_envs, core=self.env_core,
-                                       timeout=self.config.env_step_timeout)
+        if self.where.env_cores:
+            return workerpool.make(self.config.env_id, num_envs, self.where.env_cores, self.config.env_step_timeout)
         return make_vector_env(self.config.env_id, num_envs, self.config.async_envs)
 
     # ---- starting ------------------------------------------------------------------------------
@@ -301,7 +302,7 @@ class _Run:
         episode ended (so no agent stops), no agent diverged or reaches --total-steps, no checkpoint
         is due (a snapshot needs the envs at rest), no stop signal, no waiting agent to start
         (--max-live). So the loop never ends with a step in flight."""
-        if self.env_core is None or self.config.overlap or step.done.any() or self.stop_signal is not None:
+        if not self.where.env_cores or self.config.overlap or step.done.any() or self.stop_signal is not None:
             return False
         if finite.min() < 0.5 or not self.schedule.envs_may_run_ahead(active):
             return False
@@ -371,7 +372,7 @@ def _env_failure(run: _Run, exc: Exception) -> TrainingError:
         rec = run.records[run.slots.index[i // run.n]]
         who = f" of agent {rec.index} (seed {rec.seed}) at its env step {rec.env_steps}"
     kept = "; the last checkpoint is kept" if run.run_dir is not None and checkpoint.checkpoints(run.run_dir) else ""
-    if run.config.async_envs or run.env_core is not None:
+    if run.config.async_envs or run.where.env_cores:
         with contextlib.suppress(Exception):
             run.slots.envs.close(terminate=True)
     return TrainingError(f"env {run.config.env_id}{who} failed: {' '.join(str(exc).split())}{kept}")
@@ -385,7 +386,9 @@ def _finish(run: _Run) -> TrainResult:
         eval_returns = evaluate(run.population, state.params, run.spec, run.config.eval_episodes, seed=EVAL_SEED)
     result = summary(records, run.columns, eval_returns,
                      {"wall_s": wall_train, "compile_s": run.clock.compile_s, "env_steps_per_s": run.clock.rate(),
-                      "peak_training_agents": run.schedule.peak_training})
+                      "peak_training_agents": run.schedule.peak_training,
+                      "devices": run.population.devices(), "env_workers": len(run.where.env_cores),
+                      "cores": run.where.describe(), "precision": run.config.precision})
     if run.run_dir is not None:
         write_summary(run.run_dir, result)
     diverged = [r for r in records if r.diverged_at is not None]
