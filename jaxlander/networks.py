@@ -1,10 +1,17 @@
 """The Q-network: an MLP from a flat observation to one value per discrete action.
 
 `dtype` is the matmuls' input type (the precision policy, see precision.py). With bfloat16 the
-params stay float32 (flax's `param_dtype`), the inputs of each Dense are cast to bf16 and the
-Q-values come back as float32, so the loss, the gradients and Adam run in float32. On this CPU's
-AMX units a 64x128x128 bf16 dot takes ~5 µs against ~17 µs in float32. `dtype=None` keeps the
-float32 path exactly as it was (same HLO, bit-for-bit results).
+params stay float32 (flax's `param_dtype`), the inputs of each Dense are cast to bf16, every dot
+accumulates and returns float32 (`bf16_dot_general`), and the Q-values are float32, so the loss,
+the gradients and Adam run in float32. `dtype=None` keeps the float32 path exactly as it was
+(same HLO, bit-for-bit results).
+
+Why a dot of our own: on this CPU (AMX, jax 0.10.2) a 64x128x128 bf16 dot with a float32 result
+takes ~6-11 µs against ~18 µs in float32, but only in the plain (M,K)x(K,N) layout. A bf16 dot
+with a bf16 result (flax's default with dtype=bf16) took ~19 µs, and the backward pass's dots
+with a transposed operand ~40 µs, so flax's own bf16 Dense made a gradient step 2.7x slower.
+`bf16_matmul`'s backward pass materializes the transposes (an optimization barrier stops XLA
+folding them back into the dot) and keeps every dot in the fast layout (BENCHMARKS.md).
 """
 
 from __future__ import annotations
@@ -12,7 +19,43 @@ from __future__ import annotations
 from typing import Any, Sequence
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
+
+_BF16, _F32 = jnp.bfloat16, jnp.float32
+
+
+def _mm(a, b):
+    return jnp.matmul(a, b, preferred_element_type=_F32)
+
+
+@jax.custom_vjp
+def bf16_matmul(x, w):
+    """x (..., K) @ w (K, N), both bfloat16, accumulated and returned in float32."""
+    return _mm(x, w)
+
+
+def _bf16_matmul_fwd(x, w):
+    return _mm(x, w), (x, w)
+
+
+def _bf16_matmul_bwd(res, g):
+    x, w = res
+    g = g.astype(_BF16)
+    dx = _mm(g, jax.lax.optimization_barrier(w.T))
+    x2, g2 = x.reshape(-1, x.shape[-1]), g.reshape(-1, g.shape[-1])
+    dw = _mm(jax.lax.optimization_barrier(x2.T), g2)
+    return dx.astype(_BF16), dw.astype(_BF16)
+
+
+bf16_matmul.defvjp(_bf16_matmul_fwd, _bf16_matmul_bwd)
+
+
+def bf16_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_element_type=None):
+    """flax Dense's `dot_general` for bf16: (..., K) x (K, N) only, through `bf16_matmul`."""
+    if dimension_numbers != (((lhs.ndim - 1,), (0,)), ((), ())) or rhs.ndim != 2:
+        raise ValueError(f"bf16_dot_general handles (..., K) x (K, N) only, got {dimension_numbers}")
+    return bf16_matmul(lhs.astype(_BF16), rhs.astype(_BF16))
 
 
 class QNetwork(nn.Module):
@@ -32,6 +75,7 @@ class QNetwork(nn.Module):
             for width in self.hidden:
                 x = nn.relu(nn.Dense(width)(x))
             return nn.Dense(self.num_actions)(x)
+        kw = dict(dtype=self.dtype, param_dtype=_F32, dot_general=bf16_dot_general)
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width, dtype=self.dtype, param_dtype=jnp.float32)(x))
-        return nn.Dense(self.num_actions, dtype=self.dtype, param_dtype=jnp.float32)(x).astype(jnp.float32)
+            x = nn.relu(nn.Dense(width, **kw)(x).astype(_F32))
+        return nn.Dense(self.num_actions, **kw)(x).astype(_F32)
