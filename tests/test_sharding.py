@@ -15,9 +15,10 @@ from jaxlander.train import train
 assert len(jax.local_devices()) == 2
 assert agent_sharding(3, 0) is None and agent_sharding(4, 1) is None
 cfg = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,), seeds=(0, 1, 2, 3),
-                    total_steps=700, max_live=0)
+                    total_steps=700, eval_episodes=2)
 one, two = train(cfg.replace(devices=1)), train(cfg.replace(devices=2))
 print(json.dumps({"devices": [one.summary["devices"], two.summary["devices"]],
+                  "eval": [[a["eval_mean"] for a in x.summary["agents"]] for x in (one, two)],
                   "returns": [[r.returns for r in x.agents] for x in (one, two)],
                   "params": bool(np.array_equal(np.asarray(one.state.params), np.asarray(two.state.params))),
                   "rows": bool(np.array_equal(np.asarray(one.state.buffer.rows), np.asarray(two.state.buffer.rows))),
@@ -34,4 +35,4 @@ def test_two_devices_give_the_one_device_results():
     r = json.loads(out.stdout.strip().splitlines()[-1])
     assert [d["count"] for d in r["devices"]] == [1, 2]
     assert r["returns"][0] == r["returns"][1] and len(r["returns"][0][0]) > 10
-    assert r["params"] and r["rows"] and r["sharded"] == 2
+    assert r["params"] and r["rows"] and r["sharded"] == 2 and r["eval"][0] == r["eval"][1]
