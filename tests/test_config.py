@@ -32,6 +32,9 @@ BAD = [
     pytest.param(dict(eval_episodes=-1), "--eval-episodes", id="eval-negative"),
     pytest.param(dict(max_live=-1), "--max-live", id="max-live-negative"),
     pytest.param(dict(loss="l1"), "--loss", id="unknown-loss"),
+    pytest.param(dict(env_workers=-1), "--env-workers", id="env-workers-negative"),
+    pytest.param(dict(devices=-1), "--devices", id="devices-negative"),
+    pytest.param(dict(precision="float16"), "--precision", id="unknown-precision"),
     pytest.param(dict(algo="sarsa"), "--algo", id="unknown-algo"),
 ]
 
