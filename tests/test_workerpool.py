@@ -30,7 +30,8 @@ def test_merged_infos_put_each_worker_at_its_offset():
 
 def test_two_env_workers_train_bitwise_as_one(tmp_path):
     """3 sub-envs over 2 workers (slices of 2 and 1), unpinned (this machine has 2 cores), with a
-    checkpoint: the same returns, replay rows, params and env snapshots as one worker."""
+    checkpoint: the same returns, replay rows, params and env snapshots as one worker, and a
+    resume from that checkpoint reaches the same run."""
     from jaxlander import checkpoint
 
     cfg = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,), seeds=(0, 1, 2),
@@ -43,6 +44,12 @@ def test_two_env_workers_train_bitwise_as_one(tmp_path):
     np.testing.assert_array_equal(np.asarray(one.state.buffer.rows), np.asarray(two.state.buffer.rows))
     a, b = (checkpoint.load(checkpoint.checkpoints(tmp_path / r)[0]) for r in ("one", "two"))
     assert a.host["envs"] == b.host["envs"]
+    from test_resume import assert_same_run, rewind
+
+    from jaxlander.train import resume
+    rewind(tmp_path / "two", tmp_path / "copy", 300)  # resumed from its first checkpoint, with 2 workers
+    assert resume(tmp_path / "copy").summary["env_workers"] == 2
+    assert_same_run(tmp_path / "one", tmp_path / "copy")
 
 
 def test_a_stuck_env_in_the_second_worker_names_its_agent_and_seed(tmp_path):
