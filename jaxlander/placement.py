@@ -102,11 +102,11 @@ def plan(pin_cpu, config: Config, backend_name: str | None = None) -> Plan:
     if config.async_envs and (pin_cpu == "worker" or config.env_workers):
         raise ConfigError("the env worker (pin_cpu=\"worker\", --env-workers) steps the envs in processes of its "
                           "own; it cannot be combined with --async-envs")
-    if pin_cpu in (False, None, "split"):
-        cores.release(cores.held())  # the CLI's early claim, not needed unpinned
     allowed = cores.allowed()
     backend_name = backend_name or backend()
     cpu = backend_name == "cpu"
+    if pin_cpu in (False, None, "split") or not cpu:
+        cores.release(cores.held())  # the CLI's early claim of a loop core that will not be pinned
     learner, claimed = None, []
     if cpu and isinstance(pin_cpu, int) and not isinstance(pin_cpu, bool):
         learner = allowed[int(pin_cpu) % len(allowed)]
