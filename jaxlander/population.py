@@ -10,6 +10,15 @@ An agent's float results depend on the program it runs in: the batched matmuls o
 alike for some population sizes and not others (2 agents differ from 8 by ~1e-7 after 400 steps,
 4 and 8 agree bitwise), and a population of one differs from all of them. Equal-size programs are
 bitwise equal; actions, and so returns and replay contents, part only once a near-tie flips.
+
+With several local devices (GPUs, or XLA's forced host devices) the agent axis of the packed
+state and of each call's rows is sharded over them (`NamedSharding(Mesh(devices, ("agents",)),
+P("agents"))`); the jitted calls follow their inputs' sharding, donation included, and agents
+never talk to each other, so the results equal the unsharded run's where the per-device
+programs round alike (tests/test_sharding.py: bitwise). The population is not
+padded: it uses the largest device count (at most --devices) that divides its number of agents
+(a padded agent would train for nothing). Outputs are read with np.asarray, which gathers the
+shards this process holds: all of them, as there is one process per host.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ import numpy as np
 from jaxlander import replay
 from jaxlander.agent import Agent, AgentState, HParams, hparams
 from jaxlander.packing import Packer
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 STEP_FIELDS = ("epsilon", "loss", "q_mean", "learned", "finite", "grad_steps")
 LEARN_FIELDS = STEP_FIELDS[1:]  # what the overlapped schedule's `train` call reports
@@ -89,6 +99,7 @@ class Population:
         self.agent = agent
         self.num_agents = num_agents
         self.batched = num_agents > 1
+        self.sharding = agent_sharding(num_agents, getattr(agent.config, "devices", 0)) if self.batched else None
         self._init = jax.jit(jax.vmap(agent.init))
         template = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
         if self.batched:
@@ -122,7 +133,16 @@ class Population:
         """The training loop's form of a stacked state."""
         if not self.batched:
             state = jax.tree.map(lambda x: jnp.squeeze(x, 0), state)
-        return self.packer.pack(state)
+        return self._shard(self.packer.pack(state))
+
+    def _shard(self, tree):
+        """`tree`'s arrays with their agent axis over the devices (unchanged on one device)."""
+        return tree if self.sharding is None else jax.device_put(tree, self.sharding)
+
+    def devices(self) -> dict:
+        """For summary.json: how many devices the population runs on, and their kind."""
+        devs = list(self.sharding.mesh.devices.flat) if self.sharding is not None else jax.local_devices()[:1]
+        return {"count": len(devs), "kind": devs[0].device_kind, "platform": devs[0].platform}
 
     def unpack(self, packed) -> AgentState:
         """The stacked AgentState of a packed one."""
@@ -133,7 +153,7 @@ class Population:
 
     def act(self, packed, obs):
         """ε-greedy actions (P, N) for obs (P, N, obs_dim); returns (packed, actions)."""
-        return self._act_jit(packed, obs if self.batched else obs[0])
+        return self._act_jit(packed, self._shard(obs) if self.batched else obs[0])
 
     def step(self, packed, rows, active):
         """The fused step of every agent. rows (P, N, 3*obs_dim+4) from `host_rows`; active (P,) bool.
@@ -162,7 +182,7 @@ class Population:
         """Call a jitted population function (its last argument is `active`). A population of one
         gets its inputs without the agent axis and a static, always-True `active`."""
         if self.batched:
-            return jitted(packed, *per_agent, active)
+            return jitted(packed, *self._shard(per_agent), self._shard(np.asarray(active)))
         if not np.asarray(active).reshape(-1)[0]:
             raise ValueError("a population of one is compiled always-active: stop calling it instead of freezing it")
         return jitted(packed, *(x[0] for x in per_agent), True)
@@ -209,6 +229,18 @@ class Population:
         fn = self._vmapped(self.agent.train_step, (0, 0 if self.batched else None))
         state, m = fn(self.packer.unpack(packed), active)
         return self.packer.pack(state), self._out(*self._learn_columns(state, m))
+
+
+def agent_sharding(num_agents: int, max_devices: int = 0):
+    """A NamedSharding of the agent axis over the largest number of local devices (at most
+    `max_devices`, 0: all) that divides `num_agents`; None where that is one device."""
+    devs = jax.local_devices()
+    d = min(len(devs), max_devices or len(devs), num_agents)
+    while num_agents % d:
+        d -= 1
+    if d <= 1:
+        return None
+    return NamedSharding(Mesh(np.array(devs[:d]), ("agents",)), PartitionSpec("agents"))
 
 
 def stack(trees):
