@@ -1,8 +1,8 @@
 """User code called during training: `train(config, callbacks=[...])`.
 
 A callback subclasses `Callback` and overrides any of its hooks. Each hook gets a `RunView`, a
-read-only view of the run (every agent's progress and its latest metrics), and may ask the run or
-one agent to stop through it. Hooks run at deterministic points of the loop (after the episode
+read-only view of the run (every agent's progress, its latest metrics and, on request, a host copy
+of its current params), and may ask the run or one agent to stop through it. Hooks run at deterministic points of the loop (after the episode
 accounting of a vector step, after a metrics row, after a checkpoint), and a stop takes effect as
 the stop rules do, so a run with a callback that stops agents still resumes exactly.
 """
@@ -41,8 +41,8 @@ class EpisodeView(NamedTuple):
 class RunView:
     """Read-only view of a run for callbacks, with the two requests a callback may make."""
 
-    def __init__(self, records, latest_metrics: dict):
-        self._records, self._metrics = records, latest_metrics
+    def __init__(self, records, latest_metrics: dict, params_of=None):
+        self._records, self._metrics, self._params_of = records, latest_metrics, params_of
         self.stop_requested = False
         self.agents_to_stop: set = set()
 
@@ -56,6 +56,15 @@ class RunView:
     def env_steps(self) -> int:
         """Env steps of all agents together."""
         return sum(r.env_steps for r in self._records)
+
+    def params(self, agent: int):
+        """Agent `agent`'s current Q-network params (what `Agent.q_values` takes), copied to the
+        host: a snapshot that later training steps do not change, and reading it changes nothing."""
+        if self._params_of is None:
+            raise RuntimeError("this RunView has no params (it is not attached to a training run)")
+        if not 0 <= agent < len(self._records):
+            raise IndexError(f"the run has agents 0 to {len(self._records) - 1}, not {agent}")
+        return self._params_of(int(agent))
 
     def stop(self) -> None:
         """Stop every agent after this vector step; the run then finishes as usual."""

@@ -20,6 +20,7 @@ from pathlib import Path
 from jaxlander.config import (
     PRESET_NAMES, VARIABLE_FIELDS, Config, ConfigError, field_docs, grid, preset, validate,
 )
+from jaxlander import video
 from jaxlander.tracking import TRACKERS, Tracking, TrackingError
 
 EXIT_USAGE = 2
@@ -119,6 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "(needs pip install 'jaxlander[track]')")
     tr.add_argument("--wandb-project", default=None, help="W&B project (with --track wandb)")
     tr.add_argument("--wandb-entity", default=None, help="W&B entity (with --track wandb)")
+    video.add_flags(tr)
     _add_config_flags(tr)
 
     ev = sub.add_parser("evaluate", help="evaluate a run's final agents; prints JSON")
@@ -257,7 +259,8 @@ def _train(ns) -> int:
         pin = placement(not (ns.no_pin_cpu or (saved_config is not None and saved_config.async_envs)))
         with _out_of_memory_is_one_line(ns.resume):
             result = resume(ns.resume, progress=not ns.no_progress, pin_cpu=pin,
-                            check=lambda saved: _check_same_config(ns, saved), track=_tracking(ns, ns.resume))
+                            check=lambda saved: _check_same_config(ns, saved), track=_tracking(ns, ns.resume),
+                            callbacks=_videos(ns, saved_config, ns.resume))
         out = ns.resume
     else:
         config = config_from_args(ns)
@@ -270,7 +273,8 @@ def _train(ns) -> int:
         _check_creatable(Path(out))
         pin = placement(not (ns.no_pin_cpu or config.async_envs or config.overlap))
         with _out_of_memory_is_one_line(out, config):
-            result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin, track=_tracking(ns))
+            result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin, track=_tracking(ns),
+                           callbacks=_videos(ns, config, out))
     s = result.summary
     print(f"run: {out}  ({s['env_steps']:,} env steps in {s['wall_s']:.1f} s, "
           f"{s['env_steps_per_s'] or 0:,.0f} env steps/s)")
@@ -284,6 +288,14 @@ def _train(ns) -> int:
         label = " ".join(f"{k}={a[k]}" for k in s["varied"] if a[k] != "")
         print(f"  {label + ' ' if label else ''}seed {a['seed']}: {a['episodes']} episodes, mean100 {m100 if m100 is None else round(m100, 1)}, {solved}{ev}")
     return 0
+
+
+def _videos(ns, config, run_dir) -> list:
+    """The --capture-video callbacks; a bad video flag is a UsageError (one line)."""
+    try:
+        return video.recorders(ns, config, run_dir)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
 
 
 def _tracking(ns, run_dir=None) -> Tracking | None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -95,8 +96,9 @@ def evaluate_policies(policies, episodes: int, seed: int = 0, epsilon: float = 0
     return evaluate(population, params, policies[0].spec, episodes, seed=seed, epsilon=epsilon)
 
 
-def record_video(policy, path, seed: int = 0, epsilon: float = 0.0) -> float:
-    """Render one episode of trained.Policy `policy` to an mp4 at `path`; returns the episode return."""
+def record_video(policy, path, seed: int = 0, epsilon: float = 0.0, reset_seed: int | None = None) -> float:
+    """Render one episode of trained.Policy `policy` to an mp4 at `path`; returns the episode return.
+    The env is reset with `reset_seed` (default: `seed`'s evaluation-video stream)."""
     try:
         import imageio.v2 as imageio
     except ImportError:
@@ -107,7 +109,7 @@ def record_video(policy, path, seed: int = 0, epsilon: float = 0.0) -> float:
     key = jax.random.PRNGKey(seed)
     frames, total = [], 0.0
     try:
-        obs, _ = env.reset(seed=env_seeds([seed], 1, stream=2)[0])
+        obs, _ = env.reset(seed=env_seeds([seed], 1, stream=2)[0] if reset_seed is None else reset_seed)
         frames.append(env.render())
         done = False
         while not done:
@@ -121,5 +123,7 @@ def record_video(policy, path, seed: int = 0, epsilon: float = 0.0) -> float:
     finally:
         env.close()
     fps = env.metadata.get("render_fps", 30) or 30
-    imageio.mimsave(str(path), frames, fps=fps, macro_block_size=1)
+    with warnings.catch_warnings():  # imageio-ffmpeg forks only to exec ffmpeg: JAX's fork warning does not apply
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+        imageio.mimsave(str(path), frames, fps=fps, macro_block_size=1)
     return total if math.isfinite(total) else float("nan")

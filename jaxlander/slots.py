@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import gymnasium as gym
+import jax
 import numpy as np
 
 from jaxlander import envs as envs_lib
@@ -96,6 +97,15 @@ class Slots:
         per_agent = dict(self.parked)
         per_agent.update({g: member(state, i) for i, g in enumerate(self.index)})
         return stack([per_agent[g] for g in range(len(per_agent))])
+
+    def params_of(self, g: int):
+        """Agent `g`'s current params as host numpy copies (the device arrays are donated to the
+        next step, so a caller keeps copies, never views)."""
+        if g in self.parked:
+            params = self.parked[g].params
+        else:
+            params = member(self.population.unpack(self.packed), self.index.index(g)).params
+        return jax.tree.map(lambda x: np.array(x, copy=True), params)
 
     def step_envs(self, actions: np.ndarray, quiet: bool = False) -> EnvStep:
         """Step every sub-env with `actions`, or collect the step already started with them

@@ -182,7 +182,7 @@ class _Run:
         self.solo = Population(self.population.agent, 1)  # a waiting agent's first action, as alone
         self.callbacks, self.track = list(callbacks), track
         self.latest_metrics: dict = {}  # agent -> its latest metrics row, for the callbacks' view
-        self.view = RunView(self.records, self.latest_metrics)
+        self.view = RunView(self.records, self.latest_metrics, lambda g: self.slots.params_of(g))
 
     def _make_envs(self, num_envs: int):
         if self.env_core is not None:
