@@ -1,0 +1,159 @@
+"""The zoo: jaxlander's tuned settings for four classic envs against rl-baselines3-zoo's DQN.
+
+    python experiments/zoo.py [--envs CartPole-v1 ...] [--seeds 0-9] [--out DIR] [--work DIR]
+                              [--nice 10] [--report-only]
+
+For each env, trains `experiments/configs/<env>.toml` with 10 seeds (0-9) as one population in
+one `jaxlander train` process (under `nice`), to the env-step budget of rl-baselines3-zoo's
+published DQN score. Each agent's final score is the greedy evaluation of 100 episodes that
+training ends with (summary.json's eval_mean); the table gives their IQM with a 95% stratified-
+bootstrap CI (rliable, as experiments/reproduce_report.py), the env steps per agent, and the
+wall-clock of the whole population. Writes, under --out (experiments/results/zoo): runs/<env>/
+(config.json, summary.json, episodes.csv, metrics.csv of each run; the checkpoints stay in --work)
+and results.md. An env whose runs/<env>/summary.json exists is not trained again; `--report-only`
+only rewrites results.md.
+
+"Matches" means the IQM is at least the published mean, or the published mean lies inside the
+IQM's 95% CI (the difference is within what 10 seeds can tell apart); results.md says which.
+
+Needs the `[experiments]` extra (rliable).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent
+CONFIGS = ROOT / "configs"
+# rl-baselines3-zoo's published DQN results (its benchmark table): mean ± std of the final
+# evaluation, and the env steps of training.
+PUBLISHED = {
+    "CartPole-v1": (500.0, 0.0, 50_000),
+    "Acrobot-v1": (-76.6, 11.8, 100_000),
+    "MountainCar-v0": (-100.8, 9.9, 120_000),
+    "LunarLander-v3": (154.4, 79.2, 100_000),  # published for LunarLander-v2
+}
+RUN_FILES = ("config.json", "summary.json", "episodes.csv", "metrics.csv")
+BOOTSTRAP_REPS = 20_000
+
+
+def train_env(env_id: str, seeds: str, out: Path, work: Path, nice: int) -> None:
+    """Train one env's population in one process and keep its logs under out/runs/<env>."""
+    run_dir = work / f"{env_id}-{time.strftime('%Y%m%d-%H%M%S')}"
+    cmd = ["nice", "-n", str(nice), sys.executable, "-m", "jaxlander.cli", "train",
+           "--config", str(CONFIGS / f"{env_id}.toml"), "--seeds", seeds, "--out", str(run_dir), "--no-progress"]
+    print(" ".join(cmd), flush=True)
+    start = time.perf_counter()
+    subprocess.run(cmd, check=True)
+    collect(env_id, run_dir, out, {"process_wall_s": time.perf_counter() - start, "command": cmd[3:]})
+
+
+def collect(env_id: str, run_dir: Path, out: Path, process: dict | None = None) -> None:
+    """Keep a finished run's logs under out/runs/<env> (`--collect` for a run this script started
+    but did not see finish)."""
+    if not (run_dir / "summary.json").is_file():
+        raise SystemExit(f"zoo: {run_dir} has not finished (no summary.json)")
+    config = json.loads((run_dir / "config.json").read_text())
+    if config["env_id"] != env_id:
+        raise SystemExit(f"zoo: {run_dir} trained {config['env_id']}, not {env_id}")
+    keep = out / "runs" / env_id
+    keep.mkdir(parents=True, exist_ok=True)
+    for name in RUN_FILES:
+        shutil.copyfile(run_dir / name, keep / name)
+    if process is not None:
+        (keep / "process.json").write_text(json.dumps(process, indent=2) + "\n")
+
+
+def iqm_ci(values) -> tuple:
+    """(IQM, 95% lower, 95% upper) over seeds, by rliable's stratified bootstrap."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    np.random.seed(0)  # rliable's bootstrap draws from numpy's global RNG: the same CI every time
+    point, interval = rly.get_interval_estimates(
+        {"x": np.asarray(values, float).reshape(-1, 1)},
+        lambda x: np.array([metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS,
+    )
+    return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
+
+
+def env_row(env_id: str, out: Path) -> dict | None:
+    """The table's numbers for one env, or None if it has not been trained."""
+    keep = out / "runs" / env_id
+    if not (keep / "summary.json").is_file():
+        return None
+    summary = json.loads((keep / "summary.json").read_text())
+    process = json.loads((keep / "process.json").read_text()) if (keep / "process.json").is_file() else {}
+    evals = np.array([a["eval_mean"] for a in summary["agents"]], float)
+    iqm, lo, hi = iqm_ci(evals)
+    mean, std, budget = PUBLISHED[env_id]
+    steps = [a["env_steps"] for a in summary["agents"]]
+    verdict = "beats" if iqm > mean else "matches" if iqm == mean or lo <= mean <= hi else "falls short"
+    return {"env": env_id, "seeds": len(evals), "iqm": iqm, "lo": lo, "hi": hi, "mean": float(evals.mean()),
+            "per_seed": evals.tolist(), "env_steps": max(steps), "budget": budget, "wall_s": summary["wall_s"],
+            "process_s": process.get("process_wall_s"), "published": (mean, std), "verdict": verdict,
+            "gap": iqm - mean}
+
+
+def markdown(rows: list) -> str:
+    lines = [
+        "# The zoo: jaxlander's DQN settings against rl-baselines3-zoo",
+        "",
+        "Written by `experiments/zoo.py`. Each env: one population of 10 seeds (0-9) trained in one "
+        "process on a shared 2-core CPU machine, with `experiments/configs/<env>.toml`. Score: each "
+        "agent's greedy evaluation of 100 episodes at the end of training; IQM over the seeds with "
+        "its 95% stratified-bootstrap CI (rliable). Env steps: per agent. Wall-clock: the whole "
+        "population's training (summary.json's wall_s; the process, with start-up and the final "
+        "evaluation, in brackets). Published: rl-baselines3-zoo's DQN, mean ± std, at the same "
+        "budget. Matches: the IQM is at least the published mean, or that mean lies inside the "
+        "IQM's CI.",
+        "",
+        "| env | greedy eval IQM [95% CI] | mean over seeds | env steps / budget | wall-clock s | "
+        "rl-baselines3-zoo DQN | verdict |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for r in rows:
+        proc = f" ({r['process_s']:.0f})" if r["process_s"] is not None else ""
+        lines.append(
+            f"| {r['env']} | {r['iqm']:.1f} [{r['lo']:.1f}, {r['hi']:.1f}] | {r['mean']:.1f} | "
+            f"{r['env_steps']:,} / {r['budget']:,} | {r['wall_s']:.0f}{proc} | "
+            f"{r['published'][0]:.1f} ± {r['published'][1]:.1f} | {r['verdict']} ({r['gap']:+.1f}) |")
+    won = sum(r["verdict"] != "falls short" for r in rows)
+    lines += ["", f"Matched or beaten on {won} of {len(rows)} envs.", "", "Per seed (greedy eval, seeds 0-9):", ""]
+    lines += [f"- {r['env']}: " + ", ".join(f"{v:.1f}" for v in r["per_seed"]) for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--envs", nargs="+", default=list(PUBLISHED), choices=list(PUBLISHED))
+    ap.add_argument("--seeds", default="0-9")
+    ap.add_argument("--out", type=Path, default=ROOT / "results" / "zoo")
+    ap.add_argument("--work", type=Path, default=Path("runs") / "zoo", help="run directories (checkpoints)")
+    ap.add_argument("--nice", type=int, default=10)
+    ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--collect", nargs=2, metavar=("ENV", "RUN_DIR"), help="keep a finished run of ENV, then report")
+    args = ap.parse_args(argv)
+    if args.collect:
+        collect(args.collect[0], Path(args.collect[1]), args.out)
+    elif not args.report_only:
+        for env_id in args.envs:
+            if not (args.out / "runs" / env_id / "summary.json").is_file():
+                train_env(env_id, args.seeds, args.out, args.work, args.nice)
+    rows = [r for r in (env_row(e, args.out) for e in PUBLISHED) if r is not None]
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.md").write_text(markdown(rows))
+    print(markdown(rows))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
