@@ -97,17 +97,19 @@ def env_row(env_id: str, out: Path) -> dict | None:
     mean, std, budget = PUBLISHED[env_id]
     steps = [a["env_steps"] for a in summary["agents"]]
     verdict = "beats" if iqm > mean else "matches" if iqm == mean or lo <= mean <= hi else "falls short"
+    if max(steps) > budget:
+        verdict = "over budget"
     return {"env": env_id, "seeds": len(evals), "iqm": iqm, "lo": lo, "hi": hi, "mean": float(evals.mean()),
-            "per_seed": evals.tolist(), "env_steps": max(steps), "budget": budget, "wall_s": summary["wall_s"],
+            "per_seed": evals.tolist(), "seed_ids": [a["seed"] for a in summary["agents"]], "env_steps": max(steps), "budget": budget, "wall_s": summary["wall_s"],
             "process_s": process.get("process_wall_s"), "published": (mean, std), "verdict": verdict,
             "gap": iqm - mean}
 
 
-def markdown(rows: list) -> str:
+def markdown(rows: list, missing=()) -> str:
     lines = [
         "# The zoo: jaxlander's DQN settings against rl-baselines3-zoo",
         "",
-        "Written by `experiments/zoo.py`. Each env: one population of 10 seeds (0-9) trained in one "
+        "Written by `experiments/zoo.py`. Each env: one population of seeds (0-9) trained in one "
         "process on a shared 2-core CPU machine, with `experiments/configs/<env>.toml`. Score: each "
         "agent's greedy evaluation of 100 episodes at the end of training; IQM over the seeds with "
         "its 95% stratified-bootstrap CI (rliable). Env steps: per agent. Wall-clock: the whole "
@@ -126,9 +128,13 @@ def markdown(rows: list) -> str:
             f"| {r['env']} | {r['iqm']:.1f} [{r['lo']:.1f}, {r['hi']:.1f}] | {r['mean']:.1f} | "
             f"{r['env_steps']:,} / {r['budget']:,} | {r['wall_s']:.0f}{proc} | "
             f"{r['published'][0]:.1f} ± {r['published'][1]:.1f} | {r['verdict']} ({r['gap']:+.1f}) |")
-    won = sum(r["verdict"] != "falls short" for r in rows)
-    lines += ["", f"Matched or beaten on {won} of {len(rows)} envs.", "", "Per seed (greedy eval, seeds 0-9):", ""]
-    lines += [f"- {r['env']}: " + ", ".join(f"{v:.1f}" for v in r["per_seed"]) for r in rows]
+    for env_id in missing:
+        mean, std, budget = PUBLISHED[env_id]
+        lines.append(f"| {env_id} | not trained yet | | 0 / {budget:,} | | {mean:.1f} ± {std:.1f} | |")
+    won = sum(r["verdict"] in ("beats", "matches") for r in rows)
+    lines += ["", f"Matched or beaten on {won} of {len(PUBLISHED)} envs ({len(rows)} trained).", "", "Per seed (greedy eval):", ""]
+    lines += [f"- {r['env']}: " + ", ".join(f"seed {s} {v:.1f}" for s, v in zip(r["seed_ids"], r["per_seed"]))
+              for r in rows]
     return "\n".join(lines) + "\n"
 
 
@@ -149,9 +155,10 @@ def main(argv=None) -> int:
             if not (args.out / "runs" / env_id / "summary.json").is_file():
                 train_env(env_id, args.seeds, args.out, args.work, args.nice)
     rows = [r for r in (env_row(e, args.out) for e in PUBLISHED) if r is not None]
+    missing = [e for e in PUBLISHED if e not in {r["env"] for r in rows}]
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.md").write_text(markdown(rows))
-    print(markdown(rows))
+    (args.out / "results.md").write_text(markdown(rows, missing))
+    print(markdown(rows, missing))
     return 0
 
 
