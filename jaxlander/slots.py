@@ -16,7 +16,6 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import gymnasium as gym
-import jax
 import numpy as np
 
 from jaxlander import envs as envs_lib
@@ -99,13 +98,13 @@ class Slots:
         return stack([per_agent[g] for g in range(len(per_agent))])
 
     def params_of(self, g: int):
-        """Agent `g`'s current params as host numpy copies (the device arrays are donated to the
-        next step, so a caller keeps copies, never views)."""
+        """Agent `g`'s current flat params (num_params,) as a host numpy copy (the device arrays are
+        donated to the next step, so a caller keeps a copy, never a view)."""
         if g in self.parked:
             params = self.parked[g].params
         else:
-            params = member(self.population.unpack(self.packed), self.index.index(g)).params
-        return jax.tree.map(lambda x: np.array(x, copy=True), params)
+            params = self.population.unpack(self.packed).params[self.index.index(g)]  # not its whole buffer
+        return np.array(params, copy=True)
 
     def step_envs(self, actions: np.ndarray, quiet: bool = False) -> EnvStep:
         """Step every sub-env with `actions`, or collect the step already started with them
