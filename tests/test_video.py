@@ -3,6 +3,7 @@ without changing a bit of training; bad video flags and a missing [video] extra 
 
 import csv
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -58,7 +59,9 @@ def test_recording_leaves_training_unchanged_and_writes_the_named_videos(tmp_pat
     want = {f"agent{a}-ep{k}.mp4" for a in (0, 1) for k in range(4, episodes[a] + 1, 4)}
     assert len(want) >= 4
     assert {p.name for p in (tmp_path / "video" / "videos").iterdir()} == want
-    frames = imageio.mimread(tmp_path / "video" / "videos" / "agent0-ep4.mp4")
+    with warnings.catch_warnings():  # reading spawns ffmpeg: fork then exec, not the fork JAX warns of
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+        frames = imageio.mimread(tmp_path / "video" / "videos" / "agent0-ep4.mp4")
     assert len(frames) >= 2 and frames[0].shape == (400, 600, 3)  # reset frame + one per step
 
     # RunView.params: host copies that later (donated) training steps leave as they were.
