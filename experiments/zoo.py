@@ -100,7 +100,8 @@ def env_row(env_id: str, out: Path) -> dict | None:
     if max(steps) > budget:
         verdict = "over budget"
     return {"env": env_id, "seeds": len(evals), "iqm": iqm, "lo": lo, "hi": hi, "mean": float(evals.mean()),
-            "per_seed": evals.tolist(), "seed_ids": [a["seed"] for a in summary["agents"]], "env_steps": max(steps), "budget": budget, "wall_s": summary["wall_s"],
+            "per_seed": evals.tolist(), "seed_ids": [a["seed"] for a in summary["agents"]],
+            "env_steps": max(steps), "budget": budget, "wall_s": summary["wall_s"],
             "process_s": process.get("process_wall_s"), "published": (mean, std), "verdict": verdict,
             "gap": iqm - mean}
 
@@ -132,7 +133,8 @@ def markdown(rows: list, missing=()) -> str:
         mean, std, budget = PUBLISHED[env_id]
         lines.append(f"| {env_id} | not trained yet | | 0 / {budget:,} | | {mean:.1f} ± {std:.1f} | |")
     won = sum(r["verdict"] in ("beats", "matches") for r in rows)
-    lines += ["", f"Matched or beaten on {won} of {len(PUBLISHED)} envs ({len(rows)} trained).", "", "Per seed (greedy eval):", ""]
+    lines += ["", f"Matched or beaten on {won} of {len(PUBLISHED)} envs ({len(rows)} trained).", "",
+              "Per seed (greedy eval):", ""]
     lines += [f"- {r['env']}: " + ", ".join(f"seed {s} {v:.1f}" for s, v in zip(r["seed_ids"], r["per_seed"]))
               for r in rows]
     return "\n".join(lines) + "\n"

@@ -2,9 +2,10 @@
 
 A callback subclasses `Callback` and overrides any of its hooks. Each hook gets a `RunView`, a
 read-only view of the run (every agent's progress, its latest metrics and, on request, a host copy
-of its current params), and may ask the run or one agent to stop through it. Hooks run at deterministic points of the loop (after the episode
-accounting of a vector step, after a metrics row, after a checkpoint), and a stop takes effect as
-the stop rules do, so a run with a callback that stops agents still resumes exactly.
+of its current params), and may ask the run or one agent to stop through it. Hooks run at
+deterministic points of the loop (after the episode accounting of a vector step, after a metrics
+row, after a checkpoint), and a stop takes effect as the stop rules do, so a run with a callback
+that stops agents still resumes exactly.
 """
 
 from __future__ import annotations

@@ -109,7 +109,8 @@ def recorders(ns, config: Config | None, run_dir) -> list:
     """[VideoRecorder] for --capture-video, [] without it. ValueError (one line) for a video flag
     without --capture-video or a bad value; MissingDependency without the [video] extra."""
     if not ns.capture_video:
-        given = [f for f, v in (("--video-every", ns.video_every), ("--video-agents", ns.video_agents)) if v is not None]
+        flags = (("--video-every", ns.video_every), ("--video-agents", ns.video_agents))
+        given = [f for f, v in flags if v is not None]
         if given:
             raise ValueError(f"{' and '.join(given)} only appl{'y' if len(given) > 1 else 'ies'} with --capture-video")
         return []
