@@ -92,3 +92,14 @@ def test_capture_video_without_the_extra_names_it(tmp_path, capsys, monkeypatch)
     assert_one_line_error(capsys, ["train", *TINY, "--capture-video", "--out", tmp_path / "run"],
                           "pip install 'jaxlander[video]'")
     assert not (tmp_path / "run").exists()
+
+
+def test_capture_video_flag_films_agent_0_every_n_episodes(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert cli.main(["train", *TINY, "--eval-episodes", "0", "--capture-video", "--video-every", "2",
+                     "--out", str(run)]) == 0, capsys.readouterr().err
+    with open(run / "episodes.csv", newline="") as f:
+        episodes = sum(1 for r in csv.DictReader(f) if r["agent"] == "0")
+    assert episodes >= 2
+    assert sorted(p.name for p in (run / "videos").iterdir()) == sorted(
+        f"agent0-ep{k}.mp4" for k in range(2, episodes + 1, 2))
