@@ -107,23 +107,26 @@ def record_video(policy, path, seed: int = 0, epsilon: float = 0.0, reset_seed: 
 
     env = gym.make(policy.spec.env_id, render_mode="rgb_array")
     key = jax.random.PRNGKey(seed)
-    frames, total = [], 0.0
-    try:
-        obs, _ = env.reset(seed=env_seeds([seed], 1, stream=2)[0] if reset_seed is None else reset_seed)
-        frames.append(env.render())
-        done = False
-        while not done:
-            key, k = jax.random.split(key)
-            q = jnp.asarray(policy.q_values(obs))[None]
-            a = int(policy_lib.epsilon_greedy(k, q, epsilon)[0]) + policy.spec.action_start
-            obs, reward, term, trunc, _ = env.step(a)
-            total += float(reward)
-            frames.append(env.render())
-            done = term or trunc
-    finally:
-        env.close()
     fps = env.metadata.get("render_fps", 30) or 30
-    with warnings.catch_warnings():  # imageio-ffmpeg forks only to exec ffmpeg: JAX's fork warning does not apply
+    total = 0.0
+    # Frames stream to ffmpeg (a 1,000-step LunarLander episode held whole would be 720 MB). The
+    # writer starts ffmpeg at the first frame; it forks only to exec it, so JAX's fork warning does not apply.
+    with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
-        imageio.mimsave(str(path), frames, fps=fps, macro_block_size=1)
+        writer = imageio.get_writer(str(path), fps=fps, macro_block_size=1)
+        try:
+            obs, _ = env.reset(seed=env_seeds([seed], 1, stream=2)[0] if reset_seed is None else reset_seed)
+            writer.append_data(env.render())
+            done = False
+            while not done:
+                key, k = jax.random.split(key)
+                q = jnp.asarray(policy.q_values(obs))[None]
+                a = int(policy_lib.epsilon_greedy(k, q, epsilon)[0]) + policy.spec.action_start
+                obs, reward, term, trunc, _ = env.step(a)
+                total += float(reward)
+                writer.append_data(env.render())
+                done = term or trunc
+        finally:
+            env.close()
+            writer.close()
     return total if math.isfinite(total) else float("nan")
