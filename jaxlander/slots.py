@@ -97,6 +97,15 @@ class Slots:
         per_agent.update({g: member(state, i) for i, g in enumerate(self.index)})
         return stack([per_agent[g] for g in range(len(per_agent))])
 
+    def params_of(self, g: int):
+        """Agent `g`'s current flat params (num_params,) as a host numpy copy (the device arrays are
+        donated to the next step, so a caller keeps a copy, never a view)."""
+        if g in self.parked:
+            params = self.parked[g].params
+        else:
+            params = self.population.unpack(self.packed).params[self.index.index(g)]  # not its whole buffer
+        return np.array(params, copy=True)
+
     def step_envs(self, actions: np.ndarray, quiet: bool = False) -> EnvStep:
         """Step every sub-env with `actions`, or collect the step already started with them
         (`envs.step_async`). quiet: silence gymnasium's log of a worker's traceback (it re-raises)."""
