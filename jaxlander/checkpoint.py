@@ -40,7 +40,9 @@ from jaxlander.envs import EnvSpec
 from jaxlander.population import Population
 
 # 4: per-agent TD target ids (losses.TD_TARGETS) replaced the Double-DQN flag in the agent state.
-FORMAT_VERSION = 4
+# 5: evaluation during training: records gain their evaluations; host.npz the best params and the
+# divergence watch (evaluation.Evaluation.host_arrays).
+FORMAT_VERSION = 5
 FILES = ("state.npz", "host.npz", "host.json")
 PREFIX = "ckpt-"
 TMP_PREFIX = ".tmp-"

@@ -126,6 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=int, default=100)
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--epsilon", type=float, default=0.0, help="ε-greedy evaluation (default greedy)")
+    ev.add_argument("--params", choices=("best", "final"), default=None,
+                    help="the best params of the evaluations during training, or the final ones "
+                         "(default: best where an agent has them)")
     ev.add_argument("--video", default=None, metavar="FILE.mp4", help="also render one episode of agent 0")
 
     pl = sub.add_parser("plot", help="plot episode returns of runs (report Figures 2-4)")
@@ -280,6 +283,8 @@ def _train(ns) -> int:
         if a.get("diverged_at") is not None:
             solved += f", diverged at env step {a['diverged_at']}"
         ev = f", eval {a['eval_mean']:.1f} ± {a['eval_std']:.1f}" if a["eval_mean"] is not None else ""
+        if a.get("eval_params") == "best":
+            ev += f" (best params, of env step {a['best_eval_env_steps']:,}; final params {a['final_eval_mean']:.1f})"
         m100 = a["final_mean100"]
         label = " ".join(f"{k}={a[k]}" for k in s["varied"] if a[k] != "")
         print(f"  {label + ' ' if label else ''}seed {a['seed']}: {a['episodes']} episodes, mean100 {m100 if m100 is None else round(m100, 1)}, {solved}{ev}")
@@ -303,10 +308,11 @@ def _evaluate(ns) -> int:
         raise UsageError(f"--episodes must be >= 1, got {ns.episodes}")
     if not 0.0 <= ns.epsilon <= 1.0:
         raise UsageError(f"--epsilon must be in [0, 1], got {ns.epsilon}")
-    policies = load_policies(Path(ns.run_dir))
+    policies = load_policies(Path(ns.run_dir), ns.params)
     returns = evaluate_policies(policies, ns.episodes, seed=ns.seed, epsilon=ns.epsilon)
     report = summarize(returns.reshape(-1))
-    report["agents"] = [dict(seed=p.config.seeds[0], **summarize(r)) for p, r in zip(policies, returns)]
+    report["agents"] = [dict(seed=p.config.seeds[0], params=p.params_source, **summarize(r))
+                        for p, r in zip(policies, returns)]
     if ns.video:
         report["video"] = ns.video
         report["video_return"] = record_video(policies[0], ns.video, seed=ns.seed, epsilon=ns.epsilon)

@@ -19,6 +19,8 @@ LOSSES = ("mse", "huber")
 EPS_SCHEDULES = ("exp", "linear")
 EPS_DECAY_UNITS = ("episode", "update")
 PRESET_NAMES = ("fast", "report")
+SOLVED_BY = ("train", "eval")
+PARAMS = ("best", "final")
 # Hyperparameters that may differ between the agents of one population. They live in the agent
 # state as arrays (agent.HParams); the algorithm, target mode and ε unit become per-agent selectors.
 VARIABLE_FIELDS = (
@@ -108,6 +110,17 @@ class Config:
     """Mean-100 return that counts as solved."""
     eval_episodes: int = 100
     """Greedy evaluation episodes per agent at the end of training (0 skips it)."""
+    eval_every: int = 0
+    """Env steps (per agent) between greedy evaluations during training, on evaluation envs of the
+    agent's own (their own seeds, so training is unchanged); the best params are kept. 0: none."""
+    eval_during_episodes: int = 10
+    """Greedy episodes of each evaluation during training (--eval-every)."""
+    solved_by: Literal["train", "eval"] = "train"
+    """What counts as solved: `train`, the mean of the last 100 training episodes; `eval`, the mean
+    of a greedy evaluation during training (needs --eval-every), each reaching --solved-threshold."""
+    params: Literal["best", "final"] = "best"
+    """The params the final evaluation's eval_mean reports: `best` (the best evaluation during
+    training, where an agent has one) or `final`; final_eval_mean is always the final params'."""
     log_every: int = 5_000
     """Env steps (per agent) between rows of metrics.csv."""
     checkpoint_every: int = 50_000
@@ -246,6 +259,8 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
         learning_starts=64,
         updates_per_step=1,
         num_envs=1,
+        eval_every=0,
+        solved_by="train",
         preset="report",
     )
     if name == "report":
@@ -345,6 +360,11 @@ def _validate_run(c: Config) -> Config:
     check(c.total_steps >= 1, f"--total-steps must be >= 1, got {c.total_steps}")
     check(c.max_episodes is None or c.max_episodes >= 1, f"--max-episodes must be >= 1, got {c.max_episodes}")
     check(c.eval_episodes >= 0, f"--eval-episodes must be >= 0, got {c.eval_episodes}")
+    check(c.eval_every >= 0, f"--eval-every must be >= 0 (0: no evaluation during training), got {c.eval_every}")
+    check(c.eval_during_episodes >= 1, f"--eval-during-episodes must be >= 1, got {c.eval_during_episodes}")
+    check(c.solved_by in SOLVED_BY, f"--solved-by must be one of {', '.join(SOLVED_BY)}, got {c.solved_by!r}")
+    check(c.solved_by == "train" or c.eval_every > 0, "--solved-by eval needs --eval-every N (N > 0)")
+    check(c.params in PARAMS, f"--params must be one of {', '.join(PARAMS)}, got {c.params!r}")
     check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
     check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")
     check(c.checkpoint_every >= 0, f"--checkpoint-every must be >= 0, got {c.checkpoint_every}")

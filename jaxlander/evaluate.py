@@ -28,6 +28,9 @@ def evaluate(
     seed: int = 0,
     epsilon: float = 0.0,
     envs_per_agent: int = EVAL_ENVS_PER_AGENT,
+    agent_seeds=None,
+    stream: int = 1,
+    act=None,
 ) -> np.ndarray:
     """Returns (P, episodes) float: the return of each evaluation episode of each of P agents.
 
@@ -35,15 +38,19 @@ def evaluate(
     plays a fixed quota of episodes, so short episodes are not over-represented. A sub-env that has
     played its quota stops stepping (a vector env would step it on to the slowest one's end); the
     others autoreset as the vector env does, so the returns are the same.
+
+    agent_seeds (one per agent) and `stream` give each agent start states of its own (the
+    evaluations during training); act: a jitted `make_eval_act(population)`, kept to compile once.
     """
     num_agents = jax.tree.leaves(params)[0].shape[0]
     m = max(1, min(episodes, envs_per_agent))
     quota = np.array([episodes // m + (j < episodes % m) for j in range(m)])
     envs = make_vector_env(spec.env_id, num_agents * m)
     key = jax.random.PRNGKey(seed)
-    act = _make_eval_act(population)
+    act = act or make_eval_act(population)
     try:
-        obs, _ = envs.reset(seed=env_seeds([seed] * num_agents, m, stream=1))
+        starts = agent_seeds if agent_seeds is not None else [seed] * num_agents
+        obs, _ = envs.reset(seed=env_seeds(starts, m, stream=stream))
         obs = np.array(obs)
         subs = envs.envs  # stepped one by one: only those with episodes left
         left = np.tile(quota, num_agents)
@@ -66,7 +73,8 @@ def evaluate(
     return np.array([[r for j in range(m) for r in returns[p * m + j]] for p in range(num_agents)])
 
 
-def _make_eval_act(population: Population):
+def make_eval_act(population: Population):
+    """act(params (P, ...), obs (P, M, obs_dim), key, epsilon) -> (P, M) ε-greedy actions, jitted."""
     agent = population.agent
 
     @jax.jit

@@ -34,6 +34,11 @@ class AgentRecord:
     started_wall_s: float = 0.0  # the run's wall-clock when this agent started (later than 0 with --max-live)
     diverged_at: int | None = None  # env step at which a non-finite loss, gradient or reward stopped it
     diverged_reason: str | None = None
+    evals: int = 0  # evaluations during training so far (--eval-every)
+    eval_mean: float | None = None  # the latest evaluation's mean and std
+    eval_std: float | None = None
+    best_eval_mean: float | None = None  # the best evaluation so far, and the env step it was at
+    best_eval_env_steps: int | None = None
     last100: deque = field(default_factory=lambda: deque(maxlen=100))
 
     @property
@@ -41,7 +46,8 @@ class AgentRecord:
         return float(np.mean(self.last100)) if self.last100 else None
 
     STATE = ("returns", "env_steps", "active", "solved_episode", "solved_env_steps", "solved_wall_s",
-             "started_wall_s", "diverged_at", "diverged_reason")
+             "started_wall_s", "diverged_at", "diverged_reason", "evals", "eval_mean", "eval_std", "best_eval_mean",
+             "best_eval_env_steps")
 
     def to_json(self) -> dict:
         return {k: getattr(self, k) for k in self.STATE}
@@ -60,10 +66,11 @@ class StopRules:
     max_episodes: int | None
     stop_when_solved: bool
     solved_threshold: float
+    solved_by: str = "train"  # `eval`: evaluation.Evaluation marks the solve, not the mean-100
 
     @classmethod
     def of(cls, c: Config) -> "StopRules":
-        return cls(c.total_steps, c.max_episodes, c.stop_when_solved, c.solved_threshold)
+        return cls(c.total_steps, c.max_episodes, c.stop_when_solved, c.solved_threshold, c.solved_by)
 
 
 class Episode(NamedTuple):
@@ -100,12 +107,10 @@ def account(records: list, index: list, finished: list, stepped: np.ndarray, n: 
         rec.returns.append(ret)
         rec.last100.append(ret)
         episodes.append(Episode(rec.index, p, len(rec.returns), rec.env_steps + n, ret, length))
-        if rec.solved_episode is None and len(rec.last100) == 100 and rec.mean100 >= rules.solved_threshold:
-            rec.solved_episode, rec.solved_env_steps = len(rec.returns), rec.env_steps + n
-            rec.solved_wall_s = wall - rec.started_wall_s
+        if (rules.solved_by == "train" and rec.solved_episode is None and len(rec.last100) == 100
+                and rec.mean100 >= rules.solved_threshold):
+            mark_solved(rec, rules, rec.env_steps + n, wall)
             solved.append(rec.index)
-            if rules.stop_when_solved:
-                rec.active = False
         if rules.max_episodes is not None and len(rec.returns) >= rules.max_episodes:
             rec.active = False
     for p, g in enumerate(index):
@@ -115,6 +120,14 @@ def account(records: list, index: list, finished: list, stepped: np.ndarray, n: 
                 records[g].active = False
     stopped = [g for p, g in enumerate(index) if was_active[p] and not records[g].active]
     return Events(episodes, solved, stopped)
+
+
+def mark_solved(rec: AgentRecord, rules: StopRules, env_steps: int, wall: float) -> None:
+    """Agent `rec` solved at `env_steps` (wall-clock `wall`); it stops if the rules say so."""
+    rec.solved_episode, rec.solved_env_steps = len(rec.returns), env_steps
+    rec.solved_wall_s = wall - rec.started_wall_s
+    if rules.stop_when_solved:
+        rec.active = False
 
 
 def freeze(rec: AgentRecord, reason: str) -> bool:
@@ -131,10 +144,12 @@ def varied_values(rec: AgentRecord, fields) -> list:
     return [getattr(rec.config, f) if relevant(rec.config, f) else "" for f in fields]
 
 
-def summary(records: list, columns: list, eval_returns, run: dict) -> dict:
-    """summary.json: `run` (timings, the peak of agents training at once), totals and one entry per agent."""
+def summary(records: list, columns: list, final_eval, run: dict) -> dict:
+    """summary.json: `run` (timings, the peak of agents training at once), totals and one entry per agent.
+    final_eval: evaluation.FinalEval (the returns of the params --params selects, and of the final
+    params), or None without a final evaluation."""
     def agent(r: AgentRecord) -> dict:
-        ev = eval_returns[r.index] if eval_returns is not None else None
+        ev = final_eval.returns[r.index] if final_eval is not None else None
         return {
             "agent": r.index, "seed": r.seed, **dict(zip(columns, varied_values(r, columns))),
             "episodes": len(r.returns), "env_steps": r.env_steps, "solved_episode": r.solved_episode,
@@ -142,6 +157,9 @@ def summary(records: list, columns: list, eval_returns, run: dict) -> dict:
             "started_wall_s": r.started_wall_s, "final_mean100": r.mean100, "diverged_at": r.diverged_at,
             "eval_mean": float(np.mean(ev)) if ev is not None else None,
             "eval_std": float(np.std(ev)) if ev is not None else None,
+            "eval_params": final_eval.sources[r.index] if final_eval is not None else None,
+            "final_eval_mean": float(np.mean(final_eval.final[r.index])) if final_eval is not None else None,
+            "best_eval_mean": r.best_eval_mean, "best_eval_env_steps": r.best_eval_env_steps,
         }
 
     return {**run, "env_steps": int(sum(r.env_steps for r in records)), "varied": columns,

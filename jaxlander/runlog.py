@@ -23,9 +23,11 @@ from jaxlander.records import varied_values
 EPISODE_COLUMNS = ["agent", "seed", "episode", "env_steps", "return", "length", "epsilon", "wall_s"]
 METRIC_COLUMNS = ["agent", "seed", "env_steps", "grad_steps", "loss", "q_mean", "epsilon", "env_steps_per_s",
                   "wall_s"]
+EVAL_COLUMNS = ["agent", "seed", "env_steps", "episode", "eval_mean", "eval_std", "wall_s"]
 LOG_FILES = ("episodes.csv", "metrics.csv")
+EVAL_LOG = "evals.csv"  # written by runs that evaluate during training (--eval-every)
 _FORMATS = {"return": ".3f", "epsilon": ".5f", "wall_s": ".3f", "loss": ".6g", "q_mean": ".6g",
-            "env_steps_per_s": ".1f"}
+            "env_steps_per_s": ".1f", "eval_mean": ".3f", "eval_std": ".3f"}
 
 
 class LogError(ValueError):
@@ -41,11 +43,13 @@ class Sink(Protocol):
 
 
 class CsvSink:
-    """episodes.csv and metrics.csv in `run_dir`; `offsets` (from a checkpoint) resumes them."""
+    """episodes.csv and metrics.csv (and evals.csv if `evals`) in `run_dir`; `offsets` (from a
+    checkpoint) resumes them."""
 
-    def __init__(self, run_dir: Path, varied_columns=(), offsets: dict | None = None):
+    def __init__(self, run_dir: Path, varied_columns=(), offsets: dict | None = None, evals: bool = False):
         self.files, self.writers, self.columns = {}, {}, {}
-        for name, cols in zip(LOG_FILES, (EPISODE_COLUMNS, METRIC_COLUMNS)):
+        names, columns = LOG_FILES + (EVAL_LOG,) * evals, (EPISODE_COLUMNS, METRIC_COLUMNS, EVAL_COLUMNS)
+        for name, cols in zip(names, columns):
             path, table = run_dir / name, name.split(".")[0]
             self.columns[table] = cols[:2] + list(varied_columns) + cols[2:]  # varied after agent, seed
             if offsets is not None:
@@ -120,7 +124,8 @@ class ProgressBar:
 
 
 def postfix(records, eps, rate, by_index: bool, each_to: int | None = None) -> str:
-    """`N steps/s | k/P training | a0: ep .. ε .. m100 ..` for the first 8 agents. With `each_to`
+    """`N steps/s | k/P training | a0: ep .. ε .. m100 .. eval ..` for the first 8 agents (eval: the
+    latest evaluation during training, once there is one). With `each_to`
     (the total is unknown), only the agents still training, each as `a0: 152k/1.00M ep .. ε ..`."""
     from tqdm import tqdm
 
@@ -133,8 +138,9 @@ def postfix(records, eps, rate, by_index: bool, each_to: int | None = None) -> s
             name += f": {tqdm.format_sizeof(r.env_steps)}/{tqdm.format_sizeof(each_to)}"
         else:
             name += ":"
-        parts.append(f"{name} ep {len(r.returns)} ε {eps[r.index]:.2f} m100 {m:.0f}" if m is not None
-                     else f"{name} ep 0 ε {eps[r.index]:.2f}")
+        part = (f"{name} ep {len(r.returns)} ε {eps[r.index]:.2f} m100 {m:.0f}" if m is not None
+                else f"{name} ep 0 ε {eps[r.index]:.2f}")
+        parts.append(part + (f" eval {r.eval_mean:.0f}" if r.eval_mean is not None else ""))
     if len(shown) > 8:
         parts.append(f"... {len(shown) - 8} more")
     return " | ".join(parts)
@@ -166,6 +172,14 @@ class RunLog:
                "env_steps_per_s": rate, "wall_s": wall}
         for s in self.sinks:
             s.write("metrics", row)
+        return row
+
+    def evaluation(self, rec, wall: float) -> dict:
+        """Log agent record `rec`'s latest evaluation during training; returns the row."""
+        row = {**self._agent(rec), "env_steps": rec.env_steps, "episode": len(rec.returns),
+               "eval_mean": rec.eval_mean, "eval_std": rec.eval_std, "wall_s": wall}
+        for s in self.sinks:
+            s.write("evals", row)
         return row
 
     def progress(self, steps: int, records, index: list, eps, rate: float) -> None:

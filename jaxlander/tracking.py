@@ -149,7 +149,7 @@ class WandbSink:
         self.columns, self.labels = list(columns), {rec.index: label(rec, columns) for rec in records}
         self.sent = {}  # (label, table) -> (env_steps, episode) last logged before this process
         for name in self.labels.values():
-            for table in ("episodes", "metrics"):
+            for table in ("episodes", "metrics", "evals"):
                 self.run.define_metric(f"{name}/{table}/*", step_metric=f"{name}/{table}/env_steps")
                 if resumed:
                     last = self.run.summary.get(f"{name}/{table}/env_steps")

@@ -31,7 +31,7 @@ from jaxlander.agent import AgentState, make_agent
 from jaxlander.callbacks import EpisodeView, RunView, notify
 from jaxlander.config import Config, members, validate, varied
 from jaxlander.envs import EnvSpec, check_env, failed_sub_env, make_vector_env, snapshot
-from jaxlander.evaluate import evaluate
+from jaxlander.evaluation import Evaluation
 from jaxlander.placement import default_pin_cpu, env_worker_core, pinned, split_threads
 from jaxlander.population import Population
 from jaxlander.records import AgentRecord, StopRules, account, freeze, summary
@@ -183,6 +183,7 @@ class _Run:
         self.callbacks, self.track = list(callbacks), track
         self.latest_metrics: dict = {}  # agent -> its latest metrics row, for the callbacks' view
         self.view = RunView(self.records, self.latest_metrics)
+        self.evals = Evaluation(config, self.population, spec, self.records, self.agent_configs, _warn)
 
     def _make_envs(self, num_envs: int):
         if self.env_core is not None:
@@ -198,7 +199,7 @@ class _Run:
         self.clock.restart()
         self.slots = Slots.fresh(self.population, self.agent_configs, k, envs, self.n, c.eps_start)
         self.schedule.waiting = list(range(k, self.num_agents))  # --max-live: they start as slots free
-        self.log = RunLog(CsvSink(self.run_dir, self.columns) if self.run_dir is not None else None, self.columns,
+        self.log = RunLog(CsvSink(self.run_dir, self.columns, evals=c.eval_every > 0) if self.run_dir else None, self.columns,
                           tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, resumed=False))
 
     def restore(self, loaded: checkpoint.Loaded) -> None:
@@ -207,13 +208,14 @@ class _Run:
             rec.load_json(d)
         self.schedule.restore(h, [g for g in range(self.num_agents) if g not in h.live and self.records[g].active])
         self.clock.wall_before, self.clock.compile_s, self.finished = h.wall_s, h.compile_s, h.finished
+        self.evals.restore(h.arrays)
         envs = self._make_envs(len(h.live) * self.n)
         self.clock.restart()
         self.slots, same = Slots.restore(self.population, h.live, envs, loaded.state, h.arrays, h.envs, self.n)
         if not same:
             _warn(f"replaying the envs of {loaded.path.name} did not reproduce their observations: "
                   f"{self.config.env_id} is not deterministic, so the resumed run will differ")
-        self.log = RunLog(CsvSink(self.run_dir, self.columns, offsets=h.logs) if self.run_dir is not None else None,
+        self.log = RunLog(CsvSink(self.run_dir, self.columns, h.logs, self.evals.every > 0) if self.run_dir else None,
                           self.columns, tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, True))
 
     def save_checkpoint(self, finished: bool = False):
@@ -221,8 +223,8 @@ class _Run:
             return None
         host = checkpoint.HostState(
             records=[r.to_json() for r in self.records], **self.schedule.to_host(), wall_s=self.clock.wall(),
-            compile_s=self.clock.compile_s, finished=finished, live=list(self.slots.index),
-            envs=snapshot(self.slots.envs), logs=self.log.offsets(), arrays=self.slots.host_arrays())
+            compile_s=self.clock.compile_s, finished=finished, live=list(self.slots.index), logs=self.log.offsets(),
+            envs=snapshot(self.slots.envs), arrays={**self.slots.host_arrays(), **self.evals.host_arrays()})
         path = checkpoint.save_run(self.run_dir, self.slots.state_of_all(), self.config, self.spec, host,
                                    keep=self.config.keep_checkpoints, warn=_warn)
         if path is not None:
@@ -271,8 +273,9 @@ class _Run:
             rate, wall = self.clock.tick(int(active.sum()) * self.n), self.clock.wall()
             events = account(self.records, s.index, finished, active, self.n, self.rules, wall)
             for p in np.flatnonzero(active & (finite < 0.5)):
-                self._freeze(int(p), "non-finite loss; the step was discarded")
+                _freeze(self, int(p), "non-finite loss; the step was discarded")
             self._log(events, out, active, rate, wall)
+            self.evals.after_step(s, step.reward, out, active, self.log, wall)
             self._schedule()
             self._checkpoint_if_due()
         self.clock.stop()
@@ -288,7 +291,7 @@ class _Run:
             return True
         bad = ~np.isfinite(step.reward).reshape(len(active), self.n).all(axis=1)
         for p in np.flatnonzero(bad & active):
-            self._freeze(int(p), "non-finite reward from its env")
+            _freeze(self, int(p), "non-finite reward from its env")
             active[p] = False
         if active.any():
             return True
@@ -299,23 +302,18 @@ class _Run:
     def _may_prefetch(self, step: EnvStep, finite, active) -> bool:
         """With the env worker, start the next env step now, so the child steps while this process
         does the step's bookkeeping. Only when this step can change nothing the envs depend on: no
-        episode ended (so no agent stops), no agent diverged or reaches --total-steps, no checkpoint
-        is due (a snapshot needs the envs at rest), no stop signal, no waiting agent to start
-        (--max-live). So the loop never ends with a step in flight."""
+        episode ended (so no agent stops), no agent diverged or reaches --total-steps or its next
+        evaluation (--solved-by eval may stop it), no checkpoint is due (a snapshot needs the envs at
+        rest), no stop signal, no waiting agent to start (--max-live). So the loop never ends with a
+        step in flight."""
         if self.env_core is None or self.config.overlap or step.done.any() or self.stop_signal is not None:
             return False
         if finite.min() < 0.5 or not self.schedule.envs_may_run_ahead(active):
             return False
         if self.callbacks and self.schedule.slot_steps >= self.schedule.next_log:  # a callback may stop agents
             return False
-        return not any(active[p] and self.records[g].env_steps + self.n >= self.config.total_steps
+        return not any(active[p] and self.records[g].env_steps + self.n >= self.evals.next_stop(g)
                        for p, g in enumerate(self.slots.index))
-
-    def _freeze(self, p: int, reason: str) -> None:
-        rec = self.records[self.slots.index[p]]
-        if freeze(rec, reason):
-            _warn(f"agent {rec.index} (seed {rec.seed}) diverged at env step {rec.env_steps} ({reason}); "
-                  f"it is frozen at its last finite state")
 
     def _log(self, events, out, stepped: np.ndarray, rate: float, wall: float) -> None:
         """Episode rows and callbacks; metrics rows every --log-every slot steps; the progress bar."""
@@ -363,6 +361,13 @@ class _Run:
             self.save_checkpoint()
 
 
+def _freeze(run: _Run, p: int, reason: str) -> None:
+    rec = run.records[run.slots.index[p]]
+    if freeze(rec, reason):
+        _warn(f"agent {rec.index} (seed {rec.seed}) diverged at env step {rec.env_steps} ({reason}); "
+              f"it is frozen at its last finite state")
+
+
 def _env_failure(run: _Run, exc: Exception) -> TrainingError:
     """One line naming the env, and the agent, seed and env step of the sub-env that failed."""
     i = failed_sub_env(exc)
@@ -380,10 +385,7 @@ def _env_failure(run: _Run, exc: Exception) -> TrainingError:
 def _finish(run: _Run) -> TrainResult:
     """The end of a run: the final evaluation, summary.json, and an error if every agent diverged."""
     records, state, wall_train = run.records, run.slots.state_of_all(), run.clock.wall()
-    eval_returns = None
-    if run.config.eval_episodes > 0:
-        eval_returns = evaluate(run.population, state.params, run.spec, run.config.eval_episodes, seed=EVAL_SEED)
-    result = summary(records, run.columns, eval_returns,
+    result = summary(records, run.columns, run.evals.final(state.params, EVAL_SEED),
                      {"wall_s": wall_train, "compile_s": run.clock.compile_s, "env_steps_per_s": run.clock.rate(),
                       "peak_training_agents": run.schedule.peak_training})
     if run.run_dir is not None:

@@ -5,10 +5,11 @@ an env spec: what training needs, not what using an agent needs. A `Policy` is o
 parameters with a jitted greedy forward pass, taking numpy observations (one or a batch) and
 returning env actions (the env's action offset added), so it steps a Gymnasium env directly.
 
-`params`: "final" is the newest checkpoint (the end of training once the run finished). "best"
-(the best evaluation during training) does not exist in this jaxlander: asking for it explicitly
-is a one-line PolicyError, never a silent substitute; the default (None) takes "best" where a run
-has it and "final" otherwise, and `Policy.params_source` says which.
+`params`: "final" is the newest checkpoint (the end of training once the run finished); "best" the
+params of the agent's best evaluation during training (--eval-every), kept in that checkpoint.
+Asking for "best" of an agent that has none (a run without evaluations, or an agent stopped before
+its first) is a one-line PolicyError, never a silent substitute; the default (None) takes "best"
+where an agent has it and "final" otherwise, and `Policy.params_source` says which.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ import numpy as np
 
 from jaxlander import checkpoint
 from jaxlander.config import members
+from jaxlander.evaluation import best_params
 
 PARAMS = ("best", "final")
 
@@ -64,14 +66,20 @@ def load_policies(run_dir, params: str | None = None) -> list:
     """Every agent of the run in `run_dir` as a Policy, in the run's order (one checkpoint read)."""
     if params is not None and params not in PARAMS:
         raise PolicyError(f"params must be one of {', '.join(PARAMS)}, got {params!r}")
-    if params == "best":
-        raise PolicyError(f"{run_dir} has no best params (this jaxlander does not evaluate during training); "
-                          f"use params='final'")
     loaded = checkpoint.load_latest(Path(run_dir))
-    agent = loaded.population.agent
-    stacked = loaded.state.params
-    return [Policy(agent, jax.tree.map(lambda x, i=i: x[i], stacked), loaded.spec, m, i, "final")
-            for i, m in enumerate(members(loaded.config))]
+    agent, final = loaded.population.agent, loaded.state.params
+    best = best_params(loaded.host_arrays, final)
+    policies = []
+    for i, m in enumerate(members(loaded.config)):
+        has_best = best is not None and loaded.host["records"][i]["best_eval_mean"] is not None
+        if params == "best" and not has_best:
+            why = "the run did not evaluate during training (--eval-every)" if best is None else \
+                "it stopped before its first evaluation"
+            raise PolicyError(f"agent {i} of {run_dir} has no best params ({why}); use params='final'")
+        source = "best" if has_best and params != "final" else "final"
+        stacked = best if source == "best" else final
+        policies.append(Policy(agent, jax.tree.map(lambda x, i=i: x[i], stacked), loaded.spec, m, i, source))
+    return policies
 
 
 def load_policy(run_dir, agent: int = 0, params: str | None = None) -> Policy:

@@ -40,3 +40,26 @@ class RewardedActionEnv(gym.Env):
 
 if REWARDED_ID not in gym.registry:
     gym.register(id=REWARDED_ID, entry_point=RewardedActionEnv)
+
+LOUD_ID = "jaxlander-test/LoudObservation-v0"
+LOUD_SCALE = 1000.0
+
+
+class LoudObservationEnv(RewardedActionEnv):
+    """RewardedActionEnv with observations LOUD_SCALE times larger and episodes that only truncate
+    (so every target bootstraps): with a large learning rate its Q-values run away (the deadly triad)."""
+
+    def __init__(self):
+        super().__init__()
+        self.observation_space = gym.spaces.Box(0.0, LOUD_SCALE, (2,), np.float32)
+
+    def _obs(self):
+        return super()._obs() * np.float32(LOUD_SCALE)
+
+    def step(self, action):
+        obs, reward, _, _, info = super().step(action)
+        return obs, reward, False, self.t == EPISODE_LENGTH, info
+
+
+if LOUD_ID not in gym.registry:
+    gym.register(id=LOUD_ID, entry_point=LoudObservationEnv)

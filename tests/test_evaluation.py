@@ -1,0 +1,209 @@
+"""Evaluation during training (jaxlander/evaluation.py): it changes no training result, logs
+evals.csv, keeps each agent's best params (on resume too), reports them in summary.json and to
+load_policy/evaluate, stops agents with --solved-by eval, and warns of diverging Q-values."""
+
+import csv
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import jaxlander
+from jaxlander import checkpoint, cli, evaluation
+from jaxlander.config import ConfigError, validate
+from jaxlander.evaluate import evaluate_policies
+from jaxlander.evaluation import Evaluation, best_params
+from jaxlander.records import AgentRecord
+from jaxlander.runlog import EVAL_COLUMNS, postfix
+from jaxlander.train import EVAL_SEED, resume, train
+from jaxlander.trained import PolicyError, load_policies
+
+from scripted_envs import LOUD_ID, REWARDED_ID
+from support import pinned_config
+from test_resume import assert_same_run, read_rows, rewind, without
+
+EVERY = 300
+BASE = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16, 16), seeds=(0, 1, 2),
+                     total_steps=1200, log_every=300, checkpoint_every=EVERY, keep_checkpoints=100, eval_episodes=3)
+WITH_EVAL = BASE.replace(eval_every=EVERY, eval_during_episodes=2)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """The same config trained without and with evaluation; the sizes of the evaluation calls."""
+    out = tmp_path_factory.mktemp("evals")
+    calls = []
+    real = evaluation.evaluate
+
+    def counting(population, params, *args, **kw):
+        calls.append(jax.tree.leaves(params)[0].shape[0])
+        return real(population, params, *args, **kw)
+
+    train(BASE, out=out / "off")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(evaluation, "evaluate", counting)
+        result = train(WITH_EVAL, out=out / "on")
+    return out / "off", out / "on", result, calls
+
+
+def test_evaluation_changes_no_training_result(runs):
+    off, on, _, _ = runs
+    assert not (off / "evals.csv").exists()
+    assert without(read_rows(off, "episodes.csv"), "wall_s") == without(read_rows(on, "episodes.csv"), "wall_s")
+    assert (without(read_rows(off, "metrics.csv"), "wall_s", "env_steps_per_s")
+            == without(read_rows(on, "metrics.csv"), "wall_s", "env_steps_per_s"))
+    a, b = checkpoint.load_latest(off), checkpoint.load_latest(on)
+    for x, y in zip(jax.tree.leaves(a.state), jax.tree.leaves(b.state)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_evals_csv_and_one_vmapped_call_per_evaluation(runs):
+    _, on, _, calls = runs
+    with open(on / "evals.csv", newline="") as f:
+        assert next(csv.reader(f)) == EVAL_COLUMNS
+    rows = read_rows(on, "evals.csv")
+    steps = list(range(EVERY, BASE.total_steps + 1, EVERY))
+    assert [(int(r["agent"]), int(r["env_steps"])) for r in rows] == [(g, s) for s in steps for g in range(3)]
+    episodes = {(int(r["agent"]), int(r["env_steps"])): int(r["episode"]) for r in rows}
+    for r in read_rows(on, "episodes.csv"):  # `episode`: the episodes the agent had finished by then
+        for (g, s), n in episodes.items():
+            if int(r["agent"]) == g and int(r["env_steps"]) <= s:
+                assert int(r["episode"]) <= n
+    # Four evaluations of the three agents together, then the final evaluations (final and best params).
+    assert calls == [3] * len(steps) + [3, 3]
+
+
+def test_summary_and_the_best_params(runs):
+    _, on, result, _ = runs
+    rows = read_rows(on, "evals.csv")
+    summary = json.loads((on / "summary.json").read_text())
+    best_policies, final_policies = load_policies(on, "best"), load_policies(on)
+    assert [p.params_source for p in final_policies] == ["best"] * 3  # the default: best where it exists
+    final_policies = load_policies(on, "final")
+    best_returns = evaluate_policies(best_policies, BASE.eval_episodes, seed=EVAL_SEED)
+    final_returns = evaluate_policies(final_policies, BASE.eval_episodes, seed=EVAL_SEED)
+    for g, a in enumerate(summary["agents"]):
+        mine = [r for r in rows if int(r["agent"]) == g]
+        top = max(mine, key=lambda r: float(r["eval_mean"]))  # the first of equal means
+        assert a["best_eval_mean"] == pytest.approx(float(top["eval_mean"]), abs=1e-3)
+        assert a["best_eval_env_steps"] == int(top["env_steps"])
+        assert a["eval_params"] == "best"
+        assert a["eval_mean"] == pytest.approx(float(np.mean(best_returns[g])))
+        assert a["final_eval_mean"] == pytest.approx(float(np.mean(final_returns[g])))
+        # The best params are the agent's params at that evaluation (the checkpoint saved there).
+        at = checkpoint.load(on / "checkpoints" / f"ckpt-{a['best_eval_env_steps']:012d}")
+        for x, y in zip(jax.tree.leaves(at.state.params), jax.tree.leaves(best_policies[g].params)):
+            np.testing.assert_array_equal(np.asarray(x)[g], np.asarray(y))
+    assert result.summary == summary
+
+
+def test_resume_keeps_evals_and_best_params_exactly(tmp_path):
+    cfg = WITH_EVAL.replace(seeds=(0, 1), checkpoint_every=250)  # checkpoints between evaluations
+    train(cfg, out=tmp_path / "run")
+    steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
+    for step in (steps[1], steps[-2]):  # 500 (one evaluation done), 1000 (three)
+        copy = tmp_path / f"copy-{step}"
+        rewind(tmp_path / "run", copy, step)
+        resume(copy)
+        assert_same_run(tmp_path / "run", copy)
+        assert without(read_rows(tmp_path / "run", "evals.csv"), "wall_s") == without(read_rows(copy, "evals.csv"),
+                                                                                        "wall_s")
+        a, b = checkpoint.load_latest(tmp_path / "run"), checkpoint.load_latest(copy)
+        for x, y in zip(jax.tree.leaves(best_params(a.host_arrays, a.state.params)),
+                        jax.tree.leaves(best_params(b.host_arrays, b.state.params))):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_solved_by_eval_stops_the_agent_at_its_first_good_evaluation(tmp_path):
+    """On the scripted env (return = rewarded actions, at most 10), an agent stops at the first
+    greedy evaluation whose mean reaches the threshold: not before, and not later."""
+    cfg = pinned_config(env_id=REWARDED_ID, hidden=(16,), buffer_size=2000, learning_starts=64, batch_size=32,
+                        lr=3e-3, eps_decay=0.99, total_steps=5000, stop_when_solved=True, solved_threshold=9.0,
+                        solved_by="eval", eval_every=200, eval_during_episodes=2, eval_episodes=0)
+    result = train(cfg, out=tmp_path / "run")
+    rec = result.agents[0]
+    rows = read_rows(tmp_path / "run", "evals.csv")
+    means = [float(r["eval_mean"]) for r in rows]
+    assert rec.solved_env_steps is not None and means[-1] >= 9.0 and all(m < 9.0 for m in means[:-1])
+    assert rec.solved_env_steps == rec.env_steps == int(rows[-1]["env_steps"]) < cfg.total_steps
+    assert rec.solved_episode == int(rows[-1]["episode"])
+
+
+def _watch(gamma=0.9):
+    records = [AgentRecord(g, g, pinned_config(gamma=gamma)) for g in range(2)]
+    messages = []
+    ev = Evaluation(pinned_config(gamma=gamma), None, None, records, [r.config for r in records], messages.append)
+    return ev, records, messages
+
+
+def test_divergence_warning_once_per_agent_naming_it_and_the_step():
+    """max|r| 1 and γ 0.9 allow |Q| up to 10 x 1 / 0.1 = 100: agent 1 at Q 150 is warned of once."""
+    ev, records, messages = _watch()
+    records[0].env_steps = records[1].env_steps = 40
+    stepped = np.array([True, True])
+    ev._watch([0, 1], np.array([0.5, -1.0, 0.25, 1.0]), np.array([99.0, -150.0]), stepped)
+    assert len(messages) == 1 and "agent 1 (seed 1)" in messages[0] and "env step 40" in messages[0]
+    assert "exceeds 10 x max|r| / (1 - gamma) = 100" in messages[0]
+    records[1].env_steps = 44
+    ev._watch([0, 1], np.array([0.5, -1.0, 0.25, 1.0]), np.array([99.0, -1e9]), stepped)
+    assert len(messages) == 1  # once
+    ev._watch([1, 0], np.zeros(4), np.array([1e9, 101.0]), stepped)  # slots swapped (compaction, --max-live)
+    assert len(messages) == 2 and "agent 0 (seed 0)" in messages[1] and "101" in messages[1]
+    assert ev.host_arrays()["q_warned"].tolist() == [True, True]
+
+
+def test_divergence_watch_needs_a_reward_and_skips_agents_that_did_not_step():
+    ev, records, messages = _watch()
+    ev._watch([0, 1], np.zeros(4), np.array([1e6, 1e6]), np.array([True, True]))  # no reward seen yet: no scale
+    ev._watch([0, 1], np.array([1.0, 1.0, 1.0, 1.0]), np.array([1e6, 1e6]), np.array([True, False]))
+    assert len(messages) == 1 and "agent 0" in messages[0]
+    assert ev.max_reward.tolist() == [1.0, 0.0]
+
+
+def test_divergence_warning_in_a_training_run(capfd):
+    """DQN without a target net on observations of size 1000, bootstrapping on every step (the
+    episodes only truncate), at lr 0.01: |Q| runs past 10 x 1 / (1 - 0.99) = 1000 within a few dozen
+    steps (and on to ~1e7), and stderr says so once."""
+    cfg = pinned_config(env_id=LOUD_ID, hidden=(16,), buffer_size=500, learning_starts=32, batch_size=32, lr=0.01,
+                        loss="mse", target_update="none", algo="dqn", total_steps=200, eval_episodes=0)
+    train(cfg)
+    err = capfd.readouterr().err
+    assert err.count("may be diverging") == 1, err
+    assert "agent 0 (seed 0) may be diverging at env step" in err
+
+
+@pytest.mark.parametrize("changes, fragment", [
+    (dict(eval_every=-1), "--eval-every must be >= 0"),
+    (dict(eval_every=100, eval_during_episodes=0), "--eval-during-episodes must be >= 1"),
+    (dict(solved_by="eval"), "--solved-by eval needs --eval-every"),
+    (dict(solved_by="greedy"), "--solved-by must be one of train, eval"),
+    (dict(params="last"), "--params must be one of best, final"),
+])
+def test_bad_evaluation_settings_are_one_line(changes, fragment):
+    with pytest.raises(ConfigError, match=fragment.replace("|", r"\|")) as info:
+        validate(pinned_config(**changes))
+    assert "\n" not in str(info.value)
+
+
+def test_cli_train_and_evaluate_with_best_params(runs, tmp_path, capsys):
+    off, on, _, _ = runs
+    assert cli.main(["evaluate", str(on), "--episodes", "2", "--params", "final"]) == 0
+    assert [a["params"] for a in json.loads(capsys.readouterr().out)["agents"]] == ["final"] * 3
+    assert cli.main(["evaluate", str(on), "--episodes", "2"]) == 0
+    assert [a["params"] for a in json.loads(capsys.readouterr().out)["agents"]] == ["best"] * 3
+    assert cli.main(["evaluate", str(off), "--episodes", "2", "--params", "best"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "agent 0" in err and "no best params" in err
+    assert [p.params_source for p in load_policies(off)] == ["final"] * 3
+    with pytest.raises(PolicyError, match="did not evaluate during training"):
+        jaxlander.load_policy(off, params="best")
+    code = cli.main(["train", "--solved-by", "eval", "--out", str(tmp_path / "x"), "--no-progress"])
+    assert code == 2 and "--solved-by eval needs --eval-every" in capsys.readouterr().err
+
+
+def test_progress_bar_shows_the_latest_evaluation():
+    rec = AgentRecord(0, 3, pinned_config(), returns=[1.0], eval_mean=187.4)
+    rec.last100.append(1.0)
+    assert "s3: ep 1 ε 0.50 m100 1 eval 187" in postfix([rec], np.array([0.5]), 10.0, False)
+    assert "eval" not in postfix([AgentRecord(0, 3, pinned_config())], np.array([0.5]), 10.0, False)
