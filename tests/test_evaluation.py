@@ -207,3 +207,41 @@ def test_progress_bar_shows_the_latest_evaluation():
     rec.last100.append(1.0)
     assert "s3: ep 1 ε 0.50 m100 1 eval 187" in postfix([rec], np.array([0.5]), 10.0, False)
     assert "eval" not in postfix([AgentRecord(0, 3, pinned_config())], np.array([0.5]), 10.0, False)
+
+
+class _Log:
+    def __init__(self):
+        self.rows = []
+
+    def evaluation(self, rec, wall):
+        self.rows.append((rec.index, rec.env_steps, rec.eval_mean))
+
+
+def test_agents_at_different_evaluation_numbers_each_get_their_own_episodes_and_only_improvements_are_kept():
+    """--max-live can make two agents due at once at different evaluation numbers: each is then
+    evaluated on its own number's start states, and only an agent that improved gets new best params."""
+    from jaxlander.agent import make_agent
+    from jaxlander.envs import check_env
+    from jaxlander.population import Population
+    from jaxlander.slots import Slots
+
+    spec = check_env("CartPole-v1")
+    cfg = pinned_config(seeds=(0, 1), hidden=(8,), buffer_size=100, eval_every=100, eval_during_episodes=2)
+    pop = Population(make_agent(cfg, spec.obs_dim, spec.num_actions), 2)
+    state = pop.init_from_seeds(cfg.seeds)
+    slots = Slots(pop, [1, 0], None, pop.pack(state), np.zeros((2, 4)), np.zeros((2, 1)), np.zeros(2), 1)
+    records = [AgentRecord(g, s, cfg) for g, s in enumerate(cfg.seeds)]
+    records[0].env_steps, records[1].env_steps, records[1].evals = 100, 200, 1
+    records[0].best_eval_mean = np.inf  # agent 0 cannot improve
+    ev = Evaluation(cfg, pop, spec, records, [cfg, cfg], print)
+    log = _Log()
+    ev.evaluate_slots(slots, [0, 1], log, 0.0)
+    for g, number in ((1, 1), (0, 0)):  # slot 0 holds agent 1 (at its 2nd evaluation), slot 1 agent 0
+        one = jax.tree.map(lambda x, s=1 - g: x[s:s + 1], state.params)
+        want = evaluation.evaluate(pop, one, spec, 2, agent_seeds=[g], stream=evaluation.STREAM + number)
+        assert records[g].eval_mean == pytest.approx(float(np.mean(want)))
+    assert sorted(log.rows) == [(0, 100, records[0].eval_mean), (1, 200, records[1].eval_mean)]
+    assert [r.evals for r in records] == [1, 2] and records[1].best_eval_env_steps == 200
+    for b, p in zip(jax.tree.leaves(ev.best), jax.tree.leaves(state.params)):
+        np.testing.assert_array_equal(np.asarray(b)[1], np.asarray(p)[0])  # agent 1's (slot 0's) params, improved
+        assert not np.asarray(b)[0].any()  # agent 0 did not improve: still nothing kept
