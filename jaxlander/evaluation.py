@@ -124,14 +124,22 @@ class Evaluation:
             return
         improved = np.zeros(len(slots.index), bool)
         for p, rec, ret in zip(due, recs, returns):
-            rec.evals, rec.eval_mean, rec.eval_std = rec.env_steps // self.every, float(np.mean(ret)), float(np.std(ret))
-            if rec.best_eval_mean is None or rec.eval_mean > rec.best_eval_mean:
-                rec.best_eval_mean, rec.best_eval_env_steps, improved[p] = rec.eval_mean, rec.env_steps, True
+            improved[p] = self._record(rec, ret, wall)
             log.evaluation(rec, wall)
-            if self.rules.solved_by == "eval" and rec.solved_episode is None and rec.eval_mean >= self.rules.solved_threshold:
-                mark_solved(rec, self.rules, rec.env_steps, wall)
         if improved.any():
             self.best = jax.block_until_ready(_keep_best(self.best, params, np.asarray(slots.index), improved))
+
+    def _record(self, rec, returns: np.ndarray, wall: float) -> bool:
+        """Enter an evaluation's returns in agent record `rec`; whether it is the agent's best so far."""
+        rec.evals = rec.env_steps // self.every
+        rec.eval_mean, rec.eval_std = float(np.mean(returns)), float(np.std(returns))
+        rules = self.rules
+        if rules.solved_by == "eval" and rec.solved_episode is None and rec.eval_mean >= rules.solved_threshold:
+            mark_solved(rec, rules, rec.env_steps, wall)
+        if rec.best_eval_mean is None or rec.eval_mean > rec.best_eval_mean:
+            rec.best_eval_mean, rec.best_eval_env_steps = rec.eval_mean, rec.env_steps
+            return True
+        return False
 
     # ---- checkpoints -------------------------------------------------------------------------------
     def host_arrays(self) -> dict:

@@ -44,10 +44,11 @@ class Sink(Protocol):
 
 class CsvSink:
     """episodes.csv and metrics.csv (and evals.csv if `evals`) in `run_dir`; `offsets` (from a
-    checkpoint) resumes them."""
+    checkpoint) resumes them (evals.csv too where the checkpoint has its length)."""
 
     def __init__(self, run_dir: Path, varied_columns=(), offsets: dict | None = None, evals: bool = False):
         self.files, self.writers, self.columns = {}, {}, {}
+        evals = evals or (offsets is not None and EVAL_LOG in offsets)
         names, columns = LOG_FILES + (EVAL_LOG,) * evals, (EPISODE_COLUMNS, METRIC_COLUMNS, EVAL_COLUMNS)
         for name, cols in zip(names, columns):
             path, table = run_dir / name, name.split(".")[0]

@@ -4,7 +4,8 @@ One jitted call per vector step (population.Population.step): the host sends the
 batch and gets back the actions for the next observations, with ε, loss and Q read by name. The
 loop body (`_Run._loop`) is that sequence of calls; each piece lives in a module of its own:
 slots (per-slot host state and envs), records (episode accounting and stop rules), runlog (CSV
-logs, progress, sinks), placement (CPU pinning), checkpoint (the saved run state), callbacks.
+logs, progress, sinks), placement (CPU pinning), checkpoint (the saved run state), callbacks,
+evaluation (evaluations during training, the best params, the final evaluation, Q's divergence).
 
 A run killed at any moment resumes exactly (`resume`): a checkpoint holds the whole AgentState,
 the host state (checkpoint.HostState: records, schedule, each sub-env's replayable snapshot, the
@@ -199,7 +200,8 @@ class _Run:
         self.clock.restart()
         self.slots = Slots.fresh(self.population, self.agent_configs, k, envs, self.n, c.eps_start)
         self.schedule.waiting = list(range(k, self.num_agents))  # --max-live: they start as slots free
-        self.log = RunLog(CsvSink(self.run_dir, self.columns, evals=c.eval_every > 0) if self.run_dir else None, self.columns,
+        sink = CsvSink(self.run_dir, self.columns, evals=c.eval_every > 0) if self.run_dir is not None else None
+        self.log = RunLog(sink, self.columns,
                           tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, resumed=False))
 
     def restore(self, loaded: checkpoint.Loaded) -> None:
@@ -215,7 +217,7 @@ class _Run:
         if not same:
             _warn(f"replaying the envs of {loaded.path.name} did not reproduce their observations: "
                   f"{self.config.env_id} is not deterministic, so the resumed run will differ")
-        self.log = RunLog(CsvSink(self.run_dir, self.columns, h.logs, self.evals.every > 0) if self.run_dir else None,
+        self.log = RunLog(CsvSink(self.run_dir, self.columns, offsets=h.logs) if self.run_dir is not None else None,
                           self.columns, tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, True))
 
     def save_checkpoint(self, finished: bool = False):
