@@ -23,6 +23,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from jaxlander import sumtree
+
 
 class Transition(struct.PyTreeNode):
     """A batch of transitions; every field shares the leading batch shape."""
@@ -32,19 +34,23 @@ class Transition(struct.PyTreeNode):
     reward: jnp.ndarray  # (...,) float32
     next_obs: jnp.ndarray  # (..., obs_dim) float32: the true next obs, also at episode ends
     terminated: jnp.ndarray  # (...,) bool: no bootstrapping from next_obs (not set on truncation)
+    # (...,) float32: the bootstrap discount of an n-step transition (gamma^k, k the steps it spans);
+    # None: a one-step transition, discounted by the agent's gamma. Stored as one more column.
+    discount: jnp.ndarray | None = None
 
 
-def row_width(obs_dim: int) -> int:
-    """Floats per stored transition."""
-    return 2 * obs_dim + 3
+def row_width(obs_dim: int, discount: bool = False) -> int:
+    """Floats per stored transition (one more where rows carry an n-step discount)."""
+    return 2 * obs_dim + 3 + int(discount)
 
 
 def to_rows(batch: Transition, xp=jnp) -> jnp.ndarray:
     """Transitions (..., fields) as rows (..., row_width) float32; `xp` may be numpy on the host."""
     f32 = lambda x: xp.asarray(x, xp.float32)  # noqa: E731
+    extra = [] if batch.discount is None else [f32(batch.discount)[..., None]]
     return xp.concatenate(
         [f32(batch.obs), f32(batch.action)[..., None], f32(batch.reward)[..., None], f32(batch.next_obs),
-         f32(batch.terminated)[..., None]],
+         f32(batch.terminated)[..., None]] + extra,
         axis=-1,
     )
 
@@ -61,7 +67,8 @@ def write_rows(batch: Transition, out: np.ndarray) -> np.ndarray:
 
 
 def from_rows(rows: jnp.ndarray, obs_dim: int) -> Transition:
-    """Inverse of `to_rows` (actions are small integers, exact in float32)."""
+    """Inverse of `to_rows` (actions are small integers, exact in float32); rows one column wider
+    than `row_width(obs_dim)` carry the n-step discount."""
     d = obs_dim
     return Transition(
         obs=rows[..., :d],
@@ -69,6 +76,7 @@ def from_rows(rows: jnp.ndarray, obs_dim: int) -> Transition:
         reward=rows[..., d + 1],
         next_obs=rows[..., d + 2 : 2 * d + 2],
         terminated=rows[..., 2 * d + 2] > 0.5,
+        discount=rows[..., 2 * d + 3] if rows.shape[-1] > row_width(d) else None,
     )
 
 
@@ -85,13 +93,14 @@ class ReplayBuffer(struct.PyTreeNode):
 
     @property
     def obs_dim(self) -> int:
-        return (self.rows.shape[1] - 3) // 2
+        return (self.rows.shape[-1] - 3) // 2  # also for rows with the n-step discount column (2d+4)
 
 
-def init(capacity: int, obs_dim: int) -> ReplayBuffer:
-    """An empty buffer of `capacity` rows of `obs_dim`-dimensional observations."""
+def init(capacity: int, obs_dim: int, discount: bool = False) -> ReplayBuffer:
+    """An empty buffer of `capacity` rows of `obs_dim`-dimensional observations (and, with
+    `discount`, the n-step discount column)."""
     return ReplayBuffer(
-        rows=jnp.zeros((capacity, row_width(obs_dim)), jnp.float32),
+        rows=jnp.zeros((capacity, row_width(obs_dim, discount)), jnp.float32),
         index=jnp.zeros((), jnp.int32),
         size=jnp.zeros((), jnp.int32),
     )
@@ -112,7 +121,7 @@ def add(buffer: ReplayBuffer, batch: Transition | jnp.ndarray, write: jnp.ndarra
     # scatter in place under donation (an out-of-range "drop" scatter made XLA copy the buffer).
     new = jnp.where(write, new, buffer.rows[idx])
     added = jnp.where(write, n, 0).astype(jnp.int32)
-    return ReplayBuffer(
+    return buffer.replace(  # a prioritized buffer keeps its tree (see `prioritized`)
         rows=buffer.rows.at[idx].set(new, unique_indices=True),
         index=(buffer.index + added) % capacity,
         size=jnp.minimum(buffer.size + added, capacity),
@@ -174,15 +183,16 @@ class Replay:
     can_sample: Callable[[ReplayBuffer], jnp.ndarray]  # state -> () bool: learning may start
     trim: Callable[[ReplayBuffer], ReplayBuffer]  # what a checkpoint stores (host side)
     untrim: Callable[[ReplayBuffer], ReplayBuffer]  # a stored buffer back to its full shape
-    # (state, indices, td_errors) -> state, for a prioritized buffer; None: the learner need not
-    # compute per-sample TD errors (the uniform buffer's program stays as small as before)
+    # (state, indices, priorities, write) -> state, for a prioritized buffer; None: the learner need
+    # not compute per-sample TD errors (the uniform buffer's program stays as small as before)
     set_priorities: Callable[..., ReplayBuffer] | None = None
 
 
-def uniform(capacity: int, obs_dim: int, min_size: int) -> Replay:
-    """The uniform ring buffer of `capacity` rows; learning may start from `min_size` rows."""
+def uniform(capacity: int, obs_dim: int, min_size: int, discount: bool = False) -> Replay:
+    """The uniform ring buffer of `capacity` rows; learning may start from `min_size` rows.
+    `discount`: rows carry an n-step discount column."""
     return Replay(
-        init=lambda: init(capacity, obs_dim),
+        init=lambda: init(capacity, obs_dim, discount),
         add=add,
         sample=sample,
         can_sample=lambda buffer: can_sample(buffer, min_size),
@@ -196,3 +206,78 @@ def contents(buffer: ReplayBuffer) -> Transition:
     start = jnp.where(buffer.size < buffer.capacity, 0, buffer.index)
     order = (start + jnp.arange(buffer.capacity)) % buffer.capacity
     return from_rows(buffer.rows[order[: int(buffer.size)]], buffer.obs_dim)
+
+
+# ---- prioritized replay (Schaul et al. 2016, proportional) --------------------------------------
+
+
+class PrioritizedBuffer(ReplayBuffer):
+    """A ring buffer with a sum tree of the rows' priorities (sumtree.py): row i is drawn with
+    probability tree leaf i / total. Leaves hold p_i^alpha (the agent applies alpha), so sampling is
+    one descent of the tree."""
+
+    tree: jnp.ndarray  # (2L,) float32, L = sumtree.num_leaves(capacity)
+    max_priority: jnp.ndarray  # () float32: the largest leaf value set so far, given to new rows
+
+
+def init_prioritized(capacity: int, obs_dim: int, discount: bool = False) -> PrioritizedBuffer:
+    """An empty prioritized buffer; the first rows get priority 1."""
+    b = init(capacity, obs_dim, discount)
+    return PrioritizedBuffer(rows=b.rows, index=b.index, size=b.size, tree=sumtree.init(capacity),
+                             max_priority=jnp.ones((), jnp.float32))
+
+
+def add_prioritized(buffer: PrioritizedBuffer, batch, write=True) -> PrioritizedBuffer:
+    """`add`, and the new rows get the largest priority so far (so each is likely drawn soon)."""
+    n = batch.shape[0] if not isinstance(batch, Transition) else batch.reward.shape[0]
+    idx = (buffer.index + jnp.arange(n, dtype=jnp.int32)) % buffer.capacity
+    values = jnp.where(write, buffer.max_priority, sumtree.leaves(buffer.tree)[idx])
+    return add(buffer, batch, write).replace(tree=sumtree.update(buffer.tree, idx, values))
+
+
+def sample_prioritized(buffer: PrioritizedBuffer, key: jax.Array, shape: tuple[int, ...]) -> Sample:
+    """Rows drawn with replacement in proportion to their tree leaves; fields lead with `shape`.
+    `probs` are leaf / total, for the importance weights."""
+    idx, probs = sumtree.sample(buffer.tree, key, shape)
+    idx = jnp.minimum(idx, jnp.maximum(buffer.size, 1) - 1)  # only rounding could pass the filled rows
+    return Sample(from_rows(buffer.rows[idx], buffer.obs_dim), idx, probs)
+
+
+def set_priorities(buffer: PrioritizedBuffer, indices, priorities, write=True) -> PrioritizedBuffer:
+    """The buffer with rows `indices` given leaf values `priorities` (same shape, p^alpha). Where
+    `write` is False or a priority is not finite, the row keeps its value."""
+    old = sumtree.leaves(buffer.tree)[indices]
+    values = jnp.where(jnp.asarray(write, jnp.bool_) & jnp.isfinite(priorities), priorities, old)
+    return buffer.replace(tree=sumtree.update(buffer.tree, indices, values),
+                          max_priority=jnp.maximum(buffer.max_priority, jnp.max(values)))
+
+
+def trim_prioritized(buffer: PrioritizedBuffer) -> PrioritizedBuffer:
+    """`trim`, and the tree cut to its filled leaves (the inner nodes follow from them)."""
+    trimmed = trim(buffer)
+    filled = trimmed.rows.shape[-2]
+    half = buffer.tree.shape[-1] // 2
+    return trimmed.replace(tree=buffer.tree[..., half: half + filled])
+
+
+def untrim_prioritized(buffer: PrioritizedBuffer, capacity: int) -> PrioritizedBuffer:
+    """Inverse of `trim_prioritized`: the rows back to `capacity`, the tree rebuilt from the leaves
+    (bitwise the tree it was, since every update recomputes parents from children)."""
+    full = untrim(buffer, capacity)
+    leaves = np.asarray(buffer.tree)
+    padded = np.zeros(leaves.shape[:-1] + (sumtree.num_leaves(capacity),), np.float32)
+    padded[..., : leaves.shape[-1]] = leaves
+    return full.replace(tree=sumtree.build(padded))
+
+
+def prioritized(capacity: int, obs_dim: int, min_size: int, discount: bool = False) -> Replay:
+    """The proportional prioritized buffer of `capacity` rows, a `Replay` with `set_priorities`."""
+    return Replay(
+        init=lambda: init_prioritized(capacity, obs_dim, discount),
+        add=add_prioritized,
+        sample=sample_prioritized,
+        can_sample=lambda buffer: can_sample(buffer, min_size),
+        trim=trim_prioritized,
+        untrim=lambda buffer: untrim_prioritized(buffer, capacity),
+        set_priorities=set_priorities,
+    )
