@@ -38,5 +38,35 @@ class RewardedActionEnv(gym.Env):
         return self._obs(), reward, self.t == EPISODE_LENGTH, False, {}
 
 
+COUNTING_ID = "jaxlander-test/Counting-v0"  # terminates after COUNTING_LENGTH steps
+COUNTING_TRUNCATED_ID = "jaxlander-test/CountingTruncated-v0"  # the same, truncated after COUNTING_TRUNCATE
+COUNTING_LENGTH, COUNTING_TRUNCATE = 5, 3
+
+
+class CountingEnv(gym.Env):
+    """Step t (1, 2, ...) of an episode rewards t whatever the action; the episode terminates after
+    COUNTING_LENGTH steps. obs = [t, 1]: a transition's obs tells the step it starts from."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(0.0, 100.0, (2,), np.float32)
+        self.action_space = gym.spaces.Discrete(2)
+        self.t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return np.array([0.0, 1.0], np.float32), {}
+
+    def step(self, action):
+        self.t += 1
+        return np.array([self.t, 1.0], np.float32), float(self.t), self.t == COUNTING_LENGTH, False, {}
+
+
+for _id, _limit in ((COUNTING_ID, None), (COUNTING_TRUNCATED_ID, COUNTING_TRUNCATE)):
+    if _id not in gym.registry:
+        gym.register(id=_id, entry_point=CountingEnv, max_episode_steps=_limit)
+
 if REWARDED_ID not in gym.registry:
     gym.register(id=REWARDED_ID, entry_point=RewardedActionEnv)
