@@ -18,7 +18,7 @@ import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
-from jaxlander import losses, policy, replay
+from jaxlander import losses, nstep, per, policy, replay
 from jaxlander.config import Config, variant_configs
 from jaxlander.networks import QNetwork
 
@@ -38,6 +38,7 @@ class HParams(struct.PyTreeNode):
     td_target: jnp.ndarray  # () int32: the algorithm's position in losses.TD_TARGETS
     use_target: jnp.ndarray  # () bool: bootstrap from the target net (False: the report's DQN)
     eps_per_episode: jnp.ndarray  # () bool: exponential ε decays per episode (False: per gradient step)
+    per: per.PERParams | None = None  # prioritized replay's exponents (None: uniform replay)
 
 
 def hparams(config: Config) -> HParams:
@@ -56,6 +57,7 @@ def hparams(config: Config) -> HParams:
         eps_min=f32(config.eps_min),
         eps_decay=f32(config.eps_decay),
         eps_decay_steps=f32(config.eps_decay_steps),
+        per=per.per_params(config) if config.prioritized else None,
     )
 
 
@@ -71,6 +73,7 @@ class AgentState(struct.PyTreeNode):
     grad_steps: jnp.ndarray  # () int32, gradient steps taken
     episodes: jnp.ndarray  # () int32, episodes finished (drives per-episode ε decay)
     hp: HParams
+    nstep: nstep.Window | None = None  # the last n_step-1 steps of each sub-env (None: one-step returns)
 
 
 class StepMetrics(struct.PyTreeNode):
@@ -169,9 +172,11 @@ class Agent(NamedTuple):
         k_params, k_run = jax.random.split(key)
         params = self.flatten(self.network.init(k_params, jnp.zeros((1, self.obs_dim), jnp.float32)))
         zero = jnp.zeros((), jnp.int32)
+        c = self.config
+        window = nstep.init(c.n_step, c.num_envs, self.obs_dim) if c.n_step > 1 else None
         return AgentState(params=params, target_params=jnp.copy(params),  # distinct buffers: both are donated
                           opt_state=self.optimizer.init(params), buffer=self.replay.init(), key=k_run,
-                          env_steps=zero, grad_steps=zero, episodes=zero, hp=hp)
+                          env_steps=zero, grad_steps=zero, episodes=zero, hp=hp, nstep=window)
 
     def epsilon(self, state: AgentState) -> jnp.ndarray:
         """The current exploration rate ()."""
@@ -210,8 +215,9 @@ class Agent(NamedTuple):
             local[losses.td_target_id(name)] = i
         return jax.lax.switch(jnp.asarray(local)[hp.td_target], fns, reward, discount, q_next_online, q_next_target)
 
-    def loss(self, params, target_params, batch: replay.Transition, hp: HParams):
-        """TD loss of a minibatch (B rows); returns (loss, (q_taken (B,), td_error (B,)))."""
+    def loss(self, params, target_params, batch: replay.Transition, hp: HParams, weights=None):
+        """TD loss of a minibatch (B rows), each row's term scaled by `weights` (B,) if given;
+        returns (loss, (q_taken (B,), td_error (B,))). An n-step batch carries its discounts."""
         use_target = self._choice("use_target", hp)
         q = self.q_values(params, batch.obs)
         q_next_online = jax.lax.stop_gradient(self.q_values(params, batch.next_obs))
@@ -219,9 +225,10 @@ class Agent(NamedTuple):
         q_next_target = q_next_online if use_target is False else self.q_values(target_params, batch.next_obs)
         if not isinstance(use_target, bool):
             q_next_target = jnp.where(use_target, q_next_target, q_next_online)
-        discount = hp.gamma * (1.0 - batch.terminated.astype(jnp.float32))
+        gamma = hp.gamma if batch.discount is None else batch.discount
+        discount = gamma * (1.0 - batch.terminated.astype(jnp.float32))
         target = jax.vmap(lambda *t: self.td_target(hp, *t))(batch.reward, discount, q_next_online, q_next_target)
-        loss, q_taken = losses.td_loss(q, batch.action, target, self.config.loss)
+        loss, q_taken = losses.td_loss(q, batch.action, target, self.config.loss, weights)
         return loss, (q_taken, q_taken - target)
 
     def sample(self, state: AgentState):
@@ -230,16 +237,18 @@ class Agent(NamedTuple):
         key, k_sample = jax.random.split(state.key)
         return state.replace(key=key), self.replay.sample(state.buffer, k_sample, (c.updates_per_step, c.batch_size))
 
-    def learn(self, learner: Learner, batches: replay.Transition, hp: HParams):
-        """One gradient step per leading slice of `batches`, scanned; returns (Learner, LearnOut).
+    def learn(self, learner: Learner, batches: replay.Transition, hp: HParams, weights=None):
+        """One gradient step per leading slice of `batches` (and of `weights` (updates, B), the
+        importance weights, if given), scanned; returns (Learner, LearnOut).
 
         The target net follows each gradient step: a copy every `target_period` steps (hard) or
         Polyak averaging with `tau` (soft), with no Python branch on traced values.
         """
 
-        def sgd_step(learner: Learner, batch):
+        def sgd_step(learner: Learner, xs):
+            batch, w = xs
             (loss, (q_taken, td_error)), grads = jax.value_and_grad(self.loss, has_aux=True)(
-                learner.params, learner.target_params, batch, hp)
+                learner.params, learner.target_params, batch, hp, w)
             updates, opt_state = self.optimizer.update(grads, learner.opt_state, learner.params)
             params = learner.params - hp.lr * updates
             grad_steps = learner.grad_steps + 1
@@ -255,7 +264,7 @@ class Agent(NamedTuple):
             new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, learner)
             return new, (loss, jnp.mean(q_taken), ok, td_error if self.replay.set_priorities else None)
 
-        learner, (loss, q_mean, ok, td_error) = jax.lax.scan(sgd_step, learner, batches)
+        learner, (loss, q_mean, ok, td_error) = jax.lax.scan(sgd_step, learner, (batches, weights))
         return learner, LearnOut(jnp.mean(loss), jnp.mean(q_mean), jnp.all(ok), td_error)
 
     def observe(self, state: AgentState, batch, done, active=True) -> AgentState:
@@ -266,8 +275,14 @@ class Agent(NamedTuple):
         """
         n = done.shape[0]
         active = jnp.asarray(active, jnp.bool_)
+        window, write = state.nstep, active
+        if window is not None:  # store the n-step transition that starts n_step-1 steps back
+            rows = replay.to_rows(batch) if isinstance(batch, replay.Transition) else batch
+            window, batch, full = nstep.push(window, rows, done, state.hp.gamma, self.obs_dim, active)
+            write = active & full
         return state.replace(
-            buffer=self.replay.add(state.buffer, batch, active),
+            nstep=window,
+            buffer=self.replay.add(state.buffer, batch, write),
             env_steps=state.env_steps + jnp.where(active, n, 0),
             episodes=state.episodes + jnp.where(active, jnp.sum(done.astype(jnp.int32)), 0),
         )
@@ -283,9 +298,15 @@ class Agent(NamedTuple):
         new, samples = self.sample(state)
         no_errors = jnp.zeros((c.updates_per_step, c.batch_size)) if self.replay.set_priorities else None
         skipped = LearnOut(jnp.zeros(()), jnp.zeros(()), jnp.ones((), jnp.bool_), no_errors)
-        learner, out = jax.lax.cond(learn, self.learn, lambda l, b, h: (l, skipped),
-                                    Learner.of(new), samples.batch, new.hp)
+        weights = None
+        if self.replay.set_priorities:
+            weights = per.importance_weights(samples.probs, state.buffer.size, per.beta(new.hp.per, state.env_steps))
+        learner, out = jax.lax.cond(learn, self.learn, lambda l, b, h, w: (l, skipped),
+                                    Learner.of(new), samples.batch, new.hp, weights)
         new = _keep_if_inactive(learner.into(new), state, active)
+        if self.replay.set_priorities:  # the rows just learned from get their new TD errors' priorities
+            new = new.replace(buffer=self.replay.set_priorities(
+                new.buffer, samples.indices, per.priorities(new.hp.per, out.td_error), learn))
         finite = out.finite & jnp.isfinite(out.q_mean)
         metrics = StepMetrics(loss=out.loss, q_mean=out.q_mean, epsilon=self.epsilon(new), learned=learn,
                               finite=finite)
@@ -328,9 +349,10 @@ def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
     if config.max_grad_norm is not None:
         chain.append(optax.clip_by_global_norm(config.max_grad_norm))
     chain.append(optax.scale_by_adam())  # the learning rate is per agent, applied in `learn`
-    network = QNetwork(num_actions=num_actions, hidden=tuple(config.hidden))
+    network = QNetwork(num_actions=num_actions, hidden=tuple(config.hidden), dueling=config.dueling)
     template = jax.eval_shape(network.init, jax.random.PRNGKey(0), jnp.zeros((1, obs_dim), jnp.float32))
     _, unravel = ravel_pytree(jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), template))
-    buffer = replay.uniform(config.buffer_size, obs_dim, max(config.learning_starts, config.batch_size))
+    record = replay.prioritized if config.prioritized else replay.uniform
+    buffer = record(config.buffer_size, obs_dim, max(config.learning_starts, config.batch_size), config.n_step > 1)
     return Agent(config=config, obs_dim=obs_dim, num_actions=num_actions, network=network,
                  optimizer=optax.chain(*chain), choices=Choices.of(config), unravel=unravel, replay=buffer)

@@ -24,6 +24,7 @@ PRESET_NAMES = ("fast", "report")
 VARIABLE_FIELDS = (
     "algo", "target_update", "target_period", "tau", "lr", "gamma",
     "eps_start", "eps_min", "eps_decay", "eps_decay_unit", "eps_decay_steps",
+    "per_alpha", "per_beta", "per_beta_steps", "per_eps",
 )
 
 
@@ -61,6 +62,20 @@ class Config:
     """Hidden layer widths of the Q-network MLP (ReLU, linear output)."""
     max_grad_norm: Optional[float] = None
     """Clip gradients to this global norm; unset means no clipping."""
+    dueling: bool = False
+    """Dueling Q-head (Wang et al. 2016): a value and an advantage stream, Q = V + A - mean(A)."""
+    n_step: int = 1
+    """Rewards each TD target sums before it bootstraps (n-step returns; never across an episode end)."""
+    prioritized: bool = False
+    """Proportional prioritized replay (Schaul et al. 2016), with importance weights in the loss."""
+    per_alpha: float = 0.6
+    """Priority exponent (--prioritized): a row is drawn with probability p^alpha / sum p^alpha."""
+    per_beta: float = 0.4
+    """Initial importance-weight exponent (--prioritized), annealed linearly to 1."""
+    per_beta_steps: int = 100_000
+    """Env steps (per agent) over which --per-beta is annealed to 1."""
+    per_eps: float = 1e-6
+    """Added to each |TD error| to give a row's priority p, so that no row's is 0 (--prioritized)."""
     eps_schedule: Literal["exp", "linear"] = "exp"
     """Exploration schedule: multiplicative decay (`exp`) or linear over env steps (`linear`)."""
     eps_start: float = 1.0
@@ -153,6 +168,8 @@ def relevant(c: Config, name: str) -> bool:
         return c.eps_schedule == "exp"
     if name == "eps_decay_steps":
         return c.eps_schedule == "linear"
+    if name.startswith("per_"):
+        return c.prioritized
     return True
 
 
@@ -316,6 +333,11 @@ def _validate_one(c: Config) -> Config:
         c.max_grad_norm is None or c.max_grad_norm > 0,
         f"--max-grad-norm must be > 0, got {c.max_grad_norm}",
     )
+    check(c.n_step >= 1, f"--n-step must be >= 1, got {c.n_step}")
+    check(c.per_alpha >= 0, f"--per-alpha must be >= 0, got {c.per_alpha}")
+    check(0.0 <= c.per_beta <= 1.0, f"--per-beta must be in [0, 1], got {c.per_beta}")
+    check(c.per_beta_steps >= 1, f"--per-beta-steps must be >= 1, got {c.per_beta_steps}")
+    check(c.per_eps > 0, f"--per-eps must be > 0, got {c.per_eps}")
     return _validate_run(c)
 
 

@@ -108,6 +108,18 @@ def test_env_step_timeout_must_be_positive(tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.parametrize("flags, fragment", [
+    (["--prioritized", "--per-alpha", "-1"], "--per-alpha must be >= 0, got -1.0"),
+    (["--n-step", "0"], "--n-step must be >= 1, got 0"),
+    (["--prioritized", "--per-beta", "2"], "--per-beta must be in [0, 1], got 2.0"),
+])
+def test_bad_rainbow_flags_are_one_line_exit_2(tmp_path, capsys, flags, fragment):
+    code, _, err = run_main(capsys, ["train", *TINY, *flags, "--out", tmp_path / "run"])
+    assert code == EXIT_USAGE
+    assert_one_line_error(err, fragment)
+    assert not (tmp_path / "run").exists()
+
+
 def test_a_log_shorter_than_its_checkpoint_is_one_line_exit_2(tmp_path, capsys):
     """episodes.csv cut below the length the newest checkpoint recorded: the resume refuses in one
     line (the rows it would continue from are gone), and nothing is written."""

@@ -33,6 +33,12 @@ BAD = [
     pytest.param(dict(max_live=-1), "--max-live", id="max-live-negative"),
     pytest.param(dict(loss="l1"), "--loss", id="unknown-loss"),
     pytest.param(dict(algo="sarsa"), "--algo", id="unknown-algo"),
+    pytest.param(dict(n_step=0), "--n-step must be >= 1", id="n-step-0"),
+    pytest.param(dict(prioritized=True, per_alpha=-1.0), "--per-alpha must be >= 0", id="per-alpha-negative"),
+    pytest.param(dict(per_beta=1.5), "--per-beta must be in [0, 1]", id="per-beta-above-1"),
+    pytest.param(dict(per_beta=-0.1), "--per-beta must be in [0, 1]", id="per-beta-negative"),
+    pytest.param(dict(per_beta_steps=0), "--per-beta-steps must be >= 1", id="per-beta-steps-0"),
+    pytest.param(dict(per_eps=0.0), "--per-eps must be > 0", id="per-eps-0"),
 ]
 
 
@@ -52,6 +58,7 @@ def test_validation_errors(changes, fragment):
         dict(gamma=0.0), dict(gamma=1.0), dict(tau=1.0), dict(target_period=1),
         dict(batch_size=64, buffer_size=64, learning_starts=64), dict(algo="dqn", target_update="none"),
         dict(algo="dqn", target_update="hard"), dict(max_grad_norm=10.0), dict(max_episodes=3),
+        dict(prioritized=True, per_alpha=0.0, per_beta=1.0, per_beta_steps=1), dict(n_step=5), dict(dueling=True),
     ],
 )
 def test_valid_configs_pass(changes):
@@ -130,3 +137,16 @@ def test_learning_starts_beyond_buffer_is_rejected():
     (Fails against jaxlander/config.py validate(), which has no such check: library bug.)"""
     with pytest.raises(ConfigError, match="--learning-starts"):
         validate(pinned_config(buffer_size=100, batch_size=32, learning_starts=1000))
+
+
+def test_prioritized_exponents_vary_in_a_grid_only_with_prioritized_replay():
+    from jaxlander.config import describe, grid, relevant, variant_configs
+
+    base = lambda algo: pinned_config(algo=algo)  # noqa: E731
+    c = grid(base, {"prioritized": True}, {"per_alpha": [0.4, 0.6], "per_beta": [0.4, 1.0]})
+    assert sorted((v.per_alpha, v.per_beta) for v in variant_configs(c)) == [(0.4, 0.4), (0.4, 1.0), (0.6, 0.4),
+                                                                            (0.6, 1.0)]
+    assert "per_alpha=0.4" in describe(variant_configs(c)[0])
+    assert not relevant(pinned_config(), "per_alpha")
+    with pytest.raises(ConfigError, match="--per-alpha is given several values but has no effect"):
+        grid(base, {}, {"per_alpha": [0.4, 0.6]})
