@@ -4,7 +4,10 @@ Everything here is written for ONE agent; `population.Population` vmaps and jits
 state. The fused step (`Agent.step`) adds a vector step's transitions to the replay buffer, runs
 `updates_per_step` gradient steps with `lax.scan`, updates the target net, and picks ε-greedy
 actions for the next observations. The TD target comes from `losses.TD_TARGETS` by name; the
-buffer is a `replay.Replay` record.
+buffer is a `replay.Replay` record. Rainbow's pieces are optional parts of the same state:
+`--prioritized` swaps in the prioritized record (its weights scale the loss, `set_priorities` runs
+after the scan), `--n-step` folds transitions in an `nstep.Window` before they are stored, and
+`--dueling` is the network's. Each off leaves the state and the program as they were.
 """
 
 from __future__ import annotations

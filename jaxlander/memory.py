@@ -9,7 +9,8 @@ The estimate of the training process's peak, and the measurement behind each ter
 VmHWM, of `jaxlander train --preset report --env-id LunarLander-v3`, CPU, jax 0.10.2):
   baseline  470 MiB: the interpreter with jax, gymnasium and Box2D (262 MiB) plus XLA compiling
             the fused step. Measured 450-475 MiB (1 agent and 8, with 1,000 and 1M-row buffers).
-  replay    rows x (2 obs_dim + 3) float32 x agents, held `copies` times: twice for a population of
+  replay    rows x (2 obs_dim + 3, +1 with --n-step > 1) float32 x agents, plus a 2L-float sum tree per
+            agent with --prioritized (not measured), held `copies` times: twice for a population of
             one (packing it drops the agent axis, and that reshape copies the buffer; so does
             unpacking it at a checkpoint), once for a population (vmapped, donated in place).
             Measured: +149 MiB per million rows for 1 agent (2 x 72.5), +571 MiB for 8 x 1M rows
@@ -68,8 +69,10 @@ def estimate(config: Config, obs_dim: int, num_actions: int, resume: bool = Fals
              accelerator: bool = False) -> Estimate:
     """The peak memory of training `config` (see the module docstring for each term)."""
     agents = len(members(config))
-    row = (2 * obs_dim + 3) * FLOAT_BYTES
+    row = (2 * obs_dim + 3 + int(config.n_step > 1)) * FLOAT_BYTES  # n-step rows carry their discount
     replay = agents * config.buffer_size * row
+    if config.prioritized:  # the sum tree: 2L float32, L the power of two at or above the capacity
+        replay += agents * 2 * (1 << max(config.buffer_size - 1, 0).bit_length()) * FLOAT_BYTES
     copies = 1 if agents > 1 else 2
     learner = agents * LEARNER_COPIES * param_count(config.hidden, obs_dim, num_actions) * FLOAT_BYTES
     staging = agents * min(config.buffer_size, config.total_steps) * row

@@ -5,7 +5,6 @@ checkpoint's exact restore of the tree."""
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 
 from jaxlander import checkpoint, per, replay, sumtree
 from jaxlander.agent import make_agent

@@ -110,6 +110,18 @@ def test_resume_with_overlap_and_two_envs(tmp_path):
     assert_same_run(tmp_path / "run", tmp_path / "copy")
 
 
+def test_resume_with_prioritized_replay_n_step_returns_and_dueling(tmp_path):
+    """The sum tree, the n-step windows and the dueling params resume bit for bit."""
+    cfg = pinned_config(env_id="CartPole-v1", buffer_size=3000, learning_starts=100, batch_size=32, hidden=(16,),
+                        num_envs=2, updates_per_step=2, total_steps=1200, checkpoint_every=300, keep_checkpoints=50,
+                        log_every=300, seeds=(0, 1), prioritized=True, n_step=3, dueling=True)
+    train(cfg, out=tmp_path / "run")
+    steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
+    rewind(tmp_path / "run", tmp_path / "copy", steps[len(steps) // 2])
+    resume(tmp_path / "copy")
+    assert_same_run(tmp_path / "run", tmp_path / "copy")
+
+
 @pytest.mark.parametrize("placement", [True, "worker"])
 def test_resume_with_max_live_equals_the_uninterrupted_run(tmp_path, placement):
     """--max-live 2 over 4 agents: checkpoints from before and after waiting agents started (their
