@@ -27,6 +27,7 @@ PARAMS = ("best", "final")
 VARIABLE_FIELDS = (
     "algo", "target_update", "target_period", "tau", "lr", "gamma",
     "eps_start", "eps_min", "eps_decay", "eps_decay_unit", "eps_decay_steps",
+    "per_alpha", "per_beta", "per_beta_steps", "per_eps",
 )
 
 
@@ -68,6 +69,20 @@ class Config:
     inputs; params, accumulation and Adam stay float32). See jaxlander/precision.py."""
     max_grad_norm: Optional[float] = None
     """Clip gradients to this global norm; unset means no clipping."""
+    dueling: bool = False
+    """Dueling Q-head (Wang et al. 2016): a value and an advantage stream, Q = V + A - mean(A)."""
+    n_step: int = 1
+    """Rewards each TD target sums before it bootstraps (n-step returns; never across an episode end)."""
+    prioritized: bool = False
+    """Proportional prioritized replay (Schaul et al. 2016), with importance weights in the loss."""
+    per_alpha: float = 0.6
+    """Priority exponent (--prioritized): a row is drawn with probability p^alpha / sum p^alpha."""
+    per_beta: float = 0.4
+    """Initial importance-weight exponent (--prioritized), annealed linearly to 1."""
+    per_beta_steps: int = 100_000
+    """Env steps (per agent) over which --per-beta is annealed to 1."""
+    per_eps: float = 1e-6
+    """Added to each |TD error| to give a row's priority p, so that no row's is 0 (--prioritized)."""
     eps_schedule: Literal["exp", "linear"] = "exp"
     """Exploration schedule: multiplicative decay (`exp`) or linear over env steps (`linear`)."""
     eps_start: float = 1.0
@@ -179,6 +194,8 @@ def relevant(c: Config, name: str) -> bool:
         return c.eps_schedule == "exp"
     if name == "eps_decay_steps":
         return c.eps_schedule == "linear"
+    if name.startswith("per_"):
+        return c.prioritized
     return True
 
 
@@ -225,7 +242,7 @@ def grid(base_for, given: dict, lists: dict) -> Config:
         base = base_for(combo.get("algo", given.get("algo", "double_dqn")))
         member = base.replace(**given, **combo)
         try:
-            _validate_one(member)
+            _check_one(member)
         except ConfigError as exc:
             label = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in combo.items())
             raise ConfigError(f"the combination {label} cannot be trained: {exc}") from None
@@ -252,8 +269,10 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
     """
     if name not in PRESET_NAMES:
         raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
-    if algo not in _td_targets():
-        raise ConfigError(f"unknown algo {algo!r} (--algo); choose one of {', '.join(_td_targets())}")
+    from jaxlander.validation import td_targets
+
+    if algo not in td_targets():
+        raise ConfigError(f"unknown algo {algo!r} (--algo); choose one of {', '.join(td_targets())}")
     report = Config(
         algo=algo,
         target_update="none" if algo == "dqn" else "hard",
@@ -286,9 +305,10 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
 
 
 def validate(c: Config) -> Config:
-    """Return `c` if it can be trained; raise ConfigError with a one-line reason otherwise."""
+    """Return `c` if it can be trained; raise ConfigError with a one-line reason otherwise (each
+    config's own rules are in validation.py; this checks a grid's variants, then each member)."""
     if not c.variants:
-        return _validate_one(c)
+        return _check_one(c)
     seen = set()
     for variant in c.variants:
         names = [k for k, _ in variant]
@@ -303,98 +323,16 @@ def validate(c: Config) -> Config:
         seen.add(key)
     for v in variant_configs(c):
         try:
-            _validate_one(v)
+            _check_one(v)
         except ConfigError as exc:
             raise ConfigError(f"variant {describe(v)}: {exc}") from None
     return c
 
 
-def _validate_one(c: Config) -> Config:
-    def check(ok: bool, msg: str) -> None:
-        if not ok:
-            raise ConfigError(msg)
+def _check_one(c: Config) -> Config:
+    from jaxlander.validation import check_one  # validation.py imports this module
 
-    targets = _td_targets()
-    check(c.algo in targets, f"--algo must be one of {', '.join(targets)}, got {c.algo!r}")
-    check(
-        c.target_update in TARGET_UPDATES,
-        f"--target-update must be one of {', '.join(TARGET_UPDATES)}, got {c.target_update!r}",
-    )
-    check(
-        not (targets[c.algo].needs_target_net and c.target_update == "none"),
-        f"--algo {c.algo} needs a target network: use --target-update hard or soft",
-    )
-    check(c.loss in LOSSES, f"--loss must be one of {', '.join(LOSSES)}, got {c.loss!r}")
-    check(c.lr > 0, f"--lr must be > 0, got {c.lr}")
-    check(0.0 <= c.gamma <= 1.0, f"--gamma must be in [0, 1], got {c.gamma}")
-    check(c.target_period >= 1, f"--target-period must be >= 1, got {c.target_period}")
-    check(0.0 < c.tau <= 1.0, f"--tau must be in (0, 1], got {c.tau}")
-    check(c.batch_size >= 1, f"--batch-size must be >= 1, got {c.batch_size}")
-    check(c.buffer_size >= 1, f"--buffer-size must be >= 1, got {c.buffer_size}")
-    check(
-        c.batch_size <= c.buffer_size,
-        f"--batch-size ({c.batch_size}) cannot exceed --buffer-size ({c.buffer_size})",
-    )
-    check(
-        c.num_envs <= c.buffer_size,
-        f"--num-envs ({c.num_envs}) cannot exceed --buffer-size ({c.buffer_size})",
-    )
-    check(c.precision in PRECISIONS, f"--precision must be one of {', '.join(PRECISIONS)}, got {c.precision!r}")
-    check(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), f"--hidden needs positive widths, got {c.hidden}")
-    check(
-        c.max_grad_norm is None or c.max_grad_norm > 0,
-        f"--max-grad-norm must be > 0, got {c.max_grad_norm}",
-    )
-    return _validate_run(c)
-
-
-def _validate_run(c: Config) -> Config:
-    """The exploration, schedule and run-length half of `_validate_one`."""
-    def check(ok: bool, msg: str) -> None:
-        if not ok:
-            raise ConfigError(msg)
-
-    check(c.eps_schedule in EPS_SCHEDULES, f"--eps-schedule must be one of {', '.join(EPS_SCHEDULES)}")
-    check(c.eps_decay_unit in EPS_DECAY_UNITS, f"--eps-decay-unit must be one of {', '.join(EPS_DECAY_UNITS)}")
-    check(0.0 <= c.eps_min <= 1.0, f"--eps-min must be in [0, 1], got {c.eps_min}")
-    check(0.0 <= c.eps_start <= 1.0, f"--eps-start must be in [0, 1], got {c.eps_start}")
-    check(c.eps_min <= c.eps_start, f"--eps-min ({c.eps_min}) cannot exceed --eps-start ({c.eps_start})")
-    check(0.0 < c.eps_decay <= 1.0, f"--eps-decay must be in (0, 1], got {c.eps_decay}")
-    check(c.eps_decay_steps >= 1, f"--eps-decay-steps must be >= 1, got {c.eps_decay_steps}")
-    check(c.learning_starts >= 0, f"--learning-starts must be >= 0, got {c.learning_starts}")
-    check(
-        c.learning_starts <= c.buffer_size,
-        f"--learning-starts ({c.learning_starts}) cannot exceed --buffer-size ({c.buffer_size})",
-    )
-    check(c.updates_per_step >= 1, f"--updates-per-step must be >= 1, got {c.updates_per_step}")
-    check(c.num_envs >= 1, f"--num-envs must be >= 1, got {c.num_envs}")
-    check(len(c.seeds) >= 1, "--seeds needs at least one seed")
-    check(len(set(c.seeds)) == len(c.seeds), f"--seeds must be distinct, got {list(c.seeds)}")
-    check(all(s >= 0 for s in c.seeds), f"--seeds must be >= 0, got {list(c.seeds)}")
-    check(c.total_steps >= 1, f"--total-steps must be >= 1, got {c.total_steps}")
-    check(c.max_episodes is None or c.max_episodes >= 1, f"--max-episodes must be >= 1, got {c.max_episodes}")
-    check(c.eval_episodes >= 0, f"--eval-episodes must be >= 0, got {c.eval_episodes}")
-    check(c.eval_every >= 0, f"--eval-every must be >= 0 (0: no evaluation during training), got {c.eval_every}")
-    check(c.eval_during_episodes >= 1, f"--eval-during-episodes must be >= 1, got {c.eval_during_episodes}")
-    check(c.solved_by in SOLVED_BY, f"--solved-by must be one of {', '.join(SOLVED_BY)}, got {c.solved_by!r}")
-    check(c.solved_by == "train" or c.eval_every > 0, "--solved-by eval needs --eval-every N (N > 0)")
-    check(c.params in PARAMS, f"--params must be one of {', '.join(PARAMS)}, got {c.params!r}")
-    check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
-    check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")
-    check(c.checkpoint_every >= 0, f"--checkpoint-every must be >= 0, got {c.checkpoint_every}")
-    check(c.env_workers >= 0, f"--env-workers must be >= 0 (0: from the free cores), got {c.env_workers}")
-    check(c.devices >= 0, f"--devices must be >= 0 (0: all local devices), got {c.devices}")
-    check(c.env_step_timeout > 0, f"--env-step-timeout must be > 0 seconds, got {c.env_step_timeout}")
-    check(c.keep_checkpoints >= 1, f"--keep-checkpoints must be >= 1, got {c.keep_checkpoints}")
-    check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")
-    return c
-
-
-def _td_targets() -> dict:
-    """The registered TD targets (imported here: the registry needs jax, the CLI's parser does not)."""
-    from jaxlander.losses import TD_TARGETS
-
-    return TD_TARGETS
+    return check_one(c)
 
 
 def field_docs(cls=Config) -> dict:

@@ -1,4 +1,5 @@
-"""The Q-network: an MLP from a flat observation to one value per discrete action.
+"""The Q-network: an MLP from a flat observation to one value per discrete action, with an
+optional dueling head (Wang et al. 2016).
 
 `dtype` is the matmuls' input type (the precision policy, see precision.py). With bfloat16 the
 params stay float32 (flax's `param_dtype`), the inputs of each Dense are cast to bf16, every dot
@@ -58,8 +59,16 @@ def bf16_dot_general(lhs, rhs, dimension_numbers, precision=None, preferred_elem
     return bf16_matmul(lhs.astype(_BF16), rhs.astype(_BF16))
 
 
+def dueling_q(value: jnp.ndarray, advantages: jnp.ndarray) -> jnp.ndarray:
+    """Q = V + A - mean_a A. value (..., 1), advantages (..., A); returns (..., A).
+
+    Subtracting the mean makes V and A identifiable (a constant moved from A to V changes nothing)."""
+    return value + advantages - jnp.mean(advantages, axis=-1, keepdims=True)
+
+
 class QNetwork(nn.Module):
-    """MLP with ReLU hidden layers and a linear output.
+    """MLP with ReLU hidden layers and a linear output; with `dueling`, a linear value stream and a
+    linear advantage stream on the last hidden layer, joined by `dueling_q`.
 
     `__call__(obs)` maps obs `(..., obs_dim)` to float32 Q-values `(..., num_actions)`.
     """
@@ -67,15 +76,17 @@ class QNetwork(nn.Module):
     num_actions: int
     hidden: Sequence[int] = (128, 128)
     dtype: Any = None  # matmul input dtype; None: float32 throughout
+    dueling: bool = False
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray) -> jnp.ndarray:
         x = obs.astype(jnp.float32)
-        if self.dtype is None:
-            for width in self.hidden:
-                x = nn.relu(nn.Dense(width)(x))
-            return nn.Dense(self.num_actions)(x)
-        kw = dict(dtype=self.dtype, param_dtype=_F32, dot_general=bf16_dot_general)
+        if self.dtype is None:  # the float32 path, exactly as before the precision policy
+            kw, out = {}, (lambda y: y)
+        else:
+            kw, out = dict(dtype=self.dtype, param_dtype=_F32, dot_general=bf16_dot_general), (lambda y: y.astype(_F32))
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width, **kw)(x).astype(_F32))
-        return nn.Dense(self.num_actions, **kw)(x).astype(_F32)
+            x = nn.relu(out(nn.Dense(width, **kw)(x)))
+        if not self.dueling:
+            return out(nn.Dense(self.num_actions, **kw)(x))
+        return dueling_q(out(nn.Dense(1, name="value", **kw)(x)), out(nn.Dense(self.num_actions, name="advantage", **kw)(x)))
