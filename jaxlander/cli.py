@@ -17,9 +17,11 @@ import time
 import typing
 from pathlib import Path
 
+from jaxlander import launch
 from jaxlander.config import (
     PRESET_NAMES, VARIABLE_FIELDS, Config, ConfigError, field_docs, grid, preset, validate,
 )
+from jaxlander.runlog import print_summary
 from jaxlander.tracking import TRACKERS, Tracking, TrackingError
 
 EXIT_USAGE = 2
@@ -71,7 +73,7 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
     docs = field_docs()
     hints = typing.get_type_hints(Config)
     for f in dataclasses.fields(Config):
-        if f.name in ("preset", "variants"):
+        if f.name in ("preset", "variants", "agent_subset"):  # agent_subset: set by --shards / --shard
             continue
         hint = hints[f.name]
         help_text = docs.get(f.name, "")
@@ -119,6 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
                          "(needs pip install 'jaxlander[track]')")
     tr.add_argument("--wandb-project", default=None, help="W&B project (with --track wandb)")
     tr.add_argument("--wandb-entity", default=None, help="W&B entity (with --track wandb)")
+    launch.add_flags(tr)
     _add_config_flags(tr)
 
     ev = sub.add_parser("evaluate", help="evaluate a run's final agents; prints JSON")
@@ -244,6 +247,9 @@ def _check_creatable(out: Path) -> None:
 def _train(ns) -> int:
     from jaxlander import placement
 
+    if launch.wanted(ns):  # a sharded study: --shards, --shard, --merge, or --resume of a study
+        return launch.main(ns)
+
     if placement.backend() != "cpu":
         placement.gpu_memory_default()
     from jaxlander.train import default_pin_cpu, resume, train
@@ -275,18 +281,7 @@ def _train(ns) -> int:
         pin = placement(not (ns.no_pin_cpu or config.async_envs or config.overlap))
         with _out_of_memory_is_one_line(out, config):
             result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin, track=_tracking(ns))
-    s = result.summary
-    print(f"run: {out}  ({s['env_steps']:,} env steps in {s['wall_s']:.1f} s, "
-          f"{s['env_steps_per_s'] or 0:,.0f} env steps/s)")
-    for a in s["agents"]:
-        solved = (f"solved at episode {a['solved_episode']} ({a['solved_env_steps']:,} steps, {a['solved_wall_s']:.1f} s)"
-                  if a["solved_episode"] is not None else "not solved")
-        if a.get("diverged_at") is not None:
-            solved += f", diverged at env step {a['diverged_at']}"
-        ev = f", eval {a['eval_mean']:.1f} ± {a['eval_std']:.1f}" if a["eval_mean"] is not None else ""
-        m100 = a["final_mean100"]
-        label = " ".join(f"{k}={a[k]}" for k in s["varied"] if a[k] != "")
-        print(f"  {label + ' ' if label else ''}seed {a['seed']}: {a['episodes']} episodes, mean100 {m100 if m100 is None else round(m100, 1)}, {solved}{ev}")
+    print_summary(out, result.summary)
     return 0
 
 
@@ -335,9 +330,9 @@ def _one_line(exc: BaseException) -> str:
 
 def main(argv=None) -> int:
     """Exit codes: 0 done (or nothing left to resume), 1 training failed (env error, every agent
-    diverged, a checkpoint could not be written, out of memory mid-run), 2 bad input (a run that
-    cannot fit in memory, a run directory another process is training in), 128 + signal after
-    SIGINT/SIGTERM."""
+    diverged, a checkpoint could not be written, out of memory mid-run, a shard failed), 2 bad input
+    (a run that cannot fit in memory, a run directory another process is training in), 128 + signal
+    after SIGINT/SIGTERM/SIGUSR2."""
     args = sys.argv[1:] if argv is None else [str(a) for a in argv]
     if args[:1] == ["train"] and "--no-pin-cpu" not in args:
         from jaxlander import placement  # before JAX's import: processes started together each get a core
@@ -346,6 +341,7 @@ def main(argv=None) -> int:
     from jaxlander.checkpoint import CheckpointError, CheckpointSaveError
     from jaxlander.envs import EnvError
     from jaxlander.evaluate import MissingDependency
+    from jaxlander.merge import MergeError
     from jaxlander.rundir import RunDirLocked
     from jaxlander.runlog import LogError
     from jaxlander.trained import PolicyError
@@ -355,7 +351,7 @@ def main(argv=None) -> int:
         ns = build_parser().parse_args(argv)
         return {"train": _train, "evaluate": _evaluate, "plot": _plot}[ns.command](ns)
     except (UsageError, ConfigError, EnvError, CheckpointError, MissingDependency, FileNotFoundError,
-            RunDirLocked, TrackingError, PolicyError, LogError) as exc:
+            RunDirLocked, TrackingError, PolicyError, LogError, MergeError) as exc:
         print(f"jaxlander: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USAGE
     except (TrainingError, CheckpointSaveError) as exc:

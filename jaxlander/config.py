@@ -134,6 +134,9 @@ class Config:
     """Per-agent overrides of VARIABLE_FIELDS, as ((name, value), ...) per variant: the population
     trains every variant with every seed. Empty means one variant, this config itself. The CLI
     fills it from flags given several values (a grid)."""
+    agent_subset: Tuple[int, ...] = ()
+    """The agents of the study (the members of this config without this field) that this run
+    trains, by study index: a shard (--shards, --shard; see jaxlander/shards.py). Empty: all."""
 
     def replace(self, **changes) -> "Config":
         return dataclasses.replace(self, **changes)
@@ -148,7 +151,7 @@ class Config:
         if unknown:
             raise ConfigError(f"unknown config keys: {', '.join(sorted(unknown))}")
         d = dict(d)
-        for key in ("hidden", "seeds"):
+        for key in ("hidden", "seeds", "agent_subset"):
             if key in d:
                 d[key] = tuple(d[key])
         if "variants" in d:
@@ -177,8 +180,10 @@ def variant_configs(c: Config) -> list:
 
 
 def members(c: Config) -> list:
-    """The population's agents in order, variant-major: one single-seed Config each."""
-    return [v.replace(seeds=(s,)) for v in variant_configs(c) for s in c.seeds]
+    """The population's agents in order, variant-major: one single-seed Config each (only those of
+    `c.agent_subset` where it is set)."""
+    every = [v.replace(seeds=(s,), agent_subset=()) for v in variant_configs(c) for s in c.seeds]
+    return [every[g] for g in c.agent_subset] if c.agent_subset else every
 
 
 def varied(c: Config) -> list:
@@ -272,6 +277,9 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
 
 def validate(c: Config) -> Config:
     """Return `c` if it can be trained; raise ConfigError with a one-line reason otherwise."""
+    study = len(c.seeds) * max(1, len(c.variants))  # agent_subset indexes the study's agents
+    _check(list(c.agent_subset) == sorted(set(c.agent_subset)) and all(0 <= g < study for g in c.agent_subset),
+           f"agent_subset must list distinct agents 0-{study - 1} in increasing order, got {list(c.agent_subset)}")
     if not c.variants:
         return _validate_one(c)
     seen = set()
@@ -294,39 +302,41 @@ def validate(c: Config) -> Config:
     return c
 
 
-def _validate_one(c: Config) -> Config:
-    def check(ok: bool, msg: str) -> None:
-        if not ok:
-            raise ConfigError(msg)
+def _check(ok: bool, msg: str) -> None:
+    """Raise ConfigError(msg) unless `ok`."""
+    if not ok:
+        raise ConfigError(msg)
 
+
+def _validate_one(c: Config) -> Config:
     targets = _td_targets()
-    check(c.algo in targets, f"--algo must be one of {', '.join(targets)}, got {c.algo!r}")
-    check(
+    _check(c.algo in targets, f"--algo must be one of {', '.join(targets)}, got {c.algo!r}")
+    _check(
         c.target_update in TARGET_UPDATES,
         f"--target-update must be one of {', '.join(TARGET_UPDATES)}, got {c.target_update!r}",
     )
-    check(
+    _check(
         not (targets[c.algo].needs_target_net and c.target_update == "none"),
         f"--algo {c.algo} needs a target network: use --target-update hard or soft",
     )
-    check(c.loss in LOSSES, f"--loss must be one of {', '.join(LOSSES)}, got {c.loss!r}")
-    check(c.lr > 0, f"--lr must be > 0, got {c.lr}")
-    check(0.0 <= c.gamma <= 1.0, f"--gamma must be in [0, 1], got {c.gamma}")
-    check(c.target_period >= 1, f"--target-period must be >= 1, got {c.target_period}")
-    check(0.0 < c.tau <= 1.0, f"--tau must be in (0, 1], got {c.tau}")
-    check(c.batch_size >= 1, f"--batch-size must be >= 1, got {c.batch_size}")
-    check(c.buffer_size >= 1, f"--buffer-size must be >= 1, got {c.buffer_size}")
-    check(
+    _check(c.loss in LOSSES, f"--loss must be one of {', '.join(LOSSES)}, got {c.loss!r}")
+    _check(c.lr > 0, f"--lr must be > 0, got {c.lr}")
+    _check(0.0 <= c.gamma <= 1.0, f"--gamma must be in [0, 1], got {c.gamma}")
+    _check(c.target_period >= 1, f"--target-period must be >= 1, got {c.target_period}")
+    _check(0.0 < c.tau <= 1.0, f"--tau must be in (0, 1], got {c.tau}")
+    _check(c.batch_size >= 1, f"--batch-size must be >= 1, got {c.batch_size}")
+    _check(c.buffer_size >= 1, f"--buffer-size must be >= 1, got {c.buffer_size}")
+    _check(
         c.batch_size <= c.buffer_size,
         f"--batch-size ({c.batch_size}) cannot exceed --buffer-size ({c.buffer_size})",
     )
-    check(
+    _check(
         c.num_envs <= c.buffer_size,
         f"--num-envs ({c.num_envs}) cannot exceed --buffer-size ({c.buffer_size})",
     )
-    check(c.precision in PRECISIONS, f"--precision must be one of {', '.join(PRECISIONS)}, got {c.precision!r}")
-    check(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), f"--hidden needs positive widths, got {c.hidden}")
-    check(
+    _check(c.precision in PRECISIONS, f"--precision must be one of {', '.join(PRECISIONS)}, got {c.precision!r}")
+    _check(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), f"--hidden needs positive widths, got {c.hidden}")
+    _check(
         c.max_grad_norm is None or c.max_grad_norm > 0,
         f"--max-grad-norm must be > 0, got {c.max_grad_norm}",
     )
@@ -335,38 +345,34 @@ def _validate_one(c: Config) -> Config:
 
 def _validate_run(c: Config) -> Config:
     """The exploration, schedule and run-length half of `_validate_one`."""
-    def check(ok: bool, msg: str) -> None:
-        if not ok:
-            raise ConfigError(msg)
-
-    check(c.eps_schedule in EPS_SCHEDULES, f"--eps-schedule must be one of {', '.join(EPS_SCHEDULES)}")
-    check(c.eps_decay_unit in EPS_DECAY_UNITS, f"--eps-decay-unit must be one of {', '.join(EPS_DECAY_UNITS)}")
-    check(0.0 <= c.eps_min <= 1.0, f"--eps-min must be in [0, 1], got {c.eps_min}")
-    check(0.0 <= c.eps_start <= 1.0, f"--eps-start must be in [0, 1], got {c.eps_start}")
-    check(c.eps_min <= c.eps_start, f"--eps-min ({c.eps_min}) cannot exceed --eps-start ({c.eps_start})")
-    check(0.0 < c.eps_decay <= 1.0, f"--eps-decay must be in (0, 1], got {c.eps_decay}")
-    check(c.eps_decay_steps >= 1, f"--eps-decay-steps must be >= 1, got {c.eps_decay_steps}")
-    check(c.learning_starts >= 0, f"--learning-starts must be >= 0, got {c.learning_starts}")
-    check(
+    _check(c.eps_schedule in EPS_SCHEDULES, f"--eps-schedule must be one of {', '.join(EPS_SCHEDULES)}")
+    _check(c.eps_decay_unit in EPS_DECAY_UNITS, f"--eps-decay-unit must be one of {', '.join(EPS_DECAY_UNITS)}")
+    _check(0.0 <= c.eps_min <= 1.0, f"--eps-min must be in [0, 1], got {c.eps_min}")
+    _check(0.0 <= c.eps_start <= 1.0, f"--eps-start must be in [0, 1], got {c.eps_start}")
+    _check(c.eps_min <= c.eps_start, f"--eps-min ({c.eps_min}) cannot exceed --eps-start ({c.eps_start})")
+    _check(0.0 < c.eps_decay <= 1.0, f"--eps-decay must be in (0, 1], got {c.eps_decay}")
+    _check(c.eps_decay_steps >= 1, f"--eps-decay-steps must be >= 1, got {c.eps_decay_steps}")
+    _check(c.learning_starts >= 0, f"--learning-starts must be >= 0, got {c.learning_starts}")
+    _check(
         c.learning_starts <= c.buffer_size,
         f"--learning-starts ({c.learning_starts}) cannot exceed --buffer-size ({c.buffer_size})",
     )
-    check(c.updates_per_step >= 1, f"--updates-per-step must be >= 1, got {c.updates_per_step}")
-    check(c.num_envs >= 1, f"--num-envs must be >= 1, got {c.num_envs}")
-    check(len(c.seeds) >= 1, "--seeds needs at least one seed")
-    check(len(set(c.seeds)) == len(c.seeds), f"--seeds must be distinct, got {list(c.seeds)}")
-    check(all(s >= 0 for s in c.seeds), f"--seeds must be >= 0, got {list(c.seeds)}")
-    check(c.total_steps >= 1, f"--total-steps must be >= 1, got {c.total_steps}")
-    check(c.max_episodes is None or c.max_episodes >= 1, f"--max-episodes must be >= 1, got {c.max_episodes}")
-    check(c.eval_episodes >= 0, f"--eval-episodes must be >= 0, got {c.eval_episodes}")
-    check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
-    check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")
-    check(c.checkpoint_every >= 0, f"--checkpoint-every must be >= 0, got {c.checkpoint_every}")
-    check(c.env_workers >= 0, f"--env-workers must be >= 0 (0: from the free cores), got {c.env_workers}")
-    check(c.devices >= 0, f"--devices must be >= 0 (0: all local devices), got {c.devices}")
-    check(c.env_step_timeout > 0, f"--env-step-timeout must be > 0 seconds, got {c.env_step_timeout}")
-    check(c.keep_checkpoints >= 1, f"--keep-checkpoints must be >= 1, got {c.keep_checkpoints}")
-    check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")
+    _check(c.updates_per_step >= 1, f"--updates-per-step must be >= 1, got {c.updates_per_step}")
+    _check(c.num_envs >= 1, f"--num-envs must be >= 1, got {c.num_envs}")
+    _check(len(c.seeds) >= 1, "--seeds needs at least one seed")
+    _check(len(set(c.seeds)) == len(c.seeds), f"--seeds must be distinct, got {list(c.seeds)}")
+    _check(all(s >= 0 for s in c.seeds), f"--seeds must be >= 0, got {list(c.seeds)}")
+    _check(c.total_steps >= 1, f"--total-steps must be >= 1, got {c.total_steps}")
+    _check(c.max_episodes is None or c.max_episodes >= 1, f"--max-episodes must be >= 1, got {c.max_episodes}")
+    _check(c.eval_episodes >= 0, f"--eval-episodes must be >= 0, got {c.eval_episodes}")
+    _check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
+    _check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")
+    _check(c.checkpoint_every >= 0, f"--checkpoint-every must be >= 0, got {c.checkpoint_every}")
+    _check(c.env_workers >= 0, f"--env-workers must be >= 0 (0: from the free cores), got {c.env_workers}")
+    _check(c.devices >= 0, f"--devices must be >= 0 (0: all local devices), got {c.devices}")
+    _check(c.env_step_timeout > 0, f"--env-step-timeout must be > 0 seconds, got {c.env_step_timeout}")
+    _check(c.keep_checkpoints >= 1, f"--keep-checkpoints must be >= 1, got {c.keep_checkpoints}")
+    _check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")
     return c
 
 

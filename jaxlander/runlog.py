@@ -194,3 +194,19 @@ def write_summary(run_dir: Path, summary: dict) -> None:
     tmp = run_dir / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2) + "\n")
     tmp.replace(run_dir / "summary.json")
+
+
+def print_summary(out, s: dict) -> None:
+    """The lines `jaxlander train` prints at the end: the run's totals, then one line per agent."""
+    print(f"run: {out}  ({s['env_steps']:,} env steps in {s['wall_s']:.1f} s, "
+          f"{s['env_steps_per_s'] or 0:,.0f} env steps/s)")
+    for a in s["agents"]:
+        solved = (f"solved at episode {a['solved_episode']} ({a['solved_env_steps']:,} steps, {a['solved_wall_s']:.1f} s)"
+                  if a["solved_episode"] is not None else "not solved")
+        if a.get("diverged_at") is not None:
+            solved += f", diverged at env step {a['diverged_at']}"
+        ev = f", eval {a['eval_mean']:.1f} ± {a['eval_std']:.1f}" if a["eval_mean"] is not None else ""
+        m100 = a["final_mean100"]
+        label = " ".join(f"{k}={a[k]}" for k in s["varied"] if a[k] != "")
+        print(f"  {label + ' ' if label else ''}seed {a['seed']}: {a['episodes']} episodes, "
+              f"mean100 {m100 if m100 is None else round(m100, 1)}, {solved}{ev}")

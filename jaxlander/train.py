@@ -51,7 +51,7 @@ class TrainingError(RuntimeError):
 
 
 class Interrupted(Exception):
-    """SIGINT or SIGTERM arrived: a checkpoint was saved and training stopped."""
+    """SIGINT, SIGTERM or SIGUSR2 (SLURM's preemption warning): a checkpoint was saved, training stopped."""
 
     def __init__(self, signum: int, path):
         self.signum, self.path = signum, path
@@ -88,7 +88,7 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callb
     the envs in a process of their own on another core). callbacks: `callbacks.Callback`s called
     at episode ends, log points and checkpoints. track: tracking.Tracking, the trackers of the logs.
     Returns a TrainResult whose `summary` is what summary.json holds. Raises TrainingError when an
-    env fails or every agent diverges, Interrupted after SIGINT/SIGTERM (a checkpoint saved).
+    env fails or every agent diverges, Interrupted after SIGINT/SIGTERM/SIGUSR2 (a checkpoint saved).
     """
     config = validate(config)
     track = tracking.checked(track)
@@ -149,7 +149,7 @@ def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks
 
 @contextlib.contextmanager
 def _signals_to(run: "_Run"):
-    """SIGINT and SIGTERM set a flag the loop checks once per vector step (main thread only)."""
+    """SIGINT, SIGTERM and SIGUSR2 set a flag the loop checks once per vector step (main thread only)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -157,7 +157,7 @@ def _signals_to(run: "_Run"):
     def handler(signum, frame):
         run.stop_signal = signum
 
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR2)}
     try:
         yield
     finally:

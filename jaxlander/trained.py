@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxlander import checkpoint
+from jaxlander import checkpoint, shards
 from jaxlander.config import members
 
 PARAMS = ("best", "final")
@@ -61,17 +61,27 @@ class Policy:
 
 
 def load_policies(run_dir, params: str | None = None) -> list:
-    """Every agent of the run in `run_dir` as a Policy, in the run's order (one checkpoint read)."""
+    """Every agent of the run in `run_dir` as a Policy, in the run's order (one checkpoint read; a
+    sharded study's are read from its shards' checkpoints, in study order)."""
     if params is not None and params not in PARAMS:
         raise PolicyError(f"params must be one of {', '.join(PARAMS)}, got {params!r}")
     if params == "best":
         raise PolicyError(f"{run_dir} has no best params (this jaxlander does not evaluate during training); "
                           f"use params='final'")
+    if shards.is_study(run_dir):  # a sharded study: every shard's agents, under their study indices
+        study = shards.open_study(run_dir)
+        return sorted((_with_index(p, study.agents[i][p.index]) for i in range(study.n)
+                       for p in load_policies(study.shard_dir(i), params)), key=lambda p: p.index)
     loaded = checkpoint.load_latest(Path(run_dir))
     agent = loaded.population.agent
     stacked = loaded.state.params
     return [Policy(agent, jax.tree.map(lambda x, i=i: x[i], stacked), loaded.spec, m, i, "final")
             for i, m in enumerate(members(loaded.config))]
+
+
+def _with_index(policy: Policy, index: int) -> Policy:
+    policy.index = index
+    return policy
 
 
 def load_policy(run_dir, agent: int = 0, params: str | None = None) -> Policy:

@@ -1,0 +1,69 @@
+"""`--launcher ray` on a Ray cluster of two nodes of one CPU each (ray.cluster_utils.Cluster, plus
+a head without CPUs that runs no shard): the merged study equals one population, and a shard whose
+node is removed while it trains is retried on the other node, resumes from its checkpoint, and the
+study still equals the uninterrupted one. Skipped only where the `[ray]` extra is not installed."""
+
+import os
+import signal
+import time
+
+import pytest
+
+from jaxlander import checkpoint, shards
+
+from study_support import STUDY, assert_same_results, reference, run_cli, start_cli  # noqa: F401
+
+ray = pytest.importorskip("ray")
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from ray.cluster_utils import Cluster
+
+    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 0})
+    for _ in range(2):
+        c.add_node(num_cpus=1)
+    c.wait_for_nodes()
+    yield c
+    c.shutdown()
+
+
+def ray_args(cluster, out):
+    return ["train", *STUDY, "--shards", "2", "--launcher", "ray", "--ray-address", cluster.address,
+            "--cpus-per-shard", "1", "--out", out]
+
+
+def test_ray_shards_equal_one_population(cluster, reference, tmp_path):
+    out = tmp_path / "study"
+    p = run_cli(*ray_args(cluster, out))
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "looks node-local (it is under /tmp)" in p.stderr  # pytest's tmp_path is on this machine only
+    assert_same_results(out, reference)
+    study = shards.open_study(out)
+    assert all(len(shards.attempts(study, i)) == 1 and shards.attempts(study, i)[0]["node"] for i in range(2))
+
+
+def test_a_shard_whose_node_is_removed_resumes_on_the_other_node(cluster, reference, tmp_path):
+    out, log = tmp_path / "study", tmp_path / "driver.log"
+    proc = start_cli(*ray_args(cluster, out), log=log)
+    shard_dir, t = out / "shards" / "1", time.time()
+    while not (out.is_dir() and checkpoint.checkpoints(shard_dir)):  # shard 1 trains and has checkpointed
+        assert proc.poll() is None, log.read_text()
+        assert time.time() - t < 600, "shard 1 made no checkpoint"
+        time.sleep(0.005)
+    first = shards.attempts(shards.open_study(out), 1)[0]
+    node = next(n for n in cluster.worker_nodes if n.node_id == first["node"])
+    seen = checkpoint.checkpoints(shard_dir)[0].name
+    cluster.remove_node(node, allow_graceful=False)
+    try:
+        os.kill(first["pid"], signal.SIGKILL)  # a lost machine takes its processes with it
+    except ProcessLookupError:
+        pass
+    assert not (shard_dir / "summary.json").exists(), "shard 1 finished before its node was removed"
+    assert proc.wait(timeout=600) == 0, log.read_text()
+    tries = shards.attempts(shards.open_study(out), 1)
+    assert len(tries) >= 2 and tries[-1]["node"] != first["node"]
+    assert tries[-1]["resumes_from"] is not None and tries[-1]["resumes_from"] >= seen
+    assert_same_results(out, reference)
+    cluster.add_node(num_cpus=1)
