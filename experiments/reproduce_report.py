@@ -1,6 +1,7 @@
 """Rerun the report's whole comparison, with 10 seeds per configuration, in one command.
 
     python experiments/reproduce_report.py [--seeds 0-9] [--workers 2] [--seeds-per-shard N] [--max-live 6]
+                                           [--launcher local|ray] [--ray-address ADDR]
                                            [--eps-decay-unit update] [--configs ...] [--out DIR] [--analyze-only]
 
 Trains, with the report preset (1 env, 1 update per step, buffer 1,000,000, stop when the
@@ -10,13 +11,16 @@ Trains, with the report preset (1 env, 1 update per step, buffer 1,000,000, stop
   DDQN hard 200  ... every 200
   DDQN hard 400  ... every 400
   DDQN soft      Double DQN with Polyak target updates, tau = 0.005 (the report's future work)
-All configurations × seeds are mixed populations: each shard of `--seeds-per-shard` seeds (by
-default the seeds split evenly over the workers: 5 on a 2-core machine, so 2 populations of 25
-agents) is one vmapped program of every configuration × those seeds, in its own process pinned to
-a core; a core that finishes takes the next shard. Each program trains `--max-live` of its agents
-at a time, and a waiting agent starts in the slot of each one that solves (jaxlander's
---max-live), so the program stays at its most efficient width (6 here) until its last agents. Writes,
-under --out: runs/shard*/ (each a jaxlander run directory), results.md, results.json and figures. `--analyze-only` redoes the tables and figures from existing runs.
+All configurations × seeds are one sharded study (`jaxlander train --shards N --launcher local|ray`):
+each shard of about `--seeds-per-shard` seeds (by default the seeds split evenly over the workers:
+5 on a 2-core machine, so 2 populations of 25 agents) is one vmapped program of every configuration
+× those seeds, in its own process on its own cores (`--launcher local`, `--workers` at once) or a
+Ray task (`--launcher ray`). Each program trains `--max-live` of its agents at a time, and a
+waiting agent starts in the slot of each one that solves (jaxlander's --max-live), so the program
+stays at its most efficient width (6 here) until its last agents. Writes, under --out: runs/study/
+(the study: its merged logs and summary, and shards/<i>/, each a jaxlander run directory),
+results.md, results.json and figures. `--analyze-only` redoes the tables and figures from existing
+runs (older results hold runs/shard*/ instead, one run directory per population; both are read).
 
 Needs the `[experiments]` extra (rliable) for the IQM and its bootstrap confidence intervals.
 """
@@ -26,8 +30,8 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import multiprocessing as mp
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -74,14 +78,8 @@ def study_config(labels, seeds, eps_unit: str, max_episodes: int, eval_episodes:
     )
 
 
-def _worker(config_dict: dict, out: str, core: int) -> None:
-    from jaxlander import Config, train
-
-    train(Config.from_dict(config_dict), out=out, progress=False, pin_cpu=core)
-
-
 def _last_rate(run_dir: Path):
-    """(env steps/s, agents logged) from the newest rows of a running worker's metrics.csv."""
+    """The env steps/s of the newest row of a running shard's metrics.csv (None before its first)."""
     path = run_dir / "metrics.csv"
     if not path.exists():
         return None
@@ -93,57 +91,49 @@ def _last_rate(run_dir: Path):
 def run(args, labels, seeds) -> float:
     """Train every (configuration, seed); returns the wall-clock seconds.
 
-    The seeds are cut into shards of `--seeds-per-shard`; each shard is one mixed population (every
-    configuration × its seeds) in a fresh process pinned to a free core, and a core that finishes
-    takes the next shard. Within a shard, `--max-live` agents train at once and the next waiting
-    agent takes the slot of each that stops: a program whose agents stop one by one shrinks (a
-    population of 2 runs at ~2,300 env steps/s a core here, one of 5 or 6 at ~2,900).
+    The study is one `jaxlander train --shards N` (jaxlander/launch.py) in runs/study/: its agents
+    (every configuration × every seed) are cut seed by seed into shards of about
+    `--seeds-per-shard` seeds × every configuration, each one mixed population and run directory.
+    `--launcher local` runs them as processes on this machine, `--workers` at once, each on its own
+    cores; `--launcher ray` as Ray tasks. Within a shard, `--max-live` agents train at once and the
+    next waiting agent takes the slot of each that stops: a program whose agents stop one by one
+    shrinks (a population of 2 runs at ~2,300 env steps/s a core here, one of 5 or 6 at ~2,900).
+    The merged runs/study/ reads as one run directory (study-wide agent indices).
     """
     runs = args.out / "runs"
     if runs.exists() and any(runs.iterdir()):
         sys.exit(f"reproduce_report: {runs} already holds runs; use --analyze-only or another --out")
+    runs.mkdir(parents=True, exist_ok=True)
     k = max(1, args.seeds_per_shard or -(-len(seeds) // max(1, args.workers)))
-    shards = [seeds[i:i + k] for i in range(0, len(seeds), k)]
-    workers = max(1, min(args.workers, len(shards)))
-    ctx = mp.get_context("spawn")  # no fork after JAX has started threads
-    pending = list(enumerate(shards))
-    running: dict = {}  # core -> (process, run dir)
-    done = 0
-    t0 = last_print = time.perf_counter()
+    n = -(-len(seeds) // k)
+    cfg = study_config(labels, seeds, args.eps_decay_unit, args.max_episodes, args.eval_episodes, args.max_live)
+    (args.out / "study-config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
+    cpus = max(1, len(os.sched_getaffinity(0)) // max(1, args.workers))
+    cmd = [sys.executable, "-m", "jaxlander.cli", "train", "--config", str(args.out / "study-config.json"),
+           "--shards", str(n), "--launcher", args.launcher, "--cpus-per-shard", str(cpus), "--out",
+           str(runs / "study"), "--no-progress"] + (["--ray-address", args.ray_address] if args.ray_address else [])
     print(f"training {len(labels)} configurations x {len(seeds)} seeds = {len(labels) * len(seeds)} agents "
-          f"in {len(shards)} mixed populations of {len(labels) * k} ({args.max_live or 'all'} training at once), "
-          f"on {workers} cores (one process each)",
-          flush=True)
-    while pending or running:
-        for core in range(workers):
-            if core not in running and pending:
-                i, shard = pending.pop(0)
-                cfg = study_config(labels, shard, args.eps_decay_unit, args.max_episodes, args.eval_episodes,
-                                   args.max_live)
-                out = runs / f"shard{i:02d}"
-                p = ctx.Process(target=_worker, args=(cfg.to_dict(), str(out), core), daemon=False)
-                p.start()
-                running[core] = (p, out)
+          f"in {n} mixed populations of about {len(labels) * k} ({args.max_live or 'all'} training at once), "
+          f"launcher {args.launcher}, {cpus} core{'s' * (cpus != 1)} each", flush=True)
+    t0 = last_print = time.perf_counter()
+    proc = subprocess.Popen(cmd)
+    while proc.poll() is None:
         time.sleep(1)
-        for core, (p, out) in list(running.items()):
-            if not p.is_alive():
-                p.join()
-                if p.exitcode != 0:
-                    for q, _ in running.values():
-                        q.terminate()
-                    sys.exit(f"reproduce_report: the population in {out} failed with exit code {p.exitcode}")
-                del running[core]
-                done += 1
         if time.perf_counter() - last_print >= 30:
             last_print = time.perf_counter()
-            rates = [_last_rate(out) for _, out in running.values()]
+            shard_dirs = sorted((runs / "study" / "shards").glob("*"))
+            running = [d for d in shard_dirs if not (d / "summary.json").exists()]
+            rates = [_last_rate(d) for d in running]
             print(f"[{last_print - t0:6.0f} s] aggregate {sum(r or 0 for r in rates):,.0f} env steps/s "
-                  f"(per core: {', '.join('-' if r is None else f'{r:,.0f}' for r in rates)}; "
-                  f"{done}/{len(shards)} populations done)", flush=True)
+                  f"(per shard: {', '.join('-' if r is None else f'{r:,.0f}' for r in rates)}; "
+                  f"{len(shard_dirs) - len(running)}/{n} populations done)", flush=True)
+    if proc.returncode != 0:
+        sys.exit(f"reproduce_report: the study in {runs / 'study'} failed with exit code {proc.returncode} "
+                 f"(continue it with: jaxlander train --resume {runs / 'study'})")
     wall = time.perf_counter() - t0
-    (args.out / "study.json").write_text(json.dumps({"wall_s": wall, "workers": workers, "seeds": seeds,
-                                                     "seeds_per_shard": k, "max_live": args.max_live,
-                                                     "configs": labels}, indent=2) + "\n")
+    (args.out / "study.json").write_text(json.dumps({"wall_s": wall, "workers": args.workers, "seeds": seeds,
+                                                     "seeds_per_shard": k, "shards": n, "launcher": args.launcher,
+                                                     "max_live": args.max_live, "configs": labels}, indent=2) + "\n")
     return wall
 
 
@@ -159,7 +149,8 @@ def label_of(variant) -> str:
 
 
 def collect(out: Path):
-    """{label: [agent dicts with 'returns']} from every worker's summary.json and episodes.csv."""
+    """{label: [agent dicts with 'returns']} from each run's summary.json and episodes.csv: the merged
+    study (runs/study/, study-wide agent indices) or older results' one run per population."""
     groups: dict = {}
     walls, steps = [], 0
     for summary_path in sorted((out / "runs").glob("*/summary.json")):
@@ -415,7 +406,11 @@ def main():
     ap.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS), metavar="LABEL",
                     help=f"configurations to train (default all: {', '.join(CONFIGS)})")
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
-                    help="cores, each running one population process at a time (default 2)")
+                    help="populations training at once with --launcher local, each on its share of the "
+                         "cores (default 2)")
+    ap.add_argument("--launcher", choices=["local", "ray"], default="local",
+                    help="run the shards as local processes or as Ray tasks (jaxlander train --launcher)")
+    ap.add_argument("--ray-address", default=None, help="the Ray cluster (default $RAY_ADDRESS, else a local Ray)")
     ap.add_argument("--seeds-per-shard", type=int, default=None,
                     help="seeds per population: each is every configuration x this many seeds "
                          "(default: the seeds split evenly over the workers)")

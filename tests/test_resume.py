@@ -257,7 +257,7 @@ def test_kill_9_ten_times_then_the_same_result(kill_reference, tmp_path):
     assert not glob.glob(str(run / "checkpoints" / ".tmp-*"))
 
 
-@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGUSR2, 140)])
 def test_signal_saves_a_checkpoint_and_exits_cleanly(cli_reference, tmp_path, sig, code):
     run = tmp_path / "run"
     proc = start("train", *CLI_RUN, "--checkpoint-every", "100000", "--out", run)
