@@ -105,6 +105,9 @@ def _check_flags(ns) -> None:
         if others or _explicit_config_flags(ns) or ns.preset:
             raise UsageError("--merge OUT merges a finished study as it is; give it alone")
         return
+    if ns.shards is None and ns.shard is None and not (ns.resume is not None and shards.is_study(ns.resume)):
+        raise UsageError(f"{', '.join('--' + f.replace('_', '-') for f in given)} {'need' if len(given) > 1 else 'needs'} "
+                         f"--shards N, --shard I/N or --resume of a sharded study")
     if ns.shards is not None and ns.shard is not None:
         raise UsageError("give --shards N (launch them all) or --shard I/N (run one here), not both")
     if ns.shards is not None and ns.resume is not None:

@@ -165,7 +165,7 @@ def test_every_config_field_is_a_flag_with_help(capsys):
     assert info.value.code == 0
     help_text = capsys.readouterr().out
     for f in dataclasses.fields(cli.Config):
-        if f.name == "variants":  # filled from flags given several values, not a flag itself
+        if f.name in ("variants", "agent_subset"):  # filled from flags given several values / by --shards
             continue
         assert "--" + f.name.replace("_", "-") in help_text, f.name
     assert "--no-stop-when-solved" in help_text

@@ -125,6 +125,7 @@ def test_a_second_launch_on_a_study_refuses_or_resumes_and_changes_nothing(local
     pytest.param(["--shards", "2", "--ray-address", "localhost:1"], "need --launcher ray", id="address-without-ray"),
     pytest.param(["--shard", "0/2", "--launcher", "local"], "runs one shard in this process", id="shard-launcher"),
     pytest.param(["--shards", "2", "--cpus-per-shard", "0"], "--cpus-per-shard must be >= 1", id="no-cpus"),
+    pytest.param(["--launcher", "local"], "--launcher needs --shards N", id="launcher-without-shards"),
 ])
 def test_bad_shard_flags_are_one_line_and_write_nothing(tmp_path, capsys, args, fragment):
     out = tmp_path / "study"
