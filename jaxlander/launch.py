@@ -49,7 +49,7 @@ def add_flags(parser) -> None:
                         help="the Ray cluster (default $RAY_ADDRESS; neither: a local Ray starts)")
     parser.add_argument("--cpus-per-shard", type=int, default=None, metavar="K",
                         help="cores each shard claims and runs on (local default: this machine's cores / "
-                             "shards; ray default: 1 + --env-workers, or 2)")
+                             "shards, a local Ray too; on a Ray cluster: 1 + --env-workers, or 2)")
     parser.add_argument("--gpus-per-shard", type=float, default=None, metavar="G",
                         help="GPUs (or a fraction) each Ray task asks for")
     parser.add_argument("--retries", type=int, default=None, metavar="R",
@@ -238,7 +238,13 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, retries
     """Run shards `todo` as `python -m jaxlander.cli <argv(i)>` processes, `parallel` at once, each
     restarted up to `retries` times if it dies. Returns 0, 1 (a shard failed) or 128 + signal."""
     pending, running, tries, failed = list(todo), {}, {i: 0 for i in todo}, []
-    stop = _Forward(running)
+
+    def forward(signum):
+        for p, _ in list(running.values()):
+            if p.poll() is None:
+                p.send_signal(signum)
+
+    stop = StopSignals(forward)
     print(f"jaxlander: {len(todo)} shard{'s' * (len(todo) != 1)} of {study.out}, {parallel} at once on "
           f"{cpus} core{'s' * (cpus != 1)} each; logs in {study.out / 'launch'}", flush=True)
     with stop:
@@ -263,14 +269,18 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, retries
                     failed.append(i)
                     print(f"jaxlander: shard {i}/{study.n} failed (exit {code}): {_last_line(study, i)}", flush=True)
     if stop.signum is not None:
-        print(f"jaxlander: interrupted by {signal.Signals(stop.signum).name}; the shards saved checkpoints; "
-              f"continue with: jaxlander train --resume {study.out}", file=sys.stderr)
-        return 128 + stop.signum
+        return interrupted(study, stop.signum)
     if failed:
         print(f"jaxlander: error: shard{'s' * (len(failed) > 1)} {', '.join(map(str, failed))} failed (their "
               f"logs: {study.out / 'launch'}); the others are kept", file=sys.stderr)
         return 1
     return 0
+
+
+def interrupted(study: shards.Study, signum: int) -> int:
+    print(f"jaxlander: interrupted by {signal.Signals(signum).name}; the shards saved checkpoints; "
+          f"continue with: jaxlander train --resume {study.out}", file=sys.stderr)
+    return 128 + signum
 
 
 def _start(study: shards.Study, i: int, argv: list) -> subprocess.Popen:
@@ -287,14 +297,14 @@ def _last_line(study: shards.Study, i: int) -> str:
     return lines[-1].strip() if lines else f"no output (see {log})"
 
 
-class _Forward:
-    """While the launcher waits: SIGINT, SIGTERM and SIGUSR2 are passed on to every running shard
-    (which checkpoints and exits) and no further shard is started."""
+class StopSignals:
+    """While a launcher waits: SIGINT, SIGTERM and SIGUSR2 are recorded in `signum` and handed to
+    `forward(signum)` (the local launcher passes them on to its shards); no shard starts after."""
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGUSR2)
 
-    def __init__(self, running: dict):
-        self.running, self.signum, self.old = running, None, {}
+    def __init__(self, forward=None):
+        self.forward, self.signum, self.old = forward, None, {}
 
     def __enter__(self):
         self.old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
@@ -306,9 +316,8 @@ class _Forward:
 
     def _handle(self, signum, frame):
         self.signum = signum
-        for p, _ in list(self.running.values()):
-            if p.poll() is None:
-                p.send_signal(signum)
+        if self.forward is not None:
+            self.forward(signum)
 
 
 def _warn(msg: str) -> None:

@@ -4,12 +4,15 @@ A task runs `jaxlander train --resume OUT --shard i/N` in its worker process (`m
 every attempt gets a fresh process whose JAX threads can still be pinned, and whose memory is
 returned when it ends). It asks Ray for --cpus-per-shard CPUs (default 1 + --env-workers, or 2:
 the loop and one env worker) and --gpus-per-shard GPUs, and claims that many free cores of its
-node (cores.py), so shards that Ray puts on one node do not share cores.
+node (cores.py), so shards that Ray puts on one node do not share cores. A local Ray (no cluster
+address) shares this machine's cores out as the local launcher does.
 
 Ray restarts a task whose worker or node died (`max_retries`); the new attempt resumes from the
 shard's newest checkpoint. A shard stopped by a signal (preemption) raises ShardInterrupted,
 which Ray retries too; one that fails (exit 1 or 2: an env error, bad input) raises ShardFailed,
-which it does not. A retry may start while the dead attempt's process is still exiting on its
+which it does not. SIGINT, SIGTERM or SIGUSR2 to the launcher cancels the tasks: Ray then
+interrupts each one's main thread as a SIGINT would, so the shard checkpoints and stops, for
+`--resume OUT` to continue. A retry may start while the dead attempt's process is still exiting on its
 node; it waits up to LOCK_WAIT_S for the shard directory's lock instead of failing on it.
 
 OUT must be on storage every node sees (a shared filesystem); a path that looks node-local is
@@ -25,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from jaxlander import shards
+from jaxlander import cores, shards
 from jaxlander.rundir import RunDirLocked, run_lock
 
 LOCK_WAIT_S = 120.0
@@ -90,7 +93,8 @@ def launch(study: shards.Study, todo: list, ns) -> int:
     if why:
         print(f"jaxlander: warning: {study.out} looks node-local ({why}); every Ray node must see it "
               f"(a shared filesystem)", file=sys.stderr, flush=True)
-    cpus = ns.cpus_per_shard or default_cpus(study.config)
+    # A local Ray shares this machine's cores out as the local launcher does.
+    cpus = ns.cpus_per_shard or (default_cpus(study.config) if address else max(1, len(cores.allowed()) // len(todo)))
     ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING, log_to_driver=True)
     try:
         task = ray.remote(max_calls=1)(shard_task).options(
@@ -105,10 +109,18 @@ def launch(study: shards.Study, todo: list, ns) -> int:
 
 
 def _wait(ray, study: shards.Study, refs: dict) -> int:
-    failed, t0 = [], time.perf_counter()
-    try:
+    """Wait for every task. SIGINT, SIGTERM or SIGUSR2 cancels them: Ray interrupts each task's main
+    thread as a SIGINT would, so each shard checkpoints and stops (not retried: it was cancelled)."""
+    from jaxlander.launch import StopSignals, interrupted
+
+    failed, t0, cancelled = [], time.perf_counter(), False
+    with StopSignals() as stop:
         while refs:
-            ready, _ = ray.wait(list(refs), num_returns=1)
+            if stop.signum is not None and not cancelled:
+                for ref in refs:
+                    ray.cancel(ref)
+                cancelled = True
+            ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.5)
             for ref in ready:
                 i = refs.pop(ref)
                 try:
@@ -116,14 +128,13 @@ def _wait(ray, study: shards.Study, refs: dict) -> int:
                     print(f"jaxlander: shard {i}/{study.n} finished ({time.perf_counter() - t0:.1f} s since launch)",
                           flush=True)
                 except ray.exceptions.RayError as exc:
-                    failed.append(i)
-                    cause = getattr(exc, "cause", None) or exc
-                    print(f"jaxlander: shard {i}/{study.n} failed: {' '.join(str(cause).split())[:300]}", flush=True)
-    except KeyboardInterrupt:
-        for ref in refs:
-            ray.cancel(ref)
-        print(f"jaxlander: interrupted; continue with: jaxlander train --resume {study.out}", file=sys.stderr)
-        return 130
+                    if not cancelled:
+                        failed.append(i)
+                        cause = getattr(exc, "cause", None) or exc
+                        print(f"jaxlander: shard {i}/{study.n} failed: {' '.join(str(cause).split())[:300]}",
+                              flush=True)
+    if stop.signum is not None:
+        return interrupted(study, stop.signum)
     if failed:
         print(f"jaxlander: error: shard{'s' * (len(failed) > 1)} {', '.join(map(str, failed))} failed; the others "
               f"are kept", file=sys.stderr)

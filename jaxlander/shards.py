@@ -138,7 +138,7 @@ def create(out, config: Config, n: int, fresh: bool) -> Study:
 
 def _write_once(path: Path, text: str) -> None:
     """Create `path` holding `text` unless it exists; a reader never sees it half written."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.tmp")  # unique across nodes
     tmp.write_text(text)
     try:
         os.link(tmp, path)  # fails if another process made it first

@@ -67,3 +67,23 @@ def test_a_shard_whose_node_is_removed_resumes_on_the_other_node(cluster, refere
     assert tries[-1]["resumes_from"] is not None and tries[-1]["resumes_from"] >= seen
     assert_same_results(out, reference)
     cluster.add_node(num_cpus=1)
+
+
+def test_sigusr2_to_the_driver_stops_the_tasks_and_resume_finishes_the_study(cluster, reference, tmp_path):
+    out, log = tmp_path / "study", tmp_path / "driver.log"
+    proc = start_cli(*ray_args(cluster, out), log=log)
+    t = time.time()
+    while not all(checkpoint.checkpoints(out / "shards" / str(i)) for i in range(2)):
+        assert proc.poll() is None, log.read_text()
+        assert time.time() - t < 600, "no checkpoints"
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGUSR2)
+    assert proc.wait(timeout=300) == 128 + signal.SIGUSR2, log.read_text()
+    assert "interrupted by SIGUSR2" in log.read_text() and f"--resume {out}" in log.read_text()
+    stopped = [i for i in range(2) if not (out / "shards" / str(i) / "summary.json").exists()]
+    assert stopped, "both shards finished before the signal"
+    p = run_cli("train", "--resume", out, "--launcher", "ray", "--ray-address", cluster.address, "--cpus-per-shard", "1")
+    assert p.returncode == 0, p.stdout + p.stderr
+    for i in stopped:  # continued from a checkpoint, not started again
+        assert shards.attempts(shards.open_study(out), i)[-1]["resumes_from"] is not None
+    assert_same_results(out, reference)
