@@ -95,6 +95,26 @@ def test_sigusr2_stops_the_shards_and_resume_finishes_the_study(reference, tmp_p
 
 
 @pytest.mark.slow
+def test_a_killed_shard_is_restarted_by_the_local_launcher_from_its_checkpoint(reference, tmp_path):
+    out, log = tmp_path / "study", tmp_path / "launcher.log"
+    proc = start_cli("train", *STUDY, "--shards", "2", "--out", out, log=log)
+    t = time.time()
+    while not (out.is_dir() and checkpoint.checkpoints(out / "shards" / "1")):
+        assert proc.poll() is None, log.read_text()
+        assert time.time() - t < 600, "shard 1 made no checkpoint"
+        time.sleep(0.005)
+    first = shards.attempts(shards.open_study(out), 1)[0]
+    seen = checkpoint.checkpoints(out / "shards" / "1")[0].name
+    os.kill(first["pid"], signal.SIGKILL)
+    assert not (out / "shards" / "1" / "summary.json").exists(), "shard 1 finished before it was killed"
+    assert proc.wait(timeout=600) == 0, log.read_text()
+    assert "shard 1/2 died (exit -9); restarting it from its newest checkpoint" in log.read_text()
+    tries = shards.attempts(shards.open_study(out), 1)
+    assert len(tries) == 2 and tries[1]["resumes_from"] >= seen
+    assert_same_results(out, reference)
+
+
+@pytest.mark.slow
 def test_a_second_launch_on_a_study_refuses_or_resumes_and_changes_nothing(local_study, capsys):
     def files():
         return {p: p.read_bytes() for p in local_study.rglob("*") if p.is_file() and p.name != ".lock"}
