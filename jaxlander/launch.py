@@ -27,7 +27,7 @@ import sys
 import time
 from pathlib import Path
 
-from jaxlander import cores, shards
+from jaxlander import cores, rundir, shards
 from jaxlander.config import ConfigError
 
 LAUNCHERS = ("local", "ray")
@@ -78,13 +78,13 @@ def main(ns) -> int:
         return 0
     if ns.shard is not None:
         return run_one(ns, study, shards.parse_shard(ns.shard)[0])
-    todo = study.unfinished()
     cores.release(cores.held())  # the CLI's early claim: this process only waits, the shards take the cores
-    if todo:
-        code = _launcher(ns)(study, todo, ns)
+    with rundir.run_lock(study.out):  # one launcher per study: a second one (say a second --resume) stops here
+        todo = study.unfinished()
+        code = _launcher(ns)(study, todo, ns) if todo else 0
         if code != 0:
             return code
-    print_summary(study.out, merge(study.out))
+        print_summary(study.out, merge(study.out))
     return 0
 
 

@@ -183,3 +183,14 @@ def test_split_is_seed_major_with_sizes_within_one():
         got = shards.split(config, n)
         assert sorted(g for s in got for g in s) == list(range(6))
         assert max(map(len, got)) - min(map(len, got)) <= 1
+
+
+def test_a_second_launcher_on_a_running_study_stops_at_once(tmp_path, capsys):
+    from jaxlander import rundir
+
+    config = grid(lambda algo: preset("report", algo), {"seeds": (0, 1)}, {"lr": (1e-3, 3e-3)})
+    study = shards.create(tmp_path / "study", config, 2, fresh=True)
+    with rundir.run_lock(study.out):  # as the first launcher holds it while its shards train
+        code, _, err = run_main(capsys, "train", "--resume", study.out, "--no-pin-cpu")
+    assert code == 2 and err.count("\n") == 1 and "is in use" in err, err
+    assert not (study.out / "shards").exists() and not (study.out / "launch").exists()
