@@ -35,10 +35,10 @@ def ray_args(cluster, out):
 
 
 def test_ray_shards_equal_one_population(cluster, reference, tmp_path):
-    out = tmp_path / "study"
-    p = run_cli(*ray_args(cluster, out))
-    assert p.returncode == 0, p.stdout + p.stderr
-    assert "looks node-local (it is under /tmp)" in p.stderr  # pytest's tmp_path is on this machine only
+    out, log = tmp_path / "study", tmp_path / "driver.log"
+    proc = start_cli(*ray_args(cluster, out), log=log)
+    assert proc.wait(timeout=600) == 0, log.read_text()[-5000:]
+    assert "looks node-local (it is under /tmp)" in log.read_text()  # pytest's tmp_path is on this machine only
     assert_same_results(out, reference)
     study = shards.open_study(out)
     assert all(len(shards.attempts(study, i)) == 1 and shards.attempts(study, i)[0]["node"] for i in range(2))
