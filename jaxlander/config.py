@@ -162,6 +162,9 @@ class Config:
     """Per-agent overrides of VARIABLE_FIELDS, as ((name, value), ...) per variant: the population
     trains every variant with every seed. Empty means one variant, this config itself. The CLI
     fills it from flags given several values (a grid)."""
+    agent_subset: Tuple[int, ...] = ()
+    """The agents of the study (the members of this config without this field) that this run
+    trains, by study index: a shard (--shards, --shard; see jaxlander/shards.py). Empty: all."""
 
     def replace(self, **changes) -> "Config":
         return dataclasses.replace(self, **changes)
@@ -176,7 +179,7 @@ class Config:
         if unknown:
             raise ConfigError(f"unknown config keys: {', '.join(sorted(unknown))}")
         d = dict(d)
-        for key in ("hidden", "seeds"):
+        for key in ("hidden", "seeds", "agent_subset"):
             if key in d:
                 d[key] = tuple(d[key])
         if "variants" in d:
@@ -207,8 +210,10 @@ def variant_configs(c: Config) -> list:
 
 
 def members(c: Config) -> list:
-    """The population's agents in order, variant-major: one single-seed Config each."""
-    return [v.replace(seeds=(s,)) for v in variant_configs(c) for s in c.seeds]
+    """The population's agents in order, variant-major: one single-seed Config each (only those of
+    `c.agent_subset` where it is set)."""
+    every = [v.replace(seeds=(s,), agent_subset=()) for v in variant_configs(c) for s in c.seeds]
+    return [every[g] for g in c.agent_subset] if c.agent_subset else every
 
 
 def varied(c: Config) -> list:
@@ -306,7 +311,12 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
 
 def validate(c: Config) -> Config:
     """Return `c` if it can be trained; raise ConfigError with a one-line reason otherwise (each
-    config's own rules are in validation.py; this checks a grid's variants, then each member)."""
+    config's own rules are in validation.py; this checks a shard's agents, a grid's variants, then
+    each member)."""
+    study = len(c.seeds) * max(1, len(c.variants))  # agent_subset indexes the study's agents
+    if not (list(c.agent_subset) == sorted(set(c.agent_subset)) and all(0 <= g < study for g in c.agent_subset)):
+        raise ConfigError(f"agent_subset must list distinct agents 0-{study - 1} in increasing order, "
+                          f"got {list(c.agent_subset)}")
     if not c.variants:
         return _check_one(c)
     seen = set()

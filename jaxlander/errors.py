@@ -14,7 +14,7 @@ class TrainingError(RuntimeError):
 
 
 class Interrupted(Exception):
-    """SIGINT or SIGTERM arrived: a checkpoint was saved and training stopped."""
+    """SIGINT, SIGTERM or SIGUSR2 (SLURM's preemption warning): a checkpoint was saved, training stopped."""
 
     def __init__(self, signum: int, path):
         self.signum, self.path = signum, path

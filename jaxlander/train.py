@@ -73,7 +73,7 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callb
     the envs in a process of their own on another core). callbacks: `callbacks.Callback`s called
     at episode ends, log points and checkpoints. track: tracking.Tracking, the trackers of the logs.
     Returns a TrainResult whose `summary` is what summary.json holds. Raises TrainingError when an
-    env fails or every agent diverges, Interrupted after SIGINT/SIGTERM (a checkpoint saved).
+    env fails or every agent diverges, Interrupted after SIGINT/SIGTERM/SIGUSR2 (a checkpoint saved).
     """
     config = validate(config)
     track = tracking.checked(track)
@@ -134,7 +134,7 @@ def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks
 
 @contextlib.contextmanager
 def _signals_to(run: "_Run"):
-    """SIGINT and SIGTERM set a flag the loop checks once per vector step (main thread only)."""
+    """SIGINT, SIGTERM and SIGUSR2 set a flag the loop checks once per vector step (main thread only)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -142,7 +142,7 @@ def _signals_to(run: "_Run"):
     def handler(signum, frame):
         run.stop_signal = signum
 
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR2)}
     try:
         yield
     finally:

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxlander import checkpoint
+from jaxlander import checkpoint, shards
 from jaxlander.config import members
 from jaxlander.evaluation import best_params
 
@@ -63,9 +63,14 @@ class Policy:
 
 
 def load_policies(run_dir, params: str | None = None) -> list:
-    """Every agent of the run in `run_dir` as a Policy, in the run's order (one checkpoint read)."""
+    """Every agent of the run in `run_dir` as a Policy, in the run's order (one checkpoint read; a
+    sharded study's are read from its shards' checkpoints, in study order)."""
     if params is not None and params not in PARAMS:
         raise PolicyError(f"params must be one of {', '.join(PARAMS)}, got {params!r}")
+    if shards.is_study(run_dir):  # a sharded study: every shard's agents, under their study indices
+        study = shards.open_study(run_dir)
+        return sorted((_with_index(p, study.agents[i][p.index]) for i in range(study.n)
+                       for p in load_policies(study.shard_dir(i), params)), key=lambda p: p.index)
     loaded = checkpoint.load_latest(Path(run_dir))
     agent, final = loaded.population.agent, loaded.state.params
     best = best_params(loaded.host_arrays, final)
@@ -80,6 +85,11 @@ def load_policies(run_dir, params: str | None = None) -> list:
         stacked = best if source == "best" else final
         policies.append(Policy(agent, jax.tree.map(lambda x, i=i: x[i], stacked), loaded.spec, m, i, source))
     return policies
+
+
+def _with_index(policy: Policy, index: int) -> Policy:
+    policy.index = index
+    return policy
 
 
 def load_policy(run_dir, agent: int = 0, params: str | None = None) -> Policy:
