@@ -268,11 +268,17 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, retries
                 elif stop.signum is None:
                     failed.append(i)
                     print(f"jaxlander: shard {i}/{study.n} failed (exit {code}): {_last_line(study, i)}", flush=True)
-    if stop.signum is not None:
-        return interrupted(study, stop.signum)
+    return outcome(study, stop.signum, failed, f" (their logs: {study.out / 'launch'})")
+
+
+def outcome(study: shards.Study, signum, failed: list, where: str = "") -> int:
+    """A launcher's exit status once its shards are done: 128 + signal after a stop signal, 1 if a
+    shard failed (named on stderr with `where` its logs are), else 0."""
+    if signum is not None:
+        return interrupted(study, signum)
     if failed:
-        print(f"jaxlander: error: shard{'s' * (len(failed) > 1)} {', '.join(map(str, failed))} failed (their "
-              f"logs: {study.out / 'launch'}); the others are kept", file=sys.stderr)
+        print(f"jaxlander: error: shard{'s' * (len(failed) > 1)} {', '.join(map(str, failed))} failed{where}; "
+              f"the others are kept", file=sys.stderr)
         return 1
     return 0
 

@@ -111,7 +111,7 @@ def launch(study: shards.Study, todo: list, ns) -> int:
 def _wait(ray, study: shards.Study, refs: dict) -> int:
     """Wait for every task. SIGINT, SIGTERM or SIGUSR2 cancels them: Ray interrupts each task's main
     thread as a SIGINT would, so each shard checkpoints and stops (not retried: it was cancelled)."""
-    from jaxlander.launch import StopSignals, interrupted
+    from jaxlander.launch import StopSignals, outcome
 
     failed, t0, cancelled = [], time.perf_counter(), False
     with StopSignals() as stop:
@@ -133,10 +133,4 @@ def _wait(ray, study: shards.Study, refs: dict) -> int:
                         cause = getattr(exc, "cause", None) or exc
                         print(f"jaxlander: shard {i}/{study.n} failed: {' '.join(str(cause).split())[:300]}",
                               flush=True)
-    if stop.signum is not None:
-        return interrupted(study, stop.signum)
-    if failed:
-        print(f"jaxlander: error: shard{'s' * (len(failed) > 1)} {', '.join(map(str, failed))} failed; the others "
-              f"are kept", file=sys.stderr)
-        return 1
-    return 0
+    return outcome(study, stop.signum, failed)

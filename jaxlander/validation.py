@@ -9,12 +9,14 @@ from __future__ import annotations
 from jaxlander.config import (TARGET_UPDATES, LOSSES, EPS_SCHEDULES, EPS_DECAY_UNITS, PRECISIONS, PRESET_NAMES, SOLVED_BY, PARAMS, Config, ConfigError)
 
 
+def check(ok: bool, msg: str) -> None:
+    """Raise ConfigError(msg) unless `ok`."""
+    if not ok:
+        raise ConfigError(msg)
+
+
 def check_one(c: Config) -> Config:
     """Return `c` if one agent of it can be trained; raise ConfigError naming the flag otherwise."""
-    def check(ok: bool, msg: str) -> None:
-        if not ok:
-            raise ConfigError(msg)
-
     targets = td_targets()
     check(c.algo in targets, f"--algo must be one of {', '.join(targets)}, got {c.algo!r}")
     check(
@@ -56,10 +58,6 @@ def check_one(c: Config) -> Config:
 
 def _validate_run(c: Config) -> Config:
     """The exploration, schedule and run-length half of `check_one`."""
-    def check(ok: bool, msg: str) -> None:
-        if not ok:
-            raise ConfigError(msg)
-
     check(c.eps_schedule in EPS_SCHEDULES, f"--eps-schedule must be one of {', '.join(EPS_SCHEDULES)}")
     check(c.eps_decay_unit in EPS_DECAY_UNITS, f"--eps-decay-unit must be one of {', '.join(EPS_DECAY_UNITS)}")
     check(0.0 <= c.eps_min <= 1.0, f"--eps-min must be in [0, 1], got {c.eps_min}")
