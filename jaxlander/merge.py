@@ -1,4 +1,5 @@
-"""Merge a finished study's shards into OUT's own episodes.csv, metrics.csv and summary.json.
+"""Merge a finished study's shards into OUT's own episodes.csv, metrics.csv, evals.csv (where the
+shards evaluated during training) and summary.json.
 
 The merged files have a single run's format (the same columns, the same summary keys), with each
 agent under its study index (shards.py: shard i's agent j is study agent agents[i][j]), so
@@ -21,7 +22,7 @@ import json
 import os
 from pathlib import Path
 
-from jaxlander.runlog import LOG_FILES, write_summary
+from jaxlander.runlog import EVAL_LOG, LOG_FILES, write_summary
 from jaxlander.shards import Study, open_study
 
 ADDED = ("env_steps", "compile_s", "env_steps_per_s", "peak_training_agents", "env_workers")
@@ -41,7 +42,8 @@ def merge(out) -> dict:
         raise MergeError(f"{study.out}: shard{'s' * (len(missing) > 1)} {', '.join(map(str, missing))} of {study.n} "
                          f"{'are' if len(missing) > 1 else 'is'} not finished; continue with: "
                          f"jaxlander train --resume {study.out}")
-    for name in LOG_FILES:
+    evals = (EVAL_LOG,) if (study.shard_dir(0) / EVAL_LOG).exists() else ()  # every shard has one, or none
+    for name in LOG_FILES + evals:
         _merge_csv(study, name)
     summaries = [json.loads((study.shard_dir(i) / "summary.json").read_text()) for i in range(study.n)]
     merged = merged_summary(study, summaries)

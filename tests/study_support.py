@@ -1,6 +1,6 @@
 """Shared by the sharded-study tests: a tiny study, its one-population reference, comparisons.
 
-STUDY is 4 CartPole agents (2 learning rates x 2 seeds). `--shards 2` cuts it seed-major into
+STUDY is 4 CartPole agents (2 learning rates x 2 seeds), evaluated every 500 env steps. `--shards 2` cuts it seed-major into
 shards of 2 agents (study agents 0, 2 and 1, 3), each one program of width 2. The reference trains
 the same 4 agents as one population with --max-live 2, so it too runs them in programs of width
 2: only programs of equal width are bitwise equal (jaxlander/population.py), so this is the
@@ -23,7 +23,8 @@ TESTS = Path(__file__).parent
 STUDY = ["--env-id", "CartPole-v1", "--preset", "report", "--seeds", "0", "1", "--lr", "0.001", "0.003",
          "--max-live", "2", "--buffer-size", "5000", "--learning-starts", "100", "--batch-size", "32",
          "--hidden", "16", "16", "--total-steps", "1500", "--log-every", "250", "--checkpoint-every", "250",
-         "--keep-checkpoints", "10", "--eval-episodes", "2", "--no-stop-when-solved", "--no-progress"]
+         "--keep-checkpoints", "10", "--eval-episodes", "2", "--eval-every", "500", "--eval-during-episodes", "2",
+         "--no-stop-when-solved", "--no-progress"]
 TIMING = ("wall_s", "env_steps_per_s", "solved_wall_s", "started_wall_s")
 
 
@@ -63,8 +64,9 @@ def summary(path: Path) -> dict:
 
 
 def assert_same_results(study: Path, single: Path) -> None:
-    """Episodes, metrics (env steps, losses, Q, ε) and the summary (evaluations included) equal."""
-    for name in ("episodes.csv", "metrics.csv"):
+    """Episodes, metrics (env steps, losses, Q, ε), the evaluations during training and the summary
+    (the final evaluations included) equal."""
+    for name in ("episodes.csv", "metrics.csv", "evals.csv"):
         assert rows(study / name) == rows(single / name), name
     assert summary(study / "summary.json") == summary(single / "summary.json")
     assert len(summary(study / "summary.json")["agents"]) == 4

@@ -54,7 +54,7 @@ def test_shards_by_hand_then_merge_give_the_same_directory(local_study, tmp_path
     assert code == 0 and stdout.startswith(f"run: {out}"), err
     for name in ("config.json", "study.json"):
         assert (out / name).read_bytes() == (local_study / name).read_bytes()
-    for name in ("episodes.csv", "metrics.csv"):
+    for name in ("episodes.csv", "metrics.csv", "evals.csv"):
         assert rows(out / name) == rows(local_study / name)
     assert summary(out / "summary.json") == summary(local_study / "summary.json")
 
