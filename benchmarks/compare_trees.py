@@ -39,6 +39,8 @@ if __name__ == "__main__":
         changes["seeds"] = tuple(changes["seeds"])
     cfg = preset(name, "double_dqn").replace(total_steps=steps, eval_episodes=0, stop_when_solved=False,
                                              checkpoint_every=0, **changes)
+    if getattr(cfg, "eval_every", 0):  # the training loop's speed: without the fast preset's evaluations
+        cfg = cfg.replace(eval_every=0, solved_by="train")
     from jaxlander.train import train
     pin = "worker" if envworker.supported() else True
     print(json.dumps(train(cfg, pin_cpu=pin).summary["env_steps_per_s"]))

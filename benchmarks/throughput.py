@@ -50,7 +50,7 @@ SETTINGS = {
     "report": lambda: preset("report", "double_dqn"),
     "env8": lambda: preset("report", "double_dqn").replace(num_envs=8, updates_per_step=8),
     "pop8": lambda: preset("report", "double_dqn").replace(seeds=tuple(range(8))),
-    "fast": lambda: preset("fast", "double_dqn"),
+    "fast": lambda: preset("fast", "double_dqn").replace(eval_every=0, solved_by="train"),  # the loop without evaluations
 }
 
 

@@ -37,7 +37,8 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Config:
-    """Everything that decides a training run. The defaults are the `fast` preset."""
+    """Everything that decides a training run. The defaults are the `fast` preset's learner; the
+    preset adds its evaluation-based stop (FAST_EVALUATION)."""
 
     env_id: str = "LunarLander-v3"
     """Gymnasium env id; needs a flat Box observation space and a Discrete action space."""
@@ -141,11 +142,20 @@ class Config:
     eval_every: int = 0
     """Env steps (per agent) between greedy evaluations during training, on evaluation envs of the
     agent's own (their own seeds, so training is unchanged); the best params are kept. 0: none."""
+    eval_starts: int = 0
+    """Env steps (per agent) before the first evaluation during training: evaluations run at the
+    multiples of --eval-every from here on, each on the start states it would have had anyway."""
     eval_during_episodes: int = 10
     """Greedy episodes of each evaluation during training (--eval-every)."""
     solved_by: Literal["train", "eval"] = "train"
-    """What counts as solved: `train`, the mean of the last 100 training episodes; `eval`, the mean
-    of a greedy evaluation during training (needs --eval-every), each reaching --solved-threshold."""
+    """What counts as solved: `train`, the mean of the last 100 training episodes; `eval`, the score
+    (--eval-lcb-z) of a greedy evaluation during training (needs --eval-every), each reaching
+    --solved-threshold."""
+    eval_lcb_z: float = 0.0
+    """Score each evaluation during training by its mean minus this many standard errors (a lower
+    confidence bound: std / sqrt(episodes - 1) each), for the best params and for --solved-by eval.
+    0: the plain mean. A lander that sometimes crashes has a wide spread, so its few lucky episodes
+    neither stop it nor become its best."""
     params: Literal["best", "final"] = "best"
     """The params the final evaluation's eval_mean reports: `best` (the best evaluation during
     training, where an agent has one) or `final`; final_eval_mean is always the final params'."""
@@ -265,6 +275,10 @@ def grid(base_for, given: dict, lists: dict) -> Config:
     return first.replace(variants=tuple(variants))
 
 
+FAST_EVALUATION = dict(eval_every=10_000, eval_starts=50_000, eval_during_episodes=30, solved_by="eval", eval_lcb_z=2.0)
+"""What the fast preset adds to the Config defaults: evaluation during training decides its stop."""
+
+
 def preset(name: str, algo: str = "double_dqn") -> Config:
     """The named preset for `algo`.
 
@@ -303,10 +317,13 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
     if name == "report":
         return report
     # fast: the report's learner on 4 envs with 4 gradient steps per vector step (the same replay
-    # ratio), and a target net for DQN too. Measured in BENCHMARKS.md: 5/5 seeds solve, median
-    # 152k env steps (the report preset: 148k-298k), with a 4x shorter host loop per env step.
-    # The Config defaults are this preset (a test checks the two stay equal).
-    return Config(algo=algo)
+    # ratio), and a target net for DQN too (BENCHMARKS.md, "How the fast preset was chosen"). It
+    # stops by evaluation (issue 12): every 10,000 env steps from 50,000 on, 30 greedy episodes
+    # (none of seeds 0-9 lands before 60,000), and an agent stops
+    # once their mean less 2 standard errors reaches 200; its best params are those of the best
+    # such bound. The Config defaults are this preset's learner without the evaluations, so that a
+    # config.json from before them still reads as the run it was (tests/test_identical_results.py).
+    return Config(algo=algo, **FAST_EVALUATION)
 
 
 def validate(c: Config) -> Config:

@@ -58,7 +58,9 @@ def evaluate(
         returns = [[] for _ in range(num_agents * m)]
         running = np.zeros(num_agents * m)
         while left.any():
-            key, k = jax.random.split(key)
+            k = key
+            if epsilon:  # greedy actions do not read the key: no split per step (a dispatch each)
+                key, k = jax.random.split(key)
             actions = np.asarray(act(params, obs.reshape(num_agents, m, -1), k, epsilon)).reshape(-1)
             for i in np.flatnonzero(left):
                 o, reward, term, trunc, _ = subs[i].step(actions[i] + spec.action_start)

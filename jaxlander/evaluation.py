@@ -3,7 +3,10 @@
 "Solved" by the mean of the last 100 ε-greedy episodes says little about the greedy agent taken
 at that moment (issue 12: of five seeds solved so, one evaluated at −74). So every `--eval-every`
 env steps an agent plays `--eval-during-episodes` greedy episodes on evaluation envs of its own,
-and its best params by evaluation mean are kept, stacked over agents, on the device.
+and its best params by evaluation score are kept, stacked over agents, on the device. The score
+is the mean or, with --eval-lcb-z z, the mean less z standard errors: a lower confidence bound, so
+that ten lucky episodes of a lander that sometimes crashes neither stop it (--solved-by eval) nor
+become its best (a seed scored 231.7 on 10 episodes and 96.5 on 100).
 
 - The evaluation envs are fresh envs seeded from a stream of their own (the agent's seed and the
   evaluation's number; evaluate.evaluate), and the evaluation reads the params without touching
@@ -58,6 +61,8 @@ class Evaluation:
     def __init__(self, config, population, spec, records, agent_configs, warn):
         self.config, self.spec, self.records, self.warn = config, spec, records, warn
         self.population, self.every = population, config.eval_every
+        # The first evaluation: the first multiple of --eval-every at or past --eval-starts.
+        self.first = max(1, -(-config.eval_starts // self.every)) * self.every if self.every else math.inf
         self.rules = StopRules.of(config)
         self.act = make_eval_act(population) if self.every else None
         self.best = None  # stacked params of every agent, zeros until its first evaluation
@@ -72,7 +77,13 @@ class Evaluation:
 
     def next_at(self, g: int) -> float:
         """The env step of agent `g`'s next evaluation (inf without evaluations)."""
-        return (self.records[g].evals + 1) * self.every if self.every else math.inf
+        return max(self.first, (self.records[g].evals + 1) * self.every) if self.every else math.inf
+
+    def number(self, rec) -> int:
+        """The number of agent `rec`'s next evaluation: its start states are stream STREAM + number.
+        Evaluations skipped before --eval-starts keep their numbers, so the later ones play the
+        start states they would have played without the skip."""
+        return max(rec.evals, self.first // self.every - 1)
 
     def next_stop(self, g: int) -> float:
         """The env step of agent `g` from which a step may stop it: its --total-steps, or its next
@@ -115,13 +126,13 @@ class Evaluation:
         params = slots.population.unpack(slots.packed).params  # (slots, ...); read before the next donation
         agents = [slots.index[p] for p in due]
         recs = [self.records[g] for g in agents]
-        returns = evaluate(self.population, jax.tree.map(lambda x: x[np.asarray(due)], params), self.spec,
-                           self.config.eval_during_episodes, agent_seeds=[r.seed for r in recs],
-                           stream=STREAM + recs[0].evals, act=self.act) if _same_number(recs) else None
-        if returns is None:  # agents at different evaluation numbers (--max-live): one call each
+        if len({self.number(r) for r in recs}) > 1:  # agents at different evaluation numbers (--max-live): one call each
             for p in due:
                 self.evaluate_slots(slots, [p], log, wall)
             return
+        returns = evaluate(self.population, jax.tree.map(lambda x: x[np.asarray(due)], params), self.spec,
+                           self.config.eval_during_episodes, agent_seeds=[r.seed for r in recs],
+                           stream=STREAM + self.number(recs[0]), act=self.act)
         improved = np.zeros(len(slots.index), bool)
         for p, rec, ret in zip(due, recs, returns):
             improved[p] = self._record(rec, ret, wall)
@@ -133,11 +144,12 @@ class Evaluation:
         """Enter an evaluation's returns in agent record `rec`; whether it is the agent's best so far."""
         rec.evals = rec.env_steps // self.every
         rec.eval_mean, rec.eval_std = float(np.mean(returns)), float(np.std(returns))
+        score = eval_score(rec.eval_mean, rec.eval_std, len(returns), self.config.eval_lcb_z)
         rules = self.rules
-        if rules.solved_by == "eval" and rec.solved_episode is None and rec.eval_mean >= rules.solved_threshold:
+        if rules.solved_by == "eval" and rec.solved_episode is None and score >= rules.solved_threshold:
             mark_solved(rec, rules, rec.env_steps, wall)
-        if rec.best_eval_mean is None or rec.eval_mean > rec.best_eval_mean:
-            rec.best_eval_mean, rec.best_eval_env_steps = rec.eval_mean, rec.env_steps
+        if rec.best_eval_score is None or score > rec.best_eval_score:
+            rec.best_eval_mean, rec.best_eval_score, rec.best_eval_env_steps = rec.eval_mean, score, rec.env_steps
             return True
         return False
 
@@ -173,8 +185,10 @@ class Evaluation:
         return FinalEval(returns, final, sources)
 
 
-def _same_number(recs) -> bool:
-    return len({r.evals for r in recs}) == 1
+def eval_score(mean: float, std: float, episodes: int, z: float) -> float:
+    """An evaluation's score (--eval-lcb-z): its mean less z standard errors, std / sqrt(episodes - 1)
+    with `std` the episodes' own (ddof 0); the mean itself when z is 0."""
+    return mean - z * std / math.sqrt(max(episodes - 1, 1)) if z else mean
 
 
 def best_params(arrays: dict, template):

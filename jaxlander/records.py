@@ -39,6 +39,7 @@ class AgentRecord:
     eval_std: float | None = None
     best_eval_mean: float | None = None  # the best evaluation so far, and the env step it was at
     best_eval_env_steps: int | None = None
+    best_eval_score: float | None = None  # its score (--eval-lcb-z; the mean when 0)
     last100: deque = field(default_factory=lambda: deque(maxlen=100))
 
     @property
@@ -47,14 +48,15 @@ class AgentRecord:
 
     STATE = ("returns", "env_steps", "active", "solved_episode", "solved_env_steps", "solved_wall_s",
              "started_wall_s", "diverged_at", "diverged_reason", "evals", "eval_mean", "eval_std", "best_eval_mean",
-             "best_eval_env_steps")
+             "best_eval_env_steps", "best_eval_score")
 
     def to_json(self) -> dict:
         return {k: getattr(self, k) for k in self.STATE}
 
     def load_json(self, d: dict) -> None:
+        older = {"started_wall_s": 0.0, "best_eval_score": d.get("best_eval_mean")}  # what older checkpoints lack
         for k in self.STATE:
-            setattr(self, k, d.get(k, 0.0) if k == "started_wall_s" else d[k])
+            setattr(self, k, d[k] if k in d else older[k])
         self.last100 = deque(self.returns[-100:], maxlen=100)
 
 

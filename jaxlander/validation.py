@@ -6,6 +6,8 @@ config.py holds the fields, presets and grids, and this the checks that grow wit
 
 from __future__ import annotations
 
+import math
+
 from jaxlander.config import (TARGET_UPDATES, LOSSES, EPS_SCHEDULES, EPS_DECAY_UNITS, PRECISIONS, PRESET_NAMES, SOLVED_BY, PARAMS, Config, ConfigError)
 
 
@@ -79,9 +81,14 @@ def _validate_run(c: Config) -> Config:
     check(c.max_episodes is None or c.max_episodes >= 1, f"--max-episodes must be >= 1, got {c.max_episodes}")
     check(c.eval_episodes >= 0, f"--eval-episodes must be >= 0, got {c.eval_episodes}")
     check(c.eval_every >= 0, f"--eval-every must be >= 0 (0: no evaluation during training), got {c.eval_every}")
+    check(c.eval_starts >= 0, f"--eval-starts must be >= 0, got {c.eval_starts}")
     check(c.eval_during_episodes >= 1, f"--eval-during-episodes must be >= 1, got {c.eval_during_episodes}")
     check(c.solved_by in SOLVED_BY, f"--solved-by must be one of {', '.join(SOLVED_BY)}, got {c.solved_by!r}")
-    check(c.solved_by == "train" or c.eval_every > 0, "--solved-by eval needs --eval-every N (N > 0)")
+    check(c.solved_by == "train" or c.eval_every > 0,
+          "--solved-by eval needs --eval-every N (N > 0); add --solved-by train to train without evaluations")
+    check(math.isfinite(c.eval_lcb_z) and c.eval_lcb_z >= 0, f"--eval-lcb-z must be a number >= 0, got {c.eval_lcb_z}")
+    check(c.eval_lcb_z == 0 or c.eval_during_episodes >= 2,
+          "--eval-lcb-z needs --eval-during-episodes >= 2 (a standard error needs two episodes)")
     check(c.params in PARAMS, f"--params must be one of {', '.join(PARAMS)}, got {c.params!r}")
     check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
     check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")

@@ -25,7 +25,8 @@ def cases() -> dict:
         seeds=(0, 1), total_steps=3000, log_every=500, checkpoint_every=1000, keep_checkpoints=10, eval_episodes=2,
         stop_when_solved=True)
     fast = preset("fast", "double_dqn").replace(
-        seeds=(0,), total_steps=8000, log_every=1000, checkpoint_every=2000, keep_checkpoints=10, eval_episodes=2)
+        seeds=(0,), total_steps=8000, log_every=1000, checkpoint_every=2000, keep_checkpoints=10, eval_episodes=2,
+        eval_every=0, solved_by="train")  # the preset as it was at 6986649, before its evaluations
     # A mixed report grid (DQN without a target net beside Double DQN) of 4 agents, 2 live at a time.
     max_live = grid(lambda algo: preset("report", algo),
                     dict(seeds=(0, 1), max_live=2, max_episodes=10, total_steps=3000, log_every=400,

@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from jaxlander.config import Config, ConfigError, field_docs, preset, validate
+from jaxlander.config import FAST_EVALUATION, Config, ConfigError, field_docs, preset, validate
 
 from support import pinned_config
 
@@ -91,7 +91,8 @@ def test_report_preset():
 
 
 def test_fast_preset_and_unknown_presets():
-    assert preset("fast") == Config(preset="fast")
+    assert preset("fast") == Config(preset="fast", **FAST_EVALUATION)
+    assert (preset("fast").solved_by, Config().solved_by, Config().eval_every) == ("eval", "train", 0)
     assert preset("fast", "dqn").algo == "dqn"
     validate(preset("fast"))
     with pytest.raises(ConfigError, match="unknown preset"):
@@ -102,9 +103,12 @@ def test_fast_preset_and_unknown_presets():
 
 def test_fast_preset_is_the_report_learner_on_four_envs():
     # The tuned preset measured in BENCHMARKS.md: the report's learner with a target net for DQN
-    # too, on 4 envs with 4 gradient steps per vector step (the report's replay ratio of 1).
+    # too, on 4 envs with 4 gradient steps per vector step (the report's replay ratio of 1), that
+    # stops by a greedy evaluation's lower bound (issue 12).
     for algo in ("dqn", "double_dqn"):
-        expected = preset("report", algo).replace(target_update="hard", num_envs=4, updates_per_step=4, preset="fast")
+        expected = preset("report", algo).replace(target_update="hard", num_envs=4, updates_per_step=4, preset="fast",
+                                                  eval_every=10_000, eval_starts=50_000, eval_during_episodes=30,
+                                                  solved_by="eval", eval_lcb_z=2.0)
         assert preset("fast", algo) == expected
 
 

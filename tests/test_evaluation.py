@@ -130,6 +130,56 @@ def test_solved_by_eval_stops_the_agent_at_its_first_good_evaluation(tmp_path):
     assert rec.solved_episode == int(rows[-1]["episode"])
 
 
+def test_eval_score_is_the_mean_less_z_standard_errors():
+    assert evaluation.eval_score(200.0, 30.0, 10, 2.0) == pytest.approx(200.0 - 2 * 30.0 / 3.0)
+    assert evaluation.eval_score(187.5, 55.0, 10, 0.0) == 187.5  # z 0: the mean itself, bit for bit
+
+
+def test_lcb_score_decides_the_stop_and_the_best_params():
+    """With --eval-lcb-z 2 an evaluation counts by mean − 2 std / sqrt(n − 1): four episodes
+    300, 300, 100, 100 (mean 200, std 100: score 200 − 200/√3 = 84.5) neither solve nor stay best
+    once 215, 225, 215, 225 come (mean 220, std 5: score 214.2, solved); a later 400, 400, 0, 400
+    (mean 300, std 173.2: score 100) has the higher mean but is not the best."""
+    from jaxlander.agent import make_agent
+    from jaxlander.population import Population
+
+    cfg = pinned_config(hidden=(8,), eval_every=100, eval_during_episodes=4, solved_by="eval", eval_lcb_z=2.0,
+                        stop_when_solved=True)
+    rec = AgentRecord(0, 0, cfg)
+    ev = Evaluation(cfg, Population(make_agent(cfg, 8, 4), 1), None, [rec], [cfg], print)
+    rec.env_steps = 100
+    assert ev._record(rec, np.array([300.0, 300.0, 100.0, 100.0]), 1.0)
+    assert rec.solved_episode is None and rec.active and rec.best_eval_score == pytest.approx(200 - 200 / 3 ** 0.5)
+    rec.env_steps = 200
+    assert ev._record(rec, np.array([215.0, 225.0, 215.0, 225.0]), 2.0)
+    assert rec.solved_env_steps == 200 and not rec.active
+    assert (rec.best_eval_mean, rec.best_eval_env_steps) == (220.0, 200)
+    assert rec.best_eval_score == pytest.approx(220 - 10 / 3 ** 0.5)
+    rec.env_steps = 300
+    assert not ev._record(rec, np.array([400.0, 400.0, 0.0, 400.0]), 3.0)
+    assert (rec.eval_mean, rec.best_eval_mean, rec.best_eval_env_steps) == (300.0, 220.0, 200)
+
+
+def test_eval_starts_skips_the_early_evaluations_and_keeps_the_later_ones_exactly(runs, tmp_path):
+    """--eval-starts 500 with --eval-every 300: the first evaluation is at 600, and the ones at 600,
+    900 and 1200 are those of the run that evaluated from 300 (the same start states), as is training."""
+    _, on, _, _ = runs
+    train(WITH_EVAL.replace(eval_starts=500), out=tmp_path / "late")
+    late = without(read_rows(tmp_path / "late", "evals.csv"), "wall_s")
+    assert late == without([r for r in read_rows(on, "evals.csv") if int(r["env_steps"]) >= 600], "wall_s")
+    assert sorted({int(r["env_steps"]) for r in late}) == [600, 900, 1200]
+    for name, timing in (("episodes.csv", ("wall_s",)), ("metrics.csv", ("wall_s", "env_steps_per_s"))):
+        assert without(read_rows(tmp_path / "late", name), *timing) == without(read_rows(on, name), *timing)
+
+
+def test_a_record_from_before_the_score_takes_its_best_mean_as_its_score():
+    rec = AgentRecord(0, 0, pinned_config())
+    saved = {k: v for k, v in rec.to_json().items() if k != "best_eval_score"}
+    saved.update(best_eval_mean=123.5, best_eval_env_steps=40_000)
+    rec.load_json(saved)
+    assert (rec.best_eval_score, rec.best_eval_mean) == (123.5, 123.5)
+
+
 def _watch(gamma=0.9):
     records = [AgentRecord(g, g, pinned_config(gamma=gamma)) for g in range(2)]
     messages = []
@@ -179,6 +229,10 @@ def test_divergence_warning_in_a_training_run(capfd):
     (dict(solved_by="eval"), "--solved-by eval needs --eval-every"),
     (dict(solved_by="greedy"), "--solved-by must be one of train, eval"),
     (dict(params="last"), "--params must be one of best, final"),
+    (dict(eval_starts=-5), "--eval-starts must be >= 0"),
+    (dict(eval_lcb_z=-1.0), "--eval-lcb-z must be a number >= 0"),
+    (dict(eval_lcb_z=float("nan")), "--eval-lcb-z must be a number >= 0"),
+    (dict(eval_every=100, eval_lcb_z=2.0, eval_during_episodes=1), "--eval-lcb-z needs --eval-during-episodes >= 2"),
 ])
 def test_bad_evaluation_settings_are_one_line(changes, fragment):
     with pytest.raises(ConfigError, match=fragment.replace("|", r"\|")) as info:
@@ -198,8 +252,10 @@ def test_cli_train_and_evaluate_with_best_params(runs, tmp_path, capsys):
     assert [p.params_source for p in load_policies(off)] == ["final"] * 3
     with pytest.raises(PolicyError, match="did not evaluate during training"):
         jaxlander.load_policy(off, params="best")
-    code = cli.main(["train", "--solved-by", "eval", "--out", str(tmp_path / "x"), "--no-progress"])
-    assert code == 2 and "--solved-by eval needs --eval-every" in capsys.readouterr().err
+    code = cli.main(["train", "--eval-every", "0", "--out", str(tmp_path / "x"), "--no-progress"])  # the fast preset's --solved-by eval
+    err = capsys.readouterr().err
+    assert code == 2 and "--solved-by eval needs --eval-every" in err and "add --solved-by train" in err
+    assert not (tmp_path / "x").exists()
 
 
 def test_progress_bar_shows_the_latest_evaluation():
@@ -232,7 +288,7 @@ def test_agents_at_different_evaluation_numbers_each_get_their_own_episodes_and_
     slots = Slots(pop, [1, 0], None, pop.pack(state), np.zeros((2, 4)), np.zeros((2, 1)), np.zeros(2), 1)
     records = [AgentRecord(g, s, cfg) for g, s in enumerate(cfg.seeds)]
     records[0].env_steps, records[1].env_steps, records[1].evals = 100, 200, 1
-    records[0].best_eval_mean = np.inf  # agent 0 cannot improve
+    records[0].best_eval_mean = records[0].best_eval_score = np.inf  # agent 0 cannot improve
     ev = Evaluation(cfg, pop, spec, records, [cfg, cfg], print)
     log = _Log()
     ev.evaluate_slots(slots, [0, 1], log, 0.0)
