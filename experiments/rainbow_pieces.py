@@ -1,6 +1,6 @@
 """Rainbow's replay and network pieces on the report preset: Double DQN, each piece alone, all three.
 
-    python experiments/rainbow_pieces.py [--seeds 0-9] [--workers 2] [--configs LABEL ...]
+    python experiments/rainbow_pieces.py [--seeds 0-9] [--workers 2] [--configs LABEL ...] [--max-episodes 1000]
                                          [--out experiments/results/pieces] [--analyze-only]
 
 Each configuration is one population of the seeds, trained by `jaxlander train --preset report`
@@ -46,10 +46,10 @@ def slug(label: str) -> str:
     return label.strip("+").replace(" ", "-")
 
 
-def train_all(labels, seeds, out: Path, workers: int) -> dict:
+def train_all(labels, seeds, out: Path, workers: int, max_episodes: int = MAX_EPISODES) -> dict:
     """Train each configuration's population, `workers` at a time; {label: process wall-clock s}."""
     base = ["--preset", "report", "--algo", "double_dqn", "--seeds", *map(str, seeds), "--max-episodes",
-            str(MAX_EPISODES), "--total-steps", str(MAX_EPISODES * 1000), "--eval-episodes", "100",
+            str(max_episodes), "--total-steps", str(max_episodes * 1000), "--eval-episodes", "100",
             "--log-every", "2000", "--checkpoint-every", "250000", "--no-progress"]
     queue, running, walls = list(labels), {}, {}
     while queue or running:
@@ -72,7 +72,7 @@ def train_all(labels, seeds, out: Path, workers: int) -> dict:
     return walls
 
 
-def analyze(labels, out: Path) -> dict:
+def analyze(labels, out: Path, max_episodes: int = MAX_EPISODES) -> dict:
     np.random.seed(0)  # rliable's bootstrap draws from numpy's global RNG: the same CIs every time
     stats = {}
     for label in labels:
@@ -80,7 +80,7 @@ def analyze(labels, out: Path) -> dict:
         summary = json.loads((run_dir / "summary.json").read_text())
         agents = sorted(summary["agents"], key=lambda a: a["seed"])
         solved = [a for a in agents if a["solved_episode"] is not None]
-        eps = episodes_to_solve(agents, MAX_EPISODES)
+        eps = episodes_to_solve(agents, max_episodes)
         evals = np.array([a["eval_mean"] for a in agents], float)
         stats[label] = {
             "flags": CONFIGS[label], "seeds": [a["seed"] for a in agents], "solved": len(solved), "n": len(agents),
@@ -123,6 +123,7 @@ def main():
     ap.add_argument("--seeds", nargs="+", default=["0-9"])
     ap.add_argument("--workers", type=int, default=2, help="populations training at once")
     ap.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS), metavar="LABEL")
+    ap.add_argument("--max-episodes", type=int, default=MAX_EPISODES, help="episodes before an unsolved agent stops")
     ap.add_argument("--out", type=Path, default=ROOT / "results" / "pieces")
     ap.add_argument("--analyze-only", action="store_true")
     args = ap.parse_args()
@@ -132,8 +133,8 @@ def main():
         sys.exit("rainbow_pieces: needs rliable for the statistics: pip install -e '.[experiments]'")
     labels = [lab for lab in CONFIGS if lab in args.configs]
     if not args.analyze_only:
-        train_all(labels, parse_seeds(args.seeds), args.out, args.workers)
-    print(markdown(analyze(labels, args.out)))
+        train_all(labels, parse_seeds(args.seeds), args.out, args.workers, args.max_episodes)
+    print(markdown(analyze(labels, args.out, args.max_episodes)))
 
 
 if __name__ == "__main__":
