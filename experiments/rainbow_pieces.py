@@ -46,12 +46,12 @@ def slug(label: str) -> str:
     return label.strip("+").replace(" ", "-")
 
 
-def train_all(labels, seeds, out: Path, workers: int, max_episodes: int = MAX_EPISODES) -> dict:
-    """Train each configuration's population, `workers` at a time; {label: process wall-clock s}."""
+def train_all(labels, seeds, out: Path, workers: int, max_episodes: int = MAX_EPISODES) -> None:
+    """Train each configuration's population, `workers` at a time."""
     base = ["--preset", "report", "--algo", "double_dqn", "--seeds", *map(str, seeds), "--max-episodes",
             str(max_episodes), "--total-steps", str(max_episodes * 1000), "--eval-episodes", "100",
             "--log-every", "2000", "--checkpoint-every", "250000", "--no-progress"]
-    queue, running, walls = list(labels), {}, {}
+    queue, running = list(labels), {}
     while queue or running:
         while queue and len(running) < workers:
             label = queue.pop(0)
@@ -66,10 +66,8 @@ def train_all(labels, seeds, out: Path, workers: int, max_episodes: int = MAX_EP
             if proc.poll() is not None:
                 if proc.returncode != 0:
                     sys.exit(f"rainbow_pieces: {label} failed with exit code {proc.returncode}")
-                walls[label] = time.perf_counter() - start
-                print(f"{label}: done in {walls[label]:.0f} s", flush=True)
+                print(f"{label}: done in {time.perf_counter() - start:.0f} s", flush=True)
                 del running[label]
-    return walls
 
 
 def analyze(labels, out: Path, max_episodes: int = MAX_EPISODES) -> dict:
