@@ -308,8 +308,11 @@ class Agent(NamedTuple):
                                     Learner.of(new), samples.batch, new.hp, weights)
         new = _keep_if_inactive(learner.into(new), state, active)
         if self.replay.set_priorities:  # the rows just learned from get their new TD errors' priorities
+            # Non-finite weights (never seen: a sampled row has a positive priority) keep the old ones. Reading
+            # the weights here also orders their reads of the tree before its update, else XLA copies it.
+            write = learn & jnp.all(jnp.isfinite(weights))
             new = new.replace(buffer=self.replay.set_priorities(
-                new.buffer, samples.indices, per.priorities(new.hp.per, out.td_error), learn))
+                new.buffer, samples.indices, per.priorities(new.hp.per, out.td_error), write))
         finite = out.finite & jnp.isfinite(out.q_mean)
         metrics = StepMetrics(loss=out.loss, q_mean=out.q_mean, epsilon=self.epsilon(new), learned=learn,
                               finite=finite)

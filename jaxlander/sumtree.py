@@ -9,7 +9,19 @@ cannot accumulate over millions of updates.
 
 Updates with repeated indices (a minibatch drawn with replacement) are deterministic: each leaf
 touched gets the largest of the values given for it (XLA leaves the order of duplicate
-scatter-sets unspecified; a scatter-max is order-free).
+scatter-sets unspecified, so every copy of a repeated leaf is given that largest value).
+
+In place, or copied twice. Under jit, XLA updates the donated tree in place only when every read
+of it in the same call comes before the first write by data dependence; otherwise it copies the
+whole tree, twice, to keep the reads' view. With a 1M-row buffer that is 2 x 8 MB per agent per
+step: a 10-agent `--prioritized` population ran its fused step at 260 env steps/s instead of ~2,900
+(device-only, this 2-core CPU). Hence three rules, each needed (checked on the compiled HLO):
+- `update` sorts its indices: XLA does not fuse through a sort, so every level's scatter takes its
+  indices from that one array, instead of re-reading the tree in a fused copy of `find`'s last step;
+- the leaves are written by one scatter of the values, not zeroed first and scatter-maxed (the
+  zeroing would not wait for the reads that feed the values);
+- callers make every other read of the tree in the call (the importance weights of the sampled
+  rows, say) feed what they write.
 """
 
 from __future__ import annotations
@@ -46,10 +58,17 @@ def total(tree: jnp.ndarray) -> jnp.ndarray:
 
 def update(tree: jnp.ndarray, indices: jnp.ndarray, values: jnp.ndarray) -> jnp.ndarray:
     """The tree with leaves `indices` (any shape, int32 rows) set to `values` (same shape, >= 0),
-    and every ancestor recomputed. A leaf named twice gets the larger value."""
+    and every ancestor recomputed. A leaf named twice gets the larger value.
+
+    In place under jit only if every other read of `tree` in the same call feeds `values` (see the
+    module docstring)."""
     half = tree.shape[-1] // 2
-    nodes = indices.reshape(-1) + half
-    tree = tree.at[nodes].set(0.0).at[nodes].max(values.reshape(-1).astype(jnp.float32))
+    nodes, values = jax.lax.sort((indices.reshape(-1) + half, values.reshape(-1).astype(jnp.float32)), num_keys=2)
+    # Sorted by leaf, then value: every copy of a repeated leaf takes the last (largest) of its run,
+    # so the duplicates of the one scatter all write the same value.
+    run_ends = jnp.append(nodes[1:] != nodes[:-1], True)
+    position = jnp.arange(nodes.shape[0])
+    tree = tree.at[nodes].set(values[jax.lax.cummin(jnp.where(run_ends, position, nodes.shape[0]), reverse=True)])
     for _ in range(depth(tree)):
         nodes = nodes // 2
         tree = tree.at[nodes].set(tree[2 * nodes] + tree[2 * nodes + 1])

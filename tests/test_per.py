@@ -8,6 +8,7 @@ import numpy as np
 
 from jaxlander import checkpoint, per, replay, sumtree
 from jaxlander.agent import make_agent
+from jaxlander.population import Population
 from jaxlander.train import train
 
 from support import pinned_config
@@ -125,3 +126,19 @@ def test_a_checkpoint_restores_the_priorities_exactly(tmp_path):
     assert np.unique(np.asarray(final.tree)[0, 1024:1024 + 400]).size > 100  # learned priorities, not all 1
     for name in ("tree", "max_priority", "rows", "size", "index"):
         np.testing.assert_array_equal(np.asarray(getattr(loaded.state.buffer, name)), np.asarray(getattr(final, name)))
+
+
+def test_the_compiled_population_calls_update_the_tree_in_place():
+    # sumtree.py's rules: break one and XLA copies the whole tree twice per call (11x slower on a 1M buffer).
+    cfg = pinned_config(prioritized=True, buffer_size=4096, learning_starts=64, batch_size=32, hidden=(8,),
+                        num_envs=2, updates_per_step=2, seeds=(0, 1))
+    pop = Population(make_agent(cfg, OBS_DIM, 4), 2)
+    packed = pop.pack(pop.init_from_seeds(cfg.seeds))
+    rows = np.zeros((2, cfg.num_envs, 3 * OBS_DIM + 4), np.float32)
+    active = np.ones(2, bool)
+    tree = "f32[2,8192]{1,0}"
+    step = pop._step_jit.lower(packed, rows, active).compile().as_text()
+    learn = pop._train_jit.lower(packed, active).compile().as_text()
+    assert step.count(tree) > 0 and learn.count(tree) > 0  # the tree is in both calls, under this name
+    assert step.count(tree + " copy(") == 0
+    assert learn.count(tree + " copy(") == 0
