@@ -63,6 +63,8 @@ def update(tree: jnp.ndarray, indices: jnp.ndarray, values: jnp.ndarray) -> jnp.
     In place under jit only if every other read of `tree` in the same call feeds `values` (see the
     module docstring)."""
     half = tree.shape[-1] // 2
+    if indices.size == 0:
+        return tree
     nodes, values = jax.lax.sort((indices.reshape(-1) + half, values.reshape(-1).astype(jnp.float32)), num_keys=2)
     # Sorted by leaf, then value: every copy of a repeated leaf takes the last (largest) of its run,
     # so the duplicates of the one scatter all write the same value.
