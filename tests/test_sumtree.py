@@ -29,6 +29,12 @@ def test_repeated_indices_take_the_largest_value():
     assert float(sumtree.total(tree)) == 9.25
 
 
+def test_no_indices_leave_the_tree_as_it_is():
+    tree = sumtree.update(sumtree.init(4), jnp.array([0, 1, 2, 3]), jnp.arange(4.0))
+    same = sumtree.update(tree, jnp.zeros((0,), jnp.int32), jnp.zeros((0,)))
+    np.testing.assert_array_equal(np.asarray(same), np.asarray(tree))
+
+
 def test_find_by_hand():
     tree = sumtree.update(sumtree.init(5), jnp.arange(5), jnp.array([1.0, 2.0, 3.0, 4.0, 10.0]))
     # cumulative intervals: [0,1) [1,3) [3,6) [6,10) [10,20)
