@@ -6,11 +6,13 @@
 For each env, trains `experiments/configs/<env>.toml` with 10 seeds (0-9) as one population in
 one `jaxlander train` process (under `nice`), to the env-step budget of rl-baselines3-zoo's
 published DQN score. Each agent's final score is the greedy evaluation of 100 episodes that
-training ends with (summary.json's eval_mean); the table gives their IQM with a 95% stratified-
-bootstrap CI (rliable, as experiments/reproduce_report.py), the env steps per agent, and the
-wall-clock of the whole population. Writes, under --out (experiments/results/zoo): runs/<env>/
-(config.json, summary.json, episodes.csv, metrics.csv of each run; the checkpoints stay in --work)
-and results.md. An env whose runs/<env>/summary.json exists is not trained again; `--report-only`
+training ends with (summary.json's eval_mean), of the params the config's `params` names: `best`,
+those of the agent's best greedy evaluation during training (`eval_every`), or `final`. The table
+gives their IQM with a 95% stratified-bootstrap CI (rliable, as experiments/reproduce_report.py),
+the final params' IQM beside it, the env steps per agent, and the wall-clock of the whole
+population. Writes, under --out (experiments/results/zoo): runs/<env>/ (config.json, summary.json,
+episodes.csv, metrics.csv and evals.csv of each run; the checkpoints stay in --work) and
+results.md. An env whose runs/<env>/summary.json exists is not trained again; `--report-only`
 only rewrites results.md.
 
 "Matches" means the IQM is at least the published mean, or the published mean lies inside the
@@ -41,7 +43,7 @@ PUBLISHED = {
     "MountainCar-v0": (-100.8, 9.9, 120_000),
     "LunarLander-v3": (154.4, 79.2, 100_000),  # published for LunarLander-v2
 }
-RUN_FILES = ("config.json", "summary.json", "episodes.csv", "metrics.csv")
+RUN_FILES = ("config.json", "summary.json", "episodes.csv", "metrics.csv", "evals.csv")
 BOOTSTRAP_REPS = 20_000
 
 
@@ -67,7 +69,8 @@ def collect(env_id: str, run_dir: Path, out: Path, process: dict | None = None) 
     keep = out / "runs" / env_id
     keep.mkdir(parents=True, exist_ok=True)
     for name in RUN_FILES:
-        shutil.copyfile(run_dir / name, keep / name)
+        if (run_dir / name).is_file():  # evals.csv only where the config evaluates during training
+            shutil.copyfile(run_dir / name, keep / name)
     if process is not None:
         (keep / "process.json").write_text(json.dumps(process, indent=2) + "\n")
 
@@ -94,6 +97,8 @@ def env_row(env_id: str, out: Path) -> dict | None:
     process = json.loads((keep / "process.json").read_text()) if (keep / "process.json").is_file() else {}
     evals = np.array([a["eval_mean"] for a in summary["agents"]], float)
     iqm, lo, hi = iqm_ci(evals)
+    finals = [a.get("final_eval_mean") for a in summary["agents"]]
+    sources = sorted({a.get("eval_params") or "final" for a in summary["agents"]})
     mean, std, budget = PUBLISHED[env_id]
     steps = [a["env_steps"] for a in summary["agents"]]
     verdict = "beats" if iqm > mean else "matches" if iqm == mean or lo <= mean <= hi else "falls short"
@@ -103,7 +108,8 @@ def env_row(env_id: str, out: Path) -> dict | None:
             "per_seed": evals.tolist(), "seed_ids": [a["seed"] for a in summary["agents"]],
             "env_steps": max(steps), "budget": budget, "wall_s": summary["wall_s"],
             "process_s": process.get("process_wall_s"), "published": (mean, std), "verdict": verdict,
-            "gap": iqm - mean}
+            "gap": iqm - mean, "params": "/".join(sources),
+            "final_iqm": iqm_ci(finals)[0] if None not in finals else None}
 
 
 def markdown(rows: list, missing=()) -> str:
@@ -112,26 +118,30 @@ def markdown(rows: list, missing=()) -> str:
         "",
         "Written by `experiments/zoo.py`. Each env: one population of seeds (0-9) trained in one "
         "process on a shared 2-core CPU machine, with `experiments/configs/<env>.toml`. Score: each "
-        "agent's greedy evaluation of 100 episodes at the end of training; IQM over the seeds with "
-        "its 95% stratified-bootstrap CI (rliable). Env steps: per agent. Wall-clock: the whole "
+        "agent's greedy evaluation of 100 episodes at the end of training, of the params that column "
+        "names: `best`, those of the agent's best greedy evaluation during training (as "
+        "Stable-Baselines3's EvalCallback keeps them; evaluation episodes do not count in the "
+        "budget), or `final`; IQM over the seeds with its 95% stratified-bootstrap CI (rliable), and "
+        "the final params' IQM beside it. Env steps: per agent. Wall-clock: the whole "
         "population's training (summary.json's wall_s; the process, with start-up and the final "
         "evaluation, in brackets). Published: rl-baselines3-zoo's DQN, mean ± std, at the same "
         "budget. Matches: the IQM is at least the published mean, or that mean lies inside the "
         "IQM's CI.",
         "",
-        "| env | greedy eval IQM [95% CI] | mean over seeds | env steps / budget | wall-clock s | "
-        "rl-baselines3-zoo DQN | verdict |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| env | params | greedy eval IQM [95% CI] | mean over seeds | final params' IQM | env steps / budget "
+        "| wall-clock s | rl-baselines3-zoo DQN | verdict |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         proc = f" ({r['process_s']:.0f})" if r["process_s"] is not None else ""
+        final = f"{r['final_iqm']:.1f}" if r["final_iqm"] is not None else ""
         lines.append(
-            f"| {r['env']} | {r['iqm']:.1f} [{r['lo']:.1f}, {r['hi']:.1f}] | {r['mean']:.1f} | "
-            f"{r['env_steps']:,} / {r['budget']:,} | {r['wall_s']:.0f}{proc} | "
+            f"| {r['env']} | {r['params']} | {r['iqm']:.1f} [{r['lo']:.1f}, {r['hi']:.1f}] | {r['mean']:.1f} | "
+            f"{final} | {r['env_steps']:,} / {r['budget']:,} | {r['wall_s']:.0f}{proc} | "
             f"{r['published'][0]:.1f} ± {r['published'][1]:.1f} | {r['verdict']} ({r['gap']:+.1f}) |")
     for env_id in missing:
         mean, std, budget = PUBLISHED[env_id]
-        lines.append(f"| {env_id} | not trained yet | | 0 / {budget:,} | | {mean:.1f} ± {std:.1f} | |")
+        lines.append(f"| {env_id} | | not trained yet | | | 0 / {budget:,} | | {mean:.1f} ± {std:.1f} | |")
     won = sum(r["verdict"] in ("beats", "matches") for r in rows)
     lines += ["", f"Matched or beaten on {won} of {len(PUBLISHED)} envs ({len(rows)} trained).", "",
               "Per seed (greedy eval):", ""]
