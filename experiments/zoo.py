@@ -88,6 +88,13 @@ def iqm_ci(values) -> tuple:
     return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
 
 
+def iqm_point(values) -> float:
+    """The IQM over seeds alone (rliable's), without the bootstrap of `iqm_ci`."""
+    from rliable import metrics
+
+    return float(metrics.aggregate_iqm(np.asarray(values, float)))
+
+
 def env_row(env_id: str, out: Path) -> dict | None:
     """The table's numbers for one env, or None if it has not been trained."""
     keep = out / "runs" / env_id
@@ -109,7 +116,7 @@ def env_row(env_id: str, out: Path) -> dict | None:
             "env_steps": max(steps), "budget": budget, "wall_s": summary["wall_s"],
             "process_s": process.get("process_wall_s"), "published": (mean, std), "verdict": verdict,
             "gap": iqm - mean, "params": "/".join(sources),
-            "final_iqm": iqm_ci(finals)[0] if None not in finals else None}
+            "final_iqm": iqm_point(finals) if None not in finals else None}
 
 
 def markdown(rows: list, missing=()) -> str:
