@@ -73,7 +73,7 @@ class Evaluation:
         self.horizon = np.divide(Q_FACTOR, 1.0 - gamma, out=np.full_like(gamma, np.inf), where=gamma < 1.0)
         self.max_reward = np.zeros(len(records))  # max |r| each agent has seen
         self.warned = np.zeros(len(records), bool)
-        self.reward_floor = 0.0  # the smallest max |r| of any agent: rewards below it change nothing
+        self.limit = self._limits()
 
     def next_at(self, g: int) -> float:
         """The env step of agent `g`'s next evaluation (inf without evaluations)."""
@@ -100,20 +100,27 @@ class Evaluation:
             if due:
                 self.evaluate_slots(slots, due, log, wall)
 
+    def _limits(self) -> np.ndarray:
+        """Each agent's warning bound Q_FACTOR × max|r| / (1 − γ); inf until it has seen a reward."""
+        with np.errstate(invalid="ignore"):  # 0 x inf (gamma 1, no reward yet): the where keeps inf
+            return np.where(self.max_reward > 0, self.max_reward * self.horizon, np.inf)
+
     def _watch(self, index: list, reward: np.ndarray, q_mean: np.ndarray, stepped: np.ndarray) -> None:
         """Warn once per agent whose |mean Q| exceeds Q_FACTOR × max|r| / (1 − γ), max|r| of the
-        rewards it has seen (two cheap tests a step once every agent has seen its largest reward)."""
-        if np.abs(reward).max(initial=0.0) > self.reward_floor:
-            idx = np.asarray(index)
-            per_slot = np.abs(reward).reshape(len(index), -1).max(axis=1)
-            self.max_reward[idx] = np.where(stepped, np.maximum(self.max_reward[idx], per_slot), self.max_reward[idx])
-            self.reward_floor = float(self.max_reward.min())
-        q = np.abs(q_mean)
-        if not q.max(initial=0.0) > self.reward_floor * self.horizon.min():
-            return
+        rewards it has seen. Two tests a step, each a few array calls: the watch runs every vector
+        step (the report's study: 1.9 M of them), so it keeps the bounds instead of recomputing them."""
         idx = np.asarray(index)
-        limit = self.max_reward[idx] * self.horizon[idx]
-        for p in np.flatnonzero(stepped & (q > limit) & (self.max_reward[idx] > 0) & ~self.warned[idx]):
+        seen = self.max_reward[idx]
+        per_slot = np.abs(reward).reshape(len(index), -1).max(axis=1) if reward.size != len(index) else np.abs(reward)
+        grew = stepped & (per_slot > seen)
+        if grew.any():
+            self.max_reward[idx] = np.where(grew, per_slot, seen)
+            self.limit[idx] = self._limits()[idx]
+        q = np.abs(q_mean)
+        limit = self.limit[idx]
+        if not (q > limit).any():
+            return
+        for p in np.flatnonzero(stepped & (q > limit) & ~self.warned[idx]):
             g = index[p]
             rec, self.warned[g] = self.records[g], True
             self.warn(f"agent {g} (seed {rec.seed}) may be diverging at env step {rec.env_steps}: its |mean Q| "
@@ -163,7 +170,7 @@ class Evaluation:
 
     def restore(self, arrays: dict) -> None:
         self.max_reward, self.warned = np.array(arrays["max_abs_reward"]), np.array(arrays["q_warned"])
-        self.reward_floor = float(self.max_reward.min())
+        self.limit = self._limits()
         if self.best is not None:
             self.best = best_params(arrays, self.best)
 
