@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -78,12 +79,15 @@ def main() -> None:
             runs.append({"tree": "ab"[k], "round": r + 1, "core": core, **row})
             print(json.dumps(runs[-1]), flush=True)
         if episodes(tmp / f"a{r}") != episodes(tmp / f"b{r}"):
-            sys.exit(f"loop_ab: the trees trained different episodes (round {r + 1}, {tmp})")
+            sys.exit(f"loop_ab: the trees trained different episodes (round {r + 1}, kept in {tmp})")
+        for k in "ab":
+            shutil.rmtree(tmp / f"{k}{r}")  # the runs' checkpoints: tens of MB each
     ratios = [b["rate"] / a["rate"] for a, b in zip(runs[0::2], runs[1::2])]
     print(f"B / A env steps/s per round: {', '.join(f'{x:.3f}' for x in ratios)}; median {statistics.median(ratios):.3f}")
     if args.json:
         args.json.write_text(json.dumps({"a": str(args.tree_a), "b": str(args.tree_b), "runs": runs,
                                          "ratios": ratios}, indent=2) + "\n")
+    tmp.rmdir()
 
 
 if __name__ == "__main__":

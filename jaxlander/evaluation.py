@@ -100,10 +100,12 @@ class Evaluation:
             if due:
                 self.evaluate_slots(slots, due, log, wall)
 
-    def _limits(self) -> np.ndarray:
-        """Each agent's warning bound Q_FACTOR × max|r| / (1 − γ); inf until it has seen a reward."""
+    def _limits(self, agents=slice(None)) -> np.ndarray:
+        """The warning bound Q_FACTOR × max|r| / (1 − γ) of `agents` (default all); inf until an
+        agent has seen a reward."""
+        seen = self.max_reward[agents]
         with np.errstate(invalid="ignore"):  # 0 x inf (gamma 1, no reward yet): the where keeps inf
-            return np.where(self.max_reward > 0, self.max_reward * self.horizon, np.inf)
+            return np.where(seen > 0, seen * self.horizon[agents], np.inf)
 
     def _watch(self, index: list, reward: np.ndarray, q_mean: np.ndarray, stepped: np.ndarray) -> None:
         """Warn once per agent whose |mean Q| exceeds Q_FACTOR × max|r| / (1 − γ), max|r| of the
@@ -111,11 +113,11 @@ class Evaluation:
         step (the report's study: 1.9 M of them), so it keeps the bounds instead of recomputing them."""
         idx = np.asarray(index)
         seen = self.max_reward[idx]
-        per_slot = np.abs(reward).reshape(len(index), -1).max(axis=1) if reward.size != len(index) else np.abs(reward)
+        per_slot = np.abs(reward).reshape(len(index), -1).max(axis=1)
         grew = stepped & (per_slot > seen)
         if grew.any():
             self.max_reward[idx] = np.where(grew, per_slot, seen)
-            self.limit[idx] = self._limits()[idx]
+            self.limit[idx] = self._limits(idx)
         q = np.abs(q_mean)
         limit = self.limit[idx]
         if not (q > limit).any():
