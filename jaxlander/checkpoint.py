@@ -26,7 +26,6 @@ import hashlib
 import json
 import os
 import shutil
-import signal
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -47,10 +46,6 @@ FILES = ("state.npz", "host.npz", "host.json")
 PREFIX = "ckpt-"
 TMP_PREFIX = ".tmp-"
 RELISTS = 5  # a reader lists the checkpoints again this often when the writer pruned what it read
-# Test-only (tests/test_resume.py's kill -9 test): JAXLANDER_TEST_KILL_IN_SAVE=n makes this
-# process SIGKILL itself inside its n-th save, its temporary directory half written.
-_KILL_IN_SAVE = "JAXLANDER_TEST_KILL_IN_SAVE"
-_saves = 0
 
 
 class CheckpointError(ValueError):
@@ -168,13 +163,6 @@ def save_run(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: Ho
     return save(run_dir, state, config, spec, host.to_json(), host.arrays, host.slot_steps, keep=keep)
 
 
-def _test_kill_hook() -> None:
-    global _saves
-    _saves += 1
-    if os.environ.get(_KILL_IN_SAVE) == str(_saves):
-        os.kill(os.getpid(), signal.SIGKILL)
-
-
 def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, host_arrays: dict,
          step: int, keep: int) -> Path:
     """Write a checkpoint named by `step` into `run_dir/checkpoints`; keep the newest `keep`.
@@ -193,7 +181,6 @@ def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, 
         trimmed = state.replace(buffer=_agent(config, spec).replay.trim(state.buffer))
         leaves = [np.asarray(x) for x in jax.device_get(jax.tree.leaves(trimmed))]
         _write(tmp / "state.npz", lambda f: np.savez(f, **{f"{i:04d}": x for i, x in enumerate(leaves)}))
-        _test_kill_hook()
         _write(tmp / "host.npz", lambda f: np.savez(f, **host_arrays))
         _write(tmp / "host.json", lambda f: f.write(json.dumps(host).encode()))
         meta = {

@@ -177,17 +177,16 @@ def cli_reference(tmp_path_factory):
 
 
 # Every kill is triggered by an event of the run, never by the clock, so the machine's speed does
-# not matter. A kill lands either inside a checkpoint save (the test-only hook in checkpoint.save:
-# the n-th save of the process SIGKILLs it with its .tmp- directory half written) or while training
+# not matter. A kill lands either inside a checkpoint save (tests/faults.py's kill-in-save=n: the
+# n-th save of the process SIGKILLs it with its .tmp- directory half written) or while training
 # (the test SIGKILLs the process once its m-th new checkpoint is on disk and metrics.csv has then
-# grown r more times). A watched process also carries the hook, at its (m + 2)-th save: it cannot
+# grown r more times). A watched process also carries the fault, at its (m + 2)-th save: it cannot
 # outrun its kill. So each kill costs at most 3 of the run's 100 checkpoint intervals, and ten of
 # them can never finish it, at any speed (nor at half the --total-steps).
 KILL_EVERY = 60
 KILL_RUN = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "20000", "--hidden", "32", "32",
             "--total-steps", "6000", "--checkpoint-every", str(KILL_EVERY), "--log-every", "25",
             "--eval-episodes", "5", "--no-stop-when-solved", "--no-progress"]
-KILL_IN_SAVE = "JAXLANDER_TEST_KILL_IN_SAVE"
 IN_SAVE, TRAINING = "in-save", "training"
 
 
@@ -209,13 +208,11 @@ def kill_plan(rng: random.Random) -> list:
     return plan
 
 
-def start_logged(log: Path, args, kill_in_save: int | None):
-    env = cli_env()
-    if kill_in_save is not None:
-        env[KILL_IN_SAVE] = str(kill_in_save)
+def start_logged(log: Path, args, kill_in_save: int):
+    """The CLI with `args`, SIGKILLed by tests/faults.py inside its `kill_in_save`-th checkpoint save."""
     with open(log, "w") as f:  # a file, not a pipe nobody reads while it runs
-        return subprocess.Popen([sys.executable, "-m", "jaxlander.cli", *map(str, args)], stdout=f,
-                                stderr=subprocess.STDOUT, text=True, env=env)
+        return subprocess.Popen([sys.executable, str(TESTS / "faults.py"), f"kill-in-save={kill_in_save}",
+                                 *map(str, args)], stdout=f, stderr=subprocess.STDOUT, text=True, env=cli_env())
 
 
 def wait_for(condition, proc, what: str, limit_s: float = 300) -> bool:
