@@ -1,58 +1,109 @@
 """The runs whose results must stay bit for bit what commit 6986649 produced (issue 11's refactor).
 
-`python tests/identical_runs.py OUT` trains each case with the jaxlander it imports and copies its
-config.json, episodes.csv, metrics.csv and summary.json to OUT/<case>/. The files under
-tests/fixtures/identical/ were made this way by commit 6986649 (on the 2-core x86-64 CI machine,
-jax 0.10.2). test_identical_results.py trains the same configs (read back from those config.json
-files, so a retuned preset cannot move them) with today's code and compares.
+A fixture set, tests/fixtures/identical/<set>/, holds for each case the config.json, episodes.csv,
+metrics.csv and summary.json that 6986649 trained, and numerics.json: the fingerprint of the machine
+whose numerics made them (tests/numerics.py). The one set today, xeon-avx512-jax0.10.2, was made
+by 6986649 on this project's 2-core AVX-512 Xeon CI machine with jax 0.10.2; its numerics.json was
+recorded later on the same kind of machine, whose runs still match the set bit for bit.
+
+    python tests/identical_runs.py train SET OUT   # each case of SET, trained by the jaxlander imported
+    python tests/identical_runs.py make NAME       # a new fixture set, for a new kind of machine
+
+`train` reads each case's config from SET/<case>/config.json (so a retuned preset cannot move it),
+trains it into OUT/runs/<case> and copies the logs to OUT/<case>/. It imports only `Config.from_dict`
+and `train`, which 6986649 has too, so it runs under that tree as well (`PYTHONPATH=<tree>`).
+
+Making fixtures for a new kind of machine (another ISA, ARM, another jax/jaxlib): on that machine, in
+a clone with history, run `python tests/identical_runs.py make NAME` (NAME says the machine, e.g.
+`epyc-avx2-jax0.10.2`). It extracts 6986649 with `git archive` into a temporary directory, trains
+every case of the existing set with that tree's code, and writes the new set with this machine's
+numerics.json. Check that `python -m pytest tests/test_identical_results.py` then compares exactly
+there, and commit the set. Fixtures are only ever made by 6986649, never by today's code.
 """
 
 from __future__ import annotations
 
+import json
+import os
 import shutil
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
-from jaxlander.config import grid, preset
-
 LOGS = ("config.json", "episodes.csv", "metrics.csv", "summary.json")
+CASES = ("report", "fast", "max_live", "compacted")
 FIXTURES = Path(__file__).parent / "fixtures" / "identical"
+SETS = sorted(p for p in FIXTURES.iterdir() if (p / "numerics.json").exists())
+REFERENCE = "6986649"  # the commit whose results the fixtures hold
+ROOT = Path(__file__).resolve().parent.parent
 
 
-def cases() -> dict:
-    """name -> Config. LunarLander-v3 throughout except the compacted CartPole population."""
-    report = preset("report", "double_dqn").replace(
-        seeds=(0, 1), total_steps=3000, log_every=500, checkpoint_every=1000, keep_checkpoints=10, eval_episodes=2,
-        stop_when_solved=True)
-    fast = preset("fast", "double_dqn").replace(
-        seeds=(0,), total_steps=8000, log_every=1000, checkpoint_every=2000, keep_checkpoints=10, eval_episodes=2,
-        eval_every=0, solved_by="train")  # the preset as it was at 6986649, before its evaluations
-    # A mixed report grid (DQN without a target net beside Double DQN) of 4 agents, 2 live at a time.
-    max_live = grid(lambda algo: preset("report", algo),
-                    dict(seeds=(0, 1), max_live=2, max_episodes=10, total_steps=3000, log_every=400,
-                         checkpoint_every=400, keep_checkpoints=20, eval_episodes=2, buffer_size=100_000),
-                    {"algo": ("dqn", "double_dqn")})
-    # Six CartPole agents of two variants that stop at different times: compacted 6 -> 3 mid-run.
-    compacted = preset("report", "double_dqn").replace(
-        env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32),
-        loss="huber", seeds=(0, 1, 2), total_steps=3000, max_episodes=90, log_every=400, checkpoint_every=400,
-        keep_checkpoints=20, eval_episodes=3,
-        variants=((("lr", 1e-3),), (("lr", 3e-3), ("target_update", "soft")),))
-    return {"report": report, "fast": fast, "max_live": max_live, "compacted": compacted}
-
-
-def main(out: str) -> None:
+def train_cases(fixture_set: Path, out: Path) -> None:
+    """Train every case of `fixture_set` with the jaxlander this process imports, into `out`."""
+    from jaxlander.config import Config
     from jaxlander.train import train
 
-    for name, config in cases().items():
-        run = Path(out) / "runs" / name
+    for name in CASES:
+        config = Config.from_dict(json.loads((fixture_set / name / "config.json").read_text()))
+        run = out / "runs" / name
         train(config, out=run)
-        dest = Path(out) / name
-        dest.mkdir(parents=True, exist_ok=True)
+        (out / name).mkdir(parents=True, exist_ok=True)
         for f in LOGS:
-            shutil.copy(run / f, dest / f)
+            shutil.copy(run / f, out / name / f)
         print(name, "done", flush=True)
 
 
+def command(fixture_set: Path, out: Path) -> list[str]:
+    return [sys.executable, str(Path(__file__).resolve()), "train", str(fixture_set), str(out)]
+
+
+def reference_tree(dest: Path) -> str | None:
+    """Extract commit 6986649's jaxlander/ into `dest`; None, or why it cannot be had here."""
+    try:
+        found = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{REFERENCE}^{{commit}}"],
+                               capture_output=True, timeout=60)
+        if found.returncode != 0:
+            return f"commit {REFERENCE} is not in this checkout (a shallow clone, or no git history)"
+        dest.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", REFERENCE, "jaxlander"], capture_output=True,
+                                 timeout=120, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True, timeout=120)
+    except (OSError, subprocess.SubprocessError) as e:
+        return f"cannot extract commit {REFERENCE} with git: {e}"
+    return None
+
+
+def reference_env(tree: Path) -> dict:
+    """The environment that makes a child import 6986649's jaxlander from `tree` (PYTHONPATH comes
+    before the editable install's finder); the rest of the venv (jax, flax, gymnasium) is shared."""
+    return dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(tree))
+
+
+def make(name: str) -> None:
+    sys.path.insert(0, str(Path(__file__).parent))
+    from numerics import fingerprint
+
+    dest = FIXTURES / name
+    if dest.exists():
+        sys.exit(f"{dest} exists already")
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "tree"
+        why = reference_tree(tree)
+        if why:
+            sys.exit(why)
+        out = Path(tmp) / "out"
+        subprocess.run(command(SETS[0], out), env=reference_env(tree), check=True, cwd=tmp)
+        for case in CASES:
+            shutil.copytree(out / case, dest / case)
+    (dest / "numerics.json").write_text(json.dumps(fingerprint(), indent=1) + "\n")
+    print(f"wrote {dest}")
+
+
 if __name__ == "__main__":
-    main(sys.argv[1])
+    if len(sys.argv) == 4 and sys.argv[1] == "train":
+        train_cases(Path(sys.argv[2]), Path(sys.argv[3]))
+    elif len(sys.argv) == 3 and sys.argv[1] == "make":
+        make(sys.argv[2])
+    else:
+        sys.exit(__doc__)
