@@ -1,9 +1,14 @@
 """Run the jaxlander CLI with faults planted from outside the library, for the crash tests.
 
-`python tests/faults.py kill-in-save=N [CLI ARGS ...]` runs `jaxlander.cli.main(CLI ARGS)` in this
-process; in its N-th checkpoint save, right after `state.npz` is written and before `host.npz`, the
-process SIGKILLs itself, leaving the save's `.tmp-` directory half written (a kill that can land
-nowhere else by chance). The seam is `jaxlander.checkpoint._write`, wrapped here; the library
+`python tests/faults.py FAULT=N [CLI ARGS ...]` runs `jaxlander.cli.main(CLI ARGS)` in this process,
+SIGKILLing it in its N-th checkpoint save:
+
+- `kill-before-save=N`: as the save starts (the log offsets taken, nothing of it written yet);
+- `kill-in-save=N`: right after `state.npz` is written and before `host.npz`, leaving the save's
+  `.tmp-` directory half written (a kill that can land nowhere else by chance);
+- `kill-after-save=N`: right after the checkpoint is renamed into place (and older ones pruned).
+
+The seams are `jaxlander.checkpoint.save_run`, `_write` and `save`, wrapped here; the library
 carries no hook of its own.
 """
 
@@ -12,6 +17,26 @@ from __future__ import annotations
 import os
 import signal
 import sys
+
+
+def _kill() -> None:
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def kill_before_save(n: int) -> None:
+    """SIGKILL this process as its n-th checkpoint save starts."""
+    from jaxlander import checkpoint
+
+    save_run, saves = checkpoint.save_run, 0
+
+    def saving(*args, **kwargs):
+        nonlocal saves
+        saves += 1
+        if saves == n:
+            _kill()
+        return save_run(*args, **kwargs)
+
+    checkpoint.save_run = saving
 
 
 def kill_in_save(n: int) -> None:
@@ -26,12 +51,29 @@ def kill_in_save(n: int) -> None:
         if path.name == "state.npz":
             saves += 1
             if saves == n:
-                os.kill(os.getpid(), signal.SIGKILL)
+                _kill()
 
     checkpoint._write = writing
 
 
-FAULTS = {"kill-in-save": kill_in_save}
+def kill_after_save(n: int) -> None:
+    """SIGKILL this process once its n-th checkpoint is in place."""
+    from jaxlander import checkpoint
+
+    save, saves = checkpoint.save, 0
+
+    def saved(*args, **kwargs):
+        nonlocal saves
+        path = save(*args, **kwargs)
+        saves += 1
+        if saves == n:
+            _kill()
+        return path
+
+    checkpoint.save = saved
+
+
+FAULTS = {"kill-before-save": kill_before_save, "kill-in-save": kill_in_save, "kill-after-save": kill_after_save}
 
 
 def main(argv: list[str]) -> int:
