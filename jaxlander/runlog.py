@@ -90,6 +90,28 @@ def _cell(value, fmt):
     return format(float(value), fmt) if fmt is not None else value
 
 
+def read_logs(run_dir: Path) -> dict:
+    """{"episodes" | "metrics" | "evals": [row, ...]} of the CSV logs in `run_dir` as they stand,
+    each value an int or a float where it reads as one (as the sinks were given it, to the CSV's
+    precision); a table without its file has no rows."""
+    out = {}
+    for name in LOG_FILES + (EVAL_LOG,):
+        path = Path(run_dir) / name
+        if path.exists():
+            with open(path, newline="") as f:
+                out[name.split(".")[0]] = [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    return out
+
+
+def _number(text: str):
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
 class ProgressBar:
     """A tqdm bar over every agent's env steps, with a postfix of rate and the first agents.
 
