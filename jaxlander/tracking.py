@@ -9,9 +9,32 @@ TensorBoard: one writer per agent in RUN_DIR/tb/<agent label>/ (TensorBoard's ru
 overlay and filter by seed and varied hyperparameters), each column of a row a scalar at the
 agent's env step. Written with tensorboardX: the leanest writer of standard event files (numpy and
 protobuf, both already here); torch.utils.tensorboard needs torch and tf.summary TensorFlow.
-On resume the logs are cut back to the checkpoint, where each agent had `env_steps` steps, and
-appended again; each writer starts with `purge_step = env_steps + 1`, so TensorBoard drops the
-points written after the checkpoint and the re-logged ones are neither doubled nor missing.
+
+After a kill, the event files lack what tensorboardX had not written yet (it writes from a queue
+in a thread and flushes every 10 s; the last record is often torn) and hold what was logged after
+the checkpoint. On resume, with the CSVs cut back to the checkpoint, each agent's series as
+TensorBoard reads them (tracked.tensorboard_steps) are compared with its rows: its writer starts
+with `purge_step` at the lowest step where a series differs, so TensorBoard drops every point of
+that agent from there, and its rows from there are written again from the CSVs (to their
+precision) before training goes on. Every row is then one point, whenever the kill fell: the
+comparison is made at each resume from what the files hold, so a kill inside a save, right before
+or after one, or inside an earlier resume's writing only moves where it starts. A step may carry
+several points of a series (two envs of an agent ending episodes in one vector step; the metrics
+rows of an agent stopped while others train, all at its last step): a purge at it drops them all
+and all are written again. TensorBoard reads a run's files in name order, which tensorboardX
+makes the second each was opened: a resume on a machine whose clock is behind the one that wrote
+the newest file would be read out of order.
+
+Chosen over flushing every sink before a checkpoint commits. That would also survive a kill at any
+moment (before the rename, the older checkpoint's points were flushed at its own commit), but it
+needs a full drain of every agent's writer per checkpoint (tensorboardX's flush() writes the file
+and leaves the queue, so close() and a new writer): 5-30 ms an agent here, 0.4-1.5 s a checkpoint
+for 50 agents, on the loop's path (benchmarks/tracking_resume.py). And it cannot be exact alone:
+an agent stopped before the checkpoint logs metrics rows after it at its own last step, which a
+purge_step after the checkpoint keeps, so they double (today's code did: 3 of 4 rows). Comparing
+costs nothing per step or per checkpoint; once per resume, 33-40 µs a point the agent's files hold
+(pure-Python CRC-32C, as tensorboardX writes them at ~160 µs a point): 0.3 s for an agent of 1M
+env steps in ~1,500 episodes (~9,000 points). It also repairs the series of runs written before it.
 
 W&B: one run for the whole population (its id kept in tracking.json, resumed by id), keys
 prefixed by the agent's label, each with its own `env_steps` step metric. W&B cannot drop logged
@@ -20,6 +43,7 @@ points, so on resume rows up to what the run's summary last received are skipped
 
 from __future__ import annotations
 
+import collections
 import json
 import numbers
 import shutil
@@ -28,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxlander import runlog, tracked
 from jaxlander.records import varied_values
 
 TRACKERS = ("tensorboard", "wandb")
@@ -99,30 +124,74 @@ def _series(row: dict, table: str, columns) -> dict:
 
 def open_sinks(tracking: Tracking, run_dir: Path | None, records, columns, resumed: bool) -> list:
     """The sinks of `tracking` for a run directory; `resumed`: continuing from a checkpoint whose
-    records are `records` (a fresh start, even of a resumed run, clears earlier tracker output)."""
+    records are `records`, its CSV logs already cut back to it (they are what the trackers must
+    hold); a fresh start, even of a resumed run, clears earlier tracker output."""
     if run_dir is None or not tracking.track:
         return []
     check(tracking)
+    logged = runlog.read_logs(run_dir) if resumed else None
     sinks = []
     if "tensorboard" in tracking.track:
-        sinks.append(TensorBoardSink(run_dir / "tb", records, columns, resumed))
+        sinks.append(TensorBoardSink(run_dir / "tb", records, columns, logged))
     if "wandb" in tracking.track:
-        sinks.append(WandbSink(run_dir, tracking, records, columns, resumed))
+        sinks.append(WandbSink(run_dir, tracking, records, columns, logged))
     return sinks
 
 
-class TensorBoardSink:
-    """Event files in `root/<agent label>/`, one writer per agent, each point at its env step."""
+def purge_step(shown: dict, rows: dict, columns) -> int | None:
+    """The lowest step from which one agent's series `shown` ({tag: [step, ...]} as TensorBoard
+    reads them) differ from its `rows` ({table: [row, ...]}, the CSVs'), None where they agree:
+    dropping the points at and after it and writing the rows at and after it again leaves each
+    series equal to its rows. Points are compared by step (a value the run logged again would be
+    the same, to the CSV's precision)."""
+    want = collections.defaultdict(list)
+    for table, table_rows in rows.items():
+        for row in table_rows:
+            for tag in _series(row, table, columns):
+                want[tag].append(int(row["env_steps"]))
+    first = None
+    for tag in set(want) | set(shown):
+        a, b = want.get(tag, []), shown.get(tag, [])
+        k = 0
+        while k < min(len(a), len(b)) and a[k] == b[k]:
+            k += 1
+        rest = a[k:] + b[k:]  # every point after the common prefix goes, in order or not
+        if rest:
+            first = min(rest) if first is None else min(first, min(rest))
+    return first
 
-    def __init__(self, root: Path, records, columns, resumed: bool):
+
+class TensorBoardSink:
+    """Event files in `root/<agent label>/`, one writer per agent, each point at its env step.
+    `logged` (a resume: the CSVs' rows, runlog.read_logs) makes each agent's series equal to its
+    rows first (see the module's docstring)."""
+
+    def __init__(self, root: Path, records, columns, logged: dict | None = None):
         from tensorboardX import SummaryWriter
 
-        if not resumed and root.exists():
+        if logged is None and root.exists():
             shutil.rmtree(root)  # a run that starts over (no checkpoint yet) starts its series over
-        self.columns = list(columns)
-        self.writers = {rec.index: SummaryWriter(str(root / label(rec, columns)), flush_secs=10,
-                                                 purge_step=rec.env_steps + 1 if resumed else None)
-                        for rec in records}
+        self.columns, self.writers = list(columns), {}
+        by_agent = collections.defaultdict(lambda: collections.defaultdict(list))
+        for table, table_rows in (logged or {}).items():
+            for row in table_rows:
+                by_agent[row["agent"]][table].append(row)
+        for rec in records:
+            logdir = root / label(rec, columns)
+            if logged is None:
+                self.writers[rec.index] = SummaryWriter(str(logdir), flush_secs=10)
+                continue
+            rows = by_agent[rec.index]
+            start = purge_step(tracked.tensorboard_steps(logdir), rows, columns)
+            # tensorboardX names a file by the second it opens it: the suffix keeps an earlier one of
+            # the same second from being overwritten, and sorts after it (TensorBoard reads in name order).
+            suffix = f".{len(list(logdir.glob('*tfevents*'))):04d}"
+            self.writers[rec.index] = SummaryWriter(str(logdir), flush_secs=10, purge_step=start,
+                                                    filename_suffix=suffix)
+            for table, table_rows in rows.items() if start is not None else ():
+                for row in table_rows:
+                    if row["env_steps"] >= start:
+                        self.write(table, row)
 
     def write(self, table: str, row: dict) -> None:
         w = self.writers[row["agent"]]
@@ -137,7 +206,7 @@ class TensorBoardSink:
 class WandbSink:
     """One W&B run for the population; `<label>/<table>/<column>` against `<label>/<table>/env_steps`."""
 
-    def __init__(self, run_dir: Path, tracking: Tracking, records, columns, resumed: bool):
+    def __init__(self, run_dir: Path, tracking: Tracking, records, columns, logged: dict | None = None):
         import wandb
 
         config = json.loads((run_dir / "config.json").read_text())
@@ -151,7 +220,7 @@ class WandbSink:
         for name in self.labels.values():
             for table in ("episodes", "metrics", "evals"):
                 self.run.define_metric(f"{name}/{table}/*", step_metric=f"{name}/{table}/env_steps")
-                if resumed:
+                if logged is not None:
                     last = self.run.summary.get(f"{name}/{table}/env_steps")
                     if last is not None:
                         self.sent[name, table] = (last, self.run.summary.get(f"{name}/{table}/episode", 0))

@@ -202,8 +202,9 @@ class _Run:
         if not same:
             _warn(f"replaying the envs of {loaded.path.name} did not reproduce their observations: "
                   f"{self.config.env_id} is not deterministic, so the resumed run will differ")
-        self.log = RunLog(CsvSink(self.run_dir, self.columns, offsets=h.logs) if self.run_dir is not None else None,
-                          self.columns, tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, True))
+        logs = CsvSink(self.run_dir, self.columns, offsets=h.logs) if self.run_dir is not None else None
+        sinks = tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, True)  # after the cut
+        self.log = RunLog(logs, self.columns, sinks)
 
     def save_checkpoint(self, finished: bool = False):
         if self.run_dir is None:
