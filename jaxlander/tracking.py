@@ -36,9 +36,14 @@ costs nothing per step or per checkpoint; once per resume, 33-40 µs a point the
 (pure-Python CRC-32C, as tensorboardX writes them at ~160 µs a point): 0.3 s for an agent of 1M
 env steps in ~1,500 episodes (~9,000 points). It also repairs the series of runs written before it.
 
-W&B: one run for the whole population (its id kept in tracking.json, resumed by id), keys
-prefixed by the agent's label, each with its own `env_steps` step metric. W&B cannot drop logged
-points, so on resume rows up to what the run's summary last received are skipped.
+W&B: one run for the population (its id kept in tracking.json, resumed by id), keys prefixed by
+the agent's label, each with its own `env_steps` step metric. W&B cannot drop logged points, and a
+killed process's W&B service dies with it, with the rows it had not written. In offline mode
+(WANDB_MODE=offline, one RUN_DIR/wandb/offline-run-*-<id>/ per process) a resume reads the rows
+the run's earlier offline directories hold (tracked.wandb_rows) and logs a row, from the CSVs or
+as training goes on, only where they do not hold it yet (counted per agent, table and env step), so
+together they hold each row once. Online, rows up to what the run's summary last received are
+skipped, and rows lost before the checkpoint are not logged again (not testable here).
 """
 
 from __future__ import annotations
@@ -47,6 +52,7 @@ import collections
 import json
 import numbers
 import shutil
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -59,6 +65,7 @@ TRACKERS = ("tensorboard", "wandb")
 SETTINGS_FILE = "tracking.json"
 EXTRA = "pip install 'jaxlander[track]'"
 _NOT_SERIES = {"agent", "seed", "env_steps"}  # identity and the step, not series
+_FINISH_S = 60.0  # the longest a closing W&B sink waits for its offline log to be written out
 
 
 class TrackingError(ValueError):
@@ -204,11 +211,15 @@ class TensorBoardSink:
 
 
 class WandbSink:
-    """One W&B run for the population; `<label>/<table>/<column>` against `<label>/<table>/env_steps`."""
+    """One W&B run for the population; `<label>/<table>/<column>` against `<label>/<table>/env_steps`.
+    `logged` (a resume: the CSVs' rows) is what the run must hold; offline, the rows its earlier
+    offline directories lack are logged first (see the module's docstring)."""
 
     def __init__(self, run_dir: Path, tracking: Tracking, records, columns, logged: dict | None = None):
         import wandb
 
+        # Read before this process's own offline directory exists.
+        held = tracked.wandb_rows(run_dir, tracking.wandb_id) if logged is not None and tracking.wandb_id else []
         config = json.loads((run_dir / "config.json").read_text())
         self.run = wandb.init(project=tracking.wandb_project, entity=tracking.wandb_entity, id=tracking.wandb_id,
                               resume="allow" if tracking.wandb_id else None, dir=str(run_dir),
@@ -216,17 +227,26 @@ class WandbSink:
         if tracking.wandb_id is None:  # remember the id, so a resume continues this W&B run
             Tracking(**{**asdict(tracking), "wandb_id": self.run.id}).save(run_dir)
         self.columns, self.labels = list(columns), {rec.index: label(rec, columns) for rec in records}
-        self.sent = {}  # (label, table) -> (env_steps, episode) last logged before this process
+        self.sent = {}  # online: (label, table) -> (env_steps, episode) last logged before this process
+        # offline: (label, table, env_steps) of the rows not to log again
+        self.held = collections.Counter((r.label, r.table, r.env_steps) for r in held if self.run.offline)
         for name in self.labels.values():
             for table in ("episodes", "metrics", "evals"):
                 self.run.define_metric(f"{name}/{table}/*", step_metric=f"{name}/{table}/env_steps")
-                if logged is not None:
+                if logged is not None and not self.run.offline:
                     last = self.run.summary.get(f"{name}/{table}/env_steps")
                     if last is not None:
                         self.sent[name, table] = (last, self.run.summary.get(f"{name}/{table}/episode", 0))
+        for table, table_rows in (logged or {}).items() if self.run.offline else ():
+            for row in table_rows:
+                self.write(table, row)
 
     def write(self, table: str, row: dict) -> None:
         name = self.labels[row["agent"]]
+        key = (name, table, int(row["env_steps"]))
+        if self.held[key] > 0:  # an earlier offline directory has it
+            self.held[key] -= 1
+            return
         last = self.sent.get((name, table))
         if last is not None and (row["env_steps"], row.get("episode", 0)) <= last:
             return  # logged before the process that wrote it was stopped
@@ -234,4 +254,9 @@ class WandbSink:
         self.run.log({**values, f"{name}/{table}/env_steps": int(row["env_steps"])})
 
     def close(self) -> None:
+        log = Path(self.run.dir).parent / f"run-{self.run.id}.wandb"
         self.run.finish()
+        # finish() returns before W&B's service has written the log out; a resume in this process reads it.
+        deadline = time.monotonic() + _FINISH_S
+        while self.run.offline and not tracked.wandb_exited(log) and time.monotonic() < deadline:
+            time.sleep(0.05)

@@ -17,7 +17,7 @@ import pytest
 
 from jaxlander import checkpoint, cli, tracked, tracking
 from jaxlander.records import AgentRecord
-from jaxlander.runlog import CsvSink
+from jaxlander.runlog import CsvSink, read_logs
 from jaxlander.train import resume, train
 from support import pinned_config
 from test_resume import TESTS, cli_env, newest_step, rewind, wait_for
@@ -233,6 +233,23 @@ def test_purge_step_is_the_first_step_where_a_series_differs():
     assert tracking.purge_step({}, rows, []) == 10  # tracking from this resume on: every row again
 
 
+def test_wandb_offline_resume_logs_each_csv_row_once(tmp_path, monkeypatch):
+    """The rows a killed process never handed to W&B are logged by the resume, those it did (the
+    checkpoint's and after) are not logged again: W&B's offline directories hold each row once."""
+    pytest.importorskip("wandb")
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    run, records = _run_dir(tmp_path)
+    sink = tracking.WandbSink(run, tracking.Tracking(("wandb",), wandb_project="jaxlander-test"), records, [])
+    track = tracking.Tracking.load(run)  # with the W&B run's id
+    _resume(run, records, track, _killed_run(run, [sink]))
+    held = collections.Counter((r.label, r.table, r.env_steps) for r in tracked.wandb_rows(run, track.wandb_id))
+    want = collections.Counter((f"agent{r['agent']}-seed{r['seed']}", table, r["env_steps"])
+                               for table, rows in read_logs(run).items() for r in rows)
+    assert held == want and sum(want.values()) == len(BEFORE) + len(AFTER)
+    assert len(list((run / "wandb").glob(f"offline-run-*/run-{track.wandb_id}.wandb"))) == 2
+
+
 # ---- kill -9 at checkpoints ------------------------------------------------------------------------
 
 # Each kill is triggered by the run's own events (tests/faults.py SIGKILLs the process as its n-th
@@ -301,3 +318,49 @@ def test_tensorboard_holds_every_csv_row_once_after_kill_9_ten_times(tmp_path):
         steps = [s for s, _ in _events(run)[d.name, "episodes/return"]]
         assert steps == sorted(set(steps))  # one env per agent: one episode per step at most
 
+
+def _with(args: list, **flags) -> list:
+    """`args` with the value of each `--flag` in `flags` (underscores for dashes) replaced."""
+    out = list(args)
+    for name, value in flags.items():
+        i = out.index("--" + name.replace("_", "-"))
+        out[i + 1:i + 2] = [str(value)] if not isinstance(value, list) else value
+    return out
+
+
+# Columns a resumed run logs again with the same values (not the clock's).
+_REPEATED = ("episode", "return", "length", "epsilon", "grad_steps", "loss", "q_mean", "eval_mean", "eval_std")
+
+
+@pytest.mark.slow  # three processes, each starting W&B: ~45 s of CPU (1.5-3 min here, shared)
+def test_wandb_offline_holds_every_csv_row_once_after_kill_9(tmp_path, monkeypatch):
+    """Killed after a checkpoint and before one, resumed each time: W&B's offline directories
+    together hold each CSV row once, at its env step, with its values (the clock's aside)."""
+    pytest.importorskip("wandb")
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    run, cache = tmp_path / "run", tmp_path / "jax-cache"
+    args = ["train", *_with(TRACK_RUN, total_steps=600, track=["wandb", "--wandb-project", "jaxlander-test"]),
+            "--out", run]
+    for i, (fault, n) in enumerate((("kill-after-save", 2), ("kill-before-save", 2))):
+        proc = start_cli(tmp_path / f"kill-{i}.log", args, cache, fault=f"{fault}={n}")
+        proc.wait(timeout=300)
+        assert proc.returncode == -signal.SIGKILL, (tmp_path / f"kill-{i}.log").read_text()
+        args = ["train", "--resume", run, "--no-progress"]
+    proc = start_cli(tmp_path / "last.log", args, cache)
+    assert proc.wait(timeout=300) == 0, (tmp_path / "last.log").read_text()
+    run_id = json.loads((run / "tracking.json").read_text())["wandb_id"]
+    assert len(list((run / "wandb").glob(f"offline-run-*/run-{run_id}.wandb"))) == 3
+    got = collections.defaultdict(list)
+    for r in tracked.wandb_rows(run, run_id):
+        got[r.label, r.table].append((r.env_steps, *(r.values.get(c) for c in _REPEATED)))
+    want = collections.defaultdict(list)
+    for table, rows in read_logs(run).items():
+        for r in rows:
+            want[f"agent{r['agent']}-seed{r['seed']}", table].append((r["env_steps"], *(r.get(c) for c in _REPEATED)))
+    assert set(got) == set(want)
+    for key in want:
+        assert sorted(s for s, *_ in got[key]) == sorted(s for s, *_ in want[key]), key  # each row once
+        for (_, *a), (_, *b) in zip(sorted(got[key]), sorted(want[key])):
+            assert [x for x in a if x is not None] == pytest.approx([x for x in b if x is not None], rel=1e-5,
+                                                                     abs=6e-4), key
