@@ -28,13 +28,13 @@ the newest file would be read out of order.
 Chosen over flushing every sink before a checkpoint commits. That would also survive a kill at any
 moment (before the rename, the older checkpoint's points were flushed at its own commit), but it
 needs a full drain of every agent's writer per checkpoint (tensorboardX's flush() writes the file
-and leaves the queue, so close() and a new writer): 5-30 ms an agent here, 0.4-1.5 s a checkpoint
-for 50 agents, on the loop's path (benchmarks/tracking_resume.py). And it cannot be exact alone:
+and leaves the queue, so close() and a new writer): a median 8 ms an agent here (3-66 ms), 0.7 s a
+checkpoint for 50 agents, on the loop's path (benchmarks/tracking_resume.py). Nor is it exact alone:
 an agent stopped before the checkpoint logs metrics rows after it at its own last step, which a
-purge_step after the checkpoint keeps, so they double (today's code did: 3 of 4 rows). Comparing
-costs nothing per step or per checkpoint; once per resume, 33-40 µs a point the agent's files hold
-(pure-Python CRC-32C, as tensorboardX writes them at ~160 µs a point): 0.3 s for an agent of 1M
-env steps in ~1,500 episodes (~9,000 points). It also repairs the series of runs written before it.
+purge_step after the checkpoint keeps, so they double (3 of 4 did before this). Comparing
+costs nothing per step or per checkpoint; once per resume, 34 µs (29-41) a point the agent's files
+hold (pure-Python CRC-32C; tensorboardX spent ~145 µs writing it): 0.3 s for an agent of 1M env
+steps in ~1,500 episodes (~9,000 points). It also repairs the series of runs written before it.
 
 W&B: one run for the population (its id kept in tracking.json, resumed by id), keys prefixed by
 the agent's label, each with its own `env_steps` step metric. W&B cannot drop logged points, and a
