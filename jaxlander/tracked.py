@@ -6,7 +6,8 @@ TensorBoard (tensorboard's EventAccumulator and DirectoryWatcher, mirrored): the
 a run directory (names holding `tfevents`) are read in name order, each up to its first torn or
 corrupt record (a kill -9 tears the last one: the writer's buffer is flushed in pieces); a
 `SessionLog.START` at step P (tensorboardX's `purge_step`) drops every point read before it at a
-step >= P, in every series of that directory.
+step >= P, in every series of that directory (TensorBoard purges by START in files of version 2,
+the only version tensorboardX writes; older files' out-of-order purges are not mirrored).
 
 W&B (wandb 0.31; `wandb sync` reads the same files): each `run-<id>.wandb` is a LevelDB-style log
 of `wandb_internal_pb2.Record`s (a 7-byte header, then 32 KiB blocks of records, each with a CRC-32
