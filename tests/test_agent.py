@@ -48,6 +48,7 @@ def leaves_all_differ(a, b):
 
 # ---- initialisation ----------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_same_seed_same_params_different_seed_different_params():
     pop = Population(make_agent(tiny_config(), OBS_DIM, N_ACTIONS), 3)
     state = pop.init_from_seeds([0, 0, 1])
@@ -155,6 +156,7 @@ def test_soft_target_tau_one_copies_every_step():
         assert leaves_equal(state.target_params, state.params)
 
 
+@pytest.mark.slow
 def test_soft_target_polyak_average():
     agent = make_agent(tiny_config(algo="double_dqn", target_update="soft", tau=0.25), OBS_DIM, N_ACTIONS)
     step = jax.jit(agent.step)
@@ -306,6 +308,7 @@ def test_td_targets_and_loss_equal_numpy_with_per_agent_selectors_in_a_mixed_pop
 
 # ---- freezing and gating -----------------------------------------------------------------------
 
+@pytest.mark.slow
 @pytest.mark.parametrize("jit", [False, True], ids=["eager", "jit"])
 def test_inactive_agent_is_unchanged(jit):
     agent = make_agent(tiny_config(target_update="soft", algo="double_dqn"), OBS_DIM, N_ACTIONS)
@@ -324,6 +327,7 @@ def test_inactive_agent_is_unchanged(jit):
         np.testing.assert_array_equal(np.asarray(y), x, err_msg=jax.tree_util.keystr(path))
 
 
+@pytest.mark.slow
 def test_learning_waits_for_learning_starts_and_counts_steps_and_episodes():
     agent = make_agent(tiny_config(buffer_size=16, batch_size=2, learning_starts=5), OBS_DIM, N_ACTIONS)
     step = jax.jit(agent.step)
@@ -342,6 +346,7 @@ def test_learning_waits_for_learning_starts_and_counts_steps_and_episodes():
     assert not leaves_equal(state.params, initial)
 
 
+@pytest.mark.slow
 def test_exponential_epsilon_per_update_in_metrics():
     cfg = tiny_config(eps_schedule="exp", eps_decay_unit="update", eps_start=1.0, eps_min=0.5, eps_decay=0.9)
     agent = make_agent(cfg, OBS_DIM, N_ACTIONS)
@@ -357,6 +362,7 @@ def test_exponential_epsilon_per_update_in_metrics():
     assert float(agent.epsilon(state)) == pytest.approx(0.5)
 
 
+@pytest.mark.slow
 def test_first_adam_step_moves_params_by_lr_times_sign_of_gradient():
     """With a buffer of one repeated transition every minibatch is known, so the first update is
     Adam's first step: -lr * g / (|g| + 1e-8), i.e. -lr * sign(g) wherever g is not tiny."""
@@ -420,6 +426,7 @@ def test_linear_epsilon_follows_env_steps():
     np.testing.assert_allclose(eps, [0.8, 0.6, 0.4, 0.2, 0.2], rtol=1e-6)  # 2 env steps a call
 
 
+@pytest.mark.slow
 def test_per_agent_hparams_in_one_population():
     """Agents of one vmapped population may differ in hyperparameters: lr 0 leaves params fixed."""
     cfg = tiny_config(seeds=(0, 1))
@@ -442,6 +449,7 @@ def test_per_agent_hparams_in_one_population():
     assert not leaves_equal(moved, frozen)
 
 
+@pytest.mark.slow
 def test_population_greedy_action_and_q_values():
     pop = Population(make_agent(tiny_config(), OBS_DIM, N_ACTIONS), 2)
     params = pop.init_from_seeds([0, 1]).params
@@ -475,6 +483,7 @@ def agent_of(result, seed):
     return result.agents[i], jax.tree.map(lambda x: x[i], result.state)
 
 
+@pytest.mark.slow
 def test_population_equivalence_across_batched_populations(equivalence_runs):
     """Seed 1 inside two different vmapped populations: bitwise the same agent."""
     rec_a, state_a = agent_of(equivalence_runs[(0, 1, 2)], 1)
@@ -487,6 +496,7 @@ def test_population_equivalence_across_batched_populations(equivalence_runs):
     assert leaves_equal(state_a, state_b)
 
 
+@pytest.mark.slow
 def test_population_equivalence_alone_vs_in_population(equivalence_runs):
     """Seed 1 trained alone vs inside seeds (0, 1, 2).
 

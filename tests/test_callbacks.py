@@ -12,6 +12,8 @@ from jaxlander.train import resume, train
 from support import pinned_config
 from test_resume import assert_same_run, rewind
 
+pytestmark = pytest.mark.slow  # each test trains a run
+
 CFG = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
                     seeds=(0, 1), total_steps=1200, log_every=300, checkpoint_every=300, keep_checkpoints=20)
 

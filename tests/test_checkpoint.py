@@ -128,6 +128,7 @@ def test_no_good_checkpoint_is_an_error_not_a_restart(tmp_path, state, kind):
     assert reason in str(err.value) and "\n" not in str(err.value)
 
 
+@pytest.mark.slow
 def test_cli_exits_2_when_no_checkpoint_is_usable(tmp_path, state, capsys):
     (tmp_path / "config.json").write_text(json.dumps(CFG.to_dict()))
     corrupt_flip_byte(save(tmp_path, state, 10))

@@ -37,6 +37,7 @@ def stopped_run(tmp_path_factory):
     return run
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("text, fragment", [
     pytest.param('{"lr": 0.001,', "Expecting", id="truncated-json"),
     pytest.param("[1, 2]", "a JSON list, not an object", id="not-an-object"),
@@ -54,6 +55,7 @@ def test_resume_with_a_corrupt_config_json(stopped_run, tmp_path, capsys, text, 
     assert "it cannot be resumed" in err
 
 
+@pytest.mark.slow
 def test_resume_whose_config_hash_differs_from_its_checkpoint(stopped_run, tmp_path, capsys):
     run = tmp_path / "run"
     shutil.copytree(stopped_run, run)
@@ -120,6 +122,7 @@ def test_bad_rainbow_flags_are_one_line_exit_2(tmp_path, capsys, flags, fragment
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.slow
 def test_a_log_shorter_than_its_checkpoint_is_one_line_exit_2(tmp_path, capsys):
     """episodes.csv cut below the length the newest checkpoint recorded: the resume refuses in one
     line (the rows it would continue from are gone), and nothing is written."""

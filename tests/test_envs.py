@@ -75,6 +75,7 @@ def small_config(**kw):
 HAS_OVERLAP = "overlap" in Config.__dataclass_fields__
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "num_envs, overlap",
     [(1, False), (2, False),
@@ -121,6 +122,7 @@ def test_no_transition_spans_an_autoreset_boundary(num_envs, overlap, tmp_path):
     assert int(result.state.grad_steps[0]) == steps - first_learn + 1
 
 
+@pytest.mark.slow
 def test_async_envs_give_the_same_run():
     cfg = small_config(num_envs=2, total_steps=60)
     sync, asyn = train(cfg), train(cfg.replace(async_envs=True))
@@ -129,6 +131,7 @@ def test_async_envs_give_the_same_run():
     np.testing.assert_array_equal(np.asarray(asyn.state.buffer.rows), np.asarray(sync.state.buffer.rows))
 
 
+@pytest.mark.slow
 def test_actions_are_shifted_by_discrete_start(tmp_path):
     """Discrete(3, start=-1): the agent's actions 0..2 reach the env as -1..1 (the env asserts)."""
     spec = envs.check_env(SHIFTED_ID)

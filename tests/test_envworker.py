@@ -19,7 +19,8 @@ from jaxlander.envs import SubEnvError, env_seeds, failed_sub_env, make_vector_e
 from jaxlander.train import TrainingError, train
 from support import pinned_config
 
-pytestmark = pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores")
+pytestmark = [pytest.mark.slow,  # training runs through the env worker process
+              pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores")]
 
 
 def _drive(envs, steps: int, seed: int = 0):

@@ -47,6 +47,7 @@ def runs(tmp_path_factory):
     return out / "off", out / "on", result, calls
 
 
+@pytest.mark.slow
 def test_evaluation_changes_no_training_result(runs):
     off, on, _, _ = runs
     assert not (off / "evals.csv").exists()
@@ -58,6 +59,7 @@ def test_evaluation_changes_no_training_result(runs):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.slow
 def test_evals_csv_and_one_vmapped_call_per_evaluation(runs):
     _, on, _, calls = runs
     with open(on / "evals.csv", newline="") as f:
@@ -74,6 +76,7 @@ def test_evals_csv_and_one_vmapped_call_per_evaluation(runs):
     assert calls == [3] * len(steps) + [3, 3]
 
 
+@pytest.mark.slow
 def test_summary_and_the_best_params(runs):
     _, on, result, _ = runs
     rows = read_rows(on, "evals.csv")
@@ -98,6 +101,7 @@ def test_summary_and_the_best_params(runs):
     assert result.summary == summary
 
 
+@pytest.mark.slow
 def test_resume_keeps_evals_and_best_params_exactly(tmp_path):
     cfg = WITH_EVAL.replace(seeds=(0, 1), checkpoint_every=250)  # checkpoints between evaluations
     train(cfg, out=tmp_path / "run")
@@ -115,6 +119,7 @@ def test_resume_keeps_evals_and_best_params_exactly(tmp_path):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.slow
 def test_solved_by_eval_stops_the_agent_at_its_first_good_evaluation(tmp_path):
     """On the scripted env (return = rewarded actions, at most 10), an agent stops at the first
     greedy evaluation whose mean reaches the threshold: not before, and not later."""
@@ -160,6 +165,7 @@ def test_lcb_score_decides_the_stop_and_the_best_params():
     assert (rec.eval_mean, rec.best_eval_mean, rec.best_eval_env_steps) == (300.0, 220.0, 200)
 
 
+@pytest.mark.slow
 def test_eval_starts_skips_the_early_evaluations_and_keeps_the_later_ones_exactly(runs, tmp_path):
     """--eval-starts 500 with --eval-every 300: the first evaluation is at 600, and the ones at 600,
     900 and 1200 are those of the run that evaluated from 300 (the same start states), as is training."""
@@ -211,6 +217,7 @@ def test_divergence_watch_needs_a_reward_and_skips_agents_that_did_not_step():
     assert ev.max_reward.tolist() == [1.0, 0.0]
 
 
+@pytest.mark.slow
 def test_divergence_warning_in_a_training_run(capfd):
     """DQN without a target net on observations of size 1000, bootstrapping on every step (the
     episodes only truncate), at lr 0.01: |Q| runs past 10 x 1 / (1 - 0.99) = 1000 within a few dozen
@@ -240,6 +247,7 @@ def test_bad_evaluation_settings_are_one_line(changes, fragment):
     assert "\n" not in str(info.value)
 
 
+@pytest.mark.slow
 def test_cli_train_and_evaluate_with_best_params(runs, tmp_path, capsys):
     off, on, _, _ = runs
     assert cli.main(["evaluate", str(on), "--episodes", "2", "--params", "final"]) == 0
@@ -273,6 +281,7 @@ class _Log:
         self.rows.append((rec.index, rec.env_steps, rec.eval_mean))
 
 
+@pytest.mark.slow
 def test_agents_at_different_evaluation_numbers_each_get_their_own_episodes_and_only_improvements_are_kept():
     """--max-live can make two agents due at once at different evaluation numbers: each is then
     evaluated on its own number's start states, and only an agent that improved gets new best params."""

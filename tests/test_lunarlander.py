@@ -15,6 +15,8 @@ from jaxlander import checkpoint, envs, resume, train
 from support import pinned_config
 from test_resume import assert_same_run, rewind
 
+pytestmark = pytest.mark.slow  # LunarLander runs resumed mid-episode
+
 ENV_ID = "LunarLander-v3"
 NUM_ENVS = 3
 STEPS = 110  # sub-envs 0 and 1 autoreset before it (steps 69, 79), sub-env 2 after it (127)
@@ -84,7 +86,6 @@ RUN = pinned_config(env_id=ENV_ID, buffer_size=2000, hidden=(16,), batch_size=32
                     eval_episodes=1, seeds=(0,))
 
 
-@pytest.mark.slow
 def test_resume_from_a_mid_episode_checkpoint_equals_the_uninterrupted_run(tmp_path):
     run = tmp_path / "run"
     train(RUN, out=run)

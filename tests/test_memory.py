@@ -54,6 +54,7 @@ def test_oversized_buffer_exits_2_with_one_line_and_writes_nothing(tmp_path, cap
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_out_of_memory_mid_run_is_one_line_exit_1_and_keeps_the_checkpoint(tmp_path, capsys, monkeypatch):
     real_step, calls = population.Population.step, []
 

@@ -9,6 +9,8 @@ from jaxlander.config import ConfigError, members, validate, varied
 from jaxlander.train import train
 from support import assert_same_agent_to_float_tolerance, pinned_config
 
+pytestmark = pytest.mark.slow  # whole populations trained side by side
+
 BASE = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32),
                      total_steps=2000, log_every=1000, seeds=(3, 4))
 # Each agent of the mixed population is compared with its config trained in a population of the
@@ -142,7 +144,6 @@ def test_max_live_starts_waiting_agents_in_freed_slots_as_they_would_train_alone
     assert started[:2] == [0.0, 0.0] and all(s > 0 for s in started[2:])
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("placement", ["worker", "async"])
 def test_compaction_works_with_every_env_placement(placement):
     """The kept sub-envs move to new envs, mid-episode, through their replayable snapshots, so

@@ -5,6 +5,7 @@ checkpoint's exact restore of the tree."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from jaxlander import checkpoint, per, replay, sumtree
 from jaxlander.agent import make_agent
@@ -94,6 +95,7 @@ def test_trim_and_untrim_restore_the_tree_exactly():
         np.testing.assert_array_equal(np.asarray(getattr(back, name)), np.asarray(getattr(buf, name)))
 
 
+@pytest.mark.slow
 def test_learning_steps_set_each_sampled_rows_priority_from_its_td_error():
     cfg = pinned_config(prioritized=True, per_alpha=0.5, per_eps=0.01, buffer_size=16, batch_size=4,
                         learning_starts=4, hidden=(8,), updates_per_step=1, num_envs=4)
@@ -117,6 +119,7 @@ def test_learning_steps_set_each_sampled_rows_priority_from_its_td_error():
     assert all(leaves[i] == 1.0 for i in untouched)
 
 
+@pytest.mark.slow
 def test_a_checkpoint_restores_the_priorities_exactly(tmp_path):
     cfg = pinned_config(prioritized=True, buffer_size=600, learning_starts=100, batch_size=16, hidden=(8,),
                         num_envs=2, updates_per_step=2, total_steps=400, seeds=(0, 1), checkpoint_every=200)
@@ -128,6 +131,7 @@ def test_a_checkpoint_restores_the_priorities_exactly(tmp_path):
         np.testing.assert_array_equal(np.asarray(getattr(loaded.state.buffer, name)), np.asarray(getattr(final, name)))
 
 
+@pytest.mark.slow
 def test_the_compiled_population_calls_update_the_tree_in_place():
     # sumtree.py's rules: break one and XLA copies the whole tree twice per call (11x slower on a 1M buffer).
     cfg = pinned_config(prioritized=True, buffer_size=4096, learning_starts=64, batch_size=32, hidden=(8,),

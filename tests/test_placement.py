@@ -54,6 +54,7 @@ def test_gpu_memory_default_respects_the_users_choice(monkeypatch):
     assert os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] == "true"
 
 
+@pytest.mark.slow
 @needs_two
 def test_two_train_processes_started_together_report_disjoint_cores(tmp_path):
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAXLANDER_CORES_DIR=str(tmp_path / "cores"))

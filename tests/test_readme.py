@@ -8,6 +8,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # each example trains in a fresh process
+
 README = Path(__file__).parent.parent / "README.md"
 
 

@@ -24,6 +24,8 @@ from jaxlander.train import resume, train
 import fake_envs
 from support import pinned_config
 
+pytestmark = pytest.mark.slow  # each test trains and resumes whole runs (CLI processes, kills, signals)
+
 TESTS = Path(__file__).parent
 # A mixed population whose agents stop at different times (so it is compacted mid-run).
 MIXED = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32),
@@ -227,7 +229,6 @@ def wait_for(condition, proc, what: str, limit_s: float = 300) -> bool:
     return True
 
 
-@pytest.mark.slow
 def test_kill_9_ten_times_then_the_same_result(kill_reference, tmp_path):
     """Killed ten times with SIGKILL, at least three times inside a checkpoint write, resumed each
     time; the finished run equals the uninterrupted one."""

@@ -6,6 +6,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # a run on two forced devices beside one
+
 _CHILD = """
 import json, sys
 import jax, numpy as np

@@ -76,6 +76,7 @@ def test_trains_as_algo_with_train():
     assert np.all(np.isfinite(np.asarray(state.params)))
 
 
+@pytest.mark.slow
 def test_a_mixed_population_with_double_dqn_trains_and_selects_per_agent():
     """The new target beside double_dqn: lax.switch picks each agent's target (checked on one
     transition against each algorithm compiled in), and the population trains."""

@@ -108,6 +108,7 @@ def test_tensorboard_points_are_the_csv_rows_across_a_resume(tmp_path):
         assert [v for _, v in a[k]] == pytest.approx([v for _, v in b[k]], rel=1e-5, abs=_tolerance(k[1].split("/")[1]))
 
 
+@pytest.mark.slow
 def test_wandb_offline_writes_its_run_directory(tmp_path, monkeypatch):
     pytest.importorskip("wandb")
     monkeypatch.setenv("WANDB_MODE", "offline")

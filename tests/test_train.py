@@ -10,6 +10,8 @@ from jaxlander.train import EPISODE_COLUMNS, METRIC_COLUMNS, prepare_run_dir, tr
 
 from test_envs import small_config
 
+pytestmark = pytest.mark.slow  # each test trains a run
+
 
 def read_csv(path):
     with open(path, newline="") as f:

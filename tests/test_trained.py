@@ -11,6 +11,8 @@ from jaxlander import cli
 from jaxlander.trained import PolicyError, load_policies
 from support import pinned_config
 
+pytestmark = pytest.mark.slow  # a trained run shared by the tests
+
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):

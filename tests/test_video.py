@@ -14,6 +14,8 @@ from jaxlander.video import VideoRecorder
 
 from support import pinned_config
 
+pytestmark = pytest.mark.slow  # training runs that film episodes
+
 CFG = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
                     seeds=(0, 1), total_steps=400, log_every=200, checkpoint_every=0, eval_episodes=2,
                     stop_when_solved=False)

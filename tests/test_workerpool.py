@@ -13,7 +13,8 @@ from jaxlander.train import TrainingError, train
 from jaxlander.workerpool import merge_infos, slices
 from support import pinned_config
 
-pytestmark = pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores")
+pytestmark = [pytest.mark.slow,  # training runs through several env worker processes
+              pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores")]
 
 
 def test_slices_are_contiguous_and_cover_every_sub_env():
