@@ -30,6 +30,7 @@ from jaxlander import checkpoint, memory, precision, rundir, tracking, workerpoo
 from jaxlander.rundir import prepare_run_dir
 from jaxlander.agent import AgentState, make_agent
 from jaxlander.callbacks import EpisodeView, RunView, notify
+from jaxlander.compile_cache import apply as apply_compile_cache
 from jaxlander.config import Config, members, validate, varied
 from jaxlander.envs import EnvSpec, check_env, failed_sub_env, make_vector_env, snapshot
 from jaxlander.errors import AlreadyFinished, Interrupted, TrainingError
@@ -65,18 +66,22 @@ def _warn(msg: str) -> None:
     print(f"jaxlander: warning: {msg}", file=sys.stderr, flush=True)
 
 
-def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callbacks=(), track=None) -> TrainResult:
+def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callbacks=(), track=None,
+          compile_cache=True) -> TrainResult:
     """Train one agent per seed in `config.seeds` (and per variant in `config.variants`) together,
     as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
 
     pin_cpu: where the loop's threads and the envs run (see placement; the CLI passes "worker",
     the envs in a process of their own on another core). callbacks: `callbacks.Callback`s called
     at episode ends, log points and checkpoints. track: tracking.Tracking, the trackers of the logs.
+    compile_cache: JAX's persistent compilation cache for this process from now on (True: in
+    compile_cache.default_dir(); False: off; a path); it never changes a result.
     Returns a TrainResult whose `summary` is what summary.json holds. Raises TrainingError when an
     env fails or every agent diverges, Interrupted after SIGINT/SIGTERM/SIGUSR2 (a checkpoint saved).
     """
     config = validate(config)
     track = tracking.checked(track)
+    apply_compile_cache(compile_cache)
     where = plan(pin_cpu, config)
     precision.apply_backend_precision(config.precision, where.backend)
     with claimed(where), pinned_to(where.learner):
@@ -92,8 +97,10 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callb
             return run.execute(progress)
 
 
-def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks=(), track=None) -> TrainResult:
+def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks=(), track=None,
+           compile_cache=True) -> TrainResult:
     """Continue the run in `run_dir` from its newest good checkpoint, exactly as if never stopped.
+    The other arguments are train's.
 
     check(saved_config): called before anything is changed; raise ConfigError there to refuse a
     resume with other settings. Raises AlreadyFinished for a finished run, CheckpointError when
@@ -103,6 +110,7 @@ def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks
     if not (run_dir / "config.json").exists():
         raise checkpoint.CheckpointError(f"{run_dir} is not a jaxlander run directory (no config.json)")
     saved = validate(Config.from_dict(json.loads((run_dir / "config.json").read_text())))
+    apply_compile_cache(compile_cache)
     where = plan(pin_cpu, saved)  # before pinning, which hides the other cores
     precision.apply_backend_precision(saved.precision, where.backend)
     with claimed(where), pinned_to(where.learner), rundir.run_lock(run_dir):  # one writer: a second resume stops here
