@@ -95,6 +95,11 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(_flag(f.name), type=hint, metavar=hint.__name__.upper(), **kw)
 
 
+COMPILE_CACHE_HELP = ("do not use JAX's persistent compilation cache (by default on, in $JAX_COMPILATION_CACHE_DIR "
+                      "or ~/.cache/jaxlander/xla/<cpu>; it loads compiled programs instead of compiling them "
+                      "and never changes a result)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="jaxlander", description="Fast functional DQN / Double DQN for Gymnasium envs.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -109,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--no-pin-cpu", action="store_true",
                     help="do not run the (serial) training loop on one CPU core; pinning is skipped anyway "
                          "with --async-envs or --overlap")
+    tr.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
     tr.add_argument("--no-env-worker", action="store_true",
                     help="step the envs in this process. By default, on an x86-64 machine with 2 or more "
                          "cores, they step in a worker process on another core, handed over through shared "
@@ -135,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the best params of the evaluations during training, or the final ones "
                          "(default: best where an agent has them)")
     ev.add_argument("--video", default=None, metavar="FILE.mp4", help="also render one episode of agent 0")
+    ev.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
 
     pl = sub.add_parser("plot", help="plot episode returns of runs (report Figures 2-4)")
     pl.add_argument("run_dirs", nargs="+")
@@ -273,7 +280,7 @@ def _train(ns) -> int:
         with _out_of_memory_is_one_line(ns.resume):
             result = resume(ns.resume, progress=not ns.no_progress, pin_cpu=pin,
                             check=lambda saved: _check_same_config(ns, saved), track=_tracking(ns, ns.resume),
-                            callbacks=_videos(ns, saved_config, ns.resume))
+                            callbacks=_videos(ns, saved_config, ns.resume), compile_cache=not ns.no_compile_cache)
         out = ns.resume
     else:
         config = config_from_args(ns)
@@ -287,7 +294,7 @@ def _train(ns) -> int:
         pin = placement(not (ns.no_pin_cpu or config.async_envs or config.overlap))
         with _out_of_memory_is_one_line(out, config):
             result = train(config, out=out, progress=not ns.no_progress, pin_cpu=pin, track=_tracking(ns),
-                           callbacks=_videos(ns, config, out))
+                           callbacks=_videos(ns, config, out), compile_cache=not ns.no_compile_cache)
     print_summary(out, result.summary)
     return 0
 
@@ -310,6 +317,7 @@ def _tracking(ns, run_dir=None) -> Tracking | None:
 
 
 def _evaluate(ns) -> int:
+    from jaxlander.compile_cache import apply as apply_compile_cache
     from jaxlander.evaluate import evaluate_policies, record_video, summarize
     from jaxlander.trained import load_policies
 
@@ -317,6 +325,7 @@ def _evaluate(ns) -> int:
         raise UsageError(f"--episodes must be >= 1, got {ns.episodes}")
     if not 0.0 <= ns.epsilon <= 1.0:
         raise UsageError(f"--epsilon must be in [0, 1], got {ns.epsilon}")
+    apply_compile_cache(not ns.no_compile_cache)
     policies = load_policies(Path(ns.run_dir), ns.params)
     returns = evaluate_policies(policies, ns.episodes, seed=ns.seed, epsilon=ns.epsilon)
     report = summarize(returns.reshape(-1))

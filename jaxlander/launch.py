@@ -186,9 +186,11 @@ def run_one(ns, study: shards.Study, i: int) -> int:
 
     with _out_of_memory_is_one_line(run_dir, config):
         if started:
-            result = resume(run_dir, progress=not ns.no_progress, pin_cpu=pin, check=same)
+            result = resume(run_dir, progress=not ns.no_progress, pin_cpu=pin, check=same,
+                            compile_cache=not ns.no_compile_cache)
         else:
-            result = train(config, out=run_dir, progress=not ns.no_progress, pin_cpu=pin)
+            result = train(config, out=run_dir, progress=not ns.no_progress, pin_cpu=pin,
+                           compile_cache=not ns.no_compile_cache)
     print_summary(run_dir, result.summary)
     return 0
 
@@ -221,7 +223,8 @@ def _ray_node():
 
 def shard_argv(study: shards.Study, i: int, cpus: int, ns) -> list:
     """The `jaxlander train` arguments that start or continue shard i (what every launcher runs)."""
-    extra = [f for f, on in (("--no-env-worker", ns.no_env_worker), ("--no-pin-cpu", ns.no_pin_cpu)) if on]
+    extra = [f for f, on in (("--no-env-worker", ns.no_env_worker), ("--no-pin-cpu", ns.no_pin_cpu),
+                             ("--no-compile-cache", ns.no_compile_cache)) if on]
     return ["train", "--resume", str(study.out), "--shard", f"{i}/{study.n}", "--cpus-per-shard", str(cpus),
             "--no-progress", *extra]
 
