@@ -9,11 +9,14 @@ The choice never changes a result, so it is not a Config field and `--resume` ta
   `${XDG_CACHE_HOME:-~/.cache}/jaxlander/xla/<cpu>`, where <cpu> hashes platform.machine(), the
   flags line of /proc/cpuinfo, and the jax and jaxlib versions. jax's key (jax/_src/cache_key.py,
   0.10.2) hashes the program, jaxlib's version, the platform ("cpu"), XLA_FLAGS and the
-  compile options, and the device topology's fingerprint. On CPU that fingerprint changes with
-  `--xla_cpu_max_isa` (measured: 4 values for none, AVX2, SSE4_2, AVX512), so it holds the target
-  machine's features. But that is XLA's present behaviour (older jaxlibs hash only the device
-  kind "cpu", and jax falls back to that where a topology cannot be had). A home directory shared
-  between machines (NFS) must never load another CPU's executable, so the directory names the CPU.
+  compile options, and the device topology's fingerprint. It names no CPU feature itself, but on
+  CPU that fingerprint changes with `--xla_cpu_max_isa` (measured: 4 values for none, AVX2,
+  SSE4_2, AVX512; XLA's CpuTopology carries the target machine's attributes), so today it does
+  tell CPUs apart. That is XLA's present behaviour, not jax's promise (older jaxlibs hash only the
+  device kind "cpu", and jax falls back to that where a topology cannot be had). A home directory
+  shared between machines (NFS) must never load another CPU's executable, so the directory names
+  the CPU as well. The key also holds the cache directory's path (jax puts XLA's GPU autotune cache
+  under it, a compile option, even on CPU): a cache moved elsewhere is a cache of misses.
 - **What.** `jax_persistent_cache_min_compile_time_secs` 0 (jax's default, 1 s, skips programs
   that compile faster; BENCHMARKS.md measures what each setting saves).
 - **Never fails a run.** The directory is probed first (made, a temporary file written): where
@@ -22,7 +25,9 @@ The choice never changes a result, so it is not a Config field and `--resume` ta
   `jaxlander: warning:` line for the process. jax writes an entry in place and never rewrites
   one that exists, so an entry cut short (a full disk, a killed process) would fail every later
   run: a failed read or write removes that program's entries, and the program is compiled and
-  written afresh (it costs a recompile of the program's other cached shapes, nothing else).
+  written afresh (it costs a recompile of the program's other cached shapes, nothing else). An
+  entry written in the last minute is left alone: a read may have caught another process (a
+  shard started beside this one) in the middle of writing it, and that is no fault.
 - **One process, one choice at a time.** jax initialises its cache once per process and caches
   whether it is used; `apply` resets it (compilation_cache.reset_cache) whenever the choice
   changes, so `train(compile_cache=False)` after a `train()` really compiles without it.
@@ -38,6 +43,7 @@ import re
 import sys
 import tempfile
 import threading
+import time
 import warnings
 from pathlib import Path
 
@@ -46,6 +52,8 @@ ENV_MIN_COMPILE_S = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
 # What jax/_src/compiler.py warns, once per program, when an entry cannot be read or written.
 _ENTRY_ERROR = re.compile(r"Error (reading|writing) persistent compilation cache entry for '([^']*)'")
 _VERBS = {"reading": "read", "writing": "write"}
+# A write of an entry (a few kB to a few MB) takes far less; an older entry that fails to read is broken.
+WRITING_S = 60.0
 
 _lock = threading.Lock()
 _state = {"dir": None, "applied": False, "warned": False}
@@ -136,27 +144,38 @@ def _hook_entry_errors() -> None:
 
 def _entry_failed(verb: str, module: str, message: str) -> None:
     """An entry of program `module` could not be read or written: remove the program's entries (a
-    broken one would never be rewritten) and warn, once per process."""
+    broken one would never be rewritten) and warn, once per process. A read of an entry younger
+    than WRITING_S may have caught another process writing it (jax writes in place): that entry
+    is left alone, and nothing is said."""
     directory = _state["dir"]
-    removed = _remove_entries(directory, module) if directory is not None else 0
+    found = _entries(directory, module)
+    if verb == "reading" and any(_age(p) < WRITING_S for p in found):
+        return
+    removed = 0
+    for path in found:
+        with contextlib.suppress(OSError):
+            path.unlink()
+            removed += path.name.endswith("-cache")
     detail = message.split("': ", 1)[-1]
     gone = f", removed {removed} cached entr{'y' if removed == 1 else 'ies'} of it" if removed else ""
     _warn_once(f"the compilation cache {directory} could not {_VERBS[verb]} an entry of {module} ({detail}); "
                f"compiled it instead{gone}; later cache errors of this process are not shown")
 
 
-def _remove_entries(directory: Path, module: str) -> int:
-    """Remove the entries of program `module` (`module` may be a whole key); how many went."""
+def _entries(directory: Path, module: str) -> list:
+    """The files of program `module`'s entries (`module` may be a whole key)."""
     name = re.escape(module) if re.search(r"-[0-9a-f]{64}$", module) else re.escape(module) + "-[0-9a-f]{64}"
     entry = re.compile(name + "-(cache|atime)")
-    removed = 0
     with contextlib.suppress(OSError):
-        for path in directory.iterdir():
-            if entry.fullmatch(path.name):
-                with contextlib.suppress(OSError):
-                    path.unlink()
-                    removed += path.name.endswith("-cache")
-    return removed
+        return [p for p in directory.iterdir() if entry.fullmatch(p.name)]
+    return []
+
+
+def _age(path: Path) -> float:
+    try:
+        return time.time() - path.stat().st_mtime
+    except OSError:
+        return 0.0  # gone or unreadable as it is being replaced: as young as can be
 
 
 def _warn_once(msg: str) -> None:

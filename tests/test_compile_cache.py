@@ -135,6 +135,7 @@ def test_a_corrupted_cache_warns_once_and_is_repaired(reference, filled):
     try:
         for i, path in enumerate(sorted(cache.glob("*-cache"))):  # cut short (a killed write) or garbage
             path.write_bytes(path.read_bytes()[: 100] if i % 2 else os.urandom(3000))
+            os.utime(path, (path.stat().st_atime, path.stat().st_mtime - 3600))  # broken an hour ago
         p, counts = run_cli(tmp, "train", *RUN, "--out", tmp / "corrupted", xdg=tmp / "xdg")
         assert_one_cache_warning(p)
         assert counts[HITS] == 0
@@ -229,19 +230,24 @@ def test_default_dir(monkeypatch, tmp_path):
 
 def test_jax_entry_warnings_are_one_line_and_never_errors(tmp_path):
     """jax's per-program warnings, as jax/_src/compiler.py words them, under `-W error`: no
-    exception, one line, the failed program's entries removed and no other's."""
-    kept, broken = f"jit_step-{'a' * 64}-cache", f"jit_stage-{'b' * 64}-cache"
+    exception, one line; a failed read removes that program's entries and no other's, but not an
+    entry written in the last minute (another process may be writing it: jax writes in place)."""
+    names = {"old": f"jit_stage-{'a' * 64}-cache", "other": f"jit_step-{'b' * 64}-cache",
+             "young": f"jit_act-{'c' * 64}-cache"}
+    for age, name in names.items():
+        (tmp_path / name).write_bytes(b"cut short")
+        if age != "young":
+            os.utime(tmp_path / name, (0, (tmp_path / name).stat().st_mtime - 3600))
     script = f"""
 import warnings
 from jaxlander import compile_cache
 compile_cache.apply({str(tmp_path)!r})
-for name in ({kept!r}, {broken!r}):
-    open({str(tmp_path)!r} + "/" + name, "wb").close()
+warnings.warn("Error reading persistent compilation cache entry for 'jit_act': error: Error -5 while decompressing")
 warnings.warn("Error reading persistent compilation cache entry for 'jit_stage': error: Error -5 while decompressing")
-warnings.warn("Error writing persistent compilation cache entry for 'jit_act': OSError: [Errno 28] No space left")
+warnings.warn("Error writing persistent compilation cache entry for 'jit_init': OSError: [Errno 28] No space left")
 """
     p = subprocess.run([sys.executable, "-W", "error", "-c", script], capture_output=True, text=True, timeout=60,
                        env=cli_env())
     assert_one_cache_warning(p)
     assert "could not read an entry of jit_stage" in p.stderr
-    assert sorted(x.name for x in tmp_path.iterdir()) == [kept]
+    assert sorted(x.name for x in tmp_path.iterdir()) == sorted([names["other"], names["young"]])
