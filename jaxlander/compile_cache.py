@@ -17,8 +17,9 @@ The choice never changes a result, so it is not a Config field and `--resume` ta
   shared between machines (NFS) must never load another CPU's executable, so the directory names
   the CPU as well. The key also holds the cache directory's path (jax puts XLA's GPU autotune cache
   under it, a compile option, even on CPU): a cache moved elsewhere is a cache of misses.
-- **What.** `jax_persistent_cache_min_compile_time_secs` 0 (jax's default, 1 s, skips programs
-  that compile faster; BENCHMARKS.md measures what each setting saves).
+- **What.** `jax_persistent_cache_min_compile_time_secs` 0: jax's default, 1 s, skips the programs
+  that compile faster, most of ours (the default command writes 3 entries instead of 58, and its
+  second run's compile_s is 2.69 s instead of 1.06-2.85 s; BENCHMARKS.md). 58 entries are 0.34 MB.
 - **Never fails a run.** The directory is probed first (made, a temporary file written): where
   it cannot be written, one warning and the run goes on without the cache. jax itself turns a
   failed read or write of an entry into one `warnings.warn` per program; those become at most one
