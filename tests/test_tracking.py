@@ -272,6 +272,9 @@ def start_cli(log, args, cache, fault: str | None = None):
     Its compiled programs are cached in `cache` (every process of a test compiles the same ones)."""
     env = dict(cli_env(), JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
                JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    # An in-process W&B test leaves this session's W&B service in WANDB_SERVICE: a child would share it, and a
+    # killed child's run would stay "in use" there for good. Each process gets its own, as a user's does.
+    env.pop("WANDB_SERVICE", None)
     head = [str(TESTS / "faults.py"), fault] if fault else ["-m", "jaxlander.cli"]
     with open(log, "w") as f:
         return subprocess.Popen([sys.executable, *head, *map(str, args)], stdout=f, stderr=subprocess.STDOUT,
