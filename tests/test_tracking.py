@@ -171,27 +171,24 @@ def _killed_run(run_dir, sinks):
         for sink in sinks if i not in LOST else ():
             sink.write(table, row)
     offsets = logs.offsets()
-    for table, row in AFTER:
+    _log_and_close(logs, sinks, AFTER)
+    return offsets
+
+
+def _log_and_close(logs, sinks, rows):
+    """Each (table, row) of `rows` to the CSVs and every sink, then all of them closed."""
+    for table, row in rows:
         logs.write(table, row)
         for sink in sinks:
             sink.write(table, row)
-    logs.close()
-    for sink in sinks:
-        sink.close()
-    return offsets
+    for out in (logs, *sinks):
+        out.close()
 
 
 def _resume(run_dir, records, track, offsets):
     """A resume from the checkpoint: the CSVs cut back, the trackers opened, AFTER logged again."""
     logs = CsvSink(run_dir, offsets=offsets)
-    sinks = tracking.open_sinks(track, run_dir, records, [], resumed=True)
-    for table, row in AFTER:
-        logs.write(table, row)
-        for sink in sinks:
-            sink.write(table, row)
-    logs.close()
-    for sink in sinks:
-        sink.close()
+    _log_and_close(logs, tracking.open_sinks(track, run_dir, records, [], resumed=True), AFTER)
 
 
 def _tear_newest_event_file(logdir, nbytes):
