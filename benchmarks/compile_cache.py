@@ -38,7 +38,8 @@ def child(events_path: str, argv: list) -> int:
     """Run `jaxlander ARGV` here, writing each compile event's time span and the compile_s window."""
     import jax.monitoring
 
-    from jaxlander import cli, schedule
+    from jaxlander import cli
+    from jaxlander.runtime import schedule
 
     spans, window = [], {}
     jax.monitoring.register_event_time_span_listener(

@@ -19,7 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from jaxlander import envworker
+from jaxlander.envs import envworker
 
 
 def env_worker_peak_mib(num_envs: int) -> float:

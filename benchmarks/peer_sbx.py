@@ -91,7 +91,7 @@ def main():
     sbx_python = ensure_sbx_venv()
 
     jl_cmd = [sys.executable, "-c", JAXLANDER_CHILD, str(args.steps)]
-    from jaxlander import envworker
+    from jaxlander.envs import envworker
 
     jl = {"jaxlander": jl_cmd + ["worker" if envworker.supported() else "pinned"], "jaxlander 1 core": jl_cmd + ["pinned"]}
     sbx_cmd = [str(sbx_python), str(SBX_CHILD), "--steps", str(args.steps), "--warmup", str(WARMUP_STEPS),

@@ -39,12 +39,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxlander import envworker
-from jaxlander.agent import make_agent
-from jaxlander.population import Population, host_rows
-from jaxlander.config import preset
-from jaxlander.envs import check_env, make_vector_env
-from jaxlander.replay import Transition
+from jaxlander.envs import envworker
+from jaxlander.learn.agent import make_agent
+from jaxlander.population.vmapped import Population, host_rows
+from jaxlander.config.experiment import preset
+from jaxlander.envs.vector import check_env, make_vector_env
+from jaxlander.replay.buffer import Transition
 
 SETTINGS = {
     "report": lambda: preset("report", "double_dqn"),

@@ -19,7 +19,7 @@ import statistics
 from pathlib import Path
 
 from jaxlander import preset, train
-from jaxlander.train import default_pin_cpu
+from jaxlander.system.placement import default_pin_cpu
 
 
 def main():

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
-from jaxlander import tracked, tracking
+from jaxlander.runtime import tracked, tracking
 
 AGENTS, PENDING, POINTS_ROWS = (2, 10, 50), 20, 40_000
 

@@ -12,7 +12,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from jaxlander.evaluation import Evaluation
+from jaxlander.runtime.evaluation import Evaluation
 
 CALLS, SLOTS, AGENTS = 30_000, 6, 25
 

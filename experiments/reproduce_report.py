@@ -200,7 +200,7 @@ def episodes_to_solve(agents, cap: int) -> np.ndarray:
 
 
 def analyze(out: Path, cap: int, wall_s: float | None, eps_unit: str, eval_episodes: int) -> dict:
-    from jaxlander.plot import plot_study
+    from jaxlander.api.plot import plot_study
 
     np.random.seed(0)  # rliable's bootstrap draws from numpy's global RNG: the same CIs every time
     groups, walls, steps = collect(out)

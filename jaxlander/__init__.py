@@ -13,64 +13,48 @@ The pure pieces (one agent; vmap them for populations) are importable too:
 """
 
 import importlib
-import sys
-import types
 
 # Names resolve on first use (PEP 562), so `import jaxlander.cli` does not import JAX: the CLI
-# claims its CPU core before the import's second or more (placement.py explains why).
+# claims its CPU core before the import's second or more (system/placement.py explains why).
 _LAZY = {
-    "AgentState": "jaxlander.agent",
-    "HParams": "jaxlander.agent",
-    "StepMetrics": "jaxlander.agent",
-    "hparams": "jaxlander.agent",
-    "make_agent": "jaxlander.agent",
-    "Callback": "jaxlander.callbacks",
-    "RunView": "jaxlander.callbacks",
-    "Config": "jaxlander.config",
-    "ConfigError": "jaxlander.config",
-    "members": "jaxlander.config",
-    "preset": "jaxlander.config",
-    "validate": "jaxlander.config",
-    "varied": "jaxlander.config",
-    "TD_TARGETS": "jaxlander.losses",
-    "double_q_target": "jaxlander.losses",
-    "q_learning_target": "jaxlander.losses",
-    "register_td_target": "jaxlander.losses",
-    "td_loss": "jaxlander.losses",
-    "epsilon_greedy": "jaxlander.policy",
-    "exponential_epsilon": "jaxlander.policy",
-    "linear_epsilon": "jaxlander.policy",
-    "Population": "jaxlander.population",
-    "ReplayBuffer": "jaxlander.replay",
-    "Transition": "jaxlander.replay",
-    "TrainResult": "jaxlander.train",
-    "resume": "jaxlander.train",
-    "train": "jaxlander.train",
-    "Policy": "jaxlander.trained",
-    "load_policy": "jaxlander.trained",
-    "Tracking": "jaxlander.tracking",
+    "AgentState": "jaxlander.learn.agent",
+    "HParams": "jaxlander.learn.agent",
+    "StepMetrics": "jaxlander.learn.agent",
+    "hparams": "jaxlander.learn.agent",
+    "make_agent": "jaxlander.learn.agent",
+    "Callback": "jaxlander.runtime.callbacks",
+    "RunView": "jaxlander.runtime.callbacks",
+    "Config": "jaxlander.config.experiment",
+    "ConfigError": "jaxlander.config.experiment",
+    "members": "jaxlander.config.experiment",
+    "preset": "jaxlander.config.experiment",
+    "validate": "jaxlander.config.experiment",
+    "varied": "jaxlander.config.experiment",
+    "TD_TARGETS": "jaxlander.learn.losses",
+    "double_q_target": "jaxlander.learn.losses",
+    "q_learning_target": "jaxlander.learn.losses",
+    "register_td_target": "jaxlander.learn.losses",
+    "td_loss": "jaxlander.learn.losses",
+    "epsilon_greedy": "jaxlander.learn.exploration",
+    "exponential_epsilon": "jaxlander.learn.exploration",
+    "linear_epsilon": "jaxlander.learn.exploration",
+    "Population": "jaxlander.population.vmapped",
+    "ReplayBuffer": "jaxlander.replay.buffer",
+    "Transition": "jaxlander.replay.buffer",
+    "TrainResult": "jaxlander.runtime.loop",
+    "resume": "jaxlander.api.training",
+    "train": "jaxlander.api.training",
+    "Policy": "jaxlander.api.trained",
+    "load_policy": "jaxlander.api.trained",
+    "Tracking": "jaxlander.runtime.tracking",
 }
 
 
-class _Package(types.ModuleType):
-    """Resolves the names of _LAZY on first use. Importing a submodule binds it on the package;
-    where it shares a name with an export (`jaxlander.train`), the export is bound instead, as
-    the eager `from jaxlander.train import train` did."""
-
-    def __getattr__(self, name):
-        if name not in _LAZY:
-            raise AttributeError(f"module 'jaxlander' has no attribute {name!r}")
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        setattr(self, name, value)
-        return value
-
-    def __setattr__(self, name, value):
-        if isinstance(value, types.ModuleType) and _LAZY.get(name) == value.__name__:
-            value = getattr(value, name)
-        super().__setattr__(name, value)
-
-
-sys.modules[__name__].__class__ = _Package
+def __getattr__(name):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'jaxlander' has no attribute {name!r}")
+    value = globals()[name] = getattr(importlib.import_module(_LAZY[name]), name)
+    return value
 
 __version__ = "0.1.0"
 

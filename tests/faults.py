@@ -25,7 +25,7 @@ def _kill() -> None:
 
 def kill_before_save(n: int) -> None:
     """SIGKILL this process as its n-th checkpoint save starts."""
-    from jaxlander import checkpoint
+    from jaxlander.runtime import checkpoint
 
     save_run, saves = checkpoint.save_run, 0
 
@@ -41,7 +41,7 @@ def kill_before_save(n: int) -> None:
 
 def kill_in_save(n: int) -> None:
     """SIGKILL this process inside its n-th checkpoint save, between its first and second file."""
-    from jaxlander import checkpoint
+    from jaxlander.runtime import checkpoint
 
     write, saves = checkpoint._write, 0
 
@@ -58,7 +58,7 @@ def kill_in_save(n: int) -> None:
 
 def kill_after_save(n: int) -> None:
     """SIGKILL this process once its n-th checkpoint is in place."""
-    from jaxlander import checkpoint
+    from jaxlander.runtime import checkpoint
 
     save, saves = checkpoint.save, 0
 

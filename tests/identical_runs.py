@@ -41,8 +41,9 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def train_cases(fixture_set: Path, out: Path) -> None:
     """Train every case of `fixture_set` with the jaxlander this process imports, into `out`."""
-    from jaxlander.config import Config
-    from jaxlander.train import train
+    import jaxlander  # the names both trees export (6986649 has no subpackages)
+
+    Config, train = jaxlander.Config, jaxlander.train
 
     for name in CASES:
         config = Config.from_dict(json.loads((fixture_set / name / "config.json").read_text()))

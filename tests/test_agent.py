@@ -5,12 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxlander import agent as agent_lib
+from jaxlander.learn import agent as agent_lib
 from jaxlander import replay
-from jaxlander.agent import Agent, make_agent
-from jaxlander.config import members
-from jaxlander.population import STEP_FIELDS, Population, host_rows
-from jaxlander.train import train
+from jaxlander.learn.agent import Agent, make_agent
+from jaxlander.config.experiment import members
+from jaxlander.population.vmapped import STEP_FIELDS, Population, host_rows
+from jaxlander.api.training import train
 
 from support import assert_same_agent_to_float_tolerance, pinned_config
 

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from jaxlander import Callback
-from jaxlander.train import resume, train
+from jaxlander.api.training import resume, train
 
 from support import pinned_config
 from test_resume import assert_same_run, rewind

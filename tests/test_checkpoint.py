@@ -9,9 +9,10 @@ import jax
 import numpy as np
 import pytest
 
-from jaxlander import checkpoint, cli
+from jaxlander.runtime import checkpoint
+from jaxlander import cli
 from jaxlander import Population, make_agent
-from jaxlander.envs import EnvSpec
+from jaxlander.envs.vector import EnvSpec
 
 from support import pinned_config
 from test_packing import assert_trees_identical, randomized

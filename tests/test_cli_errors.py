@@ -7,7 +7,8 @@ import shutil
 
 import pytest
 
-from jaxlander import checkpoint, cli
+from jaxlander.runtime import checkpoint
+from jaxlander import cli
 
 EXIT_USAGE = 2
 TINY = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "500", "--hidden", "8",
@@ -129,7 +130,7 @@ def test_a_log_shorter_than_its_checkpoint_is_one_line_exit_2(tmp_path, capsys):
     from support import pinned_config
     from test_resume import rewind
 
-    from jaxlander.train import train
+    from jaxlander.api.training import train
 
     cfg = pinned_config(buffer_size=500, learning_starts=50, batch_size=16, hidden=(8,), total_steps=600,
                         checkpoint_every=200, keep_checkpoints=10, log_every=200)

@@ -21,8 +21,8 @@ from pathlib import Path
 import jax
 import pytest
 
-from jaxlander import compile_cache
-from jaxlander.train import train
+from jaxlander.system import compile_cache
+from jaxlander.api.training import train
 from study_support import cli_env, rows, summary
 from support import pinned_config
 

@@ -5,8 +5,8 @@ import json
 import pytest
 
 from jaxlander import cli
-from jaxlander.config import ConfigError, preset
-from jaxlander.configfile import read_config_file, to_toml
+from jaxlander.config.experiment import ConfigError, preset
+from jaxlander.config.files import read_config_file, to_toml
 
 
 def resolved(*argv):

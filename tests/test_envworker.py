@@ -13,10 +13,12 @@ import numpy as np
 import pytest
 
 import fake_envs
-from jaxlander import checkpoint, envworker
-from jaxlander.config import ConfigError
-from jaxlander.envs import SubEnvError, env_seeds, failed_sub_env, make_vector_env, restore, snapshot
-from jaxlander.train import TrainingError, train
+from jaxlander.runtime import checkpoint
+from jaxlander.envs import envworker
+from jaxlander.config.experiment import ConfigError
+from jaxlander.envs.vector import SubEnvError, env_seeds, failed_sub_env, make_vector_env, restore, snapshot
+from jaxlander.errors import TrainingError
+from jaxlander.api.training import train
 from support import pinned_config
 
 pytestmark = [pytest.mark.slow,  # training runs through the env worker process
@@ -111,13 +113,13 @@ def test_resume_with_the_worker_equals_the_uninterrupted_in_process_run(tmp_path
     checkpoint, an episode end or a stop needs the envs at rest: checkpoints and resumes stay exact."""
     from test_resume import assert_same_run, rewind
 
-    from jaxlander.train import resume
+    from jaxlander.api.training import resume
     cfg = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
                         seeds=(0, 1), total_steps=1500, checkpoint_every=300, keep_checkpoints=10)
     train(cfg, out=tmp_path / "ref", pin_cpu=True)
     train(cfg, out=tmp_path / "worker", pin_cpu="worker")
     assert_same_run(tmp_path / "ref", tmp_path / "worker")
-    from jaxlander import checkpoint
+    from jaxlander.runtime import checkpoint
     ref_ckpts, wk_ckpts = (checkpoint.checkpoints(tmp_path / r) for r in ("ref", "worker"))
     assert [p.name for p in ref_ckpts] == [p.name for p in wk_ckpts] and len(ref_ckpts) == 5
     for a, b in zip(ref_ckpts, wk_ckpts):  # the envs' snapshots too: no prefetched step leaked into them

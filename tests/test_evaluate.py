@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from jaxlander import Population, make_agent
-from jaxlander.envs import check_env
-from jaxlander.evaluate import evaluate, summarize
+from jaxlander.envs.vector import check_env
+from jaxlander.runtime.rollout import evaluate, summarize
 
 import scripted_envs
 from scripted_envs import EPISODE_LENGTH, NUM_ACTIONS, REWARDED_ACTION, REWARDED_ID

@@ -10,14 +10,16 @@ import numpy as np
 import pytest
 
 import jaxlander
-from jaxlander import checkpoint, cli, evaluation
-from jaxlander.config import ConfigError, validate
-from jaxlander.evaluate import evaluate_policies
-from jaxlander.evaluation import Evaluation, best_params
-from jaxlander.records import AgentRecord
-from jaxlander.runlog import EVAL_COLUMNS, postfix
-from jaxlander.train import EVAL_SEED, resume, train
-from jaxlander.trained import PolicyError, load_policies
+from jaxlander.runtime import checkpoint, evaluation
+from jaxlander import cli
+from jaxlander.config.experiment import ConfigError, validate
+from jaxlander.runtime.rollout import evaluate_policies
+from jaxlander.runtime.evaluation import Evaluation, best_params
+from jaxlander.runtime.records import AgentRecord
+from jaxlander.runtime.runlog import EVAL_COLUMNS, postfix
+from jaxlander.runtime.loop import EVAL_SEED
+from jaxlander.api.training import resume, train
+from jaxlander.api.trained import PolicyError, load_policies
 
 from scripted_envs import LOUD_ID, REWARDED_ID
 from support import pinned_config
@@ -145,8 +147,8 @@ def test_lcb_score_decides_the_stop_and_the_best_params():
     300, 300, 100, 100 (mean 200, std 100: score 200 − 200/√3 = 84.5) neither solve nor stay best
     once 215, 225, 215, 225 come (mean 220, std 5: score 214.2, solved); a later 400, 400, 0, 400
     (mean 300, std 173.2: score 100) has the higher mean but is not the best."""
-    from jaxlander.agent import make_agent
-    from jaxlander.population import Population
+    from jaxlander.learn.agent import make_agent
+    from jaxlander.population.vmapped import Population
 
     cfg = pinned_config(hidden=(8,), eval_every=100, eval_during_episodes=4, solved_by="eval", eval_lcb_z=2.0,
                         stop_when_solved=True)
@@ -285,10 +287,10 @@ class _Log:
 def test_agents_at_different_evaluation_numbers_each_get_their_own_episodes_and_only_improvements_are_kept():
     """--max-live can make two agents due at once at different evaluation numbers: each is then
     evaluated on its own number's start states, and only an agent that improved gets new best params."""
-    from jaxlander.agent import make_agent
-    from jaxlander.envs import check_env
-    from jaxlander.population import Population
-    from jaxlander.slots import Slots
+    from jaxlander.learn.agent import make_agent
+    from jaxlander.envs.vector import check_env
+    from jaxlander.population.vmapped import Population
+    from jaxlander.runtime.slots import Slots
 
     spec = check_env("CartPole-v1")
     cfg = pinned_config(seeds=(0, 1), hidden=(8,), buffer_size=100, eval_every=100, eval_during_episodes=2)

@@ -25,8 +25,8 @@ from pathlib import Path
 
 import pytest
 
-from jaxlander import checkpoint
-from jaxlander.train import resume
+from jaxlander.runtime import checkpoint
+from jaxlander.api.training import resume
 
 from identical_runs import CASES, SETS, command, reference_env, reference_tree
 from numerics import differences, fingerprint

@@ -8,7 +8,7 @@ steps (about 15-20 s per agent); the budget below is 60k steps.
 
 import pytest
 
-from jaxlander.train import train
+from jaxlander.api.training import train
 
 from support import pinned_config
 

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxlander import losses
+from jaxlander.learn import losses
 
 JIT = [pytest.param(False, id="eager"), pytest.param(True, id="jit")]
 

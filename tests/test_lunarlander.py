@@ -10,7 +10,8 @@ import sys
 import numpy as np
 import pytest
 
-from jaxlander import checkpoint, envs, resume, train
+from jaxlander.runtime import checkpoint
+from jaxlander import envs, resume, train
 
 from support import pinned_config
 from test_resume import assert_same_run, rewind

@@ -9,7 +9,9 @@ from pathlib import Path
 import jax
 import pytest
 
-from jaxlander import checkpoint, cli, memory, population
+from jaxlander.runtime import checkpoint
+from jaxlander import cli, population
+from jaxlander.system import memory
 
 from support import pinned_config
 

@@ -5,8 +5,8 @@ import jax
 import numpy as np
 import pytest
 
-from jaxlander.config import ConfigError, members, validate, varied
-from jaxlander.train import train
+from jaxlander.config.experiment import ConfigError, members, validate, varied
+from jaxlander.api.training import train
 from support import assert_same_agent_to_float_tolerance, pinned_config
 
 pytestmark = pytest.mark.slow  # whole populations trained side by side
@@ -148,7 +148,7 @@ def test_max_live_starts_waiting_agents_in_freed_slots_as_they_would_train_alone
 def test_compaction_works_with_every_env_placement(placement):
     """The kept sub-envs move to new envs, mid-episode, through their replayable snapshots, so
     compaction also runs with the env worker and with async envs, and changes no result."""
-    from jaxlander import envworker
+    from jaxlander.envs import envworker
 
     if placement == "worker" and not envworker.supported():
         pytest.skip("the env worker needs x86-64 and 2 cores")

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxlander.networks import QNetwork, dueling_q
+from jaxlander.learn.networks import QNetwork, dueling_q
 
 
 def test_dueling_q_by_hand():

@@ -6,9 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxlander import nstep, replay
-from jaxlander.agent import make_agent
-from jaxlander.train import train
+from jaxlander.learn import nstep
+from jaxlander import replay
+from jaxlander.learn.agent import make_agent
+from jaxlander.api.training import train
 
 import scripted_envs  # noqa: F401  (registers the envs)
 from scripted_envs import COUNTING_ID, COUNTING_TRUNCATED_ID

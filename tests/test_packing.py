@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxlander import Population, make_agent
-from jaxlander.packing import LARGE, Packer
+from jaxlander.population.packing import LARGE, Packer
 
 from support import pinned_config
 

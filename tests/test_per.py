@@ -7,10 +7,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxlander import checkpoint, per, replay, sumtree
-from jaxlander.agent import make_agent
-from jaxlander.population import Population
-from jaxlander.train import train
+from jaxlander.runtime import checkpoint
+from jaxlander.learn import per
+from jaxlander import replay
+from jaxlander.replay import sumtree
+from jaxlander.learn.agent import make_agent
+from jaxlander.population.vmapped import Population
+from jaxlander.api.training import train
 
 from support import pinned_config
 from test_replay import OBS_DIM, transitions

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from jaxlander import cores, envworker, placement
+from jaxlander.system import cores, placement
+from jaxlander.envs import envworker
 from support import pinned_config
 
 needs_two = pytest.mark.skipif(not envworker.supported(), reason="needs x86-64 and 2 cores")

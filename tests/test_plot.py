@@ -6,7 +6,7 @@ import matplotlib.figure
 import numpy as np
 import pytest
 
-from jaxlander.plot import moving_average, plot_runs, plot_study, read_episodes, study_curves
+from jaxlander.api.plot import moving_average, plot_runs, plot_study, read_episodes, study_curves
 
 
 def test_moving_average():

@@ -6,10 +6,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxlander import precision
-from jaxlander.agent import make_agent
-from jaxlander.config import ConfigError, validate
-from jaxlander.train import train
+from jaxlander.learn import precision
+from jaxlander.learn.agent import make_agent
+from jaxlander.config.experiment import ConfigError, validate
+from jaxlander.api.training import train
 from support import pinned_config
 
 

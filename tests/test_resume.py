@@ -18,8 +18,10 @@ import jax
 import numpy as np
 import pytest
 
-from jaxlander import checkpoint, cli, envworker
-from jaxlander.train import resume, train
+from jaxlander.runtime import checkpoint
+from jaxlander import cli
+from jaxlander.envs import envworker
+from jaxlander.api.training import resume, train
 
 import fake_envs
 from support import pinned_config

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from jaxlander import checkpoint, rundir
-from jaxlander.rundir import RunDirLocked, run_lock
-from jaxlander.train import train
+from jaxlander.runtime import checkpoint, rundir
+from jaxlander.runtime.rundir import RunDirLocked, run_lock
+from jaxlander.api.training import train
 
 from support import pinned_config
 from test_resume import read_rows, rewind, without

@@ -3,8 +3,8 @@ training, each with its steps to its own stop, and no total or ETA on the bar.""
 
 import numpy as np
 
-from jaxlander.records import AgentRecord
-from jaxlander.runlog import ProgressBar, postfix
+from jaxlander.runtime.records import AgentRecord
+from jaxlander.runtime.runlog import ProgressBar, postfix
 from support import pinned_config
 
 

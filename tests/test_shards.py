@@ -11,8 +11,10 @@ import time
 
 import pytest
 
-from jaxlander import checkpoint, cli, shards
-from jaxlander.config import ConfigError, grid, preset
+from jaxlander.runtime import checkpoint
+from jaxlander import cli
+from jaxlander.study import shards
+from jaxlander.config.experiment import ConfigError, grid, preset
 
 from study_support import STUDY, assert_same_results, reference, rows, run_cli, start_cli, summary  # noqa: F401
 
@@ -186,7 +188,7 @@ def test_split_is_seed_major_with_sizes_within_one():
 
 
 def test_a_second_launcher_on_a_running_study_stops_at_once(tmp_path, capsys):
-    from jaxlander import rundir
+    from jaxlander.runtime import rundir
 
     config = grid(lambda algo: preset("report", algo), {"seeds": (0, 1)}, {"lr": (1e-3, 3e-3)})
     study = shards.create(tmp_path / "study", config, 2, fresh=True)

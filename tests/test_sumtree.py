@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxlander import sumtree
+from jaxlander.replay import sumtree
 
 
 def test_layout_and_sums_by_hand():

@@ -6,12 +6,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxlander import losses
-from jaxlander.agent import hparams, make_agent
-from jaxlander.config import members
-from jaxlander.population import Population
-from jaxlander.replay import Transition
-from jaxlander.train import train
+from jaxlander.learn import losses
+from jaxlander.learn.agent import hparams, make_agent
+from jaxlander.config.experiment import members
+from jaxlander.population.vmapped import Population
+from jaxlander.replay.buffer import Transition
+from jaxlander.api.training import train
 
 from support import pinned_config
 

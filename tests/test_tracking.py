@@ -15,10 +15,11 @@ import sys
 
 import pytest
 
-from jaxlander import checkpoint, cli, tracked, tracking
-from jaxlander.records import AgentRecord
-from jaxlander.runlog import CsvSink, read_logs
-from jaxlander.train import resume, train
+from jaxlander.runtime import checkpoint, tracked, tracking
+from jaxlander import cli
+from jaxlander.runtime.records import AgentRecord
+from jaxlander.runtime.runlog import CsvSink, read_logs
+from jaxlander.api.training import resume, train
 from support import pinned_config
 from test_resume import TESTS, cli_env, newest_step, rewind, wait_for
 
@@ -44,7 +45,7 @@ _TOLERANCE = {".3f": 6e-4, ".5f": 6e-6, ".1f": 0.06}  # half the CSV's last digi
 
 
 def _tolerance(column: str) -> float:
-    from jaxlander.runlog import _FORMATS
+    from jaxlander.runtime.runlog import _FORMATS
 
     return _TOLERANCE.get(_FORMATS.get(column), 0.0)
 

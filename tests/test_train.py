@@ -5,8 +5,10 @@ import json
 
 import pytest
 
-from jaxlander.config import ConfigError
-from jaxlander.train import EPISODE_COLUMNS, METRIC_COLUMNS, prepare_run_dir, train
+from jaxlander.config.experiment import ConfigError
+from jaxlander.runtime.runlog import EPISODE_COLUMNS, METRIC_COLUMNS
+from jaxlander.runtime.rundir import prepare_run_dir
+from jaxlander.api.training import train
 
 from test_envs import small_config
 

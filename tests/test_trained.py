@@ -8,7 +8,7 @@ import pytest
 
 import jaxlander
 from jaxlander import cli
-from jaxlander.trained import PolicyError, load_policies
+from jaxlander.api.trained import PolicyError, load_policies
 from support import pinned_config
 
 pytestmark = pytest.mark.slow  # a trained run shared by the tests

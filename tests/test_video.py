@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from jaxlander import Callback, cli
-from jaxlander.train import train
-from jaxlander.video import VideoRecorder
+from jaxlander.api.training import train
+from jaxlander.api.video import VideoRecorder
 
 from support import pinned_config
 

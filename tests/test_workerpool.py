@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 import fake_envs
-from jaxlander import envworker
-from jaxlander.envs import env_seeds
-from jaxlander.train import TrainingError, train
-from jaxlander.workerpool import merge_infos, slices
+from jaxlander.envs import envworker
+from jaxlander.envs.vector import env_seeds
+from jaxlander.errors import TrainingError
+from jaxlander.api.training import train
+from jaxlander.envs.workerpool import merge_infos, slices
 from support import pinned_config
 
 pytestmark = [pytest.mark.slow,  # training runs through several env worker processes
@@ -33,7 +34,7 @@ def test_two_env_workers_train_bitwise_as_one(tmp_path):
     """3 sub-envs over 2 workers (slices of 2 and 1), unpinned (this machine has 2 cores), with a
     checkpoint: the same returns, replay rows, params and env snapshots as one worker, and a
     resume from that checkpoint reaches the same run."""
-    from jaxlander import checkpoint
+    from jaxlander.runtime import checkpoint
 
     cfg = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,), seeds=(0, 1, 2),
                         total_steps=600, checkpoint_every=300)
@@ -47,7 +48,7 @@ def test_two_env_workers_train_bitwise_as_one(tmp_path):
     assert a.host["envs"] == b.host["envs"]
     from test_resume import assert_same_run, rewind
 
-    from jaxlander.train import resume
+    from jaxlander.api.training import resume
     rewind(tmp_path / "two", tmp_path / "copy", 300)  # resumed from its first checkpoint, with 2 workers
     assert resume(tmp_path / "copy").summary["env_workers"] == 2
     assert_same_run(tmp_path / "one", tmp_path / "copy")

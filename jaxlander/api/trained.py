@@ -1,0 +1,99 @@
+"""A trained agent as a policy: `jaxlander.load_policy(run_dir)` maps observations to actions.
+
+Reading a run's checkpoint gives a stacked AgentState of the whole population, a Population and
+an env spec: what training needs, not what using an agent needs. A `Policy` is one agent's
+parameters with a jitted greedy forward pass, taking numpy observations (one or a batch) and
+returning env actions (the env's action offset added), so it steps a Gymnasium env directly.
+
+`params`: "final" is the newest checkpoint (the end of training once the run finished); "best" the
+params of the agent's best evaluation during training (--eval-every), kept in that checkpoint.
+Asking for "best" of an agent that has none (a run without evaluations, or an agent stopped before
+its first) is a one-line PolicyError, never a silent substitute; the default (None) takes "best"
+where an agent has it and "final" otherwise, and `Policy.params_source` says which.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxlander.runtime import checkpoint
+from jaxlander.study import shards
+from jaxlander.config.experiment import members
+from jaxlander.runtime.evaluation import best_params
+from jaxlander.errors import PolicyError
+
+PARAMS = ("best", "final")
+
+
+class Policy:
+    """One trained agent: `policy(obs)` greedy env actions, `policy.q_values(obs)` its Q-values.
+
+    obs is (obs_dim,) or (B, obs_dim); actions are an int or (B,) int array, Q-values
+    (num_actions,) or (B, num_actions). `config` is the agent's own config (its seed and variant).
+    """
+
+    def __init__(self, agent, params, spec, config, index: int, params_source: str):
+        self.agent, self.params, self.spec, self.config = agent, params, spec, config
+        self.index, self.params_source = index, params_source
+        self._q = jax.jit(agent.q_values)
+        self._greedy = jax.jit(agent.greedy_action)
+
+    def _batch(self, obs):
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.shape[-1:] != (self.spec.obs_dim,) or obs.ndim not in (1, 2):
+            raise PolicyError(f"expected observations of shape ({self.spec.obs_dim},) or (B, {self.spec.obs_dim}), "
+                              f"got {obs.shape}")
+        return jnp.asarray(obs.reshape(-1, self.spec.obs_dim)), obs.ndim == 1
+
+    def __call__(self, obs):
+        batch, single = self._batch(obs)
+        actions = np.asarray(self._greedy(self.params, batch)) + self.spec.action_start
+        return int(actions[0]) if single else actions
+
+    def q_values(self, obs) -> np.ndarray:
+        batch, single = self._batch(obs)
+        q = np.asarray(self._q(self.params, batch))
+        return q[0] if single else q
+
+
+def load_policies(run_dir, params: str | None = None) -> list:
+    """Every agent of the run in `run_dir` as a Policy, in the run's order (one checkpoint read; a
+    sharded study's are read from its shards' checkpoints, in study order)."""
+    if params is not None and params not in PARAMS:
+        raise PolicyError(f"params must be one of {', '.join(PARAMS)}, got {params!r}")
+    if shards.is_study(run_dir):  # a sharded study: every shard's agents, under their study indices
+        study = shards.open_study(run_dir)
+        return sorted((_with_index(p, study.agents[i][p.index]) for i in range(study.n)
+                       for p in load_policies(study.shard_dir(i), params)), key=lambda p: p.index)
+    loaded = checkpoint.load_latest(Path(run_dir))
+    agent, final = loaded.population.agent, loaded.state.params
+    best = best_params(loaded.host_arrays, final)
+    policies = []
+    for i, m in enumerate(members(loaded.config)):
+        has_best = best is not None and loaded.host["records"][i]["best_eval_mean"] is not None
+        if params == "best" and not has_best:
+            why = "the run did not evaluate during training (--eval-every)" if best is None else \
+                "it stopped before its first evaluation"
+            raise PolicyError(f"agent {i} of {run_dir} has no best params ({why}); use params='final'")
+        source = "best" if has_best and params != "final" else "final"
+        stacked = best if source == "best" else final
+        policies.append(Policy(agent, jax.tree.map(lambda x, i=i: x[i], stacked), loaded.spec, m, i, source))
+    return policies
+
+
+def _with_index(policy: Policy, index: int) -> Policy:
+    policy.index = index
+    return policy
+
+
+def load_policy(run_dir, agent: int = 0, params: str | None = None) -> Policy:
+    """Agent `agent` of the run in `run_dir` as a Policy; params "best", "final" or None (best if
+    the run has it, else final). Raises PolicyError or checkpoint.CheckpointError (one line)."""
+    policies = load_policies(run_dir, params)
+    if not 0 <= agent < len(policies):
+        raise PolicyError(f"{run_dir} has agents 0 to {len(policies) - 1}, not {agent}")
+    return policies[agent]

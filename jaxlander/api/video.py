@@ -1,0 +1,120 @@
+"""Videos during training: `jaxlander train --capture-video [--video-every N] [--video-agents A ...]`.
+
+Every N episodes of agent 0 (or of each agent listed), `VideoRecorder` plays one episode with that
+agent's current params on a render env of its own (render_mode="rgb_array") and writes it to
+RUN_DIR/videos/agent<a>-ep<k>.mp4, k being the training episode just ended (1-based).
+
+The episode is greedy, not ε-greedy: a video answers "what has the agent learned by episode k",
+the question the final evaluation and `jaxlander evaluate --video` answer, and early in training
+the current ε (near 1) would film random actions. The render env is not a training env, so an
+ε-noisy episode would not show what training saw either. Greedy also needs no random key, so a
+video depends only on the params and its reset seed.
+
+Recording never changes training: it is a callbacks.Callback that reads a host copy of the
+params (RunView.params), steps its own env, reset from its own seed stream (3; training uses 0,
+evaluation 1, `evaluate --video` 2), and draws nothing from the agents' keys. A resumed run replays
+the episodes after its checkpoint with the same params, so it rewrites those videos identically.
+
+Encoding needs the `[video]` extra: imageio with imageio-ffmpeg, whose wheel bundles an ffmpeg
+binary (no system ffmpeg, no moviepy). Without it, --capture-video is a one-line error.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from jaxlander.runtime.callbacks import Callback
+from jaxlander.config.experiment import Config, members
+
+VIDEO_STREAM = 3  # reset-seed stream of the training videos (see envs.env_seeds)
+DEFAULT_EVERY = 100
+NEEDS = "--capture-video needs imageio and imageio-ffmpeg: pip install 'jaxlander[video]'"
+
+
+def require() -> None:
+    """Raise evaluate.MissingDependency (one line, naming the extra) unless mp4s can be written."""
+    from jaxlander.runtime.rollout import MissingDependency
+
+    try:
+        import imageio  # noqa: F401
+        import imageio_ffmpeg  # noqa: F401
+    except ImportError:
+        raise MissingDependency(NEEDS) from None
+
+
+def video_seed(agent_seed: int, episode: int) -> int:
+    """The render env's reset seed for the video after `episode` of the agent seeded `agent_seed`
+    (as envs.env_seeds derives its seeds, on a stream of its own)."""
+    return int(np.random.SeedSequence([int(agent_seed), int(episode), VIDEO_STREAM]).generate_state(1)[0])
+
+
+class VideoRecorder(Callback):
+    """Records a greedy episode of each agent in `agents` after every `every`-th of its episodes."""
+
+    def __init__(self, config: Config, run_dir, every: int = DEFAULT_EVERY, agents=(0,)):
+        require()
+        n = len(members(config))
+        if every < 1:
+            raise ValueError(f"--video-every must be >= 1, got {every}")
+        bad = [a for a in agents if not 0 <= a < n]
+        if bad or not agents:
+            raise ValueError(f"--video-agents must be agents 0 to {n - 1} of this run, got {list(agents)}")
+        self.config, self.dir, self.every, self.agents = config, Path(run_dir) / "videos", every, set(agents)
+        self._policies: dict = {}  # agent -> trained.Policy, built once so its forward pass compiles once
+
+    def _policy(self, agent: int):
+        if agent not in self._policies:
+            from jaxlander.learn.agent import make_agent
+            from jaxlander.envs.vector import check_env
+            from jaxlander.api.trained import Policy
+
+            spec = check_env(self.config.env_id)
+            net = make_agent(self.config, spec.obs_dim, spec.num_actions)
+            self._policies[agent] = Policy(net, None, spec, members(self.config)[agent], agent, "training")
+        return self._policies[agent]
+
+    def path(self, agent: int, episode: int) -> Path:
+        return self.dir / f"agent{agent}-ep{episode}.mp4"
+
+    def on_episode(self, run, episode) -> None:
+        if episode.agent not in self.agents or episode.episode % self.every:
+            return
+        from jaxlander.runtime.rollout import record_video
+
+        policy = self._policy(episode.agent)
+        policy.params = run.params(episode.agent)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        final = self.path(episode.agent, episode.episode)
+        part = final.with_name(final.stem + ".part.mp4")  # a kill mid-write leaves no truncated mp4
+        record_video(policy, part, reset_seed=video_seed(episode.seed, episode.episode))
+        os.replace(part, final)
+
+
+def add_flags(parser) -> None:
+    """The train command's video flags."""
+    parser.add_argument("--capture-video", action="store_true",
+                        help="record a greedy episode on a separate render env every --video-every episodes "
+                             "of each --video-agents agent, to RUN_DIR/videos/agent<a>-ep<k>.mp4 "
+                             "(needs pip install 'jaxlander[video]')")
+    parser.add_argument("--video-every", type=int, default=None, metavar="N",
+                        help=f"episodes between videos (default {DEFAULT_EVERY})")
+    parser.add_argument("--video-agents", type=int, nargs="+", default=None, metavar="A",
+                        help="the agents (population indices) to film (default 0)")
+
+
+def recorders(ns, config: Config | None, run_dir) -> list:
+    """[VideoRecorder] for --capture-video, [] without it. ValueError (one line) for a video flag
+    without --capture-video or a bad value; MissingDependency without the [video] extra."""
+    if not ns.capture_video:
+        flags = (("--video-every", ns.video_every), ("--video-agents", ns.video_agents))
+        given = [f for f, v in flags if v is not None]
+        if given:
+            raise ValueError(f"{' and '.join(given)} only appl{'y' if len(given) > 1 else 'ies'} with --capture-video")
+        return []
+    if config is None:
+        return []  # a resume of a directory with no config.json: resume says so, in its own words
+    every = DEFAULT_EVERY if ns.video_every is None else ns.video_every
+    return [VideoRecorder(config, run_dir, every, tuple(ns.video_agents or (0,)))]

@@ -1,0 +1,7 @@
+"""`python -m jaxlander.cli ...`, as the `jaxlander` command."""
+
+import sys
+
+from jaxlander.cli import main
+
+sys.exit(main())

@@ -1,0 +1,375 @@
+"""Run configuration: one frozen dataclass, the presets, and validation.
+
+Every field is a flat CLI flag of the same name (``lr`` -> ``--lr``, ``batch_size`` -> ``--batch-size``).
+The docstring under each field is its ``--help`` text.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import textwrap
+from dataclasses import dataclass
+import itertools
+from typing import Any, Literal, Optional, Tuple
+from jaxlander.errors import ConfigError
+
+TARGET_UPDATES = ("none", "hard", "soft")
+LOSSES = ("mse", "huber")
+EPS_SCHEDULES = ("exp", "linear")
+EPS_DECAY_UNITS = ("episode", "update")
+PRECISIONS = ("float32", "tf32", "bfloat16")
+PRESET_NAMES = ("fast", "report")
+SOLVED_BY = ("train", "eval")
+PARAMS = ("best", "final")
+# Hyperparameters that may differ between the agents of one population. They live in the agent
+# state as arrays (agent.HParams); the algorithm, target mode and ε unit become per-agent selectors.
+VARIABLE_FIELDS = (
+    "algo", "target_update", "target_period", "tau", "lr", "gamma",
+    "eps_start", "eps_min", "eps_decay", "eps_decay_unit", "eps_decay_steps",
+    "per_alpha", "per_beta", "per_beta_steps", "per_eps",
+)
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything that decides a training run. The defaults are the `fast` preset's learner; the
+    preset adds its evaluation-based stop (FAST_EVALUATION)."""
+
+    env_id: str = "LunarLander-v3"
+    """Gymnasium env id; needs a flat Box observation space and a Discrete action space."""
+    algo: str = "double_dqn"
+    """TD target: `dqn` (max over the bootstrap net) or `double_dqn` (online selects, target evaluates),
+    or any target added with jaxlander.losses.register_td_target."""
+    target_update: Literal["none", "hard", "soft"] = "hard"
+    """`none` bootstraps from the online net (the report's DQN); `hard` copies every --target-period
+    gradient steps; `soft` is Polyak averaging with --tau every gradient step."""
+    target_period: int = 100
+    """Gradient steps between hard target copies."""
+    tau: float = 0.005
+    """Polyak rate of soft target updates, in (0, 1]."""
+    loss: Literal["mse", "huber"] = "mse"
+    """TD loss: squared error (the report's) or Huber with delta 1."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    gamma: float = 0.99
+    """Discount factor in [0, 1]."""
+    batch_size: int = 64
+    """Minibatch size of each gradient step."""
+    buffer_size: int = 1_000_000
+    """Replay capacity in transitions, per agent."""
+    hidden: Tuple[int, ...] = (128, 128)
+    """Hidden layer widths of the Q-network MLP (ReLU, linear output)."""
+    precision: Literal["float32", "tf32", "bfloat16"] = "float32"
+    """Matmul precision: `float32` (full float32 on every backend; on a GPU TF32 is turned off),
+    `tf32` (TF32 matmuls where the GPU has them; float32 on a CPU) or `bfloat16` (bf16 matmul
+    inputs; params, accumulation and Adam stay float32). See jaxlander/precision.py."""
+    max_grad_norm: Optional[float] = None
+    """Clip gradients to this global norm; unset means no clipping."""
+    dueling: bool = False
+    """Dueling Q-head (Wang et al. 2016): a value and an advantage stream, Q = V + A - mean(A)."""
+    n_step: int = 1
+    """Rewards each TD target sums before it bootstraps (n-step returns; never across an episode end)."""
+    prioritized: bool = False
+    """Proportional prioritized replay (Schaul et al. 2016), with importance weights in the loss."""
+    per_alpha: float = 0.6
+    """Priority exponent (--prioritized): a row is drawn with probability p^alpha / sum p^alpha."""
+    per_beta: float = 0.4
+    """Initial importance-weight exponent (--prioritized), annealed linearly to 1."""
+    per_beta_steps: int = 100_000
+    """Env steps (per agent) over which --per-beta is annealed to 1."""
+    per_eps: float = 1e-6
+    """Added to each |TD error| to give a row's priority p, so that no row's is 0 (--prioritized)."""
+    eps_schedule: Literal["exp", "linear"] = "exp"
+    """Exploration schedule: multiplicative decay (`exp`) or linear over env steps (`linear`)."""
+    eps_start: float = 1.0
+    """Initial exploration rate."""
+    eps_min: float = 0.01
+    """Final exploration rate."""
+    eps_decay: float = 0.996
+    """Multiplicative decay per --eps-decay-unit (`exp` schedule)."""
+    eps_decay_unit: Literal["episode", "update"] = "update"
+    """What one multiplicative decay is applied per: a finished episode or a gradient step."""
+    eps_decay_steps: int = 50_000
+    """Env steps (per agent) over which the `linear` schedule goes from --eps-start to --eps-min."""
+    learning_starts: int = 64
+    """Transitions in the buffer before gradient steps begin (at least --batch-size)."""
+    updates_per_step: int = 4
+    """Gradient steps per vector-env step (run inside one jitted call by lax.scan)."""
+    num_envs: int = 4
+    """Gymnasium sub-envs per agent."""
+    async_envs: bool = False
+    """Step the envs in subprocesses (gymnasium AsyncVectorEnv) instead of in-process."""
+    overlap: bool = False
+    """Dispatch each vector step's gradient steps before stepping the envs, so envs and learner run
+    at once. Actions still come from the freshest params; the minibatches are drawn from the buffer
+    as it was before the newest vector step (a one-step lag in the replay pool)."""
+    env_step_timeout: float = 60.0
+    """Seconds an env step may take in the env worker (the default placement on x86-64 with 2+
+    cores) before training stops with an error naming the env, agent and seed (the last checkpoint
+    is kept). In-process and --async-envs steps are not timed."""
+    env_workers: int = 0
+    """Env worker processes stepping the sub-envs, each a contiguous slice of them (results are
+    bitwise those of one). 0: one per free core (up to the number of sub-envs) under the default
+    placement, the envs in this process otherwise. Cores already claimed by other jaxlander
+    processes are not used."""
+    devices: int = 0
+    """Local devices (GPUs, or XLA's forced host devices) to shard the population's agent axis
+    over; 0: all. The largest count not above this that divides the number of agents is used."""
+    compact: bool = True
+    """Drop stopped agents from the vmapped program once at most half of it still trains (at least
+    2 stay), so a population's cost follows the agents still training. Results are unchanged."""
+    seeds: Tuple[int, ...] = (0,)
+    """One agent per seed, trained together in one vmapped program."""
+    max_live: int = 0
+    """Train at most this many agents at once (0: all). When one stops, the next waiting agent
+    (in population order) starts in its place, so a sweep larger than this keeps the vmapped
+    program full instead of shrinking as its agents finish. Each agent trains as it would alone."""
+    total_steps: int = 1_000_000
+    """Stop each agent after this many env steps."""
+    max_episodes: Optional[int] = None
+    """Stop each agent after this many episodes; unset means no episode limit."""
+    stop_when_solved: bool = True
+    """Stop each agent once the mean return of its last 100 episodes reaches --solved-threshold."""
+    solved_threshold: float = 200.0
+    """Mean-100 return that counts as solved."""
+    eval_episodes: int = 100
+    """Greedy evaluation episodes per agent at the end of training (0 skips it)."""
+    eval_every: int = 0
+    """Env steps (per agent) between greedy evaluations during training, on evaluation envs of the
+    agent's own (their own seeds, so training is unchanged); the best params are kept. 0: none."""
+    eval_starts: int = 0
+    """Env steps (per agent) before the first evaluation during training: evaluations run at the
+    multiples of --eval-every from here on, each on the start states it would have had anyway."""
+    eval_during_episodes: int = 10
+    """Greedy episodes of each evaluation during training (--eval-every)."""
+    solved_by: Literal["train", "eval"] = "train"
+    """What counts as solved: `train`, the mean of the last 100 training episodes; `eval`, the score
+    (--eval-lcb-z) of a greedy evaluation during training (needs --eval-every), each reaching
+    --solved-threshold."""
+    eval_lcb_z: float = 0.0
+    """Score each evaluation during training by its mean minus this many standard errors (a lower
+    confidence bound: std / sqrt(episodes - 1) each), for the best params and for --solved-by eval.
+    0: the plain mean. A lander that sometimes crashes has a wide spread, so its few lucky episodes
+    neither stop it nor become its best."""
+    params: Literal["best", "final"] = "best"
+    """The params the final evaluation's eval_mean reports: `best` (the best evaluation during
+    training, where an agent has one) or `final`; final_eval_mean is always the final params'."""
+    log_every: int = 5_000
+    """Env steps (per agent) between rows of metrics.csv."""
+    checkpoint_every: int = 50_000
+    """Env steps (of the furthest agent; with --max-live, of each slot of the program) between
+    checkpoints of the whole run state; one is always saved at the end. 0 saves only at the end."""
+    keep_checkpoints: int = 2
+    """How many of the newest checkpoints to keep (older ones are deleted after each save)."""
+    preset: str = "fast"
+    """The preset this config started from (`fast` or `report`); explicit flags override it."""
+    variants: Tuple[Tuple[Tuple[str, Any], ...], ...] = ()
+    """Per-agent overrides of VARIABLE_FIELDS, as ((name, value), ...) per variant: the population
+    trains every variant with every seed. Empty means one variant, this config itself. The CLI
+    fills it from flags given several values (a grid)."""
+    agent_subset: Tuple[int, ...] = ()
+    """The agents of the study (the members of this config without this field) that this run
+    trains, by study index: a shard (--shards, --shard; see jaxlander/shards.py). Empty: all."""
+
+    def replace(self, **changes) -> "Config":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Config":
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ConfigError(f"unknown config keys: {', '.join(sorted(unknown))}")
+        d = dict(d)
+        for key in ("hidden", "seeds", "agent_subset"):
+            if key in d:
+                d[key] = tuple(d[key])
+        if "variants" in d:
+            d["variants"] = tuple(tuple((str(k), v) for k, v in variant) for variant in d["variants"])
+        return cls(**d)
+
+
+def relevant(c: Config, name: str) -> bool:
+    """Whether hyperparameter `name` has any effect in config `c` (e.g. --tau only with soft updates)."""
+    if name == "target_period":
+        return c.target_update == "hard"
+    if name == "tau":
+        return c.target_update == "soft"
+    if name in ("eps_decay", "eps_decay_unit"):
+        return c.eps_schedule == "exp"
+    if name == "eps_decay_steps":
+        return c.eps_schedule == "linear"
+    if name.startswith("per_"):
+        return c.prioritized
+    return True
+
+
+def variant_configs(c: Config) -> list:
+    """One Config per variant (all seeds, no variants of its own)."""
+    if not c.variants:
+        return [c]
+    return [c.replace(variants=(), **dict(v)) for v in c.variants]
+
+
+def members(c: Config) -> list:
+    """The population's agents in order, variant-major: one single-seed Config each (only those of
+    `c.agent_subset` where it is set)."""
+    every = [v.replace(seeds=(s,), agent_subset=()) for v in variant_configs(c) for s in c.seeds]
+    return [every[g] for g in c.agent_subset] if c.agent_subset else every
+
+
+def varied(c: Config) -> list:
+    """The VARIABLE_FIELDS whose values differ between the variants, in VARIABLE_FIELDS order."""
+    vs = variant_configs(c)
+    return [f for f in VARIABLE_FIELDS if len({getattr(v, f) for v in vs}) > 1]
+
+
+def describe(c: Config, fields=None) -> str:
+    """A short label of a variant, e.g. `double_dqn hard 200`, for logs and figures."""
+    fields = VARIABLE_FIELDS if fields is None else fields
+    return " ".join(f"{f}={getattr(c, f)}" for f in fields if relevant(c, f))
+
+
+def grid(base_for, given: dict, lists: dict) -> Config:
+    """The Config of the product of `lists` (field -> values; fields of VARIABLE_FIELDS).
+
+    base_for(algo) gives the preset for an algorithm; `given` holds the single-valued overrides.
+    Values of a field that has no effect in a combination (a --target-period without hard target
+    updates, say) are set to the preset's, so such combinations collapse into one. A field given
+    several values that has an effect in no combination, a duplicate value, or a combination that
+    cannot be trained is a ConfigError.
+    """
+    names = [f for f in VARIABLE_FIELDS if f in lists]
+    for f in names:
+        if len(set(lists[f])) != len(lists[f]):
+            raise ConfigError(f"--{f.replace('_', '-')} lists a value twice: {list(lists[f])}")
+    combos, variants = [], []
+    for values in itertools.product(*(lists[f] for f in names)):
+        combo = dict(zip(names, values))
+        base = base_for(combo.get("algo", given.get("algo", "double_dqn")))
+        member = base.replace(**given, **combo)
+        try:
+            _check_one(member)
+        except ConfigError as exc:
+            label = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in combo.items())
+            raise ConfigError(f"the combination {label} cannot be trained: {exc}") from None
+        member = member.replace(**{f: getattr(base, f) for f in VARIABLE_FIELDS if not relevant(member, f)})
+        combos.append(member)
+        variant = tuple((f, getattr(member, f)) for f in VARIABLE_FIELDS)
+        if variant not in variants:
+            variants.append(variant)
+    for f in names:
+        if len(lists[f]) > 1 and not any(relevant(m, f) for m in combos):
+            raise ConfigError(f"--{f.replace('_', '-')} is given several values but has no effect in any combination")
+    first = combos[0]
+    if len(variants) == 1:
+        return first
+    return first.replace(variants=tuple(variants))
+
+
+FAST_EVALUATION = dict(eval_every=10_000, eval_starts=50_000, eval_during_episodes=30, solved_by="eval", eval_lcb_z=2.0)
+"""What the fast preset adds to the Config defaults: evaluation during training decides its stop."""
+
+
+def preset(name: str, algo: str = "double_dqn") -> Config:
+    """The named preset for `algo`.
+
+    `report`: the research report's Keras settings. Its DQN has no target network; its Double DQN
+    copies the target every 100 steps.
+    `fast`: tuned to solve LunarLander-v3 in few env steps (see BENCHMARKS.md for what and why).
+    """
+    if name not in PRESET_NAMES:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
+    from jaxlander.config.rules import td_targets
+
+    if algo not in td_targets():
+        raise ConfigError(f"unknown algo {algo!r} (--algo); choose one of {', '.join(td_targets())}")
+    report = Config(
+        algo=algo,
+        target_update="none" if algo == "dqn" else "hard",
+        target_period=100,
+        loss="mse",
+        lr=1e-3,
+        gamma=0.99,
+        batch_size=64,
+        buffer_size=1_000_000,
+        hidden=(128, 128),
+        eps_schedule="exp",
+        eps_start=1.0,
+        eps_min=0.01,
+        eps_decay=0.996,
+        eps_decay_unit="update",
+        learning_starts=64,
+        updates_per_step=1,
+        num_envs=1,
+        eval_every=0,
+        solved_by="train",
+        preset="report",
+    )
+    if name == "report":
+        return report
+    # fast: the report's learner on 4 envs with 4 gradient steps per vector step (the same replay
+    # ratio), and a target net for DQN too (BENCHMARKS.md, "How the fast preset was chosen"). It
+    # stops by evaluation (issue 12): every 10,000 env steps from 50,000 on, 30 greedy episodes
+    # (none of seeds 0-9 lands before 60,000), and an agent stops
+    # once their mean less 2 standard errors reaches 200; its best params are those of the best
+    # such bound. The Config defaults are this preset's learner without the evaluations, so that a
+    # config.json from before them still reads as the run it was (tests/test_identical_results.py).
+    return Config(algo=algo, **FAST_EVALUATION)
+
+
+def validate(c: Config) -> Config:
+    """Return `c` if it can be trained; raise ConfigError with a one-line reason otherwise (each
+    config's own rules are in validation.py; this checks a shard's agents, a grid's variants, then
+    each member)."""
+    study = len(c.seeds) * max(1, len(c.variants))  # agent_subset indexes the study's agents
+    if not (list(c.agent_subset) == sorted(set(c.agent_subset)) and all(0 <= g < study for g in c.agent_subset)):
+        raise ConfigError(f"agent_subset must list distinct agents 0-{study - 1} in increasing order, "
+                          f"got {list(c.agent_subset)}")
+    if not c.variants:
+        return _check_one(c)
+    seen = set()
+    for variant in c.variants:
+        names = [k for k, _ in variant]
+        bad = sorted(set(names) - set(VARIABLE_FIELDS))
+        if bad:
+            raise ConfigError(f"a population cannot vary {', '.join(bad)}; only {', '.join(VARIABLE_FIELDS)}")
+        if len(set(names)) != len(names):
+            raise ConfigError(f"variant {dict(variant)} names a field twice")
+        key = tuple(sorted(variant, key=lambda kv: kv[0]))
+        if key in seen:
+            raise ConfigError(f"variant {dict(variant)} is listed twice")
+        seen.add(key)
+    for v in variant_configs(c):
+        try:
+            _check_one(v)
+        except ConfigError as exc:
+            raise ConfigError(f"variant {describe(v)}: {exc}") from None
+    return c
+
+
+def _check_one(c: Config) -> Config:
+    from jaxlander.config.rules import check_one
+
+    return check_one(c)
+
+
+def field_docs(cls=Config) -> dict:
+    """Map each field of `cls` to the docstring written under it (the CLI help text)."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body
+    docs = {}
+    for node, nxt in zip(body, body[1:]):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(nxt, ast.Expr)
+            and isinstance(nxt.value, ast.Constant)
+            and isinstance(nxt.value.value, str)
+        ):
+            docs[node.target.id] = " ".join(nxt.value.value.split())
+    return docs

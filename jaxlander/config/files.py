@@ -1,0 +1,131 @@
+"""Experiment files: `jaxlander train --config FILE` (TOML, YAML or JSON) and `--print-config`.
+
+A file holds Config fields by name (dashes or underscores). It overrides the preset and explicit
+flags override it, so a file is a reusable set of flags. A field of config.VARIABLE_FIELDS given
+a list is a grid, as several values of its flag are. A run's own config.json (every field, its
+grid as `variants`) is a valid file, so a run can be repeated from its directory. Values are
+checked against the field's type here, so a typo is one line naming the key, not a TypeError
+deep in training. The TOML writer is a few lines (the values are flat), so no dependency.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import math
+import tomllib
+import typing
+from pathlib import Path
+
+from jaxlander.config.experiment import VARIABLE_FIELDS, Config, ConfigError
+
+_NONE = ("none", "null", "")  # how an unset Optional field is written (TOML has no null)
+
+
+def read_config_file(path) -> dict:
+    """The Config fields in `path` (.toml, .yaml/.yml or .json) as {field: value}; a VARIABLE_FIELDS
+    value may be a list (a grid). Raises ConfigError (one line) for an unreadable file, an unknown
+    key (naming the nearest valid one) or a value of the wrong type."""
+    path = Path(path)
+    if path.suffix not in (".toml", ".yaml", ".yml", ".json"):
+        raise ConfigError(f"--config {path}: use a .toml, .yaml, .yml or .json file")
+    try:
+        text = path.read_text()
+        if path.suffix == ".toml":
+            data = tomllib.loads(text)
+        elif path.suffix == ".json":
+            data = json.loads(text)
+        else:
+            import yaml
+
+            data = yaml.safe_load(text)
+    except Exception as exc:  # OSError, or the format's own error (yaml's is not a ValueError)
+        raise ConfigError(f"--config {path}: cannot read it ({' '.join(str(exc).split())})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"--config {path}: expected a table of config fields, got a {type(data).__name__}")
+    return {name: _checked(path, name, value) for name, value in ((_field(path, k), v) for k, v in data.items())}
+
+
+def _field(path: Path, key) -> str:
+    names = [f.name for f in dataclasses.fields(Config)]
+    name = str(key).replace("-", "_")
+    if name not in names:
+        near = difflib.get_close_matches(name, names, n=1)
+        hint = f"; did you mean {near[0]!r}?" if near else ""
+        raise ConfigError(f"--config {path}: unknown key {key!r}{hint}")
+    return name
+
+
+def _checked(path: Path, name: str, value):
+    """`value` as field `name` takes it (lists of a VARIABLE_FIELDS field checked item by item)."""
+    if name == "variants":
+        try:
+            return tuple(tuple((str(k), v) for k, v in variant) for variant in value)
+        except (TypeError, ValueError):
+            raise ConfigError(f"--config {path}: variants must be lists of [field, value] pairs") from None
+    hint = typing.get_type_hints(Config)[name]
+    if name in VARIABLE_FIELDS and isinstance(value, list):
+        if not value:
+            raise ConfigError(f"--config {path}: {name} is an empty list")
+        return [_typed(path, name, hint, v) for v in value]
+    return _typed(path, name, hint, value)
+
+
+def _typed(path: Path, name: str, hint, value):
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is typing.Union:  # Optional[x]
+        if value is None or (isinstance(value, str) and value.lower() in _NONE):
+            return None
+        return _typed(path, name, next(a for a in args if a is not type(None)), value)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)) or not all(_is_int(v) for v in value):
+            raise ConfigError(f"--config {path}: {name} must be a list of integers, got {value!r}")
+        return tuple(value)
+    if origin is typing.Literal or hint is str:
+        ok = isinstance(value, str) and (origin is not typing.Literal or value in args)
+        want = f"one of {', '.join(args)}" if origin is typing.Literal else "a string"
+    elif hint is bool:
+        ok, want = isinstance(value, bool), "true or false"
+    elif hint is int:
+        ok, want = _is_int(value), "an integer"
+    elif hint is float:
+        ok, want = isinstance(value, (int, float)) and not isinstance(value, bool), "a number"
+        value = float(value) if ok else value
+    else:  # Any: the field's own validation decides
+        ok, want = True, ""
+    if not ok:
+        raise ConfigError(f"--config {path}: {name} must be {want}, got {value!r}")
+    return value
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def to_toml(config: Config) -> str:
+    """`config` as a TOML file that `read_config_file` reads back to the same Config."""
+    lines = []
+    for f in dataclasses.fields(Config):
+        value = getattr(config, f.name)
+        if f.name == "variants":
+            if value:
+                lines.append("variants = [" + ", ".join(_toml([list(kv) for kv in v]) for v in value) + "]")
+            continue
+        lines.append(f"{f.name} = {_toml('none' if value is None else value)}")
+    return "\n".join(lines) + "\n"
+
+
+def _toml(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return ("nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")) if not math.isfinite(value) \
+            else repr(value)
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, str):
+        return json.dumps(value)  # a TOML basic string for anything a Config holds
+    return "[" + ", ".join(_toml(v) for v in value) + "]"

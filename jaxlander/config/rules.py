@@ -1,0 +1,108 @@
+"""The rules one config must pass to be trained, each a one-line ConfigError naming its flag.
+
+`config.validate` applies them to a config, or to each member of a grid; they live here so that
+config.py holds the fields, presets and grids, and this the checks that grow with every flag.
+"""
+
+from __future__ import annotations
+
+import math
+
+from jaxlander.config.experiment import TARGET_UPDATES, LOSSES, EPS_SCHEDULES, EPS_DECAY_UNITS, PRECISIONS, PRESET_NAMES, SOLVED_BY, PARAMS, Config, ConfigError
+
+
+def check(ok: bool, msg: str) -> None:
+    """Raise ConfigError(msg) unless `ok`."""
+    if not ok:
+        raise ConfigError(msg)
+
+
+def check_one(c: Config) -> Config:
+    """Return `c` if one agent of it can be trained; raise ConfigError naming the flag otherwise."""
+    targets = td_targets()
+    check(c.algo in targets, f"--algo must be one of {', '.join(targets)}, got {c.algo!r}")
+    check(
+        c.target_update in TARGET_UPDATES,
+        f"--target-update must be one of {', '.join(TARGET_UPDATES)}, got {c.target_update!r}",
+    )
+    check(
+        not (targets[c.algo].needs_target_net and c.target_update == "none"),
+        f"--algo {c.algo} needs a target network: use --target-update hard or soft",
+    )
+    check(c.loss in LOSSES, f"--loss must be one of {', '.join(LOSSES)}, got {c.loss!r}")
+    check(c.lr > 0, f"--lr must be > 0, got {c.lr}")
+    check(0.0 <= c.gamma <= 1.0, f"--gamma must be in [0, 1], got {c.gamma}")
+    check(c.target_period >= 1, f"--target-period must be >= 1, got {c.target_period}")
+    check(0.0 < c.tau <= 1.0, f"--tau must be in (0, 1], got {c.tau}")
+    check(c.batch_size >= 1, f"--batch-size must be >= 1, got {c.batch_size}")
+    check(c.buffer_size >= 1, f"--buffer-size must be >= 1, got {c.buffer_size}")
+    check(
+        c.batch_size <= c.buffer_size,
+        f"--batch-size ({c.batch_size}) cannot exceed --buffer-size ({c.buffer_size})",
+    )
+    check(
+        c.num_envs <= c.buffer_size,
+        f"--num-envs ({c.num_envs}) cannot exceed --buffer-size ({c.buffer_size})",
+    )
+    check(c.precision in PRECISIONS, f"--precision must be one of {', '.join(PRECISIONS)}, got {c.precision!r}")
+    check(len(c.hidden) >= 1 and all(h >= 1 for h in c.hidden), f"--hidden needs positive widths, got {c.hidden}")
+    check(
+        c.max_grad_norm is None or c.max_grad_norm > 0,
+        f"--max-grad-norm must be > 0, got {c.max_grad_norm}",
+    )
+    check(c.n_step >= 1, f"--n-step must be >= 1, got {c.n_step}")
+    check(c.per_alpha >= 0, f"--per-alpha must be >= 0, got {c.per_alpha}")
+    check(0.0 <= c.per_beta <= 1.0, f"--per-beta must be in [0, 1], got {c.per_beta}")
+    check(c.per_beta_steps >= 1, f"--per-beta-steps must be >= 1, got {c.per_beta_steps}")
+    check(c.per_eps > 0, f"--per-eps must be > 0, got {c.per_eps}")
+    return _validate_run(c)
+
+
+def _validate_run(c: Config) -> Config:
+    """The exploration, schedule and run-length half of `check_one`."""
+    check(c.eps_schedule in EPS_SCHEDULES, f"--eps-schedule must be one of {', '.join(EPS_SCHEDULES)}")
+    check(c.eps_decay_unit in EPS_DECAY_UNITS, f"--eps-decay-unit must be one of {', '.join(EPS_DECAY_UNITS)}")
+    check(0.0 <= c.eps_min <= 1.0, f"--eps-min must be in [0, 1], got {c.eps_min}")
+    check(0.0 <= c.eps_start <= 1.0, f"--eps-start must be in [0, 1], got {c.eps_start}")
+    check(c.eps_min <= c.eps_start, f"--eps-min ({c.eps_min}) cannot exceed --eps-start ({c.eps_start})")
+    check(0.0 < c.eps_decay <= 1.0, f"--eps-decay must be in (0, 1], got {c.eps_decay}")
+    check(c.eps_decay_steps >= 1, f"--eps-decay-steps must be >= 1, got {c.eps_decay_steps}")
+    check(c.learning_starts >= 0, f"--learning-starts must be >= 0, got {c.learning_starts}")
+    check(
+        c.learning_starts <= c.buffer_size,
+        f"--learning-starts ({c.learning_starts}) cannot exceed --buffer-size ({c.buffer_size})",
+    )
+    check(c.updates_per_step >= 1, f"--updates-per-step must be >= 1, got {c.updates_per_step}")
+    check(c.num_envs >= 1, f"--num-envs must be >= 1, got {c.num_envs}")
+    check(len(c.seeds) >= 1, "--seeds needs at least one seed")
+    check(len(set(c.seeds)) == len(c.seeds), f"--seeds must be distinct, got {list(c.seeds)}")
+    check(all(s >= 0 for s in c.seeds), f"--seeds must be >= 0, got {list(c.seeds)}")
+    check(c.total_steps >= 1, f"--total-steps must be >= 1, got {c.total_steps}")
+    check(c.max_episodes is None or c.max_episodes >= 1, f"--max-episodes must be >= 1, got {c.max_episodes}")
+    check(c.eval_episodes >= 0, f"--eval-episodes must be >= 0, got {c.eval_episodes}")
+    check(c.eval_every >= 0, f"--eval-every must be >= 0 (0: no evaluation during training), got {c.eval_every}")
+    check(c.eval_starts >= 0, f"--eval-starts must be >= 0, got {c.eval_starts}")
+    check(c.eval_during_episodes >= 1, f"--eval-during-episodes must be >= 1, got {c.eval_during_episodes}")
+    check(c.solved_by in SOLVED_BY, f"--solved-by must be one of {', '.join(SOLVED_BY)}, got {c.solved_by!r}")
+    check(c.solved_by == "train" or c.eval_every > 0,
+          "--solved-by eval needs --eval-every N (N > 0); add --solved-by train to train without evaluations")
+    check(math.isfinite(c.eval_lcb_z) and c.eval_lcb_z >= 0, f"--eval-lcb-z must be a number >= 0, got {c.eval_lcb_z}")
+    check(c.eval_lcb_z == 0 or c.eval_during_episodes >= 2,
+          "--eval-lcb-z needs --eval-during-episodes >= 2 (a standard error needs two episodes)")
+    check(c.params in PARAMS, f"--params must be one of {', '.join(PARAMS)}, got {c.params!r}")
+    check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
+    check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")
+    check(c.checkpoint_every >= 0, f"--checkpoint-every must be >= 0, got {c.checkpoint_every}")
+    check(c.env_workers >= 0, f"--env-workers must be >= 0 (0: from the free cores), got {c.env_workers}")
+    check(c.devices >= 0, f"--devices must be >= 0 (0: all local devices), got {c.devices}")
+    check(c.env_step_timeout > 0, f"--env-step-timeout must be > 0 seconds, got {c.env_step_timeout}")
+    check(c.keep_checkpoints >= 1, f"--keep-checkpoints must be >= 1, got {c.keep_checkpoints}")
+    check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")
+    return c
+
+
+def td_targets() -> dict:
+    """The registered TD targets (imported here: the registry needs jax, the CLI's parser does not)."""
+    from jaxlander.learn.losses import TD_TARGETS
+
+    return TD_TARGETS

@@ -1,0 +1,16 @@
+"""population."""
+
+from jaxlander.population.vmapped import (
+    LEARN_FIELDS,
+    Outputs,
+    Population,
+    STEP_FIELDS,
+    agent_sharding,
+    host_rows,
+    member,
+    put_member,
+    split_rows,
+    stack,
+)
+
+__all__ = ["LEARN_FIELDS", "Outputs", "Population", "STEP_FIELDS", "agent_sharding", "host_rows", "member", "put_member", "split_rows", "stack"]

@@ -1,0 +1,312 @@
+"""The host loop: act, step the envs, feed the fused device step, account, log, schedule, checkpoint.
+
+One jitted call per vector step (population.Population.step): the host sends the transition
+batch and gets back the actions for the next observations, with ε, loss and Q read by name. The
+loop body (`_Run._loop`) is that sequence of calls; each piece lives in a module of its own:
+slots (per-slot host state and envs), records (episode accounting and stop rules), runlog (CSV
+logs, progress, sinks), placement (CPU pinning), checkpoint (the saved run state), callbacks,
+evaluation (evaluations during training, the best params, the final evaluation, Q's divergence).
+
+A run killed at any moment resumes exactly (`resume`): a checkpoint holds the whole AgentState,
+the host state (checkpoint.HostState: records, schedule, each sub-env's replayable snapshot, the
+byte length of each log), so a resumed run repeats nothing, loses nothing, and reaches the same
+result as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import signal
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from jaxlander.runtime import checkpoint, tracking
+from jaxlander.envs import workerpool
+from jaxlander.learn.agent import AgentState, make_agent
+from jaxlander.runtime.callbacks import EpisodeView, RunView, notify
+from jaxlander.config.experiment import Config, members, varied
+from jaxlander.envs.vector import EnvSpec, failed_sub_env, make_vector_env, snapshot
+from jaxlander.errors import Interrupted, TrainingError, warn
+from jaxlander.runtime.evaluation import Evaluation
+from jaxlander.system.placement import split_threads
+from jaxlander.population.vmapped import Population
+from jaxlander.runtime.records import AgentRecord, StopRules, account, freeze, summary
+from jaxlander.runtime.runlog import CsvSink, ProgressBar, RunLog, write_summary
+from jaxlander.runtime.schedule import Clock, Schedule
+from jaxlander.runtime.slots import EnvStep, Slots
+
+# Every agent is evaluated on the same seeded episodes, whatever population it trained in.
+EVAL_SEED = 10_000
+
+
+@dataclass
+class TrainResult:
+    """What `train` returns: the config, final stacked state, per-agent records and the summary."""
+
+    config: Config
+    spec: EnvSpec
+    population: Population
+    state: AgentState
+    agents: list
+    summary: dict
+    run_dir: Path | None
+
+
+@contextlib.contextmanager
+def _signals_to(run: "_Run"):
+    """SIGINT, SIGTERM and SIGUSR2 set a flag the loop checks once per vector step (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        run.stop_signal = signum
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR2)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+class _Run:
+    """One training run: its slots, records, logs and schedule, and the loop that advances them."""
+
+    def __init__(self, config: Config, spec: EnvSpec, run_dir: Path | None, population: Population | None,
+                 split: bool, where, callbacks=(), track: tracking.Tracking = tracking.Tracking()):
+        self.config, self.spec, self.run_dir = config, spec, run_dir
+        self.agent_configs, self.columns = members(config), varied(config)
+        self.num_agents, self.n = len(self.agent_configs), config.num_envs
+        self.population = population or Population(make_agent(config, spec.obs_dim, spec.num_actions), self.num_agents)
+        self.records = [AgentRecord(i, m.seeds[0], m) for i, m in enumerate(self.agent_configs)]
+        self.rules = StopRules.of(config)
+        self.split, self.where = split, where  # where.env_cores: the envs run in EnvWorkers on them
+        self.schedule, self.clock = Schedule.of(config), Clock()
+        self.finished, self.stop_signal = False, None
+        self.slots: Slots | None = None  # set by start() or restore(), with the log
+        self.log: RunLog | None = None
+        self.solo = Population(self.population.agent, 1)  # a waiting agent's first action, as alone
+        self.callbacks, self.track = list(callbacks), track
+        self.latest_metrics: dict = {}  # agent -> its latest metrics row, for the callbacks' view
+        self.view = RunView(self.records, self.latest_metrics, lambda g: self.slots.params_of(g))
+        self.evals = Evaluation(config, self.population, spec, self.records, self.agent_configs, warn)
+
+    def _make_envs(self, num_envs: int):
+        if self.where.env_cores:
+            return workerpool.make(self.config.env_id, num_envs, self.where.env_cores, self.config.env_step_timeout)
+        return make_vector_env(self.config.env_id, num_envs, self.config.async_envs)
+
+    # ---- starting ------------------------------------------------------------------------------
+    def start(self) -> None:
+        c = self.config
+        k = min(c.max_live, self.num_agents) if c.max_live else self.num_agents
+        envs = self._make_envs(k * self.n)
+        self.clock.restart()
+        self.slots = Slots.fresh(self.population, self.agent_configs, k, envs, self.n, c.eps_start)
+        self.schedule.waiting = list(range(k, self.num_agents))  # --max-live: they start as slots free
+        sink = CsvSink(self.run_dir, self.columns, evals=c.eval_every > 0) if self.run_dir is not None else None
+        self.log = RunLog(sink, self.columns,
+                          tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, resumed=False))
+
+    def restore(self, loaded: checkpoint.Loaded) -> None:
+        h = checkpoint.HostState.of(loaded)
+        for rec, d in zip(self.records, h.records):
+            rec.load_json(d)
+        self.schedule.restore(h, [g for g in range(self.num_agents) if g not in h.live and self.records[g].active])
+        self.clock.wall_before, self.clock.compile_s, self.finished = h.wall_s, h.compile_s, h.finished
+        self.evals.restore(h.arrays)
+        envs = self._make_envs(len(h.live) * self.n)
+        self.clock.restart()
+        self.slots, same = Slots.restore(self.population, h.live, envs, loaded.state, h.arrays, h.envs, self.n)
+        if not same:
+            warn(f"replaying the envs of {loaded.path.name} did not reproduce their observations: "
+                  f"{self.config.env_id} is not deterministic, so the resumed run will differ")
+        logs = CsvSink(self.run_dir, self.columns, offsets=h.logs) if self.run_dir is not None else None
+        sinks = tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, True)  # after the cut
+        self.log = RunLog(logs, self.columns, sinks)
+
+    def save_checkpoint(self, finished: bool = False):
+        if self.run_dir is None:
+            return None
+        host = checkpoint.HostState(
+            records=[r.to_json() for r in self.records], **self.schedule.to_host(), wall_s=self.clock.wall(),
+            compile_s=self.clock.compile_s, finished=finished, live=list(self.slots.index), logs=self.log.offsets(),
+            envs=snapshot(self.slots.envs), arrays={**self.slots.host_arrays(), **self.evals.host_arrays()})
+        path = checkpoint.save_run(self.run_dir, self.slots.state_of_all(), self.config, self.spec, host,
+                                   keep=self.config.keep_checkpoints, warn=warn)
+        if path is not None:
+            notify(self.callbacks, "on_checkpoint", self.view, path)
+        return path
+
+    # ---- the loop ------------------------------------------------------------------------------
+    def execute(self, progress: bool) -> TrainResult:
+        if progress:
+            self.log.bar = ProgressBar.of(self.config, self.num_agents, self.view.env_steps, bool(self.columns))
+        try:
+            if not self.finished:
+                with _signals_to(self), split_threads(self.split):
+                    self._loop()
+                    self.save_checkpoint(finished=True)
+                    self.finished = True
+        finally:
+            self.slots.envs.close()
+            self.log.close()
+        return _finish(self)
+
+    def _loop(self) -> None:
+        s, overlap = self.slots, self.config.overlap
+        while (active := self._active()).any():
+            if self.stop_signal is not None and not getattr(s.envs, "in_flight", False):
+                raise Interrupted(self.stop_signal, self.save_checkpoint())
+            learned = s.population.train(s.packed, active) if overlap else None  # learner works during the env step
+            if learned is not None:
+                s.packed, learned = learned
+            try:
+                step = s.step_envs(s.actions.reshape(-1) + self.spec.action_start, quiet=self.config.async_envs)
+            except Exception as exc:
+                raise _env_failure(self, exc) from None
+            if not self._rewards_finite(step, active):
+                continue
+            call = s.population.observe_act if overlap else s.population.step
+            s.packed, out = call(s.packed, s.rows(step), active)  # returns at once; the device works on
+            finished = s.tracker.step(step.reward, step.done)  # host bookkeeping overlaps the device step
+            s.obs = step.next_obs
+            self.schedule.advance(self.n, int(active.sum()))
+            out = out.joined(learned)  # waits for the device step
+            s.actions, finite = out.actions, out["finite"]
+            if self._may_prefetch(step, finite, active):
+                s.envs.step_async(s.actions.reshape(-1) + self.spec.action_start)
+            s.eps = out["epsilon"]
+            rate, wall = self.clock.tick(int(active.sum()) * self.n), self.clock.wall()
+            events = account(self.records, s.index, finished, active, self.n, self.rules, wall)
+            for p in np.flatnonzero(active & (finite < 0.5)):
+                _freeze(self, int(p), "non-finite loss; the step was discarded")
+            self._log(events, out, active, rate, wall)
+            self.evals.after_step(s, step.reward, out, active, self.log, wall)
+            self._schedule()
+            self._checkpoint_if_due()
+        self.clock.stop()
+
+    def _active(self) -> np.ndarray:
+        """Whether each slot's agent trains: the records decide, the device gets the mask."""
+        return np.fromiter((self.records[g].active for g in self.slots.index), bool, len(self.slots.index))
+
+    def _rewards_finite(self, step: EnvStep, active: np.ndarray) -> bool:
+        """Freeze the agents whose env gave a non-finite reward (one cheap check a step). False:
+        skip the rest of this step (none is left training; the next waiting agents start)."""
+        if math.isfinite(step.reward.sum()):
+            return True
+        bad = ~np.isfinite(step.reward).reshape(len(active), self.n).all(axis=1)
+        for p in np.flatnonzero(bad & active):
+            _freeze(self, int(p), "non-finite reward from its env")
+            active[p] = False
+        if active.any():
+            return True
+        if self.schedule.waiting:
+            self._start_waiting()  # the envs are at rest: nothing was prefetched
+        return False
+
+    def _may_prefetch(self, step: EnvStep, finite, active) -> bool:
+        """With the env worker, start the next env step now, so the child steps while this process
+        does the step's bookkeeping. Only when this step can change nothing the envs depend on: no
+        episode ended (so no agent stops), no agent diverged or reaches --total-steps or its next
+        evaluation (--solved-by eval may stop it), no checkpoint is due (a snapshot needs the envs at
+        rest), no stop signal, no waiting agent to start (--max-live). So the loop never ends with a
+        step in flight."""
+        if not self.where.env_cores or self.config.overlap or step.done.any() or self.stop_signal is not None:
+            return False
+        if finite.min() < 0.5 or not self.schedule.envs_may_run_ahead(active):
+            return False
+        if self.callbacks and self.schedule.slot_steps >= self.schedule.next_log:  # a callback may stop agents
+            return False
+        return not any(active[p] and self.records[g].env_steps + self.n >= self.evals.next_stop(g)
+                       for p, g in enumerate(self.slots.index))
+
+    def _log(self, events, out, stepped: np.ndarray, rate: float, wall: float) -> None:
+        """Episode rows and callbacks; metrics rows every --log-every slot steps; the progress bar."""
+        s = self.slots
+        for ep in events.episodes:
+            rec = self.records[ep.agent]
+            self.log.episode(rec, ep, float(s.eps[ep.slot]), wall)
+            notify(self.callbacks, "on_episode", self.view,
+                   EpisodeView(rec.index, rec.seed, ep.number, ep.ret, ep.length, ep.env_steps))
+        if self.log.bar is not None:
+            self.log.progress(int(stepped.sum()) * self.n, self.records, s.index, s.eps, rate)
+        if self.schedule.log_due(any(self.records[g].active for g in s.index)):
+            for p, g in enumerate(s.index):
+                self.latest_metrics[g] = self.log.metrics(self.records[g], out, p, rate, wall)
+            self.log.flush()
+            notify(self.callbacks, "on_log", self.view)
+        if self.callbacks:
+            self.view.apply_requests(self.schedule.waiting)
+
+    def _schedule(self) -> None:
+        """--max-live: start waiting agents in freed slots; else compact a half-stopped program."""
+        if not self.schedule.waiting and (not self.config.compact or len(self.slots.index) < 4):
+            return  # nothing to start, and too few slots to compact
+        active = self._active()
+        if self.schedule.waiting and not active.all():
+            self._start_waiting()
+        elif self.config.compact and active.any() and 2 * active.sum() <= len(active) and len(active) >= 4:
+            # Not once every agent has stopped: the loop ends now, and a smaller program buys nothing.
+            # At least 2 stay, so the program remains vmapped (a population of one rounds differently).
+            keep = list(np.flatnonzero(active))
+            keep += [i for i in range(len(active)) if not active[i]][: max(0, 2 - len(keep))]
+            self.slots.take(np.array(sorted(keep)), self._make_envs)
+
+    def _start_waiting(self) -> None:
+        """Start the next waiting agents in the slots of stopped ones, each as it would start alone."""
+        wall = self.clock.wall()
+        for p in list(np.flatnonzero(~self._active()))[: len(self.schedule.waiting)]:
+            g = self.schedule.waiting.pop(0)
+            self.slots.put(int(p), g, self.records[g].seed, self.agent_configs[g].eps_start, self.solo)
+            self.records[g].started_wall_s = wall
+
+    def _checkpoint_if_due(self) -> None:
+        due = self.schedule.slot_steps >= self.schedule.next_checkpoint  # cheap test first
+        if due and self.schedule.checkpoint_due(self._active().any()):
+            self.save_checkpoint()
+
+
+def _freeze(run: _Run, p: int, reason: str) -> None:
+    rec = run.records[run.slots.index[p]]
+    if freeze(rec, reason):
+        warn(f"agent {rec.index} (seed {rec.seed}) diverged at env step {rec.env_steps} ({reason}); "
+              f"it is frozen at its last finite state")
+
+
+def _env_failure(run: _Run, exc: Exception) -> TrainingError:
+    """One line naming the env, and the agent, seed and env step of the sub-env that failed."""
+    i = failed_sub_env(exc)
+    who = ""
+    if i is not None:
+        rec = run.records[run.slots.index[i // run.n]]
+        who = f" of agent {rec.index} (seed {rec.seed}) at its env step {rec.env_steps}"
+    kept = "; the last checkpoint is kept" if run.run_dir is not None and checkpoint.checkpoints(run.run_dir) else ""
+    if run.config.async_envs or run.where.env_cores:
+        with contextlib.suppress(Exception):
+            run.slots.envs.close(terminate=True)
+    return TrainingError(f"env {run.config.env_id}{who} failed: {' '.join(str(exc).split())}{kept}")
+
+
+def _finish(run: _Run) -> TrainResult:
+    """The end of a run: the final evaluation, summary.json, and an error if every agent diverged."""
+    records, state, wall_train = run.records, run.slots.state_of_all(), run.clock.wall()
+    result = summary(records, run.columns, run.evals.final(state.params, EVAL_SEED),
+                     {"wall_s": wall_train, "compile_s": run.clock.compile_s, "env_steps_per_s": run.clock.rate(),
+                      "peak_training_agents": run.schedule.peak_training,
+                      "devices": run.population.devices(), "env_workers": len(run.where.env_cores),
+                      "cores": run.where.describe(), "precision": run.config.precision})
+    if run.run_dir is not None:
+        write_summary(run.run_dir, result)
+    diverged = [r for r in records if r.diverged_at is not None]
+    if diverged and len(diverged) == len(records):
+        r = diverged[0]
+        raise TrainingError(f"training stopped: every agent diverged (agent {r.index}, seed {r.seed}, at env step "
+                            f"{r.diverged_at}: {r.diverged_reason})")
+    return TrainResult(run.config, run.spec, run.population, state, records, result, run.run_dir)

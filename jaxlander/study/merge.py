@@ -1,0 +1,95 @@
+"""Merge a finished study's shards into OUT's own episodes.csv, metrics.csv, evals.csv (where the
+shards evaluated during training) and summary.json.
+
+The merged files have a single run's format (the same columns, the same summary keys), with each
+agent under its study index (shards.py: shard i's agent j is study agent agents[i][j]), so
+`jaxlander plot OUT`, `jaxlander evaluate OUT` and experiments/ read a study as they read a run.
+Rows are ordered by agent, each agent's rows in the order it logged them: a single run interleaves
+its agents by time, which shards trained apart cannot reproduce, and which no reader depends on.
+The cells are copied as the shards wrote them (only the agent column changes), so the merge adds
+no rounding. Files are written atomically, summary.json last: its presence marks the study done.
+
+The summary's run-level values: env_steps, compile_s, env_steps_per_s (the shards' rates added:
+their aggregate while they train side by side), peak_training_agents and env_workers are the
+shards' added; wall_s is the longest shard's (each shard's own clock, resumed runs included);
+devices counts every shard's; cores, which differ by shard, are under `shards`, one entry each.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from pathlib import Path
+
+from jaxlander.runtime.runlog import EVAL_LOG, LOG_FILES, write_summary
+from jaxlander.study.shards import Study, open_study
+from jaxlander.errors import MergeError
+
+ADDED = ("env_steps", "compile_s", "env_steps_per_s", "peak_training_agents", "env_workers")
+PER_SHARD = ("wall_s", "compile_s", "env_steps", "env_steps_per_s", "peak_training_agents", "devices",
+             "env_workers", "cores")
+
+
+def merge(out) -> dict:
+    """Write OUT's merged logs and summary.json from its finished shards; returns the summary."""
+    study = open_study(out)
+    missing = study.unfinished()
+    if missing:
+        raise MergeError(f"{study.out}: shard{'s' * (len(missing) > 1)} {', '.join(map(str, missing))} of {study.n} "
+                         f"{'are' if len(missing) > 1 else 'is'} not finished; continue with: "
+                         f"jaxlander train --resume {study.out}")
+    evals = (EVAL_LOG,) if (study.shard_dir(0) / EVAL_LOG).exists() else ()  # every shard has one, or none
+    for name in LOG_FILES + evals:
+        _merge_csv(study, name)
+    summaries = [json.loads((study.shard_dir(i) / "summary.json").read_text()) for i in range(study.n)]
+    merged = merged_summary(study, summaries)
+    write_summary(study.out, merged)
+    return merged
+
+
+def _merge_csv(study: Study, name: str) -> None:
+    header, rows = None, []
+    for i in range(study.n):
+        with open(study.shard_dir(i) / name, newline="") as f:
+            reader = csv.reader(f)
+            head = next(reader)
+            if header not in (None, head):
+                raise MergeError(f"{study.shard_dir(i) / name} has other columns than shard 0's: {head} vs {header}")
+            header, col = head, head.index("agent")
+            for row in reader:
+                row[col] = str(study.agents[i][int(row[col])])
+                rows.append(row)
+    rows.sort(key=lambda r: int(r[col]))  # stable: each agent's rows keep their order
+    tmp = study.out / f".{name}.tmp"
+    with open(tmp, "w", newline="") as f:  # csv.writer's defaults, as runlog.CsvSink writes
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(rows)
+    os.replace(tmp, study.out / name)
+
+
+def merged_summary(study: Study, summaries: list) -> dict:
+    """One summary in a single run's format from the shards' (`summaries[i]`: shard i's)."""
+    agents = [{**a, "agent": study.agents[i][a["agent"]]} for i, s in enumerate(summaries) for a in s["agents"]]
+    first = summaries[0]
+    merged = {**first, **{k: _added([s.get(k) for s in summaries]) for k in ADDED if k in first}}
+    merged["wall_s"] = max(s["wall_s"] for s in summaries)
+    if isinstance(first.get("devices"), dict):
+        kinds = sorted({s["devices"]["kind"] for s in summaries})
+        merged["devices"] = {**first["devices"], "count": sum(s["devices"]["count"] for s in summaries),
+                             "kind": ", ".join(kinds)}
+    merged["cores"] = None  # per shard, below
+    merged["agents"] = sorted(agents, key=lambda a: a["agent"])
+    merged["shards"] = [{"shard": i, "agents": list(study.agents[i]), **{k: s.get(k) for k in PER_SHARD}}
+                        for i, s in enumerate(summaries)]
+    return merged
+
+
+def _added(values):
+    present = [v for v in values if v is not None]
+    return sum(present) if present else None
+
+
+def is_merged(out) -> bool:
+    return (Path(out) / "summary.json").exists()

@@ -1,0 +1,175 @@
+"""A study cut into shards: independent populations, each its own run directory, merged at the end.
+
+Agents never exchange gradients, so a study (every agent of a config: its variants × its seeds)
+scales out as populations that share nothing but a directory. A shard is a run of the study's
+config with `agent_subset` set to its agents, so it builds the same agent (the same per-agent
+choices) as the whole study would, and every run-directory tool (resume, evaluate, plot) works on
+it as it is. The layout of a study directory OUT:
+
+    config.json      the study's config (all its agents)
+    study.json       {"shards": N, "agents": [[study indices of shard 0], ...]}
+    shards/<i>/      shard i's run directory (config.json with agent_subset, logs, checkpoints)
+    launch/<i>.jsonl one line per attempt at shard i: host, Ray node, pid, what it resumed from
+    launch/<i>.log   shard i's output under the local launcher
+    episodes.csv, metrics.csv, summary.json   the merged results, once every shard is done (merge.py)
+
+The split is seed-major: the agents are ordered seed by seed (every variant of seed 0, then of seed
+1, ...) and cut into N contiguous runs whose sizes differ by at most one. Where N divides the
+seeds, each shard is every variant × a block of seeds, so the shards cost alike.
+
+Exactness: an agent's float results depend on the width of the vmapped program it runs in
+(population.py: equal widths are bitwise equal; 2 and 8 agents differ). A sharded study equals
+one population only where the widths match: shards of k agents against a population trained
+with --max-live k, or the same shards run by another launcher or by hand. Shards of unequal sizes
+(a study that N does not divide) train in programs of two widths.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from jaxlander.config.experiment import Config, ConfigError, members, validate
+
+STUDY_FILE = "study.json"
+# Where a path is almost surely on one machine's own storage (other nodes see another directory).
+NODE_LOCAL = ("/tmp", "/var/tmp", "/dev/shm", "/run")
+
+
+def split(config: Config, n: int) -> list:
+    """The study indices of each of `n` shards' agents (seed-major, sizes within one), each sorted.
+    Raises ConfigError for n < 1 or more shards than agents."""
+    num_seeds, num_agents = len(config.seeds), len(members(config))
+    if n < 1:
+        raise ConfigError(f"--shards must be >= 1, got {n}")
+    if n > num_agents:
+        raise ConfigError(f"{n} shards of a study of {num_agents} agent{'s' * (num_agents != 1)}: at most "
+                          f"{num_agents} (one agent each)")
+    order = [v * num_seeds + s for s in range(num_seeds) for v in range(num_agents // num_seeds)]
+    size, extra = divmod(num_agents, n)
+    cuts = [i * size + min(i, extra) for i in range(n + 1)]
+    return [tuple(sorted(order[cuts[i]:cuts[i + 1]])) for i in range(n)]
+
+
+def parse_shard(text: str) -> tuple:
+    """`i/N` as (i, N); ConfigError (one line) unless 0 <= i < N."""
+    i, slash, n = str(text).partition("/")
+    if not (slash and i.strip().isdigit() and n.strip().isdigit()):
+        raise ConfigError(f"--shard takes I/N (shard I of N, counted from 0), got {text!r}")
+    i, n = int(i), int(n)
+    if not 0 <= i < n:
+        raise ConfigError(f"--shard {text}: I must be 0 to N-1 (shards are counted from 0)")
+    return i, n
+
+
+@dataclass(frozen=True)
+class Study:
+    """A study directory: its config, and the study indices of each shard's agents."""
+
+    out: Path
+    config: Config
+    agents: tuple  # per shard, the study indices of its agents
+
+    @property
+    def n(self) -> int:
+        return len(self.agents)
+
+    def shard_dir(self, i: int) -> Path:
+        return self.out / "shards" / str(i)
+
+    def shard_config(self, i: int) -> Config:
+        return self.config.replace(agent_subset=tuple(self.agents[i]))
+
+    def finished(self, i: int) -> bool:
+        return (self.shard_dir(i) / "summary.json").exists()
+
+    def started(self, i: int) -> bool:
+        return (self.shard_dir(i) / "config.json").exists()
+
+    def unfinished(self) -> list:
+        return [i for i in range(self.n) if not self.finished(i)]
+
+
+def is_study(path) -> bool:
+    return (Path(path) / STUDY_FILE).is_file()
+
+
+def open_study(out) -> Study:
+    """The study in `out`; ConfigError (one line) if `out` is not one."""
+    out = Path(out)
+    if not is_study(out):
+        raise ConfigError(f"{out} is not a sharded study (no {STUDY_FILE}); train one with --shards N")
+    try:
+        layout = json.loads((out / STUDY_FILE).read_text())
+        config = validate(Config.from_dict(json.loads((out / "config.json").read_text())))
+        agents = tuple(tuple(int(g) for g in a) for a in layout["agents"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(f"{out}: {STUDY_FILE} or config.json is unreadable ({' '.join(str(exc).split())})") from None
+    return Study(out, config, agents)
+
+
+def create(out, config: Config, n: int, fresh: bool) -> Study:
+    """Make `out` the study of `config` in `n` shards, or check that it already is that study.
+
+    fresh: `out` must not hold anything yet (--shards N: a second launch on it is refused; it is
+    continued with --resume). Otherwise (--shard i/N, run by several processes at once) the first
+    writes the study's files, atomically, and the others check that they describe the same study.
+    """
+    out = Path(out)
+    if config.agent_subset:
+        raise ConfigError("this config is a shard already (it sets agent_subset); shard the study's own config")
+    agents = split(config, n)
+    if fresh and out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ConfigError(f"--out {out} already exists and is not empty; choose a new directory "
+                          f"(or continue the study with --resume {out})")
+    out.mkdir(parents=True, exist_ok=True)
+    _write_once(out / "config.json", json.dumps(config.to_dict(), indent=2) + "\n")
+    _write_once(out / STUDY_FILE, json.dumps({"shards": n, "agents": [list(a) for a in agents]}) + "\n")
+    study = open_study(out)
+    if study.config != config or study.agents != tuple(agents):
+        raise ConfigError(f"--out {out} holds another study (its config.json or shard count differs); "
+                          f"choose a new directory, or give the flags it was started with")
+    return study
+
+
+def _write_once(path: Path, text: str) -> None:
+    """Create `path` holding `text` unless it exists; a reader never sees it half written."""
+    tmp = path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.tmp")  # unique across nodes
+    tmp.write_text(text)
+    try:
+        os.link(tmp, path)  # fails if another process made it first
+    except FileExistsError:
+        pass
+    finally:
+        tmp.unlink()
+
+
+def record_attempt(study: Study, i: int, **fields) -> int:
+    """Append one line to OUT/launch/<i>.jsonl about this attempt at shard i; returns its number."""
+    path = study.out / "launch" / f"{i}.jsonl"
+    path.parent.mkdir(exist_ok=True)
+    attempt = 1 + (len(path.read_text().splitlines()) if path.exists() else 0)
+    line = {"attempt": attempt, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "host": socket.gethostname(),
+            "pid": os.getpid(), **fields}
+    with open(path, "a") as f:
+        f.write(json.dumps(line) + "\n")
+    return attempt
+
+
+def attempts(study: Study, i: int) -> list:
+    """The records of every attempt at shard i (record_attempt), oldest first."""
+    path = study.out / "launch" / f"{i}.jsonl"
+    return [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+
+
+def node_local(path) -> str | None:
+    """Why `path` looks like storage of this machine only (other nodes would not see it), or None."""
+    p = str(Path(path).resolve())
+    for prefix in NODE_LOCAL:
+        if p == prefix or p.startswith(prefix + "/"):
+            return f"it is under {prefix}"
+    return None

@@ -1,0 +1,187 @@
+"""JAX's persistent compilation cache, on by default: a second run loads its programs from disk.
+
+XLA compiles every jitted program of a run afresh in each process; a cached executable is read
+back instead (same results: the bytes XLA produced). `apply` makes the process's choice: True (the
+CLI's and the library's default) is the default place, False is off, a path is that directory.
+The choice never changes a result, so it is not a Config field and `--resume` takes either.
+
+- **Where.** `$JAX_COMPILATION_CACHE_DIR` as it is, if set; else
+  `${XDG_CACHE_HOME:-~/.cache}/jaxlander/xla/<cpu>`, where <cpu> hashes platform.machine(), the
+  flags line of /proc/cpuinfo, and the jax and jaxlib versions. jax's key (jax/_src/cache_key.py,
+  0.10.2) hashes the program, jaxlib's version, the platform ("cpu"), XLA_FLAGS and the
+  compile options, and the device topology's fingerprint. It names no CPU feature itself, but on
+  CPU that fingerprint changes with `--xla_cpu_max_isa` (measured: 4 values for none, AVX2,
+  SSE4_2, AVX512; XLA's CpuTopology carries the target machine's attributes), so today it does
+  tell CPUs apart. That is XLA's present behaviour, not jax's promise (older jaxlibs hash only the
+  device kind "cpu", and jax falls back to that where a topology cannot be had). A home directory
+  shared between machines (NFS) must never load another CPU's executable, so the directory names
+  the CPU as well. The key also holds the cache directory's path (jax puts XLA's GPU autotune cache
+  under it, a compile option, even on CPU): a cache moved elsewhere is a cache of misses.
+- **What.** `jax_persistent_cache_min_compile_time_secs` 0: jax's default, 1 s, skips the programs
+  that compile faster, most of ours (the default command writes 3 entries instead of 58, and its
+  second run's compile_s is 2.69 s instead of 1.06-2.85 s; BENCHMARKS.md). 58 entries are 0.34 MB.
+- **Never fails a run.** The directory is probed first (made, a temporary file written): where
+  it cannot be written, one warning and the run goes on without the cache. jax itself turns a
+  failed read or write of an entry into one `warnings.warn` per program; those become at most one
+  `jaxlander: warning:` line for the process. jax writes an entry in place and never rewrites
+  one that exists, so an entry cut short (a full disk, a killed process) would fail every later
+  run: a failed read or write removes that program's entries, and the program is compiled and
+  written afresh (it costs a recompile of the program's other cached shapes, nothing else). An
+  entry written in the last minute is left alone: a read may have caught another process (a
+  shard started beside this one) in the middle of writing it, and that is no fault.
+- **One process, one choice at a time.** jax initialises its cache once per process and caches
+  whether it is used; `apply` resets it (compilation_cache.reset_cache) whenever the choice
+  changes, so `train(compile_cache=False)` after a `train()` really compiles without it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import platform
+import re
+import tempfile
+import threading
+import time
+
+from jaxlander.errors import warn
+import warnings
+from pathlib import Path
+
+ENV_DIR = "JAX_COMPILATION_CACHE_DIR"
+ENV_MIN_COMPILE_S = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
+# What jax/_src/compiler.py warns, once per program, when an entry cannot be read or written.
+_ENTRY_ERROR = re.compile(r"Error (reading|writing) persistent compilation cache entry for '([^']*)'")
+_VERBS = {"reading": "read", "writing": "write"}
+# A write of an entry (a few kB to a few MB) takes far less; an older entry that fails to read is broken.
+WRITING_S = 60.0
+
+_lock = threading.Lock()
+_state = {"dir": None, "applied": False, "warned": False}
+
+
+def cpu_identity() -> str:
+    """A short hash of what an executable compiled for this host depends on beyond jax's key."""
+    import jax
+    import jaxlib
+
+    flags = ""
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo") as f:
+            flags = next((line.split(":", 1)[1].strip() for line in f if line.startswith(("flags", "Features"))), "")
+    text = "\n".join([platform.machine(), flags, jax.__version__, jaxlib.__version__])
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def default_dir() -> Path:
+    """$JAX_COMPILATION_CACHE_DIR if set, else the user's cache dir/jaxlander/xla/<cpu_identity>."""
+    if os.environ.get(ENV_DIR):
+        return Path(os.environ[ENV_DIR])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "jaxlander" / "xla" / cpu_identity()
+
+
+def apply(choice=True) -> Path | None:
+    """Use the persistent compilation cache in this process from now on: True, in default_dir();
+    False, not at all; a path, there. Returns the directory in use (None: off, or not writable,
+    which warns once)."""
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache as cc
+
+    directory = None if choice is False else default_dir() if choice is True else Path(choice)
+    with _lock:
+        if directory is not None:
+            problem = _unwritable(directory)
+            if problem is not None:
+                _warn_once(f"the compilation cache {directory} cannot be written ({problem}); "
+                           f"running without it")
+                directory = None
+        if _state["applied"] and directory == _state["dir"]:
+            return directory
+        cc.reset_cache()  # jax reads its settings once per process: from here on it reads them again
+        jax.config.update("jax_enable_compilation_cache", directory is not None)
+        jax.config.update("jax_compilation_cache_dir", None if directory is None else str(directory))
+        if directory is not None and ENV_MIN_COMPILE_S not in os.environ:
+            jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        _state.update(dir=directory, applied=True)
+        if directory is not None:
+            _hook_entry_errors()
+    return directory
+
+
+def _unwritable(directory: Path) -> str | None:
+    """Why `directory` cannot hold cache entries (made if missing), or None if a file was written."""
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".jaxlander-probe-", dir=directory)
+        try:
+            os.write(fd, b"probe")
+        finally:
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as exc:
+        return f"{type(exc).__name__}: {exc.strerror or exc}"
+    return None
+
+
+def _hook_entry_errors() -> None:
+    """Route jax's per-entry warnings to `_entry_failed`: always shown to the hook (so `-W error`
+    cannot make them fail the run), never printed themselves. Again where a warnings.catch_warnings
+    (pytest's, a caller's) has put its own hook back since."""
+    if getattr(warnings.showwarning, "jaxlander_cache_hook", False):
+        return
+    warnings.filterwarnings("always", message="Error (reading|writing) persistent compilation cache entry")
+    shown = warnings.showwarning
+
+    def showwarning(message, category, filename, lineno, file=None, line=None):
+        found = _ENTRY_ERROR.match(str(message))
+        if found is None:
+            return shown(message, category, filename, lineno, file, line)
+        _entry_failed(found.group(1), found.group(2), str(message))
+
+    showwarning.jaxlander_cache_hook = True
+    warnings.showwarning = showwarning
+
+
+def _entry_failed(verb: str, module: str, message: str) -> None:
+    """An entry of program `module` could not be read or written: remove the program's entries (a
+    broken one would never be rewritten) and warn, once per process. A read of an entry younger
+    than WRITING_S may have caught another process writing it (jax writes in place): that entry
+    is left alone, and nothing is said."""
+    directory = _state["dir"]
+    found = _entries(directory, module)
+    if verb == "reading" and any(_age(p) < WRITING_S for p in found):
+        return
+    removed = 0
+    for path in found:
+        with contextlib.suppress(OSError):
+            path.unlink()
+            removed += path.name.endswith("-cache")
+    detail = message.split("': ", 1)[-1]
+    gone = f", removed {removed} cached entr{'y' if removed == 1 else 'ies'} of it" if removed else ""
+    _warn_once(f"the compilation cache {directory} could not {_VERBS[verb]} an entry of {module} ({detail}); "
+               f"compiled it instead{gone}; later cache errors of this process are not shown")
+
+
+def _entries(directory: Path, module: str) -> list:
+    """The files of program `module`'s entries (`module` may be a whole key)."""
+    name = re.escape(module) if re.search(r"-[0-9a-f]{64}$", module) else re.escape(module) + "-[0-9a-f]{64}"
+    entry = re.compile(name + "-(cache|atime)")
+    with contextlib.suppress(OSError):
+        return [p for p in directory.iterdir() if entry.fullmatch(p.name)]
+    return []
+
+
+def _age(path: Path) -> float:
+    try:
+        return time.time() - path.stat().st_mtime
+    except OSError:
+        return 0.0  # gone or unreadable as it is being replaced: as young as can be
+
+
+def _warn_once(msg: str) -> None:
+    if not _state["warned"]:
+        _state["warned"] = True
+        warn(" ".join(msg.split()))
+

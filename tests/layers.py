@@ -1,0 +1,135 @@
+"""The import graph of a package, read from its source (AST, nothing imported), and the rules of
+jaxlander's layers: `python tests/layers.py` prints the graph's violations, `tests/test_layers.py`
+asserts there are none."""
+
+from __future__ import annotations
+
+import ast
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+# From the top down: a module may import its own subpackage and the layers below it, never above.
+LAYERS = ("cli", "study", "api", "runtime", "population", "learn", "replay", "system", "envs", "config", "errors")
+# The one place a module may import one of ours inside a function: the CLI, which must claim its
+# core and parse its flags before JAX is imported (system/placement.py says why).
+LOCAL_IMPORTS_ALLOWED = ("cli",)
+
+
+@dataclass(frozen=True)
+class Import:
+    source: str  # the importing module, e.g. "runtime.loop"
+    target: str  # the imported module or package, e.g. "learn.agent" or "config"
+    line: int
+    local: bool  # inside a function
+    reason: str  # the comment on the import's line (local imports must give one)
+
+
+def modules(root: Path) -> dict[str, Path]:
+    """Module name (relative to the package, "" for its __init__) -> file."""
+    out = {}
+    for path in sorted(root.rglob("*.py")):
+        parts = list(path.relative_to(root).with_suffix("").parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+        out[".".join(parts)] = path
+    return out
+
+
+def imports(root: Path, package: str = "jaxlander") -> list[Import]:
+    """Every import of `package`'s own modules found in its files."""
+    mods = modules(root)
+    found = []
+    for name, path in mods.items():
+        text = path.read_text()
+        lines = text.splitlines()
+        tree = ast.parse(text)
+
+        def visit(node, local):
+            for child in ast.iter_child_nodes(node):
+                inner = local or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+                targets = []
+                if isinstance(child, ast.Import):
+                    targets = [a.name for a in child.names]
+                elif isinstance(child, ast.ImportFrom) and child.level == 0 and child.module:
+                    targets = [f"{child.module}.{a.name}" if f"{child.module}.{a.name}"[len(package) + 1:] in mods
+                               else child.module for a in child.names]
+                elif isinstance(child, ast.ImportFrom) and child.level:
+                    raise ValueError(f"{path}:{child.lineno}: relative import; write it absolute")
+                for t in dict.fromkeys(targets):
+                    if t == package or t.startswith(package + "."):
+                        line = lines[child.lineno - 1]
+                        reason = line.split("#", 1)[1].strip() if "#" in line else ""
+                        found.append(Import(name, t[len(package) + 1:], child.lineno, local, reason))
+                visit(child, inner)
+
+        visit(tree, False)
+    return found
+
+
+def layer(module: str) -> str:
+    return module.split(".")[0]
+
+
+def violations(root: Path, package: str = "jaxlander") -> list[str]:
+    """What breaks the layers in `root` (the package's directory), one line each."""
+    out = []
+    found = imports(root, package)
+    for m in modules(root):
+        if m and layer(m) not in LAYERS:
+            out.append(f"{package}.{m}: in no layer (LAYERS lists {', '.join(LAYERS)})")
+    for imp in found:
+        src, dst = layer(imp.source), layer(imp.target)
+        where = f"{package}.{imp.source}:{imp.line}"
+        if imp.source == "" or src not in LAYERS or dst not in LAYERS:
+            continue
+        if LAYERS.index(dst) < LAYERS.index(src):
+            out.append(f"{where} imports {package}.{imp.target}: {dst} is above {src}")
+        if imp.local and src not in LOCAL_IMPORTS_ALLOWED:
+            out.append(f"{where} imports {package}.{imp.target} inside a function")
+        elif imp.local and not imp.reason:
+            out.append(f"{where} imports {package}.{imp.target} inside a function without a one-line reason")
+    out += [f"import circle: {' -> '.join(package + '.' + m for m in c)}" for c in cycles(found)]
+    return out
+
+
+def cycles(found: list[Import]) -> list[list[str]]:
+    """The import circles among modules (a package's __init__ counts as a module), each once."""
+    graph: dict[str, set] = {}
+    for imp in found:
+        graph.setdefault(imp.source, set()).add(imp.target)
+    index, low, stack, on, out, counter = {}, {}, [], set(), [], [0]
+
+    def strong(v):  # Tarjan's strongly connected components
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in graph.get(v, ()):
+            if w not in index:
+                strong(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in list(graph):
+        if v not in index:
+            strong(v)
+    return out
+
+
+if __name__ == "__main__":
+    root = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).resolve().parent.parent / "jaxlander")
+    problems = violations(root)
+    print("\n".join(problems) or "the layers hold")
+    sys.exit(1 if problems else 0)
