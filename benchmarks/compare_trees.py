@@ -31,8 +31,11 @@ SETTINGS = {  # name -> (preset, overrides)
 
 _CHILD = """
 import json, sys
-from jaxlander import envworker
-from jaxlander.config import preset
+try:
+    from jaxlander.envs import envworker
+except ImportError:  # a tree from before the subpackages
+    from jaxlander import envworker
+from jaxlander import preset, train
 if __name__ == "__main__":
     name, changes, steps = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
     if "seeds" in changes:
@@ -41,7 +44,6 @@ if __name__ == "__main__":
                                              checkpoint_every=0, **changes)
     if getattr(cfg, "eval_every", 0):  # the training loop's speed: without the fast preset's evaluations
         cfg = cfg.replace(eval_every=0, solved_by="train")
-    from jaxlander.train import train
     pin = "worker" if envworker.supported() else True
     print(json.dumps(train(cfg, pin_cpu=pin).summary["env_steps_per_s"]))
 """

@@ -29,8 +29,7 @@ CONFIG = ROOT / "experiments" / "results" / "report" / "runs" / "shard01" / "con
 
 CHILD = """
 import json, os, sys, time
-from jaxlander.config import Config
-from jaxlander.train import train
+from jaxlander import Config, train  # both trees export them
 cfg = json.load(open(sys.argv[1]))
 cfg.update(json.loads(sys.argv[3]))
 t = time.perf_counter()

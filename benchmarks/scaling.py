@@ -26,14 +26,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 _CHILD = """
 import json, sys
-from jaxlander import envworker
-from jaxlander.config import preset
+from jaxlander import preset, train
+from jaxlander.envs import envworker
 if __name__ == "__main__":
     name, changes, steps = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
     changes = {k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()}
     cfg = preset(name, "double_dqn").replace(total_steps=steps, eval_episodes=0, stop_when_solved=False,
                                              checkpoint_every=0, **{"eval_every": 0, "solved_by": "train", **changes})
-    from jaxlander.train import train
     s = train(cfg, pin_cpu="worker" if envworker.supported() else True).summary
     print(json.dumps({k: s[k] for k in ("env_steps_per_s", "devices", "env_workers", "cores")}))
 """

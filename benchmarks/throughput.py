@@ -130,8 +130,7 @@ def device_rates(config, obs_dim: int, num_actions: int, calls: int) -> dict:
 _E2E_CHILD = """
 import json, os, sys
 os.sched_setaffinity(0, set(json.loads(sys.argv[3])))  # every core again, before JAX starts
-from jaxlander.config import Config
-from jaxlander.train import train
+from jaxlander import Config, train
 if __name__ == "__main__":
     config = Config.from_dict(json.loads(sys.argv[1]))
     pin = {"worker": "worker", "pinned": True}[sys.argv[2]]

@@ -240,7 +240,7 @@ def test_jax_entry_warnings_are_one_line_and_never_errors(tmp_path):
             os.utime(tmp_path / name, (0, (tmp_path / name).stat().st_mtime - 3600))
     script = f"""
 import warnings
-from jaxlander import compile_cache
+from jaxlander.system import compile_cache
 compile_cache.apply({str(tmp_path)!r})
 warnings.warn("Error reading persistent compilation cache entry for 'jit_act': error: Error -5 while decompressing")
 warnings.warn("Error reading persistent compilation cache entry for 'jit_stage': error: Error -5 while decompressing")

@@ -166,7 +166,7 @@ def test_a_stuck_env_in_training_is_a_training_error_naming_agent_and_seed(tmp_p
 
 ORPHAN_PARENT = """
 import sys, time
-from jaxlander import envworker
+from jaxlander.envs import envworker
 w = envworker.EnvWorker("CartPole-v1", 1)
 w.reset(seed=[0])
 print(w._process.pid, w._shm.name, flush=True)

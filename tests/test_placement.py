@@ -15,7 +15,7 @@ from support import pinned_config
 
 needs_two = pytest.mark.skipif(not envworker.supported(), reason="needs x86-64 and 2 cores")
 
-_HOLD = "import sys, time; from jaxlander import cores; print(cores.claim([int(sys.argv[1])], 1), flush=True); time.sleep(60)"
+_HOLD = "import sys, time; from jaxlander.system import cores; print(cores.claim([int(sys.argv[1])], 1), flush=True); time.sleep(60)"
 
 
 @pytest.fixture

@@ -15,7 +15,7 @@ import json, sys
 import jax, numpy as np
 from support import pinned_config
 from jaxlander.population import agent_sharding
-from jaxlander.train import train
+from jaxlander import train
 assert len(jax.local_devices()) == 2
 assert agent_sharding(3, 0) is None and agent_sharding(4, 1) is None
 cfg = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,), seeds=(0, 1, 2, 3),
