@@ -24,7 +24,7 @@ import numpy as np
 
 from jaxlander.runtime import checkpoint
 from jaxlander import Population, make_agent
-from jaxlander.config.experiment import preset
+from jaxlander.config import preset
 from jaxlander.envs.vector import check_env
 
 

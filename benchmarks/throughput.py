@@ -42,7 +42,7 @@ import numpy as np
 from jaxlander.envs import envworker
 from jaxlander.learn.agent import make_agent
 from jaxlander.population.vmapped import Population, host_rows
-from jaxlander.config.experiment import preset
+from jaxlander.config import preset
 from jaxlander.envs.vector import check_env, make_vector_env
 from jaxlander.replay.buffer import Transition
 

@@ -96,6 +96,10 @@ class EnvStepTimeout(EnvWorkerError):
     (like a SubEnvError's) when the child was inside a sub-env's step."""
 
 
+class StudyFailed(TrainingError):
+    """A study's shard failed (the others ran on); one line naming the shards and their logs."""
+
+
 # Ends that are not failures.
 
 
@@ -106,6 +110,15 @@ class Interrupted(Exception):
         self.signum, self.path = signum, path
         saved = f"checkpoint saved to {path}" if path is not None else "no new checkpoint (see the warning above)"
         super().__init__(f"interrupted by {signal.Signals(signum).name}: {saved}")
+
+
+class StudyInterrupted(Interrupted):
+    """SIGINT, SIGTERM or SIGUSR2 to a study's launcher: every running shard saved a checkpoint."""
+
+    def __init__(self, signum: int, out):
+        self.signum, self.path, self.out = signum, None, out
+        Exception.__init__(self, f"interrupted by {signal.Signals(signum).name}; the shards saved checkpoints; "
+                                 f"continue with: jaxlander train --resume {out}")
 
 
 class AlreadyFinished(Exception):

@@ -4,7 +4,7 @@ Tests must not depend on Config's defaults (they are the `fast` preset and get r
 config a test trains with starts from PINNED.
 """
 
-from jaxlander.config.experiment import Config
+from jaxlander.config import Config
 
 PINNED = dict(
     env_id="CartPole-v1",

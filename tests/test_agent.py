@@ -8,7 +8,7 @@ import pytest
 from jaxlander.learn import agent as agent_lib
 from jaxlander import replay
 from jaxlander.learn.agent import Agent, make_agent
-from jaxlander.config.experiment import members
+from jaxlander.config import members
 from jaxlander.population.vmapped import STEP_FIELDS, Population, host_rows
 from jaxlander.api.training import train
 

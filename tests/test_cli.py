@@ -132,7 +132,7 @@ def test_explicit_flags_override_preset():
 def test_grid_of_the_report_study():
     """DQN has no target net in the report preset, so --target-period does not apply to it: the
     grid of the issue's example is the report's four configurations, each with every seed."""
-    from jaxlander.config.experiment import describe, members, variant_configs, varied
+    from jaxlander.config import describe, members, variant_configs, varied
 
     c = parse_config("--preset", "report", "--algo", "dqn", "double_dqn", "--target-period", "100", "200", "400",
                      "--seeds", "0-9")
@@ -149,7 +149,7 @@ def test_grid_of_the_report_study():
 
 
 def test_grid_product_with_single_values():
-    from jaxlander.config.experiment import variant_configs
+    from jaxlander.config import variant_configs
 
     c = parse_config("--lr", "1e-3", "5e-4", "--gamma", "0.9", "0.99", "--tau", "0.01", "--target-update", "soft")
     vs = variant_configs(c)

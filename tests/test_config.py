@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from jaxlander.config.experiment import FAST_EVALUATION, Config, ConfigError, field_docs, preset, validate
+from jaxlander.config import FAST_EVALUATION, Config, ConfigError, field_docs, preset, validate
 
 from support import pinned_config
 
@@ -147,7 +147,7 @@ def test_learning_starts_beyond_buffer_is_rejected():
 
 
 def test_prioritized_exponents_vary_in_a_grid_only_with_prioritized_replay():
-    from jaxlander.config.experiment import describe, grid, relevant, variant_configs
+    from jaxlander.config import describe, grid, relevant, variant_configs
 
     base = lambda algo: pinned_config(algo=algo)  # noqa: E731
     c = grid(base, {"prioritized": True}, {"per_alpha": [0.4, 0.6], "per_beta": [0.4, 1.0]})

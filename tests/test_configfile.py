@@ -5,7 +5,7 @@ import json
 import pytest
 
 from jaxlander import cli
-from jaxlander.config.experiment import ConfigError, preset
+from jaxlander.config import ConfigError, preset
 from jaxlander.config.files import read_config_file, to_toml
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxlander import envs, replay
-from jaxlander.config.experiment import Config
+from jaxlander.config import Config
 from jaxlander.api.training import train
 
 from support import pinned_config

@@ -15,7 +15,7 @@ import pytest
 import fake_envs
 from jaxlander.runtime import checkpoint
 from jaxlander.envs import envworker
-from jaxlander.config.experiment import ConfigError
+from jaxlander.config import ConfigError
 from jaxlander.envs.vector import SubEnvError, env_seeds, failed_sub_env, make_vector_env, restore, snapshot
 from jaxlander.errors import TrainingError
 from jaxlander.api.training import train

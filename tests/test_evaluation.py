@@ -12,7 +12,7 @@ import pytest
 import jaxlander
 from jaxlander.runtime import checkpoint, evaluation
 from jaxlander import cli
-from jaxlander.config.experiment import ConfigError, validate
+from jaxlander.config import ConfigError, validate
 from jaxlander.runtime.rollout import evaluate_policies
 from jaxlander.runtime.evaluation import Evaluation, best_params
 from jaxlander.runtime.records import AgentRecord

@@ -5,7 +5,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxlander.config.experiment import ConfigError, members, validate, varied
+from jaxlander.config import ConfigError, members, validate, varied
 from jaxlander.api.training import train
 from support import assert_same_agent_to_float_tolerance, pinned_config
 

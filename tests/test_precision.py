@@ -8,7 +8,7 @@ import pytest
 
 from jaxlander.learn import precision
 from jaxlander.learn.agent import make_agent
-from jaxlander.config.experiment import ConfigError, validate
+from jaxlander.config import ConfigError, validate
 from jaxlander.api.training import train
 from support import pinned_config
 

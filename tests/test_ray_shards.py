@@ -10,7 +10,7 @@ import time
 import pytest
 
 from jaxlander.runtime import checkpoint
-from jaxlander.study import shards
+from jaxlander.runtime import shards
 
 from study_support import STUDY, assert_same_results, reference, run_cli, start_cli  # noqa: F401
 

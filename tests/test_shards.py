@@ -13,8 +13,8 @@ import pytest
 
 from jaxlander.runtime import checkpoint
 from jaxlander import cli
-from jaxlander.study import shards
-from jaxlander.config.experiment import ConfigError, grid, preset
+from jaxlander.runtime import shards
+from jaxlander.config import ConfigError, grid, preset
 
 from study_support import STUDY, assert_same_results, reference, rows, run_cli, start_cli, summary  # noqa: F401
 

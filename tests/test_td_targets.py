@@ -8,7 +8,7 @@ import pytest
 
 from jaxlander.learn import losses
 from jaxlander.learn.agent import hparams, make_agent
-from jaxlander.config.experiment import members
+from jaxlander.config import members
 from jaxlander.population.vmapped import Population
 from jaxlander.replay.buffer import Transition
 from jaxlander.api.training import train

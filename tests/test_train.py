@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from jaxlander.config.experiment import ConfigError
+from jaxlander.config import ConfigError
 from jaxlander.runtime.runlog import EPISODE_COLUMNS, METRIC_COLUMNS
 from jaxlander.runtime.rundir import prepare_run_dir
 from jaxlander.api.training import train

@@ -21,8 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxlander.runtime import checkpoint
-from jaxlander.study import shards
-from jaxlander.config.experiment import members
+from jaxlander.runtime import shards
+from jaxlander.config import members
 from jaxlander.runtime.evaluation import best_params
 from jaxlander.errors import PolicyError
 

@@ -10,8 +10,10 @@ import contextlib
 import json
 from pathlib import Path
 
-from jaxlander.config import Config, validate
-from jaxlander.errors import AlreadyFinished, warn
+import jax
+
+from jaxlander.config import Config, Execution, validate
+from jaxlander.errors import AlreadyFinished, TrainingError, warn
 from jaxlander.learn import precision
 from jaxlander.runtime import checkpoint, rundir, tracking
 from jaxlander.runtime.loop import TrainResult, _Run
@@ -19,25 +21,26 @@ from jaxlander.runtime.rundir import prepare_run_dir
 from jaxlander.envs.vector import check_env
 from jaxlander.system import memory
 from jaxlander.system.compile_cache import apply as apply_compile_cache
-from jaxlander.system.placement import claimed, plan, pinned_to
+from jaxlander.system.placement import claimed, default_pin_cpu, plan, pinned_to
 
 
-def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callbacks=(), track=None,
-          compile_cache=True) -> TrainResult:
+def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), track=None, compile_cache=None,
+          execution: Execution | None = None) -> TrainResult:
     """Train one agent per seed in `config.seeds` (and per variant in `config.variants`) together,
     as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
 
-    pin_cpu: where the loop's threads and the envs run (see placement; the CLI passes "worker",
-    the envs in a process of their own on another core). callbacks: `callbacks.Callback`s called
-    at episode ends, log points and checkpoints. track: tracking.Tracking, the trackers of the logs.
-    compile_cache: JAX's persistent compilation cache for this process from now on (True: in
-    compile_cache.default_dir(); False: off; a path); it never changes a result.
+    execution: how this process runs it (config.Execution: pinning and env workers, progress bar,
+    compilation cache, trackers); it never changes a result. progress, pin_cpu, track and
+    compile_cache are its fields given one by one (not with `execution`). callbacks:
+    `callbacks.Callback`s called at episode ends, log points and checkpoints.
     Returns a TrainResult whose `summary` is what summary.json holds. Raises TrainingError when an
     env fails or every agent diverges, Interrupted after SIGINT/SIGTERM/SIGUSR2 (a checkpoint saved).
     """
     config = validate(config)
-    track = tracking.checked(track)
-    apply_compile_cache(compile_cache)
+    execution = _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track, compile_cache=compile_cache)
+    track = tracking.checked(execution.track)
+    apply_compile_cache(execution.compile_cache)
+    pin_cpu = pin_choice(execution, config)
     where = plan(pin_cpu, config)
     precision.apply_backend_precision(config.precision, where.backend)
     with claimed(where), pinned_to(where.learner):
@@ -50,13 +53,14 @@ def train(config: Config, out=None, progress: bool = False, pin_cpu=False, callb
                 track.save(run_dir)
             run = _Run(config, spec, run_dir, None, pin_cpu == "split", where, callbacks, track)
             run.start()
-            return run.execute(progress)
+            return run.execute(execution.progress)
 
 
-def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks=(), track=None,
-           compile_cache=True) -> TrainResult:
-    """Continue the run in `run_dir` from its newest good checkpoint, exactly as if never stopped.
-    The other arguments are train's.
+def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track=None, compile_cache=None,
+           execution: Execution | None = None) -> TrainResult:
+    """Continue the run in `run_dir` from its newest good checkpoint, exactly as if never stopped,
+    executed as `execution` says (any choices: they never change a result). The other arguments
+    are train's; a resume without trackers keeps the run's own.
 
     check(saved_config): called before anything is changed; raise ConfigError there to refuse a
     resume with other settings. Raises AlreadyFinished for a finished run, CheckpointError when
@@ -66,7 +70,9 @@ def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks
     if not (run_dir / "config.json").exists():
         raise checkpoint.CheckpointError(f"{run_dir} is not a jaxlander run directory (no config.json)")
     saved = validate(Config.from_dict(json.loads((run_dir / "config.json").read_text())))
-    apply_compile_cache(compile_cache)
+    execution = _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track, compile_cache=compile_cache)
+    apply_compile_cache(execution.compile_cache)
+    pin_cpu = pin_choice(execution, saved)
     where = plan(pin_cpu, saved)  # before pinning, which hides the other cores
     precision.apply_backend_precision(saved.precision, where.backend)
     with claimed(where), pinned_to(where.learner), rundir.run_lock(run_dir):  # one writer: a second resume stops here
@@ -85,7 +91,7 @@ def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks
                                                  f"{run_dir}/config.json")
         if check is not None:
             check(saved)
-        track = tracking.checked(track, run_dir)  # None: the run's own trackers
+        track = tracking.checked(execution.track, run_dir)  # None: the run's own trackers
         spec = loaded.spec if loaded is not None else spec
         run = _Run(saved, spec, run_dir, loaded and loaded.population, pin_cpu == "split", where, callbacks, track)
         if loaded is None:  # stopped before its first checkpoint: nothing was kept, so it starts over
@@ -93,4 +99,39 @@ def resume(run_dir, progress: bool = False, pin_cpu=False, check=None, callbacks
             run.start()
         else:
             run.restore(loaded)
-        return run.execute(progress)
+        return run.execute(execution.progress)
+
+
+def pin_choice(execution: Execution, config: Config):
+    """The placement (system.placement's pin_cpu) of `config` run as `execution` says; "auto" is
+    `jaxlander train`'s: the envs in a worker process where supported (else the loop pinned),
+    nothing pinned with async envs or overlap."""
+    if execution.pin_cpu != "auto":
+        return execution.pin_cpu
+    if config.async_envs or config.overlap:
+        return False
+    return default_pin_cpu(env_worker=execution.env_worker)
+
+
+def _execution(execution: Execution | None, **fields) -> Execution:
+    given = {k: v for k, v in fields.items() if v is not None}
+    if execution is None:
+        return Execution(**given)
+    if given:
+        raise TypeError(f"give {', '.join(given)} in `execution`, not beside it")
+    return execution
+
+
+@contextlib.contextmanager
+def out_of_memory_is_one_line(run_dir, config: Config | None = None):
+    """An allocation failure mid-run (another process took the memory) becomes a TrainingError
+    (one line, exit 1) naming the agents and buffer size; the checkpoints are left as they are."""
+    try:
+        yield
+    except (jax.errors.JaxRuntimeError, MemoryError) as exc:
+        if not (isinstance(exc, MemoryError) or memory.is_out_of_memory(exc)):
+            raise
+        if config is None:
+            config = Config.from_dict(json.loads((Path(run_dir) / "config.json").read_text()))
+        found = checkpoint.checkpoints(run_dir) if Path(run_dir).is_dir() else []
+        raise TrainingError(memory.oom_message(config, found[0] if found else None)) from None

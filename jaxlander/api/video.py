@@ -26,18 +26,21 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxlander.api.trained import Policy
+from jaxlander.config import Config, members
+from jaxlander.envs.vector import check_env
+from jaxlander.errors import MissingDependency
+from jaxlander.learn.agent import make_agent
 from jaxlander.runtime.callbacks import Callback
-from jaxlander.config.experiment import Config, members
+from jaxlander.runtime.rollout import record_video
 
 VIDEO_STREAM = 3  # reset-seed stream of the training videos (see envs.env_seeds)
-DEFAULT_EVERY = 100
+DEFAULT_EVERY = 100  # as --video-every's help says (cli/parser.py)
 NEEDS = "--capture-video needs imageio and imageio-ffmpeg: pip install 'jaxlander[video]'"
 
 
 def require() -> None:
-    """Raise evaluate.MissingDependency (one line, naming the extra) unless mp4s can be written."""
-    from jaxlander.runtime.rollout import MissingDependency
-
+    """Raise MissingDependency (one line, naming the extra) unless mp4s can be written."""
     try:
         import imageio  # noqa: F401
         import imageio_ffmpeg  # noqa: F401
@@ -67,10 +70,6 @@ class VideoRecorder(Callback):
 
     def _policy(self, agent: int):
         if agent not in self._policies:
-            from jaxlander.learn.agent import make_agent
-            from jaxlander.envs.vector import check_env
-            from jaxlander.api.trained import Policy
-
             spec = check_env(self.config.env_id)
             net = make_agent(self.config, spec.obs_dim, spec.num_actions)
             self._policies[agent] = Policy(net, None, spec, members(self.config)[agent], agent, "training")
@@ -82,8 +81,6 @@ class VideoRecorder(Callback):
     def on_episode(self, run, episode) -> None:
         if episode.agent not in self.agents or episode.episode % self.every:
             return
-        from jaxlander.runtime.rollout import record_video
-
         policy = self._policy(episode.agent)
         policy.params = run.params(episode.agent)
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -91,30 +88,3 @@ class VideoRecorder(Callback):
         part = final.with_name(final.stem + ".part.mp4")  # a kill mid-write leaves no truncated mp4
         record_video(policy, part, reset_seed=video_seed(episode.seed, episode.episode))
         os.replace(part, final)
-
-
-def add_flags(parser) -> None:
-    """The train command's video flags."""
-    parser.add_argument("--capture-video", action="store_true",
-                        help="record a greedy episode on a separate render env every --video-every episodes "
-                             "of each --video-agents agent, to RUN_DIR/videos/agent<a>-ep<k>.mp4 "
-                             "(needs pip install 'jaxlander[video]')")
-    parser.add_argument("--video-every", type=int, default=None, metavar="N",
-                        help=f"episodes between videos (default {DEFAULT_EVERY})")
-    parser.add_argument("--video-agents", type=int, nargs="+", default=None, metavar="A",
-                        help="the agents (population indices) to film (default 0)")
-
-
-def recorders(ns, config: Config | None, run_dir) -> list:
-    """[VideoRecorder] for --capture-video, [] without it. ValueError (one line) for a video flag
-    without --capture-video or a bad value; MissingDependency without the [video] extra."""
-    if not ns.capture_video:
-        flags = (("--video-every", ns.video_every), ("--video-agents", ns.video_agents))
-        given = [f for f, v in flags if v is not None]
-        if given:
-            raise ValueError(f"{' and '.join(given)} only appl{'y' if len(given) > 1 else 'ies'} with --capture-video")
-        return []
-    if config is None:
-        return []  # a resume of a directory with no config.json: resume says so, in its own words
-    every = DEFAULT_EVERY if ns.video_every is None else ns.video_every
-    return [VideoRecorder(config, run_dir, every, tuple(ns.video_agents or (0,)))]

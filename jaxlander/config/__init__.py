@@ -1,27 +1,18 @@
-"""config."""
+"""What an experiment is (`Config`: its fields, presets, grids, rules and files) and how a run
+executes (`Execution`). Nothing here imports JAX, so the CLI parses and validates before it starts."""
 
-from jaxlander.config.experiment import (
-    Config,
-    ConfigError,
-    EPS_DECAY_UNITS,
-    EPS_SCHEDULES,
-    FAST_EVALUATION,
-    LOSSES,
-    PARAMS,
-    PRECISIONS,
-    PRESET_NAMES,
-    SOLVED_BY,
-    TARGET_UPDATES,
+from jaxlander.config.choices import (
+    ALGOS, EPS_DECAY_UNITS, EPS_SCHEDULES, LOSSES, PARAMS, PRECISIONS, PRESET_NAMES, SOLVED_BY, TARGET_UPDATES,
     VARIABLE_FIELDS,
-    describe,
-    field_docs,
-    grid,
-    members,
-    preset,
-    relevant,
-    validate,
-    variant_configs,
-    varied,
 )
+from jaxlander.config.execution import Execution
+from jaxlander.config.experiment import (
+    FAST_EVALUATION, Config, describe, field_docs, grid, members, preset, relevant, validate, variant_configs, varied,
+)
+from jaxlander.errors import ConfigError
 
-__all__ = ["Config", "ConfigError", "EPS_DECAY_UNITS", "EPS_SCHEDULES", "FAST_EVALUATION", "LOSSES", "PARAMS", "PRECISIONS", "PRESET_NAMES", "SOLVED_BY", "TARGET_UPDATES", "VARIABLE_FIELDS", "describe", "field_docs", "grid", "members", "preset", "relevant", "validate", "variant_configs", "varied"]
+__all__ = [
+    "ALGOS", "Config", "ConfigError", "EPS_DECAY_UNITS", "EPS_SCHEDULES", "Execution", "FAST_EVALUATION", "LOSSES",
+    "PARAMS", "PRECISIONS", "PRESET_NAMES", "SOLVED_BY", "TARGET_UPDATES", "VARIABLE_FIELDS", "describe", "field_docs",
+    "grid", "members", "preset", "relevant", "validate", "variant_configs", "varied",
+]

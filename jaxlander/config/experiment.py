@@ -13,23 +13,11 @@ import textwrap
 from dataclasses import dataclass
 import itertools
 from typing import Any, Literal, Optional, Tuple
+
+from jaxlander.config.choices import ALGOS, PRESET_NAMES, VARIABLE_FIELDS
+from jaxlander.config.rules import check_one
 from jaxlander.errors import ConfigError
 
-TARGET_UPDATES = ("none", "hard", "soft")
-LOSSES = ("mse", "huber")
-EPS_SCHEDULES = ("exp", "linear")
-EPS_DECAY_UNITS = ("episode", "update")
-PRECISIONS = ("float32", "tf32", "bfloat16")
-PRESET_NAMES = ("fast", "report")
-SOLVED_BY = ("train", "eval")
-PARAMS = ("best", "final")
-# Hyperparameters that may differ between the agents of one population. They live in the agent
-# state as arrays (agent.HParams); the algorithm, target mode and ε unit become per-agent selectors.
-VARIABLE_FIELDS = (
-    "algo", "target_update", "target_period", "tau", "lr", "gamma",
-    "eps_start", "eps_min", "eps_decay", "eps_decay_unit", "eps_decay_steps",
-    "per_alpha", "per_beta", "per_beta_steps", "per_eps",
-)
 
 
 @dataclass(frozen=True)
@@ -254,7 +242,7 @@ def grid(base_for, given: dict, lists: dict) -> Config:
         base = base_for(combo.get("algo", given.get("algo", "double_dqn")))
         member = base.replace(**given, **combo)
         try:
-            _check_one(member)
+            check_one(member)
         except ConfigError as exc:
             label = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in combo.items())
             raise ConfigError(f"the combination {label} cannot be trained: {exc}") from None
@@ -285,10 +273,8 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
     """
     if name not in PRESET_NAMES:
         raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
-    from jaxlander.config.rules import td_targets
-
-    if algo not in td_targets():
-        raise ConfigError(f"unknown algo {algo!r} (--algo); choose one of {', '.join(td_targets())}")
+    if algo not in ALGOS:
+        raise ConfigError(f"unknown algo {algo!r} (--algo); choose one of {', '.join(ALGOS)}")
     report = Config(
         algo=algo,
         target_update="none" if algo == "dqn" else "hard",
@@ -332,7 +318,7 @@ def validate(c: Config) -> Config:
         raise ConfigError(f"agent_subset must list distinct agents 0-{study - 1} in increasing order, "
                           f"got {list(c.agent_subset)}")
     if not c.variants:
-        return _check_one(c)
+        return check_one(c)
     seen = set()
     for variant in c.variants:
         names = [k for k, _ in variant]
@@ -347,16 +333,10 @@ def validate(c: Config) -> Config:
         seen.add(key)
     for v in variant_configs(c):
         try:
-            _check_one(v)
+            check_one(v)
         except ConfigError as exc:
             raise ConfigError(f"variant {describe(v)}: {exc}") from None
     return c
-
-
-def _check_one(c: Config) -> Config:
-    from jaxlander.config.rules import check_one
-
-    return check_one(c)
 
 
 def field_docs(cls=Config) -> dict:

@@ -18,7 +18,8 @@ import tomllib
 import typing
 from pathlib import Path
 
-from jaxlander.config.experiment import VARIABLE_FIELDS, Config, ConfigError
+from jaxlander.config.choices import VARIABLE_FIELDS
+from jaxlander.config.experiment import Config, ConfigError
 
 _NONE = ("none", "null", "")  # how an unset Optional field is written (TOML has no null)
 

@@ -1,14 +1,18 @@
 """The rules one config must pass to be trained, each a one-line ConfigError naming its flag.
 
 `config.validate` applies them to a config, or to each member of a grid; they live here so that
-config.py holds the fields, presets and grids, and this the checks that grow with every flag.
+experiment.py holds the fields, presets and grids, and this the checks that grow with every flag.
+They read a config's fields by name and import nothing of it (experiment.py imports them).
 """
 
 from __future__ import annotations
 
 import math
 
-from jaxlander.config.experiment import TARGET_UPDATES, LOSSES, EPS_SCHEDULES, EPS_DECAY_UNITS, PRECISIONS, PRESET_NAMES, SOLVED_BY, PARAMS, Config, ConfigError
+from jaxlander.config.choices import (
+    ALGOS, EPS_DECAY_UNITS, EPS_SCHEDULES, LOSSES, PARAMS, PRECISIONS, PRESET_NAMES, SOLVED_BY, TARGET_UPDATES,
+)
+from jaxlander.errors import ConfigError
 
 
 def check(ok: bool, msg: str) -> None:
@@ -17,16 +21,15 @@ def check(ok: bool, msg: str) -> None:
         raise ConfigError(msg)
 
 
-def check_one(c: Config) -> Config:
-    """Return `c` if one agent of it can be trained; raise ConfigError naming the flag otherwise."""
-    targets = td_targets()
-    check(c.algo in targets, f"--algo must be one of {', '.join(targets)}, got {c.algo!r}")
+def check_one(c):
+    """Return Config `c` if one agent of it can be trained; raise ConfigError naming the flag otherwise."""
+    check(c.algo in ALGOS, f"--algo must be one of {', '.join(ALGOS)}, got {c.algo!r}")
     check(
         c.target_update in TARGET_UPDATES,
         f"--target-update must be one of {', '.join(TARGET_UPDATES)}, got {c.target_update!r}",
     )
     check(
-        not (targets[c.algo].needs_target_net and c.target_update == "none"),
+        not (ALGOS[c.algo] and c.target_update == "none"),
         f"--algo {c.algo} needs a target network: use --target-update hard or soft",
     )
     check(c.loss in LOSSES, f"--loss must be one of {', '.join(LOSSES)}, got {c.loss!r}")
@@ -58,7 +61,7 @@ def check_one(c: Config) -> Config:
     return _validate_run(c)
 
 
-def _validate_run(c: Config) -> Config:
+def _validate_run(c):
     """The exploration, schedule and run-length half of `check_one`."""
     check(c.eps_schedule in EPS_SCHEDULES, f"--eps-schedule must be one of {', '.join(EPS_SCHEDULES)}")
     check(c.eps_decay_unit in EPS_DECAY_UNITS, f"--eps-decay-unit must be one of {', '.join(EPS_DECAY_UNITS)}")
@@ -99,10 +102,3 @@ def _validate_run(c: Config) -> Config:
     check(c.keep_checkpoints >= 1, f"--keep-checkpoints must be >= 1, got {c.keep_checkpoints}")
     check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")
     return c
-
-
-def td_targets() -> dict:
-    """The registered TD targets (imported here: the registry needs jax, the CLI's parser does not)."""
-    from jaxlander.learn.losses import TD_TARGETS
-
-    return TD_TARGETS

@@ -36,8 +36,9 @@ from multiprocessing import shared_memory
 
 import gymnasium as gym
 import numpy as np
-from jaxlander.errors import EnvWorkerError
-from jaxlander.errors import EnvStepTimeout
+
+from jaxlander.envs.vector import make_vector_env
+from jaxlander.errors import EnvStepTimeout, EnvWorkerError
 
 # Header slots (int64): request sequence, reply sequence, request kind, reply status, and the index
 # of the sub-env the child is stepping (-1 between steps).
@@ -81,8 +82,6 @@ def _child(shm_name: str, layout, conn, env_id: str, num_envs: int, make_kwargs:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and closes us
     if core is not None:
         os.sched_setaffinity(0, {core})
-    from jaxlander.envs.vector import make_vector_env
-
     shm = shared_memory.SharedMemory(name=shm_name)
     try:
         try:
@@ -170,8 +169,6 @@ class EnvWorker(gym.vector.VectorEnv):
 
     def __init__(self, env_id: str, num_envs: int, core: int | None = None, timeout: float | None = None,
                  **make_kwargs):
-        from jaxlander.envs.vector import make_vector_env
-
         probe = make_vector_env(env_id, 1, **make_kwargs)  # spaces and metadata, in-process
         self.single_observation_space = probe.single_observation_space
         self.single_action_space = probe.single_action_space

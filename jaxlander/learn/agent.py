@@ -23,7 +23,7 @@ from jax.flatten_util import ravel_pytree
 
 from jaxlander.learn import losses, nstep, per, exploration, precision
 from jaxlander import replay
-from jaxlander.config.experiment import Config, variant_configs
+from jaxlander.config import Config, variant_configs
 from jaxlander.learn.networks import QNetwork
 
 
@@ -39,7 +39,7 @@ class HParams(struct.PyTreeNode):
     eps_decay: jnp.ndarray
     eps_decay_steps: jnp.ndarray
     # Selectors, read only where a population mixes them (see Choices); else the config decides.
-    td_target: jnp.ndarray  # () int32: the algorithm's position in losses.TD_TARGETS
+    td_target: jnp.ndarray  # () int32: the algorithm's position in losses.TD_TARGETS (saved by name)
     use_target: jnp.ndarray  # () bool: bootstrap from the target net (False: the report's DQN)
     eps_per_episode: jnp.ndarray  # () bool: exponential ε decays per episode (False: per gradient step)
     per: per.PERParams | None = None  # prioritized replay's exponents (None: uniform replay)

@@ -20,6 +20,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from jaxlander.config.choices import register_algo
+
 
 def q_learning_target(reward, discount, q_next):
     """One-step Q-learning target r + discount * max_a q_next(a). reward, discount: (); q_next: (A,)."""
@@ -64,11 +66,13 @@ def register_td_target(name: str, fn: Callable, needs_target_net: bool = True) -
     """
     if name in TD_TARGETS:
         raise ValueError(f"a TD target named {name!r} is already registered")
+    register_algo(name, needs_target_net)  # a valid --algo from now on (config/choices.py)
     TD_TARGETS[name] = TDTarget(fn, needs_target_net)
 
 
 def td_target_id(name: str) -> int:
-    """The registry position of target `name` (what an agent's hyperparameters store)."""
+    """The registry position of target `name` (what an agent's hyperparameters store; checkpoints
+    keep the names of the positions, runtime/checkpoint.py)."""
     return list(TD_TARGETS).index(name)
 
 

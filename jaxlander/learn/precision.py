@@ -19,7 +19,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxlander.config.experiment import PRECISIONS
 _GPU_PRECISION = {"float32": "highest", "tf32": "tensorfloat32", "bfloat16": None}
 
 

@@ -34,7 +34,8 @@ import jax
 import numpy as np
 
 from jaxlander.learn.agent import Agent, AgentState, make_agent
-from jaxlander.config.experiment import Config, members
+from jaxlander.learn.losses import TD_TARGETS, td_target_id
+from jaxlander.config import Config, members
 from jaxlander.envs.vector import EnvSpec
 from jaxlander.population.vmapped import Population
 from jaxlander.errors import CheckpointError
@@ -42,7 +43,9 @@ from jaxlander.errors import CheckpointSaveError
 
 # 4: per-agent TD target ids (losses.TD_TARGETS) replaced the Double-DQN flag in the agent state.
 # 5: evaluation during training: records gain their evaluations; host.npz the best params and the
-# divergence watch (evaluation.Evaluation.host_arrays).
+# divergence watch (evaluation.Evaluation.host_arrays). meta.json's "td_targets" (added within 5;
+# readers before it ignore it) names the registry's targets by id, so a resume maps each agent's
+# id to the same target by name, whatever order the targets are registered in now.
 FORMAT_VERSION = 5
 FILES = ("state.npz", "host.npz", "host.json")
 PREFIX = "ckpt-"
@@ -185,6 +188,7 @@ def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, 
             "env": {"env_id": spec.env_id, "obs_dim": spec.obs_dim, "num_actions": spec.num_actions,
                     "action_start": spec.action_start},
             "leaves": _leaf_names(state),
+            "td_targets": list(TD_TARGETS),
             "buffer_capacity": capacity,
             "sha256": {f: _sha256(tmp / f) for f in FILES},
         }
@@ -246,11 +250,25 @@ def _read(path: Path, meta: dict) -> Loaded:
     for name, got, want in zip(names, jax.tree.leaves(stored), jax.tree.leaves(template)):
         if got.shape != want.shape or got.dtype != want.dtype:
             raise CheckpointError(f"leaf {name} is {got.dtype}{got.shape}, expected {want.dtype}{want.shape}")
+    if "td_targets" in meta:  # ids by name: a checkpoint from before it holds the registry order it had
+        stored = stored.replace(hp=stored.hp.replace(td_target=td_target_ids(stored.hp.td_target, meta["td_targets"])))
     state = jax.tree.map(jax.numpy.asarray, stored)
     host = json.loads((path / "host.json").read_text())
     with np.load(path / "host.npz") as data:
         host_arrays = {k: data[k] for k in data.files}
     return Loaded(path, config, spec, population, state, host, host_arrays)
+
+
+def td_target_ids(ids, saved_names: list) -> np.ndarray:
+    """Each agent's TD target id in this process's registry, from `ids` in the registry of names
+    `saved_names` (ids by position) that the checkpoint was saved with."""
+    ids = np.asarray(ids)
+    missing = sorted({saved_names[i] for i in np.unique(ids)} - set(TD_TARGETS))
+    if missing:
+        raise CheckpointError(f"its agents train TD target{'s' * (len(missing) > 1)} {', '.join(missing)}, not "
+                              f"registered in this process (jaxlander.register_td_target before resuming)")
+    now = np.array([td_target_id(n) if n in TD_TARGETS else -1 for n in saved_names], ids.dtype)
+    return now[ids]
 
 
 def load(path) -> Loaded:

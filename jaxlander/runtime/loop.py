@@ -28,7 +28,7 @@ from jaxlander.runtime import checkpoint, tracking
 from jaxlander.envs import workerpool
 from jaxlander.learn.agent import AgentState, make_agent
 from jaxlander.runtime.callbacks import EpisodeView, RunView, notify
-from jaxlander.config.experiment import Config, members, varied
+from jaxlander.config import Config, members, varied
 from jaxlander.envs.vector import EnvSpec, failed_sub_env, make_vector_env, snapshot
 from jaxlander.errors import Interrupted, TrainingError, warn
 from jaxlander.runtime.evaluation import Evaluation

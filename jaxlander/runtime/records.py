@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from jaxlander.config.experiment import Config, relevant
+from jaxlander.config import Config, relevant
 
 
 @dataclass

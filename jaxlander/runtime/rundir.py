@@ -20,11 +20,12 @@ import contextlib
 import errno
 import fcntl
 import os
+import tempfile
 import time
 from pathlib import Path
 
-from jaxlander.config.experiment import ConfigError
-from jaxlander.errors import RunDirLocked, warn
+from jaxlander.config import ConfigError
+from jaxlander.errors import RunDirLocked, UsageError, warn
 
 LOCK_FILE = ".lock"
 # flock's answers on a filesystem that does not support it (NFS without lockd, some FUSE mounts).
@@ -81,6 +82,21 @@ def _try_lock(fd: int, run_dir: Path) -> bool:
               f"nothing stops a second process from writing into it")
         return False
     return True
+
+
+def check_creatable(out: Path) -> None:
+    """Refuse an --out that cannot be created or written, before anything starts. Train makes the
+    directory; this only makes and removes a probe in its nearest existing ancestor (permission
+    bits do not tell for root, read-only mounts or /proc)."""
+    existing = next(p for p in (out.absolute(), *out.absolute().parents) if p.exists())
+    if not existing.is_dir():
+        if existing == out.absolute():
+            return  # train refuses an --out that exists, in its own words
+        raise UsageError(f"--out {out}: {existing} is not a directory")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".jaxlander-probe-", dir=existing))
+    except OSError as exc:
+        raise UsageError(f"--out {out}: cannot write in {existing} ({exc.strerror or exc})") from None
 
 
 def prepare_run_dir(out) -> Path:

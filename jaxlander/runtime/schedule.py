@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from jaxlander.config.experiment import Config
+from jaxlander.config import Config
 
 
 @dataclass

@@ -31,7 +31,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from jaxlander.config.experiment import Config, members
+from jaxlander.config import Config, members
 from jaxlander.errors import InsufficientMemory, warn
 
 MiB = 1 << 20

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 from jaxlander.system import cores
 from jaxlander.envs import envworker
-from jaxlander.config.experiment import Config, ConfigError, members
+from jaxlander.config import Config, ConfigError, members
 from jaxlander.errors import warn
 
 
@@ -90,6 +90,20 @@ def claim_loop_core() -> int | None:
     thing); None if every allowed core is taken."""
     got = cores.claim(sorted(cores.allowed(), reverse=True), 1)
     return got[0] if got else None
+
+
+def confine(k: int) -> list:
+    """Claim `k` free cores (the loop's core, claimed by the CLI first thing, among them) and run
+    this process on them only, so plan picks from them. Call it before JAX runs."""
+    allowed = cores.allowed()
+    held = [c for c in cores.held() if c in allowed]
+    got = cores.claim(held + [c for c in sorted(allowed, reverse=True) if c not in held], k)
+    cores.release([c for c in held if c not in got])
+    if got and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, set(got))
+    elif not got:
+        warn("every allowed core is claimed by other jaxlander processes; this process shares them")
+    return got
 
 
 def plan(pin_cpu, config: Config, backend_name: str | None = None) -> Plan:

@@ -11,7 +11,7 @@ it as it is. The layout of a study directory OUT:
     shards/<i>/      shard i's run directory (config.json with agent_subset, logs, checkpoints)
     launch/<i>.jsonl one line per attempt at shard i: host, Ray node, pid, what it resumed from
     launch/<i>.log   shard i's output under the local launcher
-    episodes.csv, metrics.csv, summary.json   the merged results, once every shard is done (merge.py)
+    episodes.csv, metrics.csv, summary.json   the merged results, once every shard is done (study/merged.py)
 
 The split is seed-major: the agents are ordered seed by seed (every variant of seed 0, then of seed
 1, ...) and cut into N contiguous runs whose sizes differ by at most one. Where N divides the
@@ -33,7 +33,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from jaxlander.config.experiment import Config, ConfigError, members, validate
+from jaxlander.config import Config, ConfigError, members, validate
 
 STUDY_FILE = "study.json"
 # Where a path is almost surely on one machine's own storage (other nodes see another directory).

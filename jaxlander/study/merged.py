@@ -23,7 +23,7 @@ import os
 from pathlib import Path
 
 from jaxlander.runtime.runlog import EVAL_LOG, LOG_FILES, write_summary
-from jaxlander.study.shards import Study, open_study
+from jaxlander.runtime.shards import Study, open_study
 from jaxlander.errors import MergeError
 
 ADDED = ("env_steps", "compile_s", "env_steps_per_s", "peak_training_agents", "env_workers")

@@ -1,6 +1,6 @@
 """`--launcher ray`: each shard of a study is one Ray task, retried by Ray when it dies.
 
-A task runs `jaxlander train --resume OUT --shard i/N` in its worker process (`max_calls=1`, so
+A task runs shard i (study.shard.run_shard) in its worker process (`max_calls=1`, so
 every attempt gets a fresh process whose JAX threads can still be pinned, and whose memory is
 returned when it ends). It asks Ray for --cpus-per-shard CPUs (default 1 + --env-workers, or 2:
 the loop and one env worker) and --gpus-per-shard GPUs, and claims that many free cores of its
@@ -28,26 +28,38 @@ import sys
 import time
 from pathlib import Path
 
+from jaxlander.config import Execution
+from jaxlander.errors import RunDirLocked, ShardFailed, ShardInterrupted, UsageError, exit_code
+from jaxlander.runtime import shards
+from jaxlander.runtime.rundir import run_lock
+from jaxlander.runtime.runlog import print_summary
+from jaxlander.study.local import StopSignals, outcome
+from jaxlander.study.options import Launch
+from jaxlander.study.shard import run_shard
 from jaxlander.system import cores
-from jaxlander.study import shards
-from jaxlander.runtime.rundir import RunDirLocked, run_lock
-from jaxlander.errors import ShardInterrupted
-from jaxlander.errors import ShardFailed
 
 LOCK_WAIT_S = 120.0
 
 
-def shard_task(argv: list, shard_dir: str) -> int:
-    """The body of one shard's Ray task: `jaxlander train <argv>` in this worker process."""
-    _wait_unlocked(Path(shard_dir), LOCK_WAIT_S)
-    from jaxlander.cli import main
-
-    code = main(argv)
-    if code == 0:
-        return 0
-    if code >= 128:
-        raise ShardInterrupted(f"{shard_dir} stopped by signal {code - 128} (exit {code})")
-    raise ShardFailed(f"{shard_dir} failed with exit code {code}")
+def shard_task(out: str, i: int, cpus: int, execution: Execution) -> None:
+    """The body of one shard's Ray task: shard i of the study in `out`, in this worker process,
+    on `cpus` cores. A signal's stop raises ShardInterrupted (Ray retries it: it resumes), a
+    failure ShardFailed (not retried: it would fail again); each prints its one line first."""
+    study = shards.open_study(out)
+    _wait_unlocked(study.shard_dir(i), LOCK_WAIT_S)
+    try:
+        result = run_shard(study, i, cpus, execution)
+    except BaseException as exc:
+        code = exit_code(exc)
+        if code is None:
+            raise
+        print(f"jaxlander: {'' if code == 0 else 'error: '}{' '.join(str(exc).split())}", file=sys.stderr, flush=True)
+        if code == 0:
+            return
+        if code >= 128:
+            raise ShardInterrupted(f"{study.shard_dir(i)} stopped by signal {code - 128} (exit {code})") from None
+        raise ShardFailed(f"{study.shard_dir(i)} failed with exit code {code}: {' '.join(str(exc).split())}") from None
+    print_summary(study.shard_dir(i), result.summary)
 
 
 def _wait_unlocked(run_dir: Path, timeout: float) -> None:
@@ -64,8 +76,6 @@ def _wait_unlocked(run_dir: Path, timeout: float) -> None:
 
 
 def import_ray():
-    from jaxlander.cli import UsageError
-
     try:
         import ray
     except ImportError:
@@ -78,36 +88,33 @@ def default_cpus(config) -> int:
     return 1 + (config.env_workers or 1)
 
 
-def launch(study: shards.Study, todo: list, ns) -> int:
-    """Run the shards in `todo` as Ray tasks and wait for them. Returns 0, or 1 if one failed."""
-    from jaxlander.study.launch import shard_argv
-
+def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -> None:
+    """Run the shards in `todo` as Ray tasks and wait for them. Raises StudyFailed (one failed) or
+    StudyInterrupted (a stop signal)."""
     ray = import_ray()
-    address = ns.ray_address or os.environ.get("RAY_ADDRESS") or None
+    address = how.ray_address or os.environ.get("RAY_ADDRESS") or None
     why = shards.node_local(study.out) if address else None
     if why:
         print(f"jaxlander: warning: {study.out} looks node-local ({why}); every Ray node must see it "
               f"(a shared filesystem)", file=sys.stderr, flush=True)
     # A local Ray shares this machine's cores out as the local launcher does.
-    cpus = ns.cpus_per_shard or (default_cpus(study.config) if address else max(1, len(cores.allowed()) // len(todo)))
+    cpus = how.cpus_per_shard or (default_cpus(study.config) if address else max(1, len(cores.allowed()) // len(todo)))
     ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING, log_to_driver=True)
     try:
         task = ray.remote(max_calls=1)(shard_task).options(
-            num_cpus=cpus, num_gpus=ns.gpus_per_shard or 0,
-            max_retries=3 if ns.retries is None else ns.retries, retry_exceptions=[ShardInterrupted])
-        refs = {task.remote(shard_argv(study, i, cpus, ns), str(study.shard_dir(i))): i for i in todo}
+            num_cpus=cpus, num_gpus=how.gpus_per_shard or 0,
+            max_retries=how.retries, retry_exceptions=[ShardInterrupted])
+        refs = {task.remote(str(study.out), i, cpus, execution): i for i in todo}
         print(f"jaxlander: {len(todo)} shard{'s' * (len(todo) != 1)} of {study.out} as Ray tasks of {cpus} "
               f"CPU{'s' * (cpus != 1)} each", flush=True)
-        return _wait(ray, study, refs)
+        _wait(ray, study, refs)
     finally:
         ray.shutdown()
 
 
-def _wait(ray, study: shards.Study, refs: dict) -> int:
+def _wait(ray, study: shards.Study, refs: dict) -> None:
     """Wait for every task. SIGINT, SIGTERM or SIGUSR2 cancels them: Ray interrupts each task's main
     thread as a SIGINT would, so each shard checkpoints and stops (not retried: it was cancelled)."""
-    from jaxlander.study.launch import StopSignals, outcome
-
     failed, t0, cancelled = [], time.perf_counter(), False
     with StopSignals() as stop:
         while refs:
@@ -128,4 +135,4 @@ def _wait(ray, study: shards.Study, refs: dict) -> int:
                         cause = getattr(exc, "cause", None) or exc
                         print(f"jaxlander: shard {i}/{study.n} failed: {' '.join(str(cause).split())[:300]}",
                               flush=True)
-    return outcome(study, stop.signum, failed)
+    outcome(study, stop.signum, failed)

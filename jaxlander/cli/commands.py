@@ -1,0 +1,160 @@
+"""The commands `jaxlander train | evaluate | plot`, each a parsed namespace handed to the library.
+
+Imported by `cli.main` once the train command has claimed its loop's core (this module imports
+JAX, and pinning reaches JAX's threads only if none has started yet: system/placement.py). Each
+command raises the library's exceptions; `cli.main` prints them in one line and exits with
+`errors.exit_code`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+from jaxlander import study
+from jaxlander.api.plot import plot_runs
+from jaxlander.api.trained import load_policies
+from jaxlander.api.training import out_of_memory_is_one_line, resume, train as train_run
+from jaxlander.api.video import DEFAULT_EVERY, VideoRecorder
+from jaxlander.cli.parser import (
+    check_same_config, check_study_flags, check_video_flags, config_from_args,
+    execution_from_args, is_study, launch_from_args, tracking_from_args,
+)
+from jaxlander.config import Config, validate
+from jaxlander.config.files import to_toml
+from jaxlander.errors import UsageError
+from jaxlander.runtime import shards
+from jaxlander.runtime.rollout import evaluate_policies, record_video, summarize
+from jaxlander.runtime.rundir import check_creatable
+from jaxlander.runtime.runlog import print_summary
+from jaxlander.system import placement
+from jaxlander.system.compile_cache import apply as apply_compile_cache
+
+
+def train(ns) -> int:
+    """`jaxlander train`: one run (started or resumed), or a study (--shards, --shard, --merge)."""
+    if is_study(ns):
+        return _study(ns)
+    if placement.backend() != "cpu":
+        placement.gpu_memory_default()
+    check_video_flags(ns)
+    execution = execution_from_args(ns)
+    if ns.resume is not None:
+        if ns.out is not None:
+            raise UsageError("--resume continues RUN_DIR in place; do not give --out with it")
+        if ns.config is not None or ns.print_config:
+            raise UsageError("--resume continues RUN_DIR with its own config; do not give --config or "
+                             "--print-config with it")
+        saved = _run_config(Path(ns.resume))
+        with out_of_memory_is_one_line(ns.resume):
+            result = resume(ns.resume, check=lambda config: check_same_config(ns, config),
+                            callbacks=_videos(ns, saved, ns.resume),
+                            execution=execution.replace(track=tracking_from_args(ns, ns.resume)))
+        out = ns.resume
+    else:
+        config = config_from_args(ns)
+        if ns.print_config:
+            print(to_toml(config), end="")
+            return 0
+        out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
+        check_creatable(Path(out))
+        with out_of_memory_is_one_line(out, config):
+            result = train_run(config, out=out, callbacks=_videos(ns, config, out),
+                               execution=execution.replace(track=tracking_from_args(ns)))
+    print_summary(out, result.summary)
+    return 0
+
+
+def _study(ns) -> int:
+    """`jaxlander train` of a study: --merge OUT, --shard I/N (one shard here), --shards N, or
+    --resume of a study (every unfinished shard, by the launcher)."""
+    check_study_flags(ns)
+    if ns.merge is not None:
+        print_summary(ns.merge, study.merge(ns.merge))
+        return 0
+    execution = execution_from_args(ns)
+    if ns.shard is not None:
+        i, n = shards.parse_shard(ns.shard)
+        if ns.resume is not None:
+            found = study.study_for_shard(ns.resume, i, n, check=lambda config: check_same_config(ns, config))
+        else:
+            config = config_from_args(ns)
+            if ns.print_config:
+                print(to_toml(config), end="")
+                return 0
+            found = study.study_for_shard(ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S")), i, n,
+                                          config=config)
+        result = study.run_shard(found, i, ns.cpus_per_shard, execution)
+        print_summary(found.shard_dir(i), result.summary)
+        return 0
+    if ns.resume is not None:
+        out = ns.resume
+        summary = study.resume(out, execution=execution, check=lambda config: check_same_config(ns, config),
+                               **launch_from_args(ns))
+    else:
+        config = config_from_args(ns)
+        if ns.print_config:
+            print(to_toml(config), end="")
+            return 0
+        out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
+        summary = study.run(config, ns.shards, out, execution=execution, **launch_from_args(ns))
+    print_summary(out, summary)
+    return 0
+
+
+def _run_config(run_dir: Path) -> Config | None:
+    """RUN_DIR/config.json of a run to resume (None if there is none: resume says so); one line
+    (a UsageError) if it is not JSON or not a valid config."""
+    path = run_dir / "config.json"
+    if not path.is_file():
+        return None
+    try:
+        saved = json.loads(path.read_text())
+        if not isinstance(saved, dict):
+            raise ValueError(f"a JSON {type(saved).__name__}, not an object")
+        return validate(Config.from_dict(saved))
+    except (OSError, ValueError, TypeError) as exc:  # ConfigError and JSON errors are ValueErrors
+        raise UsageError(f"--resume {run_dir}: {path} is not a readable jaxlander config ({exc}); "
+                         f"it cannot be resumed") from None
+
+
+def _videos(ns, config: Config | None, run_dir) -> list:
+    """The --capture-video recorders ([] without it); a bad video flag is a UsageError (one line)."""
+    if not ns.capture_video or config is None:  # no config.json: resume says so, in its own words
+        return []
+    every = DEFAULT_EVERY if ns.video_every is None else ns.video_every
+    try:
+        return [VideoRecorder(config, run_dir, every, tuple(ns.video_agents or (0,)))]
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def evaluate(ns) -> int:
+    """`jaxlander evaluate RUN_DIR`: the run's agents over --episodes episodes; prints JSON."""
+    if ns.episodes < 1:
+        raise UsageError(f"--episodes must be >= 1, got {ns.episodes}")
+    if not 0.0 <= ns.epsilon <= 1.0:
+        raise UsageError(f"--epsilon must be in [0, 1], got {ns.epsilon}")
+    apply_compile_cache(not ns.no_compile_cache)
+    policies = load_policies(Path(ns.run_dir), ns.params)
+    returns = evaluate_policies(policies, ns.episodes, seed=ns.seed, epsilon=ns.epsilon)
+    report = summarize(returns.reshape(-1))
+    report["agents"] = [dict(seed=p.config.seeds[0], params=p.params_source, **summarize(r))
+                        for p, r in zip(policies, returns)]
+    if ns.video:
+        report["video"] = ns.video
+        report["video_return"] = record_video(policies[0], ns.video, seed=ns.seed, epsilon=ns.epsilon)
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+def plot(ns) -> int:
+    """`jaxlander plot RUN_DIR ... --out FIG.png`."""
+    plot_runs([Path(d) for d in ns.run_dirs], Path(ns.out))
+    print(ns.out)
+    return 0
+
+
+COMMANDS = {"train": train, "evaluate": evaluate, "plot": plot}

@@ -1,0 +1,299 @@
+"""The command line's flags: the parser, and the Config, Execution and launcher they give.
+
+Every Config field is a flat flag of its own name. `--preset` picks the starting values; flags
+given explicitly override them; `--config FILE` sits between the two. Nothing here imports JAX.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import typing
+from pathlib import Path
+
+from jaxlander.config import (
+    PRESET_NAMES, VARIABLE_FIELDS, Config, ConfigError, Execution, field_docs, grid, preset, validate, variant_configs,
+)
+from jaxlander.config.files import read_config_file
+from jaxlander.errors import UsageError
+from jaxlander.runtime import shards
+from jaxlander.runtime.tracking import TRACKERS, Tracking
+from jaxlander.study.options import LAUNCHERS, Launch
+
+DEFAULT_VIDEO_EVERY = 100
+SHARD_FLAGS = ("shards", "shard", "merge", "launcher", "ray_address", "cpus_per_shard", "gpus_per_shard", "retries")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line instead of usage + message
+        raise UsageError(message)
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _bool(text: str) -> bool:
+    low = text.lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def _optional(kind):
+    def parse(text: str):
+        return None if text.lower() in ("none", "null", "") else kind(text)
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def _seed_list(values) -> tuple:
+    """Seeds given as numbers or inclusive ranges: `0 1 2`, `0-9`."""
+    seeds = []
+    for v in values:
+        if "-" in v.strip("-"):
+            lo, hi = v.split("-", 1)
+            seeds.extend(range(int(lo), int(hi) + 1))
+        else:
+            seeds.append(int(v))
+    return tuple(seeds)
+
+
+def _add_config_flags(parser: argparse.ArgumentParser) -> None:
+    docs = field_docs()
+    hints = typing.get_type_hints(Config)
+    for f in dataclasses.fields(Config):
+        if f.name in ("preset", "variants", "agent_subset"):  # agent_subset: set by --shards / --shard
+            continue
+        hint = hints[f.name]
+        help_text = docs.get(f.name, "")
+        kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_text)
+        if f.name in VARIABLE_FIELDS:  # several values train a grid
+            kw.update(nargs="+", help=help_text + " Several values: one agent per combination (a grid).")
+        origin, args = typing.get_origin(hint), typing.get_args(hint)
+        if hint is bool:
+            parser.add_argument(_flag(f.name), action=argparse.BooleanOptionalAction, **kw)
+        elif origin is typing.Literal:
+            parser.add_argument(_flag(f.name), choices=args, **kw)
+        elif origin is tuple:
+            parser.add_argument(_flag(f.name), nargs="+", metavar="N", **kw)
+        elif origin is typing.Union:  # Optional[x]
+            inner = next(a for a in args if a is not type(None))
+            parser.add_argument(_flag(f.name), type=_optional(inner), metavar=inner.__name__.upper(), **kw)
+        else:
+            parser.add_argument(_flag(f.name), type=hint, metavar=hint.__name__.upper(), **kw)
+
+
+COMPILE_CACHE_HELP = ("do not use JAX's persistent compilation cache (by default on, in $JAX_COMPILATION_CACHE_DIR "
+                      "or ~/.cache/jaxlander/xla/<cpu>; it loads compiled programs instead of compiling them "
+                      "and never changes a result)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="jaxlander", description="Fast functional DQN / Double DQN for Gymnasium envs.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    tr = sub.add_parser("train", help="train agents (one per seed) and write a run directory")
+    tr.add_argument("--preset", choices=PRESET_NAMES, default=None, help="starting hyperparameters (default fast)")
+    tr.add_argument("--out", default=None, help="run directory to create (default runs/<time>)")
+    tr.add_argument("--resume", default=None, metavar="RUN_DIR",
+                    help="continue RUN_DIR from its newest good checkpoint, exactly as if never stopped; "
+                         "config flags, if given, must match the run's")
+    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
+    tr.add_argument("--no-pin-cpu", action="store_true",
+                    help="do not run the (serial) training loop on one CPU core; pinning is skipped anyway "
+                         "with --async-envs or --overlap")
+    tr.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
+    tr.add_argument("--no-env-worker", action="store_true",
+                    help="step the envs in this process. By default, on an x86-64 machine with 2 or more "
+                         "cores, they step in a worker process on another core, handed over through shared "
+                         "memory (both cores busy; same results, faster)")
+    tr.add_argument("--config", default=None, metavar="FILE",
+                    help="read config fields from FILE (.toml, .yaml or .json; a run's config.json too); "
+                         "it overrides the preset, explicit flags override it; lists make a grid")
+    tr.add_argument("--print-config", action="store_true", help="print the resolved config as TOML and exit")
+    tr.add_argument("--track", action="extend", nargs="+", choices=TRACKERS, default=[],
+                    help="also log to TensorBoard (RUN_DIR/tb) and/or W&B; kept for --resume "
+                         "(needs pip install 'jaxlander[track]')")
+    tr.add_argument("--wandb-project", default=None, help="W&B project (with --track wandb)")
+    tr.add_argument("--wandb-entity", default=None, help="W&B entity (with --track wandb)")
+    _add_video_flags(tr)
+    _add_study_flags(tr)
+    _add_config_flags(tr)
+
+    ev = sub.add_parser("evaluate", help="evaluate a run's final agents; prints JSON")
+    ev.add_argument("run_dir")
+    ev.add_argument("--episodes", type=int, default=100)
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--epsilon", type=float, default=0.0, help="ε-greedy evaluation (default greedy)")
+    ev.add_argument("--params", choices=("best", "final"), default=None,
+                    help="the best params of the evaluations during training, or the final ones "
+                         "(default: best where an agent has them)")
+    ev.add_argument("--video", default=None, metavar="FILE.mp4", help="also render one episode of agent 0")
+    ev.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
+
+    pl = sub.add_parser("plot", help="plot episode returns of runs (report Figures 2-4)")
+    pl.add_argument("run_dirs", nargs="+")
+    pl.add_argument("--out", required=True, metavar="FIG.png")
+    return parser
+
+
+def _add_video_flags(parser) -> None:
+    """The train command's video flags (api/video.py records them)."""
+    parser.add_argument("--capture-video", action="store_true",
+                        help="record a greedy episode on a separate render env every --video-every episodes "
+                             "of each --video-agents agent, to RUN_DIR/videos/agent<a>-ep<k>.mp4 "
+                             "(needs pip install 'jaxlander[video]')")
+    parser.add_argument("--video-every", type=int, default=None, metavar="N",
+                        help=f"episodes between videos (default {DEFAULT_VIDEO_EVERY})")
+    parser.add_argument("--video-agents", type=int, nargs="+", default=None, metavar="A",
+                        help="the agents (population indices) to film (default 0)")
+
+
+def check_video_flags(ns) -> None:
+    """A video flag without --capture-video is a UsageError (one line)."""
+    if not ns.capture_video:
+        given = [f for f, v in (("--video-every", ns.video_every), ("--video-agents", ns.video_agents)) if v is not None]
+        if given:
+            raise UsageError(f"{' and '.join(given)} only appl{'y' if len(given) > 1 else 'ies'} with --capture-video")
+
+
+def _add_study_flags(parser) -> None:
+    """The study flags of `jaxlander train`."""
+    parser.add_argument("--shards", type=int, default=None, metavar="N",
+                        help="split the agents (seeds x grid) into N populations, each its own run directory "
+                             "OUT/shards/<i>/, run by --launcher; merged into OUT when all are done")
+    parser.add_argument("--shard", default=None, metavar="I/N",
+                        help="run shard I of N (from 0) in this process, e.g. as a SLURM array task; it "
+                             "continues the shard if it has started already")
+    parser.add_argument("--launcher", choices=LAUNCHERS, default=None,
+                        help="where --shards run: local processes (default) or Ray tasks (pip install "
+                             "'jaxlander[ray]')")
+    parser.add_argument("--ray-address", default=None, metavar="ADDR",
+                        help="the Ray cluster (default $RAY_ADDRESS; neither: a local Ray starts)")
+    parser.add_argument("--cpus-per-shard", type=int, default=None, metavar="K",
+                        help="cores each shard claims and runs on (local default: this machine's cores / "
+                             "shards, a local Ray too; on a Ray cluster: 1 + --env-workers, or 2)")
+    parser.add_argument("--gpus-per-shard", type=float, default=None, metavar="G",
+                        help="GPUs (or a fraction) each Ray task asks for")
+    parser.add_argument("--retries", type=int, default=None, metavar="R",
+                        help="times a shard that dies is restarted from its newest checkpoint (default 3)")
+    parser.add_argument("--merge", default=None, metavar="OUT",
+                        help="merge the finished shards of study OUT into OUT's logs and summary.json")
+
+
+def wanted(ns) -> bool:
+    """Whether the train command is about a study (and so handled here)."""
+    return any(getattr(ns, f, None) is not None for f in SHARD_FLAGS) or (
+        ns.resume is not None and shards.is_study(ns.resume))
+
+
+def explicit_config_flags(ns) -> dict:
+    """The Config fields given as flags (not --preset, which has its own default)."""
+    return {f.name: getattr(ns, f.name) for f in dataclasses.fields(Config)
+            if f.name != "preset" and hasattr(ns, f.name)}
+
+
+def config_from_args(ns: argparse.Namespace) -> Config:
+    """The preset for the chosen algo, overridden by every flag given explicitly.
+
+    Hyperparameters of VARIABLE_FIELDS given several values make a grid: the population trains
+    their product (with the preset of each combination's algo), each with every seed.
+    """
+    given = explicit_config_flags(ns)
+    try:
+        if "seeds" in given:
+            given["seeds"] = _seed_list(given["seeds"])
+        if "hidden" in given:
+            given["hidden"] = tuple(int(h) for h in given["hidden"])
+    except ValueError as exc:
+        raise UsageError(f"--seeds and --hidden take integers (seeds also ranges like 0-9): {exc}") from None
+    file = read_config_file(ns.config) if getattr(ns, "config", None) else {}
+    variants = file.pop("variants", ())
+    if variants and any(k in given for k in VARIABLE_FIELDS):  # a run's grid is taken as it is
+        raise UsageError(f"--config {ns.config} lists variants (a grid); change {', '.join(VARIABLE_FIELDS)} there")
+    given = {**{k: v if k not in VARIABLE_FIELDS or isinstance(v, list) else [v] for k, v in file.items()}, **given}
+    name = given["preset"] = ns.preset or file.get("preset") or "fast"
+    lists = {k: tuple(given.pop(k)) for k in VARIABLE_FIELDS if k in given and len(given[k]) > 1}
+    given.update({k: given[k][0] for k in VARIABLE_FIELDS if k in given})
+    if variants:
+        return validate(preset(name, given.get("algo", "double_dqn")).replace(**given, variants=variants))
+    if lists:
+        return validate(grid(lambda algo: preset(name, algo), given, lists))
+    return validate(preset(name, given.get("algo", "double_dqn")).replace(**given))
+
+
+def check_same_config(ns, saved: Config) -> None:
+    """Refuse a resume whose explicitly given flags differ from the run's config."""
+    names = list(explicit_config_flags(ns)) + (["preset"] if ns.preset is not None else [])
+    if not names:
+        return
+    wanted = config_from_args(argparse.Namespace(**{**vars(ns), "preset": ns.preset or saved.preset}))
+    for name in names:
+        if name == "seeds":
+            ours, theirs = [str(list(saved.seeds))], [str(list(wanted.seeds))]
+        else:
+            ours = sorted({str(getattr(v, name)) for v in variant_configs(saved)})
+            theirs = sorted({str(getattr(v, name)) for v in variant_configs(wanted)})
+        if ours != theirs:
+            raise ConfigError(f"{_flag(name)} {' '.join(theirs)} differs from the run's {' '.join(ours)}; "
+                              f"resuming with a different config is not allowed")
+
+
+def check_study_flags(ns) -> None:
+    """Refuse study flags that do not go together (one line, before anything is written)."""
+    given = [f for f in SHARD_FLAGS if getattr(ns, f, None) is not None]
+    if ns.merge is not None:
+        others = [f for f in given if f != "merge"] + [f for f in ("resume", "out", "config") if getattr(ns, f)]
+        if others or explicit_config_flags(ns) or ns.preset:
+            raise UsageError("--merge OUT merges a finished study as it is; give it alone")
+        return
+    if ns.shards is None and ns.shard is None and not (ns.resume is not None and shards.is_study(ns.resume)):
+        raise UsageError(f"{', '.join('--' + f.replace('_', '-') for f in given)} {'need' if len(given) > 1 else 'needs'} "
+                         f"--shards N, --shard I/N or --resume of a sharded study")
+    if ns.shards is not None and ns.shard is not None:
+        raise UsageError("give --shards N (launch them all) or --shard I/N (run one here), not both")
+    if ns.shards is not None and ns.resume is not None:
+        raise UsageError("--resume continues the study's own shards; do not give --shards with it")
+    if ns.shard is not None and any(getattr(ns, f) is not None for f in
+                                    ("launcher", "ray_address", "gpus_per_shard", "retries")):
+        raise UsageError("--shard I/N runs one shard in this process; --launcher, --ray-address, "
+                         "--gpus-per-shard and --retries are for --shards N and --resume")
+    Launch(**launch_from_args(ns))  # its own rules: ranges, Ray-only flags
+    if ns.track:
+        raise UsageError("--track is not supported for a sharded study yet; track a shard's run directory")
+    if ns.resume is not None and (ns.config is not None or ns.print_config or ns.out is not None):
+        raise UsageError("--resume continues the study OUT in place with its own config; do not give --out, "
+                         "--config or --print-config with it")
+
+
+def execution_from_args(ns) -> Execution:
+    """How `jaxlander train` runs: the loop pinned and the envs in a worker process unless the
+    flags say otherwise, the compilation cache on, the trackers of --track."""
+    return Execution(pin_cpu=False if ns.no_pin_cpu else "auto", env_worker=not ns.no_env_worker,
+                     progress=not ns.no_progress, compile_cache=not ns.no_compile_cache)
+
+
+def launch_from_args(ns) -> dict:
+    """study.run's and study.resume's launcher arguments from the study flags."""
+    given = dict(ray_address=ns.ray_address, cpus_per_shard=ns.cpus_per_shard, gpus_per_shard=ns.gpus_per_shard,
+                 retries=ns.retries)
+    return dict(launcher=ns.launcher or "local", **{k: v for k, v in given.items() if v is not None})
+
+
+def is_study(ns) -> bool:
+    """Whether the train command is about a study (--shards, --shard, --merge, or --resume of one)."""
+    return any(getattr(ns, f, None) is not None for f in SHARD_FLAGS) or (
+        ns.resume is not None and shards.is_study(ns.resume))
+
+
+def tracking_from_args(ns, run_dir=None) -> Tracking | None:
+    """The trackers of --track (None without it: a resume keeps the run's own; its W&B id is kept)."""
+    if not ns.track:
+        return None
+    saved = Tracking.load(Path(run_dir)) if run_dir is not None and Path(run_dir).is_dir() else Tracking()
+    return Tracking(tuple(dict.fromkeys(ns.track)), ns.wandb_project or saved.wandb_project,
+                    ns.wandb_entity or saved.wandb_entity, saved.wandb_id)

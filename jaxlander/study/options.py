@@ -1,0 +1,36 @@
+"""How a study's shards are launched: `Launch`, the launcher's choices (none changes a result)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from jaxlander.errors import UsageError
+
+LAUNCHERS = ("local", "ray")
+
+
+@dataclass(frozen=True)
+class Launch:
+    """Where a study's shards run and how often one that dies is restarted."""
+
+    launcher: str = "local"
+    """`local` (processes on this machine) or `ray` (one Ray task per shard; `jaxlander[ray]`)."""
+    ray_address: str | None = None
+    """The Ray cluster (None: $RAY_ADDRESS, or else a local Ray)."""
+    cpus_per_shard: int | None = None
+    """Cores each shard claims and runs on (None: this machine's cores / shards; on a Ray cluster
+    1 + env workers, or 2)."""
+    gpus_per_shard: float | None = None
+    """GPUs (or a fraction) each Ray task asks for."""
+    retries: int = 3
+    """Times a shard that dies is restarted from its newest checkpoint."""
+
+    def __post_init__(self):
+        if self.launcher not in LAUNCHERS:
+            raise UsageError(f"--launcher must be one of {', '.join(LAUNCHERS)}, got {self.launcher!r}")
+        if self.launcher != "ray" and (self.ray_address is not None or self.gpus_per_shard is not None):
+            raise UsageError("--ray-address and --gpus-per-shard need --launcher ray")
+        for flag, value, low in (("--cpus-per-shard", self.cpus_per_shard, 1), ("--retries", self.retries, 0),
+                                 ("--gpus-per-shard", self.gpus_per_shard, 0)):
+            if value is not None and value < low:
+                raise UsageError(f"{flag} must be >= {low}, got {value}")
