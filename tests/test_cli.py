@@ -10,6 +10,8 @@ from pathlib import Path
 import pytest
 
 from jaxlander import cli
+from jaxlander.cli import parser
+from jaxlander.config import Config, preset
 
 EXIT_USAGE = 2
 
@@ -97,7 +99,7 @@ def test_existing_nonempty_out_is_refused(capsys, tmp_path):
 
 
 def parse_config(*flags):
-    return cli.config_from_args(cli.build_parser().parse_args(["train", *flags]))
+    return parser.config_from_args(parser.build_parser().parse_args(["train", *flags]))
 
 
 def test_report_preset_for_dqn():
@@ -113,7 +115,7 @@ def test_report_preset_for_double_dqn():
 
 
 def test_default_is_fast_preset():
-    assert parse_config() == cli.preset("fast")
+    assert parse_config() == preset("fast")
 
 
 def test_explicit_flags_override_preset():
@@ -161,10 +163,10 @@ def test_every_config_field_is_a_flag_with_help(capsys):
     import dataclasses
 
     with pytest.raises(SystemExit) as info:
-        cli.build_parser().parse_args(["train", "--help"])
+        parser.build_parser().parse_args(["train", "--help"])
     assert info.value.code == 0
     help_text = capsys.readouterr().out
-    for f in dataclasses.fields(cli.Config):
+    for f in dataclasses.fields(Config):
         if f.name in ("variants", "agent_subset"):  # filled from flags given several values / by --shards
             continue
         assert "--" + f.name.replace("_", "-") in help_text, f.name

@@ -102,3 +102,83 @@ def test_a_mixed_population_with_double_dqn_trains_and_selects_per_agent():
     np.testing.assert_array_equal(grad_steps, [400 - TRAIN.learning_starts + 1] * 4)
     assert np.all(np.isfinite(np.asarray(result.state.params)))
     assert result.agents[0].returns != result.agents[2].returns  # seed 0 of each algorithm trained differently
+
+
+NAME_B = "test_max_of_online"
+
+
+def max_of_online(reward, discount, q_next_online, q_next_target):
+    """r + discount * max_a q_next_online(a): a second registered target, unlike the first."""
+    del q_next_target
+    return reward + discount * jnp.max(q_next_online)
+
+
+if NAME_B not in losses.TD_TARGETS:
+    losses.register_td_target(NAME_B, max_of_online, needs_target_net=True)
+
+SWAP = TRAIN.replace(seeds=(0,), variants=((("algo", NAME),), (("algo", NAME_B),)), total_steps=600,
+                     checkpoint_every=300, keep_checkpoints=3)
+
+
+class swapped_registration:
+    """The two targets registered in the other order, as another process could have done."""
+
+    def __enter__(self):
+        self.saved = dict(losses.TD_TARGETS)
+        a, b = losses.td_target_id(NAME), losses.td_target_id(NAME_B)
+        names = list(self.saved)
+        names[a], names[b] = names[b], names[a]
+        losses.TD_TARGETS.clear()
+        losses.TD_TARGETS.update({n: self.saved[n] for n in names})
+        return self
+
+    def __exit__(self, *exc):
+        losses.TD_TARGETS.clear()
+        losses.TD_TARGETS.update(self.saved)
+
+
+def test_a_checkpoint_keeps_each_agents_td_target_by_name(tmp_path):
+    from jaxlander.envs.vector import check_env
+    from jaxlander.runtime import checkpoint
+
+    spec = check_env(SWAP.env_id)
+    ms = members(SWAP)
+    state = Population(make_agent(SWAP, spec.obs_dim, spec.num_actions), len(ms)).init_members(ms)
+    names = lambda st: [list(losses.TD_TARGETS)[int(i)] for i in np.asarray(st.hp.td_target)]  # noqa: E731
+    assert names(state) == [NAME, NAME_B]
+    checkpoint.save(tmp_path, state, SWAP, spec, {}, {}, step=1, keep=1)
+    with swapped_registration():
+        loaded = checkpoint.load_latest(tmp_path)
+        assert names(loaded.state) == [NAME, NAME_B]
+        assert list(np.asarray(loaded.state.hp.td_target)) != list(np.asarray(state.hp.td_target))  # ids moved
+
+
+def test_a_checkpoint_naming_an_unregistered_target_is_one_line(tmp_path):
+    from jaxlander.errors import CheckpointError
+    from jaxlander.runtime import checkpoint
+
+    with pytest.raises(CheckpointError, match="TD target nobody_registered_this, not registered in this process"):
+        checkpoint.td_target_ids(np.asarray([1, 0]), ["double_dqn", "nobody_registered_this"])
+
+
+class _Stop(Exception):
+    pass
+
+
+class StopAtFirstCheckpoint:
+    def on_checkpoint(self, run, path):
+        raise _Stop
+
+
+@pytest.mark.slow
+def test_a_resume_under_the_other_registration_order_equals_the_uninterrupted_run(tmp_path):
+    from jaxlander.api.training import resume
+
+    full = train(SWAP, out=tmp_path / "full")
+    with pytest.raises(_Stop):
+        train(SWAP, out=tmp_path / "part", callbacks=[StopAtFirstCheckpoint()])
+    with swapped_registration():
+        resumed = resume(tmp_path / "part")
+    assert [r.returns for r in resumed.agents] == [r.returns for r in full.agents]
+    np.testing.assert_array_equal(np.asarray(resumed.state.params), np.asarray(full.state.params))
+    assert not np.array_equal(np.asarray(full.state.params[0]), np.asarray(full.state.params[1]))  # trained apart

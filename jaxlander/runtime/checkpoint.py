@@ -261,14 +261,18 @@ def _read(path: Path, meta: dict) -> Loaded:
 
 def td_target_ids(ids, saved_names: list) -> np.ndarray:
     """Each agent's TD target id in this process's registry, from `ids` in the registry of names
-    `saved_names` (ids by position) that the checkpoint was saved with."""
+    `saved_names` (ids by position) that the checkpoint was saved with. An id outside it is kept
+    (a config of one algorithm never reads its id)."""
     ids = np.asarray(ids)
-    missing = sorted({saved_names[i] for i in np.unique(ids)} - set(TD_TARGETS))
+    if list(saved_names) == list(TD_TARGETS):
+        return ids
+    known = (ids >= 0) & (ids < len(saved_names))
+    missing = sorted({saved_names[i] for i in np.unique(ids[known])} - set(TD_TARGETS))
     if missing:
         raise CheckpointError(f"its agents train TD target{'s' * (len(missing) > 1)} {', '.join(missing)}, not "
                               f"registered in this process (jaxlander.register_td_target before resuming)")
     now = np.array([td_target_id(n) if n in TD_TARGETS else -1 for n in saved_names], ids.dtype)
-    return now[ids]
+    return np.where(known, now[np.clip(ids, 0, len(saved_names) - 1)], ids)
 
 
 def load(path) -> Loaded:
