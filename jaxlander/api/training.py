@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 from pathlib import Path
 
 import jax
 
-from jaxlander.config import Config, Execution, validate
+from jaxlander.config import Config, ConfigError, Execution, validate
+from jaxlander.config.execution import split_legacy
 from jaxlander.errors import AlreadyFinished, TrainingError, warn
 from jaxlander.learn import precision
 from jaxlander.runtime import checkpoint, rundir, tracking
@@ -23,25 +25,29 @@ from jaxlander.system import memory
 from jaxlander.system.compile_cache import apply as apply_compile_cache
 from jaxlander.system.placement import claimed, default_pin_cpu, plan, pinned_to
 
+EXECUTION_FILE = "execution.json"
+
 
 def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), track=None, compile_cache=None,
           execution: Execution | None = None) -> TrainResult:
     """Train one agent per seed in `config.seeds` (and per variant in `config.variants`) together,
     as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
 
-    execution: how this process runs it (config.Execution: pinning and env workers, progress bar,
-    compilation cache, trackers); it never changes a result. progress, pin_cpu, track and
-    compile_cache are its fields given one by one (not with `execution`). callbacks:
+    execution: how it runs (config.Execution: env workers, devices, checkpoints, pinning, progress
+    bar, compilation cache, trackers); it never changes a result. Its run-layout fields are saved
+    in RUN_DIR/execution.json for `resume`. progress, pin_cpu, track and compile_cache are its
+    fields given one by one (not with `execution`). callbacks:
     `callbacks.Callback`s called at episode ends, log points and checkpoints.
     Returns a TrainResult whose `summary` is what summary.json holds. Raises TrainingError when an
     env fails or every agent diverges, Interrupted after SIGINT/SIGTERM/SIGUSR2 (a checkpoint saved).
     """
     config = validate(config)
-    execution = _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track, compile_cache=compile_cache)
+    execution = _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track,
+                           compile_cache=compile_cache).resolved()
     track = tracking.checked(execution.track)
     apply_compile_cache(execution.compile_cache)
     pin_cpu = pin_choice(execution, config)
-    where = plan(pin_cpu, config)
+    where = plan(pin_cpu, config, execution)
     precision.apply_backend_precision(config.precision, where.backend)
     with claimed(where), pinned_to(where.learner):
         spec = check_env(config.env_id)
@@ -50,8 +56,9 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
         with rundir.run_lock(run_dir) if run_dir is not None else contextlib.nullcontext():
             if run_dir is not None:
                 (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+                write_execution(run_dir, execution)
                 track.save(run_dir)
-            run = _Run(config, spec, run_dir, None, pin_cpu == "split", where, callbacks, track)
+            run = _Run(config, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track)
             run.start()
             return run.execute(execution.progress)
 
@@ -59,8 +66,9 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
 def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track=None, compile_cache=None,
            execution: Execution | None = None) -> TrainResult:
     """Continue the run in `run_dir` from its newest good checkpoint, exactly as if never stopped,
-    executed as `execution` says (any choices: they never change a result). The other arguments
-    are train's; a resume without trackers keeps the run's own.
+    executed as `execution` says (any choices: they never change a result). Its run-layout fields
+    left at None are the run's own (execution.json); the other arguments are train's; a resume
+    without trackers keeps the run's own.
 
     check(saved_config): called before anything is changed; raise ConfigError there to refuse a
     resume with other settings. Raises AlreadyFinished for a finished run, CheckpointError when
@@ -70,10 +78,11 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
     if not (run_dir / "config.json").exists():
         raise checkpoint.CheckpointError(f"{run_dir} is not a jaxlander run directory (no config.json)")
     saved = validate(Config.from_dict(json.loads((run_dir / "config.json").read_text())))
-    execution = _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track, compile_cache=compile_cache)
+    execution = _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track,
+                           compile_cache=compile_cache).resolved(saved_execution(run_dir))
     apply_compile_cache(execution.compile_cache)
     pin_cpu = pin_choice(execution, saved)
-    where = plan(pin_cpu, saved)  # before pinning, which hides the other cores
+    where = plan(pin_cpu, saved, execution)  # before pinning, which hides the other cores
     precision.apply_backend_precision(saved.precision, where.backend)
     with claimed(where), pinned_to(where.learner), rundir.run_lock(run_dir):  # one writer: a second resume stops here
         if (run_dir / "summary.json").exists():
@@ -93,7 +102,8 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
             check(saved)
         track = tracking.checked(execution.track, run_dir)  # None: the run's own trackers
         spec = loaded.spec if loaded is not None else spec
-        run = _Run(saved, spec, run_dir, loaded and loaded.population, pin_cpu == "split", where, callbacks, track)
+        write_execution(run_dir, execution)  # the layout it continues with, for the next resume
+        run = _Run(saved, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track)
         if loaded is None:  # stopped before its first checkpoint: nothing was kept, so it starts over
             warn(f"{run_dir} has no checkpoint yet (it stopped before the first); starting it from the beginning")
             run.start()
@@ -108,9 +118,28 @@ def pin_choice(execution: Execution, config: Config):
     nothing pinned with async envs or overlap."""
     if execution.pin_cpu != "auto":
         return execution.pin_cpu
-    if config.async_envs or config.overlap:
+    if execution.async_envs or config.overlap:
         return False
     return default_pin_cpu(env_worker=execution.env_worker)
+
+
+def saved_execution(run_dir) -> dict:
+    """The run-layout fields `run_dir` was last run with: its execution.json, or for a run from
+    before Execution, those of its config.json; {} where it has neither."""
+    run_dir = Path(run_dir)
+    try:
+        if (run_dir / EXECUTION_FILE).is_file():
+            return json.loads((run_dir / EXECUTION_FILE).read_text())
+        return split_legacy(json.loads((run_dir / "config.json").read_text()))[1]
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{run_dir}: {EXECUTION_FILE} or config.json is unreadable ({exc})") from None
+
+
+def write_execution(run_dir: Path, execution: Execution) -> None:
+    """RUN_DIR/execution.json, written whole or not at all (a reader never sees half of it)."""
+    tmp = run_dir / f".{EXECUTION_FILE}.tmp"
+    tmp.write_text(json.dumps(execution.run_fields(), indent=2) + "\n")
+    os.replace(tmp, run_dir / EXECUTION_FILE)
 
 
 def _execution(execution: Execution | None, **fields) -> Execution:

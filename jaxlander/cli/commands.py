@@ -56,7 +56,7 @@ def train(ns) -> int:
     else:
         config = config_from_args(ns)
         if ns.print_config:
-            print(to_toml(config), end="")
+            print(to_toml(config, execution.given()), end="")
             return 0
         out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
         check_creatable(Path(out))
@@ -82,7 +82,7 @@ def _study(ns) -> int:
         else:
             config = config_from_args(ns)
             if ns.print_config:
-                print(to_toml(config), end="")
+                print(to_toml(config, execution.given()), end="")
                 return 0
             found = study.study_for_shard(ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S")), i, n,
                                           config=config)
@@ -96,7 +96,7 @@ def _study(ns) -> int:
     else:
         config = config_from_args(ns)
         if ns.print_config:
-            print(to_toml(config), end="")
+            print(to_toml(config, execution.given()), end="")
             return 0
         out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
         summary = study.run(config, ns.shards, out, execution=execution, **launch_from_args(ns))

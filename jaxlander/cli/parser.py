@@ -14,6 +14,7 @@ from pathlib import Path
 from jaxlander.config import (
     PRESET_NAMES, VARIABLE_FIELDS, Config, ConfigError, Execution, field_docs, grid, preset, validate, variant_configs,
 )
+from jaxlander.config.execution import DEFAULTS, RUN_FIELDS
 from jaxlander.config.files import read_config_file
 from jaxlander.errors import UsageError
 from jaxlander.runtime import shards
@@ -60,6 +61,20 @@ def _seed_list(values) -> tuple:
         else:
             seeds.append(int(v))
     return tuple(seeds)
+
+
+def _add_execution_flags(parser: argparse.ArgumentParser) -> None:
+    """The run-layout fields of Execution, each a flag of its own name (help: its docstring); not
+    given, a new run takes DEFAULTS and a resume the run's own."""
+    docs = field_docs(Execution)
+    for name in RUN_FIELDS:
+        kind, default = type(DEFAULTS[name]), DEFAULTS[name]
+        kw = dict(dest=name, default=None, help=f"{docs[name]} (default {default}; on --resume the run's own; "
+                                                f"never changes a result)")
+        if kind is bool:
+            parser.add_argument(_flag(name), action=argparse.BooleanOptionalAction, **kw)
+        else:
+            parser.add_argument(_flag(name), type=kind, metavar=kind.__name__.upper(), **kw)
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
@@ -122,6 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--wandb-entity", default=None, help="W&B entity (with --track wandb)")
     _add_video_flags(tr)
     _add_study_flags(tr)
+    _add_execution_flags(tr)
     _add_config_flags(tr)
 
     ev = sub.add_parser("evaluate", help="evaluate a run's final agents; prints JSON")
@@ -211,7 +227,8 @@ def config_from_args(ns: argparse.Namespace) -> Config:
             given["hidden"] = tuple(int(h) for h in given["hidden"])
     except ValueError as exc:
         raise UsageError(f"--seeds and --hidden take integers (seeds also ranges like 0-9): {exc}") from None
-    file = read_config_file(ns.config) if getattr(ns, "config", None) else {}
+    file = _config_file(ns)
+    file = {k: v for k, v in file.items() if k not in RUN_FIELDS}  # execution_from_args takes those
     variants = file.pop("variants", ())
     if variants and any(k in given for k in VARIABLE_FIELDS):  # a run's grid is taken as it is
         raise UsageError(f"--config {ns.config} lists variants (a grid); change {', '.join(VARIABLE_FIELDS)} there")
@@ -271,10 +288,17 @@ def check_study_flags(ns) -> None:
 
 
 def execution_from_args(ns) -> Execution:
-    """How `jaxlander train` runs: the loop pinned and the envs in a worker process unless the
-    flags say otherwise, the compilation cache on, the trackers of --track."""
-    return Execution(pin_cpu=False if ns.no_pin_cpu else "auto", env_worker=not ns.no_env_worker,
+    """How `jaxlander train` runs: the run-layout flags given (and those of --config FILE; the
+    others stay None: the defaults, or on --resume the run's own), the loop pinned and the envs
+    in a worker process unless the flags say otherwise, the compilation cache on."""
+    layout = {k: v for k, v in _config_file(ns).items() if k in RUN_FIELDS}
+    layout.update({k: getattr(ns, k) for k in RUN_FIELDS if getattr(ns, k, None) is not None})
+    return Execution(**layout, pin_cpu=False if ns.no_pin_cpu else "auto", env_worker=not ns.no_env_worker,
                      progress=not ns.no_progress, compile_cache=not ns.no_compile_cache)
+
+
+def _config_file(ns) -> dict:
+    return read_config_file(ns.config) if getattr(ns, "config", None) else {}
 
 
 def launch_from_args(ns) -> dict:

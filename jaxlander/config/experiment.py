@@ -15,6 +15,7 @@ import itertools
 from typing import Any, Literal, Optional, Tuple
 
 from jaxlander.config.choices import ALGOS, PRESET_NAMES, VARIABLE_FIELDS
+from jaxlander.config.execution import split_legacy
 from jaxlander.config.rules import check_one
 from jaxlander.errors import ConfigError
 
@@ -22,8 +23,9 @@ from jaxlander.errors import ConfigError
 
 @dataclass(frozen=True)
 class Config:
-    """Everything that decides a training run. The defaults are the `fast` preset's learner; the
-    preset adds its evaluation-based stop (FAST_EVALUATION)."""
+    """Everything that decides a training run's results (how it runs is an execution.Execution).
+    The defaults are the `fast` preset's learner; the preset adds its evaluation-based stop
+    (FAST_EVALUATION)."""
 
     env_id: str = "LunarLander-v3"
     """Gymnasium env id; needs a flat Box observation space and a Discrete action space."""
@@ -87,27 +89,10 @@ class Config:
     """Gradient steps per vector-env step (run inside one jitted call by lax.scan)."""
     num_envs: int = 4
     """Gymnasium sub-envs per agent."""
-    async_envs: bool = False
-    """Step the envs in subprocesses (gymnasium AsyncVectorEnv) instead of in-process."""
     overlap: bool = False
     """Dispatch each vector step's gradient steps before stepping the envs, so envs and learner run
     at once. Actions still come from the freshest params; the minibatches are drawn from the buffer
     as it was before the newest vector step (a one-step lag in the replay pool)."""
-    env_step_timeout: float = 60.0
-    """Seconds an env step may take in the env worker (the default placement on x86-64 with 2+
-    cores) before training stops with an error naming the env, agent and seed (the last checkpoint
-    is kept). In-process and --async-envs steps are not timed."""
-    env_workers: int = 0
-    """Env worker processes stepping the sub-envs, each a contiguous slice of them (results are
-    bitwise those of one). 0: one per free core (up to the number of sub-envs) under the default
-    placement, the envs in this process otherwise. Cores already claimed by other jaxlander
-    processes are not used."""
-    devices: int = 0
-    """Local devices (GPUs, or XLA's forced host devices) to shard the population's agent axis
-    over; 0: all. The largest count not above this that divides the number of agents is used."""
-    compact: bool = True
-    """Drop stopped agents from the vmapped program once at most half of it still trains (at least
-    2 stay), so a population's cost follows the agents still training. Results are unchanged."""
     seeds: Tuple[int, ...] = (0,)
     """One agent per seed, trained together in one vmapped program."""
     max_live: int = 0
@@ -146,11 +131,6 @@ class Config:
     training, where an agent has one) or `final`; final_eval_mean is always the final params'."""
     log_every: int = 5_000
     """Env steps (per agent) between rows of metrics.csv."""
-    checkpoint_every: int = 50_000
-    """Env steps (of the furthest agent; with --max-live, of each slot of the program) between
-    checkpoints of the whole run state; one is always saved at the end. 0 saves only at the end."""
-    keep_checkpoints: int = 2
-    """How many of the newest checkpoints to keep (older ones are deleted after each save)."""
     preset: str = "fast"
     """The preset this config started from (`fast` or `report`); explicit flags override it."""
     variants: Tuple[Tuple[Tuple[str, Any], ...], ...] = ()
@@ -169,6 +149,9 @@ class Config:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Config":
+        """The config of `d` (a config.json). The run-layout keys a config.json held before
+        Execution (execution.RUN_FIELDS) are left out: they never decided a result."""
+        d, _ = split_legacy(d)
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - names
         if unknown:

@@ -1,7 +1,8 @@
 """Experiment files: `jaxlander train --config FILE` (TOML, YAML or JSON) and `--print-config`.
 
-A file holds Config fields by name (dashes or underscores). It overrides the preset and explicit
-flags override it, so a file is a reusable set of flags. A field of config.VARIABLE_FIELDS given
+A file holds Config fields by name (dashes or underscores), and may hold an Execution's run-layout
+fields (execution.RUN_FIELDS: env workers, checkpoint cadence, ...) beside them. It overrides the
+preset and explicit flags override it, so a file is a reusable set of flags. A field of config.VARIABLE_FIELDS given
 a list is a grid, as several values of its flag are. A run's own config.json (every field, its
 grid as `variants`) is a valid file, so a run can be repeated from its directory. Values are
 checked against the field's type here, so a typo is one line naming the key, not a TypeError
@@ -19,6 +20,7 @@ import typing
 from pathlib import Path
 
 from jaxlander.config.choices import VARIABLE_FIELDS
+from jaxlander.config.execution import RUN_FIELDS, Execution
 from jaxlander.config.experiment import Config, ConfigError
 
 _NONE = ("none", "null", "")  # how an unset Optional field is written (TOML has no null)
@@ -51,7 +53,7 @@ def read_config_file(path) -> dict:
 
 
 def _field(path: Path, key) -> str:
-    names = [f.name for f in dataclasses.fields(Config)]
+    names = [f.name for f in dataclasses.fields(Config)] + list(RUN_FIELDS)
     name = str(key).replace("-", "_")
     if name not in names:
         near = difflib.get_close_matches(name, names, n=1)
@@ -67,7 +69,7 @@ def _checked(path: Path, name: str, value):
             return tuple(tuple((str(k), v) for k, v in variant) for variant in value)
         except (TypeError, ValueError):
             raise ConfigError(f"--config {path}: variants must be lists of [field, value] pairs") from None
-    hint = typing.get_type_hints(Config)[name]
+    hint = typing.get_type_hints(Execution if name in RUN_FIELDS else Config)[name]
     if name in VARIABLE_FIELDS and isinstance(value, list):
         if not value:
             raise ConfigError(f"--config {path}: {name} is an empty list")
@@ -106,9 +108,10 @@ def _is_int(v) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def to_toml(config: Config) -> str:
-    """`config` as a TOML file that `read_config_file` reads back to the same Config."""
-    lines = []
+def to_toml(config: Config, run_fields: dict | None = None) -> str:
+    """`config` (and the Execution run-layout fields `run_fields`, if any) as a TOML file that
+    `read_config_file` reads back to the same Config (and fields)."""
+    lines = [f"{k} = {_toml(v)}" for k, v in (run_fields or {}).items()]
     for f in dataclasses.fields(Config):
         value = getattr(config, f.name)
         if f.name == "variants":

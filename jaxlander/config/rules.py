@@ -95,10 +95,5 @@ def _validate_run(c):
     check(c.params in PARAMS, f"--params must be one of {', '.join(PARAMS)}, got {c.params!r}")
     check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
     check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")
-    check(c.checkpoint_every >= 0, f"--checkpoint-every must be >= 0, got {c.checkpoint_every}")
-    check(c.env_workers >= 0, f"--env-workers must be >= 0 (0: from the free cores), got {c.env_workers}")
-    check(c.devices >= 0, f"--devices must be >= 0 (0: all local devices), got {c.devices}")
-    check(c.env_step_timeout > 0, f"--env-step-timeout must be > 0 seconds, got {c.env_step_timeout}")
-    check(c.keep_checkpoints >= 1, f"--keep-checkpoints must be >= 1, got {c.keep_checkpoints}")
     check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")
     return c

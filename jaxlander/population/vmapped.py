@@ -95,11 +95,13 @@ class Population:
     drop the old.
     """
 
-    def __init__(self, agent: Agent, num_agents: int):
+    def __init__(self, agent: Agent, num_agents: int, devices: int = 0):
+        """devices: the most local devices to shard the agent axis over (0: all; agent_sharding)."""
         self.agent = agent
         self.num_agents = num_agents
         self.batched = num_agents > 1
-        self.sharding = agent_sharding(num_agents, getattr(agent.config, "devices", 0)) if self.batched else None
+        self.max_devices = devices
+        self.sharding = agent_sharding(num_agents, devices) if self.batched else None
         self._init = jax.jit(jax.vmap(agent.init))
         template = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
         if self.batched:

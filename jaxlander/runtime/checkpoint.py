@@ -81,6 +81,7 @@ class HostState:
     peak_training: int  # the most agents trained at once so far
     envs: list  # each sub-env's Replayable snapshot
     logs: dict  # byte length of each log file
+    checkpoint_every: int | None = None  # the cadence that set next_checkpoint (None: before it was kept)
     arrays: dict = field(default_factory=dict)  # slots.Slots.host_arrays()
 
     def to_json(self) -> dict:
@@ -91,6 +92,7 @@ class HostState:
         h = dict(loaded.host)
         h.setdefault("slot_steps", max((r["env_steps"] for r in h["records"]), default=0))
         h.setdefault("peak_training", 0)
+        h.setdefault("checkpoint_every", None)
         return cls(**{k: h[k] for k in cls.__dataclass_fields__ if k != "arrays"}, arrays=loaded.host_arrays)
 
 

@@ -28,7 +28,7 @@ from jaxlander.runtime import checkpoint, tracking
 from jaxlander.envs import workerpool
 from jaxlander.learn.agent import AgentState, make_agent
 from jaxlander.runtime.callbacks import EpisodeView, RunView, notify
-from jaxlander.config import Config, members, varied
+from jaxlander.config import Config, Execution, members, varied
 from jaxlander.envs.vector import EnvSpec, failed_sub_env, make_vector_env, snapshot
 from jaxlander.errors import Interrupted, TrainingError, warn
 from jaxlander.runtime.evaluation import Evaluation
@@ -77,20 +77,21 @@ def _signals_to(run: "_Run"):
 class _Run:
     """One training run: its slots, records, logs and schedule, and the loop that advances them."""
 
-    def __init__(self, config: Config, spec: EnvSpec, run_dir: Path | None, population: Population | None,
-                 split: bool, where, callbacks=(), track: tracking.Tracking = tracking.Tracking()):
-        self.config, self.spec, self.run_dir = config, spec, run_dir
+    def __init__(self, config: Config, execution: Execution, spec: EnvSpec, run_dir: Path | None, split: bool,
+                 where, callbacks=(), track: tracking.Tracking = tracking.Tracking()):
+        self.config, self.execution, self.spec, self.run_dir = config, execution, spec, run_dir  # execution: resolved
         self.agent_configs, self.columns = members(config), varied(config)
         self.num_agents, self.n = len(self.agent_configs), config.num_envs
-        self.population = population or Population(make_agent(config, spec.obs_dim, spec.num_actions), self.num_agents)
+        self.population = Population(make_agent(config, spec.obs_dim, spec.num_actions), self.num_agents,
+                                     devices=execution.devices)
         self.records = [AgentRecord(i, m.seeds[0], m) for i, m in enumerate(self.agent_configs)]
         self.rules = StopRules.of(config)
         self.split, self.where = split, where  # where.env_cores: the envs run in EnvWorkers on them
-        self.schedule, self.clock = Schedule.of(config), Clock()
+        self.schedule, self.clock = Schedule.of(config, execution.checkpoint_every), Clock()
         self.finished, self.stop_signal = False, None
         self.slots: Slots | None = None  # set by start() or restore(), with the log
         self.log: RunLog | None = None
-        self.solo = Population(self.population.agent, 1)  # a waiting agent's first action, as alone
+        self.solo = Population(self.population.agent, 1, execution.devices)  # a waiting agent's first action, as alone
         self.callbacks, self.track = list(callbacks), track
         self.latest_metrics: dict = {}  # agent -> its latest metrics row, for the callbacks' view
         self.view = RunView(self.records, self.latest_metrics, lambda g: self.slots.params_of(g))
@@ -98,8 +99,8 @@ class _Run:
 
     def _make_envs(self, num_envs: int):
         if self.where.env_cores:
-            return workerpool.make(self.config.env_id, num_envs, self.where.env_cores, self.config.env_step_timeout)
-        return make_vector_env(self.config.env_id, num_envs, self.config.async_envs)
+            return workerpool.make(self.config.env_id, num_envs, self.where.env_cores, self.execution.env_step_timeout)
+        return make_vector_env(self.config.env_id, num_envs, self.execution.async_envs)
 
     # ---- starting ------------------------------------------------------------------------------
     def start(self) -> None:
@@ -138,7 +139,7 @@ class _Run:
             compile_s=self.clock.compile_s, finished=finished, live=list(self.slots.index), logs=self.log.offsets(),
             envs=snapshot(self.slots.envs), arrays={**self.slots.host_arrays(), **self.evals.host_arrays()})
         path = checkpoint.save_run(self.run_dir, self.slots.state_of_all(), self.config, self.spec, host,
-                                   keep=self.config.keep_checkpoints, warn=warn)
+                                   keep=self.execution.keep_checkpoints, warn=warn)
         if path is not None:
             notify(self.callbacks, "on_checkpoint", self.view, path)
         return path
@@ -167,7 +168,7 @@ class _Run:
             if learned is not None:
                 s.packed, learned = learned
             try:
-                step = s.step_envs(s.actions.reshape(-1) + self.spec.action_start, quiet=self.config.async_envs)
+                step = s.step_envs(s.actions.reshape(-1) + self.spec.action_start, quiet=self.execution.async_envs)
             except Exception as exc:
                 raise _env_failure(self, exc) from None
             if not self._rewards_finite(step, active):
@@ -247,12 +248,12 @@ class _Run:
 
     def _schedule(self) -> None:
         """--max-live: start waiting agents in freed slots; else compact a half-stopped program."""
-        if not self.schedule.waiting and (not self.config.compact or len(self.slots.index) < 4):
+        if not self.schedule.waiting and (not self.execution.compact or len(self.slots.index) < 4):
             return  # nothing to start, and too few slots to compact
         active = self._active()
         if self.schedule.waiting and not active.all():
             self._start_waiting()
-        elif self.config.compact and active.any() and 2 * active.sum() <= len(active) and len(active) >= 4:
+        elif self.execution.compact and active.any() and 2 * active.sum() <= len(active) and len(active) >= 4:
             # Not once every agent has stopped: the loop ends now, and a smaller program buys nothing.
             # At least 2 stay, so the program remains vmapped (a population of one rounds differently).
             keep = list(np.flatnonzero(active))
@@ -288,7 +289,7 @@ def _env_failure(run: _Run, exc: Exception) -> TrainingError:
         rec = run.records[run.slots.index[i // run.n]]
         who = f" of agent {rec.index} (seed {rec.seed}) at its env step {rec.env_steps}"
     kept = "; the last checkpoint is kept" if run.run_dir is not None and checkpoint.checkpoints(run.run_dir) else ""
-    if run.config.async_envs or run.where.env_cores:
+    if run.execution.async_envs or run.where.env_cores:
         with contextlib.suppress(Exception):
             run.slots.envs.close(terminate=True)
     return TrainingError(f"env {run.config.env_id}{who} failed: {' '.join(str(exc).split())}{kept}")

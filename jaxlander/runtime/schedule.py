@@ -30,9 +30,8 @@ class Schedule:
     peak_training: int = 0  # the most agents trained in one vector step (--max-live caps it)
 
     @classmethod
-    def of(cls, c: Config) -> "Schedule":
-        return cls(c.log_every, c.checkpoint_every, c.log_every,
-                   c.checkpoint_every if c.checkpoint_every > 0 else math.inf)
+    def of(cls, c: Config, checkpoint_every: int) -> "Schedule":
+        return cls(c.log_every, checkpoint_every, c.log_every, checkpoint_every if checkpoint_every > 0 else math.inf)
 
     def advance(self, n: int, training: int) -> None:
         """One vector step of `n` env steps per slot, `training` agents of which trained."""
@@ -62,12 +61,16 @@ class Schedule:
     def to_host(self) -> dict:
         """The fields checkpoint.HostState keeps."""
         return {"next_log": self.next_log, "slot_steps": self.slot_steps, "peak_training": self.peak_training,
-                "next_checkpoint": None if math.isinf(self.next_checkpoint) else self.next_checkpoint}
+                "next_checkpoint": None if math.isinf(self.next_checkpoint) else self.next_checkpoint,
+                "checkpoint_every": self.checkpoint_every}
 
     def restore(self, host, waiting: list) -> None:
         """Continue from a checkpoint's HostState; `waiting` are the agents that never started."""
         self.next_log, self.slot_steps, self.peak_training = host.next_log, host.slot_steps, host.peak_training
         self.next_checkpoint = host.next_checkpoint if host.next_checkpoint is not None else math.inf
+        if host.checkpoint_every not in (None, self.checkpoint_every):  # resumed with another cadence
+            every = self.checkpoint_every
+            self.next_checkpoint = (self.slot_steps // every + 1) * every if every > 0 else math.inf
         self.waiting = list(waiting)
 
 

@@ -47,7 +47,7 @@ class Slots:
                  population: Population | None = None):
         self.full = full  # the Population of every agent (its Agent builds the smaller ones)
         if population is None:
-            population = full if len(index) == full.num_agents else Population(full.agent, len(index))
+            population = full if len(index) == full.num_agents else Population(full.agent, len(index), full.max_devices)
         self.population = population  # the program of the agents in the slots
         self.index = list(index)  # global agent index of each slot
         self.envs, self.packed, self.n = envs, packed, n
@@ -61,7 +61,7 @@ class Slots:
         """The first `k` of `members` (config.members) in the slots, from their initial states and
         freshly seeded envs, with their first actions taken; the others parked until a slot frees."""
         obs, _ = envs.reset(seed=envs_lib.env_seeds([m.seeds[0] for m in members[:k]], n))
-        live = full if k == full.num_agents else Population(full.agent, k)
+        live = full if k == full.num_agents else Population(full.agent, k, full.max_devices)
         packed, actions = live.act(live.pack(full.init_members(members[:k])), obs.reshape(k, n, -1))
         slots = cls(full, list(range(k)), envs, packed, obs, actions, np.full(k, eps_start), n, population=live)
         for g in range(k, len(members)):
@@ -145,7 +145,7 @@ class Slots:
         self.envs.close()
         self.envs = make_envs(len(keep) * n)
         envs_lib.restore(self.envs, [snapshots[int(i) * n + j] for i in keep for j in range(n)])
-        self.population = Population(self.full.agent, len(keep))
+        self.population = Population(self.full.agent, len(keep), self.full.max_devices)
         self.packed = self.population.pack(state)
         self.index = [self.index[int(i)] for i in keep]
         sub = lambda x: x.reshape((-1, n) + x.shape[1:])[keep].reshape((-1,) + x.shape[1:])  # noqa: E731

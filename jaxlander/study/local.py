@@ -31,6 +31,9 @@ def shard_argv(study: shards.Study, i: int, cpus: int, execution: Execution) -> 
     """The `jaxlander train` arguments that start or continue shard i in a process of its own."""
     extra = [f for f, on in (("--no-env-worker", not execution.env_worker), ("--no-pin-cpu", not execution.pin_cpu),
                              ("--no-compile-cache", not execution.compile_cache)) if on]
+    for name, value in execution.given().items():  # the run-layout flags given, as the CLI spells them
+        flag = "--" + name.replace("_", "-")
+        extra += [flag if value else f"--no-{flag[2:]}"] if isinstance(value, bool) else [flag, str(value)]
     return ["train", "--resume", str(study.out), "--shard", f"{i}/{study.n}", "--cpus-per-shard", str(cpus),
             "--no-progress", *extra]
 

@@ -83,9 +83,9 @@ def import_ray():
     return ray
 
 
-def default_cpus(config) -> int:
+def default_cpus(execution: Execution) -> int:
     """CPUs a shard asks for: its loop and its env workers (one where --env-workers is 0)."""
-    return 1 + (config.env_workers or 1)
+    return 1 + (execution.env_workers or 1)
 
 
 def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -> None:
@@ -98,7 +98,7 @@ def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -
         print(f"jaxlander: warning: {study.out} looks node-local ({why}); every Ray node must see it "
               f"(a shared filesystem)", file=sys.stderr, flush=True)
     # A local Ray shares this machine's cores out as the local launcher does.
-    cpus = how.cpus_per_shard or (default_cpus(study.config) if address else max(1, len(cores.allowed()) // len(todo)))
+    cpus = how.cpus_per_shard or (default_cpus(execution) if address else max(1, len(cores.allowed()) // len(todo)))
     ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING, log_to_driver=True)
     try:
         task = ray.remote(max_calls=1)(shard_task).options(

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 from jaxlander.system import cores
 from jaxlander.envs import envworker
-from jaxlander.config import Config, ConfigError, members
+from jaxlander.config import Config, ConfigError, Execution, members
 from jaxlander.errors import warn
 
 
@@ -106,15 +106,15 @@ def confine(k: int) -> list:
     return got
 
 
-def plan(pin_cpu, config: Config, backend_name: str | None = None) -> Plan:
-    """Claim the cores of a run of `config` for `pin_cpu` and config.env_workers (0: from the free
+def plan(pin_cpu, config: Config, execution: Execution, backend_name: str | None = None) -> Plan:
+    """Claim the cores of a run of `config` for `pin_cpu` and execution.env_workers (0: from the free
     cores where pin_cpu="worker"), at most one worker per sub-env. Call it before pinning."""
     agents = len(members(config))
     num_envs = config.num_envs * (min(config.max_live, agents) if config.max_live else agents)
     if pin_cpu == "worker":
         if not envworker.supported():
             raise ConfigError("the env worker (pin_cpu=\"worker\") needs an x86-64 CPU with at least 2 usable cores")
-    if config.async_envs and (pin_cpu == "worker" or config.env_workers):
+    if execution.async_envs and (pin_cpu == "worker" or execution.env_workers):
         raise ConfigError("the env worker (pin_cpu=\"worker\", --env-workers) steps the envs in processes of its "
                           "own; it cannot be combined with --async-envs")
     allowed = cores.allowed()
@@ -133,12 +133,12 @@ def plan(pin_cpu, config: Config, backend_name: str | None = None) -> Plan:
             warn(f"every allowed core is claimed by other jaxlander processes; sharing core {learner}")
         else:
             claimed.append(learner)
-    want = config.env_workers or (num_envs if pin_cpu == "worker" and (learner is None or learner in claimed) else 0)
+    want = execution.env_workers or (num_envs if pin_cpu == "worker" and (learner is None or learner in claimed) else 0)
     want = min(want, num_envs)
     pin_workers = pin_cpu not in (False, None, "split")  # unpinned runs get unpinned workers; on a GPU too
     free = cores.claim([c for c in allowed if c != learner], want) if want and pin_workers else []
     claimed += free
-    if config.env_workers:
+    if execution.env_workers:
         env_cores = tuple(free[i % len(free)] if free else None for i in range(want))
     else:
         env_cores = tuple(free)
