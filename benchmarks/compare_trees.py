@@ -40,12 +40,16 @@ if __name__ == "__main__":
     name, changes, steps = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
     if "seeds" in changes:
         changes["seeds"] = tuple(changes["seeds"])
-    cfg = preset(name, "double_dqn").replace(total_steps=steps, eval_episodes=0, stop_when_solved=False,
-                                             checkpoint_every=0, **changes)
+    cfg = preset(name, "double_dqn").replace(total_steps=steps, eval_episodes=0, stop_when_solved=False, **changes)
     if getattr(cfg, "eval_every", 0):  # the training loop's speed: without the fast preset's evaluations
         cfg = cfg.replace(eval_every=0, solved_by="train")
     pin = "worker" if envworker.supported() else True
-    print(json.dumps(train(cfg, pin_cpu=pin).summary["env_steps_per_s"]))
+    try:  # no checkpoints: an Execution's field, a Config's in a tree from before it
+        from jaxlander import Execution
+        result = train(cfg, execution=Execution(checkpoint_every=0, pin_cpu=pin))
+    except ImportError:
+        result = train(cfg.replace(checkpoint_every=0), pin_cpu=pin)
+    print(json.dumps(result.summary["env_steps_per_s"]))
 """
 
 

@@ -46,12 +46,11 @@ EXPLORATION_FRACTION = 0.01
 JAXLANDER_CHILD = r"""
 import json, sys
 import gymnasium, jax
-from jaxlander import preset, train
+from jaxlander import Execution, preset, train
 if __name__ == "__main__":  # the env worker's process is spawned
     steps, pin = int(sys.argv[1]), {"worker": "worker", "pinned": True}[sys.argv[2]]
-    cfg = preset("report", "double_dqn").replace(total_steps=steps, eval_episodes=0, stop_when_solved=False,
-                                                 checkpoint_every=0)
-    result = train(cfg, pin_cpu=pin)
+    cfg = preset("report", "double_dqn").replace(total_steps=steps, eval_episodes=0, stop_when_solved=False)
+    result = train(cfg, execution=Execution(checkpoint_every=0, pin_cpu=pin))
     print(json.dumps({"env_steps_per_s": result.summary["env_steps_per_s"], "config": cfg.to_dict(),
                       "versions": {"python": sys.version.split()[0], "jax": jax.__version__,
                                    "gymnasium": gymnasium.__version__}}), flush=True)

@@ -26,14 +26,16 @@ ROOT = Path(__file__).resolve().parents[1]
 
 _CHILD = """
 import json, sys
-from jaxlander import preset, train
+from jaxlander import Execution, preset, train
 from jaxlander.envs import envworker
 if __name__ == "__main__":
     name, changes, steps = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
     changes = {k: tuple(v) if isinstance(v, list) else v for k, v in changes.items()}
+    layout = {k: changes.pop(k) for k in list(changes) if k in Execution.__dataclass_fields__}  # env_workers, devices
     cfg = preset(name, "double_dqn").replace(total_steps=steps, eval_episodes=0, stop_when_solved=False,
-                                             checkpoint_every=0, **{"eval_every": 0, "solved_by": "train", **changes})
-    s = train(cfg, pin_cpu="worker" if envworker.supported() else True).summary
+                                             **{"eval_every": 0, "solved_by": "train", **changes})
+    pin = "worker" if envworker.supported() else True
+    s = train(cfg, execution=Execution(checkpoint_every=0, pin_cpu=pin, **layout)).summary
     print(json.dumps({k: s[k] for k in ("env_steps_per_s", "devices", "env_workers", "cores")}))
 """
 

@@ -130,11 +130,11 @@ def device_rates(config, obs_dim: int, num_actions: int, calls: int) -> dict:
 _E2E_CHILD = """
 import json, os, sys
 os.sched_setaffinity(0, set(json.loads(sys.argv[3])))  # every core again, before JAX starts
-from jaxlander import Config, train
+from jaxlander import Config, Execution, train
 if __name__ == "__main__":
     config = Config.from_dict(json.loads(sys.argv[1]))
     pin = {"worker": "worker", "pinned": True}[sys.argv[2]]
-    print(json.dumps(train(config, pin_cpu=pin).summary["env_steps_per_s"]))
+    print(json.dumps(train(config, execution=Execution(checkpoint_every=0, pin_cpu=pin)).summary["env_steps_per_s"]))
 """
 ALL_CORES = sorted(os.sched_getaffinity(0))  # before this process pins itself
 WORKER_OK = envworker.supported()  # likewise: pinned, this process sees one core
@@ -144,7 +144,7 @@ def end_to_end(config, steps: int, placement: str) -> float:
     """`jaxlander.train` in a fresh process with every core allowed, placed as the CLI places it:
     "worker" (envs in a worker process on one core, the learner on the other: the CLI's default
     on x86-64 with 2+ cores) or "pinned" (everything on one core: --no-env-worker)."""
-    cfg = config.replace(total_steps=steps, eval_episodes=0, stop_when_solved=False, checkpoint_every=0)
+    cfg = config.replace(total_steps=steps, eval_episodes=0, stop_when_solved=False)
     out = subprocess.run([sys.executable, "-c", _E2E_CHILD, json.dumps(cfg.to_dict()), placement,
                           json.dumps(ALL_CORES)], capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])

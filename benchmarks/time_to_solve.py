@@ -18,7 +18,7 @@ import json
 import statistics
 from pathlib import Path
 
-from jaxlander import preset, train
+from jaxlander import Execution, preset, train
 from jaxlander.system.placement import default_pin_cpu
 
 
@@ -36,8 +36,8 @@ def main():
         runs = []
         for seed in seeds:
             cfg = preset(name, "double_dqn").replace(seeds=(seed,), stop_when_solved=True, max_episodes=1000,
-                                                     eval_episodes=0, checkpoint_every=0)
-            a = train(cfg, pin_cpu=placement).summary["agents"][0]
+                                                     eval_episodes=0)
+            a = train(cfg, execution=Execution(checkpoint_every=0, pin_cpu=placement)).summary["agents"][0]
             runs.append({"seed": seed, "solved_episode": a["solved_episode"], "solved_env_steps": a["solved_env_steps"],
                          "solved_wall_s": a["solved_wall_s"]})
             print(name, runs[-1], flush=True)

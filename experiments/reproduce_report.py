@@ -31,8 +31,8 @@ import argparse
 import csv
 import json
 import os
-import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -69,13 +69,15 @@ def study_config(labels, seeds, eps_unit: str, max_episodes: int, eval_episodes:
     from jaxlander import preset
 
     variants = tuple(CONFIGS[label] + (("eps_decay_unit", eps_unit),) for label in labels)
-    # Checkpoints every 250,000 steps of each slot: a checkpoint writes every agent of the program
-    # (25 replay buffers here), so the default 50,000 would spend about a minute per worker saving.
     return preset("report", "double_dqn").replace(
         seeds=tuple(seeds), variants=variants, stop_when_solved=True, max_episodes=max_episodes,
         total_steps=max_episodes * 1000, eval_episodes=eval_episodes, log_every=2_000, max_live=max_live,
-        checkpoint_every=250_000,
     )
+
+
+# Checkpoints every 250,000 steps of each slot: a checkpoint writes every agent of the program
+# (25 replay buffers here), so the default 50,000 would spend about a minute per worker saving.
+CHECKPOINT_EVERY = 250_000
 
 
 def _last_rate(run_dir: Path):
@@ -91,7 +93,7 @@ def _last_rate(run_dir: Path):
 def run(args, labels, seeds) -> float:
     """Train every (configuration, seed); returns the wall-clock seconds.
 
-    The study is one `jaxlander train --shards N` (jaxlander/launch.py) in runs/study/: its agents
+    The study is one `jaxlander.study.run` (`jaxlander train --shards N`) in runs/study/: its agents
     (every configuration × every seed) are cut seed by seed into shards of about
     `--seeds-per-shard` seeds × every configuration, each one mixed population and run directory.
     `--launcher local` runs them as processes on this machine, `--workers` at once, each on its own
@@ -100,6 +102,8 @@ def run(args, labels, seeds) -> float:
     shrinks (a population of 2 runs at ~2,300 env steps/s a core here, one of 5 or 6 at ~2,900).
     The merged runs/study/ reads as one run directory (study-wide agent indices).
     """
+    from jaxlander import Execution, errors, study
+
     runs = args.out / "runs"
     if runs.exists() and any(runs.iterdir()):
         sys.exit(f"reproduce_report: {runs} already holds runs; use --analyze-only or another --out")
@@ -109,27 +113,31 @@ def run(args, labels, seeds) -> float:
     cfg = study_config(labels, seeds, args.eps_decay_unit, args.max_episodes, args.eval_episodes, args.max_live)
     (args.out / "study-config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
     cpus = max(1, len(os.sched_getaffinity(0)) // max(1, args.workers))
-    cmd = [sys.executable, "-m", "jaxlander.cli", "train", "--config", str(args.out / "study-config.json"),
-           "--shards", str(n), "--launcher", args.launcher, "--cpus-per-shard", str(cpus), "--out",
-           str(runs / "study"), "--no-progress"] + (["--ray-address", args.ray_address] if args.ray_address else [])
     print(f"training {len(labels)} configurations x {len(seeds)} seeds = {len(labels) * len(seeds)} agents "
           f"in {n} mixed populations of about {len(labels) * k} ({args.max_live or 'all'} training at once), "
           f"launcher {args.launcher}, {cpus} core{'s' * (cpus != 1)} each", flush=True)
-    t0 = last_print = time.perf_counter()
-    proc = subprocess.Popen(cmd)
-    while proc.poll() is None:
-        time.sleep(1)
-        if time.perf_counter() - last_print >= 30:
-            last_print = time.perf_counter()
+    t0 = time.perf_counter()
+    done = threading.Event()
+
+    def report_progress():  # every 30 s while the launcher (in the main thread, for its signals) waits
+        while not done.wait(30):
             shard_dirs = sorted((runs / "study" / "shards").glob("*"))
             running = [d for d in shard_dirs if not (d / "summary.json").exists()]
             rates = [_last_rate(d) for d in running]
-            print(f"[{last_print - t0:6.0f} s] aggregate {sum(r or 0 for r in rates):,.0f} env steps/s "
+            print(f"[{time.perf_counter() - t0:6.0f} s] aggregate {sum(r or 0 for r in rates):,.0f} env steps/s "
                   f"(per shard: {', '.join('-' if r is None else f'{r:,.0f}' for r in rates)}; "
                   f"{len(shard_dirs) - len(running)}/{n} populations done)", flush=True)
-    if proc.returncode != 0:
-        sys.exit(f"reproduce_report: the study in {runs / 'study'} failed with exit code {proc.returncode} "
+
+    threading.Thread(target=report_progress, daemon=True).start()
+    launch = dict(cpus_per_shard=cpus, **({"ray_address": args.ray_address} if args.ray_address else {}))
+    try:
+        study.run(cfg, shards=n, out=runs / "study", launcher=args.launcher,
+                  execution=Execution(checkpoint_every=CHECKPOINT_EVERY, pin_cpu="auto"), **launch)
+    except (errors.StudyFailed, errors.StudyInterrupted) as exc:
+        sys.exit(f"reproduce_report: the study in {runs / 'study'} stopped: {exc} "
                  f"(continue it with: jaxlander train --resume {runs / 'study'})")
+    finally:
+        done.set()
     wall = time.perf_counter() - t0
     (args.out / "study.json").write_text(json.dumps({"wall_s": wall, "workers": args.workers, "seeds": seeds,
                                                      "seeds_per_shard": k, "shards": n, "launcher": args.launcher,

@@ -25,7 +25,8 @@ _LAZY = {
     "Callback": "jaxlander.runtime.callbacks",
     "RunView": "jaxlander.runtime.callbacks",
     "Config": "jaxlander.config.experiment",
-    "ConfigError": "jaxlander.config.experiment",
+    "Execution": "jaxlander.config.execution",
+    "ConfigError": "jaxlander.errors",
     "members": "jaxlander.config.experiment",
     "preset": "jaxlander.config.experiment",
     "validate": "jaxlander.config.experiment",
@@ -59,7 +60,7 @@ def __getattr__(name):
 __version__ = "0.1.0"
 
 __all__ = [
-    "AgentState", "Callback", "Config", "ConfigError", "HParams", "Policy", "Population", "ReplayBuffer", "RunView",
+    "AgentState", "Callback", "Config", "ConfigError", "Execution", "HParams", "Policy", "Population", "ReplayBuffer", "RunView",
     "StepMetrics", "TD_TARGETS", "TrainResult", "Transition", "double_q_target", "epsilon_greedy",
     "exponential_epsilon", "hparams", "linear_epsilon", "load_policy", "make_agent", "members", "preset", "q_learning_target",
     "register_td_target", "resume", "td_loss", "Tracking", "train", "validate", "varied",

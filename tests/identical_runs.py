@@ -41,14 +41,16 @@ ROOT = Path(__file__).resolve().parent.parent
 
 def train_cases(fixture_set: Path, out: Path) -> None:
     """Train every case of `fixture_set` with the jaxlander this process imports, into `out`."""
-    import jaxlander  # the names both trees export (6986649 has no subpackages)
-
-    Config, train = jaxlander.Config, jaxlander.train
+    import jaxlander  # the names both trees export (6986649 has no subpackages, nor Execution)
 
     for name in CASES:
-        config = Config.from_dict(json.loads((fixture_set / name / "config.json").read_text()))
+        saved = json.loads((fixture_set / name / "config.json").read_text())
         run = out / "runs" / name
-        train(config, out=run)
+        if hasattr(jaxlander, "Execution"):  # the run layout (checkpoint cadence, ...) is an Execution now
+            layout = {k: v for k, v in saved.items() if k in jaxlander.Execution.__dataclass_fields__}
+            jaxlander.train(jaxlander.Config.from_dict(saved), out=run, execution=jaxlander.Execution(**layout))
+        else:
+            jaxlander.train(jaxlander.Config.from_dict(saved), out=run)
         (out / name).mkdir(parents=True, exist_ok=True)
         for f in LOGS:
             shutil.copy(run / f, out / name / f)

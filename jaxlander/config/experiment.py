@@ -294,7 +294,7 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
 
 def validate(c: Config) -> Config:
     """Return `c` if it can be trained; raise ConfigError with a one-line reason otherwise (each
-    config's own rules are in validation.py; this checks a shard's agents, a grid's variants, then
+    config's own rules are in rules.py; this checks a shard's agents, a grid's variants, then
     each member)."""
     study = len(c.seeds) * max(1, len(c.variants))  # agent_subset indexes the study's agents
     if not (list(c.agent_subset) == sorted(set(c.agent_subset)) and all(0 <= g < study for g in c.agent_subset)):

@@ -9,7 +9,7 @@ that ten lucky episodes of a lander that sometimes crashes neither stop it (--so
 become its best (a seed scored 231.7 on 10 episodes and 96.5 on 100).
 
 - The evaluation envs are fresh envs seeded from a stream of their own (the agent's seed and the
-  evaluation's number; evaluate.evaluate), and the evaluation reads the params without touching
+  evaluation's number; rollout.evaluate), and the evaluation reads the params without touching
   the agent state or its keys, so switching evaluation on changes no training result.
 - Agents due at the same vector step (a population in lockstep: all of them) are evaluated
   together in one vmapped call.
