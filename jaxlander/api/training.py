@@ -13,7 +13,7 @@ from pathlib import Path
 
 import jax
 
-from jaxlander.config import Config, ConfigError, Execution, validate
+from jaxlander.config import Config, ConfigError, Execution, check_run
 from jaxlander.config.execution import split_legacy
 from jaxlander.errors import AlreadyFinished, TrainingError, warn
 from jaxlander.learn import precision
@@ -41,9 +41,8 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
     Returns a TrainResult whose `summary` is what summary.json holds. Raises TrainingError when an
     env fails or every agent diverges, Interrupted after SIGINT/SIGTERM/SIGUSR2 (a checkpoint saved).
     """
-    config = validate(config)
-    execution = _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track,
-                           compile_cache=compile_cache).resolved()
+    config, execution = check_run(config, _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track,
+                                                     compile_cache=compile_cache))
     track = tracking.checked(execution.track)
     apply_compile_cache(execution.compile_cache)
     pin_cpu = pin_choice(execution, config)
@@ -77,9 +76,9 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
     run_dir = Path(run_dir)
     if not (run_dir / "config.json").exists():
         raise checkpoint.CheckpointError(f"{run_dir} is not a jaxlander run directory (no config.json)")
-    saved = validate(Config.from_dict(json.loads((run_dir / "config.json").read_text())))
-    execution = _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track,
-                           compile_cache=compile_cache).resolved(saved_execution(run_dir))
+    saved, execution = check_run(Config.from_dict(json.loads((run_dir / "config.json").read_text())),
+                                 _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track,
+                                            compile_cache=compile_cache), saved_execution(run_dir))
     apply_compile_cache(execution.compile_cache)
     pin_cpu = pin_choice(execution, saved)
     where = plan(pin_cpu, saved, execution)  # before pinning, which hides the other cores

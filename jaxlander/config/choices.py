@@ -1,4 +1,5 @@
-"""The names a config may choose from, in one place for the fields, the rules and the CLI.
+"""The names a config may choose from, and the table of per-agent fields, in one place for the
+fields, the rules, the grid, the agent and the CLI.
 
 `ALGOS` names every TD target `--algo` may choose and whether it needs a target network. The
 targets' functions (JAX) live in learn/losses.py; `jaxlander.register_td_target` adds a target to
@@ -6,6 +7,9 @@ both, so a config naming it validates here without importing JAX.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
 
 TARGET_UPDATES = ("none", "hard", "soft")
 LOSSES = ("mse", "huber")
@@ -15,13 +19,57 @@ PRECISIONS = ("float32", "tf32", "bfloat16")
 PRESET_NAMES = ("fast", "report")
 SOLVED_BY = ("train", "eval")
 PARAMS = ("best", "final")
-# Hyperparameters that may differ between the agents of one population. They live in the agent
-# state as arrays (learn.agent.HParams); the algorithm, target mode and ε unit become per-agent selectors.
-VARIABLE_FIELDS = (
-    "algo", "target_update", "target_period", "tau", "lr", "gamma",
-    "eps_start", "eps_min", "eps_decay", "eps_decay_unit", "eps_decay_steps",
-    "per_alpha", "per_beta", "per_beta_steps", "per_eps",
+
+
+@dataclass(frozen=True)
+class PerAgent:
+    """A hyperparameter that may differ between the agents of one population (a grid's axis)."""
+
+    name: str
+    applies: Callable = lambda c: True
+    """Whether it has any effect in a config (--tau only with soft target updates, say)."""
+    selector: str | None = None
+    """The choice it makes per agent (learn.agent.Choices, HParams): a branch compiled in where the
+    population's agents share it, selected per agent where they differ. None: a number in HParams."""
+    option: Callable | None = None
+    """The selector's option for a config (an algorithm name, a bool)."""
+
+
+def _exp(c) -> bool:
+    return c.eps_schedule == "exp"
+
+
+def _per(c) -> bool:
+    return c.prioritized
+
+
+# The one table of per-agent fields: the grid (config.grid), relevant(), learn.agent's Choices and
+# HParams selectors all read it. Its order is the grid's (and so the variants' and agents').
+PER_AGENT = (
+    PerAgent("algo", selector="td_target", option=lambda c: c.algo),
+    PerAgent("target_update", selector="use_target", option=lambda c: c.target_update != "none"),
+    PerAgent("target_period", applies=lambda c: c.target_update == "hard"),
+    PerAgent("tau", applies=lambda c: c.target_update == "soft"),
+    PerAgent("lr"),
+    PerAgent("gamma"),
+    PerAgent("eps_start"),
+    PerAgent("eps_min"),
+    PerAgent("eps_decay", applies=_exp),
+    PerAgent("eps_decay_unit", applies=_exp, selector="eps_per_episode", option=lambda c: c.eps_decay_unit == "episode"),
+    PerAgent("eps_decay_steps", applies=lambda c: c.eps_schedule == "linear"),
+    PerAgent("per_alpha", applies=_per),
+    PerAgent("per_beta", applies=_per),
+    PerAgent("per_beta_steps", applies=_per),
+    PerAgent("per_eps", applies=_per),
 )
+VARIABLE_FIELDS = tuple(f.name for f in PER_AGENT)
+SELECTORS = tuple(f for f in PER_AGENT if f.selector)
+
+
+def relevant(c, name: str) -> bool:
+    """Whether hyperparameter `name` has any effect in config `c`."""
+    return next((f.applies(c) for f in PER_AGENT if f.name == name), True)
+
 
 # --algo name -> whether the target needs a target network (learn/losses.py: the functions).
 ALGOS: dict[str, bool] = {"dqn": False, "double_dqn": True}

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import itertools
 from typing import Any, Literal, Optional, Tuple
 
-from jaxlander.config.choices import ALGOS, PRESET_NAMES, VARIABLE_FIELDS
-from jaxlander.config.execution import split_legacy
+from jaxlander.config.choices import ALGOS, PRESET_NAMES, VARIABLE_FIELDS, relevant
+from jaxlander.config.execution import Execution, split_legacy
 from jaxlander.config.rules import check_one
 from jaxlander.errors import ConfigError
 
@@ -165,21 +165,6 @@ class Config:
         return cls(**d)
 
 
-def relevant(c: Config, name: str) -> bool:
-    """Whether hyperparameter `name` has any effect in config `c` (e.g. --tau only with soft updates)."""
-    if name == "target_period":
-        return c.target_update == "hard"
-    if name == "tau":
-        return c.target_update == "soft"
-    if name in ("eps_decay", "eps_decay_unit"):
-        return c.eps_schedule == "exp"
-    if name == "eps_decay_steps":
-        return c.eps_schedule == "linear"
-    if name.startswith("per_"):
-        return c.prioritized
-    return True
-
-
 def variant_configs(c: Config) -> list:
     """One Config per variant (all seeds, no variants of its own)."""
     if not c.variants:
@@ -290,6 +275,21 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
     # such bound. The Config defaults are this preset's learner without the evaluations, so that a
     # config.json from before them still reads as the run it was (tests/test_identical_results.py).
     return Config(algo=algo, **FAST_EVALUATION)
+
+
+def check_run(config: Config, execution: Execution | None = None, saved: dict | None = None):
+    """The one entry point of validation, before anything starts: `config` (validate: its grid, its
+    shard, each member's rules), `execution` resolved (its fields left unset from `saved`, a run's
+    execution.json, else the defaults) and checked, and the rules across the two. Returns
+    (config, resolved execution); raises ConfigError naming the flag. Pure: `train`, `resume` and
+    the study entries call it first, so the library and the CLI refuse the same input in one line.
+    What this machine can hold (system.memory) and where it runs (system.placement) are checked
+    where the machine is known."""
+    execution = (execution or Execution()).resolved(saved)
+    if execution.async_envs and execution.env_workers:
+        raise ConfigError("--env-workers steps the envs in processes of its own; it cannot be combined "
+                          "with --async-envs")
+    return validate(config), execution
 
 
 def validate(c: Config) -> Config:

@@ -24,6 +24,7 @@ from jax.flatten_util import ravel_pytree
 from jaxlander.learn import losses, nstep, per, exploration, precision
 from jaxlander import replay
 from jaxlander.config import Config, variant_configs
+from jaxlander.config.choices import SELECTORS
 from jaxlander.learn.networks import QNetwork
 
 
@@ -49,10 +50,11 @@ def hparams(config: Config) -> HParams:
     """The per-agent hyperparameters of `config` (a single variant) as scalar arrays."""
     soft = config.target_update == "soft"
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    option = {f.selector: f.option(config) for f in SELECTORS}  # config/choices.py: the per-agent table
     return HParams(
-        td_target=jnp.asarray(losses.td_target_id(config.algo), jnp.int32),
-        use_target=jnp.asarray(config.target_update != "none"),
-        eps_per_episode=jnp.asarray(config.eps_decay_unit == "episode"),
+        td_target=jnp.asarray(losses.td_target_id(option["td_target"]), jnp.int32),
+        use_target=jnp.asarray(option["use_target"]),
+        eps_per_episode=jnp.asarray(option["eps_per_episode"]),
         lr=f32(config.lr),
         gamma=f32(config.gamma),
         tau=f32(config.tau if soft else 1.0),
@@ -116,8 +118,9 @@ class LearnOut(NamedTuple):
 
 
 class Choices(NamedTuple):
-    """For each per-agent choice, the options a population's agents use (in order of first use).
-    A single option is compiled in; several are selected per agent from its HParams."""
+    """For each per-agent choice (a selector of config.choices.PER_AGENT), the options a
+    population's agents use (in order of first use). A single option is compiled in; several are
+    selected per agent from its HParams."""
 
     td_target: tuple  # algorithm names (keys of losses.TD_TARGETS)
     use_target: tuple  # bools: bootstrap from the target net
@@ -127,14 +130,7 @@ class Choices(NamedTuple):
     def of(cls, config: Config) -> "Choices":
         vs = variant_configs(config)
 
-        def options(values):
-            return tuple(dict.fromkeys(values))
-
-        return cls(
-            td_target=options(v.algo for v in vs),
-            use_target=options(v.target_update != "none" for v in vs),
-            eps_per_episode=options(v.eps_decay_unit == "episode" for v in vs),
-        )
+        return cls(**{f.selector: tuple(dict.fromkeys(f.option(v) for v in vs)) for f in SELECTORS})
 
 
 class Agent(NamedTuple):

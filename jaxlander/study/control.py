@@ -14,7 +14,7 @@ import os
 import time
 from pathlib import Path
 
-from jaxlander.config import Config, Execution
+from jaxlander.config import Config, Execution, check_run
 from jaxlander.errors import AlreadyFinished, UsageError
 from jaxlander.runtime import rundir
 from jaxlander.runtime.shards import Study, create, open_study, split
@@ -33,6 +33,7 @@ def run(config: Config, shards: int, out=None, launcher: str = "local", executio
     Raises StudyFailed (a shard failed; the others are kept), StudyInterrupted (a stop signal; every
     shard checkpointed: `resume(out)` continues), ConfigError/UsageError before anything is written."""
     how = _check(Launch(launcher, **launch), execution)
+    check_run(config, execution)  # the shards check it again, each with its own run directory's layout
     split(config, shards)  # a bad count: one line before anything is written
     out = Path(out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S")))
     rundir.check_creatable(out)
