@@ -22,10 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxlander.runtime import checkpoint
 from jaxlander import Population, make_agent
 from jaxlander.config import preset
 from jaxlander.envs.vector import check_env
+from jaxlander.runtime import checkpoint
 
 
 def main():

@@ -39,11 +39,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxlander.config import preset
 from jaxlander.envs import envworker
+from jaxlander.envs.vector import check_env, make_vector_env
 from jaxlander.learn.agent import make_agent
 from jaxlander.population.vmapped import Population, host_rows
-from jaxlander.config import preset
-from jaxlander.envs.vector import check_env, make_vector_env
 from jaxlander.replay.buffer import Transition
 
 SETTINGS = {

@@ -28,7 +28,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from reproduce_report import episodes_to_solve, iqm_ci, parse_seeds
 
 ROOT = Path(__file__).resolve().parent

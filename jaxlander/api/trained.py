@@ -20,11 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxlander.runtime import checkpoint
-from jaxlander.runtime import shards
 from jaxlander.config import members
-from jaxlander.runtime.evaluation import best_params
 from jaxlander.errors import PolicyError
+from jaxlander.runtime import checkpoint, shards
+from jaxlander.runtime.evaluation import best_params
 
 PARAMS = ("best", "final")
 

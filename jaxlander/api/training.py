@@ -15,15 +15,15 @@ import jax
 
 from jaxlander.config import Config, ConfigError, Execution, check_run
 from jaxlander.config.execution import split_legacy
+from jaxlander.envs.vector import check_env
 from jaxlander.errors import AlreadyFinished, TrainingError, warn
 from jaxlander.learn import precision
 from jaxlander.runtime import checkpoint, rundir, tracking
 from jaxlander.runtime.loop import TrainResult, _Run
 from jaxlander.runtime.rundir import prepare_run_dir
-from jaxlander.envs.vector import check_env
 from jaxlander.system import memory
 from jaxlander.system.compile_cache import apply as apply_compile_cache
-from jaxlander.system.placement import claimed, default_pin_cpu, plan, pinned_to
+from jaxlander.system.placement import claimed, default_pin_cpu, pinned_to, plan
 
 EXECUTION_FILE = "execution.json"
 

@@ -16,11 +16,18 @@ from pathlib import Path
 from jaxlander import study
 from jaxlander.api.plot import plot_runs
 from jaxlander.api.trained import load_policies
-from jaxlander.api.training import out_of_memory_is_one_line, resume, train as train_run
+from jaxlander.api.training import out_of_memory_is_one_line, resume
+from jaxlander.api.training import train as train_run
 from jaxlander.api.video import DEFAULT_EVERY, VideoRecorder
 from jaxlander.cli.parser import (
-    check_same_config, check_study_flags, check_video_flags, config_from_args,
-    execution_from_args, is_study, launch_from_args, tracking_from_args,
+    check_same_config,
+    check_study_flags,
+    check_video_flags,
+    config_from_args,
+    execution_from_args,
+    is_study,
+    launch_from_args,
+    tracking_from_args,
 )
 from jaxlander.config import Config, validate
 from jaxlander.config.files import to_toml

@@ -12,7 +12,16 @@ import typing
 from pathlib import Path
 
 from jaxlander.config import (
-    PRESET_NAMES, VARIABLE_FIELDS, Config, ConfigError, Execution, field_docs, grid, preset, validate, variant_configs,
+    PRESET_NAMES,
+    VARIABLE_FIELDS,
+    Config,
+    ConfigError,
+    Execution,
+    field_docs,
+    grid,
+    preset,
+    validate,
+    variant_configs,
 )
 from jaxlander.config.execution import DEFAULTS, RUN_FIELDS
 from jaxlander.config.files import read_config_file

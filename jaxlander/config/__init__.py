@@ -2,12 +2,32 @@
 executes (`Execution`). Nothing here imports JAX, so the CLI parses and validates before it starts."""
 
 from jaxlander.config.choices import (
-    ALGOS, EPS_DECAY_UNITS, EPS_SCHEDULES, LOSSES, PARAMS, PER_AGENT, PRECISIONS, PRESET_NAMES, SOLVED_BY,
-    TARGET_UPDATES, VARIABLE_FIELDS, relevant,
+    ALGOS,
+    EPS_DECAY_UNITS,
+    EPS_SCHEDULES,
+    LOSSES,
+    PARAMS,
+    PER_AGENT,
+    PRECISIONS,
+    PRESET_NAMES,
+    SOLVED_BY,
+    TARGET_UPDATES,
+    VARIABLE_FIELDS,
+    relevant,
 )
 from jaxlander.config.execution import Execution
 from jaxlander.config.experiment import (
-    FAST_EVALUATION, Config, check_run, describe, field_docs, grid, members, preset, validate, variant_configs, varied,
+    FAST_EVALUATION,
+    Config,
+    check_run,
+    describe,
+    field_docs,
+    grid,
+    members,
+    preset,
+    validate,
+    variant_configs,
+    varied,
 )
 from jaxlander.errors import ConfigError
 

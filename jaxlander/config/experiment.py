@@ -9,16 +9,15 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
+import itertools
 import textwrap
 from dataclasses import dataclass
-import itertools
 from typing import Any, Literal, Optional, Tuple
 
 from jaxlander.config.choices import ALGOS, PRESET_NAMES, VARIABLE_FIELDS, relevant
 from jaxlander.config.execution import Execution, split_legacy
 from jaxlander.config.rules import check_one
 from jaxlander.errors import ConfigError
-
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,15 @@ from __future__ import annotations
 import math
 
 from jaxlander.config.choices import (
-    ALGOS, EPS_DECAY_UNITS, EPS_SCHEDULES, LOSSES, PARAMS, PRECISIONS, PRESET_NAMES, SOLVED_BY, TARGET_UPDATES,
+    ALGOS,
+    EPS_DECAY_UNITS,
+    EPS_SCHEDULES,
+    LOSSES,
+    PARAMS,
+    PRECISIONS,
+    PRESET_NAMES,
+    SOLVED_BY,
+    TARGET_UPDATES,
 )
 from jaxlander.errors import ConfigError
 

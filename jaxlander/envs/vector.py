@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
-from jaxlander.errors import EnvError
-from jaxlander.errors import SubEnvError
+
+from jaxlander.errors import EnvError, SubEnvError
 
 
 @dataclass(frozen=True)

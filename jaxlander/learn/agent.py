@@ -21,10 +21,10 @@ import optax
 from flax import struct
 from jax.flatten_util import ravel_pytree
 
-from jaxlander.learn import losses, nstep, per, exploration, precision
 from jaxlander import replay
 from jaxlander.config import Config, variant_configs
 from jaxlander.config.choices import SELECTORS
+from jaxlander.learn import exploration, losses, nstep, per, precision
 from jaxlander.learn.networks import QNetwork
 
 

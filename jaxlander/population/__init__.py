@@ -2,9 +2,9 @@
 
 from jaxlander.population.vmapped import (
     LEARN_FIELDS,
+    STEP_FIELDS,
     Outputs,
     Population,
-    STEP_FIELDS,
     agent_sharding,
     host_rows,
     member,

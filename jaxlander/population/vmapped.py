@@ -28,11 +28,11 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxlander import replay
 from jaxlander.learn.agent import Agent, AgentState, HParams, hparams
 from jaxlander.population.packing import Packer
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 STEP_FIELDS = ("epsilon", "loss", "q_mean", "learned", "finite", "grad_steps")
 LEARN_FIELDS = STEP_FIELDS[1:]  # what the overlapped schedule's `train` call reports

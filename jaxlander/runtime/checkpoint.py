@@ -33,13 +33,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxlander.learn.agent import Agent, AgentState, make_agent
-from jaxlander.learn.losses import TD_TARGETS, td_target_id
 from jaxlander.config import Config, members
 from jaxlander.envs.vector import EnvSpec
+from jaxlander.errors import CheckpointError, CheckpointSaveError
+from jaxlander.learn.agent import Agent, AgentState, make_agent
+from jaxlander.learn.losses import TD_TARGETS, td_target_id
 from jaxlander.population.vmapped import Population
-from jaxlander.errors import CheckpointError
-from jaxlander.errors import CheckpointSaveError
 
 # 4: per-agent TD target ids (losses.TD_TARGETS) replaced the Double-DQN flag in the agent state.
 # 5: evaluation during training: records gain their evaluations; host.npz the best params and the

@@ -27,8 +27,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxlander.runtime.rollout import evaluate, make_eval_act
 from jaxlander.runtime.records import StopRules, mark_solved
+from jaxlander.runtime.rollout import evaluate, make_eval_act
 
 STREAM = 1000  # evaluation k of an agent resets its envs from stream STREAM + k (training is 0, the final 1)
 BEST = "best_params."  # host-array key prefix of the best params' leaves

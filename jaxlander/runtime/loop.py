@@ -24,20 +24,20 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxlander.runtime import checkpoint, tracking
-from jaxlander.envs import workerpool
-from jaxlander.learn.agent import AgentState, make_agent
-from jaxlander.runtime.callbacks import EpisodeView, RunView, notify
 from jaxlander.config import Config, Execution, members, varied
+from jaxlander.envs import workerpool
 from jaxlander.envs.vector import EnvSpec, failed_sub_env, make_vector_env, snapshot
 from jaxlander.errors import Interrupted, TrainingError, warn
-from jaxlander.runtime.evaluation import Evaluation
-from jaxlander.system.placement import split_threads
+from jaxlander.learn.agent import AgentState, make_agent
 from jaxlander.population.vmapped import Population
+from jaxlander.runtime import checkpoint, tracking
+from jaxlander.runtime.callbacks import EpisodeView, RunView, notify
+from jaxlander.runtime.evaluation import Evaluation
 from jaxlander.runtime.records import AgentRecord, StopRules, account, freeze, summary
 from jaxlander.runtime.runlog import CsvSink, ProgressBar, RunLog, write_summary
 from jaxlander.runtime.schedule import Clock, Schedule
 from jaxlander.runtime.slots import EnvStep, Slots
+from jaxlander.system.placement import split_threads
 
 # Every agent is evaluated on the same seeded episodes, whatever population it trained in.
 EVAL_SEED = 10_000

@@ -9,10 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxlander.learn import exploration
-from jaxlander.population.vmapped import Population
 from jaxlander.envs.vector import EnvSpec, env_seeds, make_vector_env
 from jaxlander.errors import MissingDependency
+from jaxlander.learn import exploration
+from jaxlander.population.vmapped import Population
 
 EVAL_ENVS_PER_AGENT = 10
 

@@ -18,8 +18,8 @@ from typing import Protocol
 
 import numpy as np
 
-from jaxlander.runtime.records import varied_values
 from jaxlander.errors import LogError
+from jaxlander.runtime.records import varied_values
 
 EPISODE_COLUMNS = ["agent", "seed", "episode", "env_steps", "return", "length", "epsilon", "wall_s"]
 METRIC_COLUMNS = ["agent", "seed", "env_steps", "grad_steps", "loss", "q_mean", "epsilon", "env_steps_per_s",

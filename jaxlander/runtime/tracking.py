@@ -58,9 +58,9 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxlander.errors import TrackingError
 from jaxlander.runtime import runlog, tracked
 from jaxlander.runtime.records import varied_values
-from jaxlander.errors import TrackingError
 
 TRACKERS = ("tensorboard", "wandb")
 SETTINGS_FILE = "tracking.json"

@@ -27,6 +27,7 @@ from jaxlander.runtime import shards
 from jaxlander.study.options import Launch
 from jaxlander.system import cores
 
+
 def shard_argv(study: shards.Study, i: int, cpus: int, execution: Execution) -> list:
     """The `jaxlander train` arguments that start or continue shard i in a process of its own."""
     extra = [f for f, on in (("--no-env-worker", not execution.env_worker), ("--no-pin-cpu", not execution.pin_cpu),

@@ -22,9 +22,9 @@ import json
 import os
 from pathlib import Path
 
+from jaxlander.errors import MergeError
 from jaxlander.runtime.runlog import EVAL_LOG, LOG_FILES, write_summary
 from jaxlander.runtime.shards import Study, open_study
-from jaxlander.errors import MergeError
 
 ADDED = ("env_steps", "compile_s", "env_steps_per_s", "peak_training_agents", "env_workers")
 PER_SHARD = ("wall_s", "compile_s", "env_steps", "env_steps_per_s", "peak_training_agents", "devices",

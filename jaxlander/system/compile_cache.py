@@ -44,10 +44,10 @@ import re
 import tempfile
 import threading
 import time
-
-from jaxlander.errors import warn
 import warnings
 from pathlib import Path
+
+from jaxlander.errors import warn
 
 ENV_DIR = "JAX_COMPILATION_CACHE_DIR"
 ENV_MIN_COMPILE_S = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"

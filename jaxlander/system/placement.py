@@ -31,10 +31,10 @@ import os
 import threading
 from dataclasses import dataclass
 
-from jaxlander.system import cores
-from jaxlander.envs import envworker
 from jaxlander.config import Config, ConfigError, Execution, members
+from jaxlander.envs import envworker
 from jaxlander.errors import warn
+from jaxlander.system import cores
 
 
 def default_pin_cpu(env_worker: bool = True):
@@ -47,9 +47,8 @@ def backend() -> str:
     """"cpu" or "gpu"/"tpu": the backend JAX will use, found without starting it where possible
     (starting it creates the threads pinning must reach): JAX_PLATFORMS, else an installed CUDA
     or ROCm plugin with a device node present."""
-    from jax._src import xla_bridge
-
     import jax
+    from jax._src import xla_bridge
 
     if xla_bridge.backends_are_initialized():
         return jax.default_backend()
