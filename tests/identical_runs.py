@@ -11,7 +11,9 @@ recorded later on the same kind of machine, whose runs still match the set bit f
 
 `train` reads each case's config from SET/<case>/config.json (so a retuned preset cannot move it),
 trains it into OUT/runs/<case> and copies the logs to OUT/<case>/. It imports only `Config.from_dict`
-and `train`, which 6986649 has too, so it runs under that tree as well (`PYTHONPATH=<tree>`).
+and `train`, which 6986649 has too, so it runs under that tree as well (`PYTHONPATH=<tree>`). Where
+the tree has `Execution` (today's), the run-layout keys of config.json (checkpoint cadence and
+retention, compaction, ...) are given as one, so each case checkpoints as 6986649 did.
 
 Making fixtures for a new kind of machine (another ISA, ARM, another jax/jaxlib): on that machine, in
 a clone with history, run `python tests/identical_runs.py make NAME` (NAME says the machine, e.g.
@@ -44,11 +46,20 @@ def train_cases(fixture_set: Path, out: Path) -> None:
     import jaxlander  # the names both trees export (6986649 has no subpackages)
 
     Config, train = jaxlander.Config, jaxlander.train
+    try:  # today's tree: the run layout is an Execution's, not the config's
+        from jaxlander.config import Execution
+        from jaxlander.config.execution import split_legacy
+    except ImportError:  # 6986649: config.json's keys are all the config's
+        Execution = None
 
     for name in CASES:
-        config = Config.from_dict(json.loads((fixture_set / name / "config.json").read_text()))
+        saved = json.loads((fixture_set / name / "config.json").read_text())
         run = out / "runs" / name
-        train(config, out=run)
+        if Execution is None:
+            train(Config.from_dict(saved), out=run)
+        else:
+            fields, layout = split_legacy(saved)
+            train(Config.from_dict(fields), out=run, execution=Execution(**layout))
         (out / name).mkdir(parents=True, exist_ok=True)
         for f in LOGS:
             shutil.copy(run / f, out / name / f)

@@ -8,6 +8,7 @@ import pytest
 
 from jaxlander import Callback
 from jaxlander.api.training import resume, train
+from jaxlander.config import Execution
 
 from support import pinned_config
 from test_resume import assert_same_run, rewind
@@ -15,7 +16,8 @@ from test_resume import assert_same_run, rewind
 pytestmark = pytest.mark.slow  # each test trains a run
 
 CFG = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
-                    seeds=(0, 1), total_steps=1200, log_every=300, checkpoint_every=300, keep_checkpoints=20)
+                    seeds=(0, 1), total_steps=1200, log_every=300)
+CHECKPOINTS = Execution(checkpoint_every=300, keep_checkpoints=20)
 
 
 class Recorder(Callback):
@@ -34,7 +36,7 @@ class Recorder(Callback):
 
 def test_hooks_see_what_the_logs_hold(tmp_path):
     rec = Recorder()
-    result = train(CFG, out=tmp_path / "run", callbacks=[rec])
+    result = train(CFG, out=tmp_path / "run", callbacks=[rec], execution=CHECKPOINTS)
     with open(tmp_path / "run" / "episodes.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert [(e.agent, e.episode, e.env_steps, f"{e.ret:.3f}") for e in rec.episodes] == [
@@ -66,16 +68,17 @@ class StopAgentAfter(Callback):
 
 
 def test_a_callback_stops_one_agent_and_the_other_trains_on(tmp_path):
-    result = train(CFG, out=tmp_path / "run", callbacks=[StopAgentAfter(agent=1, episodes=5)])
+    result = train(CFG, out=tmp_path / "run", callbacks=[StopAgentAfter(agent=1, episodes=5)], execution=CHECKPOINTS)
     a0, a1 = result.summary["agents"]
     assert a1["episodes"] == 5 and a1["env_steps"] < CFG.total_steps
     assert a0["env_steps"] == CFG.total_steps
-    alone = train(CFG.replace(seeds=(0, 1)))
+    alone = train(CFG.replace(seeds=(0, 1)), execution=CHECKPOINTS)
     assert result.agents[0].returns == alone.agents[0].returns  # stopping one agent changes nothing else
 
 
 def test_a_callback_stops_the_run_which_still_finishes(tmp_path):
-    result = train(CFG, out=tmp_path / "run", callbacks=[StopAgentAfter(agent=-1, episodes=0, run_steps=1200)])
+    result = train(CFG, out=tmp_path / "run", callbacks=[StopAgentAfter(agent=-1, episodes=0, run_steps=1200)],
+                   execution=CHECKPOINTS)
     assert [a["env_steps"] for a in result.summary["agents"]] == [600, 600]
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["env_steps"] == 1200
 
@@ -83,7 +86,7 @@ def test_a_callback_stops_the_run_which_still_finishes(tmp_path):
 def test_a_run_stopped_by_a_callback_resumes_exactly(tmp_path):
     """Resumed from a checkpoint before the callback stopped agent 1, and from one after."""
     stop = StopAgentAfter(agent=1, episodes=20)
-    result = train(CFG, out=tmp_path / "run", callbacks=[stop])
+    result = train(CFG, out=tmp_path / "run", callbacks=[stop], execution=CHECKPOINTS)
     stopped_at = result.summary["agents"][1]["env_steps"]
     assert 300 < stopped_at < 900
     for keep in (300, 900):
@@ -100,4 +103,4 @@ def test_views_are_read_only(tmp_path):
             with pytest.raises(AttributeError):
                 run.agents[0].env_steps = 0
 
-    train(CFG.replace(total_steps=300), callbacks=[Meddler()])
+    train(CFG.replace(total_steps=300), callbacks=[Meddler()], execution=CHECKPOINTS)

@@ -131,10 +131,11 @@ def test_a_log_shorter_than_its_checkpoint_is_one_line_exit_2(tmp_path, capsys):
     from test_resume import rewind
 
     from jaxlander.api.training import train
+    from jaxlander.config import Execution
 
     cfg = pinned_config(buffer_size=500, learning_starts=50, batch_size=16, hidden=(8,), total_steps=600,
-                        checkpoint_every=200, keep_checkpoints=10, log_every=200)
-    train(cfg, out=tmp_path / "run")
+                        log_every=200)
+    train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=200, keep_checkpoints=10))
     rewind(tmp_path / "run", tmp_path / "copy", keep_step=400)
     (tmp_path / "copy" / "episodes.csv").write_text("agent,seed\n")
     code = cli.main(["train", "--resume", str(tmp_path / "copy"), "--no-progress", "--no-pin-cpu"])

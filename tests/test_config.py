@@ -4,7 +4,8 @@ import dataclasses
 
 import pytest
 
-from jaxlander.config import FAST_EVALUATION, Config, ConfigError, field_docs, preset, validate
+from jaxlander.config import FAST_EVALUATION, Config, ConfigError, Execution, field_docs, preset, validate
+from jaxlander.config.execution import DEFAULTS, RUN_FIELDS
 
 from support import pinned_config
 
@@ -32,8 +33,6 @@ BAD = [
     pytest.param(dict(eval_episodes=-1), "--eval-episodes", id="eval-negative"),
     pytest.param(dict(max_live=-1), "--max-live", id="max-live-negative"),
     pytest.param(dict(loss="l1"), "--loss", id="unknown-loss"),
-    pytest.param(dict(env_workers=-1), "--env-workers", id="env-workers-negative"),
-    pytest.param(dict(devices=-1), "--devices", id="devices-negative"),
     pytest.param(dict(precision="float16"), "--precision", id="unknown-precision"),
     pytest.param(dict(algo="sarsa"), "--algo", id="unknown-algo"),
     pytest.param(dict(n_step=0), "--n-step must be >= 1", id="n-step-0"),
@@ -52,6 +51,41 @@ def test_validation_errors(changes, fragment):
     msg = str(info.value)
     assert fragment in msg
     assert "\n" not in msg
+
+
+# The run-layout fields are an Execution's (config/execution.py), checked when it is resolved.
+EXECUTION_BAD = [
+    pytest.param(dict(env_workers=-1), "--env-workers", id="env-workers-negative"),
+    pytest.param(dict(devices=-1), "--devices", id="devices-negative"),
+    pytest.param(dict(checkpoint_every=-1), "--checkpoint-every", id="checkpoint-every-negative"),
+    pytest.param(dict(env_step_timeout=0.0), "--env-step-timeout", id="env-step-timeout-0"),
+    pytest.param(dict(keep_checkpoints=0), "--keep-checkpoints", id="keep-checkpoints-0"),
+]
+
+
+@pytest.mark.parametrize("changes, fragment", EXECUTION_BAD)
+def test_execution_validation_errors(changes, fragment):
+    with pytest.raises(ConfigError) as info:
+        Execution(**changes).resolved()
+    msg = str(info.value)
+    assert fragment in msg
+    assert "\n" not in msg
+
+
+def test_execution_resolves_chosen_then_saved_then_defaults():
+    assert Execution().resolved().run_fields() == DEFAULTS
+    saved = dict(DEFAULTS, env_workers=1, checkpoint_every=300)
+    got = Execution(env_workers=2).resolved(saved).run_fields()
+    assert got == dict(DEFAULTS, env_workers=2, checkpoint_every=300)
+
+
+def test_run_layout_fields_are_no_config_fields():
+    """They moved to Execution: Config refuses them, and an old config.json holding them still loads."""
+    for name in RUN_FIELDS:
+        with pytest.raises(TypeError):
+            pinned_config().replace(**{name: DEFAULTS[name]})
+    c = pinned_config()
+    assert Config.from_dict(dict(c.to_dict(), **DEFAULTS)) == c
 
 
 @pytest.mark.parametrize(

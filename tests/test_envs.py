@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxlander import envs, replay
-from jaxlander.config import Config
+from jaxlander.config import Config, Execution
 from jaxlander.api.training import train
 
 from support import pinned_config
@@ -125,7 +125,7 @@ def test_no_transition_spans_an_autoreset_boundary(num_envs, overlap, tmp_path):
 @pytest.mark.slow
 def test_async_envs_give_the_same_run():
     cfg = small_config(num_envs=2, total_steps=60)
-    sync, asyn = train(cfg), train(cfg.replace(async_envs=True))
+    sync, asyn = train(cfg), train(cfg, execution=Execution(async_envs=True))
     # 30 steps per sub-env: episodes of 5, 7, 5, 7, 5 (29 steps), in lockstep.
     assert asyn.agents[0].returns == sync.agents[0].returns == [5.0, 5.0, 7.0, 7.0] * 2 + [5.0, 5.0]
     np.testing.assert_array_equal(np.asarray(asyn.state.buffer.rows), np.asarray(sync.state.buffer.rows))

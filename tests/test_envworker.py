@@ -15,7 +15,7 @@ import pytest
 import fake_envs
 from jaxlander.runtime import checkpoint
 from jaxlander.envs import envworker
-from jaxlander.config import ConfigError
+from jaxlander.config import ConfigError, Execution
 from jaxlander.envs.vector import SubEnvError, env_seeds, failed_sub_env, make_vector_env, restore, snapshot
 from jaxlander.errors import TrainingError
 from jaxlander.api.training import train
@@ -86,9 +86,9 @@ def test_a_dead_child_is_an_error_not_a_hang():
 
 def test_training_with_the_worker_equals_training_in_process(tmp_path):
     cfg = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
-                        seeds=(0, 1), num_envs=2, total_steps=1500, checkpoint_every=600)
-    a = train(cfg, out=tmp_path / "a", pin_cpu=True)
-    b = train(cfg, out=tmp_path / "b", pin_cpu="worker")
+                        seeds=(0, 1), num_envs=2, total_steps=1500)
+    a = train(cfg, out=tmp_path / "a", execution=Execution(checkpoint_every=600, pin_cpu=True))
+    b = train(cfg, out=tmp_path / "b", execution=Execution(checkpoint_every=600, pin_cpu="worker"))
     for ra, rb in zip(a.agents, b.agents):
         assert ra.returns == rb.returns and ra.env_steps == rb.env_steps and len(ra.returns) > 10
     np.testing.assert_array_equal(np.asarray(a.state.params), np.asarray(b.state.params))
@@ -96,16 +96,16 @@ def test_training_with_the_worker_equals_training_in_process(tmp_path):
 
 
 def test_the_worker_cannot_be_combined_with_async_envs():
-    cfg = pinned_config(env_id="CartPole-v1", async_envs=True, total_steps=100)
+    cfg = pinned_config(env_id="CartPole-v1", total_steps=100)
     with pytest.raises(ConfigError, match="cannot be combined with --async-envs"):
-        train(cfg, pin_cpu="worker")
+        train(cfg, execution=Execution(async_envs=True, pin_cpu="worker"))
 
 
 def test_an_env_crash_through_the_worker_is_a_training_error(tmp_path):
     cfg = pinned_config(env_id=f"fake_envs:{fake_envs.CRASH_ID}", buffer_size=2000, hidden=(16,), seeds=(5,),
-                        total_steps=5000, checkpoint_every=100)
+                        total_steps=5000)
     with pytest.raises(TrainingError, match=r"of agent 0 \(seed 5\) .* failed: sub-env 0 .*last checkpoint is kept"):
-        train(cfg, out=tmp_path / "run", pin_cpu="worker")
+        train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=100, pin_cpu="worker"))
 
 
 def test_resume_with_the_worker_equals_the_uninterrupted_in_process_run(tmp_path):
@@ -115,9 +115,10 @@ def test_resume_with_the_worker_equals_the_uninterrupted_in_process_run(tmp_path
 
     from jaxlander.api.training import resume
     cfg = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
-                        seeds=(0, 1), total_steps=1500, checkpoint_every=300, keep_checkpoints=10)
-    train(cfg, out=tmp_path / "ref", pin_cpu=True)
-    train(cfg, out=tmp_path / "worker", pin_cpu="worker")
+                        seeds=(0, 1), total_steps=1500)
+    checkpoints = Execution(checkpoint_every=300, keep_checkpoints=10)
+    train(cfg, out=tmp_path / "ref", execution=checkpoints.replace(pin_cpu=True))
+    train(cfg, out=tmp_path / "worker", execution=checkpoints.replace(pin_cpu="worker"))
     assert_same_run(tmp_path / "ref", tmp_path / "worker")
     from jaxlander.runtime import checkpoint
     ref_ckpts, wk_ckpts = (checkpoint.checkpoints(tmp_path / r) for r in ("ref", "worker"))
@@ -151,10 +152,10 @@ def test_a_stuck_env_in_training_is_a_training_error_naming_agent_and_seed(tmp_p
     """Agent 1's env (seed 5: its env seed is odd, agent 0's is even) hangs: the error names it."""
     assert [s % 2 for s in env_seeds([4, 5], 1)] == [0, 1]
     cfg = pinned_config(env_id=f"fake_envs:{fake_envs.HANG_ID}", buffer_size=2000, hidden=(16,), seeds=(4, 5),
-                        total_steps=5000, checkpoint_every=100).replace(env_step_timeout=1.0)
+                        total_steps=5000)
     t = time.perf_counter()
     with pytest.raises(TrainingError) as err:
-        train(cfg, out=tmp_path / "run", pin_cpu="worker")
+        train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=100, env_step_timeout=1.0, pin_cpu="worker"))
     assert time.perf_counter() - t < 60
     assert re.fullmatch(rf"env fake_envs:{re.escape(fake_envs.HANG_ID)} of agent 1 \(seed 5\) at its env step "
                         rf"{fake_envs.HANG_AT - 1} failed: sub-env 1 \(.*\) did not finish a step within 1 s "

@@ -12,7 +12,7 @@ import pytest
 import jaxlander
 from jaxlander.runtime import checkpoint, evaluation
 from jaxlander import cli
-from jaxlander.config import ConfigError, validate
+from jaxlander.config import ConfigError, Execution, validate
 from jaxlander.runtime.rollout import evaluate_policies
 from jaxlander.runtime.evaluation import Evaluation, best_params
 from jaxlander.runtime.records import AgentRecord
@@ -27,8 +27,9 @@ from test_resume import assert_same_run, read_rows, rewind, without
 
 EVERY = 300
 BASE = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16, 16), seeds=(0, 1, 2),
-                     total_steps=1200, log_every=300, checkpoint_every=EVERY, keep_checkpoints=100, eval_episodes=3)
+                     total_steps=1200, log_every=300, eval_episodes=3)
 WITH_EVAL = BASE.replace(eval_every=EVERY, eval_during_episodes=2)
+CHECKPOINTS = Execution(checkpoint_every=EVERY, keep_checkpoints=100)
 
 
 @pytest.fixture(scope="module")
@@ -42,10 +43,10 @@ def runs(tmp_path_factory):
         calls.append(jax.tree.leaves(params)[0].shape[0])
         return real(population, params, *args, **kw)
 
-    train(BASE, out=out / "off")
+    train(BASE, out=out / "off", execution=CHECKPOINTS)
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(evaluation, "evaluate", counting)
-        result = train(WITH_EVAL, out=out / "on")
+        result = train(WITH_EVAL, out=out / "on", execution=CHECKPOINTS)
     return out / "off", out / "on", result, calls
 
 
@@ -105,8 +106,8 @@ def test_summary_and_the_best_params(runs):
 
 @pytest.mark.slow
 def test_resume_keeps_evals_and_best_params_exactly(tmp_path):
-    cfg = WITH_EVAL.replace(seeds=(0, 1), checkpoint_every=250)  # checkpoints between evaluations
-    train(cfg, out=tmp_path / "run")
+    cfg = WITH_EVAL.replace(seeds=(0, 1))
+    train(cfg, out=tmp_path / "run", execution=CHECKPOINTS.replace(checkpoint_every=250))  # checkpoints between evaluations
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
     for step in (steps[1], steps[-2]):  # 500 (one evaluation done), 1000 (three)
         copy = tmp_path / f"copy-{step}"
@@ -172,7 +173,7 @@ def test_eval_starts_skips_the_early_evaluations_and_keeps_the_later_ones_exactl
     """--eval-starts 500 with --eval-every 300: the first evaluation is at 600, and the ones at 600,
     900 and 1200 are those of the run that evaluated from 300 (the same start states), as is training."""
     _, on, _, _ = runs
-    train(WITH_EVAL.replace(eval_starts=500), out=tmp_path / "late")
+    train(WITH_EVAL.replace(eval_starts=500), out=tmp_path / "late", execution=CHECKPOINTS)
     late = without(read_rows(tmp_path / "late", "evals.csv"), "wall_s")
     assert late == without([r for r in read_rows(on, "evals.csv") if int(r["env_steps"]) >= 600], "wall_s")
     assert sorted({int(r["env_steps"]) for r in late}) == [600, 900, 1200]

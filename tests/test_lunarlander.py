@@ -12,6 +12,7 @@ import pytest
 
 from jaxlander.runtime import checkpoint
 from jaxlander import envs, resume, train
+from jaxlander.config import Execution
 
 from support import pinned_config
 from test_resume import assert_same_run, rewind
@@ -83,13 +84,13 @@ def test_mid_episode_snapshot_restores_bitwise_in_a_new_process():
 # Train, then resume from step 1200 of 1600: 6 s on an idle 2-core machine, 10-16 s while it is shared
 # (most of it compiling), so marked slow.
 RUN = pinned_config(env_id=ENV_ID, buffer_size=2000, hidden=(16,), batch_size=32, learning_starts=200,
-                    target_period=100, total_steps=1600, checkpoint_every=400, keep_checkpoints=100, log_every=400,
-                    eval_episodes=1, seeds=(0,))
+                    target_period=100, total_steps=1600, log_every=400, eval_episodes=1, seeds=(0,))
+CHECKPOINTS = Execution(checkpoint_every=400, keep_checkpoints=100)
 
 
 def test_resume_from_a_mid_episode_checkpoint_equals_the_uninterrupted_run(tmp_path):
     run = tmp_path / "run"
-    train(RUN, out=run)
+    train(RUN, out=run, execution=CHECKPOINTS)
     ckpts = sorted(checkpoint.checkpoints(run), key=lambda c: int(c.name.split("-")[1]))
     middle = ckpts[len(ckpts) // 2]
     (snap,) = checkpoint.load(middle).host["envs"]

@@ -5,7 +5,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxlander.config import ConfigError, members, validate, varied
+from jaxlander.config import ConfigError, Execution, members, validate, varied
 from jaxlander.api.training import train
 from support import assert_same_agent_to_float_tolerance, pinned_config
 
@@ -107,7 +107,7 @@ def test_compaction_keeps_every_agents_results():
     differently for a different number of agents."""
     cfg = BASE.replace(seeds=(0, 1, 2, 3, 4), total_steps=4000, max_episodes=60,
                        variants=((("lr", 1e-3),), (("lr", 3e-3),)))
-    a, b = train(cfg.replace(compact=True)), train(cfg.replace(compact=False))
+    a, b = train(cfg, execution=Execution(compact=True)), train(cfg, execution=Execution(compact=False))
     steps = [r.env_steps for r in a.agents]
     assert sum(s < 4000 for s in steps) >= 6  # most stopped early, so compaction happened
     for ra, rb in zip(a.agents, b.agents):
@@ -127,10 +127,11 @@ def test_max_live_starts_waiting_agents_in_freed_slots_as_they_would_train_alone
     one that stopped, from its own initial state and freshly seeded envs. Every agent's actions,
     returns, replay rows and counters are bitwise those of the run with all 6 at once; params agree
     to float tolerance (XLA's batched matmul rounds differently for 2 agents than for 6)."""
-    cfg = BASE.replace(seeds=(0, 1, 2), total_steps=1500, max_episodes=40, compact=False,
+    cfg = BASE.replace(seeds=(0, 1, 2), total_steps=1500, max_episodes=40,
                        variants=((("lr", 1e-3),), (("lr", 3e-3), ("target_update", "soft"))))
-    capped = train(cfg.replace(max_live=2), out=tmp_path / "capped")
-    full = train(cfg)
+    uncompacted = Execution(compact=False)
+    capped = train(cfg.replace(max_live=2), out=tmp_path / "capped", execution=uncompacted)
+    full = train(cfg, execution=uncompacted)
     for ra, rb in zip(capped.agents, full.agents):
         assert len(ra.returns) > 10 and ra.returns == rb.returns and ra.env_steps == rb.env_steps
     for name in ("buffer", "key", "env_steps", "grad_steps", "episodes", "hp"):
@@ -154,7 +155,7 @@ def test_compaction_works_with_every_env_placement(placement):
         pytest.skip("the env worker needs x86-64 and 2 cores")
     cfg = BASE.replace(seeds=(0, 1, 2), total_steps=2500, max_episodes=40, variants=((("lr", 1e-3),), (("lr", 3e-3),)))
     inproc = train(cfg)
-    other = train(cfg.replace(async_envs=True)) if placement == "async" else train(cfg, pin_cpu="worker")
+    other = train(cfg, execution=Execution(async_envs=True)) if placement == "async" else train(cfg, pin_cpu="worker")
     steps = [r.env_steps for r in inproc.agents]
     assert sum(s < 2500 for s in steps) >= 4  # most stopped early: the program of 6 was compacted
     for ra, rb in zip(inproc.agents, other.agents):

@@ -14,6 +14,7 @@ from jaxlander.replay import sumtree
 from jaxlander.learn.agent import make_agent
 from jaxlander.population.vmapped import Population
 from jaxlander.api.training import train
+from jaxlander.config import Execution
 
 from support import pinned_config
 from test_replay import OBS_DIM, transitions
@@ -125,8 +126,8 @@ def test_learning_steps_set_each_sampled_rows_priority_from_its_td_error():
 @pytest.mark.slow
 def test_a_checkpoint_restores_the_priorities_exactly(tmp_path):
     cfg = pinned_config(prioritized=True, buffer_size=600, learning_starts=100, batch_size=16, hidden=(8,),
-                        num_envs=2, updates_per_step=2, total_steps=400, seeds=(0, 1), checkpoint_every=200)
-    result = train(cfg, out=tmp_path / "run")
+                        num_envs=2, updates_per_step=2, total_steps=400, seeds=(0, 1))
+    result = train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=200))
     loaded = checkpoint.load_latest(tmp_path / "run")
     final = jax.device_get(result.state.buffer)
     assert np.unique(np.asarray(final.tree)[0, 1024:1024 + 400]).size > 100  # learned priorities, not all 1

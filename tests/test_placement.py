@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from jaxlander.config import Execution
 from jaxlander.system import cores, placement
 from jaxlander.envs import envworker
 from support import pinned_config
@@ -31,7 +32,7 @@ def test_a_core_claimed_by_another_process_is_not_picked(claims):
     holder = subprocess.Popen([sys.executable, "-c", _HOLD, str(top)], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == f"[{top}]"
-        plan = placement.plan("worker", pinned_config(num_envs=4), backend_name="cpu")
+        plan = placement.plan("worker", pinned_config(num_envs=4), Execution().resolved(), backend_name="cpu")
         assert plan.learner != top and top not in plan.env_cores
         assert plan.learner in cores.held()
     finally:
@@ -42,7 +43,7 @@ def test_a_core_claimed_by_another_process_is_not_picked(claims):
 
 
 def test_no_pinning_and_no_loop_core_on_a_gpu_backend(claims):
-    plan = placement.plan(True, pinned_config(num_envs=4), backend_name="gpu")
+    plan = placement.plan(True, pinned_config(num_envs=4), Execution().resolved(), backend_name="gpu")
     assert plan.learner is None and plan.env_cores == () and plan.claimed == ()
 
 

@@ -22,6 +22,7 @@ from jaxlander.runtime import checkpoint
 from jaxlander import cli
 from jaxlander.envs import envworker
 from jaxlander.api.training import resume, train
+from jaxlander.config import Execution
 
 import fake_envs
 from support import pinned_config
@@ -31,9 +32,9 @@ pytestmark = pytest.mark.slow  # each test trains and resumes whole runs (CLI pr
 TESTS = Path(__file__).parent
 # A mixed population whose agents stop at different times (so it is compacted mid-run).
 MIXED = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32),
-                      seeds=(0, 1, 2), total_steps=3000, max_episodes=None, log_every=400, checkpoint_every=400,
-                      keep_checkpoints=100, eval_episodes=3,
+                      seeds=(0, 1, 2), total_steps=3000, max_episodes=None, log_every=400, eval_episodes=3,
                       variants=((("lr", 1e-3),), (("lr", 3e-3), ("target_update", "soft")),))
+MIXED_CHECKPOINTS = Execution(checkpoint_every=400, keep_checkpoints=100)
 
 
 def without(rows, *names):
@@ -80,7 +81,7 @@ def reference(tmp_path_factory, request):
     run = tmp_path_factory.mktemp("ref") / "run"
     # Agents stop between ~2000 and 3000 steps: compacted 6 -> 3.
     cfg = MIXED.replace(max_episodes=90, num_envs=num_envs, updates_per_step=updates_per_step)
-    result = train(cfg, out=run)
+    result = train(cfg, out=run, execution=MIXED_CHECKPOINTS)
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(run))
     return run, result, steps
 
@@ -105,9 +106,8 @@ def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(reference, tmp_pa
 
 def test_resume_with_overlap_and_two_envs(tmp_path):
     cfg = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(16,),
-                        num_envs=2, overlap=True, updates_per_step=2, total_steps=2000, checkpoint_every=300,
-                        keep_checkpoints=50, log_every=300)
-    train(cfg, out=tmp_path / "run")
+                        num_envs=2, overlap=True, updates_per_step=2, total_steps=2000, log_every=300)
+    train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=300, keep_checkpoints=50))
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
     rewind(tmp_path / "run", tmp_path / "copy", steps[len(steps) // 2])
     resume(tmp_path / "copy")
@@ -117,9 +117,9 @@ def test_resume_with_overlap_and_two_envs(tmp_path):
 def test_resume_with_prioritized_replay_n_step_returns_and_dueling(tmp_path):
     """The sum tree, the n-step windows and the dueling params resume bit for bit."""
     cfg = pinned_config(env_id="CartPole-v1", buffer_size=3000, learning_starts=100, batch_size=32, hidden=(16,),
-                        num_envs=2, updates_per_step=2, total_steps=1200, checkpoint_every=300, keep_checkpoints=50,
-                        log_every=300, seeds=(0, 1), prioritized=True, n_step=3, dueling=True)
-    train(cfg, out=tmp_path / "run")
+                        num_envs=2, updates_per_step=2, total_steps=1200, log_every=300, seeds=(0, 1),
+                        prioritized=True, n_step=3, dueling=True)
+    train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=300, keep_checkpoints=50))
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
     rewind(tmp_path / "run", tmp_path / "copy", steps[len(steps) // 2])
     resume(tmp_path / "copy")
@@ -132,9 +132,9 @@ def test_resume_with_max_live_equals_the_uninterrupted_run(tmp_path, placement):
     slots, initial states and fresh envs) resume to the same run, in-process and with the worker."""
     if placement == "worker" and not envworker.supported():
         pytest.skip("the env worker needs x86-64 and 2 cores")
-    cfg = MIXED.replace(seeds=(0, 1), max_live=2, max_episodes=40, total_steps=2500, checkpoint_every=200,
-                        eval_episodes=0)
-    result = train(cfg, out=tmp_path / "run", pin_cpu=placement)
+    cfg = MIXED.replace(seeds=(0, 1), max_live=2, max_episodes=40, total_steps=2500, eval_episodes=0)
+    result = train(cfg, out=tmp_path / "run",
+                   execution=MIXED_CHECKPOINTS.replace(checkpoint_every=200, pin_cpu=placement))
     started = [r.started_wall_s for r in result.agents]
     assert started[:2] == [0.0, 0.0] and min(started[2:]) > 0  # agents 2 and 3 waited for a slot
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
@@ -308,6 +308,119 @@ def test_resume_refuses_another_config_and_a_finished_run(cli_reference, capsys,
     assert code == 0 and "already finished" in out
 
 
+# ---- a resume with another execution ---------------------------------------------------------------
+# How a run executes (env workers, devices, checkpoint cadence and retention: config.Execution) may
+# change at each resume; the results may not.
+
+# 3 agents of one sub-env each: 3 sub-envs, so 1 or 2 env workers (slices of 3, or of 2 and 1).
+LAYOUT = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
+                       seeds=(0, 1, 2), total_steps=600, log_every=150)
+LAYOUT_EVERY = 150
+# summary.json's timings, and its entries saying where the run executed (the tests check those).
+NOT_RESULTS = {"wall_s", "compile_s", "env_steps_per_s", "devices", "env_workers", "cores"}
+
+
+def summary_results(run: Path) -> dict:
+    """summary.json without its timings and placement."""
+    s = json.loads((run / "summary.json").read_text())
+    s = {k: v for k, v in s.items() if k not in NOT_RESULTS}
+    s["agents"] = without(s["agents"], "solved_wall_s", "started_wall_s")
+    return s
+
+
+def assert_same_results_across_layouts(a: Path, b: Path):
+    assert_same_run(a, b)  # episodes.csv and metrics.csv rows, the agents, the final checkpoint's state
+    assert summary_results(a) == summary_results(b)
+
+
+def test_a_run_on_one_env_worker_resumed_on_two_equals_the_uninterrupted_run(tmp_path):
+    if not envworker.supported():
+        pytest.skip("the env worker needs x86-64 and 2 cores")
+    full = train(LAYOUT, out=tmp_path / "full", execution=Execution(env_workers=1, pin_cpu="worker",
+                                                                     checkpoint_every=LAYOUT_EVERY,
+                                                                     keep_checkpoints=10))
+    assert full.summary["env_workers"] == 1 and len(full.agents[0].returns) > 10
+    steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "full"))
+    assert steps == [150, 300, 450, 600]
+    rewind(tmp_path / "full", tmp_path / "copy", 300)  # stopped after its middle checkpoint
+    resumed = resume(tmp_path / "copy", execution=Execution(env_workers=2, pin_cpu="worker"))
+    assert resumed.summary["env_workers"] == 2
+    assert_same_results_across_layouts(tmp_path / "full", tmp_path / "copy")
+    np.testing.assert_array_equal(np.asarray(full.state.params), np.asarray(resumed.state.params))
+    np.testing.assert_array_equal(np.asarray(full.state.buffer.rows), np.asarray(resumed.state.buffer.rows))
+    # The layout it continued with, for the next resume: the new env workers, the run's own cadence.
+    saved = json.loads((tmp_path / "copy" / "execution.json").read_text())
+    assert (saved["env_workers"], saved["checkpoint_every"], saved["keep_checkpoints"]) == (2, LAYOUT_EVERY, 10)
+
+
+_RESUME_ON_TWO_DEVICES = """
+import json, sys
+from pathlib import Path
+import jax, numpy as np
+from support import pinned_config
+from test_resume import rewind
+from jaxlander import resume, train
+from jaxlander.config import Execution
+assert len(jax.local_devices()) == 2
+out = Path(sys.argv[1])
+cfg = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
+                    seeds=(0, 1, 2, 3), total_steps=600, log_every=150)
+full = train(cfg, out=out / "full", execution=Execution(devices=1, checkpoint_every=150, keep_checkpoints=10))
+rewind(out / "full", out / "copy", 300)
+resumed = resume(out / "copy", execution=Execution(devices=2))
+print(json.dumps({"devices": [full.summary["devices"], resumed.summary["devices"]],
+                  "returns": [len(r.returns) for r in full.agents],
+                  "params": bool(np.array_equal(np.asarray(full.state.params), np.asarray(resumed.state.params))),
+                  "rows": bool(np.array_equal(np.asarray(full.state.buffer.rows),
+                                              np.asarray(resumed.state.buffer.rows))),
+                  "sharded": len(resumed.state.params.sharding.device_set)}))
+"""
+
+
+def test_a_run_on_one_device_resumed_on_two_equals_the_uninterrupted_run(tmp_path):
+    """4 agents on 1 of 2 forced host devices, resumed from its middle checkpoint sharded over both."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
+               PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
+    p = subprocess.run([sys.executable, "-c", _RESUME_ON_TWO_DEVICES, str(tmp_path)], env=env, capture_output=True,
+                       text=True, timeout=300, cwd=TESTS)
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "from the beginning" not in p.stderr  # it continued from the checkpoint
+    r = json.loads(p.stdout.strip().splitlines()[-1])
+    assert [d["count"] for d in r["devices"]] == [1, 2]  # the resumed run used both devices
+    assert r["sharded"] == 2 and min(r["returns"]) > 10
+    assert r["params"] and r["rows"]
+    assert_same_results_across_layouts(tmp_path / "full", tmp_path / "copy")
+    assert json.loads((tmp_path / "copy" / "execution.json").read_text())["devices"] == 2
+
+
+def test_the_cli_resumes_with_new_execution_flags_but_refuses_other_config_flags(tmp_path):
+    """--resume RUN --keep-checkpoints 5 (and --env-workers 2 where the env worker runs) is taken and
+    saved in RUN/execution.json; --resume RUN --lr 0.5 is refused in one line, changing nothing."""
+    cfg = LAYOUT.replace(seeds=(0, 1))
+    train(cfg, out=tmp_path / "full", execution=Execution(checkpoint_every=LAYOUT_EVERY, keep_checkpoints=10))
+    rewind(tmp_path / "full", tmp_path / "copy", 300)
+    copy = tmp_path / "copy"
+    before = (copy / "execution.json").read_text()
+    assert json.loads(before)["keep_checkpoints"] == 10
+
+    p = run_cli("train", "--resume", copy, "--lr", "0.5", "--no-progress")
+    assert p.returncode == 2, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--lr 0.5 differs from the run's 0.001" in lines[0], p.stderr
+    assert (copy / "execution.json").read_text() == before and not (copy / "summary.json").exists()
+    assert [c.name for c in checkpoint.checkpoints(copy)] == ["ckpt-000000000300", "ckpt-000000000150"]
+
+    workers = ["--env-workers", "2"] if envworker.supported() else []
+    p = run_cli("train", "--resume", copy, "--keep-checkpoints", "5", *workers, "--no-progress")
+    assert p.returncode == 0, p.stderr
+    saved = json.loads((copy / "execution.json").read_text())
+    assert (saved["keep_checkpoints"], saved["checkpoint_every"]) == (5, LAYOUT_EVERY)  # the new and the run's own
+    if workers:
+        assert saved["env_workers"] == 2
+        assert json.loads((copy / "summary.json").read_text())["env_workers"] == 2
+    assert_same_results_across_layouts(tmp_path / "full", copy)
+
+
 # ---- faults ----------------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("async_envs", [False, True])
@@ -331,9 +444,8 @@ def test_env_raising_mid_episode_names_env_and_agent(tmp_path, async_envs):
 
 def test_diverging_agent_is_frozen_and_reported_others_go_on(tmp_path, capfd):
     cfg = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(16,),
-                        seeds=(0,), total_steps=2000, checkpoint_every=500, keep_checkpoints=10,
-                        loss="mse", variants=((("lr", 1e-3),), (("lr", 1e30),)))
-    result = train(cfg, out=tmp_path / "run")
+                        seeds=(0,), total_steps=2000, loss="mse", variants=((("lr", 1e-3),), (("lr", 1e30),)))
+    result = train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=500, keep_checkpoints=10))
     err = capfd.readouterr().err
     good, bad = result.summary["agents"]
     assert good["diverged_at"] is None and good["env_steps"] == 2000

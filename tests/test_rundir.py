@@ -16,6 +16,7 @@ import pytest
 from jaxlander.runtime import checkpoint, rundir
 from jaxlander.runtime.rundir import RunDirLocked, run_lock
 from jaxlander.api.training import train
+from jaxlander.config import Execution
 
 from support import pinned_config
 from test_resume import read_rows, rewind, without
@@ -54,8 +55,8 @@ def test_a_filesystem_without_flock_warns_once_and_goes_on(tmp_path, monkeypatch
 @pytest.mark.slow  # two CLI processes starting JAX at once: ~20 s on this loaded 2-core machine
 def test_two_concurrent_resumes_one_trains_the_other_exits_2(tmp_path):
     cfg = pinned_config(buffer_size=5000, learning_starts=100, batch_size=32, hidden=(16,), total_steps=1500,
-                        checkpoint_every=500, keep_checkpoints=10, log_every=500)
-    train(cfg, out=tmp_path / "run")
+                        log_every=500)
+    train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=500, keep_checkpoints=10))
     rewind(tmp_path / "run", tmp_path / "copy", 500)  # killed after its first checkpoint
     procs = [cli("train", "--resume", tmp_path / "copy", "--no-progress", "--no-pin-cpu") for _ in range(2)]
     started = time.time()

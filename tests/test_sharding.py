@@ -16,11 +16,12 @@ import jax, numpy as np
 from support import pinned_config
 from jaxlander.population import agent_sharding
 from jaxlander import train
+from jaxlander.config import Execution
 assert len(jax.local_devices()) == 2
 assert agent_sharding(3, 0) is None and agent_sharding(4, 1) is None
 cfg = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,), seeds=(0, 1, 2, 3),
                     total_steps=700, eval_episodes=2)
-one, two = train(cfg.replace(devices=1)), train(cfg.replace(devices=2))
+one, two = train(cfg, execution=Execution(devices=1)), train(cfg, execution=Execution(devices=2))
 print(json.dumps({"devices": [one.summary["devices"], two.summary["devices"]],
                   "eval": [[a["eval_mean"] for a in x.summary["agents"]] for x in (one, two)],
                   "returns": [[r.returns for r in x.agents] for x in (one, two)],

@@ -8,7 +8,7 @@ import pytest
 
 from jaxlander.learn import losses
 from jaxlander.learn.agent import hparams, make_agent
-from jaxlander.config import members
+from jaxlander.config import Execution, members
 from jaxlander.population.vmapped import Population
 from jaxlander.replay.buffer import Transition
 from jaxlander.api.training import train
@@ -116,8 +116,8 @@ def max_of_online(reward, discount, q_next_online, q_next_target):
 if NAME_B not in losses.TD_TARGETS:
     losses.register_td_target(NAME_B, max_of_online, needs_target_net=True)
 
-SWAP = TRAIN.replace(seeds=(0,), variants=((("algo", NAME),), (("algo", NAME_B),)), total_steps=600,
-                     checkpoint_every=300, keep_checkpoints=3)
+SWAP = TRAIN.replace(seeds=(0,), variants=((("algo", NAME),), (("algo", NAME_B),)), total_steps=600)
+SWAP_CHECKPOINTS = Execution(checkpoint_every=300, keep_checkpoints=3)
 
 
 class swapped_registration:
@@ -174,9 +174,9 @@ class StopAtFirstCheckpoint:
 def test_a_resume_under_the_other_registration_order_equals_the_uninterrupted_run(tmp_path):
     from jaxlander.api.training import resume
 
-    full = train(SWAP, out=tmp_path / "full")
+    full = train(SWAP, out=tmp_path / "full", execution=SWAP_CHECKPOINTS)
     with pytest.raises(_Stop):
-        train(SWAP, out=tmp_path / "part", callbacks=[StopAtFirstCheckpoint()])
+        train(SWAP, out=tmp_path / "part", callbacks=[StopAtFirstCheckpoint()], execution=SWAP_CHECKPOINTS)
     with swapped_registration():
         resumed = resume(tmp_path / "part")
     assert [r.returns for r in resumed.agents] == [r.returns for r in full.agents]

@@ -20,11 +20,12 @@ from jaxlander import cli
 from jaxlander.runtime.records import AgentRecord
 from jaxlander.runtime.runlog import CsvSink, read_logs
 from jaxlander.api.training import resume, train
+from jaxlander.config import Execution
 from support import pinned_config
 from test_resume import TESTS, cli_env, newest_step, rewind, wait_for
 
-CFG = pinned_config(seeds=(0, 1), total_steps=2_000, learning_starts=200, log_every=500, checkpoint_every=800,
-                    keep_checkpoints=5)
+CFG = pinned_config(seeds=(0, 1), total_steps=2_000, learning_starts=200, log_every=500)
+CHECKPOINTS = Execution(checkpoint_every=800, keep_checkpoints=5)
 
 
 def _events(run_dir) -> dict:
@@ -94,7 +95,8 @@ def test_tensorboard_points_are_the_csv_rows_across_a_resume(tmp_path):
     pytest.importorskip("tensorboardX")
     pytest.importorskip("tensorboard")
     run = tmp_path / "run"
-    train(CFG, out=run, track=tracking.Tracking(("tensorboard",)), callbacks=[_StopAgent1()])
+    train(CFG, out=run, callbacks=[_StopAgent1()],
+          execution=CHECKPOINTS.replace(track=tracking.Tracking(("tensorboard",))))
     assert tracked_minus_logged(run) == []
     assert [s for s, _ in _events(run)["agent1-seed1", "metrics/loss"]] == [500] * 4  # one step, four rows
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(run))

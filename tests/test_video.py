@@ -11,14 +11,15 @@ import pytest
 from jaxlander import Callback, cli
 from jaxlander.api.training import train
 from jaxlander.api.video import VideoRecorder
+from jaxlander.config import Execution
 
 from support import pinned_config
 
 pytestmark = pytest.mark.slow  # training runs that film episodes
 
 CFG = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
-                    seeds=(0, 1), total_steps=400, log_every=200, checkpoint_every=0, eval_episodes=2,
-                    stop_when_solved=False)
+                    seeds=(0, 1), total_steps=400, log_every=200, eval_episodes=2, stop_when_solved=False)
+FINAL_CHECKPOINT_ONLY = Execution(checkpoint_every=0)
 TINY = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "500", "--hidden", "8",
         "--total-steps", "100", "--seeds", "0", "1", "--no-progress", "--no-pin-cpu", "--no-env-worker"]
 
@@ -47,10 +48,10 @@ class ParamsLog(Callback):
 def test_recording_leaves_training_unchanged_and_writes_the_named_videos(tmp_path):
     import imageio.v2 as imageio
 
-    plain = train(CFG, out=tmp_path / "plain")
+    plain = train(CFG, out=tmp_path / "plain", execution=FINAL_CHECKPOINT_ONLY)
     videos = VideoRecorder(CFG, tmp_path / "video", every=4, agents=(0, 1))
     params = ParamsLog()
-    filmed = train(CFG, out=tmp_path / "video", callbacks=[videos, params])
+    filmed = train(CFG, out=tmp_path / "video", callbacks=[videos, params], execution=FINAL_CHECKPOINT_ONLY)
 
     assert episodes_without_wall(tmp_path / "plain") == episodes_without_wall(tmp_path / "video")
     for a, b in zip(plain.summary["agents"], filmed.summary["agents"]):

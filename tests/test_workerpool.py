@@ -9,6 +9,7 @@ import pytest
 import fake_envs
 from jaxlander.envs import envworker
 from jaxlander.envs.vector import env_seeds
+from jaxlander.config import Execution
 from jaxlander.errors import TrainingError
 from jaxlander.api.training import train
 from jaxlander.envs.workerpool import merge_infos, slices
@@ -37,9 +38,9 @@ def test_two_env_workers_train_bitwise_as_one(tmp_path):
     from jaxlander.runtime import checkpoint
 
     cfg = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,), seeds=(0, 1, 2),
-                        total_steps=600, checkpoint_every=300)
-    one = train(cfg.replace(env_workers=1), out=tmp_path / "one")
-    two = train(cfg.replace(env_workers=2), out=tmp_path / "two")
+                        total_steps=600)
+    one = train(cfg, out=tmp_path / "one", execution=Execution(env_workers=1, checkpoint_every=300))
+    two = train(cfg, out=tmp_path / "two", execution=Execution(env_workers=2, checkpoint_every=300))
     assert (one.summary["env_workers"], two.summary["env_workers"]) == (1, 2)
     assert [r.returns for r in one.agents] == [r.returns for r in two.agents] and len(one.agents[0].returns) > 10
     np.testing.assert_array_equal(np.asarray(one.state.params), np.asarray(two.state.params))
@@ -58,9 +59,9 @@ def test_a_stuck_env_in_the_second_worker_names_its_agent_and_seed(tmp_path):
     """Agent 1's env (odd env seed) hangs in worker 1: the error names sub-env 1, agent 1, seed 5."""
     assert [s % 2 for s in env_seeds([4, 5], 1)] == [0, 1]
     cfg = pinned_config(env_id=f"fake_envs:{fake_envs.HANG_ID}", buffer_size=2000, hidden=(16,), seeds=(4, 5),
-                        total_steps=5000, checkpoint_every=100, env_workers=2, env_step_timeout=1.0)
+                        total_steps=5000)
     with pytest.raises(TrainingError) as err:
-        train(cfg, out=tmp_path / "run")
+        train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=100, env_workers=2, env_step_timeout=1.0))
     assert re.fullmatch(rf"env fake_envs:{re.escape(fake_envs.HANG_ID)} of agent 1 \(seed 5\) at its env step "
                         rf"{fake_envs.HANG_AT - 1} failed: sub-env 1 \(.*\) did not finish a step within 1 s "
                         rf"\(--env-step-timeout\); its process was killed; the last checkpoint is kept",
