@@ -11,7 +11,9 @@ recorded later on the same kind of machine, whose runs still match the set bit f
 
 `train` reads each case's config from SET/<case>/config.json (so a retuned preset cannot move it),
 trains it into OUT/runs/<case> and copies the logs to OUT/<case>/. It imports only `Config.from_dict`
-and `train`, which 6986649 has too, so it runs under that tree as well (`PYTHONPATH=<tree>`).
+and `train`, which 6986649 has too, so it runs under that tree as well (`PYTHONPATH=<tree>`). Where
+the tree has `Execution` (today's), the run-layout keys of config.json (checkpoint cadence and
+retention, compaction, ...) are given as one, so each case checkpoints as 6986649 did.
 
 Making fixtures for a new kind of machine (another ISA, ARM, another jax/jaxlib): on that machine, in
 a clone with history, run `python tests/identical_runs.py make NAME` (NAME says the machine, e.g.
