@@ -5,13 +5,12 @@ import csv
 import json
 
 import pytest
+from support import pinned_config
+from test_resume import assert_same_run, rewind
 
 from jaxlander import Callback
 from jaxlander.api.training import resume, train
 from jaxlander.config import Execution
-
-from support import pinned_config
-from test_resume import assert_same_run, rewind
 
 pytestmark = pytest.mark.slow  # each test trains a run
 

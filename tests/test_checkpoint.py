@@ -8,14 +8,12 @@ import os
 import jax
 import numpy as np
 import pytest
-
-from jaxlander.runtime import checkpoint
-from jaxlander import cli
-from jaxlander import Population, make_agent
-from jaxlander.envs.vector import EnvSpec
-
 from support import pinned_config
 from test_packing import assert_trees_identical, randomized
+
+from jaxlander import Population, cli, make_agent
+from jaxlander.envs.vector import EnvSpec
+from jaxlander.runtime import checkpoint
 
 SPEC = EnvSpec("CartPole-v1", 4, 2, 0)
 CFG = pinned_config(buffer_size=100, batch_size=8, learning_starts=50, hidden=(16,), seeds=(3, 4), max_grad_norm=10.0)

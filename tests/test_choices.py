@@ -6,12 +6,11 @@ import dataclasses
 import jax
 import numpy as np
 import pytest
+from support import pinned_config
 
 from jaxlander.config import ALGOS, PER_AGENT, VARIABLE_FIELDS, Config, relevant
 from jaxlander.learn import losses
 from jaxlander.learn.agent import Choices, hparams
-
-from support import pinned_config
 
 # A change of each per-agent field, from a config where it has an effect.
 CHANGES = {

@@ -7,8 +7,8 @@ import shutil
 
 import pytest
 
-from jaxlander.runtime import checkpoint
 from jaxlander import cli
+from jaxlander.runtime import checkpoint
 
 EXIT_USAGE = 2
 TINY = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "500", "--hidden", "8",

@@ -8,12 +8,11 @@ import subprocess
 import sys
 
 import pytest
+from identical_runs import reference_env, reference_tree
+from test_identical_results import assert_same_results
 
 from jaxlander.api.training import resume
 from jaxlander.runtime import checkpoint
-
-from identical_runs import reference_env, reference_tree
-from test_identical_results import assert_same_results
 
 pytestmark = pytest.mark.slow  # trains with two trees
 

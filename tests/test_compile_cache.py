@@ -20,11 +20,11 @@ from pathlib import Path
 
 import jax
 import pytest
-
-from jaxlander.system import compile_cache
-from jaxlander.api.training import train
 from study_support import cli_env, rows, summary
 from support import pinned_config
+
+from jaxlander.api.training import train
+from jaxlander.system import compile_cache
 
 TESTS = Path(__file__).parent
 RUN = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "5000", "--learning-starts", "100",

@@ -3,11 +3,10 @@
 import dataclasses
 
 import pytest
+from support import pinned_config
 
 from jaxlander.config import FAST_EVALUATION, Config, ConfigError, Execution, field_docs, preset, validate
 from jaxlander.config.execution import DEFAULTS, RUN_FIELDS
-
-from support import pinned_config
 
 BAD = [
     pytest.param(dict(lr=0.0), "--lr", id="lr-zero"),

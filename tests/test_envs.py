@@ -4,12 +4,11 @@ import gymnasium as gym
 import jax
 import numpy as np
 import pytest
+from support import pinned_config
 
 from jaxlander import envs, replay
-from jaxlander.config import Config, Execution
 from jaxlander.api.training import train
-
-from support import pinned_config
+from jaxlander.config import Config, Execution
 
 COUNTER_ID = "jaxlander-test/Counter-v0"
 IMAGE_ID = "jaxlander-test/Image-v0"

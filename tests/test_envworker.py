@@ -9,17 +9,17 @@ import sys
 import time
 from pathlib import Path
 
+import fake_envs
 import numpy as np
 import pytest
+from support import pinned_config
 
-import fake_envs
-from jaxlander.runtime import checkpoint
-from jaxlander.envs import envworker
+from jaxlander.api.training import train
 from jaxlander.config import ConfigError, Execution
+from jaxlander.envs import envworker
 from jaxlander.envs.vector import SubEnvError, env_seeds, failed_sub_env, make_vector_env, restore, snapshot
 from jaxlander.errors import TrainingError
-from jaxlander.api.training import train
-from support import pinned_config
+from jaxlander.runtime import checkpoint
 
 pytestmark = [pytest.mark.slow,  # training runs through the env worker process
               pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores")]

@@ -6,15 +6,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from jaxlander import Population, make_agent
-from jaxlander.envs.vector import check_env
-from jaxlander.runtime.rollout import evaluate, summarize
-
 import scripted_envs
 from scripted_envs import EPISODE_LENGTH, NUM_ACTIONS, REWARDED_ACTION, REWARDED_ID
 from support import pinned_config
 from test_envs import COUNTER_ID, small_config
+
+from jaxlander import Population, make_agent
+from jaxlander.envs.vector import check_env
+from jaxlander.runtime.rollout import evaluate, summarize
 
 
 def test_evaluate_quota_per_sub_env():

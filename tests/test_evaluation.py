@@ -8,22 +8,21 @@ import json
 import jax
 import numpy as np
 import pytest
-
-import jaxlander
-from jaxlander.runtime import checkpoint, evaluation
-from jaxlander import cli
-from jaxlander.config import ConfigError, Execution, validate
-from jaxlander.runtime.rollout import evaluate_policies
-from jaxlander.runtime.evaluation import Evaluation, best_params
-from jaxlander.runtime.records import AgentRecord
-from jaxlander.runtime.runlog import EVAL_COLUMNS, postfix
-from jaxlander.runtime.loop import EVAL_SEED
-from jaxlander.api.training import resume, train
-from jaxlander.api.trained import PolicyError, load_policies
-
 from scripted_envs import LOUD_ID, REWARDED_ID
 from support import pinned_config
 from test_resume import assert_same_run, read_rows, rewind, without
+
+import jaxlander
+from jaxlander import cli
+from jaxlander.api.trained import PolicyError, load_policies
+from jaxlander.api.training import resume, train
+from jaxlander.config import ConfigError, Execution, validate
+from jaxlander.runtime import checkpoint, evaluation
+from jaxlander.runtime.evaluation import Evaluation, best_params
+from jaxlander.runtime.loop import EVAL_SEED
+from jaxlander.runtime.records import AgentRecord
+from jaxlander.runtime.rollout import evaluate_policies
+from jaxlander.runtime.runlog import EVAL_COLUMNS, postfix
 
 EVERY = 300
 BASE = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16, 16), seeds=(0, 1, 2),
@@ -288,8 +287,8 @@ class _Log:
 def test_agents_at_different_evaluation_numbers_each_get_their_own_episodes_and_only_improvements_are_kept():
     """--max-live can make two agents due at once at different evaluation numbers: each is then
     evaluated on its own number's start states, and only an agent that improved gets new best params."""
-    from jaxlander.learn.agent import make_agent
     from jaxlander.envs.vector import check_env
+    from jaxlander.learn.agent import make_agent
     from jaxlander.population.vmapped import Population
     from jaxlander.runtime.slots import Slots
 

@@ -7,12 +7,10 @@ import subprocess
 import sys
 
 import pytest
-
-from jaxlander.config import ConfigError, Execution, check_run
-from jaxlander.config.execution import DEFAULTS, RUN_FIELDS, split_legacy
-from jaxlander.config import Config
-
 from support import pinned_config
+
+from jaxlander.config import Config, ConfigError, Execution, check_run
+from jaxlander.config.execution import DEFAULTS, RUN_FIELDS, split_legacy
 
 
 def test_unset_fields_resolve_to_the_saved_run_then_the_defaults():

@@ -24,12 +24,11 @@ import subprocess
 from pathlib import Path
 
 import pytest
-
-from jaxlander.runtime import checkpoint
-from jaxlander.api.training import resume
-
 from identical_runs import CASES, SETS, command, reference_env, reference_tree
 from numerics import differences, fingerprint
+
+from jaxlander.api.training import resume
+from jaxlander.runtime import checkpoint
 
 TIMING_KEYS = {"wall_s", "compile_s", "env_steps_per_s"}
 AGENT_TIMING_KEYS = {"solved_wall_s", "started_wall_s"}

@@ -4,7 +4,6 @@ way of breaking them, shown on small trees written here."""
 from pathlib import Path
 
 import pytest
-
 from layers import LAYERS, violations
 
 PACKAGE = Path(__file__).resolve().parent.parent / "jaxlander"

@@ -7,10 +7,9 @@ steps (about 15-20 s per agent); the budget below is 60k steps.
 """
 
 import pytest
+from support import pinned_config
 
 from jaxlander.api.training import train
-
-from support import pinned_config
 
 SOLVED = 195.0
 

@@ -9,13 +9,12 @@ import sys
 
 import numpy as np
 import pytest
-
-from jaxlander.runtime import checkpoint
-from jaxlander import envs, resume, train
-from jaxlander.config import Execution
-
 from support import pinned_config
 from test_resume import assert_same_run, rewind
+
+from jaxlander import envs, resume, train
+from jaxlander.config import Execution
+from jaxlander.runtime import checkpoint
 
 pytestmark = pytest.mark.slow  # LunarLander runs resumed mid-episode
 

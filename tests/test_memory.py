@@ -8,13 +8,12 @@ from pathlib import Path
 
 import jax
 import pytest
+from support import pinned_config
 
-from jaxlander.runtime import checkpoint
 from jaxlander import cli, population
 from jaxlander.cli import parser
+from jaxlander.runtime import checkpoint
 from jaxlander.system import memory
-
-from support import pinned_config
 
 TESTS = Path(__file__).parent
 LUNAR = dict(obs_dim=8, num_actions=4)

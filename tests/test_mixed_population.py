@@ -4,10 +4,10 @@ train in one vmapped program, and each gets what its own config trained alone ge
 import jax
 import numpy as np
 import pytest
-
-from jaxlander.config import ConfigError, Execution, members, validate, varied
-from jaxlander.api.training import train
 from support import assert_same_agent_to_float_tolerance, pinned_config
+
+from jaxlander.api.training import train
+from jaxlander.config import ConfigError, Execution, members, validate, varied
 
 pytestmark = pytest.mark.slow  # whole populations trained side by side
 

@@ -5,15 +5,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from jaxlander.learn import nstep
-from jaxlander import replay
-from jaxlander.learn.agent import make_agent
-from jaxlander.api.training import train
-
 import scripted_envs  # noqa: F401  (registers the envs)
 from scripted_envs import COUNTING_ID, COUNTING_TRUNCATED_ID
 from support import pinned_config
+
+from jaxlander import replay
+from jaxlander.api.training import train
+from jaxlander.learn import nstep
+from jaxlander.learn.agent import make_agent
 
 GAMMA = 0.5
 

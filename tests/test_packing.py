@@ -4,11 +4,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from support import pinned_config
 
 from jaxlander import Population, make_agent
 from jaxlander.population.packing import LARGE, Packer
-
-from support import pinned_config
 
 
 def randomized(tree, seed=0):

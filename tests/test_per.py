@@ -6,18 +6,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from jaxlander.runtime import checkpoint
-from jaxlander.learn import per
-from jaxlander import replay
-from jaxlander.replay import sumtree
-from jaxlander.learn.agent import make_agent
-from jaxlander.population.vmapped import Population
-from jaxlander.api.training import train
-from jaxlander.config import Execution
-
 from support import pinned_config
 from test_replay import OBS_DIM, transitions
+
+from jaxlander import replay
+from jaxlander.api.training import train
+from jaxlander.config import Execution
+from jaxlander.learn import per
+from jaxlander.learn.agent import make_agent
+from jaxlander.population.vmapped import Population
+from jaxlander.replay import sumtree
+from jaxlander.runtime import checkpoint
 
 # The 0.999 quantile of the chi-square distribution with 4 degrees of freedom: a correct sampler
 # fails this test for 1 key in 1000; the key is fixed, so the test is deterministic.

@@ -8,11 +8,11 @@ import time
 from pathlib import Path
 
 import pytest
+from support import pinned_config
 
 from jaxlander.config import Execution
-from jaxlander.system import cores, placement
 from jaxlander.envs import envworker
-from support import pinned_config
+from jaxlander.system import cores, placement
 
 needs_two = pytest.mark.skipif(not envworker.supported(), reason="needs x86-64 and 2 cores")
 

@@ -5,12 +5,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from support import pinned_config
 
+from jaxlander.api.training import train
+from jaxlander.config import ConfigError, validate
 from jaxlander.learn import precision
 from jaxlander.learn.agent import make_agent
-from jaxlander.config import ConfigError, validate
-from jaxlander.api.training import train
-from support import pinned_config
 
 
 def test_bfloat16_matmuls_with_float32_params_and_q_values():

@@ -8,11 +8,9 @@ import signal
 import time
 
 import pytest
-
-from jaxlander.runtime import checkpoint
-from jaxlander.runtime import shards
-
 from study_support import STUDY, assert_same_results, reference, run_cli, start_cli  # noqa: F401
+
+from jaxlander.runtime import checkpoint, shards
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.slow

@@ -14,18 +14,17 @@ import sys
 import time
 from pathlib import Path
 
+import fake_envs
 import jax
 import numpy as np
 import pytest
+from support import pinned_config
 
-from jaxlander.runtime import checkpoint
 from jaxlander import cli
-from jaxlander.envs import envworker
 from jaxlander.api.training import resume, train
 from jaxlander.config import Execution
-
-import fake_envs
-from support import pinned_config
+from jaxlander.envs import envworker
+from jaxlander.runtime import checkpoint
 
 pytestmark = pytest.mark.slow  # each test trains and resumes whole runs (CLI processes, kills, signals)
 

@@ -12,14 +12,13 @@ import time
 from pathlib import Path
 
 import pytest
-
-from jaxlander.runtime import checkpoint, rundir
-from jaxlander.runtime.rundir import RunDirLocked, run_lock
-from jaxlander.api.training import train
-from jaxlander.config import Execution
-
 from support import pinned_config
 from test_resume import read_rows, rewind, without
+
+from jaxlander.api.training import train
+from jaxlander.config import Execution
+from jaxlander.runtime import checkpoint, rundir
+from jaxlander.runtime.rundir import RunDirLocked, run_lock
 
 TESTS = Path(__file__).parent
 

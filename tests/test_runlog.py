@@ -2,10 +2,10 @@
 training, each with its steps to its own stop, and no total or ETA on the bar."""
 
 import numpy as np
+from support import pinned_config
 
 from jaxlander.runtime.records import AgentRecord
 from jaxlander.runtime.runlog import ProgressBar, postfix
-from support import pinned_config
 
 
 def records():

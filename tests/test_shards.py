@@ -10,13 +10,11 @@ import sys
 import time
 
 import pytest
-
-from jaxlander.runtime import checkpoint
-from jaxlander import cli
-from jaxlander.runtime import shards
-from jaxlander.config import ConfigError, grid, preset
-
 from study_support import STUDY, assert_same_results, reference, rows, run_cli, start_cli, summary  # noqa: F401
+
+from jaxlander import cli
+from jaxlander.config import ConfigError, grid, preset
+from jaxlander.runtime import checkpoint, shards
 
 
 def run_main(capsys, *argv):

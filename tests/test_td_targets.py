@@ -5,15 +5,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from support import pinned_config
 
+from jaxlander.api.training import train
+from jaxlander.config import Execution, members
 from jaxlander.learn import losses
 from jaxlander.learn.agent import hparams, make_agent
-from jaxlander.config import Execution, members
 from jaxlander.population.vmapped import Population
 from jaxlander.replay.buffer import Transition
-from jaxlander.api.training import train
-
-from support import pinned_config
 
 NAME = "test_expected_sarsa_uniform"
 

@@ -14,15 +14,15 @@ import subprocess
 import sys
 
 import pytest
-
-from jaxlander.runtime import checkpoint, tracked, tracking
-from jaxlander import cli
-from jaxlander.runtime.records import AgentRecord
-from jaxlander.runtime.runlog import CsvSink, read_logs
-from jaxlander.api.training import resume, train
-from jaxlander.config import Execution
 from support import pinned_config
 from test_resume import TESTS, cli_env, newest_step, rewind, wait_for
+
+from jaxlander import cli
+from jaxlander.api.training import resume, train
+from jaxlander.config import Execution
+from jaxlander.runtime import checkpoint, tracked, tracking
+from jaxlander.runtime.records import AgentRecord
+from jaxlander.runtime.runlog import CsvSink, read_logs
 
 CFG = pinned_config(seeds=(0, 1), total_steps=2_000, learning_starts=200, log_every=500)
 CHECKPOINTS = Execution(checkpoint_every=800, keep_checkpoints=5)

@@ -4,13 +4,12 @@ import csv
 import json
 
 import pytest
-
-from jaxlander.config import ConfigError
-from jaxlander.runtime.runlog import EPISODE_COLUMNS, METRIC_COLUMNS
-from jaxlander.runtime.rundir import prepare_run_dir
-from jaxlander.api.training import train
-
 from test_envs import small_config
+
+from jaxlander.api.training import train
+from jaxlander.config import ConfigError
+from jaxlander.runtime.rundir import prepare_run_dir
+from jaxlander.runtime.runlog import EPISODE_COLUMNS, METRIC_COLUMNS
 
 pytestmark = pytest.mark.slow  # each test trains a run
 

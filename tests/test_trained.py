@@ -5,11 +5,11 @@ Q-values say; "best" params of a run without evaluations during training are a o
 import gymnasium as gym
 import numpy as np
 import pytest
+from support import pinned_config
 
 import jaxlander
 from jaxlander import cli
 from jaxlander.api.trained import PolicyError, load_policies
-from support import pinned_config
 
 pytestmark = pytest.mark.slow  # a trained run shared by the tests
 

@@ -7,13 +7,12 @@ import warnings
 
 import numpy as np
 import pytest
+from support import pinned_config
 
 from jaxlander import Callback, cli
 from jaxlander.api.training import train
 from jaxlander.api.video import VideoRecorder
 from jaxlander.config import Execution
-
-from support import pinned_config
 
 pytestmark = pytest.mark.slow  # training runs that film episodes
 

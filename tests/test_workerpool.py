@@ -3,17 +3,17 @@ bitwise one worker's (and the in-process run's), and errors name the same sub-en
 
 import re
 
+import fake_envs
 import numpy as np
 import pytest
+from support import pinned_config
 
-import fake_envs
+from jaxlander.api.training import train
+from jaxlander.config import Execution
 from jaxlander.envs import envworker
 from jaxlander.envs.vector import env_seeds
-from jaxlander.config import Execution
-from jaxlander.errors import TrainingError
-from jaxlander.api.training import train
 from jaxlander.envs.workerpool import merge_infos, slices
-from support import pinned_config
+from jaxlander.errors import TrainingError
 
 pytestmark = [pytest.mark.slow,  # training runs through several env worker processes
               pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores")]
