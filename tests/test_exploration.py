@@ -1,4 +1,4 @@
-"""ε schedules and ε-greedy action selection."""
+"""learn/exploration.py: ε schedules and ε-greedy action selection."""
 
 import jax
 import jax.numpy as jnp
