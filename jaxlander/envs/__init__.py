@@ -1,4 +1,6 @@
-"""envs."""
+"""Host-side environments, no JAX: Gymnasium vector envs with SAME_STEP autoreset and replayable
+snapshots (vector.py), the env worker process (envworker.py) and several of them as one vector env
+(workerpool.py). The package re-exports vector.py's names."""
 
 from jaxlander.envs.vector import (
     EnvError,

@@ -1,4 +1,6 @@
-"""population."""
+"""A population: P agents of one Agent on a stacked state, vmapped, jitted, donated and sharded
+(vmapped.py), crossing the jit boundary as a few arrays (packing.py). The package re-exports
+vmapped.py's names."""
 
 from jaxlander.population.vmapped import (
     LEARN_FIELDS,

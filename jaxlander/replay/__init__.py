@@ -1,4 +1,5 @@
-"""replay."""
+"""Replay memory as a record of pure functions over device arrays (buffer.py), uniform or
+prioritized by a flat sum tree (sumtree.py). The package re-exports buffer.py's names."""
 
 from jaxlander.replay.buffer import (
     PrioritizedBuffer,
