@@ -8,6 +8,9 @@ from jaxlander.config import Config
 
 PINNED = dict(
     env_id="CartPole-v1",
+    env_imports=(),
+    env_kwargs="{}",
+    env_fn=None,
     algo="double_dqn",
     target_update="hard",
     target_period=100,

@@ -15,7 +15,8 @@ import jax
 
 from jaxlander.config import Config, ConfigError, Execution, check_run
 from jaxlander.config.execution import split_legacy
-from jaxlander.envs.vector import check_env
+from jaxlander.envs.recipe import EnvRecipe, fn_name, register_fn
+from jaxlander.envs.vector import EnvSpec, check_env
 from jaxlander.errors import AlreadyFinished, TrainingError, warn
 from jaxlander.learn import precision
 from jaxlander.runtime import checkpoint, rundir, tracking
@@ -29,9 +30,14 @@ EXECUTION_FILE = "execution.json"
 
 
 def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), track=None, compile_cache=None,
-          execution: Execution | None = None) -> TrainResult:
+          execution: Execution | None = None, env_fn=None) -> TrainResult:
     """Train one agent per seed in `config.seeds` (and per variant in `config.variants`) together,
     as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
+
+    env_fn: a callable returning the env (a gymnasium.Env, wrappers included), called with
+    `config.env_kwargs`; the run records its `module:qualname` as `config.env_fn`, which a resume or
+    `jaxlander evaluate` in another process imports (one defined in a script or a notebook: pass it
+    to `resume` again). `config.env_id` then only names the env.
 
     execution: how it runs (config.Execution: env workers, devices, checkpoints, pinning, progress
     bar, compilation cache, trackers); it never changes a result. Its run-layout fields are saved
@@ -41,6 +47,8 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
     Returns a TrainResult whose `summary` is what summary.json holds. Raises TrainingError when an
     env fails or every agent diverges, Interrupted after SIGINT/SIGTERM/SIGUSR2 (a checkpoint saved).
     """
+    if env_fn is not None:
+        config = config.replace(env_fn=register_fn(env_fn))
     config, execution = check_run(config, _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track,
                                                      compile_cache=compile_cache))
     track = tracking.checked(execution.track)
@@ -49,9 +57,12 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
     where = plan(pin_cpu, config, execution)
     precision.apply_backend_precision(config.precision, where.backend)
     with claimed(where), pinned_to(where.learner):
-        spec = check_env(config.env_id)
+        spec = check_env(EnvRecipe.of(config))
+        config, note = env_defaults(config, spec)
         memory.check(config, spec.obs_dim, spec.num_actions)  # before the run dir or any buffer exists
         run_dir = prepare_run_dir(out) if out is not None else None
+        if note:  # once the run is sure to start: bad input is one line and nothing else
+            warn(note)
         with rundir.run_lock(run_dir) if run_dir is not None else contextlib.nullcontext():
             if run_dir is not None:
                 (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
@@ -63,7 +74,7 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
 
 
 def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track=None, compile_cache=None,
-           execution: Execution | None = None) -> TrainResult:
+           execution: Execution | None = None, env_fn=None) -> TrainResult:
     """Continue the run in `run_dir` from its newest good checkpoint, exactly as if never stopped,
     executed as `execution` says (any choices: they never change a result). Its run-layout fields
     left at None are the run's own (execution.json); the other arguments are train's; a resume
@@ -71,7 +82,9 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
 
     check(saved_config): called before anything is changed; raise ConfigError there to refuse a
     resume with other settings. Raises AlreadyFinished for a finished run, CheckpointError when
-    no checkpoint is usable.
+    no checkpoint is usable. env_fn: the callable the run was trained with (train's env_fn), for
+    one that cannot be imported here (defined in a script or a notebook); it must have the name the
+    run recorded.
     """
     run_dir = Path(run_dir)
     if not (run_dir / "config.json").exists():
@@ -79,6 +92,11 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
     saved, execution = check_run(Config.from_dict(json.loads((run_dir / "config.json").read_text())),
                                  _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track,
                                             compile_cache=compile_cache), saved_execution(run_dir))
+    if env_fn is not None:
+        if fn_name(env_fn) != saved.env_fn:
+            raise ConfigError(f"env_fn {fn_name(env_fn)} differs from the run's {saved.env_fn}; resuming with "
+                              f"another env is not allowed")
+        register_fn(env_fn)
     apply_compile_cache(execution.compile_cache)
     pin_cpu = pin_choice(execution, saved)
     where = plan(pin_cpu, saved, execution)  # before pinning, which hides the other cores
@@ -89,7 +107,7 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
         if (run_dir / "checkpoint").is_dir():
             raise checkpoint.CheckpointError(f"{run_dir} was written by jaxlander 0.1 (checkpoint/ without host "
                                              f"state); it cannot be resumed")
-        spec = check_env(saved.env_id)
+        spec = check_env(EnvRecipe.of(saved))
         memory.check(saved, spec.obs_dim, spec.num_actions, resume=True)  # before a checkpoint is loaded
         loaded = None
         if checkpoint.checkpoints(run_dir, clean=True):
@@ -109,6 +127,32 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
         else:
             run.restore(loaded)
         return run.execute(execution.progress)
+
+
+LUNAR_LANDER = "LunarLander"
+
+
+def env_defaults(config: Config, spec: EnvSpec) -> tuple:
+    """(`config` with what its env decides filled in, a warning line or None). An unset
+    --solved-threshold becomes the env's reward_threshold (200 for LunarLander-v3, so a preset run
+    there is unchanged). When a preset tuned for LunarLander runs another env on that default, the
+    warning says what it stops on and when it evaluates."""
+    if config.solved_threshold is not None:
+        return config, None
+    if spec.reward_threshold is None:
+        return config, (f"env {config.env_id} has no reward_threshold, so no agent counts as solved; give "
+                        f"--solved-threshold to stop on one")
+    config = config.replace(solved_threshold=spec.reward_threshold)
+    note = None
+    if LUNAR_LANDER not in config.env_id and config.stop_when_solved:
+        when = (f"; it evaluates every {config.eval_every:,} env steps from {config.eval_starts:,} on "
+                f"(--eval-every, --eval-starts)" if config.eval_every else "")
+        never = (f", which --total-steps {config.total_steps:,} never reaches, so no agent can solve"
+                 if config.solved_by == "eval" and config.eval_every and config.eval_starts >= config.total_steps
+                 else "")
+        note = (f"the {config.preset} preset is tuned for LunarLander-v3; on {config.env_id} an agent is solved "
+                f"at the env's reward_threshold {config.solved_threshold:g} (--solved-threshold){when}{never}")
+    return config, note
 
 
 def pin_choice(execution: Execution, config: Config):

@@ -95,6 +95,12 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
         hint = hints[f.name]
         help_text = docs.get(f.name, "")
         kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_text)
+        if f.name == "env_imports":  # one module a flag, repeatable: --env-import a --env-import b
+            parser.add_argument("--env-import", action="append", metavar="MODULE", **kw)
+            continue
+        if f.name == "env_kwargs":
+            parser.add_argument("--env-kwargs", metavar="JSON", **kw)
+            continue
         if f.name in VARIABLE_FIELDS:  # several values train a grid
             kw.update(nargs="+", help=help_text + " Several values: one agent per combination (a grid).")
         origin, args = typing.get_origin(hint), typing.get_args(hint)
@@ -234,6 +240,8 @@ def config_from_args(ns: argparse.Namespace) -> Config:
             given["seeds"] = _seed_list(given["seeds"])
         if "hidden" in given:
             given["hidden"] = tuple(int(h) for h in given["hidden"])
+        if "env_imports" in given:
+            given["env_imports"] = tuple(given["env_imports"])
     except ValueError as exc:
         raise UsageError(f"--seeds and --hidden take integers (seeds also ranges like 0-9): {exc}") from None
     file = _config_file(ns)

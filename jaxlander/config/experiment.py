@@ -10,6 +10,7 @@ import ast
 import dataclasses
 import inspect
 import itertools
+import json
 import textwrap
 from dataclasses import dataclass
 from typing import Any, Literal, Optional, Tuple
@@ -27,7 +28,18 @@ class Config:
     (FAST_EVALUATION)."""
 
     env_id: str = "LunarLander-v3"
-    """Gymnasium env id; needs a flat Box observation space and a Discrete action space."""
+    """Gymnasium env id; needs a flat Box observation space and a Discrete action space. `MODULE:Id`
+    imports MODULE (from the working directory too) first, as gymnasium.make does; with --env-fn
+    it only names the env."""
+    env_imports: Tuple[str, ...] = ()
+    """Modules to import before the env is made (in env worker processes too), such as one that
+    registers your env with gymnasium.register; looked up on sys.path and in the working directory."""
+    env_kwargs: str = "{}"
+    """Keyword arguments of the env's constructor, a JSON object: gym.make(env_id, **kwargs), or
+    the --env-fn function's (the library also takes a dict; an experiment file a table)."""
+    env_fn: Optional[str] = None
+    """MODULE:FUNCTION that returns the env (a gymnasium.Env, wrappers included), called with
+    --env-kwargs instead of gym.make(--env-id). The library's train(config, env_fn=callable) sets it."""
     algo: str = "double_dqn"
     """TD target: `dqn` (max over the bootstrap net) or `double_dqn` (online selects, target evaluates),
     or any target added with jaxlander.losses.register_td_target."""
@@ -104,8 +116,10 @@ class Config:
     """Stop each agent after this many episodes; unset means no episode limit."""
     stop_when_solved: bool = True
     """Stop each agent once the mean return of its last 100 episodes reaches --solved-threshold."""
-    solved_threshold: float = 200.0
-    """Mean-100 return that counts as solved."""
+    solved_threshold: Optional[float] = None
+    """Return that counts as solved (--solved-by). Unset: the env's own reward_threshold (200 for
+    LunarLander-v3, 475 for CartPole-v1), filled in when training starts; an env without one then
+    never counts as solved."""
     eval_episodes: int = 100
     """Greedy evaluation episodes per agent at the end of training (0 skips it)."""
     eval_every: int = 0
@@ -140,11 +154,39 @@ class Config:
     """The agents of the study (the members of this config without this field) that this run
     trains, by study index: a shard (--shards, --shard; see jaxlander/shards.py). Empty: all."""
 
+    def __post_init__(self):
+        # env_kwargs is kept as canonical JSON (sorted keys) so the Config stays hashable and
+        # compares by value; a dict (the library, a file's table) is written so here.
+        kwargs = self.env_kwargs
+        if isinstance(kwargs, str):
+            try:
+                kwargs = json.loads(kwargs)
+            except ValueError:
+                return  # rules.py reports it in one line
+        if isinstance(kwargs, dict):
+            try:
+                object.__setattr__(self, "env_kwargs", json.dumps(kwargs, sort_keys=True))
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"--env-kwargs must be JSON-serializable: {exc}") from None
+        if isinstance(self.env_imports, (list, str)):
+            object.__setattr__(self, "env_imports", (self.env_imports,) if isinstance(self.env_imports, str)
+                               else tuple(self.env_imports))
+
     def replace(self, **changes) -> "Config":
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        try:
+            d["env_kwargs"] = json.loads(self.env_kwargs)  # a JSON object in config.json, not a string in it
+        except ValueError:
+            pass
+        return d
+
+    @property
+    def env_kwargs_dict(self) -> dict:
+        """env_kwargs as a dict."""
+        return json.loads(self.env_kwargs)
 
     @classmethod
     def from_dict(cls, d: dict) -> "Config":
@@ -156,7 +198,7 @@ class Config:
         if unknown:
             raise ConfigError(f"unknown config keys: {', '.join(sorted(unknown))}")
         d = dict(d)
-        for key in ("hidden", "seeds", "agent_subset"):
+        for key in ("hidden", "seeds", "agent_subset", "env_imports"):
             if key in d:
                 d[key] = tuple(d[key])
         if "variants" in d:

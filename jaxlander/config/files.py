@@ -69,6 +69,10 @@ def _checked(path: Path, name: str, value):
             return tuple(tuple((str(k), v) for k, v in variant) for variant in value)
         except (TypeError, ValueError):
             raise ConfigError(f"--config {path}: variants must be lists of [field, value] pairs") from None
+    if name == "env_kwargs":  # a table (or a JSON string, as config.json and --print-config hold it)
+        if not isinstance(value, (dict, str)):
+            raise ConfigError(f"--config {path}: env_kwargs must be a table of keyword arguments, got {value!r}")
+        return value
     hint = typing.get_type_hints(Execution if name in RUN_FIELDS else Config)[name]
     if name in VARIABLE_FIELDS and isinstance(value, list):
         if not value:
@@ -84,8 +88,12 @@ def _typed(path: Path, name: str, hint, value):
             return None
         return _typed(path, name, next(a for a in args if a is not type(None)), value)
     if origin is tuple:
-        if not isinstance(value, (list, tuple)) or not all(_is_int(v) for v in value):
-            raise ConfigError(f"--config {path}: {name} must be a list of integers, got {value!r}")
+        kind, want = (str, "strings") if args[0] is str else (int, "integers")
+        if isinstance(value, str) and kind is str:
+            value = [value]
+        if not isinstance(value, (list, tuple)) or not all(
+                isinstance(v, str) if kind is str else _is_int(v) for v in value):
+            raise ConfigError(f"--config {path}: {name} must be a list of {want}, got {value!r}")
         return tuple(value)
     if origin is typing.Literal or hint is str:
         ok = isinstance(value, str) and (origin is not typing.Literal or value in args)
@@ -118,6 +126,8 @@ def to_toml(config: Config, run_fields: dict | None = None) -> str:
             if value:
                 lines.append("variants = [" + ", ".join(_toml([list(kv) for kv in v]) for v in value) + "]")
             continue
+        if f.name == "env_kwargs":
+            value = config.env_kwargs_dict
         lines.append(f"{f.name} = {_toml('none' if value is None else value)}")
     return "\n".join(lines) + "\n"
 
@@ -132,4 +142,7 @@ def _toml(value) -> str:
         return str(value)
     if isinstance(value, str):
         return json.dumps(value)  # a TOML basic string for anything a Config holds
+    if isinstance(value, dict):  # env_kwargs: an inline table
+        return "{ " + ", ".join(f"{json.dumps(str(k))} = {_toml(v)}" for k, v in value.items()) + " }" if value \
+            else "{}"
     return "[" + ", ".join(_toml(v) for v in value) + "]"

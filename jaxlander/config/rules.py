@@ -7,6 +7,7 @@ They read a config's fields by name and import nothing of it (experiment.py impo
 
 from __future__ import annotations
 
+import json
 import math
 
 from jaxlander.config.choices import (
@@ -31,6 +32,7 @@ def check(ok: bool, msg: str) -> None:
 
 def check_one(c):
     """Return Config `c` if one agent of it can be trained; raise ConfigError naming the flag otherwise."""
+    _check_env_recipe(c)
     check(c.algo in ALGOS, f"--algo must be one of {', '.join(ALGOS)}, got {c.algo!r}")
     check(
         c.target_update in TARGET_UPDATES,
@@ -105,3 +107,19 @@ def _validate_run(c):
     check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")
     check(c.preset in PRESET_NAMES, f"--preset must be one of {', '.join(PRESET_NAMES)}")
     return c
+
+
+def _check_env_recipe(c) -> None:
+    """--env-id, --env-import, --env-kwargs and --env-fn, before any module is imported."""
+    check(isinstance(c.env_id, str) and c.env_id.strip() != "", f"--env-id must be a non-empty string, got {c.env_id!r}")
+    try:
+        kwargs = json.loads(c.env_kwargs)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"--env-kwargs must be a JSON object, e.g. '{{\"gravity\": -5.0}}': {exc}") from None
+    check(isinstance(kwargs, dict), f"--env-kwargs must be a JSON object (a table in a file), got {c.env_kwargs}")
+    for name in c.env_imports:
+        check(isinstance(name, str) and all(p.isidentifier() for p in name.split(".")),
+              f"--env-import takes a module name such as mypackage.envs, got {name!r}")
+    if c.env_fn is not None:
+        module, sep, fn = c.env_fn.partition(":")
+        check(bool(sep and module and fn), f"--env-fn must be MODULE:FUNCTION, got {c.env_fn!r}")

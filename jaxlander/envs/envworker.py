@@ -37,7 +37,7 @@ from multiprocessing import shared_memory
 import gymnasium as gym
 import numpy as np
 
-from jaxlander.envs.vector import make_vector_env
+from jaxlander.envs.vector import as_recipe, make_vector_env
 from jaxlander.errors import EnvStepTimeout, EnvWorkerError
 
 # Header slots (int64): request sequence, reply sequence, request kind, reply status, and the index
@@ -78,14 +78,14 @@ def _views(buf, layout):
     return {name: np.ndarray(shape, dtype, buffer=buf, offset=off) for name, shape, dtype, off in layout}
 
 
-def _child(shm_name: str, layout, conn, env_id: str, num_envs: int, make_kwargs: dict, core, parent: int) -> None:
+def _child(shm_name: str, layout, conn, env, num_envs: int, make_kwargs: dict, core, parent: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and closes us
     if core is not None:
         os.sched_setaffinity(0, {core})
     shm = shared_memory.SharedMemory(name=shm_name)
     try:
         try:
-            envs = make_vector_env(env_id, num_envs, **make_kwargs)
+            envs = make_vector_env(env, num_envs, **make_kwargs)  # env: an EnvRecipe, its imports made here
         except Exception as exc:  # noqa: BLE001 - reported to the parent as it is
             conn.send(exc)
             return
@@ -167,9 +167,11 @@ class EnvWorker(gym.vector.VectorEnv):
     """`make_vector_env(env_id, num_envs)` running in a child process pinned to `core`; a step that
     takes longer than `timeout` seconds (None: no limit) is an EnvStepTimeout."""
 
-    def __init__(self, env_id: str, num_envs: int, core: int | None = None, timeout: float | None = None,
+    def __init__(self, env, num_envs: int, core: int | None = None, timeout: float | None = None,
                  **make_kwargs):
-        probe = make_vector_env(env_id, 1, **make_kwargs)  # spaces and metadata, in-process
+        recipe = as_recipe(env)  # names and JSON only: the child rebuilds it, --env-import included
+        env_id = recipe.env_id
+        probe = make_vector_env(recipe, 1, **make_kwargs)  # spaces and metadata, in-process
         self.single_observation_space = probe.single_observation_space
         self.single_action_space = probe.single_action_space
         self.metadata = dict(probe.metadata)
@@ -194,7 +196,7 @@ class EnvWorker(gym.vector.VectorEnv):
         self._conn, child_conn = ctx.Pipe()
         self._process = ctx.Process(
             target=_child, daemon=True, name="jaxlander-env-worker",
-            args=(self._shm.name, layout, child_conn, env_id, num_envs, make_kwargs, core, os.getpid()),
+            args=(self._shm.name, layout, child_conn, recipe, num_envs, make_kwargs, core, os.getpid()),
         )
         self._process.start()
         child_conn.close()

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import copy
 import re
-import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
 
+from jaxlander.envs.recipe import EnvRecipe
 from jaxlander.errors import EnvError, SubEnvError
 
 
@@ -27,22 +27,33 @@ class EnvSpec:
     obs_dim: int
     num_actions: int
     action_start: int  # Discrete(n, start): actions sent to the env are agent actions + start
+    recipe: EnvRecipe | None = field(default=None, compare=False)
+    """How to make the env (None: gym.make(env_id)); not saved in checkpoints: the config holds it."""
+    reward_threshold: float | None = field(default=None, compare=False)
+    """The env's own `spec.reward_threshold` (None where it has none)."""
+
+    def make_recipe(self) -> EnvRecipe:
+        return self.recipe if self.recipe is not None else EnvRecipe(self.env_id)
+
+
+def as_recipe(env) -> EnvRecipe:
+    """An EnvRecipe, from an env id or a recipe."""
+    return env if isinstance(env, EnvRecipe) else EnvRecipe(str(env))
 
 
 def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
-def check_env(env_id: str) -> EnvSpec:
-    """The spec of `env_id`, or EnvError if it is unknown or not flat-Box -> Discrete."""
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            env = gym.make(env_id)
-    except Exception as exc:  # gymnasium raises several error types for unknown or broken ids
-        raise EnvError(f"cannot make env {env_id!r}: {_one_line(exc)}") from None
+def check_env(env) -> EnvSpec:
+    """The spec of `env` (an id or an EnvRecipe), or EnvError if it is unknown, cannot be made or is
+    not flat-Box -> Discrete."""
+    recipe = as_recipe(env)
+    env_id = recipe.env_id
+    env = recipe.checked_make()
     try:
         obs_space, act_space = env.observation_space, env.action_space
+        threshold = getattr(env.spec, "reward_threshold", None) if env.spec is not None else None
     finally:
         env.close()
     if not isinstance(act_space, gym.spaces.Discrete):
@@ -51,7 +62,8 @@ def check_env(env_id: str) -> EnvSpec:
         raise EnvError(
             f"env {env_id!r} has observation space {obs_space}; jaxlander needs a flat (1-D) Box observation"
         )
-    return EnvSpec(env_id, int(obs_space.shape[0]), int(act_space.n), int(act_space.start))
+    return EnvSpec(env_id, int(obs_space.shape[0]), int(act_space.n), int(act_space.start), recipe,
+                   None if threshold is None else float(threshold))
 
 
 def failed_sub_env(exc: BaseException) -> int | None:
@@ -111,20 +123,38 @@ class Replayable(gym.Wrapper):
         return obs
 
 
-def make_vector_env(env_id: str, num_envs: int, async_envs: bool = False, **make_kwargs) -> gym.vector.VectorEnv:
-    """A vector env of `num_envs` sub-envs with SAME_STEP autoreset (asserted), each wrapped in
-    Replayable."""
+def make_vector_env(env, num_envs: int, async_envs: bool = False, **make_kwargs) -> gym.vector.VectorEnv:
+    """A vector env of `num_envs` sub-envs of `env` (an id or an EnvRecipe) with SAME_STEP autoreset
+    (asserted), each wrapped in Replayable. `make_kwargs` are added to the recipe's kwargs."""
+    recipe = as_recipe(env)
+    env_id = recipe.env_id
+    recipe.prepare()  # its imports, here: a missing module is one line, not a traceback from a sub-env
     mode = "async" if async_envs else "sync"
     vector_kwargs = {"autoreset_mode": AutoresetMode.SAME_STEP}
     if async_envs:  # forking a process that runs JAX's threads can deadlock; spawn fresh workers
         vector_kwargs["context"] = "spawn"
-    envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, vector_kwargs=vector_kwargs,
-                        wrappers=[Replayable], **make_kwargs)
+    if recipe.fn is not None:  # a user function: no registry entry, so make_vec cannot build it
+        make_one = _SubEnv(recipe, make_kwargs)
+        cls = gym.vector.AsyncVectorEnv if async_envs else gym.vector.SyncVectorEnv
+        envs = cls([make_one] * num_envs, **vector_kwargs)
+    else:
+        envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, vector_kwargs=vector_kwargs,
+                            wrappers=[Replayable], **{**recipe.make_kwargs, **make_kwargs})
     if envs.metadata.get("autoreset_mode") != AutoresetMode.SAME_STEP:
         envs.close()
         raise EnvError(f"vector env for {env_id!r} does not use SAME_STEP autoreset")
     envs.set_attr("env_index", list(range(num_envs)))
     return envs
+
+
+class _SubEnv:
+    """A picklable thunk (AsyncVectorEnv's workers): one Replayable sub-env of `recipe`."""
+
+    def __init__(self, recipe: EnvRecipe, extra: dict):
+        self.recipe, self.extra = recipe, extra
+
+    def __call__(self) -> gym.Env:
+        return Replayable(self.recipe.make(**self.extra))
 
 
 def snapshot(envs: gym.vector.VectorEnv) -> list:

@@ -47,7 +47,7 @@ def merge_infos(parts: list, sizes: list) -> dict:
     return out
 
 
-def make(env_id: str, num_envs: int, cores, timeout: float | None = None):
+def make(env_id, num_envs: int, cores, timeout: float | None = None):
     """The env workers of `num_envs` sub-envs on `cores` (one per core, at most one per sub-env):
     an EnvWorker for one, EnvWorkers for several."""
     if len(cores) == 1 or num_envs == 1:
@@ -59,7 +59,7 @@ class EnvWorkers(gym.vector.VectorEnv):
     """`num_envs` sub-envs of `env_id` over one EnvWorker per entry of `cores` (None: unpinned),
     at most one per sub-env; a VectorEnv like a single EnvWorker."""
 
-    def __init__(self, env_id: str, num_envs: int, cores, timeout: float | None = None, **make_kwargs):
+    def __init__(self, env_id, num_envs: int, cores, timeout: float | None = None, **make_kwargs):
         k = min(len(cores), num_envs)
         self.slices = slices(num_envs, k)
         self.workers = []

@@ -34,6 +34,7 @@ import jax
 import numpy as np
 
 from jaxlander.config import Config, members
+from jaxlander.envs.recipe import EnvRecipe
 from jaxlander.envs.vector import EnvSpec
 from jaxlander.errors import CheckpointError, CheckpointSaveError
 from jaxlander.learn.agent import Agent, AgentState, make_agent
@@ -235,7 +236,7 @@ def _verify(path: Path) -> dict:
 
 def _read(path: Path, meta: dict) -> Loaded:
     config = Config.from_dict(meta["config"])
-    spec = EnvSpec(**meta["env"])
+    spec = EnvSpec(**meta["env"], recipe=EnvRecipe.of(config))  # the env is rebuilt from the config's recipe
     agents = members(config)
     population = Population(make_agent(config, spec.obs_dim, spec.num_actions), len(agents))
     template = jax.eval_shape(lambda: population.init_members(agents))

@@ -155,7 +155,8 @@ class Evaluation:
         rec.eval_mean, rec.eval_std = float(np.mean(returns)), float(np.std(returns))
         score = eval_score(rec.eval_mean, rec.eval_std, len(returns), self.config.eval_lcb_z)
         rules = self.rules
-        if rules.solved_by == "eval" and rec.solved_episode is None and score >= rules.solved_threshold:
+        if (rules.solved_by == "eval" and rec.solved_episode is None and rules.solved_threshold is not None
+                and score >= rules.solved_threshold):
             mark_solved(rec, rules, rec.env_steps, wall)
         if rec.best_eval_score is None or score > rec.best_eval_score:
             rec.best_eval_mean, rec.best_eval_score, rec.best_eval_env_steps = rec.eval_mean, score, rec.env_steps

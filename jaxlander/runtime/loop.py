@@ -99,8 +99,9 @@ class _Run:
 
     def _make_envs(self, num_envs: int):
         if self.where.env_cores:
-            return workerpool.make(self.config.env_id, num_envs, self.where.env_cores, self.execution.env_step_timeout)
-        return make_vector_env(self.config.env_id, num_envs, self.execution.async_envs)
+            return workerpool.make(self.spec.make_recipe(), num_envs, self.where.env_cores,
+                                   self.execution.env_step_timeout)
+        return make_vector_env(self.spec.make_recipe(), num_envs, self.execution.async_envs)
 
     # ---- starting ------------------------------------------------------------------------------
     def start(self) -> None:

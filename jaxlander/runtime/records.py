@@ -67,7 +67,7 @@ class StopRules:
     total_steps: int
     max_episodes: int | None
     stop_when_solved: bool
-    solved_threshold: float
+    solved_threshold: float | None  # None: the env has no reward_threshold and none was given
     solved_by: str = "train"  # `eval`: evaluation.Evaluation marks the solve, not the mean-100
 
     @classmethod
@@ -110,7 +110,7 @@ def account(records: list, index: list, finished: list, stepped: np.ndarray, n: 
         rec.last100.append(ret)
         episodes.append(Episode(rec.index, p, len(rec.returns), rec.env_steps + n, ret, length))
         if (rules.solved_by == "train" and rec.solved_episode is None and len(rec.last100) == 100
-                and rec.mean100 >= rules.solved_threshold):
+                and rules.solved_threshold is not None and rec.mean100 >= rules.solved_threshold):
             mark_solved(rec, rules, rec.env_steps + n, wall)
             solved.append(rec.index)
         if rules.max_episodes is not None and len(rec.returns) >= rules.max_episodes:

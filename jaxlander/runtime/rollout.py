@@ -42,7 +42,7 @@ def evaluate(
     num_agents = jax.tree.leaves(params)[0].shape[0]
     m = max(1, min(episodes, envs_per_agent))
     quota = np.array([episodes // m + (j < episodes % m) for j in range(m)])
-    envs = make_vector_env(spec.env_id, num_agents * m)
+    envs = make_vector_env(spec.make_recipe(), num_agents * m)
     key = jax.random.PRNGKey(seed)
     act = act or make_eval_act(population)
     try:
@@ -109,9 +109,7 @@ def record_video(policy, path, seed: int = 0, epsilon: float = 0.0, reset_seed: 
         import imageio.v2 as imageio
     except ImportError:
         raise MissingDependency("video needs imageio and imageio-ffmpeg: pip install 'jaxlander[video]'") from None
-    import gymnasium as gym
-
-    env = gym.make(policy.spec.env_id, render_mode="rgb_array")
+    env = policy.spec.make_recipe().checked_make(render_mode="rgb_array")
     key = jax.random.PRNGKey(seed)
     fps = env.metadata.get("render_fps", 30) or 30
     total = 0.0
