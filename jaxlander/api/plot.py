@@ -1,9 +1,16 @@
 """Figures of training runs: per-episode return with its 100-episode moving average for each agent
-(the report's Figures 2-3), and all moving averages overlaid (its Figure 4)."""
+(the report's Figures 2-3), and all moving averages overlaid (its Figure 4).
+
+Each panel is titled by its run, seed and the hyperparameters its agent varies in a grid (the
+columns episodes.csv has between `seed` and `episode`), and draws its run's own solved threshold
+(config.json's `solved_threshold`, the env's reward_threshold where none was given), not
+LunarLander's 200.
+"""
 
 from __future__ import annotations
 
 import csv
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,17 +38,57 @@ def read_episodes(run_dir: Path) -> dict:
     return {k: np.array(v) for k, v in series.items()}
 
 
-def plot_runs(run_dirs, out: Path, threshold: float = 200.0) -> Path:
-    """Write the figure for `run_dirs` to `out` (PNG); returns `out`."""
+def run_threshold(run_dir: Path) -> float | None:
+    """The solved threshold a run used (its config.json), or None (none, or no config.json)."""
+    try:
+        value = json.loads((Path(run_dir) / "config.json").read_text()).get("solved_threshold")
+    except (OSError, ValueError):
+        return None
+    return None if value is None else float(value)
+
+
+def agent_labels(run_dir: Path) -> dict:
+    """{(agent, seed): "seed 0 lr=0.001"}: the seed and the varied hyperparameters of each agent."""
+    labels = {}
+    with open(Path(run_dir) / "episodes.csv", newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader, [])
+        varied = header[2:header.index("episode")] if "episode" in header else []
+        for row in reader:
+            key = (int(row[0]), int(row[1]))
+            if key not in labels:
+                labels[key] = " ".join([f"seed {row[1]}"] + [f"{c}={v}" for c, v in zip(varied, row[2:])])
+    return labels
+
+
+@dataclass(frozen=True)
+class RunCurve:
+    """One panel of `plot_runs`: an agent's episode returns, its title and its run's threshold."""
+
+    label: str
+    returns: np.ndarray
+    threshold: float | None
+
+
+def run_curves(run_dirs) -> list:
+    """What `plot_runs` draws: a RunCurve per agent of each run, in run then agent order."""
+    curves = []
+    for d in run_dirs:
+        labels, threshold = agent_labels(d), run_threshold(d)
+        for key, returns in sorted(read_episodes(d).items()):
+            curves.append(RunCurve(f"{Path(d).name} {labels[key]}", returns, threshold))
+    return curves
+
+
+def plot_runs(run_dirs, out: Path, threshold: float | None = None) -> Path:
+    """Write the figure for `run_dirs` to `out` (PNG); returns `out`. threshold: the solved line to
+    draw (default: each run's own, from its config.json)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    curves = []
-    for d in run_dirs:
-        for (agent, seed), returns in sorted(read_episodes(d).items()):
-            curves.append((f"{Path(d).name} seed {seed}", returns))
+    curves = [(c.label, c.returns, c.threshold if threshold is None else threshold) for c in run_curves(run_dirs)]
     if not curves:
         raise FileNotFoundError(f"no episodes recorded in {', '.join(str(d) for d in run_dirs)}")
     n = len(curves)
@@ -49,18 +96,20 @@ def plot_runs(run_dirs, out: Path, threshold: float = 200.0) -> Path:
     rows = -(-n // cols) + 1
     fig = plt.figure(figsize=(5 * cols, 3.4 * rows), constrained_layout=True)
     grid = fig.add_gridspec(rows, cols)
-    for i, (label, returns) in enumerate(curves):
+    for i, (label, returns, line) in enumerate(curves):
         ax = fig.add_subplot(grid[i // cols, i % cols])
         ep = np.arange(1, len(returns) + 1)
         ax.plot(ep, returns, lw=0.6, alpha=0.45, color="tab:blue", label="episode return")
         ax.plot(ep, moving_average(returns), lw=2, color="tab:orange", label="100-episode mean")
-        ax.axhline(threshold, ls="--", lw=1, color="gray", label=f"solved ({threshold:g})")
+        if line is not None:
+            ax.axhline(line, ls="--", lw=1, color="gray", label=f"solved ({line:g})")
         ax.set(title=label, xlabel="episode", ylabel="return")
         ax.legend(loc="lower right", fontsize=8)
     ax = fig.add_subplot(grid[rows - 1, :])
-    for label, returns in curves:
+    for label, returns, _ in curves:
         ax.plot(np.arange(1, len(returns) + 1), moving_average(returns), lw=1.6, label=label)
-    ax.axhline(threshold, ls="--", lw=1, color="gray")
+    for line in sorted({c[2] for c in curves if c[2] is not None}):
+        ax.axhline(line, ls="--", lw=1, color="gray")
     ax.set(title="100-episode moving average, all runs", xlabel="episode", ylabel="mean return (last 100)")
     ax.legend(loc="lower right", fontsize=8, ncol=max(1, n // 6))
     out = Path(out)
