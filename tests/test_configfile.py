@@ -59,3 +59,50 @@ def test_bad_files_are_one_line_exit_2(tmp_path, capsys, text, words):
 def test_to_toml_writes_every_field():
     text = to_toml(preset("report", "dqn"))
     assert 'algo = "dqn"' in text and 'max_episodes = "none"' in text and "variants" not in text
+
+
+# ---- a newcomer's files (issue 26) -----------------------------------------------------------------
+
+def test_yaml_reads_1e_3_as_a_number(tmp_path):
+    (tmp_path / "c.yaml").write_text("lr: 1e-3\ngamma: 9.8E-1\ntau: +5e-3\nenv_id: 1e3x\n")
+    fields = read_config_file(tmp_path / "c.yaml")
+    assert (fields["lr"], fields["gamma"], fields["tau"], fields["env_id"]) == (1e-3, 0.98, 5e-3, "1e3x")
+
+
+@pytest.mark.parametrize("text,words", [
+    ("learning_rate = 1e-3\n", "unknown key 'learning_rate'; jaxlander calls it 'lr' (Stable-Baselines3's "
+                               "learning_rate)"),
+    ("exploration_final_eps = 0.05\n", "jaxlander calls it 'eps_min'"),
+    ("target_update_interval = 1000\n", "jaxlander calls it 'target_period' (Stable-Baselines3's "
+                                        "target_update_interval): counted in gradient steps, not env steps"),
+    ("train_freq = 4\n", "jaxlander calls it 'updates_per_step'"),
+    ("gradient_steps = 1\n", "gradient steps per vector step"),
+    ("batch_size = [32, 64]\n", "batch_size cannot be a grid (a list of values); the fields a grid may vary are "
+                                "algo, target_update, target_period, tau, lr,"),
+])
+def test_sb3_names_and_grids_are_answered_in_one_line(tmp_path, capsys, text, words):
+    (tmp_path / "sb3.toml").write_text(text)
+    with pytest.raises(ConfigError, match=re_escape(words)):
+        read_config_file(tmp_path / "sb3.toml")
+    assert cli.main(["train", "--config", str(tmp_path / "sb3.toml"), "--print-config"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+
+
+def re_escape(text):
+    import re
+
+    return re.escape(text)
+
+
+def test_a_value_the_file_gave_is_reported_by_file_and_key(tmp_path, capsys):
+    path = tmp_path / "neg.toml"
+    path.write_text("lr = -0.001\n")
+    assert cli.main(["train", "--config", str(path), "--print-config"]) == 2
+    assert capsys.readouterr().err == f"jaxlander: error: --config {path}: lr must be > 0, got -0.001\n"
+    assert cli.main(["train", "--config", str(path), "--lr", "-1", "--print-config"]) == 2  # the flag's own
+    assert capsys.readouterr().err == "jaxlander: error: --lr must be > 0, got -1.0\n"
+
+
+def test_env_import_is_a_key_as_the_flag_is_named(tmp_path):
+    (tmp_path / "e.toml").write_text('env-import = "signenv"\n')
+    assert read_config_file(tmp_path / "e.toml") == {"env_imports": ("signenv",)}

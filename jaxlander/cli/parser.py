@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import re
 import typing
 from pathlib import Path
 
@@ -232,8 +233,29 @@ def config_from_args(ns: argparse.Namespace) -> Config:
     """The preset for the chosen algo, overridden by every flag given explicitly.
 
     Hyperparameters of VARIABLE_FIELDS given several values make a grid: the population trains
-    their product (with the preset of each combination's algo), each with every seed.
+    their product (with the preset of each combination's algo), each with every seed. A value
+    that --config FILE gave and a rule refuses is reported by the file and key, not as a flag.
     """
+    flags = set(explicit_config_flags(ns))
+    try:
+        return _config_from_args(ns)
+    except ConfigError as exc:
+        if not getattr(ns, "config", None):
+            raise
+        raise _in_file(exc, ns.config, set(_config_file(ns)) - flags) from None
+
+
+def _in_file(exc: ConfigError, path, from_file: set) -> ConfigError:
+    """`exc` with each flag of a field that only `path` gave written as the file's key."""
+    text = str(exc)
+    for name in sorted(from_file, key=len, reverse=True):
+        text, n = re.subn(rf"--{re.escape(name.replace('_', '-'))}(?![\w-])", name, text)
+        if n and not text.startswith("--config "):
+            text = f"--config {path}: {text}"
+    return ConfigError(text)
+
+
+def _config_from_args(ns: argparse.Namespace) -> Config:
     given = explicit_config_flags(ns)
     try:
         if "seeds" in given:

@@ -7,6 +7,16 @@ a list is a grid, as several values of its flag are. A run's own config.json (ev
 grid as `variants`) is a valid file, so a run can be repeated from its directory. Values are
 checked against the field's type here, so a typo is one line naming the key, not a TypeError
 deep in training. The TOML writer is a few lines (the values are flat), so no dependency.
+
+Newcomers bring habits from elsewhere, so the errors meet them there:
+- YAML reads `1e-3` as a string (YAML 1.1 wants `1.0e-3`); the loader here reads it as the float
+  YAML 1.2 and every other format mean.
+- Stable-Baselines3 and rl-baselines3-zoo names (`learning_rate`, `exploration_final_eps`,
+  `target_update_interval`, ...) are answered with jaxlander's name, and what differs where the
+  two count in other units (env steps against gradient steps).
+- A list for a field that cannot vary in a grid says so, and names the fields that can.
+- Errors name the file and its key; a value a file gave that a rule refuses (config.rules names
+  flags) is reworded in cli.parser to name the file and key, not a flag never given.
 """
 
 from __future__ import annotations
@@ -15,15 +25,54 @@ import dataclasses
 import difflib
 import json
 import math
+import re
 import tomllib
 import typing
 from pathlib import Path
+
+import yaml
 
 from jaxlander.config.choices import VARIABLE_FIELDS
 from jaxlander.config.execution import RUN_FIELDS, Execution
 from jaxlander.config.experiment import Config, ConfigError
 
 _NONE = ("none", "null", "")  # how an unset Optional field is written (TOML has no null)
+
+# Stable-Baselines3 / rl-baselines3-zoo DQN names -> (jaxlander's field, what differs or "").
+SB3_NAMES = {
+    "learning_rate": ("lr", ""),
+    "exploration_final_eps": ("eps_min", ""),
+    "exploration_initial_eps": ("eps_start", ""),
+    "exploration_fraction": ("eps_decay_steps", "with eps_schedule = \"linear\"; it counts env steps per agent, "
+                                                "not a fraction of the run (fraction x total_steps)"),
+    "target_update_interval": ("target_period", "counted in gradient steps, not env steps (SB3's env steps / "
+                                                "train_freq x gradient_steps)"),
+    "train_freq": ("updates_per_step", "jaxlander takes updates_per_step gradient steps every vector step of "
+                                       "num_envs env steps: SB3's gradient_steps / train_freq is "
+                                       "updates_per_step / num_envs"),
+    "gradient_steps": ("updates_per_step", "gradient steps per vector step (num_envs env steps), not per "
+                                           "train_freq env steps"),
+    "n_timesteps": ("total_steps", "env steps per agent"),
+    "n_envs": ("num_envs", ""),
+    "seed": ("seeds", "a list: one agent per seed"),
+    "env": ("env_id", ""),
+    "policy_kwargs": ("hidden", "the MLP's widths, SB3's net_arch: hidden = [256, 256]"),
+    "net_arch": ("hidden", ""),
+    "exploration_rate": ("eps_start", ""),
+    "double_q": ("algo", 'algo = "double_dqn"'),
+}
+ALIASES = {"env_import": "env_imports"}  # the flag's name (--env-import) in a file
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML that reads `1e-3` as a float (YAML 1.2; PyYAML's 1.1 resolver wants a dot: `1.0e-3`)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:\d[\d_]*)(?:\.\d*)?[eE][-+]?\d+$"),
+    list("-+0123456789"),
+)
 
 
 def read_config_file(path) -> dict:
@@ -40,9 +89,7 @@ def read_config_file(path) -> dict:
         elif path.suffix == ".json":
             data = json.loads(text)
         else:
-            import yaml
-
-            data = yaml.safe_load(text)
+            data = yaml.load(text, Loader=_Loader)
     except Exception as exc:  # OSError, or the format's own error (yaml's is not a ValueError)
         raise ConfigError(f"--config {path}: cannot read it ({' '.join(str(exc).split())})") from None
     if data is None:
@@ -55,6 +102,11 @@ def read_config_file(path) -> dict:
 def _field(path: Path, key) -> str:
     names = [f.name for f in dataclasses.fields(Config)] + list(RUN_FIELDS)
     name = str(key).replace("-", "_")
+    name = ALIASES.get(name, name)
+    if name not in names and name in SB3_NAMES:
+        ours, differs = SB3_NAMES[name]
+        raise ConfigError(f"--config {path}: unknown key {key!r}; jaxlander calls it {ours!r} (Stable-Baselines3's "
+                          f"{name}){': ' + differs if differs else ''}")
     if name not in names:
         near = difflib.get_close_matches(name, names, n=1)
         hint = f"; did you mean {near[0]!r}?" if near else ""
@@ -78,6 +130,9 @@ def _checked(path: Path, name: str, value):
         if not value:
             raise ConfigError(f"--config {path}: {name} is an empty list")
         return [_typed(path, name, hint, v) for v in value]
+    if isinstance(value, list) and typing.get_origin(hint) is not tuple:
+        raise ConfigError(f"--config {path}: {name} cannot be a grid (a list of values); the fields a grid may "
+                          f"vary are {', '.join(VARIABLE_FIELDS)}")
     return _typed(path, name, hint, value)
 
 
