@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import sys
 import time
 from pathlib import Path
 from typing import Protocol
@@ -109,57 +110,118 @@ def _number(text: str):
     return text
 
 
+PLAIN_EVERY_S = 10.0  # a plain progress line (stderr not a terminal) every this many seconds
+
+
+def count(n: int) -> str:
+    """An env-step count: exact below 1,000 (`4`, not tqdm's `4.00`), then `1.30k`, `20.0k`, `1.00M`."""
+    from tqdm import tqdm
+
+    return str(int(n)) if n < 1000 else tqdm.format_sizeof(n)
+
+
+def in_notebook() -> bool:
+    """Whether this process is a Jupyter kernel (tqdm.auto then draws a widget)."""
+    try:
+        from IPython import get_ipython
+    except ImportError:
+        return False
+    shell = get_ipython()
+    return shell is not None and "IPKernelApp" in getattr(shell, "config", {})
+
+
 class ProgressBar:
-    """A tqdm bar over every agent's env steps, with a postfix of rate and the first agents.
+    """Progress over every agent's env steps, with one rate (the loop's env steps per second, without
+    compiling) and the first agents. On a terminal a tqdm bar, in a notebook tqdm.auto's widget,
+    elsewhere (a log file, CI, nohup: stderr is not a terminal) a plain line every PLAIN_EVERY_S
+    seconds, never carriage returns.
 
     When agents stop early (`--stop-when-solved`, `--max-episodes`) the total is unknown: the bar
     then has no total and no ETA (a `609k/3.00M, 37 min` long after most agents stopped misleads),
     and the postfix lists the agents still training, each with its steps to its own `--total-steps`.
     """
 
-    def __init__(self, total: int | None, initial: int, by_index: bool, each_to: int | None = None):
-        from tqdm import tqdm
-
-        self.bar = tqdm(total=total, initial=initial, unit="step", unit_scale=True, dynamic_ncols=True,
-                        mininterval=0.5, desc="train")
-        self.by_index, self.each_to, self.last_postfix = by_index, each_to, 0.0
+    def __init__(self, total: int | None, initial: int, by_index: bool, each_to: int | None = None,
+                 plain: bool | None = None, stream=None):
+        self.stream = sys.stderr if stream is None else stream
+        notebook = in_notebook()
+        self.plain = (not notebook and not _isatty(self.stream)) if plain is None else plain
+        self.total, self.n, self.t0 = total, initial, time.perf_counter()
+        self.by_index, self.each_to, self.last_postfix, self.last_line = by_index, each_to, 0.0, self.t0
+        self.bar = None
+        if not self.plain:
+            if notebook:
+                from tqdm.auto import tqdm
+            else:
+                from tqdm import tqdm
+            fmt = ("{desc} {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]" if total is not None
+                   else "{desc} [{elapsed}]")
+            self.bar = tqdm(total=total, initial=initial, bar_format=fmt, dynamic_ncols=True, mininterval=0.5,
+                            desc=self._counts(), file=self.stream)
 
     @classmethod
-    def of(cls, config, num_agents: int, initial: int, by_index: bool) -> "ProgressBar":
-        """The bar of a run of `num_agents` agents of `config`, `initial` env steps done."""
+    def of(cls, config, num_agents: int, initial: int, by_index: bool, plain: bool | None = None) -> "ProgressBar":
+        """The progress of a run of `num_agents` agents of `config`, `initial` env steps done;
+        plain: lines instead of a bar (None: when stderr is not a terminal or notebook)."""
         if config.stop_when_solved or config.max_episodes is not None:
-            return cls(None, initial, by_index, each_to=config.total_steps)
-        return cls(config.total_steps * num_agents, initial, by_index)
+            return cls(None, initial, by_index, each_to=config.total_steps, plain=plain)
+        return cls(config.total_steps * num_agents, initial, by_index, plain=plain)
+
+    def _counts(self) -> str:
+        done = count(self.n) + (f"/{count(self.total)}" if self.total is not None else "")
+        return f"train {done} env steps"
 
     def update(self, steps: int, records, eps_by_agent, rate: float) -> None:
-        self.bar.update(steps)
+        self.n += steps
         now = time.perf_counter()
-        if now - self.last_postfix > 0.5:
-            self.bar.set_postfix_str(postfix(records, eps_by_agent, rate, self.by_index, self.each_to),
-                                     refresh=False)
-            self.last_postfix = now
+        if self.bar is not None:
+            self.bar.update(steps)
+            if now - self.last_postfix > 0.5:
+                text = postfix(records, eps_by_agent, rate, self.by_index, self.each_to)
+                self.bar.set_description_str(f"{self._counts()} | {text}", refresh=False)
+                self.last_postfix = now
+        elif now - self.last_line >= PLAIN_EVERY_S:
+            pct = f" ({100 * self.n / self.total:.0f}%)" if self.total else ""
+            text = postfix(records, eps_by_agent, rate, self.by_index, self.each_to)
+            print(f"jaxlander: {self._counts()}{pct}, {now - self.t0:.0f} s | {text}", file=self.stream, flush=True)
+            self.last_line = now
 
     def close(self) -> None:
-        self.bar.close()
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _isatty(stream) -> bool:
+    try:
+        return stream.isatty()
+    except (AttributeError, ValueError):
+        return False
 
 
 def postfix(records, eps, rate, by_index: bool, each_to: int | None = None) -> str:
-    """`N steps/s | k/P training | a0: ep .. ε .. m100 .. eval ..` for the first 8 agents (eval: the
-    latest evaluation during training, once there is one). With `each_to`
-    (the total is unknown), only the agents still training, each as `a0: 152k/1.00M ep .. ε ..`."""
-    from tqdm import tqdm
-
-    parts = [f"{rate:,.0f} steps/s", f"{sum(r.active for r in records)}/{len(records)} training"]
+    """`N env steps/s | k/P training | a0: ep .. ε .. m100 .. eval ..` for the first 8 agents (eval:
+    the latest evaluation during training, once there is one; an agent waiting for a slot under
+    --max-live: `a3: waiting`). With `each_to` (the total is unknown), only the agents still
+    training, each as `a0: 152k/1.00M ep .. ε ..`."""
+    waiting = [r.active and not np.isfinite(eps[r.index]) for r in records]
+    parts = [f"{rate:,.0f} env steps/s", f"{sum(r.active and not w for r, w in zip(records, waiting))}/{len(records)} "
+                                         f"training"]
+    if any(waiting):
+        parts[-1] += f", {sum(waiting)} waiting"
     shown = [r for r in records if r.active] if each_to is not None else records
     for r in shown[:8]:
         m = r.mean100
         name = f"a{r.index}" if by_index else f"s{r.seed}"
+        if waiting[r.index]:
+            parts.append(f"{name}: waiting")
+            continue
         if each_to is not None:
-            name += f": {tqdm.format_sizeof(r.env_steps)}/{tqdm.format_sizeof(each_to)}"
+            name += f": {count(r.env_steps)}/{count(each_to)}"
         else:
             name += ":"
-        part = (f"{name} ep {len(r.returns)} ε {eps[r.index]:.2f} m100 {m:.0f}" if m is not None
-                else f"{name} ep 0 ε {eps[r.index]:.2f}")
+        e = eps[r.index]
+        part = f"{name} ep {len(r.returns)}" + (f" ε {e:.2f}" if np.isfinite(e) else " stopped") + \
+            (f" m100 {m:.0f}" if m is not None else "")
         parts.append(part + (f" eval {r.eval_mean:.0f}" if r.eval_mean is not None else ""))
     if len(shown) > 8:
         parts.append(f"... {len(shown) - 8} more")
@@ -230,10 +292,21 @@ def write_summary(run_dir: Path, summary: dict) -> None:
     tmp.replace(run_dir / "summary.json")
 
 
+def end_line(out, s: dict) -> str:
+    """`run: OUT: 20,000 env steps | wall 29.3 s, of it compiling 5.2 s | 683 env steps/s over the
+    wall time, 922 training`: each number labelled, both rates (the second leaves out compiling
+    and the evaluations, as summary.json's env_steps_per_s does)."""
+    wall, steps = s["wall_s"], s["env_steps"]
+    compiling = f", of it compiling {s['compile_s']:.1f} s" if s.get("compile_s") is not None else ""
+    overall = f"{steps / wall:,.0f} env steps/s over the wall time" if wall else "no wall time"
+    training = s.get("env_steps_per_s")
+    training = f", {training:,.0f} training (without compiling and evaluation)" if training else ""
+    return f"run: {out}: {steps:,} env steps | wall {wall:.1f} s{compiling} | {overall}{training}"
+
+
 def print_summary(out, s: dict) -> None:
     """The lines `jaxlander train` prints at the end: the run's totals, then one line per agent."""
-    print(f"run: {out}  ({s['env_steps']:,} env steps in {s['wall_s']:.1f} s, "
-          f"{s['env_steps_per_s'] or 0:,.0f} env steps/s)")
+    print(end_line(out, s))
     for a in s["agents"]:
         solved = (f"solved at episode {a['solved_episode']} ({a['solved_env_steps']:,} steps, {a['solved_wall_s']:.1f} s)"
                   if a["solved_episode"] is not None else "not solved")
