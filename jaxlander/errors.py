@@ -152,6 +152,8 @@ def exit_code(exc: BaseException) -> int | None:
         return 128 + exc.signum
     if isinstance(exc, KeyboardInterrupt):
         return 128 + signal.SIGINT
+    if isinstance(exc, BrokenPipeError):  # the reader of stdout went away (`| head`): as a shell's SIGPIPE
+        return 128 + signal.SIGPIPE
     if isinstance(exc, _USAGE):
         return EXIT_USAGE
     if isinstance(exc, _FAILURE):

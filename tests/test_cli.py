@@ -261,3 +261,62 @@ def test_cli_bad_input_subprocess(tmp_path, case):
         assert (out / "keep.txt").read_text() == "precious\n"
     else:
         assert not out.exists()
+
+
+# ---- packaging basics (issue 26) -----------------------------------------------------------------
+
+def test_version(capsys):
+    import jaxlander
+
+    with pytest.raises(SystemExit) as info:
+        cli.main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out == f"jaxlander {jaxlander.__version__}\n"
+
+
+def test_license_changelog_and_py_typed_ship():
+    import tomllib
+
+    root = Path(__file__).parent.parent
+    assert (root / "LICENSE").read_text().startswith("MIT License")
+    assert "## Unreleased" in (root / "CHANGELOG.md").read_text()
+    assert (root / "jaxlander" / "py.typed").is_file()
+    project = tomllib.loads((root / "pyproject.toml").read_text())
+    assert project["project"]["license"] == {"text": "MIT"}
+    assert "py.typed" in project["tool"]["setuptools"]["package-data"]["jaxlander"]
+
+
+def test_train_help_is_grouped_with_defaults(capsys):
+    with pytest.raises(SystemExit):
+        parser.build_parser().parse_args(["train", "--help"])
+    text = capsys.readouterr().out
+    for heading in ("the run:", "experiment: environment:", "experiment: algorithm and network:",
+                    "experiment: exploration:", "how it runs (never changes a result", "studies:", "tracking:"):
+        assert f"\n{heading}" in text, heading
+    flat = " ".join(text.split())
+    assert "Adam learning rate. (default 0.001)" in flat
+    assert "Gymnasium sub-envs per agent. (default 4; --preset report: 1)" in flat
+
+
+def test_evaluate_help_has_help_and_defaults(capsys):
+    with pytest.raises(SystemExit):
+        parser.build_parser().parse_args(["evaluate", "--help"])
+    flat = " ".join(capsys.readouterr().out.split())
+    assert "--episodes EPISODES episodes per agent (default 100)" in flat
+    assert "(default 0)" in flat.split("--seed SEED ")[-1].split("--epsilon")[0]
+
+
+def test_a_reader_that_goes_away_is_a_quiet_exit(monkeypatch, capsys):
+    class GoneReader:
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def fileno(self):
+            raise ValueError("not a file")
+
+    monkeypatch.setattr(sys, "stdout", GoneReader())
+    assert cli.main(["train", "--print-config"]) == 141
+    assert capsys.readouterr().err == ""

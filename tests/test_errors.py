@@ -19,6 +19,7 @@ EXPECTED = {
     errors.Interrupted(signal.SIGTERM, None): 128 + signal.SIGTERM,
     errors.StudyInterrupted(signal.SIGUSR2, "out"): 128 + signal.SIGUSR2,
     KeyboardInterrupt(): 130,
+    BrokenPipeError(): 128 + signal.SIGPIPE,
 }
 
 

@@ -12,6 +12,7 @@ flags, and only then imports the commands, which import JAX.
 
 from __future__ import annotations
 
+import os
 import sys
 
 from jaxlander.cli.parser import build_parser
@@ -33,13 +34,28 @@ def main(argv=None) -> int:
         ns = build_parser().parse_args(args)
         from jaxlander.cli import commands  # JAX-free boundary: the commands import JAX, after the claim above
 
-        return commands.COMMANDS[ns.command](ns)
+        code = commands.COMMANDS[ns.command](ns)
+        sys.stdout.flush()  # here, so a reader that went away (`| head`) is a BrokenPipeError we catch
+        return code
     except (Exception, KeyboardInterrupt) as exc:
         code = exit_code(exc)
         if code is None:
             raise
+        if isinstance(exc, BrokenPipeError):  # `jaxlander evaluate RUN | head`: the reader has what it wanted
+            _silence_stdout()
+            return code
         print(_message(exc), file=sys.stdout if isinstance(exc, AlreadyFinished) else sys.stderr, flush=True)
         return code
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so the interpreter's flush at exit does not raise again (the
+    recipe of Python's signal docs, "Note on SIGPIPE")."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout is not a file (a test's capture)
+        pass
 
 
 def _message(exc: BaseException) -> str:

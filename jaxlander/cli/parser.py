@@ -12,6 +12,7 @@ import re
 import typing
 from pathlib import Path
 
+from jaxlander import __version__
 from jaxlander.config import (
     PRESET_NAMES,
     VARIABLE_FIELDS,
@@ -76,6 +77,7 @@ def _seed_list(values) -> tuple:
 def _add_execution_flags(parser: argparse.ArgumentParser) -> None:
     """The run-layout fields of Execution, each a flag of its own name (help: its docstring); not
     given, a new run takes DEFAULTS and a resume the run's own."""
+    parser = parser.add_argument_group("how it runs (never changes a result; --resume may change it)")
     docs = field_docs(Execution)
     for name in RUN_FIELDS:
         kind, default = type(DEFAULTS[name]), DEFAULTS[name]
@@ -87,15 +89,50 @@ def _add_execution_flags(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(_flag(name), type=kind, metavar=kind.__name__.upper(), **kw)
 
 
+# The Config flags of `train --help`, grouped as a reader looks for them; a field not listed is "other".
+CONFIG_GROUPS = {
+    "environment": ("env_id", "env_imports", "env_kwargs", "env_fn", "num_envs"),
+    "algorithm and network": ("algo", "target_update", "target_period", "tau", "loss", "lr", "gamma", "hidden",
+                              "dueling", "n_step", "max_grad_norm", "precision"),
+    "replay and updates": ("batch_size", "buffer_size", "learning_starts", "updates_per_step", "overlap",
+                           "prioritized", "per_alpha", "per_beta", "per_beta_steps", "per_eps"),
+    "exploration": ("eps_schedule", "eps_start", "eps_min", "eps_decay", "eps_decay_unit", "eps_decay_steps"),
+    "agents, stopping and evaluation": ("seeds", "max_live", "total_steps", "max_episodes", "stop_when_solved",
+                                        "solved_threshold", "solved_by", "eval_every", "eval_starts",
+                                        "eval_during_episodes", "eval_lcb_z", "eval_episodes", "params",
+                                        "log_every"),
+}
+
+
+def _shown(value) -> str:
+    if value is None:
+        return "unset"
+    if isinstance(value, tuple):
+        return " ".join(str(v) for v in value) or "none"
+    return f"{value:,}" if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10_000 \
+        else str(value)
+
+
+def _default_text(name: str) -> str:
+    """` (default X)`, or ` (default X; --preset report: Y)` where the presets differ."""
+    fast, report = getattr(preset("fast"), name), getattr(preset("report"), name)
+    text = f"default {_shown(fast)}" + (f"; --preset report: {_shown(report)}" if report != fast else "")
+    return f" ({text})".replace("%", "%%")
+
+
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
     docs = field_docs()
     hints = typing.get_type_hints(Config)
+    groups = {name: parser.add_argument_group(f"experiment: {name}") for name in CONFIG_GROUPS}
+    other = parser.add_argument_group("experiment: other")
+    group_of = {f: groups[g] for g, fields in CONFIG_GROUPS.items() for f in fields}
     for f in dataclasses.fields(Config):
         if f.name in ("preset", "variants", "agent_subset"):  # agent_subset: set by --shards / --shard
             continue
         hint = hints[f.name]
-        help_text = docs.get(f.name, "")
+        help_text = docs.get(f.name, "").replace("%", "%%") + _default_text(f.name)
         kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_text)
+        parser = group_of.get(f.name, other)
         if f.name == "env_imports":  # one module a flag, repeatable: --env-import a --env-import b
             parser.add_argument("--env-import", action="append", metavar="MODULE", **kw)
             continue
@@ -125,41 +162,50 @@ COMPILE_CACHE_HELP = ("do not use JAX's persistent compilation cache (by default
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="jaxlander", description="Fast functional DQN / Double DQN for Gymnasium envs.")
+    parser.add_argument("--version", action="version", version=f"jaxlander {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    tr = sub.add_parser("train", help="train agents (one per seed) and write a run directory")
-    tr.add_argument("--preset", choices=PRESET_NAMES, default=None, help="starting hyperparameters (default fast)")
-    tr.add_argument("--out", default=None, help="run directory to create (default runs/<time>)")
-    tr.add_argument("--resume", default=None, metavar="RUN_DIR",
+    tr = sub.add_parser("train", help="train agents (one per seed) and write a run directory",
+                        description="Train agents (one per seed, and per grid point) as one vmapped program and "
+                                    "write a run directory. Each flag not given takes the preset's value.")
+    run = tr.add_argument_group("the run")
+    run.add_argument("--preset", choices=PRESET_NAMES, default=None, help="starting hyperparameters (default fast)")
+    run.add_argument("--out", default=None, help="run directory to create (default runs/<time>)")
+    run.add_argument("--resume", default=None, metavar="RUN_DIR",
                     help="continue RUN_DIR from its newest good checkpoint, exactly as if never stopped; "
                          "config flags, if given, must match the run's")
-    tr.add_argument("--no-progress", action="store_true", help="no progress bar")
-    tr.add_argument("--no-pin-cpu", action="store_true",
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    how = tr.add_argument_group("how it runs (never changes a result; --resume may change it)")
+    how.add_argument("--no-pin-cpu", action="store_true",
                     help="do not run the (serial) training loop on one CPU core; pinning is skipped anyway "
                          "with --async-envs or --overlap")
-    tr.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
-    tr.add_argument("--no-env-worker", action="store_true",
+    how.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
+    how.add_argument("--no-env-worker", action="store_true",
                     help="step the envs in this process. By default, on an x86-64 machine with 2 or more "
                          "cores, they step in a worker process on another core, handed over through shared "
                          "memory (both cores busy; same results, faster)")
-    tr.add_argument("--config", default=None, metavar="FILE",
+    run.add_argument("--config", default=None, metavar="FILE",
                     help="read config fields from FILE (.toml, .yaml or .json; a run's config.json too); "
                          "it overrides the preset, explicit flags override it; lists make a grid")
-    tr.add_argument("--print-config", action="store_true", help="print the resolved config as TOML and exit")
-    tr.add_argument("--track", action="extend", nargs="+", choices=TRACKERS, default=[],
+    run.add_argument("--print-config", action="store_true", help="print the resolved config as TOML and exit")
+    track = tr.add_argument_group("tracking")
+    track.add_argument("--track", action="extend", nargs="+", choices=TRACKERS, default=[],
                     help="also log to TensorBoard (RUN_DIR/tb) and/or W&B; kept for --resume "
                          "(needs pip install 'jaxlander[track]')")
-    tr.add_argument("--wandb-project", default=None, help="W&B project (with --track wandb)")
-    tr.add_argument("--wandb-entity", default=None, help="W&B entity (with --track wandb)")
+    track.add_argument("--wandb-project", default=None, help="W&B project (with --track wandb)")
+    track.add_argument("--wandb-entity", default=None, help="W&B entity (with --track wandb)")
     _add_video_flags(tr)
     _add_study_flags(tr)
     _add_execution_flags(tr)
     _add_config_flags(tr)
 
-    ev = sub.add_parser("evaluate", help="evaluate a run's final agents; prints JSON")
-    ev.add_argument("run_dir")
-    ev.add_argument("--episodes", type=int, default=100)
-    ev.add_argument("--seed", type=int, default=0)
+    ev = sub.add_parser("evaluate", help="evaluate a run's final agents; prints JSON",
+                        description="Play each agent of RUN_DIR greedily (or ε-greedily) and print the returns' "
+                                    "mean, std, min and max as JSON, over all agents and per agent.")
+    ev.add_argument("run_dir", metavar="RUN_DIR", help="a run directory (or a sharded study) of jaxlander train")
+    ev.add_argument("--episodes", type=int, default=100, help="episodes per agent (default 100)")
+    ev.add_argument("--seed", type=int, default=0, help="seeds the start states (the same for every agent) and "
+                                                         "ε-greedy actions (default 0)")
     ev.add_argument("--epsilon", type=float, default=0.0, help="ε-greedy evaluation (default greedy)")
     ev.add_argument("--params", choices=("best", "final"), default=None,
                     help="the best params of the evaluations during training, or the final ones "
@@ -175,6 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_video_flags(parser) -> None:
     """The train command's video flags (api/video.py records them)."""
+    parser = parser.add_argument_group("videos during training")
     parser.add_argument("--capture-video", action="store_true",
                         help="record a greedy episode on a separate render env every --video-every episodes "
                              "of each --video-agents agent, to RUN_DIR/videos/agent<a>-ep<k>.mp4 "
@@ -195,6 +242,7 @@ def check_video_flags(ns) -> None:
 
 def _add_study_flags(parser) -> None:
     """The study flags of `jaxlander train`."""
+    parser = parser.add_argument_group("studies: shards of a population, on this machine, Ray or SLURM")
     parser.add_argument("--shards", type=int, default=None, metavar="N",
                         help="split the agents (seeds x grid) into N populations, each its own run directory "
                              "OUT/shards/<i>/, run by --launcher; merged into OUT when all are done")
