@@ -74,8 +74,9 @@ def run_curves(run_dirs) -> list:
     """What `plot_runs` draws: a RunCurve per agent of each run, in run then agent order."""
     curves = []
     for d in run_dirs:
+        series = read_episodes(d)
         labels, threshold = agent_labels(d), run_threshold(d)
-        for key, returns in sorted(read_episodes(d).items()):
+        for key, returns in sorted(series.items()):
             curves.append(RunCurve(f"{Path(d).name} {labels[key]}", returns, threshold))
     return curves
 
