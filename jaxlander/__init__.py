@@ -3,6 +3,8 @@
 Library use:
     config = jaxlander.preset("fast")            # or jaxlander.Config(...)
     result = jaxlander.train(config, out="runs/x", callbacks=[...])
+    result = jaxlander.train(config, out="runs/x", exist_ok=True)   # a notebook cell run again: the same run
+    result = jaxlander.train(config, env_fn=make_env)   # your own env (wrappers included), made by make_env(**kwargs)
     result = jaxlander.resume("runs/x")           # continue a stopped run exactly
     policy = jaxlander.load_policy("runs/x")      # policy(obs) -> greedy env action(s)
 The pure pieces (one agent; vmap them for populations) are importable too:
@@ -56,6 +58,11 @@ def __getattr__(name):
         raise AttributeError(f"module 'jaxlander' has no attribute {name!r}")
     value = globals()[name] = getattr(importlib.import_module(_LAZY[name]), name)
     return value
+
+
+def __dir__():
+    """The lazy exports too (PEP 562), so dir(), tab completion and help(jaxlander) list them."""
+    return sorted(set(globals()) | set(_LAZY))
 
 __version__ = "0.1.0"
 

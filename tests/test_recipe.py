@@ -196,6 +196,7 @@ def run_script(*args, cwd):
                           timeout=300, cwd=cwd, env=env)
 
 
+@pytest.mark.slow  # three processes, one of them training (~20 s)
 def test_cli_env_import_train_evaluate_and_missing_module(tmp_path):
     work, elsewhere = tmp_path / "work", tmp_path / "elsewhere"
     work.mkdir(), elsewhere.mkdir()

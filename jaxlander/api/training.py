@@ -13,7 +13,8 @@ from pathlib import Path
 
 import jax
 
-from jaxlander.config import Config, ConfigError, Execution, check_run
+from jaxlander.config import Config, ConfigError, Execution, check_run, members
+from jaxlander.config import validate as validate_config
 from jaxlander.config.execution import split_legacy
 from jaxlander.envs.recipe import EnvRecipe, fn_name, register_fn
 from jaxlander.envs.vector import EnvSpec, check_env
@@ -21,7 +22,8 @@ from jaxlander.errors import AlreadyFinished, TrainingError, warn
 from jaxlander.learn import precision
 from jaxlander.runtime import checkpoint, rundir, tracking
 from jaxlander.runtime.loop import TrainResult, _Run
-from jaxlander.runtime.rundir import prepare_run_dir
+from jaxlander.runtime.records import AgentRecord
+from jaxlander.runtime.rundir import holds_files, prepare_run_dir
 from jaxlander.system import memory
 from jaxlander.system.compile_cache import apply as apply_compile_cache
 from jaxlander.system.placement import claimed, default_pin_cpu, pinned_to, plan
@@ -30,7 +32,7 @@ EXECUTION_FILE = "execution.json"
 
 
 def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), track=None, compile_cache=None,
-          execution: Execution | None = None, env_fn=None) -> TrainResult:
+          execution: Execution | None = None, env_fn=None, exist_ok: bool = False) -> TrainResult:
     """Train one agent per seed in `config.seeds` (and per variant in `config.variants`) together,
     as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
 
@@ -38,6 +40,11 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
     `config.env_kwargs`; the run records its `module:qualname` as `config.env_fn`, which a resume or
     `jaxlander evaluate` in another process imports (one defined in a script or a notebook: pass it
     to `resume` again). `config.env_id` then only names the env.
+
+    exist_ok: where `out` already holds a run of this same config (a notebook cell run again),
+    return it instead of refusing: a finished run is read back (its final state, records and
+    summary; nothing is trained or written), an unfinished one is resumed. A run of another
+    config, or a directory that is no run, is still refused: nothing there is ever removed.
 
     execution: how it runs (config.Execution: env workers, devices, checkpoints, pinning, progress
     bar, compilation cache, trackers); it never changes a result. Its run-layout fields are saved
@@ -49,6 +56,9 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
     """
     if env_fn is not None:
         config = config.replace(env_fn=register_fn(env_fn))
+    if exist_ok and out is not None and holds_files(out):
+        return _reuse(config, Path(out), dict(progress=progress, pin_cpu=pin_cpu, callbacks=callbacks, track=track,
+                                              compile_cache=compile_cache, execution=execution))
     config, execution = check_run(config, _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track,
                                                      compile_cache=compile_cache))
     track = tracking.checked(execution.track)
@@ -127,6 +137,33 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
         else:
             run.restore(loaded)
         return run.execute(execution.progress)
+
+
+def _reuse(config: Config, run_dir: Path, options: dict) -> TrainResult:
+    """train(..., exist_ok=True) where `run_dir` holds files: the run there, if it is of `config`."""
+    if not (run_dir / "config.json").is_file():
+        raise ConfigError(f"out={str(run_dir)!r} holds files but no jaxlander run (no config.json); nothing there "
+                          f"is touched: choose another directory")
+    saved = Config.from_dict(json.loads((run_dir / "config.json").read_text()))
+    ours = validate_config(config).to_dict()
+    theirs = saved.to_dict()
+    if ours["solved_threshold"] is None:  # the env's own, resolved when the run started
+        ours["solved_threshold"] = theirs["solved_threshold"]
+    differ = [k for k in ours if ours[k] != theirs.get(k)]
+    if differ:
+        raise ConfigError(f"out={str(run_dir)!r} holds a run of another config ({', '.join(differ)} differ); it is "
+                          f"left as it is: choose another directory, or delete it to train afresh")
+    if not (run_dir / "summary.json").is_file():
+        return resume(run_dir, **options)
+    loaded = checkpoint.load_latest(run_dir)
+    records = []
+    for i, (m, d) in enumerate(zip(members(saved), loaded.host["records"])):
+        rec = AgentRecord(i, m.seeds[0], m)
+        rec.load_json(d)
+        records.append(rec)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    return TrainResult(config=saved, spec=loaded.spec, population=loaded.population, state=loaded.state,
+                       agents=records, summary=summary, run_dir=run_dir)
 
 
 LUNAR_LANDER = "LunarLander"

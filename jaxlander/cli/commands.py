@@ -34,7 +34,7 @@ from jaxlander.config.files import to_toml
 from jaxlander.errors import UsageError
 from jaxlander.runtime import shards
 from jaxlander.runtime.rollout import evaluate_policies, record_video, summarize
-from jaxlander.runtime.rundir import check_creatable
+from jaxlander.runtime.rundir import check_creatable, refuse_existing
 from jaxlander.runtime.runlog import print_summary
 from jaxlander.system import placement
 from jaxlander.system.compile_cache import apply as apply_compile_cache
@@ -67,6 +67,7 @@ def train(ns) -> int:
             return 0
         out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
         check_creatable(Path(out))
+        refuse_existing(out)
         with out_of_memory_is_one_line(out, config):
             result = train_run(config, out=out, callbacks=_videos(ns, config, out),
                                execution=execution.replace(track=tracking_from_args(ns)))

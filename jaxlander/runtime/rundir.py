@@ -99,11 +99,26 @@ def check_creatable(out: Path) -> None:
         raise UsageError(f"--out {out}: cannot write in {existing} ({exc.strerror or exc})") from None
 
 
-def prepare_run_dir(out) -> Path:
-    """Create `out` for a new run; refuse one that already holds files (nothing is overwritten)."""
+def holds_files(out) -> bool:
+    """Whether `out` exists as anything but an empty directory."""
     run_dir = Path(out)
-    if run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir())):
-        raise ConfigError(f"--out {run_dir} already exists and is not empty; choose a new run directory "
-                          f"(or continue it with --resume {run_dir})")
+    return run_dir.exists() and (not run_dir.is_dir() or any(run_dir.iterdir()))
+
+
+def refuse_existing(out) -> None:
+    """The CLI's refusal of an --out that holds files, in its words."""
+    if holds_files(out):
+        raise ConfigError(f"--out {out} already exists and is not empty; choose a new run directory "
+                          f"(or continue it with --resume {out})")
+
+
+def prepare_run_dir(out) -> Path:
+    """Create `out` for a new run; refuse one that already holds files (nothing is overwritten), in
+    the library's words (the CLI says it in its own first, refuse_existing)."""
+    run_dir = Path(out)
+    if holds_files(run_dir):
+        raise ConfigError(f"out={str(run_dir)!r} already holds files; train(..., exist_ok=True) reuses the run "
+                          f"there if it has this config (a finished run is read, an unfinished one continued), "
+                          f"or choose another directory")
     run_dir.mkdir(parents=True, exist_ok=True)
     return run_dir
