@@ -14,18 +14,23 @@ where an agent has it and "final" otherwise, and `Policy.params_source` says whi
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxlander.config import members
+from jaxlander.config import Config, members
+from jaxlander.envs.recipe import EnvRecipe
+from jaxlander.envs.vector import EnvSpec
 from jaxlander.errors import PolicyError
+from jaxlander.learn.agent import make_agent
 from jaxlander.runtime import checkpoint, shards
 from jaxlander.runtime.evaluation import best_params
 
 PARAMS = ("best", "final")
+POLICY_FILE, PARAMS_FILE, FORMAT = "policy.json", "params.npz", 1  # an export (api/export.py)
 
 
 class Policy:
@@ -91,8 +96,38 @@ def _with_index(policy: Policy, index: int) -> Policy:
 
 def load_policy(run_dir, agent: int = 0, params: str | None = None) -> Policy:
     """Agent `agent` of the run in `run_dir` as a Policy; params "best", "final" or None (best if
-    the run has it, else final). Raises PolicyError or checkpoint.CheckpointError (one line)."""
+    the run has it, else final). `run_dir` may also be the directory of `jaxlander export` (no run
+    needed). Raises PolicyError or checkpoint.CheckpointError (one line)."""
+    if is_export(run_dir):  # `jaxlander export`'s directory: one agent, its params by layer
+        return load_export(run_dir)
     policies = load_policies(run_dir, params)
     if not 0 <= agent < len(policies):
         raise PolicyError(f"{run_dir} has agents 0 to {len(policies) - 1}, not {agent}")
     return policies[agent]
+
+
+def is_export(path) -> bool:
+    return (Path(path) / POLICY_FILE).is_file()
+
+
+def load_export(path) -> Policy:
+    """The Policy of an export directory (no run directory needed)."""
+    path = Path(path)
+    meta = json.loads((path / POLICY_FILE).read_text())
+    if meta.get("format") != FORMAT:
+        raise PolicyError(f"{path / POLICY_FILE} has format {meta.get('format')}; this jaxlander reads {FORMAT}")
+    config = Config.from_dict(json.loads((path / "config.json").read_text()))
+    env = meta["env"]
+    spec = EnvSpec(env["env_id"], env["obs_dim"], env["num_actions"], env["action_start"],
+                   recipe=EnvRecipe.of(config))
+    agent = make_agent(config, spec.obs_dim, spec.num_actions)
+    template = agent.param_tree(agent.init(jax.random.PRNGKey(0)).params)
+    with np.load(path / PARAMS_FILE) as data:
+        arrays = {k: data[k] for k in data.files}
+    paths = jax.tree_util.tree_flatten_with_path(template["params"])[0]
+    try:
+        leaves = [arrays["/".join(k.key for k in p)] for p, _ in paths]
+    except KeyError as exc:
+        raise PolicyError(f"{path / PARAMS_FILE} lacks layer {exc}; it does not fit config.json") from None
+    tree = {"params": jax.tree.unflatten(jax.tree.structure(template["params"]), leaves)}
+    return Policy(agent, agent.flatten(tree), spec, config, meta["agent"], meta["params"])

@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
 import time
 from pathlib import Path
 
 from jaxlander import study
+from jaxlander.api.export import export as export_agent
 from jaxlander.api.plot import plot_runs
 from jaxlander.api.trained import load_policies
 from jaxlander.api.training import out_of_memory_is_one_line, resume
@@ -158,6 +160,14 @@ def evaluate(ns) -> int:
     return 0
 
 
+def export(ns) -> int:
+    """`jaxlander export RUN_DIR OUT`: prints OUT."""
+    command = f"jaxlander export {shlex.quote(ns.run_dir)} {shlex.quote(ns.out)} --agent {ns.agent}" + (
+        f" --params {ns.params}" if ns.params else "")
+    print(export_agent(ns.run_dir, ns.out, ns.agent, ns.params, command=command))
+    return 0
+
+
 def plot(ns) -> int:
     """`jaxlander plot RUN_DIR ... --out FIG.png`."""
     plot_runs([Path(d) for d in ns.run_dirs], Path(ns.out))
@@ -165,4 +175,4 @@ def plot(ns) -> int:
     return 0
 
 
-COMMANDS = {"train": train, "evaluate": evaluate, "plot": plot}
+COMMANDS = {"train": train, "evaluate": evaluate, "plot": plot, "export": export}

@@ -213,6 +213,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--video", default=None, metavar="FILE.mp4", help="also render one episode of agent 0")
     ev.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
 
+    ex = sub.add_parser("export", help="one trained agent as a small directory: params by layer (.npz), config, "
+                                       "model card", description="Write agent AGENT of RUN_DIR to the new directory "
+                        "OUT: params.npz (its params only, named by layer), config.json, policy.json and a model card "
+                        "README.md. jaxlander.load_policy(OUT) reads it; numpy alone can too.")
+    ex.add_argument("run_dir", metavar="RUN_DIR")
+    ex.add_argument("out", metavar="OUT")
+    ex.add_argument("--agent", type=int, default=0, help="the agent (population index; default 0)")
+    ex.add_argument("--params", choices=("best", "final"), default=None,
+                    help="best or final params (default: best where the agent has them)")
+
     pl = sub.add_parser("plot", help="plot episode returns of runs (report Figures 2-4)")
     pl.add_argument("run_dirs", nargs="+")
     pl.add_argument("--out", required=True, metavar="FIG.png")
