@@ -13,7 +13,7 @@ from pathlib import Path
 
 import jax
 
-from jaxlander.config import Config, ConfigError, Execution, check_run, members
+from jaxlander.config import Config, ConfigError, Execution, check_run, differing_fields, members
 from jaxlander.config import validate as validate_config
 from jaxlander.config.execution import split_legacy
 from jaxlander.envs.recipe import EnvRecipe, fn_name, register_fn
@@ -145,11 +145,7 @@ def _reuse(config: Config, run_dir: Path, options: dict) -> TrainResult:
         raise ConfigError(f"out={str(run_dir)!r} holds files but no jaxlander run (no config.json); nothing there "
                           f"is touched: choose another directory")
     saved = Config.from_dict(json.loads((run_dir / "config.json").read_text()))
-    ours = validate_config(config).to_dict()
-    theirs = saved.to_dict()
-    if ours["solved_threshold"] is None:  # the env's own, resolved when the run started
-        ours["solved_threshold"] = theirs["solved_threshold"]
-    differ = [k for k in ours if ours[k] != theirs.get(k)]
+    differ = differing_fields(validate_config(config), saved)
     if differ:
         raise ConfigError(f"out={str(run_dir)!r} holds a run of another config ({', '.join(differ)} differ); it is "
                           f"left as it is: choose another directory, or delete it to train afresh")

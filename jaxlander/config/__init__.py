@@ -21,6 +21,7 @@ from jaxlander.config.experiment import (
     Config,
     check_run,
     describe,
+    differing_fields,
     field_docs,
     grid,
     members,
@@ -33,6 +34,7 @@ from jaxlander.errors import ConfigError
 
 __all__ = [
     "ALGOS", "Config", "ConfigError", "EPS_DECAY_UNITS", "EPS_SCHEDULES", "Execution", "FAST_EVALUATION", "LOSSES",
-    "PARAMS", "PER_AGENT", "PRECISIONS", "PRESET_NAMES", "SOLVED_BY", "TARGET_UPDATES", "VARIABLE_FIELDS", "check_run", "describe", "field_docs",
-    "grid", "members", "preset", "relevant", "validate", "variant_configs", "varied",
+    "PARAMS", "PER_AGENT", "PRECISIONS", "PRESET_NAMES", "SOLVED_BY", "TARGET_UPDATES", "VARIABLE_FIELDS", "check_run",
+    "describe", "differing_fields", "field_docs", "grid", "members", "preset", "relevant", "validate",
+    "variant_configs", "varied",
 ]

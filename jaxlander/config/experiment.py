@@ -206,6 +206,16 @@ class Config:
         return cls(**d)
 
 
+def differing_fields(config: Config, saved: Config) -> list:
+    """The fields in which `config` differs from `saved`, a run's config.json, as a resume or a
+    rerun compares them: an unset --solved-threshold matches the one its run resolved at its start
+    (the env's reward_threshold)."""
+    ours, theirs = config.to_dict(), saved.to_dict()
+    if ours["solved_threshold"] is None:
+        ours["solved_threshold"] = theirs["solved_threshold"]
+    return [k for k in ours if ours[k] != theirs.get(k)]
+
+
 def variant_configs(c: Config) -> list:
     """One Config per variant (all seeds, no variants of its own)."""
     if not c.variants:

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 from jaxlander.api.training import TrainResult, out_of_memory_is_one_line, resume, train
-from jaxlander.config import Config, ConfigError, Execution
+from jaxlander.config import Config, ConfigError, Execution, differing_fields
 from jaxlander.errors import AlreadyFinished
 from jaxlander.runtime import checkpoint, shards
 from jaxlander.runtime.rundir import check_creatable
@@ -57,7 +57,7 @@ def run_shard(study: shards.Study, i: int, cpus_per_shard: int | None = None,
                           resumes_from=found[0].name if found else None)
 
     def same(saved):
-        if saved != config:
+        if differing_fields(config, saved):
             raise ConfigError(f"{run_dir}/config.json is not shard {i} of the study in {study.out}")
 
     with out_of_memory_is_one_line(run_dir, config):
