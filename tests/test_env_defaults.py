@@ -41,6 +41,7 @@ def test_a_threshold_given_is_kept_and_an_env_without_one_never_solves():
     assert config.solved_threshold is None and "no reward_threshold" in note
 
 
+@pytest.mark.slow  # trains a run: the full tier
 def test_a_cartpole_run_records_475_and_its_plot_draws_it(tmp_path, capsys):
     run = tmp_path / "run"
     jaxlander.train(pinned_config(solved_threshold=None, stop_when_solved=True, total_steps=300, hidden=(8,),

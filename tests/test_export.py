@@ -32,6 +32,7 @@ def run(tmp_path_factory):
     return path
 
 
+@pytest.mark.slow  # trains a run: the full tier
 def test_export_writes_a_small_self_contained_directory(run, tmp_path, capsys):
     out = tmp_path / "agent"
     assert cli.main(["export", str(run), str(out), "--agent", "1"]) == 0
@@ -56,6 +57,7 @@ def test_export_writes_a_small_self_contained_directory(run, tmp_path, capsys):
     assert readme_numpy_policy()(moved)(obs[0]) == original(obs[0])
 
 
+@pytest.mark.slow  # trains a run: the full tier
 def test_export_refuses_a_directory_that_holds_files(run, tmp_path):
     (tmp_path / "x").mkdir()
     (tmp_path / "x" / "keep").write_text("1")

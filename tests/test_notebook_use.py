@@ -17,6 +17,7 @@ def tiny(**changes):
     return pinned_config(total_steps=300, hidden=(8,), learning_starts=64, buffer_size=1_000, **changes)
 
 
+@pytest.mark.slow  # trains a run: the full tier
 def test_exist_ok_reads_a_finished_run_back_and_never_removes_another(tmp_path):
     run = tmp_path / "run"
     first = jaxlander.train(tiny(), out=run)
@@ -38,6 +39,7 @@ def test_exist_ok_reads_a_finished_run_back_and_never_removes_another(tmp_path):
     assert (other / "mine.txt").read_text() == "keep"
 
 
+@pytest.mark.slow  # trains a run: the full tier
 def test_exist_ok_continues_an_unfinished_run(tmp_path):
     run = tmp_path / "run"
     done = jaxlander.train(tiny(), out=run)

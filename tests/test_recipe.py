@@ -150,6 +150,7 @@ def test_an_unregistered_id_hints_at_env_import():
 
 # ---- the library ---------------------------------------------------------------------------------
 
+@pytest.mark.slow  # trains a run: the full tier
 def test_train_with_env_fn_and_wrappers_resume_and_load_policy(sign_dir, tmp_path):
     signenv = recipe.import_module("signenv", "the test")  # from the working directory, as train would
 
@@ -167,6 +168,7 @@ def test_train_with_env_fn_and_wrappers_resume_and_load_policy(sign_dir, tmp_pat
         jaxlander.resume(run, env_fn=lambda **kw: signenv.Sign(**kw))
 
 
+@pytest.mark.slow  # trains a run: the full tier
 def test_a_notebook_env_fn_trains_and_another_process_says_what_to_do(sign_dir, tmp_path):
     signenv = recipe.import_module("signenv", "the test")  # from the working directory, as train would
 
