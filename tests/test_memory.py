@@ -70,7 +70,7 @@ def test_out_of_memory_mid_run_is_one_line_exit_1_and_keeps_the_checkpoint(tmp_p
     run = tmp_path / "run"
     code = cli.main(["train", "--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "5000",
                      "--hidden", "16", "--total-steps", "3000", "--checkpoint-every", "250", "--no-progress",
-                     "--no-pin-cpu", "--out", str(run)])
+                     "--solved-threshold", "475", "--no-pin-cpu", "--out", str(run)])  # 475: no preset warning line
     err = capsys.readouterr().err
     assert code == 1 and err.count("\n") == 1 and "Traceback" not in err, err
     assert "out of memory" in err and "1 agent with --buffer-size 5,000" in err and "ckpt-000000000500 is kept" in err
