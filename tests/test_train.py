@@ -61,7 +61,7 @@ def test_prepare_run_dir(tmp_path):
     empty.mkdir()
     assert prepare_run_dir(empty) == empty  # an existing empty directory is fine
     (empty / "x").write_text("1")
-    with pytest.raises(ConfigError, match="not empty"):
+    with pytest.raises(ConfigError, match="already holds files"):
         prepare_run_dir(empty)
     with pytest.raises(ConfigError):
         prepare_run_dir(empty / "x")  # a file
