@@ -427,7 +427,7 @@ def test_env_raising_mid_episode_names_env_and_agent(tmp_path, async_envs):
     run = tmp_path / "run"
     p = run_cli("train", "--env-id", f"fake_envs:{fake_envs.CRASH_ID}", "--preset", "report", "--seeds", "5", "6",
                 "--buffer-size", "5000", "--hidden", "16", "--total-steps", "5000", "--checkpoint-every", "100",
-                "--no-progress", "--out", run, *(["--async-envs"] if async_envs else []), timeout=180)
+                "--no-progress", "--solved-threshold", "200", "--out", run, *(["--async-envs"] if async_envs else []), timeout=180)
     assert p.returncode == 1, p.stderr
     lines = [l for l in p.stderr.splitlines() if l.strip()]
     assert len(lines) == 1, p.stderr
