@@ -11,13 +11,16 @@ shards' 2 each; greedy actions agree here.)
 import csv
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
 from jaxlander import cli
+from jaxlander.runtime import checkpoint, heartbeat
 
 TESTS = Path(__file__).parent
 STUDY = ["--env-id", "CartPole-v1", "--preset", "report", "--seeds", "0", "1", "--lr", "0.001", "0.003",
@@ -29,19 +32,21 @@ TIMING = ("wall_s", "env_steps_per_s", "solved_wall_s", "started_wall_s")
 
 
 def cli_env(**extra):
-    return dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(TESTS) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-                **extra)
+    """A CLI child's environment: this one, on CPU, tests/ on its path, and `extra` (which wins)."""
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(TESTS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.update(extra)
+    return env
 
 
-def start_cli(*args, log: Path):
+def start_cli(*args, log: Path, env=None):
     with open(log, "w") as f:  # a file, not a pipe nobody reads while it runs
         return subprocess.Popen([sys.executable, "-m", "jaxlander.cli", *map(str, args)], stdout=f,
-                                stderr=subprocess.STDOUT, text=True, env=cli_env())
+                                stderr=subprocess.STDOUT, text=True, env=env or cli_env())
 
 
-def run_cli(*args, timeout=600):
+def run_cli(*args, timeout=600, env=None):
     return subprocess.run([sys.executable, "-m", "jaxlander.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, env=cli_env())
+                          timeout=timeout, env=env or cli_env())
 
 
 def train_reference(out: Path) -> Path:
@@ -76,3 +81,19 @@ def assert_same_results(study: Path, single: Path) -> None:
 def reference(tmp_path_factory) -> Path:
     """The one-population run of STUDY (shared by test_shards.py and test_ray_shards.py)."""
     return train_reference(tmp_path_factory.mktemp("one-population") / "run")
+
+
+def stop_shard_while_it_trains(out: Path, i: int, proc, log: Path) -> dict:
+    """SIGSTOP shard i's process (its pid read from its heartbeat) once it has checkpointed and its
+    loop beats; returns that beat."""
+    shard_dir, t = out / "shards" / str(i), time.time()
+    while True:
+        assert proc.poll() is None, log.read_text()
+        assert time.time() - t < 600, f"shard {i} made no checkpoint"
+        beat = heartbeat.read(shard_dir)
+        if beat and beat["phase"] == "training" and checkpoint.checkpoints(shard_dir):
+            break
+        time.sleep(0.005)
+    os.kill(beat["pid"], signal.SIGSTOP)
+    assert not (shard_dir / "summary.json").exists(), f"shard {i} finished before it was stopped"
+    return beat

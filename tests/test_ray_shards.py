@@ -1,14 +1,22 @@
 """`--launcher ray` on a Ray cluster of two nodes of one CPU each (ray.cluster_utils.Cluster, plus
-a head without CPUs that runs no shard): the merged study equals one population, and a shard whose
-node is removed while it trains is retried on the other node, resumes from its checkpoint, and the
-study still equals the uninterrupted one. Skipped only where the `[ray]` extra is not installed."""
+a head without CPUs that runs no shard): the merged study equals one population; a shard whose
+node is removed while it trains, and one whose worker is stopped by SIGSTOP (the watchdog kills
+it), is retried, resumes from its checkpoint, and the study still equals the uninterrupted one.
+Skipped only where the `[ray]` extra is not installed."""
 
 import os
 import signal
 import time
 
 import pytest
-from study_support import STUDY, assert_same_results, reference, run_cli, start_cli  # noqa: F401
+from study_support import (  # noqa: F401
+    STUDY,
+    assert_same_results,
+    reference,
+    run_cli,
+    start_cli,
+    stop_shard_while_it_trains,
+)
 
 from jaxlander.runtime import checkpoint, shards
 
@@ -66,6 +74,19 @@ def test_a_shard_whose_node_is_removed_resumes_on_the_other_node(cluster, refere
     assert tries[-1]["resumes_from"] is not None and tries[-1]["resumes_from"] >= seen
     assert_same_results(out, reference)
     cluster.add_node(num_cpus=1)
+
+
+def test_a_stopped_worker_is_killed_by_the_watchdog_and_its_shard_resubmitted(cluster, reference, tmp_path):
+    out, log = tmp_path / "study", tmp_path / "driver.log"
+    proc = start_cli(*ray_args(cluster, out), "--stall-timeout", "8", "--compile-timeout", "60", log=log)
+    stopped = stop_shard_while_it_trains(out, 1, proc, log)
+    assert proc.wait(timeout=600) == 0, log.read_text()[-5000:]
+    (line,) = [x for x in log.read_text().splitlines() if x.startswith("jaxlander: shard 1/2 stalled")]
+    assert f"pid {stopped['pid']} on node " in line and "(Ray task " in line, line
+    assert "it was stopped (SIGSTOP" in line and "(retry 1 of 3)" in line, line
+    tries = shards.attempts(shards.open_study(out), 1)
+    assert len(tries) == 2 and tries[0]["pid"] == stopped["pid"] and tries[1]["resumes_from"] is not None
+    assert_same_results(out, reference)
 
 
 def test_sigusr2_to_the_driver_stops_the_tasks_and_resume_finishes_the_study(cluster, reference, tmp_path):

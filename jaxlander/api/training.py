@@ -19,9 +19,10 @@ from jaxlander.envs.vector import check_env
 from jaxlander.errors import AlreadyFinished, TrainingError, warn
 from jaxlander.learn import precision
 from jaxlander.runtime import checkpoint, rundir, tracking
+from jaxlander.runtime.heartbeat import Heartbeat
 from jaxlander.runtime.loop import TrainResult, _Run
 from jaxlander.runtime.rundir import prepare_run_dir
-from jaxlander.system import memory
+from jaxlander.system import compiles, memory
 from jaxlander.system.compile_cache import apply as apply_compile_cache
 from jaxlander.system.placement import claimed, default_pin_cpu, pinned_to, plan
 
@@ -57,9 +58,10 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
                 (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
                 write_execution(run_dir, execution)
                 track.save(run_dir)
-            run = _Run(config, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track)
-            run.start()
-            return run.execute(execution.progress)
+            with beating(run_dir) as beat:
+                run = _Run(config, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track, beat)
+                run.start()
+                return run.execute(execution.progress)
 
 
 def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track=None, compile_cache=None,
@@ -89,26 +91,41 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
         if (run_dir / "checkpoint").is_dir():
             raise checkpoint.CheckpointError(f"{run_dir} was written by jaxlander 0.1 (checkpoint/ without host "
                                              f"state); it cannot be resumed")
-        spec = check_env(saved.env_id)
-        memory.check(saved, spec.obs_dim, spec.num_actions, resume=True)  # before a checkpoint is loaded
-        loaded = None
-        if checkpoint.checkpoints(run_dir, clean=True):
-            loaded = checkpoint.load_latest(run_dir, warn=warn)
-            if checkpoint.config_hash(saved) != checkpoint.config_hash(loaded.config):
-                raise checkpoint.CheckpointError(f"{loaded.path} was written with another config than "
-                                                 f"{run_dir}/config.json")
         if check is not None:
             check(saved)
-        track = tracking.checked(execution.track, run_dir)  # None: the run's own trackers
-        spec = loaded.spec if loaded is not None else spec
-        write_execution(run_dir, execution)  # the layout it continues with, for the next resume
-        run = _Run(saved, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track)
-        if loaded is None:  # stopped before its first checkpoint: nothing was kept, so it starts over
-            warn(f"{run_dir} has no checkpoint yet (it stopped before the first); starting it from the beginning")
-            run.start()
-        else:
-            run.restore(loaded)
-        return run.execute(execution.progress)
+        with beating(run_dir) as beat:  # a watchdog sees it from here on: loading, replaying, training
+            return _continue(run_dir, saved, execution, pin_cpu, where, callbacks, beat)
+
+
+def _continue(run_dir: Path, saved: Config, execution: Execution, pin_cpu, where, callbacks, beat):
+    """The part of `resume` that runs in the locked run directory, beating."""
+    spec = check_env(saved.env_id)
+    memory.check(saved, spec.obs_dim, spec.num_actions, resume=True)  # before a checkpoint is loaded
+    loaded = None
+    if checkpoint.checkpoints(run_dir, clean=True):
+        loaded = checkpoint.load_latest(run_dir, warn=warn)
+        if checkpoint.config_hash(saved) != checkpoint.config_hash(loaded.config):
+            raise checkpoint.CheckpointError(f"{loaded.path} was written with another config than "
+                                             f"{run_dir}/config.json")
+    track = tracking.checked(execution.track, run_dir)  # None: the run's own trackers
+    spec = loaded.spec if loaded is not None else spec
+    write_execution(run_dir, execution)  # the layout it continues with, for the next resume
+    run = _Run(saved, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track, beat)
+    if loaded is None:  # stopped before its first checkpoint: nothing was kept, so it starts over
+        warn(f"{run_dir} has no checkpoint yet (it stopped before the first); starting it from the beginning")
+        run.start()
+    else:
+        run.restore(loaded)
+    return run.execute(execution.progress)
+
+
+@contextlib.contextmanager
+def beating(run_dir):
+    """The run's Heartbeat (runtime/heartbeat.py; into RUN_DIR/heartbeat.json, nowhere for None)
+    for the `with` block, every XLA compile of this process announced in it."""
+    beat = Heartbeat(run_dir)
+    with compiles.announced(beat.compiling, beat.compiled):
+        yield beat
 
 
 def pin_choice(execution: Execution, config: Config):

@@ -28,10 +28,12 @@ from jaxlander.config.files import read_config_file
 from jaxlander.errors import UsageError
 from jaxlander.runtime import shards
 from jaxlander.runtime.tracking import TRACKERS, Tracking
-from jaxlander.study.options import LAUNCHERS, Launch
+from jaxlander.study.options import COMPILE_TIMEOUT_S, LAUNCHERS, STALL_TIMEOUT_S, Launch
 
 DEFAULT_VIDEO_EVERY = 100
-SHARD_FLAGS = ("shards", "shard", "merge", "launcher", "ray_address", "cpus_per_shard", "gpus_per_shard", "retries")
+SHARD_FLAGS = ("shards", "shard", "merge", "launcher", "ray_address", "cpus_per_shard", "gpus_per_shard", "retries",
+               "stall_timeout", "compile_timeout")
+LAUNCHER_ONLY = ("launcher", "ray_address", "gpus_per_shard", "retries", "stall_timeout", "compile_timeout")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -204,8 +206,15 @@ def _add_study_flags(parser) -> None:
                              "shards, a local Ray too; on a Ray cluster: 1 + --env-workers, or 2)")
     parser.add_argument("--gpus-per-shard", type=float, default=None, metavar="G",
                         help="GPUs (or a fraction) each Ray task asks for")
-    parser.add_argument("--retries", type=int, default=None, metavar="R",
-                        help="times a shard that dies is restarted from its newest checkpoint (default 3)")
+    parser.add_argument("--retries", "--max-retries", dest="retries", type=int, default=None, metavar="R",
+                        help="times a shard that dies or stalls is restarted from its newest checkpoint (default 3); "
+                             "after them the study stops (exit 1), the other shards' work kept, for --resume")
+    parser.add_argument("--stall-timeout", type=float, default=None, metavar="S",
+                        help=f"the watchdog: a shard silent for S seconds (no heartbeat; outside a compile) is "
+                             f"killed, its stacks written to OUT/launch/<i>.log, and restarted like one that "
+                             f"died (default {STALL_TIMEOUT_S:g}; inf: never)")
+    parser.add_argument("--compile-timeout", type=float, default=None, metavar="S",
+                        help=f"the watchdog's budget for one XLA compile of a shard (default {COMPILE_TIMEOUT_S:g})")
     parser.add_argument("--merge", default=None, metavar="OUT",
                         help="merge the finished shards of study OUT into OUT's logs and summary.json")
 
@@ -284,10 +293,10 @@ def check_study_flags(ns) -> None:
         raise UsageError("give --shards N (launch them all) or --shard I/N (run one here), not both")
     if ns.shards is not None and ns.resume is not None:
         raise UsageError("--resume continues the study's own shards; do not give --shards with it")
-    if ns.shard is not None and any(getattr(ns, f) is not None for f in
-                                    ("launcher", "ray_address", "gpus_per_shard", "retries")):
+    if ns.shard is not None and any(getattr(ns, f) is not None for f in LAUNCHER_ONLY):
         raise UsageError("--shard I/N runs one shard in this process; --launcher, --ray-address, "
-                         "--gpus-per-shard and --retries are for --shards N and --resume")
+                         "--gpus-per-shard, --retries, --stall-timeout and --compile-timeout are for "
+                         "--shards N and --resume")
     Launch(**launch_from_args(ns))  # its own rules: ranges, Ray-only flags
     if ns.track:
         raise UsageError("--track is not supported for a sharded study yet; track a shard's run directory")
@@ -313,7 +322,7 @@ def _config_file(ns) -> dict:
 def launch_from_args(ns) -> dict:
     """study.run's and study.resume's launcher arguments from the study flags."""
     given = dict(ray_address=ns.ray_address, cpus_per_shard=ns.cpus_per_shard, gpus_per_shard=ns.gpus_per_shard,
-                 retries=ns.retries)
+                 retries=ns.retries, stall_timeout=ns.stall_timeout, compile_timeout=ns.compile_timeout)
     return dict(launcher=ns.launcher or "local", **{k: v for k, v in given.items() if v is not None})
 
 

@@ -27,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxlander.runtime.heartbeat import Heartbeat
 from jaxlander.runtime.records import StopRules, mark_solved
 from jaxlander.runtime.rollout import evaluate, make_eval_act
 
@@ -58,8 +59,9 @@ def _keep_best(best, params, agents, improved):
 class Evaluation:
     """The evaluations during training and the divergence watch of a run's agents (global order)."""
 
-    def __init__(self, config, population, spec, records, agent_configs, warn):
+    def __init__(self, config, population, spec, records, agent_configs, warn, heartbeat: Heartbeat | None = None):
         self.config, self.spec, self.records, self.warn = config, spec, records, warn
+        self.heartbeat = heartbeat if heartbeat is not None else Heartbeat(None)
         self.population, self.every = population, config.eval_every
         # The first evaluation: the first multiple of --eval-every at or past --eval-starts.
         self.first = max(1, -(-config.eval_starts // self.every)) * self.every if self.every else math.inf
@@ -139,9 +141,10 @@ class Evaluation:
             for p in due:
                 self.evaluate_slots(slots, [p], log, wall)
             return
-        returns = evaluate(self.population, jax.tree.map(lambda x: x[np.asarray(due)], params), self.spec,
-                           self.config.eval_during_episodes, agent_seeds=[r.seed for r in recs],
-                           stream=STREAM + self.number(recs[0]), act=self.act)
+        with self.heartbeat.during("evaluating"):
+            returns = evaluate(self.population, jax.tree.map(lambda x: x[np.asarray(due)], params), self.spec,
+                               self.config.eval_during_episodes, agent_seeds=[r.seed for r in recs],
+                               stream=STREAM + self.number(recs[0]), act=self.act, beat=self.heartbeat.beat)
         improved = np.zeros(len(slots.index), bool)
         for p, rec, ret in zip(due, recs, returns):
             improved[p] = self._record(rec, ret, wall)
@@ -182,13 +185,14 @@ class Evaluation:
         with --params best, of the best params of the agents that have them."""
         if self.config.eval_episodes <= 0:
             return None
-        episodes = self.config.eval_episodes
-        final = evaluate(self.population, params, self.spec, episodes, seed=seed)
-        has = [g for g, r in enumerate(self.records) if r.best_eval_mean is not None]
-        sources, returns = ["final"] * len(self.records), final.copy()
-        if self.config.params == "best" and has:
-            best = jax.tree.map(lambda x: x[np.asarray(has)], self.best)
-            returns[has] = evaluate(self.population, best, self.spec, episodes, seed=seed)
+        episodes, beat = self.config.eval_episodes, self.heartbeat.beat
+        with self.heartbeat.during("evaluating"):
+            final = evaluate(self.population, params, self.spec, episodes, seed=seed, beat=beat)
+            has = [g for g, r in enumerate(self.records) if r.best_eval_mean is not None]
+            sources, returns = ["final"] * len(self.records), final.copy()
+            if self.config.params == "best" and has:
+                best = jax.tree.map(lambda x: x[np.asarray(has)], self.best)
+                returns[has] = evaluate(self.population, best, self.spec, episodes, seed=seed, beat=beat)
             for g in has:
                 sources[g] = "best"
         return FinalEval(returns, final, sources)

@@ -33,6 +33,7 @@ from jaxlander.population.vmapped import Population
 from jaxlander.runtime import checkpoint, tracking
 from jaxlander.runtime.callbacks import EpisodeView, RunView, notify
 from jaxlander.runtime.evaluation import Evaluation
+from jaxlander.runtime.heartbeat import Heartbeat
 from jaxlander.runtime.records import AgentRecord, StopRules, account, freeze, summary
 from jaxlander.runtime.runlog import CsvSink, ProgressBar, RunLog, write_summary
 from jaxlander.runtime.schedule import Clock, Schedule
@@ -78,7 +79,8 @@ class _Run:
     """One training run: its slots, records, logs and schedule, and the loop that advances them."""
 
     def __init__(self, config: Config, execution: Execution, spec: EnvSpec, run_dir: Path | None, split: bool,
-                 where, callbacks=(), track: tracking.Tracking = tracking.Tracking()):
+                 where, callbacks=(), track: tracking.Tracking = tracking.Tracking(),
+                 heartbeat: Heartbeat | None = None):
         self.config, self.execution, self.spec, self.run_dir = config, execution, spec, run_dir  # execution: resolved
         self.agent_configs, self.columns = members(config), varied(config)
         self.num_agents, self.n = len(self.agent_configs), config.num_envs
@@ -95,7 +97,9 @@ class _Run:
         self.callbacks, self.track = list(callbacks), track
         self.latest_metrics: dict = {}  # agent -> its latest metrics row, for the callbacks' view
         self.view = RunView(self.records, self.latest_metrics, lambda g: self.slots.params_of(g))
-        self.evals = Evaluation(config, self.population, spec, self.records, self.agent_configs, warn)
+        self.heartbeat = heartbeat if heartbeat is not None else Heartbeat(None)  # None: beats go nowhere
+        self.evals = Evaluation(config, self.population, spec, self.records, self.agent_configs, warn,
+                                self.heartbeat)
 
     def _make_envs(self, num_envs: int):
         if self.where.env_cores:
@@ -138,8 +142,9 @@ class _Run:
             records=[r.to_json() for r in self.records], **self.schedule.to_host(), wall_s=self.clock.wall(),
             compile_s=self.clock.compile_s, finished=finished, live=list(self.slots.index), logs=self.log.offsets(),
             envs=snapshot(self.slots.envs), arrays={**self.slots.host_arrays(), **self.evals.host_arrays()})
-        path = checkpoint.save_run(self.run_dir, self.slots.state_of_all(), self.config, self.spec, host,
-                                   keep=self.execution.keep_checkpoints, warn=warn)
+        with self.heartbeat.during("checkpointing"):
+            path = checkpoint.save_run(self.run_dir, self.slots.state_of_all(), self.config, self.spec, host,
+                                       keep=self.execution.keep_checkpoints, warn=warn)
         if path is not None:
             notify(self.callbacks, "on_checkpoint", self.view, path)
         return path
@@ -160,7 +165,8 @@ class _Run:
         return _finish(self)
 
     def _loop(self) -> None:
-        s, overlap = self.slots, self.config.overlap
+        s, overlap, beat = self.slots, self.config.overlap, self.heartbeat
+        beat.set("training")
         while (active := self._active()).any():
             if self.stop_signal is not None and not getattr(s.envs, "in_flight", False):
                 raise Interrupted(self.stop_signal, self.save_checkpoint())
@@ -191,6 +197,7 @@ class _Run:
             self.evals.after_step(s, step.reward, out, active, self.log, wall)
             self._schedule()
             self._checkpoint_if_due()
+            beat.beat(self.schedule.slot_steps)  # a clock check; a write at most once a second
         self.clock.stop()
 
     def _active(self) -> np.ndarray:

@@ -28,6 +28,7 @@ def evaluate(
     agent_seeds=None,
     stream: int = 1,
     act=None,
+    beat=None,
 ) -> np.ndarray:
     """Returns (P, episodes) float: the return of each evaluation episode of each of P agents.
 
@@ -37,7 +38,8 @@ def evaluate(
     others autoreset as the vector env does, so the returns are the same.
 
     agent_seeds (one per agent) and `stream` give each agent start states of its own (the
-    evaluations during training); act: a jitted `make_eval_act(population)`, kept to compile once.
+    evaluations during training); act: a jitted `make_eval_act(population)`, kept to compile once;
+    beat(): called each step (the run's heartbeat: a long final evaluation is not silent).
     """
     num_agents = jax.tree.leaves(params)[0].shape[0]
     m = max(1, min(episodes, envs_per_agent))
@@ -54,6 +56,8 @@ def evaluate(
         returns = [[] for _ in range(num_agents * m)]
         running = np.zeros(num_agents * m)
         while left.any():
+            if beat is not None:
+                beat()
             k = key
             if epsilon:  # greedy actions do not read the key: no split per step (a dispatch each)
                 key, k = jax.random.split(key)

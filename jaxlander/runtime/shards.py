@@ -10,7 +10,7 @@ it as it is. The layout of a study directory OUT:
     study.json       {"shards": N, "agents": [[study indices of shard 0], ...]}
     shards/<i>/      shard i's run directory (config.json with agent_subset, logs, checkpoints)
     launch/<i>.jsonl one line per attempt at shard i: host, Ray node, pid, what it resumed from
-    launch/<i>.log   shard i's output under the local launcher
+    launch/<i>.log   shard i's output under the local launcher; the stacks of a stalled attempt (any launcher)
     episodes.csv, metrics.csv, summary.json   the merged results, once every shard is done (study/merged.py)
 
 The split is seed-major: the agents are ordered seed by seed (every variant of seed 0, then of seed
@@ -158,6 +158,11 @@ def record_attempt(study: Study, i: int, **fields) -> int:
     with open(path, "a") as f:
         f.write(json.dumps(line) + "\n")
     return attempt
+
+
+def log_path(study: Study, i: int) -> Path:
+    """OUT/launch/<i>.log: shard i's output (local launcher) and the stacks of its stalled attempts."""
+    return study.out / "launch" / f"{i}.log"
 
 
 def attempts(study: Study, i: int) -> list:

@@ -8,7 +8,9 @@ one-host placement (system.placement.plan) puts the loop and env workers as it w
 alone on those cores.
 
 A shard that dies (killed) is started again, up to `retries` times, and resumes from its newest
-checkpoint; one that fails (an env error, bad input) is not, as it would fail again. SIGINT,
+checkpoint; one that fails (an env error, bad input) is not, as it would fail again. A shard that
+stalls (no heartbeat past its budget, study/watchdog.py) is asked for its stacks, killed, and
+counted and restarted as one that died. SIGINT,
 SIGTERM and SIGUSR2 (SLURM's preemption warning) sent to the launcher are passed on to its shards,
 which checkpoint and exit; `study.resume(OUT)` (`jaxlander train --resume OUT`) continues every
 unfinished shard. on_ray.py launches the same shards as Ray tasks.
@@ -25,6 +27,7 @@ from jaxlander.config import Execution
 from jaxlander.errors import StudyFailed, StudyInterrupted
 from jaxlander.runtime import shards
 from jaxlander.study.options import Launch
+from jaxlander.study.watchdog import Stall, Watch, dump_and_kill
 from jaxlander.system import cores
 
 
@@ -41,20 +44,21 @@ def shard_argv(study: shards.Study, i: int, cpus: int, execution: Execution) -> 
 
 def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -> None:
     """Run the shards in `todo` as processes on this machine (--cpus-per-shard cores each).
-    Raises StudyFailed (a shard failed) or StudyInterrupted (a stop signal)."""
+    Raises StudyFailed (a shard failed, or died or stalled past the retries) or StudyInterrupted
+    (a stop signal)."""
     allowed = cores.allowed() or [0]
     cpus = how.cpus_per_shard or max(1, len(allowed) // len(todo))
-    run_local(study, todo, cpus, max(1, len(allowed) // cpus), how.retries,
-              lambda i: shard_argv(study, i, cpus, execution))
+    run_local(study, todo, cpus, max(1, len(allowed) // cpus), how, lambda i: shard_argv(study, i, cpus, execution))
 
 
-def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, retries: int, argv) -> None:
+def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: Launch, argv) -> None:
     """Run shards `todo` as `python -m jaxlander.cli <argv(i)>` processes, `parallel` at once, each
-    restarted up to `retries` times if it dies. Raises StudyFailed or StudyInterrupted."""
-    pending, running, tries, failed = list(todo), {}, {i: 0 for i in todo}, []
+    restarted up to `how.retries` times if it dies or stalls (study/watchdog.py: silent past
+    how.stall_timeout, or how.compile_timeout in a compile). Raises StudyFailed or StudyInterrupted."""
+    pending, running, tries, failed, stalled = list(todo), {}, {i: 0 for i in todo}, [], set()
 
     def forward(signum):
-        for p, _ in list(running.values()):
+        for p, _, _ in list(running.values()):
             if p.poll() is None:
                 p.send_signal(signum)
 
@@ -66,37 +70,74 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, retries
             while pending and len(running) < parallel and stop.signum is None:
                 i = pending.pop(0)
                 tries[i] += 1
-                running[i] = (_start(study, i, argv(i)), time.perf_counter())
+                p = _start(study, i, argv(i))
+                running[i] = (p, time.perf_counter(), Watch(i, study.shard_dir(i), time.monotonic(), pid=p.pid))
             time.sleep(0.2)
-            for i, (p, t0) in list(running.items()):
+            for i, (p, t0, watch) in list(running.items()):
                 if p.poll() is None:
-                    continue
+                    stall = watch.check(time.monotonic(), how.stall_timeout, how.compile_timeout)
+                    if stall is None:
+                        continue
+                    retry = stop.signum is None and tries[i] <= how.retries
+                    print(stall_line(study, stall, _stop_stalled(study, stall), tries[i], how.retries, retry,
+                                     stop.signum), flush=True)
+                    p.wait()
+                    stalled.add(i)
+                else:
+                    stalled.discard(i)
+                    retry = None
                 del running[i]
                 code = p.returncode
-                if code == 0:
+                if retry is not None:  # stalled and killed: its line is printed
+                    if retry:
+                        pending.insert(0, i)
+                    elif stop.signum is None:
+                        failed.append(i)
+                elif code == 0:
                     print(f"jaxlander: shard {i}/{study.n} finished in {time.perf_counter() - t0:.1f} s", flush=True)
-                elif (code < 0 or code >= 128) and stop.signum is None and tries[i] <= retries:
+                elif (code < 0 or code >= 128) and stop.signum is None and tries[i] <= how.retries:
                     print(f"jaxlander: shard {i}/{study.n} died (exit {code}); restarting it from its newest "
-                          f"checkpoint (retry {tries[i]} of {retries})", flush=True)
+                          f"checkpoint (retry {tries[i]} of {how.retries})", flush=True)
                     pending.insert(0, i)
                 elif stop.signum is None:
                     failed.append(i)
                     print(f"jaxlander: shard {i}/{study.n} failed (exit {code}): {_last_line(study, i)}", flush=True)
-    outcome(study, stop.signum, failed, f" (their logs: {study.out / 'launch'})")
+    outcome(study, stop.signum, failed, f" (their logs: {study.out / 'launch'})", stalled)
 
 
-def outcome(study: shards.Study, signum, failed: list, where: str = "") -> None:
+def _stop_stalled(study: shards.Study, stall: Stall) -> str:
+    """Ask stalled shard process for its stacks, kill it; what became of the stacks."""
+    header = f"jaxlander: watchdog: shard {stall.shard}/{study.n} (pid {stall.pid}) stalled: {stall.describe()}"
+    return dump_and_kill(stall.pid, str(shards.log_path(study, stall.shard)), header, native=stall.phase == "compiling")
+
+
+def stall_line(study: shards.Study, stall: Stall, stacks: str, tries: int, retries: int, retry: bool, signum,
+               where: str = "") -> str:
+    """The launcher's one line about a stalled shard that it killed (where: its Ray node and task)."""
+    then = (f"restarting it from its newest checkpoint (retry {tries} of {retries})" if retry else
+            "not restarted: a stop signal came" if signum is not None else
+            f"no retries left ({retries} used): it stops here, for --resume")
+    return (f"jaxlander: shard {stall.shard}/{study.n} stalled: {stall.describe()}; pid {stall.pid}{where}; "
+            f"{stacks}; killed, {then}")
+
+
+def outcome(study: shards.Study, signum, failed: list, where: str = "", stalled=()) -> None:
     """How a launcher's wait ended: StudyInterrupted after a stop signal, StudyFailed if a shard
-    failed (naming `where` its logs are), else nothing."""
+    failed (naming `where` its logs are; `stalled`: the failed shards whose last attempt stalled,
+    which --resume continues), else nothing."""
     if signum is not None:
         raise StudyInterrupted(signum, study.out)
     if failed:
-        raise StudyFailed(f"shard{'s' * (len(failed) > 1)} {', '.join(map(str, failed))} failed{where}; "
-                          f"the others are kept")
+        hung = [i for i in failed if i in stalled]
+        why = (f"{'stalled' if len(hung) == len(failed) else 'failed or stalled'} past --retries" if hung
+               else "failed")
+        resume = f"; continue with: jaxlander train --resume {study.out}" if hung else ""
+        raise StudyFailed(f"shard{'s' * (len(failed) > 1)} {', '.join(map(str, sorted(failed)))} {why}{where}; "
+                          f"the others are kept{resume}")
 
 
 def _start(study: shards.Study, i: int, argv: list) -> subprocess.Popen:
-    log = study.out / "launch" / f"{i}.log"
+    log = shards.log_path(study, i)
     log.parent.mkdir(exist_ok=True)
     with open(log, "a") as f:  # the child keeps its own descriptor
         return subprocess.Popen([sys.executable, "-m", "jaxlander.cli", *argv], stdout=f, stderr=subprocess.STDOUT,
@@ -104,7 +145,7 @@ def _start(study: shards.Study, i: int, argv: list) -> subprocess.Popen:
 
 
 def _last_line(study: shards.Study, i: int) -> str:
-    log = study.out / "launch" / f"{i}.log"
+    log = shards.log_path(study, i)
     lines = [line for line in log.read_text(errors="replace").splitlines() if line.strip()] if log.exists() else []
     return lines[-1].strip() if lines else f"no output (see {log})"
 

@@ -1,4 +1,4 @@
-"""`--launcher ray`: each shard of a study is one Ray task, retried by Ray when it dies.
+"""`--launcher ray`: each shard of a study is one Ray task, resubmitted when it dies or stalls.
 
 A task runs shard i (study.shard.run_shard) in its worker process (`max_calls=1`, so
 every attempt gets a fresh process whose JAX threads can still be pinned, and whose memory is
@@ -7,13 +7,18 @@ the loop and one env worker) and --gpus-per-shard GPUs, and claims that many fre
 node (cores.py), so shards that Ray puts on one node do not share cores. A local Ray (no cluster
 address) shares this machine's cores out as the local launcher does.
 
-Ray restarts a task whose worker or node died (`max_retries`); the new attempt resumes from the
-shard's newest checkpoint. A shard stopped by a signal (preemption) raises ShardInterrupted,
-which Ray retries too; one that fails (exit 1 or 2: an env error, bad input) raises ShardFailed,
-which it does not. SIGINT, SIGTERM or SIGUSR2 to the launcher cancels the tasks: Ray then
-interrupts each one's main thread as a SIGINT would, so the shard checkpoints and stops, for
-`--resume OUT` to continue. A retry may start while the dead attempt's process is still exiting on its
-node; it waits up to LOCK_WAIT_S for the shard directory's lock instead of failing on it.
+The launcher, not Ray, retries (`max_retries=0`), so one count (--retries) covers every way an
+attempt ends early and the watchdog can resubmit what it kills (Ray never retries a cancelled
+task): a task whose worker or node died, or whose shard a signal stopped on its node (preemption:
+ShardInterrupted), is submitted again and resumes from the shard's newest checkpoint; one that
+fails (exit 1 or 2: an env error, bad input: ShardFailed) is not. A task that stalls
+(study/watchdog.py: watched from its first heartbeat, as a task may wait for a node for long) is
+asked for its stacks and SIGKILLed by a zero-CPU task pinned to its node (directly, where it runs
+on this machine), cancelled with force, and submitted again. SIGINT, SIGTERM or SIGUSR2 to the
+launcher cancels the tasks: Ray then interrupts each one's main thread as a SIGINT would, so the
+shard checkpoints and stops, for `--resume OUT` to continue. A retry may start while the dead
+attempt's process is still exiting on its node; it waits up to LOCK_WAIT_S for the shard
+directory's lock instead of failing on it.
 
 OUT must be on storage every node sees (a shared filesystem); a path that looks node-local is
 named in a warning when the launcher joins a cluster. Without --ray-address or RAY_ADDRESS a local
@@ -24,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import os
+import socket
 import sys
 import time
 from pathlib import Path
@@ -33,12 +39,16 @@ from jaxlander.errors import RunDirLocked, ShardFailed, ShardInterrupted, UsageE
 from jaxlander.runtime import shards
 from jaxlander.runtime.rundir import run_lock
 from jaxlander.runtime.runlog import print_summary
-from jaxlander.study.local import StopSignals, outcome
+from jaxlander.study.local import StopSignals, outcome, stall_line
 from jaxlander.study.options import Launch
 from jaxlander.study.shard import run_shard
+from jaxlander.study.watchdog import DUMP_WAIT_S, NATIVE_WAIT_S, Stall, Watch, dump_and_kill
 from jaxlander.system import cores
 
 LOCK_WAIT_S = 120.0
+# The wait for the task that asks a stalled shard on its node for its stacks and kills it: its
+# worker's start, the stacks, gdb's native ones.
+REMOTE_KILL_S = 30.0 + DUMP_WAIT_S + NATIVE_WAIT_S
 
 
 def shard_task(out: str, i: int, cpus: int, execution: Execution) -> None:
@@ -89,8 +99,8 @@ def default_cpus(execution: Execution) -> int:
 
 
 def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -> None:
-    """Run the shards in `todo` as Ray tasks and wait for them. Raises StudyFailed (one failed) or
-    StudyInterrupted (a stop signal)."""
+    """Run the shards in `todo` as Ray tasks and wait for them. Raises StudyFailed (one failed, or
+    died or stalled past the retries) or StudyInterrupted (a stop signal)."""
     ray = import_ray()
     address = how.ray_address or os.environ.get("RAY_ADDRESS") or None
     why = shards.node_local(study.out) if address else None
@@ -101,38 +111,110 @@ def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -
     cpus = how.cpus_per_shard or (default_cpus(execution) if address else max(1, len(cores.allowed()) // len(todo)))
     ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING, log_to_driver=True)
     try:
-        task = ray.remote(max_calls=1)(shard_task).options(
-            num_cpus=cpus, num_gpus=how.gpus_per_shard or 0,
-            max_retries=how.retries, retry_exceptions=[ShardInterrupted])
-        refs = {task.remote(str(study.out), i, cpus, execution): i for i in todo}
+        # max_retries=0: the launcher retries (a dead worker, a lost node, a stalled shard), one count for all.
+        task = ray.remote(max_calls=1)(shard_task).options(num_cpus=cpus, num_gpus=how.gpus_per_shard or 0,
+                                                           max_retries=0)
         print(f"jaxlander: {len(todo)} shard{'s' * (len(todo) != 1)} of {study.out} as Ray tasks of {cpus} "
               f"CPU{'s' * (cpus != 1)} each", flush=True)
-        _wait(ray, study, refs)
+        _wait(ray, study, todo, how, lambda i: task.remote(str(study.out), i, cpus, execution))
     finally:
         ray.shutdown()
 
 
-def _wait(ray, study: shards.Study, refs: dict) -> None:
-    """Wait for every task. SIGINT, SIGTERM or SIGUSR2 cancels them: Ray interrupts each task's main
-    thread as a SIGINT would, so each shard checkpoints and stops (not retried: it was cancelled)."""
-    failed, t0, cancelled = [], time.perf_counter(), False
+def _wait(ray, study: shards.Study, todo: list, how: Launch, submit) -> None:
+    """Submit shards `todo` (submit(i): a task's ref) and wait for every task, restarting one that
+    died (its worker or node lost, or stopped by a signal on its node) or stalled (study/watchdog.py;
+    killed first) up to how.retries times. SIGINT, SIGTERM or SIGUSR2 cancels them: Ray interrupts
+    each task's main thread as a SIGINT would, so each shard checkpoints and stops (not retried)."""
+    running, tries, failed, hung, stalls = {}, {i: 0 for i in todo}, [], set(), {}
+    t0, cancelled = time.perf_counter(), False
+
+    def start(i):
+        tries[i] += 1
+        running[submit(i)] = Watch(i, study.shard_dir(i), time.monotonic())
+
     with StopSignals() as stop:
-        while refs:
+        for i in todo:
+            start(i)
+        while running:
             if stop.signum is not None and not cancelled:
-                for ref in refs:
+                for ref in running:
                     ray.cancel(ref)
                 cancelled = True
-            ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.5)
+            ready, _ = ray.wait(list(running), num_returns=len(running), timeout=0.5, fetch_local=False)
             for ref in ready:
-                i = refs.pop(ref)
-                try:
-                    ray.get(ref)
+                i = running.pop(ref).shard
+                stall, end = stalls.pop(i, None), _ended(ray, ref)
+                if end is None:
                     print(f"jaxlander: shard {i}/{study.n} finished ({time.perf_counter() - t0:.1f} s since launch)",
                           flush=True)
-                except ray.exceptions.RayError as exc:
-                    if not cancelled:
+                    continue
+                if cancelled:
+                    continue
+                retriable, why = end
+                if stall is not None:  # killed by the watchdog: its line is printed
+                    if tries[i] <= how.retries:
+                        start(i)
+                    else:
                         failed.append(i)
-                        cause = getattr(exc, "cause", None) or exc
-                        print(f"jaxlander: shard {i}/{study.n} failed: {' '.join(str(cause).split())[:300]}",
-                              flush=True)
-    outcome(study, stop.signum, failed)
+                        hung.add(i)
+                elif retriable and tries[i] <= how.retries:
+                    print(f"jaxlander: shard {i}/{study.n} died ({why}); restarting it from its newest checkpoint "
+                          f"(retry {tries[i]} of {how.retries})", flush=True)
+                    start(i)
+                else:
+                    failed.append(i)
+                    print(f"jaxlander: shard {i}/{study.n} failed: {why}", flush=True)
+            now = time.monotonic()
+            for ref, watch in list(running.items()):
+                if watch.shard in stalls:
+                    continue  # killed: its end is on its way
+                stall = watch.check(now, how.stall_timeout, how.compile_timeout)
+                if stall is not None:
+                    stalls[watch.shard] = stall
+                    stacks, where = _stop_stalled(ray, study, stall, ref)
+                    retry = stop.signum is None and tries[watch.shard] <= how.retries
+                    print(stall_line(study, stall, stacks, tries[watch.shard], how.retries, retry, stop.signum,
+                                     where), flush=True)
+    outcome(study, stop.signum, failed, stalled=hung)
+
+
+def _ended(ray, ref):
+    """How a finished task ended: None (the shard finished), or (whether a retry may help, one line)."""
+    try:
+        ray.get(ref)
+        return None
+    except ray.exceptions.RayTaskError as exc:  # the shard raised: retried only if a signal stopped it
+        cause = getattr(exc, "cause", None) or exc
+        return isinstance(cause, ShardInterrupted), " ".join(str(cause).split())[:300]
+    except (ray.exceptions.TaskUnschedulableError, ray.exceptions.RuntimeEnvSetupError) as exc:
+        return False, " ".join(str(exc).split())[:300]
+    except ray.exceptions.RayError as exc:  # its worker or node died, or it was cancelled
+        return True, f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+
+
+def _stop_stalled(ray, study: shards.Study, stall: Stall, ref) -> tuple:
+    """Ask a stalled task's process for its stacks and kill it (through a task on its node, or
+    here if it runs on this machine), then cancel the task. Returns what became of the stacks and
+    where the task ran, for the launcher's line."""
+    node = next((a.get("node") for a in reversed(shards.attempts(study, stall.shard)) if a.get("pid") == stall.pid),
+                None)
+    header = f"jaxlander: watchdog: shard {stall.shard}/{study.n} (pid {stall.pid}) stalled: {stall.describe()}"
+    log, stacks, native = str(shards.log_path(study, stall.shard)), None, stall.phase == "compiling"
+    if node:
+        try:
+            import ray.util.scheduling_strategies as strategies
+
+            on_node = strategies.NodeAffinitySchedulingStrategy(node_id=node, soft=False)
+            killer = ray.remote(num_cpus=0, max_retries=0)(dump_and_kill).options(scheduling_strategy=on_node)
+            stacks = ray.get(killer.remote(stall.pid, log, header, native), timeout=REMOTE_KILL_S)
+        except Exception:  # noqa: BLE001 - the node did not answer: kill it from here if it is here
+            stacks = None
+    if stacks is None and stall.host == socket.gethostname():
+        stacks = dump_and_kill(stall.pid, log, header, native)
+    try:
+        ray.cancel(ref, force=True)  # kills the worker if it still runs; Ray does not retry a cancelled task
+    except Exception:  # noqa: BLE001 - it may have ended meanwhile
+        pass
+    where = f" on node {node[:12]}" if node else ""
+    return stacks or "its node did not answer, so no stacks", f"{where} (Ray task {ref.task_id().hex()[:16]})"

@@ -7,6 +7,9 @@ from dataclasses import dataclass
 from jaxlander.errors import UsageError
 
 LAUNCHERS = ("local", "ray")
+# The watchdog's budgets (study/watchdog.py); README "Scaling out" gives the measurements behind them.
+STALL_TIMEOUT_S = 300.0
+COMPILE_TIMEOUT_S = 900.0
 
 
 @dataclass(frozen=True)
@@ -23,14 +26,23 @@ class Launch:
     gpus_per_shard: float | None = None
     """GPUs (or a fraction) each Ray task asks for."""
     retries: int = 3
-    """Times a shard that dies is restarted from its newest checkpoint."""
+    """Times a shard that dies or stalls is restarted from its newest checkpoint."""
+    stall_timeout: float = STALL_TIMEOUT_S
+    """Seconds a running shard may go without a heartbeat (outside a compile) before the watchdog
+    kills and restarts it."""
+    compile_timeout: float = COMPILE_TIMEOUT_S
+    """Seconds one XLA compile of a shard may take before the watchdog kills and restarts it."""
 
     def __post_init__(self):
         if self.launcher not in LAUNCHERS:
             raise UsageError(f"--launcher must be one of {', '.join(LAUNCHERS)}, got {self.launcher!r}")
         if self.launcher != "ray" and (self.ray_address is not None or self.gpus_per_shard is not None):
             raise UsageError("--ray-address and --gpus-per-shard need --launcher ray")
-        for flag, value, low in (("--cpus-per-shard", self.cpus_per_shard, 1), ("--retries", self.retries, 0),
+        for flag, value, low in (("--cpus-per-shard", self.cpus_per_shard, 1),
+                                 ("--retries (--max-retries)", self.retries, 0),
                                  ("--gpus-per-shard", self.gpus_per_shard, 0)):
             if value is not None and value < low:
                 raise UsageError(f"{flag} must be >= {low}, got {value}")
+        for flag, value in (("--stall-timeout", self.stall_timeout), ("--compile-timeout", self.compile_timeout)):
+            if not value > 0:  # NaN too
+                raise UsageError(f"{flag} must be > 0 seconds, got {value:g}")

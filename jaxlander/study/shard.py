@@ -4,10 +4,16 @@ a SLURM array task, each local launcher's process and each Ray task run.
 A shard is a run directory like any other (runtime/shards.py); this starts it, or resumes it from
 its newest checkpoint (bitwise, so a shard restarted any number of times ends as one that never
 stopped), on `cpus_per_shard` cores of its own, and records each attempt in OUT/launch/<i>.jsonl.
+While it runs, SIGUSR1 writes every thread's Python stack to OUT/launch/<i>.log (faulthandler,
+from its C signal handler, so a main thread blocked inside XLA answers too): the stall watchdog
+(study/watchdog.py) asks for them before it kills a stalled shard, and anyone may (`kill -USR1`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import faulthandler
+import signal
 import sys
 from pathlib import Path
 
@@ -60,10 +66,22 @@ def run_shard(study: shards.Study, i: int, cpus_per_shard: int | None = None,
         if saved != config:
             raise ConfigError(f"{run_dir}/config.json is not shard {i} of the study in {study.out}")
 
-    with out_of_memory_is_one_line(run_dir, config):
+    with out_of_memory_is_one_line(run_dir, config), stacks_on_signal(shards.log_path(study, i)):
         if started:
             return resume(run_dir, execution=execution, check=same)
         return train(config, out=run_dir, execution=execution)
+
+
+@contextlib.contextmanager
+def stacks_on_signal(log: Path, signum: int = signal.SIGUSR1):
+    """For the `with` block, `signum` appends every thread's Python stack to `log`."""
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "a") as f:  # kept open: faulthandler writes to its descriptor
+        faulthandler.register(signum, file=f, all_threads=True)
+        try:
+            yield
+        finally:
+            faulthandler.unregister(signum)
 
 
 def _ray_node():

@@ -1,0 +1,133 @@
+"""A run's heartbeat: RUN_DIR/heartbeat.json, rewritten by the run's process as it makes progress,
+so that a supervisor (a study's watchdog, study/watchdog.py; or a SLURM or Kubernetes probe) can
+tell a run that is slow from one that is stuck.
+
+    {"pid": 4242, "host": "node7", "seq": 118, "time": 1767225600.0, "phase": "training",
+     "what": null, "env_steps": 42000}
+
+- **Who beats.** The run's main thread, at its progress points: each vector step of the loop
+  (`beat`: a monotonic-clock check per step, a write at most once every EVERY_S; about 0.1 µs a
+  step against the ~400 µs the step takes, BENCHMARKS.md), each step of an evaluation's episodes,
+  and each change of phase (written at once). A thread of its own would beat on while the main
+  thread hangs, which is exactly what must show.
+- **Phases.** "starting" (the process has the run directory: loading a checkpoint, making and
+  replaying the envs), "training", "evaluating" (during training and the final evaluation),
+  "checkpointing", and "compiling". XLA's compile of a program is one blocking call that cannot
+  beat: it is announced as it starts (`compiling`, named by `what`, e.g. "jit(_step)") and ended
+  as it returns (`compiled`), from JAX's own compile events (system/compiles.py), so every
+  compile is covered (the first step's, the evaluation's, those after compaction or a --max-live
+  start) without the loop guessing which call compiles. The watchdog gives "compiling" its own
+  budget (--compile-timeout); every other phase beats, so one stall timeout bounds them.
+- **Budgets live with the watcher, not in the file.** The file says what the run is doing; the
+  launcher decides how long each phase may stay silent (Launch.stall_timeout, compile_timeout).
+  So a shard needs no timeout flags, a resume or a second launcher may choose others, and
+  `--shard I/N` under SLURM writes the same file for any probe.
+- **Time.** `time` is the writer's wall clock, for people. A watcher on another node must not
+  compare it with its own clock (skew): study/watchdog.py times a beat by when it saw `seq` (or
+  `pid`) change, on its own monotonic clock.
+- **Every run with a run directory writes it** (not only a study's shards): one file, at most once
+  a second, lets any supervisor watch any run with the same contract. A run without a directory
+  (`train(config)`) beats into nothing.
+
+The file is replaced whole (a temporary file, then os.replace), so a reader never sees half of
+it. A failed write (a full disk, a vanished directory) costs one warning, never the run. Nothing
+here changes what a run computes: beats read counters, they never touch the state or its keys.
+This module imports no JAX (tests plant faults in it from a child's sitecustomize, before JAX).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import time
+from pathlib import Path
+
+from jaxlander.errors import warn
+
+FILE = "heartbeat.json"
+PHASES = ("starting", "compiling", "training", "evaluating", "checkpointing")
+EVERY_S = 1.0  # at most one periodic write a second: a watcher's timeouts are tens of seconds
+
+
+class Heartbeat:
+    """The heartbeat of the run in `run_dir` (None: beats go nowhere), written by this process."""
+
+    def __init__(self, run_dir=None, every: float = EVERY_S, clock=time.monotonic):
+        self.path = Path(run_dir) / FILE if run_dir is not None else None
+        self.every, self.clock = every, clock
+        self.phases = ["starting"]  # a stack: evaluating or checkpointing inside training, compiling inside any
+        self.what: str | None = None  # the program being compiled
+        self.env_steps, self.seq, self.due = 0, 0, 0.0
+        self.host, self.warned = socket.gethostname(), False
+        self.write()
+
+    @property
+    def phase(self) -> str:
+        return self.phases[-1]
+
+    def beat(self, env_steps: int | None = None) -> None:
+        """A progress point (each vector step, each evaluation step): written if EVERY_S has passed."""
+        if env_steps is not None:
+            self.env_steps = env_steps
+        if self.clock() >= self.due:
+            self.write()
+
+    def set(self, phase: str) -> None:
+        """The run's phase from now on (under any phase entered with `during`); written at once."""
+        self.phases[0] = phase
+        self.write()
+
+    @contextlib.contextmanager
+    def during(self, phase: str):
+        """`phase` for the `with` block (an evaluation, a checkpoint save), then back; written at
+        each change."""
+        self.phases.append(phase)
+        self.write()
+        try:
+            yield self
+        finally:
+            self.phases.pop()
+            self.write()
+
+    def compiling(self, what: str | None = None) -> None:
+        """A compile of program `what` starts: one blocking call, bounded by the compile budget."""
+        self.what = what
+        self.phases.append("compiling")
+        self.write()
+
+    def compiled(self) -> None:
+        """The compile announced by `compiling` returned (or raised)."""
+        if self.phase == "compiling":
+            self.phases.pop()
+            self.what = None
+            self.write()
+
+    def write(self) -> None:
+        """Replace the file now (its directory must exist: before it does, nothing is written)."""
+        self.due = self.clock() + self.every
+        if self.path is None:
+            return
+        self.seq += 1
+        beat = {"pid": os.getpid(), "host": self.host, "seq": self.seq, "time": round(time.time(), 3),
+                "phase": self.phase, "what": self.what, "env_steps": int(self.env_steps)}
+        tmp = self.path.with_name(f".{FILE}.{os.getpid()}.tmp")
+        try:
+            tmp.write_text(json.dumps(beat) + "\n")
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            if self.warned or not self.path.parent.is_dir():  # not made yet, or removed: nothing to watch
+                return
+            self.warned = True  # and the next beats try again
+            warn(f"cannot write the heartbeat {self.path} ({exc.strerror or exc}); a watchdog may take "
+                 f"this run for stalled")
+
+
+def read(run_dir) -> dict | None:
+    """RUN_DIR's latest heartbeat, or None where there is none (or it cannot be read)."""
+    try:
+        beat = json.loads((Path(run_dir) / FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    return beat if isinstance(beat, dict) and {"pid", "seq", "phase"} <= beat.keys() else None

@@ -1,0 +1,59 @@
+"""A stall planted from outside the library, for tests/test_watchdog.py: only that test puts this
+directory on a CLI child's PYTHONPATH (Python imports `sitecustomize` at start-up), so the shard
+processes of its study, which inherit it, carry the fault.
+
+JAXLANDER_TEST_STALL=<shard I/N>:<where>:<marker file>:
+- where `compile`: the process hangs inside its heartbeat's announcement of the train step's
+  compile (`Heartbeat.compiling("jit(_step)")`, once announced: the file says "compiling"), as a
+  hung XLA compile would;
+- where `train`: it hangs in its loop's first beat past env step 250 (after its first checkpoint);
+- in the process of `--shard I/N` only, while the marker file holds fewer lines than
+  JAXLANDER_TEST_STALLS (default 1): each stall adds a line first, so the fault fires on the
+  first attempts only and the later ones (a retry, a resume) run clean.
+The hang is a sleep in the main thread: the process stays alive, beating no more, as a hung one.
+"""
+
+import os
+import sys
+import time
+
+_SPEC = os.environ.get("JAXLANDER_TEST_STALL")
+
+
+def _install(shard: str, where: str, marker: str, times: int) -> None:
+    from jaxlander.runtime import heartbeat
+
+    def stall() -> None:
+        done = open(marker).read().count("\n") if os.path.exists(marker) else 0
+        if done >= times:
+            return
+        with open(marker, "a") as f:
+            f.write(f"{os.getpid()}\n")
+        while True:
+            time.sleep(3600)
+
+    if where == "compile":
+        compiling = heartbeat.Heartbeat.compiling
+
+        def hanging_compile(self, what=None):
+            compiling(self, what)
+            if what == "jit(_step)":
+                stall()
+
+        heartbeat.Heartbeat.compiling = hanging_compile
+    else:
+        beat = heartbeat.Heartbeat.beat
+
+        def hanging_beat(self, env_steps=None):
+            beat(self, env_steps)
+            if env_steps is not None and env_steps > 250:
+                stall()
+
+        heartbeat.Heartbeat.beat = hanging_beat
+
+
+if _SPEC:
+    _shard, _where, _marker = _SPEC.split(":", 2)
+    _argv = sys.argv[1:]
+    if "--shard" in _argv and _argv[_argv.index("--shard") + 1:][:1] == [_shard]:
+        _install(_shard, _where, _marker, int(os.environ.get("JAXLANDER_TEST_STALLS", "1")))
