@@ -51,6 +51,21 @@ def test_round_trip_is_exact(tmp_path, state):
     assert meta["config_hash"] == checkpoint.config_hash(CFG) and len(meta["sha256"]) == 3
 
 
+def test_a_save_and_a_load_call_progress_as_they_go_and_write_the_same_bytes(tmp_path, state):
+    calls = []
+    arrays = {"obs": np.arange(8.0).reshape(2, 4)}
+    beating = checkpoint.save(tmp_path / "a", state, CFG, SPEC, HOST, arrays, 10, keep=1,
+                              progress=lambda: calls.append("save"))
+    quiet = checkpoint.save(tmp_path / "b", state, CFG, SPEC, HOST, arrays, 10, keep=1)
+    for name in checkpoint.FILES:
+        assert (beating / name).read_bytes() == (quiet / name).read_bytes(), name
+    saved = len(calls)
+    assert saved >= 4  # the two .npz files' writes and every file's checksum
+    loaded = checkpoint.load_latest(tmp_path / "a", progress=lambda: calls.append("load"))
+    assert len(calls) > saved and calls[-1] == "load"
+    assert_trees_identical(loaded.state, state)
+
+
 def test_keeps_the_newest_k(tmp_path, state):
     for step in (10, 20, 30, 40):
         save(tmp_path, state, step, keep=2)

@@ -79,7 +79,9 @@ def test_an_xla_compile_announces_itself_and_its_end():
     events = []
     with compiles.announced(lambda what: events.append(("start", what)), lambda: events.append(("end",))):
         jax.jit(lambda x: x * 3.0 + 1.25)(np.arange(7.0)).block_until_ready()  # a new program: it compiles
-    assert events[-2:] == [("start", "jit(<lambda>)"), ("end",)], events
+    starts = [e[1] for e in events if e[0] == "start"]
+    assert starts == ["tracing <lambda>", "lowering jit(<lambda>)", "jit(<lambda>)"], events
+    assert events[1::2] == [("end",)] * 3, events  # each stage ends before the next starts
     before = len(events)
     jax.jit(lambda x: x * 5.0 - 2.5)(np.arange(7.0)).block_until_ready()
     assert len(events) == before  # outside the block: nothing is called

@@ -117,7 +117,8 @@ def test_a_stalled_process_writes_its_stacks_then_is_killed(tmp_path):
     assert p.wait(timeout=10) == -signal.SIGKILL
     assert note == f"its stacks are in {log}"
     text = log.read_text()
-    assert text.index("jaxlander: watchdog: shard 0/2 stalled") < text.index("threads:") < text.index("stuck_in_a_compile")
+    header, states = text.index("jaxlander: watchdog: shard 0/2 stalled"), text.index(" threads, nice ")
+    assert header < states < text.index("stuck_in_a_compile")
     assert "'python'" in text or "state S" in text  # a thread's line: name, state, wait channel, CPU
 
 
@@ -198,7 +199,7 @@ def test_a_shard_hung_in_its_compile_is_killed_with_its_stacks_and_retried(refer
     stacks = (out / "launch" / "1.log").read_text()
     header = stacks.index(f"jaxlander: watchdog: shard 1/2 (pid {hung}) stalled")
     assert "hanging_compile" in stacks[header:] and "Current thread" in stacks[header:]  # the main thread's stack
-    assert "threads:" in stacks[header:] and "waiting in" in stacks[header:]  # each thread's state, from /proc
+    assert " threads, nice " in stacks[header:] and "waiting in" in stacks[header:]  # each thread's state, from /proc
     # A compile's hang is in XLA's threads: their native stacks too (stall_site's stand-in gdb).
     assert "(native ones too)" in line and f"fake gdb: -batch -nx -p {hung} -ex thread apply all bt" in stacks
     assert_same_results(out, reference)

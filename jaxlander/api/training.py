@@ -103,7 +103,7 @@ def _continue(run_dir: Path, saved: Config, execution: Execution, pin_cpu, where
     memory.check(saved, spec.obs_dim, spec.num_actions, resume=True)  # before a checkpoint is loaded
     loaded = None
     if checkpoint.checkpoints(run_dir, clean=True):
-        loaded = checkpoint.load_latest(run_dir, warn=warn)
+        loaded = checkpoint.load_latest(run_dir, warn=warn, progress=beat.beat)
         if checkpoint.config_hash(saved) != checkpoint.config_hash(loaded.config):
             raise checkpoint.CheckpointError(f"{loaded.path} was written with another config than "
                                              f"{run_dir}/config.json")

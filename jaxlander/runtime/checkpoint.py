@@ -8,8 +8,9 @@ A run directory holds `checkpoints/ckpt-<env steps>/`, each with
 It is written to `.tmp-ckpt-*`, each file and the directory fsynced, then renamed into place, so a
 reader never sees half a checkpoint; leftovers of an interrupted save are removed by the next
 save or resume (the run directory's writer, see rundir), never by a reader such as `evaluate`, which
-may be looking while a save is in progress. `load_latest` verifies every checksum, skips a bad checkpoint with a warning naming
-it, and raises CheckpointError (never restarts silently) when none is usable.
+may be looking while a save is in progress. `load_latest` verifies every checksum, skips a bad
+checkpoint with a warning naming it, and raises CheckpointError (never restarts silently) when
+none is usable. A save and a load call `progress` (the run's heartbeat) as they go.
 
 Orbax's CheckpointManager was considered (it is installed anyway, as a dependency of flax). It
 gives the temporary-directory commit and keep-last-K. It does not verify content checksums on
@@ -103,12 +104,35 @@ def _leaf_names(tree) -> list[str]:
     return [jax.tree_util.keystr(path) for path, _ in jax.tree_util.tree_flatten_with_path(tree)[0]]
 
 
-def _sha256(path: Path) -> str:
+def _sha256(path: Path, progress=None) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 22), b""):
             h.update(chunk)
+            if progress is not None:
+                progress()
     return h.hexdigest()
+
+
+class _Progressing:
+    """A file whose reads and writes call progress() (the run's heartbeat): numpy writes an .npz
+    entry in chunks of 16 MiB and reads it in chunks too, so a save or load of a big state beats
+    as it goes instead of going silent for minutes (8 agents' full 1M-row buffers, 610 MB: 38 s to
+    save and 98 s to load at load average 19 on 2 cores). Everything else goes to the file."""
+
+    def __init__(self, f, progress):
+        self._f, self._progress = f, progress
+
+    def write(self, data):
+        self._progress()
+        return self._f.write(data)
+
+    def read(self, *args):
+        self._progress()
+        return self._f.read(*args)
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
 
 
 def _fsync_dir(path: Path) -> None:
@@ -117,6 +141,10 @@ def _fsync_dir(path: Path) -> None:
         os.fsync(fd)
     finally:
         os.close(fd)
+
+
+def _progressing(f, progress):
+    return f if progress is None else _Progressing(f, progress)
 
 
 def _write(path: Path, write) -> None:
@@ -150,19 +178,22 @@ def _agent(config: Config, spec: EnvSpec) -> Agent:
     return make_agent(config, spec.obs_dim, spec.num_actions)
 
 
-def save_run(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: HostState, keep: int, warn):
+def save_run(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: HostState, keep: int, warn,
+             progress=None):
     """`save` of a training run's state at its slot step, unless a parameter is not finite (then
-    the previous checkpoint is kept, `warn` says so, and None is returned)."""
+    the previous checkpoint is kept, `warn` says so, and None is returned). progress(): called as
+    the files are written and checksummed (the run's heartbeat)."""
     learner = jax.device_get((state.params, state.target_params, state.opt_state))
     if not all(np.isfinite(x).all() for x in jax.tree.leaves(learner) if np.issubdtype(x.dtype, np.floating)):
         warn(f"not saving the checkpoint at env step {host.slot_steps}: an agent's parameters are not finite; "
              f"the previous checkpoint is kept")
         return None
-    return save(run_dir, state, config, spec, host.to_json(), host.arrays, host.slot_steps, keep=keep)
+    return save(run_dir, state, config, spec, host.to_json(), host.arrays, host.slot_steps, keep=keep,
+                progress=progress)
 
 
 def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, host_arrays: dict,
-         step: int, keep: int) -> Path:
+         step: int, keep: int, progress=None) -> Path:
     """Write a checkpoint named by `step` into `run_dir/checkpoints`; keep the newest `keep`.
 
     Raises CheckpointSaveError (the temporary directory removed, older checkpoints untouched) if
@@ -176,10 +207,12 @@ def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, 
         _remove_leftovers(root)
         tmp.mkdir()
         capacity = state.buffer.capacity
+        beat = progress or (lambda: None)
         trimmed = state.replace(buffer=_agent(config, spec).replay.trim(state.buffer))
-        leaves = [np.asarray(x) for x in jax.device_get(jax.tree.leaves(trimmed))]
-        _write(tmp / "state.npz", lambda f: np.savez(f, **{f"{i:04d}": x for i, x in enumerate(leaves)}))
-        _write(tmp / "host.npz", lambda f: np.savez(f, **host_arrays))
+        leaves = [(beat(), np.asarray(jax.device_get(x)))[1] for x in jax.tree.leaves(trimmed)]  # leaf by leaf, beating
+        arrays = {f"{i:04d}": x for i, x in enumerate(leaves)}
+        _write(tmp / "state.npz", lambda f: np.savez(_progressing(f, progress), **arrays))
+        _write(tmp / "host.npz", lambda f: np.savez(_progressing(f, progress), **host_arrays))
         _write(tmp / "host.json", lambda f: f.write(json.dumps(host).encode()))
         meta = {
             "format_version": FORMAT_VERSION,
@@ -191,7 +224,7 @@ def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, 
             "leaves": _leaf_names(state),
             "td_targets": list(TD_TARGETS),
             "buffer_capacity": capacity,
-            "sha256": {f: _sha256(tmp / f) for f in FILES},
+            "sha256": {f: _sha256(tmp / f, progress) for f in FILES},
         }
         _write(tmp / "meta.json", lambda f: f.write(json.dumps(meta, indent=1).encode()))
         _fsync_dir(tmp)
@@ -210,7 +243,7 @@ def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, 
     return final
 
 
-def _verify(path: Path) -> dict:
+def _verify(path: Path, progress=None) -> dict:
     """meta.json of checkpoint `path` if every file is there and matches its checksum."""
     try:
         meta = json.loads((path / "meta.json").read_text())
@@ -228,12 +261,12 @@ def _verify(path: Path) -> dict:
     for f in FILES:
         if not (path / f).exists():
             raise CheckpointError(f"{f} is missing")
-        if _sha256(path / f) != meta["sha256"].get(f):
+        if _sha256(path / f, progress) != meta["sha256"].get(f):
             raise CheckpointError(f"{f} does not match its checksum (truncated or corrupted)")
     return meta
 
 
-def _read(path: Path, meta: dict) -> Loaded:
+def _read(path: Path, meta: dict, progress=None) -> Loaded:
     config = Config.from_dict(meta["config"])
     spec = EnvSpec(**meta["env"])
     agents = members(config)
@@ -242,8 +275,10 @@ def _read(path: Path, meta: dict) -> Loaded:
     names = _leaf_names(template)
     if names != meta["leaves"]:
         raise CheckpointError("its agent state layout differs from this jaxlander's")
-    with np.load(path / "state.npz") as data:
+    with open(path / "state.npz", "rb") as f, np.load(_progressing(f, progress)) as data:
         stored = jax.tree.unflatten(jax.tree.structure(template), [data[f"{i:04d}"] for i in range(len(names))])
+    beat = progress or (lambda: None)
+    beat()
     try:
         stored = stored.replace(buffer=population.agent.replay.untrim(stored.buffer))
     except ValueError as exc:
@@ -253,7 +288,7 @@ def _read(path: Path, meta: dict) -> Loaded:
             raise CheckpointError(f"leaf {name} is {got.dtype}{got.shape}, expected {want.dtype}{want.shape}")
     if "td_targets" in meta:  # ids by name: a checkpoint from before it holds the registry order it had
         stored = stored.replace(hp=stored.hp.replace(td_target=td_target_ids(stored.hp.td_target, meta["td_targets"])))
-    state = jax.tree.map(jax.numpy.asarray, stored)
+    state = jax.tree.map(lambda x: (beat(), jax.numpy.asarray(x))[1], stored)  # leaf by leaf, beating
     host = json.loads((path / "host.json").read_text())
     with np.load(path / "host.npz") as data:
         host_arrays = {k: data[k] for k in data.files}
@@ -276,20 +311,21 @@ def td_target_ids(ids, saved_names: list) -> np.ndarray:
     return np.where(known, now[np.clip(ids, 0, len(saved_names) - 1)], ids)
 
 
-def load(path) -> Loaded:
-    """Read and verify one checkpoint directory; CheckpointError says what is wrong with it."""
+def load(path, progress=None) -> Loaded:
+    """Read and verify one checkpoint directory; CheckpointError says what is wrong with it.
+    progress(): called as its files are checksummed and read (the run's heartbeat)."""
     path = Path(path)
     try:
-        return _read(path, _verify(path))
+        return _read(path, _verify(path, progress), progress)
     except CheckpointError as exc:
         raise CheckpointError(f"checkpoint {path}: {exc}") from None
     except (OSError, ValueError, KeyError) as exc:
         raise CheckpointError(f"checkpoint {path}: unreadable ({' '.join(str(exc).split())})") from None
 
 
-def load_latest(run_dir, warn=None) -> Loaded:
+def load_latest(run_dir, warn=None, progress=None) -> Loaded:
     """The newest checkpoint of `run_dir` that verifies. Each bad one is reported through `warn`
-    (default: a line on stderr) and skipped; none usable is a CheckpointError.
+    (default: a line on stderr) and skipped; none usable is a CheckpointError. progress(): `load`'s.
 
     A reader may run while the run trains (`evaluate`): a checkpoint the writer prunes while it is
     being read is not bad, only gone, so it is skipped silently and the directory listed again."""
@@ -301,7 +337,7 @@ def load_latest(run_dir, warn=None) -> Loaded:
         problems, pruned = [], False
         for i, path in enumerate(found):
             try:
-                return load(path)
+                return load(path, progress)
             except CheckpointError as exc:
                 if not path.exists():  # removed by the run's writer (keep-last-K) while we read it
                     pruned = True

@@ -6,18 +6,21 @@ tell a run that is slow from one that is stuck.
      "what": null, "env_steps": 42000}
 
 - **Who beats.** The run's main thread, at its progress points: each vector step of the loop
-  (`beat`: a monotonic-clock check per step, a write at most once every EVERY_S; about 0.1 µs a
-  step against the ~400 µs the step takes, BENCHMARKS.md), each step of an evaluation's episodes,
-  and each change of phase (written at once). A thread of its own would beat on while the main
+  (`beat`: a monotonic-clock check per step, a write at most once every EVERY_S; about 0.35 µs a
+  call, measured loaded, against the 0.5-2.5 ms a step takes: BENCHMARKS.md), each step of an
+  evaluation's episodes, each 16 MiB of a checkpoint saved or loaded (runtime/checkpoint.py), and
+  each change of phase (written at once). A thread of its own would beat on while the main
   thread hangs, which is exactly what must show.
 - **Phases.** "starting" (the process has the run directory: loading a checkpoint, making and
-  replaying the envs), "training", "evaluating" (during training and the final evaluation),
-  "checkpointing", and "compiling". XLA's compile of a program is one blocking call that cannot
-  beat: it is announced as it starts (`compiling`, named by `what`, e.g. "jit(_step)") and ended
-  as it returns (`compiled`), from JAX's own compile events (system/compiles.py), so every
-  compile is covered (the first step's, the evaluation's, those after compaction or a --max-live
-  start) without the loop guessing which call compiles. The watchdog gives "compiling" its own
-  budget (--compile-timeout); every other phase beats, so one stall timeout bounds them.
+  replaying the envs, env workers spawning, here and after compaction), "training",
+  "evaluating" (during training and the final evaluation), "checkpointing", and "compiling".
+  Compiling a program (tracing it, lowering it, XLA's compile) is blocking calls that cannot
+  beat: each is announced as it starts (`compiling`, named by `what`: "tracing _step",
+  "lowering jit(_step)", "jit(_step)") and ended as it returns (`compiled`), from JAX's own
+  compile events (system/compiles.py), so every compile is covered (the first step's, the
+  evaluation's, those after compaction or a --max-live start) without the loop guessing which
+  call compiles. The watchdog gives "starting" and "compiling" a budget of their own
+  (--compile-timeout); the other phases beat, so one stall timeout bounds them.
 - **Budgets live with the watcher, not in the file.** The file says what the run is doing; the
   launcher decides how long each phase may stay silent (Launch.stall_timeout, compile_timeout).
   So a shard needs no timeout flags, a resume or a second launcher may choose others, and
@@ -57,15 +60,20 @@ class Heartbeat:
     def __init__(self, run_dir=None, every: float = EVERY_S, clock=time.monotonic):
         self.path = Path(run_dir) / FILE if run_dir is not None else None
         self.every, self.clock = every, clock
-        self.phases = ["starting"]  # a stack: evaluating or checkpointing inside training, compiling inside any
-        self.what: str | None = None  # the program being compiled
+        # A stack of (phase, what): evaluating or checkpointing inside training, compiling inside any;
+        # what: the program being compiled.
+        self.phases: list = [("starting", None)]
         self.env_steps, self.seq, self.due = 0, 0, 0.0
         self.host, self.warned = socket.gethostname(), False
         self.write()
 
     @property
     def phase(self) -> str:
-        return self.phases[-1]
+        return self.phases[-1][0]
+
+    @property
+    def what(self) -> str | None:
+        return self.phases[-1][1]
 
     def beat(self, env_steps: int | None = None) -> None:
         """A progress point (each vector step, each evaluation step): written if EVERY_S has passed."""
@@ -76,14 +84,14 @@ class Heartbeat:
 
     def set(self, phase: str) -> None:
         """The run's phase from now on (under any phase entered with `during`); written at once."""
-        self.phases[0] = phase
+        self.phases[0] = (phase, None)
         self.write()
 
     @contextlib.contextmanager
     def during(self, phase: str):
         """`phase` for the `with` block (an evaluation, a checkpoint save), then back; written at
         each change."""
-        self.phases.append(phase)
+        self.phases.append((phase, None))
         self.write()
         try:
             yield self
@@ -92,16 +100,15 @@ class Heartbeat:
             self.write()
 
     def compiling(self, what: str | None = None) -> None:
-        """A compile of program `what` starts: one blocking call, bounded by the compile budget."""
-        self.what = what
-        self.phases.append("compiling")
+        """A stage of a compile starts (`what`: "jit(_step)" for XLA's, "tracing _step", "lowering
+        jit(_step)"): one blocking call, bounded by the compile budget."""
+        self.phases.append(("compiling", what))
         self.write()
 
     def compiled(self) -> None:
-        """The compile announced by `compiling` returned (or raised)."""
+        """The stage announced last by `compiling` returned (or raised)."""
         if self.phase == "compiling":
             self.phases.pop()
-            self.what = None
             self.write()
 
     def write(self) -> None:

@@ -102,6 +102,10 @@ class _Run:
                                 self.heartbeat)
 
     def _make_envs(self, num_envs: int):
+        with self.heartbeat.during("starting"):  # env workers spawn (seconds each under load): a blocking phase
+            return self._new_envs(num_envs)
+
+    def _new_envs(self, num_envs: int):
         if self.where.env_cores:
             return workerpool.make(self.config.env_id, num_envs, self.where.env_cores, self.execution.env_step_timeout)
         return make_vector_env(self.config.env_id, num_envs, self.execution.async_envs)
@@ -144,7 +148,7 @@ class _Run:
             envs=snapshot(self.slots.envs), arrays={**self.slots.host_arrays(), **self.evals.host_arrays()})
         with self.heartbeat.during("checkpointing"):
             path = checkpoint.save_run(self.run_dir, self.slots.state_of_all(), self.config, self.spec, host,
-                                       keep=self.execution.keep_checkpoints, warn=warn)
+                                       keep=self.execution.keep_checkpoints, warn=warn, progress=self.heartbeat.beat)
         if path is not None:
             notify(self.callbacks, "on_checkpoint", self.view, path)
         return path

@@ -18,6 +18,7 @@ unfinished shard. on_ray.py launches the same shards as Ray tasks.
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import subprocess
 import sys
@@ -29,6 +30,8 @@ from jaxlander.runtime import shards
 from jaxlander.study.options import Launch
 from jaxlander.study.watchdog import Stall, Watch, dump_and_kill
 from jaxlander.system import cores
+
+KILL_WAIT_S = 30.0  # the longest wait for a killed process to be gone before its shard is retried
 
 
 def shard_argv(study: shards.Study, i: int, cpus: int, execution: Execution) -> list:
@@ -81,7 +84,8 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: La
                     retry = stop.signum is None and tries[i] <= how.retries
                     print(stall_line(study, stall, _stop_stalled(study, stall), tries[i], how.retries, retry,
                                      stop.signum), flush=True)
-                    p.wait()
+                    with contextlib.suppress(subprocess.TimeoutExpired):  # a process stuck in the kernel (D)
+                        p.wait(timeout=KILL_WAIT_S)  # dies when its call returns; its lock then tells the retry
                     stalled.add(i)
                 else:
                     stalled.discard(i)

@@ -39,7 +39,7 @@ from jaxlander.errors import RunDirLocked, ShardFailed, ShardInterrupted, UsageE
 from jaxlander.runtime import shards
 from jaxlander.runtime.rundir import run_lock
 from jaxlander.runtime.runlog import print_summary
-from jaxlander.study.local import StopSignals, outcome, stall_line
+from jaxlander.study.local import KILL_WAIT_S, StopSignals, outcome, stall_line
 from jaxlander.study.options import Launch
 from jaxlander.study.shard import run_shard
 from jaxlander.study.watchdog import DUMP_WAIT_S, NATIVE_WAIT_S, Stall, Watch, dump_and_kill
@@ -113,7 +113,7 @@ def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -
     try:
         # max_retries=0: the launcher retries (a dead worker, a lost node, a stalled shard), one count for all.
         task = ray.remote(max_calls=1)(shard_task).options(num_cpus=cpus, num_gpus=how.gpus_per_shard or 0,
-                                                           max_retries=0)
+                                                           max_retries=0, runtime_env=worker_env())
         print(f"jaxlander: {len(todo)} shard{'s' * (len(todo) != 1)} of {study.out} as Ray tasks of {cpus} "
               f"CPU{'s' * (cpus != 1)} each", flush=True)
         _wait(ray, study, todo, how, lambda i: task.remote(str(study.out), i, cpus, execution))
@@ -121,17 +121,32 @@ def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -
         ray.shutdown()
 
 
+def worker_env() -> dict:
+    """The runtime_env of the launcher's tasks: Ray's workers at nice 0 (RAY_worker_niceness; one
+    set in this process's environment is passed on instead). Ray starts workers at nice 15, to
+    yield to its own daemons; a shard is the work, and at nice 15 beside busy processes it got 2-3%
+    of a core: its first compile took minutes, the 'hang' of a shard's first compile under load."""
+    return {"env_vars": {"RAY_worker_niceness": os.environ.get("RAY_worker_niceness", "0")}}
+
+
 def _wait(ray, study: shards.Study, todo: list, how: Launch, submit) -> None:
     """Submit shards `todo` (submit(i): a task's ref) and wait for every task, restarting one that
     died (its worker or node lost, or stopped by a signal on its node) or stalled (study/watchdog.py;
     killed first) up to how.retries times. SIGINT, SIGTERM or SIGUSR2 cancels them: Ray interrupts
     each task's main thread as a SIGINT would, so each shard checkpoints and stops (not retried)."""
-    running, tries, failed, hung, stalls = {}, {i: 0 for i in todo}, [], set(), {}
+    running, tries, failed, hung, killed = {}, {i: 0 for i in todo}, [], set(), {}  # killed: shard -> when
     t0, cancelled = time.perf_counter(), False
 
     def start(i):
         tries[i] += 1
         running[submit(i)] = Watch(i, study.shard_dir(i), time.monotonic())
+
+    def after_kill(i):  # a stalled attempt is over: its line is printed
+        if tries[i] <= how.retries and not cancelled:
+            start(i)
+        elif not cancelled:
+            failed.append(i)
+            hung.add(i)
 
     with StopSignals() as stop:
         for i in todo:
@@ -144,38 +159,36 @@ def _wait(ray, study: shards.Study, todo: list, how: Launch, submit) -> None:
             ready, _ = ray.wait(list(running), num_returns=len(running), timeout=0.5, fetch_local=False)
             for ref in ready:
                 i = running.pop(ref).shard
-                stall, end = stalls.pop(i, None), _ended(ray, ref)
-                if end is None:
+                end = _ended(ray, ref)
+                if killed.pop(i, None) is not None and end is not None:
+                    after_kill(i)
+                elif end is None:
                     print(f"jaxlander: shard {i}/{study.n} finished ({time.perf_counter() - t0:.1f} s since launch)",
                           flush=True)
+                elif cancelled:
                     continue
-                if cancelled:
-                    continue
-                retriable, why = end
-                if stall is not None:  # killed by the watchdog: its line is printed
-                    if tries[i] <= how.retries:
-                        start(i)
-                    else:
-                        failed.append(i)
-                        hung.add(i)
-                elif retriable and tries[i] <= how.retries:
-                    print(f"jaxlander: shard {i}/{study.n} died ({why}); restarting it from its newest checkpoint "
+                elif end[0] and tries[i] <= how.retries:
+                    print(f"jaxlander: shard {i}/{study.n} died ({end[1]}); restarting it from its newest checkpoint "
                           f"(retry {tries[i]} of {how.retries})", flush=True)
                     start(i)
                 else:
                     failed.append(i)
-                    print(f"jaxlander: shard {i}/{study.n} failed: {why}", flush=True)
+                    print(f"jaxlander: shard {i}/{study.n} failed: {end[1]}", flush=True)
             now = time.monotonic()
             for ref, watch in list(running.items()):
-                if watch.shard in stalls:
-                    continue  # killed: its end is on its way
+                i = watch.shard
+                if i in killed:  # its end is on its way; one Ray never reports is given up on
+                    if now - killed[i] > KILL_WAIT_S:
+                        del running[ref], killed[i]
+                        after_kill(i)
+                    continue
                 stall = watch.check(now, how.stall_timeout, how.compile_timeout)
                 if stall is not None:
-                    stalls[watch.shard] = stall
                     stacks, where = _stop_stalled(ray, study, stall, ref)
-                    retry = stop.signum is None and tries[watch.shard] <= how.retries
-                    print(stall_line(study, stall, stacks, tries[watch.shard], how.retries, retry, stop.signum,
-                                     where), flush=True)
+                    killed[i] = time.monotonic()
+                    retry = stop.signum is None and tries[i] <= how.retries
+                    print(stall_line(study, stall, stacks, tries[i], how.retries, retry, stop.signum, where),
+                          flush=True)
     outcome(study, stop.signum, failed, stalled=hung)
 
 
@@ -206,7 +219,8 @@ def _stop_stalled(ray, study: shards.Study, stall: Stall, ref) -> tuple:
             import ray.util.scheduling_strategies as strategies
 
             on_node = strategies.NodeAffinitySchedulingStrategy(node_id=node, soft=False)
-            killer = ray.remote(num_cpus=0, max_retries=0)(dump_and_kill).options(scheduling_strategy=on_node)
+            killer = ray.remote(num_cpus=0, max_retries=0)(dump_and_kill).options(scheduling_strategy=on_node,
+                                                                                  runtime_env=worker_env())
             stacks = ray.get(killer.remote(stall.pid, log, header, native), timeout=REMOTE_KILL_S)
         except Exception:  # noqa: BLE001 - the node did not answer: kill it from here if it is here
             stacks = None

@@ -8,8 +8,8 @@ from jaxlander.errors import UsageError
 
 LAUNCHERS = ("local", "ray")
 # The watchdog's budgets (study/watchdog.py); README "Scaling out" gives the measurements behind them.
-STALL_TIMEOUT_S = 300.0
-COMPILE_TIMEOUT_S = 900.0
+STALL_TIMEOUT_S = 120.0
+COMPILE_TIMEOUT_S = 600.0
 
 
 @dataclass(frozen=True)

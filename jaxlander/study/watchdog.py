@@ -15,9 +15,16 @@ task), its phase and its silence, and restarts it from its newest checkpoint, as
 died, up to --retries times. After them the study ends in StudyFailed (one line, exit 1) once
 the other shards are done; `--resume OUT` continues it.
 
-Why "starting" has the compile budget: until its loop beats, a shard runs one blocking step after
-another (importing JAX, loading and replaying its checkpoint, compiling), none of which can beat;
-they are bounded together, by the budget meant for blocking work.
+Why two budgets, and these defaults (study/options.py; measured on 2 cores at load averages up
+to 19, README "Scaling out" and BENCHMARKS.md): the phases that beat were never silent for more
+than 1.8 s while training, 1.2 s while evaluating (100 LunarLander episodes, 142 s in all) and
+11 s while saving 8 agents' full 1M-row buffers (610 MB, the first save's trim compile
+included), so --stall-timeout 120 s is ten times the worst. The blocking phases are longer: a
+process's start to its first beat took up to 31.5 s, the train step's XLA compile up to 31.6 s,
+and loading those 610 MB was silent for up to 46 s in one step (untrim, its compile included);
+--compile-timeout 600 s is thirteen times the worst. Until its loop beats, a shard runs one
+blocking step after another (importing JAX, loading and replaying its checkpoint, spawning env
+workers, compiling), none of which can beat, so "starting" shares the compile budget.
 
 - **Whose beat.** The local launcher knows its child's pid and counts only beats of that pid;
   before the first, the attempt is timed from the child's start, as "starting" (imports,
@@ -187,13 +194,15 @@ def dump_and_kill(pid: int, log: str, header: str, native: bool = False, wait_s:
 
 
 def thread_states(pid: int) -> str:
-    """One line per thread of `pid` from /proc: its id, name, state, where in the kernel it
-    waits (wchan: futex_wait_queue for a lock or condition), and the CPU seconds it has used;
-    "" where /proc cannot tell. A hang shows as threads asleep that use no more CPU."""
-    lines, tick = [], os.sysconf("SC_CLK_TCK")
+    """A header (the process's nice value and CPU seconds), then one line per thread of `pid`
+    from /proc: its id, name, state, where in the kernel it waits (wchan: futex_do_wait for a lock
+    or condition) and its CPU seconds; "" where /proc cannot tell. A deadlock shows as threads
+    asleep that use no more CPU; starvation as threads runnable (R) that get none."""
+    lines, tick, total = [], os.sysconf("SC_CLK_TCK"), 0.0
     try:
         tids = sorted(os.listdir(f"/proc/{pid}/task"), key=int)
-    except OSError:
+        nice = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[16]
+    except (OSError, IndexError):
         return ""
     for tid in tids:
         try:
@@ -203,8 +212,11 @@ def thread_states(pid: int) -> str:
             continue
         name, fields = stat[stat.index("(") + 1:stat.rindex(")")], stat[stat.rindex(")") + 2:].split()
         cpu = (int(fields[11]) + int(fields[12])) / tick
+        total += cpu
         lines.append(f"  thread {tid} {name!r}: state {fields[0]}, waiting in {wchan}, {cpu:.2f} s of CPU\n")
-    return f"{len(lines)} threads:\n{''.join(lines)}" if lines else ""
+    # The nice value too: a process at nice 15 (Ray's workers' default) beside busy ones looks hung
+    # (runnable, using no CPU) while it only starves.
+    return f"{len(lines)} threads, nice {nice}, {total:.2f} s of CPU in all:\n{''.join(lines)}" if lines else ""
 
 
 def _native_stacks(pid: int, path: Path) -> bool:

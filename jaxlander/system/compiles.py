@@ -1,14 +1,18 @@
-"""XLA compiles as events: `announced(on_start, on_end)` calls on_start(name) as each backend
-compile of this process starts and on_end() as it returns, for the `with` block.
+"""JAX's compiles as events: `announced(on_start, on_end)` calls on_start(what) as each stage of a
+compile of this process starts (tracing a jitted function, lowering it to MLIR, XLA's backend
+compile) and on_end() as it returns, for the `with` block.
 
 The run's heartbeat (runtime/heartbeat.py) announces a compile this way, so a watchdog bounds it
 by a compile budget of its own instead of taking a long compile for a hang, and every compile is
 covered (the first step's, an evaluation's, those after compaction) without the loop guessing
-which call compiles. The source is jax.monitoring: jax times each backend compile with
-`dispatch.log_elapsed_time(event=BACKEND_COMPILE)`, which records a scalar (its start time) on
-entry and the duration on exit, exceptions included (jax 0.10.2, jax/_src/dispatch.py). This is
-the one module that depends on that event's name; tests/test_heartbeat.py checks that a compile
-still announces itself, so a jax upgrade that moves it fails there, not in a study.
+which call compiles. All three stages, not XLA's alone: measured under load (BENCHMARKS.md),
+tracing and lowering the train step took 9 s before its 32 s XLA compile, and a watchdog that
+saw only the compile took those 9 s for a silent loop. The source is jax.monitoring: jax times
+each stage with `dispatch.log_elapsed_time(event=...)`, which records a scalar (its start time)
+on entry and the duration on exit, exceptions included (jax 0.10.2, jax/_src/dispatch.py;
+tracing only at the top level, where no other trace is running). This is the one module that
+depends on those event names; tests/test_heartbeat.py checks that a compile still announces
+itself, so a jax upgrade that moves them fails there, not in a study.
 
 jax's listeners are process-wide and some older releases cannot remove one, so they are
 installed once and call whatever pair the innermost `announced` block set (none: nothing).
@@ -20,19 +24,22 @@ import contextlib
 
 import jax
 
-BACKEND_COMPILE = "/jax/core/compile/backend_compile_duration"
+# jax's event -> how a stage is named: "jit(_step)" for XLA's compile, "tracing _step", "lowering jit(_step)".
+STAGES = {"/jax/core/compile/jaxpr_trace_duration": "tracing {}",
+          "/jax/core/compile/jaxpr_to_mlir_module_duration": "lowering {}",
+          "/jax/core/compile/backend_compile_duration": "{}"}
 
 _current: list = []  # the (on_start, on_end) pairs of the open `announced` blocks, innermost last
 _installed = False
 
 
 def _on_scalar(event: str, value, **kwargs) -> None:
-    if event == BACKEND_COMPILE and _current:
-        _current[-1][0](str(kwargs.get("fun_name") or "") or None)
+    if event in STAGES and _current:
+        _current[-1][0](STAGES[event].format(kwargs.get("fun_name") or "?"))
 
 
 def _on_duration(event: str, duration: float, **kwargs) -> None:
-    if event == BACKEND_COMPILE and _current:
+    if event in STAGES and _current:
         _current[-1][1]()
 
 
@@ -46,8 +53,8 @@ def _install() -> None:
 
 @contextlib.contextmanager
 def announced(on_start, on_end):
-    """For the `with` block: on_start(program name or None) as each XLA compile starts, on_end()
-    as it ends."""
+    """For the `with` block: on_start(what) as each stage of a compile starts (`what`: STAGES'
+    names), on_end() as it ends."""
     _install()
     pair = (on_start, on_end)
     _current.append(pair)
