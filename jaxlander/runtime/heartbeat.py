@@ -6,8 +6,8 @@ tell a run that is slow from one that is stuck.
      "what": null, "env_steps": 42000}
 
 - **Who beats.** The run's main thread, at its progress points: each vector step of the loop
-  (`beat`: a monotonic-clock check per step, a write at most once every EVERY_S; about 0.35 µs a
-  call, measured loaded, against the 0.5-2.5 ms a step takes: BENCHMARKS.md), each step of an
+  (`beat`: a monotonic-clock check per step, a write at most once every EVERY_S; 0.1 µs a call,
+  0.35 µs at load 17, against the 265 µs a step of the default command takes: BENCHMARKS.md), each step of an
   evaluation's episodes, each 16 MiB of a checkpoint saved or loaded (runtime/checkpoint.py), and
   each change of phase (written at once). A thread of its own would beat on while the main
   thread hangs, which is exactly what must show.
