@@ -6,13 +6,13 @@ import json
 
 import numpy as np
 import pytest
+from support import pinned_config
 
 import jaxlander
 from jaxlander.api.plot import run_curves
 from jaxlander.api.training import env_defaults
 from jaxlander.config import preset
 from jaxlander.envs.vector import EnvSpec, check_env
-from support import pinned_config
 
 
 def test_the_presets_leave_the_threshold_to_the_env():

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support import pinned_config
 
 import jaxlander
 from jaxlander import cli
 from jaxlander.errors import PolicyError
-from support import pinned_config
 
 README = Path(__file__).parent.parent / "README.md"
 

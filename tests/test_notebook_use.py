@@ -7,10 +7,10 @@ import pydoc
 
 import numpy as np
 import pytest
+from support import pinned_config
 
 import jaxlander
 from jaxlander.config import ConfigError
-from support import pinned_config
 
 
 def tiny(**changes):

@@ -12,6 +12,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import pytest
+from support import pinned_config
 
 import jaxlander
 from jaxlander import cli
@@ -21,7 +22,6 @@ from jaxlander.envs import recipe
 from jaxlander.envs.recipe import EnvRecipe, fn_name
 from jaxlander.envs.vector import check_env, make_vector_env
 from jaxlander.errors import EnvError
-from support import pinned_config
 
 SIGN_MODULE = textwrap.dedent('''
     """A user's env: observe a sign, pick the matching action (reward 1), `length` steps."""
