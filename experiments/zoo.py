@@ -3,7 +3,7 @@
     python experiments/zoo.py [--envs CartPole-v1 ...] [--seeds 0-9] [--out DIR] [--work DIR]
                               [--nice 10] [--report-only]
 
-For each env, trains `experiments/configs/<env>.toml` with 10 seeds (0-9) as one population in
+For each env, trains the packaged zoo file `--config zoo:<env>` (jaxlander/config/zoo/<env>.toml) with 10 seeds (0-9) as one population in
 one `jaxlander train` process (under `nice`), to the env-step budget of rl-baselines3-zoo's
 published DQN score. Each agent's final score is the greedy evaluation of 100 episodes that
 training ends with (summary.json's eval_mean), of the params the config's `params` names: `best`,
@@ -34,7 +34,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent
-CONFIGS = ROOT / "configs"
 # rl-baselines3-zoo's published DQN results (its benchmark table): mean ± std of the final
 # evaluation, and the env steps of training.
 PUBLISHED = {
@@ -51,7 +50,7 @@ def train_env(env_id: str, seeds: str, out: Path, work: Path, nice: int) -> None
     """Train one env's population in one process and keep its logs under out/runs/<env>."""
     run_dir = work / f"{env_id}-{time.strftime('%Y%m%d-%H%M%S')}"
     cmd = ["nice", "-n", str(nice), sys.executable, "-m", "jaxlander.cli", "train",
-           "--config", str(CONFIGS / f"{env_id}.toml"), "--seeds", seeds, "--out", str(run_dir), "--no-progress"]
+           "--config", f"zoo:{env_id}", "--seeds", seeds, "--out", str(run_dir), "--no-progress"]
     print(" ".join(cmd), flush=True)
     start = time.perf_counter()
     subprocess.run(cmd, check=True)
@@ -124,7 +123,7 @@ def markdown(rows: list, missing=()) -> str:
         "# The zoo: jaxlander's DQN settings against rl-baselines3-zoo",
         "",
         "Written by `experiments/zoo.py`. Each env: one population of seeds (0-9) trained in one "
-        "process on a shared 2-core CPU machine, with `experiments/configs/<env>.toml`. Score: each "
+        "process on a shared 2-core CPU machine, with `--config zoo:<env>` (jaxlander/config/zoo/<env>.toml). Score: each "
         "agent's greedy evaluation of 100 episodes at the end of training, of the params that column "
         "names: `best`, those of the agent's best greedy evaluation during training (as "
         "Stable-Baselines3's EvalCallback keeps them; evaluation episodes do not count in the "

@@ -1,4 +1,4 @@
-"""Each zoo config (experiments/configs/) loads and resolves, and trains its env to the budget of the
+"""Each zoo config (packaged in jaxlander/config/zoo/, named `--config zoo:ENV_ID`) loads and resolves, and trains its env to the budget of the
 rl-baselines3-zoo score it is compared with (experiments/zoo.py's PUBLISHED)."""
 
 import importlib.util
@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from jaxlander import cli
+from jaxlander.config.files import zoo_envs, zoo_file
 
 EXPERIMENTS = Path(__file__).parent.parent / "experiments"
 spec = importlib.util.spec_from_file_location("zoo", EXPERIMENTS / "zoo.py")
@@ -16,12 +17,27 @@ spec.loader.exec_module(zoo)
 
 
 def test_there_is_a_config_for_each_env_of_the_table():
-    assert sorted(p.stem for p in (EXPERIMENTS / "configs").glob("*.toml")) == sorted(zoo.PUBLISHED)
+    assert zoo_envs() == sorted(zoo.PUBLISHED)
+
+
+def test_an_unknown_zoo_env_is_one_line_naming_those_there_are(capsys):
+    assert cli.main(["train", "--print-config", "--config", "zoo:Pong-v5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no file for 'Pong-v5'" in err and "zoo:CartPole-v1" in err
+
+
+def test_the_zoo_files_are_package_data_an_install_ships():
+    """The wheel's package-data names them, and they sit beside the package's modules, not in the
+    repository's experiments/ (which an installed jaxlander does not have)."""
+    pyproject = tomllib.loads((Path(__file__).parent.parent / "pyproject.toml").read_text())
+    assert "config/zoo/*.toml" in pyproject["tool"]["setuptools"]["package-data"]["jaxlander"]
+    import jaxlander.config
+    assert zoo_file("CartPole-v1").parent == Path(jaxlander.config.__file__).parent / "zoo"
 
 
 @pytest.mark.parametrize("env_id", sorted(zoo.PUBLISHED))
 def test_zoo_config_resolves_to_its_budget(env_id, capsys):
-    assert cli.main(["train", "--print-config", "--config", str(EXPERIMENTS / "configs" / f"{env_id}.toml"),
+    assert cli.main(["train", "--print-config", "--config", f"zoo:{env_id}",
                      "--seeds", "0-9"]) == 0
     resolved = tomllib.loads(capsys.readouterr().out)
     assert resolved["env_id"] == env_id

@@ -187,7 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "cores, they step in a worker process on another core, handed over through shared "
                          "memory (both cores busy; same results, faster)")
     run.add_argument("--config", default=None, metavar="FILE",
-                    help="read config fields from FILE (.toml, .yaml or .json; a run's config.json too); "
+                    help="read config fields from FILE (.toml, .yaml or .json; a run's config.json too; zoo:ENV_ID for the "
+                         "packaged zoo's tuned file of that env); "
                          "it overrides the preset, explicit flags override it; lists make a grid")
     run.add_argument("--print-config", action="store_true", help="print the resolved config as TOML and exit")
     track = tr.add_argument_group("tracking")

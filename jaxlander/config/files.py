@@ -17,12 +17,17 @@ Newcomers bring habits from elsewhere, so the errors meet them there:
 - A list for a field that cannot vary in a grid says so, and names the fields that can.
 - Errors name the file and its key; a value a file gave that a rule refuses (config.rules names
   flags) is reworded in cli.parser to name the file and key, not a flag never given.
+
+The zoo's tuned files (rl-baselines3-zoo's DQN settings mapped onto jaxlander, one per classic
+env) ship inside the package, in config/zoo/, so an installed jaxlander finds them as
+`--config zoo:CartPole-v1` without the repository.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import importlib.resources
 import json
 import math
 import re
@@ -75,10 +80,34 @@ _Loader.add_implicit_resolver(
 )
 
 
+ZOO = "zoo:"
+
+
+def _zoo_dir():
+    return importlib.resources.files("jaxlander.config") / "zoo"
+
+
+def zoo_envs() -> list:
+    """The env ids the packaged zoo has a tuned file for, sorted."""
+    return sorted(p.name[:-len(".toml")] for p in _zoo_dir().iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def zoo_file(env_id: str) -> Path:
+    """The packaged zoo file of `env_id` (`--config zoo:ENV_ID`); ConfigError naming those there are."""
+    if env_id not in zoo_envs():
+        raise ConfigError(f"--config {ZOO}{env_id}: the zoo has no file for {env_id!r}; it has "
+                          f"{', '.join(ZOO + e for e in zoo_envs())}")
+    return Path(str(_zoo_dir() / f"{env_id}.toml"))
+
+
 def read_config_file(path) -> dict:
-    """The Config fields in `path` (.toml, .yaml/.yml or .json) as {field: value}; a VARIABLE_FIELDS
-    value may be a list (a grid). Raises ConfigError (one line) for an unreadable file, an unknown
-    key (naming the nearest valid one) or a value of the wrong type."""
+    """The Config fields in `path` (.toml, .yaml/.yml or .json, or `zoo:ENV_ID` for the packaged zoo's
+    file of that env) as {field: value}; a VARIABLE_FIELDS value may be a list (a grid). Raises
+    ConfigError (one line) for an unreadable file, an unknown key (naming the nearest valid one) or a
+    value of the wrong type."""
+    if str(path).startswith(ZOO):
+        path = zoo_file(str(path)[len(ZOO):])
     path = Path(path)
     if path.suffix not in (".toml", ".yaml", ".yml", ".json"):
         raise ConfigError(f"--config {path}: use a .toml, .yaml, .yml or .json file")
