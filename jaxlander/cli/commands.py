@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from jaxlander import study
+from jaxlander.api.aggregate import plot_aggregate
 from jaxlander.api.export import export as export_agent
 from jaxlander.api.plot import plot_runs
 from jaxlander.api.trained import load_policies
@@ -169,8 +170,11 @@ def export(ns) -> int:
 
 
 def plot(ns) -> int:
-    """`jaxlander plot RUN_DIR ... --out FIG.png`."""
-    plot_runs([Path(d) for d in ns.run_dirs], Path(ns.out))
+    """`jaxlander plot RUN_DIR ... --out FIG.png [--aggregate ...]`."""
+    if ns.aggregate:
+        plot_aggregate([Path(d) for d in ns.run_dirs], Path(ns.out), ns.stat, ns.axis, ns.points, ns.window, ns.reps)
+    else:
+        plot_runs([Path(d) for d in ns.run_dirs], Path(ns.out))
     print(ns.out)
     return 0
 

@@ -226,9 +226,21 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--params", choices=("best", "final"), default=None,
                     help="best or final params (default: best where the agent has them)")
 
-    pl = sub.add_parser("plot", help="plot episode returns of runs (report Figures 2-4)")
-    pl.add_argument("run_dirs", nargs="+")
-    pl.add_argument("--out", required=True, metavar="FIG.png")
+    pl = sub.add_parser("plot", help="plot episode returns of runs (report Figures 2-4), or over seeds (--aggregate)",
+                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    pl.add_argument("run_dirs", nargs="+", help="run directories (a study's merged directory too)")
+    pl.add_argument("--out", required=True, metavar="FIG.png", help="the figure to write")
+    agg = pl.add_argument_group("over seeds (--aggregate; needs pip install 'jaxlander[experiments]')")
+    agg.add_argument("--aggregate", action="store_true",
+                     help="one curve per configuration (the agents that differ only by seed): the IQM or median "
+                          "over seeds of the moving average with a 95%% stratified-bootstrap band (rliable); "
+                          "the values also go to FIG.csv")
+    agg.add_argument("--stat", choices=("iqm", "median"), default="iqm", help="the statistic over seeds")
+    agg.add_argument("--x", dest="axis", choices=("steps", "episodes"), default="steps",
+                     help="the x axis: each agent's env steps, or its episodes")
+    agg.add_argument("--window", type=int, default=100, help="episodes in the moving average")
+    agg.add_argument("--points", type=int, default=50, help="x values the curve is computed at")
+    agg.add_argument("--reps", type=int, default=2000, help="bootstrap draws of the band")
     return parser
 
 
