@@ -5,6 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxlander.config import choices
 from jaxlander.learn import losses
 
 JIT = [pytest.param(False, id="eager"), pytest.param(True, id="jit")]
@@ -69,6 +70,33 @@ def test_registry_needs_target_net_and_refuses_a_second_entry_of_a_name():
     assert [losses.td_target_id(n) for n in ("dqn", "double_dqn")] == [0, 1]
     with pytest.raises(ValueError, match="already registered"):
         losses.register_td_target("dqn", losses.TD_TARGETS["dqn"].fn)
+
+
+def test_a_notebook_cell_run_again_redefines_its_target_in_place(monkeypatch):
+    """The cell defines the function anew (same module and name, a new object): it replaces the
+    old one at the same registry id. Another function under the name, or the same name with the
+    other target-net need, is still refused."""
+    monkeypatch.setattr(losses, "TD_TARGETS", dict(losses.TD_TARGETS))
+    monkeypatch.setattr(choices, "ALGOS", dict(choices.ALGOS))
+
+    def cell():
+        def mine(reward, discount, q_next_online, q_next_target):
+            return reward + discount * jnp.max(q_next_target)
+        return mine
+
+    first, second = cell(), cell()
+    assert first is not second
+    losses.register_td_target("mine", first)
+    position = losses.td_target_id("mine")
+    losses.register_td_target("mine", second)  # the cell run again
+    assert losses.TD_TARGETS["mine"].fn is second and losses.td_target_id("mine") == position
+    with pytest.raises(ValueError, match="already registered"):
+        losses.register_td_target("mine", second, needs_target_net=False)
+
+    def other(reward, discount, q_next_online, q_next_target):
+        return reward
+    with pytest.raises(ValueError, match="already registered"):
+        losses.register_td_target("mine", other)
 
 
 @pytest.mark.parametrize("jit", JIT)

@@ -57,17 +57,30 @@ TD_TARGETS: dict[str, TDTarget] = {
     "dqn": TDTarget(_dqn, needs_target_net=False),
     "double_dqn": TDTarget(_double_dqn, needs_target_net=True),
 }
+BUILT_IN = tuple(TD_TARGETS)
 
 
 def register_td_target(name: str, fn: Callable, needs_target_net: bool = True) -> None:
     """Make `fn(reward, discount, q_next_online, q_next_target) -> ()` trainable as `--algo name`.
 
     Register it before building a config that names it (and again before resuming such a run).
+    A name is registered once; the one exception is a notebook cell run again, which defines the
+    function anew: a function of the same module and qualified name, as needy of a target net,
+    replaces the one it redefines, in the same registry position. The built-in targets are never
+    replaced.
     """
     if name in TD_TARGETS:
-        raise ValueError(f"a TD target named {name!r} is already registered")
+        old = TD_TARGETS[name]
+        if name in BUILT_IN or _qualified(old.fn) != _qualified(fn) or old.needs_target_net != needs_target_net:
+            raise ValueError(f"a TD target named {name!r} is already registered")
+        TD_TARGETS[name] = TDTarget(fn, needs_target_net)  # a dict keeps its key's position: the same id
+        return
     register_algo(name, needs_target_net)  # a valid --algo from now on (config/choices.py)
     TD_TARGETS[name] = TDTarget(fn, needs_target_net)
+
+
+def _qualified(fn) -> tuple:
+    return getattr(fn, "__module__", None), getattr(fn, "__qualname__", None)
 
 
 def td_target_id(name: str) -> int:
