@@ -33,7 +33,7 @@ EXECUTION_FILE = "execution.json"
 
 
 def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), track=None, compile_cache=None,
-          execution: Execution | None = None, env_fn=None, exist_ok: bool = False) -> TrainResult:
+          execution: Execution | None = None, env_fn=None, exist_ok: bool = False, trials=None) -> TrainResult:
     """Train one agent per seed in `config.seeds` (and per variant in `config.variants`) together,
     as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
 
@@ -52,6 +52,7 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
     in RUN_DIR/execution.json for `resume`. progress, pin_cpu, track and compile_cache are its
     fields given one by one (not with `execution`). callbacks:
     `callbacks.Callback`s called at episode ends, log points and checkpoints.
+    trials: api/tune.py's Trials (jaxlander.tune), which decides each agent's config as it starts.
     Returns a TrainResult whose `summary` is what summary.json holds. Raises TrainingError when an
     env fails or every agent diverges, Interrupted after SIGINT/SIGTERM/SIGUSR2 (a checkpoint saved).
     """
@@ -80,13 +81,14 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
                 write_execution(run_dir, execution)
                 track.save(run_dir)
             with beating(run_dir) as beat:
-                run = _Run(config, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track, beat)
+                run = _Run(config, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track, beat,
+                           trials)
                 run.start()
                 return run.execute(execution.progress)
 
 
 def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track=None, compile_cache=None,
-           execution: Execution | None = None, env_fn=None) -> TrainResult:
+           execution: Execution | None = None, env_fn=None, trials=None) -> TrainResult:
     """Continue the run in `run_dir` from its newest good checkpoint, exactly as if never stopped,
     executed as `execution` says (any choices: they never change a result). Its run-layout fields
     left at None are the run's own (execution.json); the other arguments are train's; a resume
@@ -122,10 +124,10 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
         if check is not None:
             check(saved)
         with beating(run_dir) as beat:  # a watchdog sees it from here on: loading, replaying, training
-            return _continue(run_dir, saved, execution, pin_cpu, where, callbacks, beat)
+            return _continue(run_dir, saved, execution, pin_cpu, where, callbacks, beat, trials)
 
 
-def _continue(run_dir: Path, saved: Config, execution: Execution, pin_cpu, where, callbacks, beat):
+def _continue(run_dir: Path, saved: Config, execution: Execution, pin_cpu, where, callbacks, beat, trials=None):
     """The part of `resume` that runs in the locked run directory, beating."""
     spec = check_env(EnvRecipe.of(saved))
     memory.check(saved, spec.obs_dim, spec.num_actions, resume=True)  # before a checkpoint is loaded
@@ -138,7 +140,7 @@ def _continue(run_dir: Path, saved: Config, execution: Execution, pin_cpu, where
     track = tracking.checked(execution.track, run_dir)  # None: the run's own trackers
     spec = loaded.spec if loaded is not None else spec
     write_execution(run_dir, execution)  # the layout it continues with, for the next resume
-    run = _Run(saved, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track, beat)
+    run = _Run(saved, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track, beat, trials)
     if loaded is None:  # stopped before its first checkpoint: nothing was kept, so it starts over
         warn(f"{run_dir} has no checkpoint yet (it stopped before the first); starting it from the beginning")
         run.start()

@@ -84,6 +84,7 @@ class HostState:
     logs: dict  # byte length of each log file
     checkpoint_every: int | None = None  # the cadence that set next_checkpoint (None: before it was kept)
     arrays: dict = field(default_factory=dict)  # slots.Slots.host_arrays()
+    trials: dict | None = None  # a tune's trials (api/tune.py: each started agent's trial and params)
 
     def to_json(self) -> dict:
         return {k: v for k, v in asdict(self).items() if k != "arrays"}
@@ -94,6 +95,7 @@ class HostState:
         h.setdefault("slot_steps", max((r["env_steps"] for r in h["records"]), default=0))
         h.setdefault("peak_training", 0)
         h.setdefault("checkpoint_every", None)
+        h.setdefault("trials", None)
         return cls(**{k: h[k] for k in cls.__dataclass_fields__ if k != "arrays"}, arrays=loaded.host_arrays)
 
 

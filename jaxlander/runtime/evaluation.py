@@ -76,6 +76,12 @@ class Evaluation:
         self.max_reward = np.zeros(len(records))  # max |r| each agent has seen
         self.warned = np.zeros(len(records), bool)
         self.limit = self._limits()
+        self.on_score = None  # on_score(record, score, wall) after each evaluation (a tune's report), if set
+
+    def set_gamma(self, g: int, gamma: float) -> None:
+        """Agent `g`'s γ decided as it starts (a tune's trial): its divergence bound follows it."""
+        self.horizon[g] = Q_FACTOR / (1.0 - gamma) if gamma < 1.0 else np.inf
+        self.limit[g] = self._limits(slice(g, g + 1))[0]
 
     def next_at(self, g: int) -> float:
         """The env step of agent `g`'s next evaluation (inf without evaluations)."""
@@ -149,6 +155,8 @@ class Evaluation:
         for p, rec, ret in zip(due, recs, returns):
             improved[p] = self._record(rec, ret, wall)
             log.evaluation(rec, wall)
+            if self.on_score is not None:
+                self.on_score(rec, eval_score(rec.eval_mean, rec.eval_std, len(ret), self.config.eval_lcb_z), wall)
         if improved.any():
             self.best = jax.block_until_ready(_keep_best(self.best, params, np.asarray(slots.index), improved))
 

@@ -1,0 +1,159 @@
+"""A tuning search space: `jaxlander tune --space SPACE.toml`, one table per searched field.
+
+    [lr]
+    type = "float"          # Optuna's FloatDistribution
+    low = 1e-4
+    high = 3e-3
+    log = true               # log-uniform ("log_uniform" is the same)
+    [target_period]
+    type = "int"            # IntDistribution (step, log optional)
+    low = 100
+    high = 1000
+    [algo]
+    type = "categorical"    # CategoricalDistribution
+    choices = ["dqn", "double_dqn"]
+
+Only the per-agent fields of a population (config.choices.PER_AGENT) may be searched: the trials
+are the agents of one vmapped program, so whatever changes its shapes (hidden sizes, batch size,
+buffer size, number of envs) or its shared schedule (total steps, evaluation cadence) is refused
+with one line; tune once per such value. Each bound and choice is checked by the Config's own
+rules against the base config here, so a bad range is one line before anything runs. This module
+knows no Optuna (the config layer imports nothing of the tuner's); api/tune.py turns a `Param`
+into its distribution.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from pathlib import Path
+from typing import NamedTuple
+
+import yaml
+
+from jaxlander.config.choices import VARIABLE_FIELDS
+from jaxlander.config.experiment import Config, ConfigError, validate
+
+KINDS = ("float", "uniform", "log_uniform", "int", "categorical")
+SHAPE_FIELDS = ("hidden", "batch_size", "buffer_size", "num_envs", "updates_per_step", "n_step", "prioritized",
+                "dueling", "precision")
+
+
+class Param(NamedTuple):
+    """One searched field: kind "float", "int" or "categorical", in Optuna's terms."""
+
+    name: str
+    kind: str
+    low: float | int | None = None
+    high: float | int | None = None
+    log: bool = False
+    step: float | int | None = None
+    choices: tuple = ()
+
+    def to_dict(self) -> dict:
+        d = {"type": self.kind}
+        if self.kind == "categorical":
+            d["choices"] = list(self.choices)
+        else:
+            d.update(low=self.low, high=self.high, log=self.log)
+            if self.step is not None:
+                d["step"] = self.step
+        return d
+
+
+def read_space(path) -> dict:
+    """The tables of a space file (.toml, .yaml or .json) as {field: {type, low, high, ...}}."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"--space {path}: cannot read it ({exc.strerror or exc})") from None
+    try:
+        data = tomllib.loads(text) if path.suffix == ".toml" else yaml.safe_load(text)
+    except (tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
+        raise ConfigError(f"--space {path}: not valid {path.suffix.lstrip('.') or 'TOML'} "
+                          f"({' '.join(str(exc).split())})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"--space {path}: a table of fields, not a {type(data).__name__}")
+    return data
+
+
+def parse_space(data: dict, base: Config, where: str = "--space") -> tuple:
+    """The Params of `data` (read_space's tables, or a dict in the library), each checked against
+    `base`: the field exists, may be searched, and its bounds or choices are valid values there."""
+    if not data:
+        raise ConfigError(f"{where}: the space is empty; name at least one field to search")
+    fields = {f.name for f in dataclasses.fields(Config)}
+    params = []
+    for name, spec in data.items():
+        key = str(name).replace("-", "_")
+        if key not in fields:
+            raise ConfigError(f"{where}: unknown field {name!r}; the fields that may be searched are "
+                              f"{', '.join(VARIABLE_FIELDS)}")
+        if key not in VARIABLE_FIELDS:
+            why = ("it changes the program's shapes" if key in SHAPE_FIELDS
+                   else "it is shared by every agent of the population")
+            raise ConfigError(f"{where}: {key} cannot be searched ({why}); tune once per value of it instead. "
+                              f"The fields that may be searched are {', '.join(VARIABLE_FIELDS)}")
+        params.append(_param(key, spec, base, where))
+    return tuple(params)
+
+
+def _param(name: str, spec, base: Config, where: str) -> Param:
+    at = f"{where}: {name}"
+    if not isinstance(spec, dict):
+        raise ConfigError(f"{at}: give a table {{type = ..., low = ..., high = ...}} or {{type = \"categorical\", "
+                          f"choices = [...]}}, not {spec!r}")
+    unknown = set(spec) - {"type", "low", "high", "log", "step", "choices"}
+    if unknown:
+        raise ConfigError(f"{at}: unknown key {sorted(unknown)[0]!r} (type, low, high, log, step, choices)")
+    kind = spec.get("type")
+    if kind not in KINDS:
+        raise ConfigError(f"{at}: type must be one of {', '.join(KINDS)}, got {kind!r}")
+    if kind == "categorical":
+        choices = spec.get("choices")
+        if not isinstance(choices, list) or not choices:
+            raise ConfigError(f"{at}: a categorical needs a non-empty list of choices")
+        if len(set(map(repr, choices))) != len(choices):
+            raise ConfigError(f"{at}: choices repeat a value: {choices}")
+        for c in choices:
+            _check_value(name, c, base, at)
+        return Param(name, "categorical", choices=tuple(choices))
+    if "low" not in spec or "high" not in spec:
+        raise ConfigError(f"{at}: a {kind} range needs low and high")
+    low, high = spec["low"], spec["high"]
+    numbers = (int,) if kind == "int" else (int, float)
+    for v in (low, high):
+        if isinstance(v, bool) or not isinstance(v, numbers) or not math.isfinite(v):
+            raise ConfigError(f"{at}: low and high must be {'integers' if kind == 'int' else 'numbers'}, got {v!r}")
+    log = bool(spec.get("log", False)) or kind == "log_uniform"
+    if low > high:
+        raise ConfigError(f"{at}: the range is inverted (low {low} > high {high})")
+    if low == high:
+        raise ConfigError(f"{at}: the range is empty (low = high = {low}); fix the field in --config instead")
+    if log and low <= 0:
+        raise ConfigError(f"{at}: a log range needs low > 0, got {low}")
+    step = spec.get("step")
+    if step is not None and (isinstance(step, bool) or not isinstance(step, numbers) or step <= 0):
+        raise ConfigError(f"{at}: step must be a positive number, got {step!r}")
+    if step is not None and log:
+        raise ConfigError(f"{at}: step and log cannot be combined (Optuna's rule)")
+    for v in (low, high):
+        _check_value(name, int(v) if kind == "int" else float(v), base, at)
+    kind = "int" if kind == "int" else "float"
+    return Param(name, kind, int(low) if kind == "int" else float(low), int(high) if kind == "int" else float(high),
+                 log, step)
+
+
+def _check_value(name: str, value, base: Config, at: str) -> None:
+    """`value` for `name` passes the Config's rules in `base` (the rule's own words, after the field)."""
+    try:
+        validate(base.replace(**{name: value}))
+    except (ConfigError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{at}: {value!r} is not a valid value here ({' '.join(str(exc).split())})") from None
+
+
+def space_dict(params) -> dict:
+    """`params` as the tables a space file holds (for tune.json)."""
+    return {p.name: p.to_dict() for p in params}
