@@ -6,6 +6,9 @@ Library use:
     result = jaxlander.train(config, out="runs/x", exist_ok=True)   # a notebook cell run again: the same run
     result = jaxlander.train(config, env_fn=make_env)   # your own env (wrappers included), made by make_env(**kwargs)
     result = jaxlander.resume("runs/x")           # continue a stopped run exactly
+    study = jaxlander.tune(config, {"lr": {"type": "float", "low": 1e-4, "high": 3e-3, "log": True}},
+                           trials=16, max_live=8, out="runs/t")   # Optuna trials as one population
+    study = jaxlander.resume_tune("runs/t")       # continue a killed tune exactly
     policy = jaxlander.load_policy("runs/x")      # policy(obs) -> greedy env action(s)
 The pure pieces (one agent; vmap them for populations) are importable too:
     agent = jaxlander.make_agent(config, obs_dim, num_actions)
@@ -50,6 +53,8 @@ _LAZY = {
     "Policy": "jaxlander.api.trained",
     "load_policy": "jaxlander.api.trained",
     "Tracking": "jaxlander.runtime.tracking",
+    "tune": "jaxlander.api.tune",
+    "resume_tune": "jaxlander.api.tune",
 }
 
 
@@ -70,5 +75,5 @@ __all__ = [
     "AgentState", "Callback", "Config", "ConfigError", "Execution", "HParams", "Policy", "Population", "ReplayBuffer", "RunView",
     "StepMetrics", "TD_TARGETS", "TrainResult", "Transition", "double_q_target", "epsilon_greedy",
     "exponential_epsilon", "hparams", "linear_epsilon", "load_policy", "make_agent", "members", "preset", "q_learning_target",
-    "register_td_target", "resume", "td_loss", "Tracking", "train", "validate", "varied",
+    "register_td_target", "resume", "resume_tune", "td_loss", "Tracking", "train", "tune", "validate", "varied",
 ]

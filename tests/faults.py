@@ -6,10 +6,13 @@ SIGKILLing it in its N-th checkpoint save:
 - `kill-before-save=N`: as the save starts (the log offsets taken, nothing of it written yet);
 - `kill-in-save=N`: right after `state.npz` is written and before `host.npz`, leaving the save's
   `.tmp-` directory half written (a kill that can land nowhere else by chance);
-- `kill-after-save=N`: right after the checkpoint is renamed into place (and older ones pruned).
+- `kill-after-save=N`: right after the checkpoint is renamed into place (and older ones pruned);
+- `kill-after-ask=N`: right after a tune's N-th Optuna ask is in its storage (before any checkpoint
+  can record it);
+- `kill-after-tell=N`: right after a tune's N-th tell of a finished trial is in its storage.
 
-The seams are `jaxlander.checkpoint.save_run`, `_write` and `save`, wrapped here; the library
-carries no hook of its own.
+The seams are `jaxlander.checkpoint.save_run`, `_write` and `save`, and `api.tune.Trials.ask` and
+`finished`, wrapped here; the library carries no hook of its own.
 """
 
 from __future__ import annotations
@@ -73,7 +76,43 @@ def kill_after_save(n: int) -> None:
     checkpoint.save = saved
 
 
-FAULTS = {"kill-before-save": kill_before_save, "kill-in-save": kill_in_save, "kill-after-save": kill_after_save}
+def kill_after_ask(n: int) -> None:
+    """SIGKILL this process once its n-th Optuna ask (a tune's trial) is written."""
+    from jaxlander.api import tune
+
+    ask, asks = tune.Trials.ask, 0
+
+    def asked(self, *args, **kwargs):
+        nonlocal asks
+        params = ask(self, *args, **kwargs)
+        asks += 1
+        if asks == n:
+            _kill()
+        return params
+
+    tune.Trials.ask = asked
+
+
+def kill_after_tell(n: int) -> None:
+    """SIGKILL this process once its n-th tell of a finished trial (complete or failed) is written."""
+    from jaxlander.api import tune
+
+    finished, tells = tune.Trials.finished, 0
+
+    def told(self, rec, wall):
+        nonlocal tells
+        before = len(self.told)
+        finished(self, rec, wall)
+        if len(self.told) > before and self._trial(rec.index).state.is_finished():
+            tells += 1
+            if tells == n:
+                _kill()
+
+    tune.Trials.finished = told
+
+
+FAULTS = {"kill-before-save": kill_before_save, "kill-in-save": kill_in_save, "kill-after-save": kill_after_save,
+          "kill-after-ask": kill_after_ask, "kill-after-tell": kill_after_tell}
 
 
 def main(argv: list[str]) -> int:

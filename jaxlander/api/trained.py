@@ -77,7 +77,10 @@ def load_policies(run_dir, params: str | None = None) -> list:
     agent, final = loaded.population.agent, loaded.state.params
     best = best_params(loaded.host_arrays, final)
     policies = []
+    tuned = (loaded.host.get("trials") or {}).get("params", {})  # a tune's agents: each its trial's params
     for i, m in enumerate(members(loaded.config)):
+        if str(i) in tuned:
+            m = m.replace(**tuned[str(i)], max_live=0)
         has_best = best is not None and loaded.host["records"][i]["best_eval_mean"] is not None
         if params == "best" and not has_best:
             why = "the run did not evaluate during training (--eval-every)" if best is None else \

@@ -32,11 +32,12 @@ import os
 import warnings
 from pathlib import Path
 
+from jaxlander.api.training import resume, train
 from jaxlander.config import Config, ConfigError, Execution, members, validate
 from jaxlander.config.choices import SELECTORS
 from jaxlander.config.files import to_toml
 from jaxlander.config.space import Param, parse_space, read_space, space_dict
-from jaxlander.errors import AlreadyFinished, TrainingError, UsageError
+from jaxlander.errors import AlreadyFinished, MissingDependency, TrainingError
 from jaxlander.runtime.records import AgentRecord
 
 TUNE_FILE = "tune.json"
@@ -50,7 +51,7 @@ def _optuna():
     try:
         import optuna
     except ImportError:
-        raise UsageError(f"jaxlander tune needs Optuna: {EXTRA}") from None
+        raise MissingDependency(f"jaxlander tune needs Optuna: {EXTRA}") from None
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     return optuna
@@ -268,8 +269,6 @@ def tune(base: Config, space, trials: int, max_live: int | None = None, out=None
 def resume_tune(out, execution: Execution | None = None, progress: bool | None = None):
     """Continue the tune in `out` after a stop or a kill, exactly; returns the study. A tune that
     had finished its trials writes its outputs again (they are the storage's) and returns."""
-    from jaxlander.api.training import resume
-
     _optuna()
     out = Path(out)
     meta_path = out / TUNE_FILE
@@ -310,8 +309,6 @@ def _with_progress(execution, progress):
 
 
 def _train(config, out, hook, execution, progress):
-    from jaxlander.api.training import train
-
     return train(config, out=out, execution=_with_progress(execution, progress), trials=hook)
 
 

@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     (a run that cannot fit in memory, a run directory another process is training in), 128 + signal
     after SIGINT/SIGTERM/SIGUSR2."""
     args = sys.argv[1:] if argv is None else [str(a) for a in argv]
-    if args[:1] == ["train"] and "--no-pin-cpu" not in args:
+    if args[:1] in (["train"], ["tune"]) and "--no-pin-cpu" not in args:
         placement.claim_loop_core()  # before JAX's import: processes started together each get a core
     try:
         ns = build_parser().parse_args(args)

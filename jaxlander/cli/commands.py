@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from jaxlander import study
+from jaxlander.api import tune as tuning  # Optuna itself is imported by the tune command only
 from jaxlander.api.export import export as export_agent
 from jaxlander.api.plot import plot_runs
 from jaxlander.api.trained import load_policies
@@ -27,6 +28,7 @@ from jaxlander.cli.parser import (
     check_video_flags,
     config_from_args,
     execution_from_args,
+    explicit_config_flags,
     is_study,
     launch_from_args,
     tracking_from_args,
@@ -175,4 +177,29 @@ def plot(ns) -> int:
     return 0
 
 
-COMMANDS = {"train": train, "evaluate": evaluate, "plot": plot, "export": export}
+def tune(ns) -> int:
+    """`jaxlander tune`: a new tune (--space, --trials) or --resume TUNE_DIR; prints the best trial."""
+    tuning._optuna()  # without the extra: one line naming it
+    execution = execution_from_args(ns).replace(track=tracking_from_args(ns, ns.resume))
+    if ns.resume is not None:
+        if ns.out or ns.space or ns.config or ns.trials is not None or explicit_config_flags(ns) or ns.storage:
+            raise UsageError("--resume continues TUNE_DIR's study with its own space, config and storage; give no "
+                             "--out, --space, --config, --trials, --storage or config flags with it")
+        out = ns.resume
+        study = tuning.resume_tune(out, execution=execution)
+    else:
+        if ns.space is None:
+            raise UsageError("jaxlander tune needs --space SPACE.toml (or --resume TUNE_DIR)")
+        config = config_from_args(ns)
+        out = ns.out or os.path.join("runs", time.strftime("tune-%Y%m%d-%H%M%S"))
+        check_creatable(Path(out))
+        refuse_existing(out)
+        with out_of_memory_is_one_line(out, config):
+            study = tuning.tune(config, ns.space, trials=16 if ns.trials is None else ns.trials, max_live=config.max_live,
+                                out=out, storage=ns.storage, sampler=ns.sampler, pruner=ns.pruner,
+                                startup_trials=ns.startup_trials, execution=execution)
+    print(tuning.describe_best(Path(out), study))
+    return 0
+
+
+COMMANDS = {"train": train, "evaluate": evaluate, "plot": plot, "export": export, "tune": tune}

@@ -225,10 +225,58 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--params", choices=("best", "final"), default=None,
                     help="best or final params (default: best where the agent has them)")
 
+    _add_tune_parser(sub)
+
     pl = sub.add_parser("plot", help="plot episode returns of runs (report Figures 2-4)")
     pl.add_argument("run_dirs", nargs="+")
     pl.add_argument("--out", required=True, metavar="FIG.png")
     return parser
+
+
+TUNE_SAMPLERS, TUNE_PRUNERS = ("tpe", "random"), ("median", "halving", "hyperband", "none")  # api/tune.py's
+
+
+def _add_tune_parser(sub) -> None:
+    """`jaxlander tune`: Optuna trials as the slots of one --max-live population (api/tune.py)."""
+    tu = sub.add_parser("tune", help="tune hyperparameters with Optuna: the trials train together as one vmapped "
+                                     "population (needs pip install 'jaxlander[tune]')",
+                        description="Search SPACE with Optuna (TPE and a median pruner by default). The trials are "
+                                    "the agents of one vmapped population: --max-live of them train at once, each "
+                                    "free slot asks for the next trial, each evaluation during training reports "
+                                    "its score, a pruned trial frees its slot, and a finished one is told its best "
+                                    "evaluation score. Writes a run directory plus optuna.db, trials.csv, best.toml "
+                                    "and plots. Flags not given take the preset's values, as in train.")
+    run = tu.add_argument_group("the tune")
+    run.add_argument("--space", default=None, metavar="SPACE.toml",
+                     help="the searched fields, a table each: type (float, int, categorical; log_uniform is a "
+                          "float with log = true), low, high, log, step or choices")
+    run.add_argument("--trials", type=int, default=None, help="the trial budget (default 16)")
+    run.add_argument("--sampler", choices=TUNE_SAMPLERS, default="tpe", help="Optuna's sampler (default tpe)")
+    run.add_argument("--startup-trials", type=int, default=10,
+                     help="random trials before TPE models the history (default 10)")
+    run.add_argument("--pruner", choices=TUNE_PRUNERS, default="median",
+                     help="Optuna's pruner, judging each evaluation's score (default median: after 5 completed "
+                          "trials, from a third of --total-steps on)")
+    run.add_argument("--storage", default=None, metavar="URL",
+                     help="an Optuna storage URL (default sqlite:///OUT/optuna.db)")
+    run.add_argument("--preset", choices=PRESET_NAMES, default=None, help="starting hyperparameters (default fast)")
+    run.add_argument("--config", default=None, metavar="FILE",
+                     help="the base experiment (.toml, .yaml or .json), as train's --config")
+    run.add_argument("--out", default=None, help="tune directory to create (default runs/tune-<time>)")
+    run.add_argument("--resume", default=None, metavar="TUNE_DIR",
+                     help="continue TUNE_DIR's study exactly, from its newest good checkpoint")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    how = tu.add_argument_group("how it runs (never changes a result)")
+    how.add_argument("--no-pin-cpu", action="store_true", help="do not pin the training loop to one core")
+    how.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
+    how.add_argument("--no-env-worker", action="store_true", help="step the envs in this process")
+    track = tu.add_argument_group("tracking")
+    track.add_argument("--track", action="extend", nargs="+", choices=TRACKERS, default=[],
+                       help="also log to TensorBoard (TUNE_DIR/tb) and/or W&B (needs pip install 'jaxlander[track]')")
+    track.add_argument("--wandb-project", default=None, help="W&B project (with --track wandb)")
+    track.add_argument("--wandb-entity", default=None, help="W&B entity (with --track wandb)")
+    _add_execution_flags(tu)
+    _add_config_flags(tu)
 
 
 def _add_video_flags(parser) -> None:

@@ -1,0 +1,178 @@
+"""jaxlander tune: the space's bad input (quick tier), a tune's outputs and its exact resume after
+kill -9 between an ask and its checkpoint, and between a tell and its checkpoint (slow tier)."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from study_support import cli_env
+
+from jaxlander import cli
+from jaxlander.config import ConfigError, preset
+from jaxlander.config.space import parse_space
+from jaxlander.runtime import rundir
+
+TESTS = Path(__file__).parent
+SPACE = '[lr]\ntype = "log_uniform"\nlow = 1e-4\nhigh = 3e-3\n[target_period]\ntype = "int"\nlow = 50\nhigh = 500\n'
+
+
+def space_file(tmp_path, text=SPACE, name="space.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+# ---- bad input: one line, exit 2, nothing written ------------------------------------------------
+@pytest.mark.parametrize("text, words", [
+    ('[lrr]\ntype = "float"\nlow = 1\nhigh = 2\n', "unknown field 'lrr'"),
+    ('[hidden]\ntype = "int"\nlow = 32\nhigh = 64\n', "hidden cannot be searched (it changes the program's shapes)"),
+    ('[batch_size]\ntype = "int"\nlow = 32\nhigh = 64\n', "batch_size cannot be searched"),
+    ('[total_steps]\ntype = "int"\nlow = 1000\nhigh = 2000\n', "total_steps cannot be searched (it is shared"),
+    ('[lr]\ntype = "float"\nlow = 1e-3\nhigh = 1e-3\n', "lr: the range is empty"),
+    ('[lr]\ntype = "float"\nlow = 1e-2\nhigh = 1e-3\n', "lr: the range is inverted"),
+    ('[gamma]\ntype = "float"\nlow = 0.9\nhigh = 1.5\n', "gamma: 1.5 is not a valid value here"),
+    ('[lr]\ntype = "log_uniform"\nlow = 0\nhigh = 1e-3\n', "a log range needs low > 0"),
+    ('[algo]\ntype = "categorical"\nchoices = []\n', "a non-empty list of choices"),
+    ('[algo]\ntype = "categorical"\nchoices = ["dqn", "nope"]\n', "'nope' is not a valid value here"),
+    ('[lr]\ntype = "normal"\nlow = 1\nhigh = 2\n', "type must be one of"),
+    ('', "the space is empty"),
+])
+def test_bad_space_is_one_line_exit_2(tmp_path, capsys, text, words):
+    out = tmp_path / "t"
+    code = cli.main(["tune", "--space", space_file(tmp_path, text), "--out", out, "--no-pin-cpu"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.count("\n") == 1 and words in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("storage, words", [
+    ("bogus", "Could not parse"),
+    ("sqlite:////nonexistent/dir/x.db", "unable to open database file"),
+])
+def test_storage_that_cannot_be_opened_is_one_line_exit_2(tmp_path, capsys, storage, words):
+    code = cli.main(["tune", "--space", space_file(tmp_path), "--out", tmp_path / "t", "--storage", storage,
+                     "--no-pin-cpu"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and f"--storage {storage} cannot be opened" in err and words in err
+
+
+def test_a_tune_needs_evaluations_and_one_seed(tmp_path, capsys):
+    space = space_file(tmp_path)
+    assert cli.main(["tune", "--space", space, "--out", tmp_path / "a", "--preset", "report", "--no-pin-cpu"]) == 2
+    assert "--eval-every > 0" in capsys.readouterr().err
+    assert cli.main(["tune", "--space", space, "--out", tmp_path / "b", "--seeds", "0", "1", "--no-pin-cpu"]) == 2
+    assert "one --seeds value" in capsys.readouterr().err
+    assert cli.main(["tune", "--out", tmp_path / "c", "--no-pin-cpu"]) == 2
+    assert "needs --space" in capsys.readouterr().err
+
+
+def test_second_writer_to_a_tune_dir_is_refused(tmp_path, capsys):
+    """A tune directory another process trains in (its lock held) is refused, as in train."""
+    d = tmp_path / "t"
+    d.mkdir()
+    base = preset("fast").replace(total_steps=2000)
+    (d / "config.json").write_text(json.dumps(base.replace(seeds=(0, 1), max_live=1).to_dict()))
+    meta = {"space": {"lr": {"type": "float", "low": 1e-4, "high": 1e-3, "log": True}}, "trials": 2, "max_live": 1,
+            "storage": f"sqlite:///{d / 'optuna.db'}", "storage_given": False, "sampler": "tpe", "pruner": "median",
+            "startup_trials": 10, "seed": 0}
+    (d / "tune.json").write_text(json.dumps(meta))
+    with rundir.run_lock(d):
+        code = cli.main(["tune", "--resume", d, "--no-pin-cpu"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "is training in it (one writer per run directory)" in err, err
+    assert not (d / "optuna.db").exists()  # refused before the storage was touched
+
+
+def test_without_optuna_the_error_names_the_extra(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "optuna", None)  # `import optuna` raises ImportError
+    code = cli.main(["tune", "--space", space_file(tmp_path), "--out", tmp_path / "t", "--no-pin-cpu"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "pip install 'jaxlander[tune]'" in err
+
+
+def test_space_kinds_are_optunas():
+    base = preset("fast")
+    lr, period, algo = parse_space({"lr": {"type": "log_uniform", "low": 1e-4, "high": 1e-3},
+                                    "target-period": {"type": "int", "low": 50, "high": 500, "step": 50},
+                                    "algo": {"type": "categorical", "choices": ["dqn", "double_dqn"]}}, base)
+    assert (lr.kind, lr.log, period.kind, period.name, period.step, algo.choices) == (
+        "float", True, "int", "target_period", 50, ("dqn", "double_dqn"))
+    with pytest.raises(ConfigError, match="step and log cannot be combined"):
+        parse_space({"lr": {"type": "float", "low": 1e-4, "high": 1e-3, "log": True, "step": 1e-4}}, base)
+
+
+# ---- a whole tune, and its exact resume ----------------------------------------------------------
+TUNE = ["--env-id", "CartPole-v1", "--no-stop-when-solved", "--total-steps", "2000", "--eval-every", "500",
+        "--eval-starts", "0", "--eval-during-episodes", "2", "--eval-episodes", "2", "--buffer-size", "4000",
+        "--hidden", "32", "32", "--log-every", "500", "--checkpoint-every", "400", "--keep-checkpoints", "100",
+        "--trials", "5", "--max-live", "2", "--pruner", "halving", "--startup-trials", "2", "--no-progress"]
+
+
+def run_tune(args, fault=None, check=True):
+    argv = [sys.executable, str(TESTS / "faults.py"), *([fault] if fault else []), "tune", *map(str, args)]
+    done = subprocess.run(argv, capture_output=True, text=True, env=cli_env(), timeout=900)
+    if check:
+        assert done.returncode == 0, done.stderr[-2000:]
+    return done
+
+
+def rows(path: Path, *drop):
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
+
+
+def assert_same_tune(a: Path, b: Path):
+    """The trials (params, states, scores, env steps), episodes and evaluations are identical."""
+    assert rows(a / "trials.csv", "wall_s") == rows(b / "trials.csv", "wall_s")
+    assert rows(a / "episodes.csv", "wall_s") == rows(b / "episodes.csv", "wall_s")
+    assert rows(a / "evals.csv", "wall_s") == rows(b / "evals.csv", "wall_s")
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tuneref")
+    run_tune(["--space", space_file(d), "--out", d / "t", *TUNE])
+    return d / "t"
+
+
+@pytest.mark.slow
+def test_a_tune_writes_its_outputs(reference, tmp_path):
+    trials = rows(reference / "trials.csv")
+    assert [t["trial"] for t in trials] == ["0", "1", "2", "3", "4"]
+    assert {t["state"] for t in trials} <= {"COMPLETE", "PRUNED"} and "PRUNED" in {t["state"] for t in trials}
+    assert len({t["lr"] for t in trials}) == 5  # each trial its own params
+    pruned = [t for t in trials if t["state"] == "PRUNED"]
+    assert all(int(t["env_steps"]) < 2000 for t in pruned)  # a pruned trial freed its slot early
+    for name in ("best.toml", "optimization_history.png", "param_importances.png", "optuna.db", "tune.json"):
+        assert (reference / name).is_file(), name
+    # best.toml is an experiment file: train --config reads it (its params, its seed)
+    done = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", "--config", reference / "best.toml",
+                           "--print-config"], capture_output=True, text=True, env=cli_env())
+    best = max((t for t in trials if t["state"] == "COMPLETE"), key=lambda t: float(t["score"]))
+    assert done.returncode == 0 and f"lr = {best['lr']}" in done.stdout and f"seeds = [{best['seed']}]" in done.stdout
+    # its params export like any run's, with the trial's own config
+    out = tmp_path / "best"
+    assert subprocess.run([sys.executable, "-m", "jaxlander.cli", "export", reference, out, "--agent", best["trial"]],
+                          capture_output=True, env=cli_env()).returncode == 0
+    assert json.loads((out / "config.json").read_text())["lr"] == float(best["lr"])
+    # plot reads a tune directory as a run
+    assert subprocess.run([sys.executable, "-m", "jaxlander.cli", "plot", reference, "--out", tmp_path / "p.png"],
+                          capture_output=True, env=cli_env()).returncode == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", ["kill-after-ask=3", "kill-after-tell=1", "kill-after-tell=3"])
+def test_kill_9_between_storage_and_checkpoint_resumes_exactly(reference, tmp_path, fault):
+    """SIGKILLed right after an ask (trial 2 in storage, unknown to every checkpoint) or right after a
+    tell (the trial finished in storage, live in the newest checkpoint), then resumed: the study
+    and the run equal the uninterrupted tune's, no trial lost or told twice."""
+    out = tmp_path / "t"
+    killed = run_tune(["--space", space_file(tmp_path), "--out", out, *TUNE], fault=fault, check=False)
+    assert killed.returncode == -9, killed.stderr[-2000:]
+    assert not (out / "trials.csv").exists()
+    run_tune(["--resume", out, "--no-progress"])
+    assert_same_tune(reference, out)
