@@ -7,13 +7,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import optuna
 import pytest
 from study_support import cli_env
 
 from jaxlander import cli
 from jaxlander.config import ConfigError, preset
 from jaxlander.config.space import parse_space
-from jaxlander.runtime import rundir
+from jaxlander.runtime import checkpoint, rundir
 
 TESTS = Path(__file__).parent
 SPACE = '[lr]\ntype = "log_uniform"\nlow = 1e-4\nhigh = 3e-3\n[target_period]\ntype = "int"\nlow = 50\nhigh = 500\n'
@@ -39,6 +40,7 @@ def space_file(tmp_path, text=SPACE, name="space.toml") -> Path:
     ('[algo]\ntype = "categorical"\nchoices = ["dqn", "nope"]\n', "'nope' is not a valid value here"),
     ('[lr]\ntype = "normal"\nlow = 1\nhigh = 2\n', "type must be one of"),
     ('', "the space is empty"),
+    ('[tau]\ntype = "float"\nlow = 0.001\nhigh = 0.1\n', "tau has no effect in the base config"),
 ])
 def test_bad_space_is_one_line_exit_2(tmp_path, capsys, text, words):
     out = tmp_path / "t"
@@ -101,6 +103,9 @@ def test_space_kinds_are_optunas():
                                     "algo": {"type": "categorical", "choices": ["dqn", "double_dqn"]}}, base)
     assert (lr.kind, lr.log, period.kind, period.name, period.step, algo.choices) == (
         "float", True, "int", "target_period", 50, ("dqn", "double_dqn"))
+    # a field that only some categorical choices use may be searched beside it
+    parse_space({"target_update": {"type": "categorical", "choices": ["hard", "soft"]},
+                 "tau": {"type": "float", "low": 1e-3, "high": 0.1, "log": True}}, base)
     with pytest.raises(ConfigError, match="step and log cannot be combined"):
         parse_space({"lr": {"type": "float", "low": 1e-4, "high": 1e-3, "log": True, "step": 1e-4}}, base)
 
@@ -174,5 +179,13 @@ def test_kill_9_between_storage_and_checkpoint_resumes_exactly(reference, tmp_pa
     killed = run_tune(["--space", space_file(tmp_path), "--out", out, *TUNE], fault=fault, check=False)
     assert killed.returncode == -9, killed.stderr[-2000:]
     assert not (out / "trials.csv").exists()
+    # the kill left the storage ahead of the newest checkpoint, as the test means it to
+    stored = optuna.load_study(study_name="jaxlander", storage=f"sqlite:///{out / 'optuna.db'}").trials
+    saved = checkpoint.load_latest(out).host["trials"]
+    if fault.startswith("kill-after-ask"):
+        assert len(stored) == 3 and "2" not in saved["params"] and stored[2].state.name == "RUNNING"
+    else:
+        told = {t.number for t in stored if t.state.is_finished()}
+        assert told - set(saved["told"]), (told, saved)
     run_tune(["--resume", out, "--no-progress"])
     assert_same_tune(reference, out)

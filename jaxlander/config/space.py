@@ -25,6 +25,7 @@ into its distribution.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import tomllib
 from pathlib import Path
@@ -32,7 +33,7 @@ from typing import NamedTuple
 
 import yaml
 
-from jaxlander.config.choices import VARIABLE_FIELDS
+from jaxlander.config.choices import VARIABLE_FIELDS, relevant
 from jaxlander.config.experiment import Config, ConfigError, validate
 
 KINDS = ("float", "uniform", "log_uniform", "int", "categorical")
@@ -97,7 +98,21 @@ def parse_space(data: dict, base: Config, where: str = "--space") -> tuple:
             raise ConfigError(f"{where}: {key} cannot be searched ({why}); tune once per value of it instead. "
                               f"The fields that may be searched are {', '.join(VARIABLE_FIELDS)}")
         params.append(_param(key, spec, base, where))
+    _check_effect(params, base, where)
     return tuple(params)
+
+
+def _check_effect(params: list, base: Config, where: str) -> None:
+    """Refuse a field that no trial would use: --tau without soft target updates, an ε decay of the
+    other schedule, PER's exponents without --prioritized (a categorical searched beside it counts)."""
+    cats = [p for p in params if p.kind == "categorical"]
+    bases = [base.replace(**dict(zip([p.name for p in cats], combo)))
+             for combo in itertools.product(*[p.choices for p in cats])]
+    for p in params:
+        if not any(relevant(c, p.name) for c in bases):
+            raise ConfigError(f"{where}: {p.name} has no effect in the base config (see --{p.name.replace('_', '-')}'s "
+                              f"help: it needs another --target-update, --eps-schedule or --prioritized), so no trial "
+                              f"would use it")
 
 
 def _param(name: str, spec, base: Config, where: str) -> Param:
