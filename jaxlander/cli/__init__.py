@@ -1,4 +1,4 @@
-"""`jaxlander train | evaluate | plot`: the command line, a thin main over the library.
+"""`jaxlander train | tune | evaluate | export | plot`: the command line, a thin main over the library.
 
 `cli.parser` turns the flags into a Config, an Execution and a launcher, `cli.commands` hands them
 to the library (`jaxlander.train`, `resume`, `study.run`, ...), and `main` turns whatever ends a

@@ -1,4 +1,5 @@
-"""The commands `jaxlander train | evaluate | plot`, each a parsed namespace handed to the library.
+"""The commands `jaxlander train | tune | evaluate | export | plot`, each a parsed namespace handed
+to the library.
 
 Imported by `cli.main` once the train command has claimed its loop's core (this module imports
 JAX, and pinning reaches JAX's threads only if none has started yet: system/placement.py). Each
@@ -195,8 +196,8 @@ def tune(ns) -> int:
         check_creatable(Path(out))
         refuse_existing(out)
         with out_of_memory_is_one_line(out, config):
-            study = tuning.tune(config, ns.space, trials=16 if ns.trials is None else ns.trials, max_live=config.max_live,
-                                out=out, storage=ns.storage, sampler=ns.sampler, pruner=ns.pruner,
+            study = tuning.tune(config, ns.space, trials=16 if ns.trials is None else ns.trials,
+                                max_live=config.max_live, out=out, storage=ns.storage, sampler=ns.sampler, pruner=ns.pruner,
                                 startup_trials=ns.startup_trials, execution=execution)
     print(tuning.describe_best(Path(out), study))
     return 0
