@@ -189,3 +189,23 @@ def test_kill_9_between_storage_and_checkpoint_resumes_exactly(reference, tmp_pa
         assert told - set(saved["told"]), (told, saved)
     run_tune(["--resume", out, "--no-progress"])
     assert_same_tune(reference, out)
+
+
+@pytest.mark.slow
+def test_the_library_returns_the_study_and_tracks_to_tensorboard(tmp_path):
+    """jaxlander.tune in a notebook: the Optuna study back, its run in TensorBoard like any run's."""
+    import jaxlander
+    from jaxlander.config import Execution
+    from jaxlander.runtime.tracking import Tracking
+
+    base = preset("fast").replace(env_id="CartPole-v1", stop_when_solved=False, total_steps=1000, eval_every=500,
+                                  eval_starts=0, eval_during_episodes=2, eval_episodes=0, buffer_size=2000,
+                                  hidden=(16, 16))
+    space = {"lr": {"type": "float", "low": 1e-4, "high": 1e-3, "log": True},
+             "algo": {"type": "categorical", "choices": ["dqn", "double_dqn"]}}
+    study = jaxlander.tune(base, space, trials=3, max_live=2, out=tmp_path / "t", progress=False,
+                           execution=Execution(track=Tracking(("tensorboard",)), progress=False))
+    assert isinstance(study, optuna.Study) and len(study.trials) == 3
+    assert {t.state.name for t in study.trials} == {"COMPLETE"}
+    assert list((tmp_path / "t" / "tb").glob("**/events.out.tfevents.*"))
+    assert jaxlander.resume_tune(tmp_path / "t").best_trial.number == study.best_trial.number  # finished: outputs again
