@@ -1,4 +1,4 @@
-"""`jaxlander train | evaluate | plot`: the command line, a thin main over the library.
+"""`jaxlander train | tune | evaluate | export | plot`: the command line, a thin main over the library.
 
 `cli.parser` turns the flags into a Config, an Execution and a launcher, `cli.commands` hands them
 to the library (`jaxlander.train`, `resume`, `study.run`, ...), and `main` turns whatever ends a
@@ -28,7 +28,7 @@ def main(argv=None) -> int:
     (a run that cannot fit in memory, a run directory another process is training in), 128 + signal
     after SIGINT/SIGTERM/SIGUSR2."""
     args = sys.argv[1:] if argv is None else [str(a) for a in argv]
-    if args[:1] == ["train"] and "--no-pin-cpu" not in args:
+    if args[:1] in (["train"], ["tune"]) and "--no-pin-cpu" not in args:
         placement.claim_loop_core()  # before JAX's import: processes started together each get a core
     try:
         ns = build_parser().parse_args(args)
@@ -65,7 +65,8 @@ def _message(exc: BaseException) -> str:
         return f"jaxlander: {text}"
     if isinstance(exc, Interrupted):
         run_dir = exc.path.parent.parent if exc.path is not None else "RUN_DIR"
-        return f"jaxlander: {text}; continue with: jaxlander train --resume {run_dir}"
+        command = "tune" if os.path.isfile(os.path.join(str(run_dir), "tune.json")) else "train"  # api/tune.py's
+        return f"jaxlander: {text}; continue with: jaxlander {command} --resume {run_dir}"
     if isinstance(exc, KeyboardInterrupt):
         return "jaxlander: interrupted"
     return f"jaxlander: error: {text}"
