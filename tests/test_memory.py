@@ -91,7 +91,7 @@ REPORT_RUN = ["--preset", "report", "--env-id", "LunarLander-v3", "--buffer-size
 @pytest.mark.slow
 @pytest.mark.parametrize("seeds", [["0"], ["0-7"]], ids=["report-1-agent", "population-of-8"])
 def test_estimate_within_25_percent_of_the_measured_peak_rss(tmp_path, seeds):
-    args = ["train", *REPORT_RUN, "--seeds", *seeds]
+    args = ["train", *REPORT_RUN, "--seeds", *seeds, "--learners", "1"]  # one process holds every agent's buffers
     script = tmp_path / "peak.py"
     script.write_text(PEAK)
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(TESTS) + os.pathsep + os.environ.get("PYTHONPATH", ""))

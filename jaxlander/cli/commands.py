@@ -38,12 +38,14 @@ from jaxlander.runtime import shards
 from jaxlander.runtime.rollout import evaluate_policies, record_video, summarize
 from jaxlander.runtime.rundir import check_creatable, refuse_existing
 from jaxlander.runtime.runlog import print_summary
+from jaxlander.study import learners
 from jaxlander.system import placement
 from jaxlander.system.compile_cache import apply as apply_compile_cache
 
 
 def train(ns) -> int:
-    """`jaxlander train`: one run (started or resumed), or a study (--shards, --shard, --merge)."""
+    """`jaxlander train`: one run (started or resumed; its population in one learner program or
+    several, study/learners.py), or a study (--shards, --shard, --merge)."""
     if is_study(ns):
         return _study(ns)
     if placement.backend() != "cpu":
@@ -53,6 +55,8 @@ def train(ns) -> int:
     if ns.resume is not None:
         if ns.out is not None:
             raise UsageError("--resume continues RUN_DIR in place; do not give --out with it")
+        if ns.learners is not None:
+            raise UsageError("--resume continues RUN_DIR with its own learners; do not give --learners with it")
         if ns.config is not None or ns.print_config:
             raise UsageError("--resume continues RUN_DIR with its own config; do not give --config or "
                              "--print-config with it")
@@ -70,9 +74,15 @@ def train(ns) -> int:
         out = ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S"))
         check_creatable(Path(out))
         refuse_existing(out)
+        execution = execution.replace(track=tracking_from_args(ns))
+        plan = learners.plan(config, execution, ns.learners,
+                             because="videos (--capture-video) are recorded by one process" if ns.capture_video else None)
+        if plan.learners > 1:  # one run on every core: learner processes, merged (study/learners.py)
+            print_summary(out, learners.run(config, plan, out, execution=execution))
+            return 0
         with out_of_memory_is_one_line(out, config):
-            result = train_run(config, out=out, callbacks=_videos(ns, config, out),
-                               execution=execution.replace(track=tracking_from_args(ns)))
+            result = train_run(config, out=out, callbacks=_videos(ns, config, out), execution=execution)
+        learners.record(out, plan, result.summary)
     print_summary(out, result.summary)
     return 0
 

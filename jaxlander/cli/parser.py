@@ -177,6 +177,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="continue RUN_DIR from its newest good checkpoint, exactly as if never stopped; "
                          "config flags, if given, must match the run's")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--learners", type=int, default=None, metavar="K",
+                    help="train the population as K learner processes of balanced chunks, run side by side "
+                         "on the cores, in one run directory (default: one per 4 sub-envs of agents, "
+                         "whatever the core count, so results do not depend on it; README \"Scaling up\"). "
+                         "1: one program, as before")
     how = tr.add_argument_group("how it runs (never changes a result; --resume may change it)")
     how.add_argument("--no-pin-cpu", action="store_true",
                     help="do not run the (serial) training loop on one CPU core; pinning is skipped anyway "
@@ -369,6 +374,9 @@ def check_same_config(ns, saved: Config) -> None:
 def check_study_flags(ns) -> None:
     """Refuse study flags that do not go together (one line, before anything is written)."""
     given = [f for f in SHARD_FLAGS if getattr(ns, f, None) is not None]
+    if getattr(ns, "learners", None) is not None:
+        raise UsageError("--learners cuts one run into learner processes; a study's shards are its learners "
+                         "(give --shards N, or --learners K alone)")
     if ns.merge is not None:
         others = [f for f in given if f != "merge"] + [f for f in ("resume", "out", "config") if getattr(ns, f)]
         if others or explicit_config_flags(ns) or ns.preset:

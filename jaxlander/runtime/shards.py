@@ -11,6 +11,7 @@ it as it is. The layout of a study directory OUT:
     shards/<i>/      shard i's run directory (config.json with agent_subset, logs, checkpoints)
     launch/<i>.jsonl one line per attempt at shard i: host, Ray node, pid, what it resumed from
     launch/<i>.log   shard i's output under the local launcher; the stacks of a stalled attempt (any launcher)
+    (study.json also holds "placement" where `jaxlander train` cut one run into learners, system/learners.py)
     episodes.csv, metrics.csv, summary.json   the merged results, once every shard is done (study/merged.py)
 
 The split is seed-major: the agents are ordered seed by seed (every variant of seed 0, then of seed
@@ -112,12 +113,14 @@ def open_study(out) -> Study:
     return Study(out, config, agents)
 
 
-def create(out, config: Config, n: int, fresh: bool) -> Study:
+def create(out, config: Config, n: int, fresh: bool, placement: dict | None = None) -> Study:
     """Make `out` the study of `config` in `n` shards, or check that it already is that study.
 
     fresh: `out` must not hold anything yet (--shards N: a second launch on it is refused; it is
     continued with --resume). Otherwise (--shard i/N, run by several processes at once) the first
     writes the study's files, atomically, and the others check that they describe the same study.
+    placement: the learner plan of a run cut into learners (system/learners.py), kept in study.json
+    for the merged summary.
     """
     out = Path(out)
     if config.agent_subset:
@@ -128,7 +131,8 @@ def create(out, config: Config, n: int, fresh: bool) -> Study:
                           f"(or continue the study with --resume {out})")
     out.mkdir(parents=True, exist_ok=True)
     _write_once(out / "config.json", json.dumps(config.to_dict(), indent=2) + "\n")
-    _write_once(out / STUDY_FILE, json.dumps({"shards": n, "agents": [list(a) for a in agents]}) + "\n")
+    layout = {"shards": n, "agents": [list(a) for a in agents], **({"placement": placement} if placement else {})}
+    _write_once(out / STUDY_FILE, json.dumps(layout) + "\n")
     study = open_study(out)
     if study.config != config or study.agents != tuple(agents):
         raise ConfigError(f"--out {out} holds another study (its config.json or shard count differs); "
@@ -158,6 +162,11 @@ def record_attempt(study: Study, i: int, **fields) -> int:
     with open(path, "a") as f:
         f.write(json.dumps(line) + "\n")
     return attempt
+
+
+def placement(study: Study) -> dict | None:
+    """study.json's "placement": the learner plan of a run cut into learners (None for a study of --shards)."""
+    return json.loads((study.out / STUDY_FILE).read_text()).get("placement")
 
 
 def log_path(study: Study, i: int) -> Path:

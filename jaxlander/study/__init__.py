@@ -2,6 +2,7 @@
 
     summary = jaxlander.study.run(config, shards=4, out="runs/study", launcher="ray")
     summary = jaxlander.study.resume("runs/study")
+    summary = jaxlander.study.train(config, out="runs/x")   # one run, its population on every core (learners.py)
 
 The names resolve on first use (PEP 562), so the CLI's parser imports study.options (the launcher's
 choices) without JAX.
@@ -12,6 +13,7 @@ import importlib
 _LAZY = {
     "run": "jaxlander.study.control", "resume": "jaxlander.study.control", "merge": "jaxlander.study.merged",
     "LAUNCHERS": "jaxlander.study.options", "Launch": "jaxlander.study.options",
+    "train": "jaxlander.study.learners",
     "run_shard": "jaxlander.study.shard", "study_for_shard": "jaxlander.study.shard",
 }
 

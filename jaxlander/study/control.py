@@ -25,11 +25,12 @@ from jaxlander.system import cores
 
 
 def run(config: Config, shards: int, out=None, launcher: str = "local", execution: Execution = Execution(),
-        **launch) -> dict:
+        placement: dict | None = None, **launch) -> dict:
     """Train every agent of `config` as `shards` shards in `out` (default runs/<time>), run by
     `launcher` ("local" or "ray"; `launch`: study.options.Launch's other fields: ray_address,
     cpus_per_shard, gpus_per_shard, retries), and merge them; returns the merged summary (what
-    OUT/summary.json holds).
+    OUT/summary.json holds). placement: a learner plan (system/learners.py) for summary.json, where
+    the study is one run cut into learners (study/learners.py).
     Raises StudyFailed (a shard failed; the others are kept), StudyInterrupted (a stop signal; every
     shard checkpointed: `resume(out)` continues), ConfigError/UsageError before anything is written."""
     how = _check(Launch(launcher, **launch), execution)
@@ -37,7 +38,7 @@ def run(config: Config, shards: int, out=None, launcher: str = "local", executio
     split(config, shards)  # a bad count: one line before anything is written
     out = Path(out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S")))
     rundir.check_creatable(out)
-    return _launch_all(create(out, config, shards, fresh=True), how, execution)
+    return _launch_all(create(out, config, shards, fresh=True, placement=placement), how, execution)
 
 
 def resume(out, launcher: str = "local", execution: Execution = Execution(), check=None, **launch) -> dict:

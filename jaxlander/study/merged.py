@@ -24,7 +24,7 @@ from pathlib import Path
 
 from jaxlander.errors import MergeError
 from jaxlander.runtime.runlog import EVAL_LOG, LOG_FILES, write_summary
-from jaxlander.runtime.shards import Study, open_study
+from jaxlander.runtime.shards import Study, open_study, placement
 
 ADDED = ("env_steps", "compile_s", "env_steps_per_s", "peak_training_agents", "env_workers")
 PER_SHARD = ("wall_s", "compile_s", "env_steps", "env_steps_per_s", "peak_training_agents", "devices",
@@ -81,6 +81,9 @@ def merged_summary(study: Study, summaries: list) -> dict:
                              "kind": ", ".join(kinds)}
     merged["cores"] = None  # per shard, below
     merged["agents"] = sorted(agents, key=lambda a: a["agent"])
+    plan = placement(study)
+    if plan is not None:  # one run cut into learners (study/learners.py)
+        merged["placement"] = plan
     merged["shards"] = [{"shard": i, "agents": list(study.agents[i]), **{k: s.get(k) for k in PER_SHARD}}
                         for i, s in enumerate(summaries)]
     return merged

@@ -1,0 +1,106 @@
+"""Every core learns (system/learners.py, study/learners.py): the learner plan from agents and
+sub-envs alone, never the core count; the CLI's --learners; and, slow, the same command giving
+the same per-agent results on one core and on two, in one run directory."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from study_support import cli_env, rows
+
+from jaxlander import cli
+from jaxlander.config import preset
+from jaxlander.runtime import shards
+from jaxlander.study import learners as study_learners
+from jaxlander.system.learners import CHUNK_ROWS, balanced, chunk_width, decide
+
+
+@pytest.mark.parametrize("agents,num_envs,widths", [
+    (1, 1, (1,)), (4, 1, (4,)), (5, 1, (3, 2)), (8, 1, (4, 4)), (10, 1, (4, 3, 3)), (64, 1, (4,) * 16),
+    (1, 4, (1,)), (2, 4, (1, 1)), (10, 4, (1,) * 10), (3, 2, (2, 1)), (2, 8, (1, 1)),
+], ids=lambda v: str(v))
+def test_chunk_widths_follow_agents_and_envs_not_cores(agents, num_envs, widths):
+    plans = [decide(agents, num_envs, cores) for cores in (1, 2, 16)]
+    assert {p.widths for p in plans} == {widths}  # the results' shape: the same on every machine
+    assert max(widths) <= chunk_width(num_envs) and sum(widths) == agents
+    assert [(p.at_once, p.cores_each) for p in plans] == [
+        (1, 1), (min(2, len(widths)), max(1, 2 // len(widths))), (min(16, len(widths)), max(1, 16 // len(widths)))]
+
+
+def test_one_agent_and_narrow_populations_keep_one_learner():
+    assert decide(1, 1, 16).learners == 1
+    assert decide(CHUNK_ROWS, 1, 16).learners == 1
+    assert decide(CHUNK_ROWS + 1, 1, 16).learners == 2
+
+
+def test_learners_by_hand_and_the_single_reasons():
+    assert decide(8, 1, 2, requested=1).widths == (8,)
+    assert decide(8, 1, 2, requested=3).widths == (3, 3, 2)
+    assert decide(2, 1, 2, requested=5).widths == (1, 1)  # at most one per agent
+    assert decide(8, 1, 2, single_because="a GPU").widths == (8,)
+    assert "a GPU" in decide(8, 1, 2, single_because="a GPU").why
+
+
+def test_balanced_cuts_as_the_study_split_does():
+    config = preset("report").replace(seeds=tuple(range(10)))
+    assert tuple(len(a) for a in shards.split(config, 3)) == balanced(10, 3) == (4, 3, 3)
+
+
+def test_max_live_keeps_one_learner():
+    config = preset("report").replace(seeds=tuple(range(8)), max_live=2)
+    assert study_learners.plan(config).widths == (8,)
+    assert study_learners.plan(config.replace(max_live=0)).widths == (4, 4)
+
+
+@pytest.mark.parametrize("extra,words", [
+    (["--shards", "2"], "--learners cuts one run"),
+    (["--resume", "somewhere"], "--learners"),
+])
+def test_learners_refused_with_a_study_or_a_resume(extra, words, capsys, tmp_path):
+    if extra[0] == "--resume":
+        extra = ["--resume", str(tmp_path)]
+    assert cli.main(["train", "--learners", "2", "--no-progress", *extra]) == 2
+    assert words in capsys.readouterr().err
+
+
+def _train(tmp_path: Path, name: str, cpus: str, *extra) -> Path:
+    out = tmp_path / name
+    args = ["train", "--preset", "report", "--seeds", "0-4", "--total-steps", "300", "--buffer-size", "2000",
+            "--eval-episodes", "2", "--no-progress", "--out", str(out), *extra]
+    env = cli_env(JAXLANDER_CORES_DIR=str(tmp_path / f"cores-{name}"))
+    p = subprocess.run(["taskset", "-c", cpus, sys.executable, "-m", "jaxlander.cli", *args], capture_output=True,
+                       text=True, timeout=900, env=env)
+    assert p.returncode == 0, p.stdout + p.stderr
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2 or not hasattr(os, "sched_getaffinity"), reason="needs 2 cores")
+def test_same_results_on_one_core_and_on_two(tmp_path):
+    # 5 report agents: 2 learners (3 + 2 agents), one after the other on core 0, side by side on 0 and 1.
+    one, two = _train(tmp_path, "one", "0"), _train(tmp_path, "two", "0,1")
+    plans = [json.loads((d / "summary.json").read_text())["placement"] for d in (one, two)]
+    assert [p["chunk_widths"] for p in plans] == [[3, 2], [3, 2]]
+    assert [(p["at_once"], p["cores"]) for p in plans] == [(1, 1), (2, 2)]
+    for name in ("episodes.csv", "metrics.csv"):
+        assert rows(one / name) == rows(two / name), name
+        assert {r["agent"] for r in rows(one / name)} == {"0", "1", "2", "3", "4"}
+    agents = [[{k: v for k, v in a.items() if "wall" not in k} for a in json.loads((d / "summary.json").read_text())
+               ["agents"]] for d in (one, two)]
+    assert agents[0] == agents[1]  # the final evaluations too
+    p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "evaluate", str(two), "--episodes", "1"],
+                       capture_output=True, text=True, timeout=300, env=cli_env())
+    assert p.returncode == 0, p.stderr
+    assert len(json.loads(p.stdout)["agents"]) == 5  # one run of 5 agents
+
+
+@pytest.mark.slow
+def test_learners_1_is_todays_one_program(tmp_path):
+    out = _train(tmp_path, "single", ",".join(map(str, sorted(os.sched_getaffinity(0)))), "--learners", "1")
+    assert not (out / shards.STUDY_FILE).exists() and (out / "checkpoints").is_dir()
+    s = json.loads((out / "summary.json").read_text())
+    assert s["placement"]["learners"] == 1 and s["placement"]["chunk_widths"] == [5]
+    assert s["placement"]["why"] == "--learners 1"
