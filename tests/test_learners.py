@@ -95,6 +95,9 @@ def test_same_results_on_one_core_and_on_two(tmp_path):
                        capture_output=True, text=True, timeout=300, env=cli_env())
     assert p.returncode == 0, p.stderr
     assert len(json.loads(p.stdout)["agents"]) == 5  # one run of 5 agents
+    p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", "--resume", str(two), "--no-progress"],
+                       capture_output=True, text=True, timeout=300, env=cli_env())
+    assert p.returncode == 0 and "already finished" in p.stdout, p.stdout + p.stderr
 
 
 @pytest.mark.slow

@@ -66,7 +66,8 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: La
                 p.send_signal(signum)
 
     stop = StopSignals(forward)
-    print(f"jaxlander: {len(todo)} shard{'s' * (len(todo) != 1)} of {study.out}, {parallel} at once on "
+    noun = "learner" if shards.placement(study) else "shard"  # one run cut into learners (study/learners.py)
+    print(f"jaxlander: {len(todo)} {noun}{'s' * (len(todo) != 1)} of {study.out}, {parallel} at once on "
           f"{cpus} core{'s' * (cpus != 1)} each; logs in {study.out / 'launch'}", flush=True)
     with stop:
         while pending or running:
@@ -98,14 +99,14 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: La
                     elif stop.signum is None:
                         failed.append(i)
                 elif code == 0:
-                    print(f"jaxlander: shard {i}/{study.n} finished in {time.perf_counter() - t0:.1f} s", flush=True)
+                    print(f"jaxlander: {noun} {i}/{study.n} finished in {time.perf_counter() - t0:.1f} s", flush=True)
                 elif (code < 0 or code >= 128) and stop.signum is None and tries[i] <= how.retries:
-                    print(f"jaxlander: shard {i}/{study.n} died (exit {code}); restarting it from its newest "
+                    print(f"jaxlander: {noun} {i}/{study.n} died (exit {code}); restarting it from its newest "
                           f"checkpoint (retry {tries[i]} of {how.retries})", flush=True)
                     pending.insert(0, i)
                 elif stop.signum is None:
                     failed.append(i)
-                    print(f"jaxlander: shard {i}/{study.n} failed (exit {code}): {_last_line(study, i)}", flush=True)
+                    print(f"jaxlander: {noun} {i}/{study.n} failed (exit {code}): {_last_line(study, i)}", flush=True)
     outcome(study, stop.signum, failed, f" (their logs: {study.out / 'launch'})", stalled)
 
 

@@ -1,0 +1,86 @@
+"""`jaxlander train` under two source trees, alternated: the wall time of whole commands (issue 29).
+
+    git archive main | tar -x -C /tmp/tree-old
+    python benchmarks/learners_ab.py /tmp/tree-old . --rounds 2 --case report8 --json ab.json
+
+Cases (each a `jaxlander train` command, timed from its start to its exit, which for a
+population that stops when solved is the last agent's stop, the final 100-episode evaluation
+included):
+  report8   --preset report --algo double_dqn --seeds 0-7 --total-steps 15000
+  default10 --seeds 0-9 [--total-steps S]       the default command (fast preset)
+  one       --total-steps S                      one agent of the fast preset
+Each round runs the old tree, then the new one (the next round the other way round), one at a
+time on every core, so each sees the whole machine. Reported per run: the wall time, the load
+average before it, and each agent's episodes, last-100 mean and final evaluation (summary.json),
+so the learning of both can be compared over the same seeds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CASES = {
+    "report8": ["--preset", "report", "--algo", "double_dqn", "--seeds", "0-7", "--total-steps", "15000"],
+    "default10": ["--seeds", "0-9"],
+    "one": [],
+}
+
+
+def run(tree: Path, args: list, out: Path) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(tree.resolve()))
+    load = os.getloadavg()
+    t = time.perf_counter()
+    p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(out), "--no-progress"],
+                       capture_output=True, text=True, env=env)
+    wall = time.perf_counter() - t
+    if p.returncode != 0:
+        raise SystemExit(f"{tree}: exit {p.returncode}\n{p.stdout}\n{p.stderr}")
+    s = json.loads((out / "summary.json").read_text())
+    keys = ("agent", "seed", "episodes", "env_steps", "final_mean100", "solved_env_steps", "eval_mean")
+    agents = [{k: a.get(k) for k in keys} for a in s["agents"]]
+    return {"wall_s": wall, "load_before": load, "placement": s.get("placement"), "agents": agents,
+            "env_steps": s.get("env_steps")}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("old", type=Path)
+    ap.add_argument("new", type=Path)
+    ap.add_argument("--case", choices=list(CASES), default="report8")
+    ap.add_argument("--total-steps", type=int, default=None, help="override the case's --total-steps")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--json", type=Path, default=None)
+    a = ap.parse_args()
+    args = list(CASES[a.case])
+    if a.total_steps is not None:
+        args = [x for i, x in enumerate(args) if x != "--total-steps" and (i == 0 or args[i - 1] != "--total-steps")]
+        args += ["--total-steps", str(a.total_steps)]
+    tmp = Path(tempfile.mkdtemp(prefix="learners_ab-"))
+    runs = {"old": [], "new": []}
+    for r in range(a.rounds):
+        for name in (("old", "new") if r % 2 == 0 else ("new", "old")):
+            tree = a.old if name == "old" else a.new
+            got = run(tree, args, tmp / f"{name}{r}")
+            runs[name].append(got)
+            print(json.dumps({"round": r, "tree": name, "wall_s": round(got["wall_s"], 1),
+                              "load_before": [round(x, 2) for x in got["load_before"]]}), flush=True)
+    med = {k: statistics.median(x["wall_s"] for x in v) for k, v in runs.items()}
+    report = {"case": a.case, "command": "jaxlander train " + " ".join(args), "cpu_count": os.cpu_count(),
+              "median_wall_s": med, "speedup": med["old"] / med["new"], "runs": runs}
+    print(json.dumps({k: report[k] for k in ("case", "command", "median_wall_s", "speedup")}), flush=True)
+    if a.json:
+        a.json.write_text(json.dumps(report, indent=2) + "\n")
+    shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
