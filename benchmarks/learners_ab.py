@@ -36,15 +36,20 @@ CASES = {
 
 
 def run(tree: Path, args: list, out: Path) -> dict:
+    # cwd: a directory of neither tree (`python -m` puts the cwd first on sys.path, before PYTHONPATH)
     env = dict(os.environ, PYTHONPATH=str(tree.resolve()))
     load = os.getloadavg()
     t = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(out), "--no-progress"],
-                       capture_output=True, text=True, env=env)
+                       capture_output=True, text=True, env=env, cwd=out.parent)
     wall = time.perf_counter() - t
     if p.returncode != 0:
         raise SystemExit(f"{tree}: exit {p.returncode}\n{p.stdout}\n{p.stderr}")
     s = json.loads((out / "summary.json").read_text())
+    code = subprocess.run([sys.executable, "-c", "import jaxlander; print(jaxlander.__file__)"], capture_output=True,
+                          text=True, env=env, cwd=out.parent).stdout.strip()
+    if not code.startswith(str(tree.resolve())):
+        raise SystemExit(f"the run under {tree} imported {code}")
     keys = ("agent", "seed", "episodes", "env_steps", "final_mean100", "solved_env_steps", "eval_mean")
     agents = [{k: a.get(k) for k in keys} for a in s["agents"]]
     return {"wall_s": wall, "load_before": load, "placement": s.get("placement"), "agents": agents,

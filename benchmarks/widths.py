@@ -4,8 +4,9 @@ for the report preset (1 env per agent) and the fast preset (4 envs per agent).
 
     python benchmarks/widths.py [--widths 1 2 4 8] [--steps 3000] [--presets report fast] [--repeats 1]
 
-The learner-chunk width of system/learners.py (CHUNK_ROWS) comes from this table: widening a
-program past about 4 sub-envs gains little per core, while another core doubles the rate.
+A check of system/learners.py's CHUNK_ROWS on a quiet machine: on this shared 2-core one, at load
+averages of 3-7, the same width's repeats differed by 2x (BENCHMARKS.md, issue 29), too noisy to
+decide; the rule rests on throughput.py's learner-alone rates instead.
 Writes widths.json next to this file.
 """
 

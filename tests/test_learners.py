@@ -15,12 +15,12 @@ from jaxlander import cli
 from jaxlander.config import preset
 from jaxlander.runtime import shards
 from jaxlander.study import learners as study_learners
-from jaxlander.system.learners import CHUNK_ROWS, balanced, chunk_width, decide
+from jaxlander.system.learners import CHUNK_AGENTS, balanced, chunk_width, decide
 
 
 @pytest.mark.parametrize("agents,num_envs,widths", [
-    (1, 1, (1,)), (4, 1, (4,)), (5, 1, (3, 2)), (8, 1, (4, 4)), (10, 1, (4, 3, 3)), (64, 1, (4,) * 16),
-    (1, 4, (1,)), (2, 4, (1, 1)), (10, 4, (1,) * 10), (3, 2, (2, 1)), (2, 8, (1, 1)),
+    (1, 1, (1,)), (5, 1, (5,)), (6, 1, (3, 3)), (8, 1, (4, 4)), (10, 1, (5, 5)), (11, 1, (4, 4, 3)),
+    (64, 1, (5,) * 12 + (4,)), (1, 4, (1,)), (2, 4, (2,)), (10, 4, (5, 5)), (3, 8, (2, 1)), (2, 16, (1, 1)),
 ], ids=lambda v: str(v))
 def test_chunk_widths_follow_agents_and_envs_not_cores(agents, num_envs, widths):
     plans = [decide(agents, num_envs, cores) for cores in (1, 2, 16)]
@@ -32,8 +32,8 @@ def test_chunk_widths_follow_agents_and_envs_not_cores(agents, num_envs, widths)
 
 def test_one_agent_and_narrow_populations_keep_one_learner():
     assert decide(1, 1, 16).learners == 1
-    assert decide(CHUNK_ROWS, 1, 16).learners == 1
-    assert decide(CHUNK_ROWS + 1, 1, 16).learners == 2
+    assert decide(CHUNK_AGENTS, 1, 16).learners == 1
+    assert decide(CHUNK_AGENTS + 1, 1, 16).learners == 2
 
 
 def test_learners_by_hand_and_the_single_reasons():
@@ -53,6 +53,7 @@ def test_max_live_keeps_one_learner():
     config = preset("report").replace(seeds=tuple(range(8)), max_live=2)
     assert study_learners.plan(config).widths == (8,)
     assert study_learners.plan(config.replace(max_live=0)).widths == (4, 4)
+    assert study_learners.plan(config.replace(max_live=0), learners=1).widths == (8,)
 
 
 @pytest.mark.parametrize("extra,words", [
@@ -68,7 +69,7 @@ def test_learners_refused_with_a_study_or_a_resume(extra, words, capsys, tmp_pat
 
 def _train(tmp_path: Path, name: str, cpus: str, *extra) -> Path:
     out = tmp_path / name
-    args = ["train", "--preset", "report", "--seeds", "0-4", "--total-steps", "300", "--buffer-size", "2000",
+    args = ["train", "--preset", "report", "--seeds", "0-6", "--total-steps", "300", "--buffer-size", "2000",
             "--eval-episodes", "2", "--no-progress", "--out", str(out), *extra]
     env = cli_env(JAXLANDER_CORES_DIR=str(tmp_path / f"cores-{name}"))
     p = subprocess.run(["taskset", "-c", cpus, sys.executable, "-m", "jaxlander.cli", *args], capture_output=True,
@@ -80,21 +81,21 @@ def _train(tmp_path: Path, name: str, cpus: str, *extra) -> Path:
 @pytest.mark.slow
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2 or not hasattr(os, "sched_getaffinity"), reason="needs 2 cores")
 def test_same_results_on_one_core_and_on_two(tmp_path):
-    # 5 report agents: 2 learners (3 + 2 agents), one after the other on core 0, side by side on 0 and 1.
+    # 7 report agents: 2 learners (4 + 3 agents), one after the other on core 0, side by side on 0 and 1.
     one, two = _train(tmp_path, "one", "0"), _train(tmp_path, "two", "0,1")
     plans = [json.loads((d / "summary.json").read_text())["placement"] for d in (one, two)]
-    assert [p["chunk_widths"] for p in plans] == [[3, 2], [3, 2]]
+    assert [p["chunk_widths"] for p in plans] == [[4, 3], [4, 3]]
     assert [(p["at_once"], p["cores"]) for p in plans] == [(1, 1), (2, 2)]
     for name in ("episodes.csv", "metrics.csv"):
         assert rows(one / name) == rows(two / name), name
-        assert {r["agent"] for r in rows(one / name)} == {"0", "1", "2", "3", "4"}
+        assert {r["agent"] for r in rows(one / name)} == {str(i) for i in range(7)}
     agents = [[{k: v for k, v in a.items() if "wall" not in k} for a in json.loads((d / "summary.json").read_text())
                ["agents"]] for d in (one, two)]
     assert agents[0] == agents[1]  # the final evaluations too
     p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "evaluate", str(two), "--episodes", "1"],
                        capture_output=True, text=True, timeout=300, env=cli_env())
     assert p.returncode == 0, p.stderr
-    assert len(json.loads(p.stdout)["agents"]) == 5  # one run of 5 agents
+    assert len(json.loads(p.stdout)["agents"]) == 7  # one run of 7 agents
     p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", "--resume", str(two), "--no-progress"],
                        capture_output=True, text=True, timeout=300, env=cli_env())
     assert p.returncode == 0 and "already finished" in p.stdout, p.stdout + p.stderr
@@ -105,5 +106,5 @@ def test_learners_1_is_todays_one_program(tmp_path):
     out = _train(tmp_path, "single", ",".join(map(str, sorted(os.sched_getaffinity(0)))), "--learners", "1")
     assert not (out / shards.STUDY_FILE).exists() and (out / "checkpoints").is_dir()
     s = json.loads((out / "summary.json").read_text())
-    assert s["placement"]["learners"] == 1 and s["placement"]["chunk_widths"] == [5]
+    assert s["placement"]["learners"] == 1 and s["placement"]["chunk_widths"] == [7]
     assert s["placement"]["why"] == "--learners 1"

@@ -179,8 +179,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.add_argument("--learners", type=int, default=None, metavar="K",
                     help="train the population as K learner processes of balanced chunks, run side by side "
-                         "on the cores, in one run directory (default: one per 4 sub-envs of agents, "
-                         "whatever the core count, so results do not depend on it; README \"Scaling up\"). "
+                         "on the cores, in one run directory (default: one per 5 agents, fewer per program for "
+                         "agents of over 4 envs, whatever the core count, so results do not depend on it; "
+                         "README \"Scaling up\"). "
                          "1: one program, as before")
     how = tr.add_argument_group("how it runs (never changes a result; --resume may change it)")
     how.add_argument("--no-pin-cpu", action="store_true",

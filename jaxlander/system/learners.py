@@ -1,16 +1,19 @@
 """How many learner programs a run's population trains in, and how many run at once: the rule of
 "Every core learns" (README "Scaling up"; the measurements in BENCHMARKS.md, issue 29).
 
-A learner is compute-bound per agent: on one core a vmapped program of 8 report-preset agents
-computes only 1.23x faster than one agent, and end to end a population of 4 sub-envs on one core
-runs within a few percent of one of 8 (benchmarks/widths.py). A second core, by contrast, doubles
-the rate. So a population wider than one chunk is cut into chunks of at most `chunk_width` agents,
-each its own learner process (a local shard, study/local.py), and the cores run as many chunks at
-once as they hold.
+A learner is compute-bound per sub-env: on one core a vmapped program of 8 report-preset agents
+(1 env each) computes only 1.23x faster than one agent (benchmarks/throughput.py), and 10
+fast-preset agents (4 envs each) in one program train slower in aggregate than one alone (1,628
+against 1,906 env steps/s, DESIGN.md). A second core, by contrast, nearly doubles the rate: 8
+report agents as 2 processes of 4 ran 1.4-1.6x faster than one program on this 2-core machine
+(issue 29). So a population wider than one chunk of CHUNK_ROWS sub-envs is cut into chunks of
+at most `chunk_width` agents, each its own learner process (a local shard, study/local.py), and
+the cores run as many chunks at once as they hold. benchmarks/widths.py measures one core's rate
+by program width on another machine.
 
 The rule, from the agents A, the sub-envs per agent N and the allowed cores C:
 
-    width W    = max(1, CHUNK_ROWS // N)          sub-envs per learner program, from measurement
+    width W    = max(1, min(CHUNK_AGENTS, CHUNK_ROWS // N))   agents per learner program, from measurement
     learners K = ceil(A / W)                      chunks of sizes within one of each other
     at once    = min(K, C), each on max(1, C // K) cores (its loop, and env workers if it has 2+)
 
@@ -30,14 +33,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-# Sub-envs per learner program. Measured on a 2-core AVX2 EPYC (benchmarks/widths.py, BENCHMARKS.md
-# issue 29): one core's aggregate rate grows little past 4 sub-envs in one program.
-CHUNK_ROWS = 4
+# Agents, and sub-envs, per learner program (BENCHMARKS.md, issue 29): a program's fixed cost per
+# vector step (the host loop, dispatch, the act call) is spread over its agents, so a program of
+# one fast-preset agent ran at 423-847 env steps/s on a core where one of 10 ran at 1,731; past
+# about 5 agents the gain per core is small (8 report agents: 1.23x one, learner alone), and a
+# second core gives up to 2x (8 report agents as 2 programs of 4 on 2 cores: 1.5x).
+CHUNK_AGENTS = 5
+CHUNK_ROWS = 20
 
 
 def chunk_width(num_envs: int) -> int:
     """The most agents of `num_envs` sub-envs each that one learner program holds."""
-    return max(1, CHUNK_ROWS // max(1, num_envs))
+    return max(1, min(CHUNK_AGENTS, CHUNK_ROWS // max(1, num_envs)))
 
 
 @dataclass(frozen=True)
@@ -88,8 +95,8 @@ def decide(agents: int, num_envs: int, cores: int, requested: int | None = None,
     k = math.ceil(agents / w)
     if k == 1:
         return LearnerPlan((agents,), cores, f"{agents} agent{'s' * (agents != 1)} of {num_envs} sub-env"
-                           f"{'s' * (num_envs != 1)} fit one learner program (at most {w} agents: "
-                           f"{CHUNK_ROWS} sub-envs)")
+                           f"{'s' * (num_envs != 1)} fit one learner program (at most {w} agents)")
     return LearnerPlan(balanced(agents, k), cores,
-                       f"ceil({agents} agents / {w} per learner) = {k} learners ({CHUNK_ROWS} sub-envs per "
-                       f"program at most, {num_envs} per agent); the core count decides only how many run at once")
+                       f"ceil({agents} agents / {w} per learner) = {k} learners (at most {CHUNK_AGENTS} agents and "
+                       f"{CHUNK_ROWS} sub-envs per program, {num_envs} per agent); the core count decides only "
+                       f"how many run at once")
