@@ -35,9 +35,11 @@ CASES = {
 }
 
 
-def run(tree: Path, args: list, out: Path) -> dict:
+def run(tree: Path, args: list, out: Path, cores_dir: Path | None = None) -> dict:
     # cwd: a directory of neither tree (`python -m` puts the cwd first on sys.path, before PYTHONPATH)
     env = dict(os.environ, PYTHONPATH=str(tree.resolve()))
+    if cores_dir is not None:  # core claims of our own: other sessions' jaxlander runs do not take "free" cores
+        env["JAXLANDER_CORES_DIR"] = str(cores_dir)
     load = os.getloadavg()
     t = time.perf_counter()
     p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(out), "--no-progress"],
@@ -53,7 +55,9 @@ def run(tree: Path, args: list, out: Path) -> dict:
     keys = ("agent", "seed", "episodes", "env_steps", "final_mean100", "solved_env_steps", "eval_mean")
     agents = [{k: a.get(k) for k in keys} for a in s["agents"]]
     return {"wall_s": wall, "load_before": load, "placement": s.get("placement"), "agents": agents,
-            "env_steps": s.get("env_steps")}
+            "env_steps": s.get("env_steps"), "env_steps_per_s": s.get("env_steps_per_s"), "cores": s.get("cores"),
+            "shards": [{k: x.get(k) for k in ("agents", "wall_s", "compile_s", "env_steps_per_s", "cores")}
+                       for x in s.get("shards", [])]}
 
 
 def main():
@@ -64,6 +68,9 @@ def main():
     ap.add_argument("--total-steps", type=int, default=None, help="override the case's --total-steps")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--private-cores", action="store_true",
+                    help="claim cores in a directory of this script's own (JAXLANDER_CORES_DIR), so jaxlander "
+                         "runs of other sessions on a shared machine do not leave a tree without its env worker")
     a = ap.parse_args()
     args = list(CASES[a.case])
     if a.total_steps is not None:
@@ -74,12 +81,13 @@ def main():
     for r in range(a.rounds):
         for name in (("old", "new") if r % 2 == 0 else ("new", "old")):
             tree = a.old if name == "old" else a.new
-            got = run(tree, args, tmp / f"{name}{r}")
+            got = run(tree, args, tmp / f"{name}{r}", tmp / "cores" if a.private_cores else None)
             runs[name].append(got)
             print(json.dumps({"round": r, "tree": name, "wall_s": round(got["wall_s"], 1),
                               "load_before": [round(x, 2) for x in got["load_before"]]}), flush=True)
     med = {k: statistics.median(x["wall_s"] for x in v) for k, v in runs.items()}
     report = {"case": a.case, "command": "jaxlander train " + " ".join(args), "cpu_count": os.cpu_count(),
+              "private_cores": a.private_cores,
               "median_wall_s": med, "speedup": med["old"] / med["new"], "runs": runs}
     print(json.dumps({k: report[k] for k in ("case", "command", "median_wall_s", "speedup")}), flush=True)
     if a.json:
