@@ -1,6 +1,7 @@
 """Every core learns (system/learners.py, study/learners.py): the learner plan from agents and
 sub-envs alone, never the core count; the CLI's --learners; and, slow, the same command giving
-the same per-agent results on one core and on two, in one run directory."""
+the same per-agent results on one core and on two, in one run directory, and a run of learners
+killed with SIGKILL resuming bit for bit."""
 
 import json
 import os
@@ -108,3 +109,33 @@ def test_learners_1_is_todays_one_program(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert s["placement"]["learners"] == 1 and s["placement"]["chunk_widths"] == [7]
     assert s["placement"]["why"] == "--learners 1"
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs process groups")
+def test_a_run_of_learners_killed_with_sigkill_resumes_bit_for_bit(tmp_path):
+    import signal
+    import time
+
+    args = ["--preset", "report", "--seeds", "0-5", "--total-steps", "6000", "--buffer-size", "5000",
+            "--eval-episodes", "2", "--checkpoint-every", "1000", "--log-every", "500", "--no-progress"]
+    env = cli_env(JAXLANDER_CORES_DIR=str(tmp_path / "cores"))
+    whole = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(tmp_path / "a")],
+                           capture_output=True, text=True, timeout=600, env=env)
+    assert whole.returncode == 0, whole.stderr
+    killed = tmp_path / "b"
+    p = subprocess.Popen([sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(killed)], env=env,
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 300
+    while not list(killed.glob("shards/*/checkpoints/ckpt-*")) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    os.killpg(p.pid, signal.SIGKILL)  # the launcher and both learners, mid-run
+    p.wait()
+    assert not (killed / "summary.json").exists()
+    again = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", "--resume", str(killed), "--no-progress"],
+                           capture_output=True, text=True, timeout=600, env=env)
+    assert again.returncode == 0, again.stdout + again.stderr
+    study = shards.open_study(killed)
+    assert any(a["resumes_from"] for i in range(study.n) for a in shards.attempts(study, i))
+    for name in ("episodes.csv", "metrics.csv"):
+        assert rows(tmp_path / "a" / name) == rows(killed / name), name
