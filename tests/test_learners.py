@@ -139,3 +139,20 @@ def test_a_run_of_learners_killed_with_sigkill_resumes_bit_for_bit(tmp_path):
     assert any(a["resumes_from"] for i in range(study.n) for a in shards.attempts(study, i))
     for name in ("episodes.csv", "metrics.csv"):
         assert rows(tmp_path / "a" / name) == rows(killed / name), name
+
+
+def test_a_run_cut_into_learners_prints_each_learners_phase_and_steps(tmp_path):
+    """The launcher's progress line of a run cut into learners (each learner runs --no-progress):
+    read from each running learner's heartbeat; one with none yet is starting."""
+    from jaxlander.config import Config
+    from jaxlander.runtime.shards import Study
+    from jaxlander.study.local import progress_line
+
+    study = Study(tmp_path, Config(), ((0, 1), (2, 3), (4,)))
+    for i, beat in ((0, {"phase": "training", "what": None, "env_steps": 12345}),
+                    (2, {"phase": "compiling", "what": "jit(_step)", "env_steps": 0})):
+        study.shard_dir(i).mkdir(parents=True)
+        (study.shard_dir(i) / "heartbeat.json").write_text(json.dumps({"pid": 1, "seq": 3, **beat}))
+    assert progress_line(study, [0, 1, 2]) == (
+        "jaxlander: learners 0/3 training, 12,345 env steps per agent; 1/3 starting, 0 env steps per agent; "
+        "2/3 compiling jit(_step), 0 env steps per agent")

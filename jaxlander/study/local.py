@@ -26,11 +26,12 @@ import time
 
 from jaxlander.config import Execution
 from jaxlander.errors import StudyFailed, StudyInterrupted
-from jaxlander.runtime import shards
+from jaxlander.runtime import heartbeat, shards
 from jaxlander.study.options import Launch
 from jaxlander.study.watchdog import Stall, Watch, dump_and_kill
 from jaxlander.system import cores
 
+PROGRESS_EVERY_S = 10.0  # a run cut into learners prints their progress this often (one line each time)
 KILL_WAIT_S = 30.0  # the longest wait for a killed process to be gone before its shard is retried
 
 
@@ -69,6 +70,7 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: La
     noun = "learner" if shards.placement(study) else "shard"  # one run cut into learners (study/learners.py)
     print(f"jaxlander: {len(todo)} {noun}{'s' * (len(todo) != 1)} of {study.out}, {parallel} at once on "
           f"{cpus} core{'s' * (cpus != 1)} each; logs in {study.out / 'launch'}", flush=True)
+    shown = time.monotonic()
     with stop:
         while pending or running:
             while pending and len(running) < parallel and stop.signum is None:
@@ -77,6 +79,9 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: La
                 p = _start(study, i, argv(i))
                 running[i] = (p, time.perf_counter(), Watch(i, study.shard_dir(i), time.monotonic(), pid=p.pid))
             time.sleep(0.2)
+            if noun == "learner" and time.monotonic() >= shown + PROGRESS_EVERY_S:  # one run: its progress
+                shown = time.monotonic()
+                print(progress_line(study, sorted(running)), flush=True)
             for i, (p, t0, watch) in list(running.items()):
                 if p.poll() is None:
                     stall = watch.check(time.monotonic(), how.stall_timeout, how.compile_timeout)
@@ -108,6 +113,17 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: La
                     failed.append(i)
                     print(f"jaxlander: {noun} {i}/{study.n} failed (exit {code}): {_last_line(study, i)}", flush=True)
     outcome(study, stop.signum, failed, f" (their logs: {study.out / 'launch'})", stalled)
+
+
+def progress_line(study: shards.Study, running: list) -> str:
+    """One line of a run cut into learners (each runs with --no-progress): every running learner's
+    phase and env steps, from its heartbeat (runtime/heartbeat.py)."""
+    parts = []
+    for i in running:
+        beat = heartbeat.read(study.shard_dir(i)) or {"phase": "starting"}
+        what = f" {beat['what']}" if beat.get("what") else ""
+        parts.append(f"{i}/{study.n} {beat['phase']}{what}, {int(beat.get('env_steps') or 0):,} env steps per agent")
+    return "jaxlander: learners " + "; ".join(parts)
 
 
 def _stop_stalled(study: shards.Study, stall: Stall) -> str:
