@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxlander.api.plot import agent_labels, moving_average, run_threshold
+from jaxlander.api.plot import agent_labels, moving_average, read_episode_table, run_threshold
 from jaxlander.errors import MissingDependency, UsageError
 
 STATS = ("iqm", "median")
@@ -47,27 +47,13 @@ class Aggregate:
     threshold: float | None
 
 
-def _read(run_dir: Path) -> dict:
-    """{(agent, seed): (env_steps array, returns array)} of a run's episodes.csv."""
-    path = Path(run_dir) / "episodes.csv"
-    if not path.exists():
-        raise FileNotFoundError(f"{path} not found: is {run_dir} a jaxlander run directory?")
-    out: dict = {}
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            steps, returns = out.setdefault((int(row["agent"]), int(row["seed"])), ([], []))
-            steps.append(int(row["env_steps"]))
-            returns.append(float(row["return"]))
-    return {k: (np.array(s), np.array(r)) for k, (s, r) in out.items()}
-
-
 def configurations(run_dirs) -> dict:
     """{label: (threshold, [(env_steps, returns) of each seed])}, in run then first-agent order."""
     run_dirs = [Path(d) for d in run_dirs]
     groups: dict = {}
     for d in run_dirs:
         labels, threshold = agent_labels(d), run_threshold(d)
-        for key, series in sorted(_read(d).items()):
+        for key, series in sorted(read_episode_table(d).items()):
             variant = labels[key].split(" ", 2)[2:]  # "seed 3 lr=0.001" -> ["lr=0.001"]
             parts = ([d.name] if len(run_dirs) > 1 or not variant else []) + variant
             groups.setdefault(" ".join(parts), (threshold, []))[1].append(series)

@@ -28,14 +28,22 @@ def moving_average(x: np.ndarray, window: int = 100) -> np.ndarray:
 
 def read_episodes(run_dir: Path) -> dict:
     """{(agent, seed): returns array} from a run's episodes.csv."""
+    return {k: returns for k, (_, returns) in read_episode_table(run_dir).items()}
+
+
+def read_episode_table(run_dir: Path) -> dict:
+    """{(agent, seed): (env_steps array, returns array)} from a run's episodes.csv: each episode's
+    end in the agent's own env steps, and its return."""
     path = Path(run_dir) / "episodes.csv"
     if not path.exists():
         raise FileNotFoundError(f"{path} not found: is {run_dir} a jaxlander run directory?")
     series: dict = {}
     with open(path, newline="") as f:
         for row in csv.DictReader(f):
-            series.setdefault((int(row["agent"]), int(row["seed"])), []).append(float(row["return"]))
-    return {k: np.array(v) for k, v in series.items()}
+            steps, returns = series.setdefault((int(row["agent"]), int(row["seed"])), ([], []))
+            steps.append(int(row["env_steps"]))
+            returns.append(float(row["return"]))
+    return {k: (np.array(s, int), np.array(r, float)) for k, (s, r) in series.items()}
 
 
 def run_threshold(run_dir: Path) -> float | None:
