@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from jaxlander import cli
+from jaxlander.cli import args as cli_args
 from jaxlander.cli import parser
 from jaxlander.config import Config, preset
 
@@ -99,7 +100,7 @@ def test_existing_nonempty_out_is_refused(capsys, tmp_path):
 
 
 def parse_config(*flags):
-    return parser.config_from_args(parser.build_parser().parse_args(["train", *flags]))
+    return cli_args.config_from_args(parser.build_parser().parse_args(["train", *flags]))
 
 
 def test_report_preset_for_dqn():

@@ -5,13 +5,14 @@ import json
 import pytest
 
 from jaxlander import cli
+from jaxlander.cli import args as cli_args
 from jaxlander.cli import parser
 from jaxlander.config import ConfigError, preset
 from jaxlander.config.files import read_config_file, to_toml
 
 
 def resolved(*argv):
-    return parser.config_from_args(parser.build_parser().parse_args(["train", *argv]))
+    return cli_args.config_from_args(parser.build_parser().parse_args(["train", *argv]))
 
 
 @pytest.mark.parametrize("name,text", [

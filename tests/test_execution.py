@@ -62,6 +62,7 @@ def test_train_saves_the_layout_and_a_resume_may_change_it(tmp_path):
 
 
 def test_the_cli_prints_the_run_layout_it_was_given_and_reads_it_back(tmp_path):
+    from jaxlander.cli import args as cli_args
     from jaxlander.cli import parser
 
     args = ["train", "--env-id", "CartPole-v1", "--checkpoint-every", "0", "--no-compact"]
@@ -70,5 +71,5 @@ def test_the_cli_prints_the_run_layout_it_was_given_and_reads_it_back(tmp_path):
     assert out.startswith("compact = false\ncheckpoint_every = 0\n")
     (tmp_path / "c.toml").write_text(out)
     ns = parser.build_parser().parse_args(["train", "--config", str(tmp_path / "c.toml")])
-    assert parser.execution_from_args(ns).given() == {"compact": False, "checkpoint_every": 0}
-    assert parser.config_from_args(ns).env_id == "CartPole-v1"
+    assert cli_args.execution_from_args(ns).given() == {"compact": False, "checkpoint_every": 0}
+    assert cli_args.config_from_args(ns).env_id == "CartPole-v1"

@@ -11,6 +11,7 @@ import pytest
 from support import pinned_config
 
 from jaxlander import cli, population
+from jaxlander.cli import args as cli_args
 from jaxlander.cli import parser
 from jaxlander.runtime import checkpoint
 from jaxlander.system import memory
@@ -100,6 +101,6 @@ def test_estimate_within_25_percent_of_the_measured_peak_rss(tmp_path, seeds):
     peak_kb, code = p.stdout.split("\n")[-2].split()
     assert code == "0", p.stderr
     peak = int(peak_kb) * 1024
-    est = memory.estimate(parser.config_from_args(parser.build_parser().parse_args(args)), **LUNAR).host
+    est = memory.estimate(cli_args.config_from_args(parser.build_parser().parse_args(args)), **LUNAR).host
     print(f"seeds {seeds}: estimate {est / 2**20:.0f} MiB, peak RSS {peak / 2**20:.0f} MiB")
     assert abs(est - peak) / peak <= 0.25

@@ -24,7 +24,7 @@ from jaxlander.api.trained import load_policies
 from jaxlander.api.training import out_of_memory_is_one_line, resume
 from jaxlander.api.training import train as train_run
 from jaxlander.api.video import DEFAULT_EVERY, VideoRecorder
-from jaxlander.cli.parser import (
+from jaxlander.cli.args import (
     check_same_config,
     check_study_flags,
     check_video_flags,

@@ -16,7 +16,7 @@ Newcomers bring habits from elsewhere, so the errors meet them there:
   two count in other units (env steps against gradient steps).
 - A list for a field that cannot vary in a grid says so, and names the fields that can.
 - Errors name the file and its key; a value a file gave that a rule refuses (config.rules names
-  flags) is reworded in cli.parser to name the file and key, not a flag never given.
+  flags) is reworded in cli.args to name the file and key, not a flag never given.
 
 The zoo's tuned files (rl-baselines3-zoo's DQN settings mapped onto jaxlander, one per classic
 env) ship inside the package, in config/zoo/, so an installed jaxlander finds them as
