@@ -160,6 +160,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"jaxlander {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
+    _add_train_parser(sub)
+    _add_evaluate_parser(sub)
+    _add_export_parser(sub)
+    _add_tune_parser(sub)
+    _add_plot_parser(sub)
+    return parser
+
+
+def _add_train_parser(sub) -> None:
+    """`jaxlander train`: every Config field, the run, how it runs, tracking, videos and studies."""
     tr = sub.add_parser("train", help="train agents (one per seed) and write a run directory",
                         description="Train agents (one per seed, and per grid point) as one vmapped program and "
                                     "write a run directory. Each flag not given takes the preset's value.")
@@ -201,6 +211,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_execution_flags(tr)
     _add_config_flags(tr)
 
+
+def _add_evaluate_parser(sub) -> None:
     ev = sub.add_parser("evaluate", help="evaluate a run's final agents; prints JSON",
                         description="Play each agent of RUN_DIR greedily (or ε-greedily) and print the returns' "
                                     "mean, std, min and max as JSON, over all agents and per agent.")
@@ -215,6 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--video", default=None, metavar="FILE.mp4", help="also render one episode of agent 0")
     ev.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
 
+
+def _add_export_parser(sub) -> None:
     ex = sub.add_parser("export", help="one trained agent as a small directory: params by layer (.npz), config, "
                                        "model card", description="Write agent AGENT of RUN_DIR to the new directory "
                         "OUT: params.npz (its params only, named by layer), config.json, policy.json and a model card "
@@ -225,8 +239,8 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--params", choices=("best", "final"), default=None,
                     help="best or final params (default: best where the agent has them)")
 
-    _add_tune_parser(sub)
 
+def _add_plot_parser(sub) -> None:
     pl = sub.add_parser("plot", help="plot episode returns of runs (report Figures 2-4), or over seeds (--aggregate)",
                         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     pl.add_argument("run_dirs", nargs="+", help="run directories (a study's merged directory too)")
@@ -242,7 +256,6 @@ def build_parser() -> argparse.ArgumentParser:
     agg.add_argument("--window", type=int, default=100, help="episodes in the moving average")
     agg.add_argument("--points", type=int, default=50, help="x values the curve is computed at")
     agg.add_argument("--reps", type=int, default=2000, help="bootstrap draws of the band")
-    return parser
 
 
 TUNE_SAMPLERS, TUNE_PRUNERS = ("tpe", "random"), ("median", "halving", "hyperband", "none")  # api/tune.py's
