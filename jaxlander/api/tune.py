@@ -36,14 +36,12 @@ from jaxlander.api.training import resume, train
 from jaxlander.config import Config, ConfigError, Execution, members, validate
 from jaxlander.config.choices import SELECTORS
 from jaxlander.config.files import to_toml
-from jaxlander.config.space import Param, parse_space, read_space, space_dict
+from jaxlander.config.space import PRUNERS, SAMPLERS, Param, parse_space, read_space, space_dict
 from jaxlander.errors import AlreadyFinished, MissingDependency, TrainingError
 from jaxlander.runtime.records import AgentRecord
 
 TUNE_FILE = "tune.json"
 STUDY_NAME = "jaxlander"
-SAMPLERS = ("tpe", "random")
-PRUNERS = ("median", "halving", "hyperband", "none")
 EXTRA = "pip install 'jaxlander[tune]'"
 
 

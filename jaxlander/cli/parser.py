@@ -21,6 +21,7 @@ from jaxlander.config import (
     preset,
 )
 from jaxlander.config.execution import DEFAULTS, RUN_FIELDS
+from jaxlander.config.space import PRUNERS, SAMPLERS
 from jaxlander.errors import UsageError
 from jaxlander.runtime.tracking import TRACKERS
 from jaxlander.study.options import COMPILE_TIMEOUT_S, LAUNCHERS, STALL_TIMEOUT_S
@@ -258,9 +259,6 @@ def _add_plot_parser(sub) -> None:
     agg.add_argument("--reps", type=int, default=2000, help="bootstrap draws of the band")
 
 
-TUNE_SAMPLERS, TUNE_PRUNERS = ("tpe", "random"), ("median", "halving", "hyperband", "none")  # api/tune.py's
-
-
 def _add_tune_parser(sub) -> None:
     """`jaxlander tune`: Optuna trials as the slots of one --max-live population (api/tune.py)."""
     tu = sub.add_parser("tune", help="tune hyperparameters with Optuna: the trials train together as one vmapped "
@@ -276,10 +274,10 @@ def _add_tune_parser(sub) -> None:
                      help="the searched fields, a table each: type (float, int, categorical; log_uniform is a "
                           "float with log = true), low, high, log, step or choices")
     run.add_argument("--trials", type=int, default=None, help="the trial budget (default 16)")
-    run.add_argument("--sampler", choices=TUNE_SAMPLERS, default="tpe", help="Optuna's sampler (default tpe)")
+    run.add_argument("--sampler", choices=SAMPLERS, default="tpe", help="Optuna's sampler (default tpe)")
     run.add_argument("--startup-trials", type=int, default=10,
                      help="random trials before TPE models the history (default 10)")
-    run.add_argument("--pruner", choices=TUNE_PRUNERS, default="median",
+    run.add_argument("--pruner", choices=PRUNERS, default="median",
                      help="Optuna's pruner, judging each evaluation's score (default median: after 5 completed "
                           "trials, from a third of --total-steps on)")
     run.add_argument("--storage", default=None, metavar="URL",

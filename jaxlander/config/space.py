@@ -36,6 +36,10 @@ import yaml
 from jaxlander.config.choices import VARIABLE_FIELDS, relevant
 from jaxlander.config.experiment import Config, ConfigError, validate
 
+# Optuna's samplers and pruners a tune may name (api/tune.py builds them; cli/parser.py offers them).
+SAMPLERS = ("tpe", "random")
+PRUNERS = ("median", "halving", "hyperband", "none")
+
 KINDS = ("float", "uniform", "log_uniform", "int", "categorical")
 SHAPE_FIELDS = ("hidden", "batch_size", "buffer_size", "num_envs", "updates_per_step", "n_step", "prioritized",
                 "dueling", "precision")
