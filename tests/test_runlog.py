@@ -26,6 +26,20 @@ def test_known_total_keeps_every_agent():
     assert "a1: ep 0" in text
 
 
+def test_a_wide_population_shows_the_agents_training_first():
+    """A tune of 12 trials under --max-live 2: the first 8 stopped, 8 and 9 in slots, 10 and 11
+    waiting. The 8 agents shown start with those training, not with the first 8 records."""
+    recs = [AgentRecord(i, i, pinned_config(seeds=(i,))) for i in range(12)]
+    for r in recs[:8]:
+        r.active = False
+    eps = np.full(12, np.nan)
+    eps[[8, 9]] = 0.5
+    text = postfix(recs, eps, 100.0, by_index=True)
+    shown = [p.split(":")[0] for p in text.split(" | ")[2:]]
+    assert shown == ["a8", "a9", "a10", "a11", "a0", "a1", "a2", "a3", "... 4 more"], text
+    assert "a8: ep 0 ε 0.50" in text and "a10: waiting" in text
+
+
 def test_the_bar_has_no_total_when_agents_stop_early():
     bar = ProgressBar.of(pinned_config(stop_when_solved=True), 3, 0, by_index=True, plain=False)
     assert bar.bar.total is None and bar.each_to == 10_000

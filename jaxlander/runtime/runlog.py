@@ -199,7 +199,7 @@ def _isatty(stream) -> bool:
 
 
 def postfix(records, eps, rate, by_index: bool, each_to: int | None = None) -> str:
-    """`N env steps/s | k/P training | a0: ep .. ε .. m100 .. eval ..` for the first 8 agents (eval:
+    """`N env steps/s | k/P training | a0: ep .. ε .. m100 .. eval ..` for 8 agents, those training first (eval:
     the latest evaluation during training, once there is one; an agent waiting for a slot under
     --max-live: `a3: waiting`). With `each_to` (the total is unknown), only the agents still
     training, each as `a0: 152k/1.00M ep .. ε ..`."""
@@ -209,6 +209,8 @@ def postfix(records, eps, rate, by_index: bool, each_to: int | None = None) -> s
     if any(waiting):
         parts[-1] += f", {sum(waiting)} waiting"
     shown = [r for r in records if r.active] if each_to is not None else records
+    if len(shown) > 8:  # a wide population (a tune, --max-live): those training in slots, then waiting, then stopped
+        shown = sorted(shown, key=lambda r: 2 if not r.active else int(waiting[r.index]))
     for r in shown[:8]:
         m = r.mean100
         name = f"a{r.index}" if by_index else f"s{r.seed}"
