@@ -9,10 +9,12 @@ SIGKILLing it in its N-th checkpoint save:
 - `kill-after-save=N`: right after the checkpoint is renamed into place (and older ones pruned);
 - `kill-after-ask=N`: right after a tune's N-th Optuna ask is in its storage (before any checkpoint
   can record it);
-- `kill-after-tell=N`: right after a tune's N-th tell of a finished trial is in its storage.
+- `kill-after-tell=N`: right after a tune's N-th tell of a finished trial is in its storage;
+- `kill-in-prune=N`: in a tune's N-th pruning decision that moves a halving pruner's rungs: after
+  the decision is in its storage, before the rungs it holds are (api/trials.py's order).
 
-The seams are `jaxlander.checkpoint.save_run`, `_write` and `save`, and `api.tune.Trials.ask` and
-`finished`, wrapped here; the library carries no hook of its own.
+The seams are `jaxlander.checkpoint.save_run`, `_write` and `save`, and `api.trials.Trials.ask`,
+`finished` and `_decide`, wrapped here; the library carries no hook of its own.
 """
 
 from __future__ import annotations
@@ -78,9 +80,9 @@ def kill_after_save(n: int) -> None:
 
 def kill_after_ask(n: int) -> None:
     """SIGKILL this process once its n-th Optuna ask (a tune's trial) is written."""
-    from jaxlander.api import tune
+    from jaxlander.api import trials
 
-    ask, asks = tune.Trials.ask, 0
+    ask, asks = trials.Trials.ask, 0
 
     def asked(self, *args, **kwargs):
         nonlocal asks
@@ -90,14 +92,14 @@ def kill_after_ask(n: int) -> None:
             _kill()
         return params
 
-    tune.Trials.ask = asked
+    trials.Trials.ask = asked
 
 
 def kill_after_tell(n: int) -> None:
     """SIGKILL this process once its n-th tell of a finished trial (complete or failed) is written."""
-    from jaxlander.api import tune
+    from jaxlander.api import trials
 
-    finished, tells = tune.Trials.finished, 0
+    finished, tells = trials.Trials.finished, 0
 
     def told(self, rec, wall):
         nonlocal tells
@@ -108,11 +110,30 @@ def kill_after_tell(n: int) -> None:
             if tells == n:
                 _kill()
 
-    tune.Trials.finished = told
+    trials.Trials.finished = told
+
+
+def kill_in_prune(n: int) -> None:
+    """SIGKILL this process in its n-th pruning decision that holds rungs, between the decision's
+    write and its rungs' (the storage then has the decision, and not the pruner's state it holds)."""
+    from jaxlander.api import trials
+
+    decide, decisions = trials.Trials._decide, 0
+
+    def decided(study, ft, step, score):
+        nonlocal decisions
+        record = decide(study, ft, step, score)
+        if record["rungs"]:
+            decisions += 1
+            if decisions == n:
+                study._storage.set_trial_system_attr = lambda *args, **kwargs: _kill()  # the rungs' first write
+        return record
+
+    trials.Trials._decide = staticmethod(decided)
 
 
 FAULTS = {"kill-before-save": kill_before_save, "kill-in-save": kill_in_save, "kill-after-save": kill_after_save,
-          "kill-after-ask": kill_after_ask, "kill-after-tell": kill_after_tell}
+          "kill-after-ask": kill_after_ask, "kill-after-tell": kill_after_tell, "kill-in-prune": kill_in_prune}
 
 
 def main(argv: list[str]) -> int:

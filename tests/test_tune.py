@@ -29,8 +29,10 @@ def space_file(tmp_path, text=SPACE, name="space.toml") -> Path:
 # ---- bad input: one line, exit 2, nothing written ------------------------------------------------
 @pytest.mark.parametrize("text, words", [
     ('[lrr]\ntype = "float"\nlow = 1\nhigh = 2\n', "unknown field 'lrr'"),
-    ('[hidden]\ntype = "int"\nlow = 32\nhigh = 64\n', "hidden cannot be searched (it changes the program's shapes)"),
-    ('[batch_size]\ntype = "int"\nlow = 32\nhigh = 64\n', "batch_size cannot be searched"),
+    ('[hidden]\ntype = "int"\nlow = 32\nhigh = 64\n', "hidden is searched as a categorical"),
+    ('[hidden]\ntype = "categorical"\nchoices = [[64, 0]]\n', "each choice is a list of layer widths"),
+    ('[dueling]\ntype = "int"\nlow = 0\nhigh = 1\n', "dueling is searched as a categorical"),
+    ('[batch_size]\ntype = "int"\nlow = 0\nhigh = 64\n', "batch_size: 0 is not a valid value here"),
     ('[total_steps]\ntype = "int"\nlow = 1000\nhigh = 2000\n', "total_steps cannot be searched (it is shared"),
     ('[lr]\ntype = "float"\nlow = 1e-3\nhigh = 1e-3\n', "lr: the range is empty"),
     ('[lr]\ntype = "float"\nlow = 1e-2\nhigh = 1e-3\n', "lr: the range is inverted"),
@@ -170,11 +172,12 @@ def test_a_tune_writes_its_outputs(reference, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("fault", ["kill-after-ask=3", "kill-after-tell=1", "kill-after-tell=3"])
+@pytest.mark.parametrize("fault", ["kill-after-ask=3", "kill-after-tell=1", "kill-after-tell=3", "kill-in-prune=2"])
 def test_kill_9_between_storage_and_checkpoint_resumes_exactly(reference, tmp_path, fault):
-    """SIGKILLed right after an ask (trial 2 in storage, unknown to every checkpoint) or right after a
-    tell (the trial finished in storage, live in the newest checkpoint), then resumed: the study
-    and the run equal the uninterrupted tune's, no trial lost or told twice."""
+    """SIGKILLed right after an ask (trial 2 in storage, unknown to every checkpoint), right after a
+    tell (the trial finished in storage, live in the newest checkpoint) or inside a successive
+    halving decision (stored, the rungs it holds not yet), then resumed: the study and the run
+    equal the uninterrupted tune's, no trial lost or told twice."""
     out = tmp_path / "t"
     killed = run_tune(["--space", space_file(tmp_path), "--out", out, *TUNE], fault=fault, check=False)
     assert killed.returncode == -9, killed.stderr[-2000:]
@@ -184,6 +187,10 @@ def test_kill_9_between_storage_and_checkpoint_resumes_exactly(reference, tmp_pa
     saved = checkpoint.load_latest(out).host["trials"]
     if fault.startswith("kill-after-ask"):
         assert len(stored) == 3 and "2" not in saved["params"] and stored[2].state.name == "RUNNING"
+    elif fault.startswith("kill-in-prune"):  # successive halving's decision stored, its rungs not yet
+        held = [k for t in stored for d in t.user_attrs.values() if isinstance(d, dict) for k in d.get("rungs", {})
+                if k not in t.system_attrs]
+        assert held, [t.user_attrs for t in stored]
     else:
         told = {t.number for t in stored if t.state.is_finished()}
         assert told - set(saved["told"]), (told, saved)

@@ -65,6 +65,8 @@ def _message(exc: BaseException) -> str:
         return f"jaxlander: {text}"
     if isinstance(exc, Interrupted):
         run_dir = exc.path.parent.parent if exc.path is not None else "RUN_DIR"
+        if os.path.isfile(os.path.join(os.path.dirname(str(run_dir)), "tune.json")):  # a tune's shape group
+            run_dir = os.path.dirname(str(run_dir))
         command = "tune" if os.path.isfile(os.path.join(str(run_dir), "tune.json")) else "train"  # api/tune.py's
         return f"jaxlander: {text}; continue with: jaxlander {command} --resume {run_dir}"
     if isinstance(exc, KeyboardInterrupt):

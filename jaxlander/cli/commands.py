@@ -19,7 +19,7 @@ from jaxlander import study
 from jaxlander.api import tune as tuning  # Optuna itself is imported by the tune command only
 from jaxlander.api.aggregate import plot_aggregate
 from jaxlander.api.export import export as export_agent
-from jaxlander.api.plot import plot_runs
+from jaxlander.api.plot import plot_runs, runs_of
 from jaxlander.api.trained import load_policies
 from jaxlander.api.training import out_of_memory_is_one_line, resume
 from jaxlander.api.training import train as train_run
@@ -185,9 +185,9 @@ def export(ns) -> int:
 def plot(ns) -> int:
     """`jaxlander plot RUN_DIR ... --out FIG.png [--aggregate ...]`."""
     if ns.aggregate:
-        plot_aggregate([Path(d) for d in ns.run_dirs], Path(ns.out), ns.stat, ns.axis, ns.points, ns.window, ns.reps)
+        plot_aggregate(runs_of(ns.run_dirs), Path(ns.out), ns.stat, ns.axis, ns.points, ns.window, ns.reps)
     else:
-        plot_runs([Path(d) for d in ns.run_dirs], Path(ns.out))
+        plot_runs(runs_of(ns.run_dirs), Path(ns.out))
     print(ns.out)
     return 0
 
@@ -212,7 +212,7 @@ def tune(ns) -> int:
         with out_of_memory_is_one_line(out, config):
             study = tuning.tune(config, ns.space, trials=16 if ns.trials is None else ns.trials,
                                 max_live=config.max_live, out=out, storage=ns.storage, sampler=ns.sampler, pruner=ns.pruner,
-                                startup_trials=ns.startup_trials, execution=execution)
+                                startup_trials=ns.startup_trials, execution=execution, group_trials=ns.group_trials)
     print(tuning.describe_best(Path(out), study))
     return 0
 

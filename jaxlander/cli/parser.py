@@ -274,6 +274,11 @@ def _add_tune_parser(sub) -> None:
                      help="the searched fields, a table each: type (float, int, categorical; log_uniform is a "
                           "float with log = true), low, high, log, step or choices")
     run.add_argument("--trials", type=int, default=None, help="the trial budget (default 16)")
+    run.add_argument("--group-trials", type=int, default=None, metavar="M",
+                     help="with shape fields in SPACE (hidden, batch_size, buffer_size, num_envs, ...): trials per "
+                          "shape group (default --max-live). The groups run one after the other, each one "
+                          "population: its first trial picks the shape from the whole space, the rest search the "
+                          "per-agent fields at that shape")
     run.add_argument("--sampler", choices=SAMPLERS, default="tpe", help="Optuna's sampler (default tpe)")
     run.add_argument("--startup-trials", type=int, default=10,
                      help="random trials before TPE models the history (default 10)")

@@ -13,13 +13,16 @@
     type = "categorical"    # CategoricalDistribution
     choices = ["dqn", "double_dqn"]
 
-Only the per-agent fields of a population (config.choices.PER_AGENT) may be searched: the trials
-are the agents of one vmapped program, so whatever changes its shapes (hidden sizes, batch size,
-buffer size, number of envs) or its shared schedule (total steps, evaluation cadence) is refused
-with one line; tune once per such value. Each bound and choice is checked by the Config's own
-rules against the base config here, so a bad range is one line before anything runs. This module
-knows no Optuna (the config layer imports nothing of the tuner's); api/tune.py turns a `Param`
-into its distribution.
+Any per-agent field of a population (config.choices.PER_AGENT) may be searched: those trials are
+agents of one vmapped program. A field that changes the program's shapes (SHAPE_FIELDS: hidden
+sizes, batch size, buffer size, number of envs, ...) may be searched too; the trials that share a
+shape then train as one population, the groups one after the other (api/tune.py says why).
+`hidden` is a categorical of layer lists (choices = [[64, 64], [256, 256]]). What every agent of
+a run shares (total steps, the evaluation cadence, the env) is refused with one line. Each bound
+and choice is checked by the Config's own rules against the base config here, so a bad range is
+one line before anything runs. This module knows no Optuna (the config layer imports nothing of
+the tuner's); api/trials.py turns a `Param` into its distribution, through `optuna_choices` and
+`config_value` for a choice Optuna cannot store (a list of layer widths).
 """
 
 from __future__ import annotations
@@ -41,8 +44,10 @@ SAMPLERS = ("tpe", "random")
 PRUNERS = ("median", "halving", "hyperband", "none")
 
 KINDS = ("float", "uniform", "log_uniform", "int", "categorical")
+# The fields a tune may search by shape group: each value is another compiled program.
 SHAPE_FIELDS = ("hidden", "batch_size", "buffer_size", "num_envs", "updates_per_step", "n_step", "prioritized",
                 "dueling", "precision")
+CATEGORICAL_ONLY = ("hidden", "prioritized", "dueling", "precision")
 
 
 class Param(NamedTuple):
@@ -65,6 +70,27 @@ class Param(NamedTuple):
             if self.step is not None:
                 d["step"] = self.step
         return d
+
+    @property
+    def shape(self) -> bool:
+        """Whether its values change the program's shapes (a tune runs a group per value)."""
+        return self.name in SHAPE_FIELDS
+
+    def optuna_choices(self) -> tuple:
+        """The choices as Optuna stores them: a layer list (64, 64) as the string "64-64"."""
+        return tuple("-".join(map(str, c)) if isinstance(c, tuple) else c for c in self.choices)
+
+    def config_value(self, value):
+        """A value Optuna gave (optuna_choices' form) as the Config's."""
+        if self.kind == "categorical" and isinstance(value, str) and self.name == "hidden":
+            return tuple(int(w) for w in value.split("-"))
+        return value
+
+
+def config_values(params, values: dict) -> dict:
+    """A trial's params (Optuna's values) as Config fields."""
+    by_name = {p.name: p for p in params}
+    return {k: by_name[k].config_value(v) if k in by_name else v for k, v in values.items()}
 
 
 def read_space(path) -> dict:
@@ -96,11 +122,10 @@ def parse_space(data: dict, base: Config, where: str = "--space") -> tuple:
         if key not in fields:
             raise ConfigError(f"{where}: unknown field {name!r}; the fields that may be searched are "
                               f"{', '.join(VARIABLE_FIELDS)}")
-        if key not in VARIABLE_FIELDS:
-            why = ("it changes the program's shapes" if key in SHAPE_FIELDS
-                   else "it is shared by every agent of the population")
-            raise ConfigError(f"{where}: {key} cannot be searched ({why}); tune once per value of it instead. "
-                              f"The fields that may be searched are {', '.join(VARIABLE_FIELDS)}")
+        if key not in VARIABLE_FIELDS and key not in SHAPE_FIELDS:
+            raise ConfigError(f"{where}: {key} cannot be searched (it is shared by every agent of the population); "
+                              f"tune once per value of it instead. The fields that may be searched are "
+                              f"{', '.join(VARIABLE_FIELDS + SHAPE_FIELDS)}")
         params.append(_param(key, spec, base, where))
     _check_effect(params, base, where)
     return tuple(params)
@@ -130,10 +155,15 @@ def _param(name: str, spec, base: Config, where: str) -> Param:
     kind = spec.get("type")
     if kind not in KINDS:
         raise ConfigError(f"{at}: type must be one of {', '.join(KINDS)}, got {kind!r}")
+    if name in CATEGORICAL_ONLY and kind != "categorical":
+        example = "[[64, 64], [256, 256]]" if name == "hidden" else "[...]"
+        raise ConfigError(f"{at}: {name} is searched as a categorical (type = \"categorical\", choices = {example})")
     if kind == "categorical":
         choices = spec.get("choices")
         if not isinstance(choices, list) or not choices:
             raise ConfigError(f"{at}: a categorical needs a non-empty list of choices")
+        if name == "hidden":
+            choices = [_layers(c, at) for c in choices]
         if len(set(map(repr, choices))) != len(choices):
             raise ConfigError(f"{at}: choices repeat a value: {choices}")
         for c in choices:
@@ -163,6 +193,14 @@ def _param(name: str, spec, base: Config, where: str) -> Param:
     kind = "int" if kind == "int" else "float"
     return Param(name, kind, int(low) if kind == "int" else float(low), int(high) if kind == "int" else float(high),
                  log, step)
+
+
+def _layers(choice, at: str) -> tuple:
+    """A hidden choice: a non-empty list of positive layer widths, as the Config's tuple."""
+    if (not isinstance(choice, (list, tuple)) or not choice
+            or not all(isinstance(w, int) and not isinstance(w, bool) and w > 0 for w in choice)):
+        raise ConfigError(f"{at}: each choice is a list of layer widths, such as [64, 64], not {choice!r}")
+    return tuple(choice)
 
 
 def _check_value(name: str, value, base: Config, at: str) -> None:
