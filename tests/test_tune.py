@@ -216,3 +216,44 @@ def test_the_library_returns_the_study_and_tracks_to_tensorboard(tmp_path):
     assert {t.state.name for t in study.trials} == {"COMPLETE"}
     assert list((tmp_path / "t" / "tb").glob("**/events.out.tfevents.*"))
     assert jaxlander.resume_tune(tmp_path / "t").best_trial.number == study.best_trial.number  # finished: outputs again
+
+
+# ---- a trial whose params break a rule fails alone -----------------------------------------------
+EPS = '[eps_start]\ntype = "float"\nlow = 0.05\nhigh = 1.0\n[eps_min]\ntype = "float"\nlow = 0.05\nhigh = 1.0\n'
+RULE = [*TUNE[:TUNE.index("--trials")], "--trials", "6", "--max-live", "2", "--sampler", "random", "--pruner", "none",
+        "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def rule_reference(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ruleref")
+    run_tune(["--space", space_file(d, EPS), "--out", d / "t", *RULE])
+    return d / "t"
+
+
+@pytest.mark.slow
+def test_a_trial_whose_params_break_a_rule_fails_and_the_tune_goes_on(rule_reference):
+    """ε-min and ε-start drawn apart: a draw with ε-min above ε-start fails its trial (the rule in
+    its error column, no env step trained) and its slot goes to the next trial; the others train.
+    (The random sampler's draws are numpy's, the same on every CPU.)"""
+    trials = rows(rule_reference / "trials.csv")
+    assert len(trials) == 6
+    failed = [t for t in trials if t["state"] == "FAIL"]
+    assert failed and all(float(t["eps_min"]) > float(t["eps_start"]) for t in failed)
+    assert all("cannot exceed --eps-start" in t["error"] and t["env_steps"] == "0" for t in failed)
+    done = [t for t in trials if t["state"] == "COMPLETE"]
+    assert done and all(float(t["eps_min"]) <= float(t["eps_start"]) and t["env_steps"] == "2000" for t in done)
+    episodes = rows(rule_reference / "episodes.csv")
+    assert {r["seed"] for r in episodes} == {t["seed"] for t in done}  # a failed trial's agent never stepped
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", ["kill-after-ask=1", "kill-after-tell=1"])
+def test_a_tune_with_failed_trials_resumes_exactly(rule_reference, tmp_path, fault):
+    """Killed right after the first ask (a trial that then fails, in storage only) or the first tell,
+    then resumed: the failed trials are failed once, and the tune equals the uninterrupted one."""
+    out = tmp_path / "t"
+    killed = run_tune(["--space", space_file(tmp_path, EPS), "--out", out, *RULE], fault=fault, check=False)
+    assert killed.returncode == -9, killed.stderr[-2000:]
+    run_tune(["--resume", out, "--no-progress"])
+    assert_same_tune(rule_reference, out)

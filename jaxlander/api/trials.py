@@ -135,8 +135,10 @@ class Trials:
         combos = itertools.product(*[p.choices for p in cats])
         return config.replace(variants=tuple(tuple(zip([p.name for p in cats], c)) for c in combos))
 
-    def config_for(self, g: int, member: Config) -> Config:
-        """Agent g's config, as it starts: its trial's params (asked now, or as a killed run asked)."""
+    def config_for(self, g: int, member: Config) -> Config | None:
+        """Agent g's config, as it starts: its trial's params (asked now, or as a killed run asked).
+        None where they break a rule of the config (an --eps-min above the --eps-start drawn, say):
+        the trial fails, with the rule as its user attr "error", and the agent never trains."""
         study = self.open()
         trials = study.get_trials(deepcopy=False)
         number = self.offset + g
@@ -147,8 +149,24 @@ class Trials:
         else:
             raise TrainingError(f"the study in {self.storage_url} has {len(trials)} trials; trial {number} cannot "
                                 f"be asked before the ones between")
+        try:
+            config = validate(member.replace(**config_values(self.space, params)))
+        except ConfigError as exc:
+            self._fail(g, number, exc)
+            return None
         self.params[g] = params
-        return self._member(member, number, params)
+        return config
+
+    def _fail(self, g: int, number: int, exc: ConfigError) -> None:
+        self.told.add(g)
+        ft = self.open().get_trials(deepcopy=False)[number]
+        if ft.state.is_finished():  # failed before a kill: a replay
+            return
+        storage = self.study._storage
+        attrs = {"error": " ".join(str(exc).split()), "agent": g, "seed": self.config.seeds[g], "env_steps": 0}
+        for k, v in {**attrs, **({"run": self.run} if self.run else {})}.items():
+            storage.set_trial_user_attr(ft._trial_id, k, v)
+        self.study.tell(number, state=_optuna().trial.TrialState.FAIL)
 
     def ask(self, study, number: int) -> dict:
         study.sampler = make_sampler(self.sampler_name, self.seed, number, self.startup_trials, self.fixed)

@@ -129,6 +129,8 @@ class _Run:
         sink = CsvSink(self.run_dir, self.columns, evals=c.eval_every > 0) if self.run_dir is not None else None
         self.log = RunLog(sink, self.columns,
                           tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, resumed=False))
+        if self.trials is not None and self.schedule.waiting and not self._active().all():
+            self._start_waiting()  # a trial that failed at its ask leaves its slot to the next
 
     def restore(self, loaded: checkpoint.Loaded) -> None:
         h = checkpoint.HostState.of(loaded)
@@ -292,21 +294,34 @@ class _Run:
         wall = self.clock.wall()
         if self.trials is not None:
             self._tell_stopped()  # before a slot's stopped agent leaves it
-        for p in list(np.flatnonzero(~self._active()))[: len(self.schedule.waiting)]:
-            g = self.schedule.waiting.pop(0)
-            if self.trials is not None:
-                self._configure(g)
+        for p in np.flatnonzero(~self._active()):
+            g = self._next_waiting()
+            if g is None:
+                break
             self.slots.put(int(p), g, self.records[g].seed, self.agent_configs[g].eps_start, self.solo)
             self.records[g].started_wall_s = wall
 
+    def _next_waiting(self) -> int | None:
+        """The next waiting agent that starts (a trial whose params break a rule is failed and passed)."""
+        while self.schedule.waiting:
+            g = self.schedule.waiting.pop(0)
+            if self.trials is None or self._configure(g):
+                return g
+        return None
+
     # ---- trials (jaxlander tune): an agent's config decided as it starts, its scores reported ----
-    def _configure(self, g: int) -> None:
+    def _configure(self, g: int) -> bool:
         """Agent `g` about to start: its config from the trials (an Optuna ask, or the trial a
-        killed run had asked), its initial state made from it in place of the parked one."""
+        killed run had asked), its initial state made from it in place of the parked one. False:
+        the trial failed at its ask (its params break a rule), and the agent never trains."""
         cfg = self.trials.config_for(g, self.agent_configs[g])
+        if cfg is None:
+            self.records[g].active = False
+            return False
         self._set_config(g, cfg)
         if self.slots is not None:  # at the start, Slots.fresh makes the first states from agent_configs
             self.slots.parked[g] = member(self.population.init_members([cfg]), 0)
+        return True
 
     def _set_config(self, g: int, cfg: Config) -> None:
         self.agent_configs[g] = self.records[g].config = cfg
