@@ -9,10 +9,21 @@ its agents by time, which shards trained apart cannot reproduce, and which no re
 The cells are copied as the shards wrote them (only the agent column changes), so the merge adds
 no rounding. Files are written atomically, summary.json last: its presence marks the study done.
 
-The summary's run-level values: env_steps, compile_s, env_steps_per_s (the shards' rates added:
-their aggregate while they train side by side), peak_training_agents and env_workers are the
-shards' added; wall_s is the longest shard's (each shard's own clock, resumed runs included);
-devices counts every shard's; cores, which differ by shard, are under `shards`, one entry each.
+The summary's run-level values: env_steps, peak_training_agents and env_workers are the shards'
+added; devices counts every shard's; cores, which differ by shard, are under `shards`, one entry
+each, beside each shard's own wall_s, compile_s and env_steps_per_s. The run's timings come from
+those (each shard's own clock, resumed sessions included; the launcher keeps none, as a resumed
+study's sessions lie apart), laid out as the local launcher runs the shards: in order, `at_once`
+side by side (study.json's placement; a study of --shards records none and counts as all at
+once), each next one started where one ends. That makes lanes, run side by side, of shards run
+one after the other:
+
+    wall_s           the longest lane's: the longest shard's wall_s where all ran at once, their
+                     sum where one ran at a time (a run of learners on one core)
+    compile_s        that lane's compiling: a part of wall_s, as in one run's summary.json
+    env_steps_per_s  the lanes' rates added, a lane's being its env steps over its shards'
+                     training times (a shard's: its env steps at its own env_steps_per_s); where
+                     all ran at once, the shards' rates added
 """
 
 from __future__ import annotations
@@ -26,7 +37,7 @@ from jaxlander.errors import MergeError
 from jaxlander.runtime.runlog import EVAL_LOG, LOG_FILES, write_summary
 from jaxlander.runtime.shards import Study, open_study, placement
 
-ADDED = ("env_steps", "compile_s", "env_steps_per_s", "peak_training_agents", "env_workers")
+ADDED = ("env_steps", "peak_training_agents", "env_workers")
 PER_SHARD = ("wall_s", "compile_s", "env_steps", "env_steps_per_s", "peak_training_agents", "devices",
              "env_workers", "cores")
 
@@ -74,19 +85,40 @@ def merged_summary(study: Study, summaries: list) -> dict:
     agents = [{**a, "agent": study.agents[i][a["agent"]]} for i, s in enumerate(summaries) for a in s["agents"]]
     first = summaries[0]
     merged = {**first, **{k: _added([s.get(k) for s in summaries]) for k in ADDED if k in first}}
-    merged["wall_s"] = max(s["wall_s"] for s in summaries)
+    plan = placement(study)
+    merged.update(timings(summaries, plan["at_once"] if plan is not None else study.n))
     if isinstance(first.get("devices"), dict):
         kinds = sorted({s["devices"]["kind"] for s in summaries})
         merged["devices"] = {**first["devices"], "count": sum(s["devices"]["count"] for s in summaries),
                              "kind": ", ".join(kinds)}
     merged["cores"] = None  # per shard, below
     merged["agents"] = sorted(agents, key=lambda a: a["agent"])
-    plan = placement(study)
     if plan is not None:  # one run cut into learners (study/learners.py)
         merged["placement"] = plan
     merged["shards"] = [{"shard": i, "agents": list(study.agents[i]), **{k: s.get(k) for k in PER_SHARD}}
                         for i, s in enumerate(summaries)]
     return merged
+
+
+def timings(summaries: list, at_once: int) -> dict:
+    """The run's wall_s, compile_s and env_steps_per_s from its shards' summaries (`summaries[i]`:
+    shard i's), `at_once` of them run side by side (the module's docstring says how)."""
+    ends = [0.0] * max(1, min(at_once, len(summaries)))  # each lane's wall time so far
+    lanes = [[] for _ in ends]
+    for s in summaries:  # each shard, in order, to the lane that frees first (as local.run_local starts them)
+        j = ends.index(min(ends))
+        ends[j] += s["wall_s"]
+        lanes[j].append(s)
+    longest = lanes[ends.index(max(ends))]
+    rates = [r for r in map(_lane_rate, lanes) if r is not None]
+    return {"wall_s": max(ends), "compile_s": _added([s.get("compile_s") for s in longest]),
+            "env_steps_per_s": sum(rates) if rates else None}
+
+
+def _lane_rate(lane: list) -> float | None:
+    """The env steps per second of training of shards run one after another (each timed by its rate)."""
+    timed = [(s["env_steps"], s["env_steps_per_s"]) for s in lane if s.get("env_steps_per_s") and s["env_steps"]]
+    return sum(e for e, _ in timed) / sum(e / r for e, r in timed) if timed else None
 
 
 def _added(values):
