@@ -134,62 +134,87 @@ def _wait(ray, study: shards.Study, todo: list, how: Launch, submit) -> None:
     died (its worker or node lost, or stopped by a signal on its node) or stalled (study/watchdog.py;
     killed first) up to how.retries times. SIGINT, SIGTERM or SIGUSR2 cancels them: Ray interrupts
     each task's main thread as a SIGINT would, so each shard checkpoints and stops (not retried)."""
-    running, tries, failed, hung, killed = {}, {i: 0 for i in todo}, [], set(), {}  # killed: shard -> when
-    t0, cancelled = time.perf_counter(), False
-
-    def start(i):
-        tries[i] += 1
-        running[submit(i)] = Watch(i, study.shard_dir(i), time.monotonic())
-
-    def after_kill(i):  # a stalled attempt is over: its line is printed
-        if tries[i] <= how.retries and not cancelled:
-            start(i)
-        elif not cancelled:
-            failed.append(i)
-            hung.add(i)
-
+    tasks = _Tasks(ray, study, todo, how, submit)
     with StopSignals() as stop:
         for i in todo:
-            start(i)
-        while running:
-            if stop.signum is not None and not cancelled:
-                for ref in running:
-                    ray.cancel(ref)
-                cancelled = True
-            ready, _ = ray.wait(list(running), num_returns=len(running), timeout=0.5, fetch_local=False)
+            tasks.start(i)
+        while tasks.running:
+            if stop.signum is not None:
+                tasks.cancel()
+            ready, _ = ray.wait(list(tasks.running), num_returns=len(tasks.running), timeout=0.5, fetch_local=False)
             for ref in ready:
-                i = running.pop(ref).shard
-                end = _ended(ray, ref)
-                if killed.pop(i, None) is not None and end is not None:
-                    after_kill(i)
-                elif end is None:
-                    print(f"jaxlander: shard {i}/{study.n} finished ({time.perf_counter() - t0:.1f} s since launch)",
-                          flush=True)
-                elif cancelled:
-                    continue
-                elif end[0] and tries[i] <= how.retries:
-                    print(f"jaxlander: shard {i}/{study.n} died ({end[1]}); restarting it from its newest checkpoint "
-                          f"(retry {tries[i]} of {how.retries})", flush=True)
-                    start(i)
-                else:
-                    failed.append(i)
-                    print(f"jaxlander: shard {i}/{study.n} failed: {end[1]}", flush=True)
-            now = time.monotonic()
-            for ref, watch in list(running.items()):
-                i = watch.shard
-                if i in killed:  # its end is on its way; one Ray never reports is given up on
-                    if now - killed[i] > KILL_WAIT_S:
-                        del running[ref], killed[i]
-                        after_kill(i)
-                    continue
-                stall = watch.check(now, how.stall_timeout, how.compile_timeout)
-                if stall is not None:
-                    stacks, where = _stop_stalled(ray, study, stall, ref)
-                    killed[i] = time.monotonic()
-                    retry = stop.signum is None and tries[i] <= how.retries
-                    print(stall_line(study, stall, stacks, tries[i], how.retries, retry, stop.signum, where),
-                          flush=True)
-    outcome(study, stop.signum, failed, stalled=hung)
+                tasks.ended(ref)
+            tasks.watch(stop)
+    outcome(study, stop.signum, tasks.failed, stalled=tasks.hung)
+
+
+class _Tasks:
+    """The Ray tasks of one `_wait`: those running (ref -> its Watch), each shard's attempts, the
+    shards that failed (`hung`: those whose last attempt stalled), and the stalled ones killed and
+    not yet reported ended (shard -> when)."""
+
+    def __init__(self, ray, study: shards.Study, todo: list, how: Launch, submit):
+        self.ray, self.study, self.how, self.submit = ray, study, how, submit
+        self.running, self.tries, self.failed, self.hung, self.killed = {}, {i: 0 for i in todo}, [], set(), {}
+        self.t0, self.cancelled = time.perf_counter(), False
+
+    def start(self, i: int) -> None:
+        self.tries[i] += 1
+        self.running[self.submit(i)] = Watch(i, self.study.shard_dir(i), time.monotonic())
+
+    def cancel(self) -> None:
+        """A stop signal came: cancel every running task (once)."""
+        if not self.cancelled:
+            for ref in self.running:
+                self.ray.cancel(ref)
+            self.cancelled = True
+
+    def ended(self, ref) -> None:
+        """Task `ref` is done: say how (its shard finished, died, failed), and start it again where
+        it died within the retries or was a killed stalled attempt (none once cancelled)."""
+        i, study, how = self.running.pop(ref).shard, self.study, self.how
+        end = _ended(self.ray, ref)
+        if self.killed.pop(i, None) is not None and end is not None:
+            self._after_kill(i)
+        elif end is None:
+            print(f"jaxlander: shard {i}/{study.n} finished ({time.perf_counter() - self.t0:.1f} s since launch)",
+                  flush=True)
+        elif self.cancelled:
+            return
+        elif end[0] and self.tries[i] <= how.retries:
+            print(f"jaxlander: shard {i}/{study.n} died ({end[1]}); restarting it from its newest checkpoint "
+                  f"(retry {self.tries[i]} of {how.retries})", flush=True)
+            self.start(i)
+        else:
+            self.failed.append(i)
+            print(f"jaxlander: shard {i}/{study.n} failed: {end[1]}", flush=True)
+
+    def watch(self, stop: StopSignals) -> None:
+        """Kill the running tasks that stalled (retried unless `stop` has had a signal, read as each
+        is killed), and give up on a killed one whose end Ray never reports."""
+        now = time.monotonic()
+        for ref, watch in list(self.running.items()):
+            i = watch.shard
+            if i in self.killed:  # its end is on its way; one Ray never reports is given up on
+                if now - self.killed[i] > KILL_WAIT_S:
+                    del self.running[ref], self.killed[i]
+                    self._after_kill(i)
+                continue
+            stall = watch.check(now, self.how.stall_timeout, self.how.compile_timeout)
+            if stall is not None:
+                stacks, where = _stop_stalled(self.ray, self.study, stall, ref)
+                self.killed[i] = time.monotonic()
+                retry = stop.signum is None and self.tries[i] <= self.how.retries
+                print(stall_line(self.study, stall, stacks, self.tries[i], self.how.retries, retry, stop.signum,
+                                 where), flush=True)
+
+    def _after_kill(self, i: int) -> None:
+        """A stalled attempt is over (its line is printed): start it again, or count it failed."""
+        if self.tries[i] <= self.how.retries and not self.cancelled:
+            self.start(i)
+        elif not self.cancelled:
+            self.failed.append(i)
+            self.hung.add(i)
 
 
 def _ended(ray, ref):
