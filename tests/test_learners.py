@@ -1,20 +1,25 @@
 """Every core learns (system/learners.py, study/learners.py): the learner plan from agents and
-sub-envs alone, never the core count; the CLI's --learners; and, slow, the same command giving
-the same per-agent results on one core and on two, in one run directory, and a run of learners
-killed with SIGKILL resuming bit for bit."""
+sub-envs alone, never the core count; the CLI's --learners; a one-learner run's plan kept for its
+resume; and, slow, the same command giving the same per-agent results on one core and on two, in
+one run directory, a run of learners killed with SIGKILL resuming bit for bit, and a one-learner
+run resumed with the plan of the run never stopped."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 from study_support import cli_env, rows
+from support import pinned_config
 
 from jaxlander import cli
-from jaxlander.config import preset
-from jaxlander.runtime import shards
+from jaxlander.api.training import resume
+from jaxlander.api.training import train as train_run
+from jaxlander.config import Execution, preset
+from jaxlander.runtime import checkpoint, shards
 from jaxlander.study import learners as study_learners
 from jaxlander.system.learners import CHUNK_AGENTS, balanced, chunk_width, decide
 
@@ -156,3 +161,53 @@ def test_a_run_cut_into_learners_prints_each_learners_phase_and_steps(tmp_path):
     assert progress_line(study, [0, 1, 2]) == (
         "jaxlander: learners 0/3 training, 12,345 env steps per agent; 1/3 starting, 0 env steps per agent; "
         "2/3 compiling jit(_step), 0 env steps per agent")
+
+
+def test_a_one_learner_run_keeps_its_plan_at_its_first_checkpoint_for_its_resume(tmp_path):
+    chosen = decide(2, 1, 16, requested=1)  # --learners 1: a resume, which takes no --learners, could not say so
+    keep = study_learners.KeepPlan(tmp_path, chosen)
+    summary = {"wall_s": 1.0, "agents": []}
+    assert study_learners.record_resumed(tmp_path, dict(summary)) == summary  # nothing kept yet: as it was
+    keep.on_checkpoint(None, tmp_path / "checkpoints" / "ckpt-000000000100")
+    kept = tmp_path / study_learners.PLAN_FILE
+    assert json.loads(kept.read_text()) == chosen.describe()
+    kept.write_text("{}")
+    keep.on_checkpoint(None, tmp_path / "checkpoints" / "ckpt-000000000200")
+    assert kept.read_text() == "{}"  # written once, at the first
+    kept.write_text(json.dumps(chosen.describe()))
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    resumed = study_learners.record_resumed(tmp_path, dict(summary))
+    assert resumed == {**summary, "placement": chosen.describe()}
+    assert json.loads((tmp_path / "summary.json").read_text()) == resumed
+    assert resumed["placement"]["why"] == "--learners 1" and resumed["placement"]["cores"] == 16
+
+
+KEPT = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
+                     seeds=(0, 1), total_steps=600, log_every=150)
+
+
+@pytest.mark.slow
+def test_a_one_learner_run_resumed_has_the_plan_and_results_of_the_run_never_stopped(tmp_path):
+    """study.train of one learner (with KeepPlan) gives the results of jaxlander.train; stopped after
+    its middle checkpoint (a copy without its summary and later checkpoints, as test_resume.py
+    rewinds) and resumed, its summary.json records the plan of the run never stopped."""
+    every = Execution(checkpoint_every=150, keep_checkpoints=10)
+    full = study_learners.train(KEPT, out=tmp_path / "full", learners=1, execution=every)
+    plain = train_run(KEPT, out=tmp_path / "plain", execution=every)
+    for name in ("episodes.csv", "metrics.csv"):
+        assert rows(tmp_path / "full" / name) == rows(tmp_path / "plain" / name), name  # the callback changes nothing
+    assert [a["eval_mean"] for a in full["agents"]] == [a["eval_mean"] for a in plain.summary["agents"]]
+    assert full["placement"]["why"] == "--learners 1"
+    copy = tmp_path / "copy"
+    shutil.copytree(tmp_path / "full", copy)
+    (copy / "summary.json").unlink()
+    for ckpt in checkpoint.checkpoints(copy):
+        if int(ckpt.name.split("-")[1]) > 300:
+            shutil.rmtree(ckpt)
+    result = resume(copy)
+    assert "placement" not in result.summary  # jaxlander.resume knows no plan; the CLI's resume adds it:
+    study_learners.record_resumed(copy, result.summary)
+    saved = json.loads((copy / "summary.json").read_text())
+    assert result.summary["placement"] == saved["placement"] == full["placement"]
+    for name in ("episodes.csv", "metrics.csv"):
+        assert rows(copy / name) == rows(tmp_path / "full" / name), name

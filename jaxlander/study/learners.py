@@ -9,7 +9,10 @@ A run of K > 1 learners is a study of K shards whose study.json records the plan
 "placement"); its merged episodes.csv, metrics.csv, evals.csv and summary.json have a single
 run's format, so `evaluate`, `plot`, `export` and `--resume` (each learner bitwise from its own
 newest checkpoint) read it as one run, and its lock is the study's. A run of one learner is
-`jaxlander.train`'s, with the plan added to its summary.json.
+`jaxlander.train`'s, with the plan added to its summary.json; it also keeps the plan in
+RUN_DIR/placement.json from its first checkpoint on (KeepPlan), so that a resume of it (from a
+checkpoint) records the same plan (record_resumed) where the plan of the resuming machine and
+flags could differ (its cores, or --learners 1, which a resume does not take).
 
 Here, above the façade, because it launches processes (study/local.py, with its retries and the
 stall watchdog); api/ cannot import study/.
@@ -18,15 +21,19 @@ stall watchdog); api/ cannot import study/.
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from jaxlander.api.training import train as train_run
 from jaxlander.config import Config, Execution, members
+from jaxlander.runtime.callbacks import Callback
 from jaxlander.runtime.runlog import write_summary
 from jaxlander.study.control import run as run_study
 from jaxlander.system import cores
 from jaxlander.system.learners import LearnerPlan, decide
 from jaxlander.system.placement import backend
+
+PLAN_FILE = "placement.json"  # a one-learner run's plan, for the summary.json of a resume
 
 
 def single_because(config: Config, execution: Execution = Execution()) -> str | None:
@@ -59,12 +66,39 @@ def run(config: Config, learner_plan: LearnerPlan, out, execution: Execution = E
                      placement=learner_plan.describe(), **launch)
 
 
+class KeepPlan(Callback):
+    """A one-learner run's callback: its plan written to RUN_DIR/placement.json at its first
+    checkpoint (a resume starts from one), for record_resumed."""
+
+    def __init__(self, out, learner_plan: LearnerPlan):
+        self.path, self.placement, self.kept = Path(out) / PLAN_FILE, learner_plan.describe(), False
+
+    def on_checkpoint(self, run, path) -> None:
+        if not self.kept:
+            tmp = self.path.with_name(f".{PLAN_FILE}.tmp")
+            tmp.write_text(json.dumps(self.placement, indent=2) + "\n")
+            os.replace(tmp, self.path)  # whole or not at all
+            self.kept = True
+
+
 def record(out, learner_plan: LearnerPlan, summary: dict) -> dict:
     """Add the plan to a one-learner run's summary (and its RUN_DIR/summary.json)."""
-    summary["placement"] = learner_plan.describe()
+    return _add_placement(out, learner_plan.describe(), summary)
+
+
+def record_resumed(out, summary: dict) -> dict:
+    """Add the plan that a resumed one-learner run kept (KeepPlan) to its summary (and its
+    RUN_DIR/summary.json), as `record` does for a run never stopped; one that kept none (a run of
+    `jaxlander.train`, or one stopped before its first checkpoint) is left as it is."""
+    path = Path(out) / PLAN_FILE
+    return _add_placement(out, json.loads(path.read_text()), summary) if path.exists() else summary
+
+
+def _add_placement(out, placement: dict, summary: dict) -> dict:
+    summary["placement"] = placement
     path = Path(out) / "summary.json"
     if path.exists():  # rewritten atomically, as the run wrote it, plus the plan
-        write_summary(Path(out), {**json.loads(path.read_text()), "placement": summary["placement"]})
+        write_summary(Path(out), {**json.loads(path.read_text()), "placement": placement})
     return summary
 
 
@@ -76,8 +110,10 @@ def train(config: Config, out=None, learners: int | None = None, execution: Exec
     chosen = plan(config, execution, learners)
     if chosen.learners > 1:
         return run(config, chosen, out, execution, **launch)
-    result = train_run(config, out=out, execution=execution)
-    return record(out, chosen, dict(result.summary)) if out is not None else dict(result.summary)
+    if out is None:
+        return dict(train_run(config, execution=execution).summary)
+    result = train_run(config, out=out, execution=execution, callbacks=[KeepPlan(out, chosen)])
+    return record(out, chosen, dict(result.summary))
 
 
 def placement_of(out) -> dict | None:
