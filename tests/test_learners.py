@@ -211,3 +211,32 @@ def test_a_one_learner_run_resumed_has_the_plan_and_results_of_the_run_never_sto
     assert result.summary["placement"] == saved["placement"] == full["placement"]
     for name in ("episodes.csv", "metrics.csv"):
         assert rows(copy / name) == rows(tmp_path / "full" / name), name
+
+
+@pytest.mark.slow
+def test_the_cli_resumes_a_one_learner_run_with_the_plan_of_the_run_never_stopped(tmp_path):
+    """`jaxlander train --learners 1`, stopped after its middle checkpoint (rewound as test_resume.py
+    does) and continued with `jaxlander train --resume`: its summary.json has the uninterrupted
+    run's "placement" ("--learners 1" included, a flag the resume does not take) and its results."""
+    full, copy = tmp_path / "full", tmp_path / "copy"
+    args = ["train", "--env-id", "CartPole-v1", "--preset", "report", "--seeds", "0", "1", "--total-steps", "600",
+            "--buffer-size", "2000", "--learning-starts", "100", "--batch-size", "32", "--hidden", "16",
+            "--log-every", "150", "--checkpoint-every", "150", "--keep-checkpoints", "10", "--eval-episodes", "2",
+            "--learners", "1", "--no-progress", "--out", str(full)]
+    p = subprocess.run([sys.executable, "-m", "jaxlander.cli", *args], capture_output=True, text=True, timeout=600,
+                       env=cli_env())
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert json.loads((full / study_learners.PLAN_FILE).read_text()) == json.loads(
+        (full / "summary.json").read_text())["placement"]
+    shutil.copytree(full, copy)
+    (copy / "summary.json").unlink()
+    for ckpt in checkpoint.checkpoints(copy):
+        if int(ckpt.name.split("-")[1]) > 300:
+            shutil.rmtree(ckpt)
+    p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", "--resume", str(copy), "--no-progress"],
+                       capture_output=True, text=True, timeout=600, env=cli_env())
+    assert p.returncode == 0, p.stdout + p.stderr
+    want = json.loads((full / "summary.json").read_text())["placement"]
+    assert json.loads((copy / "summary.json").read_text())["placement"] == want and want["why"] == "--learners 1"
+    for name in ("episodes.csv", "metrics.csv"):
+        assert rows(copy / name) == rows(full / name), name

@@ -69,6 +69,7 @@ def train(ns) -> int:
             result = resume(ns.resume, check=lambda config: check_same_config(ns, config),
                             callbacks=_videos(ns, saved, ns.resume),
                             execution=execution.replace(track=tracking_from_args(ns, ns.resume)))
+        learners.record_resumed(ns.resume, result.summary)  # the plan it kept at its first checkpoint
         out = ns.resume
     else:
         config = config_from_args(ns)
@@ -85,7 +86,8 @@ def train(ns) -> int:
             print_summary(out, learners.run(config, plan, out, execution=execution))
             return 0
         with out_of_memory_is_one_line(out, config):
-            result = train_run(config, out=out, callbacks=_videos(ns, config, out), execution=execution)
+            result = train_run(config, out=out, callbacks=[*_videos(ns, config, out), learners.KeepPlan(out, plan)],
+                               execution=execution)
         learners.record(out, plan, result.summary)
     print_summary(out, result.summary)
     return 0
