@@ -95,6 +95,24 @@ def test_group_trials_without_a_shape_field_is_one_line(tmp_path, capsys):
     assert [f.name for f in (tmp_path / "v").iterdir()] == ["notes.txt"]
 
 
+@pytest.mark.parametrize("argv, words", [
+    (["evaluate", "{d}"], "evaluate one of them"),
+    (["export", "{d}", "{d}/x"], "export one of them"),
+    (["train", "--resume", "{d}"], "jaxlander tune --resume continues the tune"),
+])
+def test_a_command_that_needs_one_run_names_the_groups_of_a_tune(tmp_path, capsys, argv, words):
+    d = tmp_path / "t"
+    for name in ("group-000", "group-001"):
+        (d / name).mkdir(parents=True)
+        (d / name / "config.json").write_text(json.dumps(base().to_dict()))
+    (d / "tune.json").write_text("{}")
+    code = cli.main([a.format(d=d) for a in argv])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1, err
+    assert f"{d} is a tune of 2 shape groups, each a run (group-000, group-001)" in err and words in err, err
+    assert not (d / "x").exists()
+
+
 # ---- whole tunes ---------------------------------------------------------------------------------
 SPACE = ('[lr]\ntype = "log_uniform"\nlow = 1e-4\nhigh = 3e-3\n'
          '[hidden]\ntype = "categorical"\nchoices = [[16, 16], [32]]\n'

@@ -16,18 +16,13 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxlander.runtime.rundir import shape_groups
+
 
 def runs_of(paths) -> list:
     """The run directories `paths` name: a tune directory of shape groups (jaxlander tune with
     shape fields) stands for its group-<j> runs, in order; any other path for itself."""
-    runs = []
-    for path in map(Path, paths):
-        groups = sorted(path.glob("group-[0-9][0-9][0-9]")) if (path / "tune.json").is_file() else []
-        if groups:
-            runs.extend(g for g in groups if (g / "config.json").is_file())
-        else:
-            runs.append(path)
-    return runs
+    return [run for path in map(Path, paths) for run in (shape_groups(path) or [path])]
 
 
 def moving_average(x: np.ndarray, window: int = 100) -> np.ndarray:

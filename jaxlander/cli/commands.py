@@ -40,7 +40,7 @@ from jaxlander.config.files import to_toml
 from jaxlander.errors import UsageError
 from jaxlander.runtime import shards
 from jaxlander.runtime.rollout import evaluate_policies, record_video, summarize
-from jaxlander.runtime.rundir import check_creatable, refuse_existing
+from jaxlander.runtime.rundir import check_creatable, refuse_existing, refuse_shape_groups
 from jaxlander.runtime.runlog import print_summary
 from jaxlander.study import learners
 from jaxlander.system import placement
@@ -59,6 +59,7 @@ def train(ns) -> int:
     if ns.resume is not None:
         if ns.out is not None:
             raise UsageError("--resume continues RUN_DIR in place; do not give --out with it")
+        refuse_shape_groups(ns.resume, "jaxlander tune --resume continues the tune; train --resume continues")
         if ns.learners is not None:
             raise UsageError("--resume continues RUN_DIR with its own learners; do not give --learners with it")
         if ns.config is not None or ns.print_config:
@@ -163,6 +164,7 @@ def evaluate(ns) -> int:
         raise UsageError(f"--episodes must be >= 1, got {ns.episodes}")
     if not 0.0 <= ns.epsilon <= 1.0:
         raise UsageError(f"--epsilon must be in [0, 1], got {ns.epsilon}")
+    refuse_shape_groups(ns.run_dir, "evaluate")
     apply_compile_cache(not ns.no_compile_cache)
     policies = load_policies(Path(ns.run_dir), ns.params)
     returns = evaluate_policies(policies, ns.episodes, seed=ns.seed, epsilon=ns.epsilon)
@@ -178,6 +180,7 @@ def evaluate(ns) -> int:
 
 def export(ns) -> int:
     """`jaxlander export RUN_DIR OUT`: prints OUT."""
+    refuse_shape_groups(ns.run_dir, "export")
     command = f"jaxlander export {shlex.quote(ns.run_dir)} {shlex.quote(ns.out)} --agent {ns.agent}" + (
         f" --params {ns.params}" if ns.params else "")
     print(export_agent(ns.run_dir, ns.out, ns.agent, ns.params, command=command))

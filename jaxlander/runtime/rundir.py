@@ -84,6 +84,24 @@ def _try_lock(fd: int, run_dir: Path) -> bool:
     return True
 
 
+def shape_groups(path) -> list:
+    """The runs of a tune of shape groups in `path` (TUNE_DIR/group-<j>, api/tune.py), in order;
+    [] for any other directory."""
+    path = Path(path)
+    if not (path / "tune.json").is_file():
+        return []
+    return [g for g in sorted(path.glob("group-[0-9][0-9][0-9]")) if (g / "config.json").is_file()]
+
+
+def refuse_shape_groups(path, what: str) -> None:
+    """One line for a command given a tune of shape groups where it needs one run."""
+    groups = shape_groups(path)
+    if groups:
+        names = ", ".join(g.name for g in groups[:3]) + (", ..." if len(groups) > 3 else "")
+        raise UsageError(f"{path} is a tune of {len(groups)} shape groups, each a run ({names}); {what} one of them, "
+                         f"e.g. {groups[0]}")
+
+
 def check_creatable(out: Path) -> None:
     """Refuse an --out that cannot be created or written, before anything starts. Train makes the
     directory; this only makes and removes a probe in its nearest existing ancestor (permission
