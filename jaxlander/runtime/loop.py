@@ -29,7 +29,7 @@ from jaxlander.envs import workerpool
 from jaxlander.envs.vector import EnvSpec, failed_sub_env, make_vector_env, snapshot
 from jaxlander.errors import Interrupted, TrainingError, warn
 from jaxlander.learn.agent import AgentState, make_agent
-from jaxlander.population.vmapped import Population, member
+from jaxlander.population.vmapped import Population
 from jaxlander.runtime import checkpoint, tracking
 from jaxlander.runtime.callbacks import EpisodeView, RunView, notify
 from jaxlander.runtime.evaluation import Evaluation
@@ -38,6 +38,7 @@ from jaxlander.runtime.records import AgentRecord, StopRules, account, freeze, s
 from jaxlander.runtime.runlog import CsvSink, ProgressBar, RunLog, write_summary
 from jaxlander.runtime.schedule import Clock, Schedule
 from jaxlander.runtime.slots import EnvStep, Slots
+from jaxlander.runtime.tuning import Tuning
 from jaxlander.system.placement import split_threads
 
 # Every agent is evaluated on the same seeded episodes, whatever population it trained in.
@@ -84,8 +85,7 @@ class _Run:
         self.config, self.execution, self.spec, self.run_dir = config, execution, spec, run_dir  # execution: resolved
         self.agent_configs, self.columns = members(config), varied(config)
         self.num_agents, self.n = len(self.agent_configs), config.num_envs
-        # trials (api/tune.py's Trials, or None): each agent's config is decided as it starts (see _configure)
-        self.trials = trials
+        # trials (api/trials.py's Trials, or None): each agent's config is decided as it starts (runtime/tuning.py)
         program = trials.program(config) if trials is not None else config  # the choices it compiles in
         self.population = Population(make_agent(program, spec.obs_dim, spec.num_actions), self.num_agents,
                                      devices=execution.devices)
@@ -103,8 +103,7 @@ class _Run:
         self.heartbeat = heartbeat if heartbeat is not None else Heartbeat(None)  # None: beats go nowhere
         self.evals = Evaluation(config, self.population, spec, self.records, self.agent_configs, warn,
                                 self.heartbeat)
-        if trials is not None:
-            self.evals.on_score = self._scored
+        self.tuning = Tuning(self, trials) if trials is not None else None
 
     def _make_envs(self, num_envs: int):
         with self.heartbeat.during("starting"):  # env workers spawn (seconds each under load): a blocking phase
@@ -121,15 +120,15 @@ class _Run:
         c = self.config
         k = min(c.max_live, self.num_agents) if c.max_live else self.num_agents
         envs = self._make_envs(k * self.n)
-        for g in range(k if self.trials is not None else 0):
-            self._configure(g)
+        for g in range(k if self.tuning is not None else 0):
+            self.tuning.configure(g)
         self.clock.restart()
         self.slots = Slots.fresh(self.population, self.agent_configs, k, envs, self.n, c.eps_start)
         self.schedule.waiting = list(range(k, self.num_agents))  # --max-live: they start as slots free
         sink = CsvSink(self.run_dir, self.columns, evals=c.eval_every > 0) if self.run_dir is not None else None
         self.log = RunLog(sink, self.columns,
                           tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, resumed=False))
-        if self.trials is not None and self.schedule.waiting and not self._active().all():
+        if self.tuning is not None and self.schedule.waiting and not self._active().all():
             self._start_waiting()  # a trial that failed at its ask leaves its slot to the next
 
     def restore(self, loaded: checkpoint.Loaded) -> None:
@@ -139,9 +138,8 @@ class _Run:
         self.schedule.restore(h, [g for g in range(self.num_agents) if g not in h.live and self.records[g].active])
         self.clock.wall_before, self.clock.compile_s, self.finished = h.wall_s, h.compile_s, h.finished
         self.evals.restore(h.arrays)
-        if self.trials is not None:
-            for g, cfg in self.trials.restore(h.trials, self.agent_configs).items():
-                self._set_config(g, cfg)
+        if self.tuning is not None:
+            self.tuning.restore(h.trials)
         envs = self._make_envs(len(h.live) * self.n)
         self.clock.restart()
         self.slots, same = Slots.restore(self.population, h.live, envs, loaded.state, h.arrays, h.envs, self.n)
@@ -159,7 +157,7 @@ class _Run:
             records=[r.to_json() for r in self.records], **self.schedule.to_host(), wall_s=self.clock.wall(),
             compile_s=self.clock.compile_s, finished=finished, live=list(self.slots.index), logs=self.log.offsets(),
             envs=snapshot(self.slots.envs), arrays={**self.slots.host_arrays(), **self.evals.host_arrays()},
-            trials=self.trials.host_state() if self.trials is not None else None)
+            trials=self.tuning.host_state() if self.tuning is not None else None)
         with self.heartbeat.during("checkpointing"):
             path = checkpoint.save_run(self.run_dir, self.slots.state_of_all(), self.config, self.spec, host,
                                        keep=self.execution.keep_checkpoints, warn=warn, progress=self.heartbeat.beat)
@@ -213,13 +211,13 @@ class _Run:
                 _freeze(self, int(p), "non-finite loss; the step was discarded")
             self._log(events, out, active, rate, wall)
             self.evals.after_step(s, step.reward, out, active, self.log, wall)
-            if self.trials is not None:
-                self._tell_stopped()
+            if self.tuning is not None:
+                self.tuning.tell_stopped()
             self._schedule()
             self._checkpoint_if_due()
             beat.beat(self.schedule.slot_steps)  # a clock check; a write at most once a second
-        if self.trials is not None:
-            self._tell_stopped()
+        if self.tuning is not None:
+            self.tuning.tell_stopped()
         self.clock.stop()
 
     def _active(self) -> np.ndarray:
@@ -292,8 +290,8 @@ class _Run:
     def _start_waiting(self) -> None:
         """Start the next waiting agents in the slots of stopped ones, each as it would start alone."""
         wall = self.clock.wall()
-        if self.trials is not None:
-            self._tell_stopped()  # before a slot's stopped agent leaves it
+        if self.tuning is not None:
+            self.tuning.tell_stopped()  # before a slot's stopped agent leaves it
         for p in np.flatnonzero(~self._active()):
             g = self._next_waiting()
             if g is None:
@@ -305,40 +303,9 @@ class _Run:
         """The next waiting agent that starts (a trial whose params break a rule is failed and passed)."""
         while self.schedule.waiting:
             g = self.schedule.waiting.pop(0)
-            if self.trials is None or self._configure(g):
+            if self.tuning is None or self.tuning.configure(g):
                 return g
         return None
-
-    # ---- trials (jaxlander tune): an agent's config decided as it starts, its scores reported ----
-    def _configure(self, g: int) -> bool:
-        """Agent `g` about to start: its config from the trials (an Optuna ask, or the trial a
-        killed run had asked), its initial state made from it in place of the parked one. False:
-        the trial failed at its ask (its params break a rule), and the agent never trains."""
-        cfg = self.trials.config_for(g, self.agent_configs[g])
-        if cfg is None:
-            self.records[g].active = False
-            return False
-        self._set_config(g, cfg)
-        if self.slots is not None:  # at the start, Slots.fresh makes the first states from agent_configs
-            self.slots.parked[g] = member(self.population.init_members([cfg]), 0)
-        return True
-
-    def _set_config(self, g: int, cfg: Config) -> None:
-        self.agent_configs[g] = self.records[g].config = cfg
-        self.evals.set_gamma(g, cfg.gamma)
-
-    def _scored(self, rec: AgentRecord, score: float, wall: float) -> None:
-        """An evaluation of agent `rec` scored `score`: reported; a pruned trial stops here (one
-        that this evaluation solved, --solved-by eval, has stopped already and is not pruned)."""
-        if self.trials.report(rec, score, rec.active, wall):
-            rec.active = False
-
-    def _tell_stopped(self) -> None:
-        """Tell the trials of the slots' agents that stopped since the last call their result."""
-        for g in self.slots.index:
-            rec = self.records[g]
-            if not rec.active:
-                self.trials.finished(rec, self.clock.wall())
 
     def _checkpoint_if_due(self) -> None:
         due = self.schedule.slot_steps >= self.schedule.next_checkpoint  # cheap test first
