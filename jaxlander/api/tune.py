@@ -4,7 +4,7 @@ A tune of N trials is a run of N agents under --max-live K (runtime/loop.py): K 
 once, and each agent's per-agent hyperparameters are decided when a slot frees and it starts, by
 an Optuna ask (api/trials.py: the hook, its pruning and its exact resume). Agent g is trial g, its
 seed the base seed + g. The tune directory is the run's directory, plus optuna.db, tune.json and
-the outputs (trials.csv, best.toml, the plots), so `plot`, `evaluate`, `export` and TensorBoard
+the outputs (trials.csv, best.toml, the plots: api/tune_report.py), so `plot`, `evaluate`, `export` and TensorBoard
 read it as a run.
 
 A space that searches a field of the program's shapes (config.space.SHAPE_FIELDS: hidden sizes,
@@ -27,7 +27,6 @@ and the next trial opens the group instead; failed trials count against N, as in
 from __future__ import annotations
 
 import contextlib
-import csv
 import json
 import os
 import shutil
@@ -36,8 +35,8 @@ from typing import NamedTuple
 
 from jaxlander.api.training import resume, train
 from jaxlander.api.trials import STUDY_NAME, Trials, _optuna, distribution, make_sampler, open_study
-from jaxlander.config import Config, ConfigError, Execution, members, validate
-from jaxlander.config.files import to_toml
+from jaxlander.api.tune_report import write_outputs
+from jaxlander.config import Config, ConfigError, Execution, validate
 from jaxlander.config.space import PRUNERS, SAMPLERS, Param, config_values, parse_space, read_space, space_dict
 from jaxlander.errors import AlreadyFinished
 from jaxlander.runtime import rundir
@@ -176,7 +175,7 @@ def _run_groups(out: Path, meta: dict, params: tuple, base: Config, execution: E
             else:  # not started, or killed before its run directory held its config: nothing is kept
                 shutil.rmtree(gdir, ignore_errors=True)
                 train(group.config, out=gdir, execution=execution, trials=hook)
-        write_outputs(out, study, base, params, meta)
+        write_outputs(out, study, base, params, list(_groups(study, meta, params, base, ask=False)))
     return study
 
 
@@ -256,81 +255,3 @@ def _finish(out: Path, hook: Trials, config: Config, result):
     study = hook.open()
     write_outputs(out, study, config, hook.space)
     return study
-
-
-def best_config(config: Config, trial, params: tuple = (), groups: list = ()) -> Config:
-    """The config of `trial` (a FrozenTrial of the tune of `config`) as one run: its seed, its
-    params. groups: a shape-grouped tune's groups (`config` is then its base)."""
-    group = next((g for g in groups if g.offset <= trial.number < g.offset + g.size), None)
-    member = members(config)[trial.number] if group is None else members(group.config)[trial.number - group.offset]
-    return validate(member.replace(**config_values(params, trial.params), max_live=0))
-
-
-def write_outputs(out: Path, study, config: Config, params: tuple = (), meta: dict | None = None) -> None:
-    """trials.csv, best.toml and the plots, all from the storage (so a resume writes them again).
-    meta: a shape-grouped tune's tune.json (`config` is then its base)."""
-    optuna = _optuna()
-    trials = study.get_trials(deepcopy=False)
-    groups = list(_groups(study, meta, params, config, ask=False)) if meta and meta.get("group_trials") else []
-    names = list(dict.fromkeys(k for t in trials for k in t.params))
-    extra = [k for k in ("run", "error") if any(k in t.user_attrs for t in trials)]  # shape groups' columns
-    tmp = out / ".trials.csv.tmp"
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["trial", "state", "score", *names, "seed", "env_steps", "best_eval_env_steps", "wall_s",
-                    "evaluations", *extra])
-        for t in trials:
-            a = t.user_attrs
-            w.writerow([t.number, t.state.name, "" if t.value is None else repr(t.value),
-                        *[t.params.get(n, "") for n in names], a.get("seed", config.seeds[0] + t.number),
-                        a.get("env_steps", ""), a.get("best_eval_env_steps", "") or "", a.get("wall_s", ""),
-                        len(t.intermediate_values), *[a.get(k, "") for k in extra]])
-    os.replace(tmp, out / "trials.csv")
-    done = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
-    if done:
-        best = study.best_trial
-        text = (f"# the best trial of the tune in {out} (trial {best.number}, score {best.value:.6g});\n"
-                f"# run it with: jaxlander train --config best.toml\n" + to_toml(best_config(config, best, params,
-                                                                                          groups)))
-        (out / "best.toml").write_text(text)
-    _plots(out, study, len(done))
-
-
-def _plots(out: Path, study, completed: int) -> None:
-    """Optuna's optimization history and parameter importances (PED-ANOVA: no scikit-learn), as PNGs."""
-    optuna = _optuna()
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    vis = optuna.visualization.matplotlib
-    if completed >= 1:
-        ax = vis.plot_optimization_history(study)
-        ax.figure.savefig(out / "optimization_history.png", dpi=100, bbox_inches="tight")
-        plt.close(ax.figure)
-    if completed >= 2 and len(study.best_trial.params) >= 1:
-        try:
-            ev = optuna.importance.PedAnovaImportanceEvaluator()
-            ax = vis.plot_param_importances(study, evaluator=ev)
-            ax.figure.savefig(out / "param_importances.png", dpi=100, bbox_inches="tight")
-            plt.close(ax.figure)
-        except (ValueError, RuntimeError, ZeroDivisionError) as exc:  # too few distinct trials, say
-            (out / "param_importances.txt").write_text(f"no importances: {exc}\n")
-
-
-def describe_best(out: Path, study) -> str:
-    """One paragraph for the CLI's end: trials by state, the best trial and its params."""
-    optuna = _optuna()
-    trials = study.get_trials(deepcopy=False)
-    counts = {s.name.lower(): sum(t.state == s for t in trials) for s in optuna.trial.TrialState}
-    parts = ", ".join(f"{n} {k}" for k, n in counts.items() if n)
-    lines = [f"{out}: {len(trials)} trials ({parts})"]
-    if any(t.state == optuna.trial.TrialState.COMPLETE for t in trials):
-        b = study.best_trial
-        lines.append(f"best: trial {b.number}, score {b.value:.2f}, " +
-                     ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in b.params.items()))
-        run = out / b.user_attrs["run"] if b.user_attrs.get("run") else out
-        lines.append(f"train it: jaxlander train --config {out / 'best.toml'}; its params: jaxlander export {run} "
-                     f"OUT --agent {b.user_attrs.get('agent', b.number)}")
-    return "\n".join(lines)

@@ -23,6 +23,7 @@ from jaxlander.api.plot import plot_runs, runs_of
 from jaxlander.api.trained import load_policies
 from jaxlander.api.training import out_of_memory_is_one_line, resume
 from jaxlander.api.training import train as train_run
+from jaxlander.api.tune_report import describe_best
 from jaxlander.api.video import DEFAULT_EVERY, VideoRecorder
 from jaxlander.cli.args import (
     check_same_config,
@@ -218,7 +219,7 @@ def tune(ns) -> int:
             study = tuning.tune(config, ns.space, trials=16 if ns.trials is None else ns.trials,
                                 max_live=config.max_live, out=out, storage=ns.storage, sampler=ns.sampler, pruner=ns.pruner,
                                 startup_trials=ns.startup_trials, execution=execution, group_trials=ns.group_trials)
-    print(tuning.describe_best(Path(out), study))
+    print(describe_best(Path(out), study))
     return 0
 
 
