@@ -113,6 +113,21 @@ def test_a_command_that_needs_one_run_names_the_groups_of_a_tune(tmp_path, capsy
     assert not (d / "x").exists()
 
 
+def test_a_second_writer_to_a_grouped_tune_is_refused(tmp_path, capsys):
+    """The tune directory of shape groups is locked for the whole tune, as a run directory is."""
+    from jaxlander.runtime import rundir
+
+    d = tmp_path / "t"
+    d.mkdir()
+    meta = {**meta_of(f"sqlite:///{d / 'optuna.db'}"), "space": SHAPES, "base": base().to_dict()}
+    (d / "tune.json").write_text(json.dumps(meta))
+    with rundir.run_lock(d):
+        code = cli.main(["tune", "--resume", d, "--no-pin-cpu"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and "is training in it (one writer per run directory)" in err, err
+    assert not (d / "optuna.db").exists() and not list(d.glob("group-*"))
+
+
 # ---- whole tunes ---------------------------------------------------------------------------------
 SPACE = ('[lr]\ntype = "log_uniform"\nlow = 1e-4\nhigh = 3e-3\n'
          '[hidden]\ntype = "categorical"\nchoices = [[16, 16], [32]]\n'
