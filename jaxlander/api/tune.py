@@ -4,8 +4,8 @@ A tune of N trials is a run of N agents under --max-live K (runtime/loop.py): K 
 once, and each agent's per-agent hyperparameters are decided when a slot frees and it starts, by
 an Optuna ask (api/trials.py: the hook, its pruning and its exact resume). Agent g is trial g, its
 seed the base seed + g. The tune directory is the run's directory, plus optuna.db, tune.json and
-the outputs (trials.csv, best.toml, the plots: api/tune_report.py), so `plot`, `evaluate`, `export` and TensorBoard
-read it as a run.
+the outputs (trials.csv, best.toml, the plots: api/tune_report.py), so `plot`, `evaluate`,
+`export` and TensorBoard read it as a run.
 
 A space that searches a field of the program's shapes (config.space.SHAPE_FIELDS: hidden sizes,
 batch size, buffer size, number of envs, ...) runs as shape groups, one after the other: group j
@@ -19,8 +19,8 @@ population already uses the machine's cores (one program on a 2-core CPU; wider 
 processes, study/learners.py), so side-by-side groups would share the same cores and finish no
 sooner; (3) exact resume stays the run's own: the groups before the kill are finished runs, the
 one at the kill resumes from its checkpoint, and each group's shape is read back from its first
-trial in the storage. A group whose shape breaks a rule of the config (batch size above
---learning-starts, say) fails its first trial (FAIL, with the reason as its user attr "error"),
+trial in the storage. A group whose shape breaks a rule of the config (a batch size above the
+buffer size, say) fails its first trial (FAIL, with the reason as its user attr "error"),
 and the next trial opens the group instead; failed trials count against N, as in Optuna.
 """
 
