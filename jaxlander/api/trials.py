@@ -88,7 +88,10 @@ def make_sampler(name: str, seed: int, number: int, startup_trials: int, fixed: 
     params (Optuna's values) every draw keeps, as a shape group's."""
     s = _optuna().samplers
     seed = (seed * 1_000_003 + number) % 2**32
-    sampler = s.RandomSampler(seed=seed) if name == "random" else s.TPESampler(seed=seed, n_startup_trials=startup_trials)
+    if name == "random":
+        sampler = s.RandomSampler(seed=seed)
+    else:
+        sampler = s.TPESampler(seed=seed, n_startup_trials=startup_trials)
     return s.PartialFixedSampler(fixed, sampler) if fixed else sampler
 
 

@@ -81,7 +81,8 @@ def tune(base: Config, space, trials: int, max_live: int | None = None, out=None
             raise ConfigError(f"--storage {storage} already holds study {STUDY_NAME!r} with trials; continue it "
                               f"with --resume {out}, or give another storage")
     meta = {"space": space_dict(params), "trials": trials, "max_live": k, "storage": url,
-            "storage_given": bool(storage), "sampler": sampler, "pruner": pruner, "startup_trials": startup_trials, "seed": s0,
+            "storage_given": bool(storage), "sampler": sampler, "pruner": pruner, "startup_trials": startup_trials,
+            "seed": s0,
             "optuna": optuna.__version__}
     if shaped:
         meta.update(group_trials=group_trials or k, base=base.to_dict())

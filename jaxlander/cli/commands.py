@@ -217,8 +217,9 @@ def tune(ns) -> int:
         refuse_existing(out)
         with out_of_memory_is_one_line(out, config):
             study = tuning.tune(config, ns.space, trials=16 if ns.trials is None else ns.trials,
-                                max_live=config.max_live, out=out, storage=ns.storage, sampler=ns.sampler, pruner=ns.pruner,
-                                startup_trials=ns.startup_trials, execution=execution, group_trials=ns.group_trials)
+                                max_live=config.max_live, out=out, storage=ns.storage, sampler=ns.sampler,
+                                pruner=ns.pruner, startup_trials=ns.startup_trials, execution=execution,
+                                group_trials=ns.group_trials)
     print(describe_best(Path(out), study))
     return 0
 
