@@ -10,7 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 # From the top down: a module may import its own subpackage and the layers below it, never above.
-LAYERS = ("cli", "study", "api", "runtime", "population", "learn", "replay", "system", "envs", "config", "errors")
+# (`__main__` is `python -m jaxlander`: the CLI's entry point, above it.)
+LAYERS = ("__main__", "cli", "study", "api", "runtime", "population", "learn", "replay", "system", "envs", "config", "errors")
 # The one place a module may import one of ours inside a function: the CLI, which must claim its
 # core and parse its flags before JAX is imported (system/placement.py says why).
 LOCAL_IMPORTS_ALLOWED = ("cli",)
