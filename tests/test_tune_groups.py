@@ -46,6 +46,12 @@ def test_a_hidden_choice_round_trips_through_optunas_storage():
     assert [p.shape for p in params] == [False, True, True, True]
 
 
+def test_an_unknown_field_lists_the_shape_fields_among_those_that_may_be_searched():
+    with pytest.raises(ConfigError, match="unknown field 'hiden'") as exc:
+        parse_space({"hiden": {"type": "categorical", "choices": [[64]]}}, base())
+    assert "lr" in str(exc.value) and "hidden" in str(exc.value) and "batch_size" in str(exc.value)
+
+
 def test_each_group_is_asked_at_its_shape_and_a_shape_that_breaks_a_rule_fails_its_trial(tmp_path):
     """Trial 0 is stored at batch 512 with a 256-row buffer (each valid alone, not together): it
     fails with the rule's words, trial 1 opens group 0 from the whole space, and the group's other

@@ -121,7 +121,7 @@ def parse_space(data: dict, base: Config, where: str = "--space") -> tuple:
         key = str(name).replace("-", "_")
         if key not in fields:
             raise ConfigError(f"{where}: unknown field {name!r}; the fields that may be searched are "
-                              f"{', '.join(VARIABLE_FIELDS)}")
+                              f"{', '.join(VARIABLE_FIELDS + SHAPE_FIELDS)}")
         if key not in VARIABLE_FIELDS and key not in SHAPE_FIELDS:
             raise ConfigError(f"{where}: {key} cannot be searched (it is shared by every agent of the population); "
                               f"tune once per value of it instead. The fields that may be searched are "
