@@ -62,6 +62,21 @@ def rows(path: Path) -> list:
     return sorted(found, key=lambda r: int(r["agent"]))
 
 
+def table(path: Path, *drop) -> list:
+    """A CSV's rows in the file's order, without the columns `drop`."""
+    with open(path, newline="") as f:
+        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
+
+
+def run_tune(args, fault=None, check=True):
+    """`jaxlander tune ARGS` in a child; `fault`: one of tests/faults.py's (kill-after-tell=1, say)."""
+    argv = [sys.executable, str(TESTS / "faults.py"), *([fault] if fault else []), "tune", *map(str, args)]
+    done = subprocess.run(argv, capture_output=True, text=True, env=cli_env(), timeout=900)
+    if check:
+        assert done.returncode == 0, done.stderr[-2000:]
+    return done
+
+
 def summary(path: Path) -> dict:
     s = json.loads(path.read_text())
     return {"env_steps": s["env_steps"], "varied": s["varied"], "precision": s["precision"],

@@ -1,7 +1,6 @@
 """jaxlander tune: the space's bad input (quick tier), a tune's outputs and its exact resume after
 kill -9 between an ask and its checkpoint, and between a tell and its checkpoint (slow tier)."""
 
-import csv
 import json
 import subprocess
 import sys
@@ -9,14 +8,13 @@ from pathlib import Path
 
 import optuna
 import pytest
-from study_support import cli_env
+from study_support import cli_env, run_tune, table
 
 from jaxlander import cli
 from jaxlander.config import ConfigError, preset
 from jaxlander.config.space import parse_space
 from jaxlander.runtime import checkpoint, rundir
 
-TESTS = Path(__file__).parent
 SPACE = '[lr]\ntype = "log_uniform"\nlow = 1e-4\nhigh = 3e-3\n[target_period]\ntype = "int"\nlow = 50\nhigh = 500\n'
 
 
@@ -119,24 +117,11 @@ TUNE = ["--env-id", "CartPole-v1", "--no-stop-when-solved", "--total-steps", "20
         "--trials", "5", "--max-live", "2", "--pruner", "halving", "--startup-trials", "2", "--no-progress"]
 
 
-def run_tune(args, fault=None, check=True):
-    argv = [sys.executable, str(TESTS / "faults.py"), *([fault] if fault else []), "tune", *map(str, args)]
-    done = subprocess.run(argv, capture_output=True, text=True, env=cli_env(), timeout=900)
-    if check:
-        assert done.returncode == 0, done.stderr[-2000:]
-    return done
-
-
-def rows(path: Path, *drop):
-    with open(path, newline="") as f:
-        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
-
-
 def assert_same_tune(a: Path, b: Path):
     """The trials (params, states, scores, env steps), episodes and evaluations are identical."""
-    assert rows(a / "trials.csv", "wall_s") == rows(b / "trials.csv", "wall_s")
-    assert rows(a / "episodes.csv", "wall_s") == rows(b / "episodes.csv", "wall_s")
-    assert rows(a / "evals.csv", "wall_s") == rows(b / "evals.csv", "wall_s")
+    assert table(a / "trials.csv", "wall_s") == table(b / "trials.csv", "wall_s")
+    assert table(a / "episodes.csv", "wall_s") == table(b / "episodes.csv", "wall_s")
+    assert table(a / "evals.csv", "wall_s") == table(b / "evals.csv", "wall_s")
 
 
 @pytest.fixture(scope="module")
@@ -148,7 +133,7 @@ def reference(tmp_path_factory):
 
 @pytest.mark.slow
 def test_a_tune_writes_its_outputs(reference, tmp_path):
-    trials = rows(reference / "trials.csv")
+    trials = table(reference / "trials.csv")
     assert [t["trial"] for t in trials] == ["0", "1", "2", "3", "4"]
     assert {t["state"] for t in trials} <= {"COMPLETE", "PRUNED"} and "PRUNED" in {t["state"] for t in trials}
     assert len({t["lr"] for t in trials}) == 5  # each trial its own params
@@ -236,14 +221,14 @@ def test_a_trial_whose_params_break_a_rule_fails_and_the_tune_goes_on(rule_refer
     """ε-min and ε-start drawn apart: a draw with ε-min above ε-start fails its trial (the rule in
     its error column, no env step trained) and its slot goes to the next trial; the others train.
     (The random sampler's draws are numpy's, the same on every CPU.)"""
-    trials = rows(rule_reference / "trials.csv")
+    trials = table(rule_reference / "trials.csv")
     assert len(trials) == 6
     failed = [t for t in trials if t["state"] == "FAIL"]
     assert failed and all(float(t["eps_min"]) > float(t["eps_start"]) for t in failed)
     assert all("cannot exceed --eps-start" in t["error"] and t["env_steps"] == "0" for t in failed)
     done = [t for t in trials if t["state"] == "COMPLETE"]
     assert done and all(float(t["eps_min"]) <= float(t["eps_start"]) and t["env_steps"] == "2000" for t in done)
-    episodes = rows(rule_reference / "episodes.csv")
+    episodes = table(rule_reference / "episodes.csv")
     assert {r["seed"] for r in episodes} == {t["seed"] for t in done}  # a failed trial's agent never stepped
 
 

@@ -2,15 +2,13 @@
 one after the other (api/tune.py). The planning of groups and their bad input in the quick tier;
 whole tunes, a kill -9 and its exact resume in the slow tier."""
 
-import csv
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import optuna
 import pytest
-from study_support import cli_env
+from study_support import cli_env, run_tune, table
 
 from jaxlander import cli
 from jaxlander.api import tune as tuning
@@ -18,7 +16,6 @@ from jaxlander.api.trials import Trials, open_study
 from jaxlander.config import ConfigError, preset
 from jaxlander.config.space import config_values, parse_space
 
-TESTS = Path(__file__).parent
 SHAPES = {"lr": {"type": "log_uniform", "low": 1e-4, "high": 3e-3},
           "hidden": {"type": "categorical", "choices": [[16, 16], [32]]},
           "batch_size": {"type": "categorical", "choices": [32, 512]},
@@ -144,19 +141,6 @@ TUNE = ["--env-id", "CartPole-v1", "--no-stop-when-solved", "--total-steps", "10
         "--max-live", "2", "--sampler", "random", "--pruner", "none", "--no-progress"]
 
 
-def run_tune(args, fault=None, check=True):
-    argv = [sys.executable, str(TESTS / "faults.py"), *([fault] if fault else []), "tune", *map(str, args)]
-    done = subprocess.run(argv, capture_output=True, text=True, env=cli_env(), timeout=900)
-    if check:
-        assert done.returncode == 0, done.stderr[-2000:]
-    return done
-
-
-def rows(path: Path, *drop):
-    with open(path, newline="") as f:
-        return [{k: v for k, v in r.items() if k not in drop} for r in csv.DictReader(f)]
-
-
 @pytest.fixture(scope="module")
 def grouped(tmp_path_factory):
     d = tmp_path_factory.mktemp("groups")
@@ -167,7 +151,7 @@ def grouped(tmp_path_factory):
 
 @pytest.mark.slow
 def test_trials_that_share_a_shape_train_as_one_population(grouped, tmp_path):
-    trials = rows(grouped / "trials.csv")
+    trials = table(grouped / "trials.csv")
     assert [t["run"] for t in trials] == ["group-000"] * 2 + ["group-001"] * 2 + ["group-002"]
     assert {t["state"] for t in trials} == {"COMPLETE"}
     for name in ("group-000", "group-001", "group-002"):
@@ -200,6 +184,6 @@ def test_a_grouped_tune_killed_in_its_second_group_resumes_exactly(grouped, tmp_
     assert killed.returncode == -9, killed.stderr[-2000:]
     assert (out / "group-000" / "summary.json").exists() and not (out / "group-001" / "summary.json").exists()
     run_tune(["--resume", out, "--no-progress"])
-    assert rows(out / "trials.csv", "wall_s") == rows(grouped / "trials.csv", "wall_s")
+    assert table(out / "trials.csv", "wall_s") == table(grouped / "trials.csv", "wall_s")
     for name in ("group-000", "group-001", "group-002"):
-        assert rows(out / name / "episodes.csv", "wall_s") == rows(grouped / name / "episodes.csv", "wall_s"), name
+        assert table(out / name / "episodes.csv", "wall_s") == table(grouped / name / "episodes.csv", "wall_s"), name
