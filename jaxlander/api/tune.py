@@ -166,10 +166,10 @@ def _run_groups(out: Path, meta: dict, params: tuple, base: Config, execution: E
         study = open_study(meta["storage"])
         for group in _groups(study, meta, params, base, ask=True):
             gdir = out / group.name
-            hook = Trials(out, params, meta["storage"], meta["seed"], meta["sampler"], meta["pruner"], group.config,
-                          meta["startup_trials"], offset=group.offset, fixed=group.shape, run=group.name)
             if (gdir / "summary.json").is_file():
                 continue  # a finished group: its trials are told
+            hook = Trials(out, params, meta["storage"], meta["seed"], meta["sampler"], meta["pruner"], group.config,
+                          meta["startup_trials"], offset=group.offset, fixed=group.shape, run=group.name)
             if (gdir / "config.json").is_file():
                 with contextlib.suppress(AlreadyFinished):
                     resume(gdir, execution=execution, trials=hook)
