@@ -57,17 +57,27 @@ def main():
     model.learn(total_timesteps=args.steps)
     wall = time.perf_counter() - t
     steps = int(model.num_timesteps)
-    print(json.dumps({
-        "env_steps": steps,
-        "wall_s": wall,
-        "env_steps_per_s": steps / wall,
-        "pinned": args.pin,
-        "affinity": sorted(os.sched_getaffinity(0)),
-        "settings": settings,
-        "versions": {"python": sys.version.split()[0], "jax": jax.__version__, "sbx": sbx.__version__,
-                     "stable_baselines3": stable_baselines3.__version__, "gymnasium": gym.__version__,
-                     "torch": torch.__version__},
-    }), flush=True)
+    print(
+        json.dumps(
+            {
+                "env_steps": steps,
+                "wall_s": wall,
+                "env_steps_per_s": steps / wall,
+                "pinned": args.pin,
+                "affinity": sorted(os.sched_getaffinity(0)),
+                "settings": settings,
+                "versions": {
+                    "python": sys.version.split()[0],
+                    "jax": jax.__version__,
+                    "sbx": sbx.__version__,
+                    "stable_baselines3": stable_baselines3.__version__,
+                    "gymnasium": gym.__version__,
+                    "torch": torch.__version__,
+                },
+            }
+        ),
+        flush=True,
+    )
 
 
 if __name__ == "__main__":

@@ -60,16 +60,25 @@ def main():
     finally:
         shutil.rmtree(root, ignore_errors=True)
     result = {
-        "machine": {"cpu": platform.processor() or platform.machine(), "python": platform.python_version(),
-                    "jax": jax.__version__},
-        "agents": args.agents, "buffer_size": config.buffer_size, "state_bytes": nbytes, "checkpoint_bytes": size,
-        "save_s": saves, "load_s": loads,
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+        },
+        "agents": args.agents,
+        "buffer_size": config.buffer_size,
+        "state_bytes": nbytes,
+        "checkpoint_bytes": size,
+        "save_s": saves,
+        "load_s": loads,
         "median": {"save_s": statistics.median(saves), "load_s": statistics.median(loads)},
     }
-    print(f"{args.agents} agent(s), buffer {config.buffer_size:,}: checkpoint {size / 1e6:,.0f} MB; "
-          f"save {statistics.median(saves):.2f} s, load {statistics.median(loads):.2f} s "
-          f"(medians of {args.repeats}; runs {', '.join(f'{s:.2f}' for s in saves)} / "
-          f"{', '.join(f'{s:.2f}' for s in loads)})")
+    print(
+        f"{args.agents} agent(s), buffer {config.buffer_size:,}: checkpoint {size / 1e6:,.0f} MB; "
+        f"save {statistics.median(saves):.2f} s, load {statistics.median(loads):.2f} s "
+        f"(medians of {args.repeats}; runs {', '.join(f'{s:.2f}' for s in saves)} / "
+        f"{', '.join(f'{s:.2f}' for s in loads)})"
+    )
     out = Path(__file__).with_name("checkpoint_io.json")
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")

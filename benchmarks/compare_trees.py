@@ -56,8 +56,14 @@ if __name__ == "__main__":
 def run(tree: Path, setting: str, steps: int) -> float:
     name, changes = SETTINGS[setting]
     env = dict(os.environ, PYTHONPATH=str(tree))
-    out = subprocess.run([sys.executable, "-c", _CHILD, name, json.dumps(changes), str(steps)], env=env,
-                         capture_output=True, text=True, check=True, cwd=tree)
+    out = subprocess.run(
+        [sys.executable, "-c", _CHILD, name, json.dumps(changes), str(steps)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=tree,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -77,13 +83,22 @@ def main() -> None:
                 rates[which].append(run(getattr(args, which).resolve(), setting, args.steps))
         med = {k: statistics.median(v) for k, v in rates.items()}
         results[setting] = {"runs": rates, "median": med, "new_over_old": med["new"] / med["old"]}
-        print(f"{setting:<8} old {med['old']:>8,.0f}  new {med['new']:>8,.0f}  new/old {med['new'] / med['old']:.3f}"
-              f"   (old {', '.join(f'{x:,.0f}' for x in rates['old'])}; new {', '.join(f'{x:,.0f}' for x in rates['new'])})",
-              flush=True)
-    out = {"machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                       "python": platform.python_version()},
-           "trees": {"old": str(args.old), "new": str(args.new)}, "steps": args.steps, "rounds": args.rounds,
-           "results": results}
+        print(
+            f"{setting:<8} old {med['old']:>8,.0f}  new {med['new']:>8,.0f}  new/old {med['new'] / med['old']:.3f}"
+            f"   (old {', '.join(f'{x:,.0f}' for x in rates['old'])}; new {', '.join(f'{x:,.0f}' for x in rates['new'])})",
+            flush=True,
+        )
+    out = {
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+        },
+        "trees": {"old": str(args.old), "new": str(args.new)},
+        "steps": args.steps,
+        "rounds": args.rounds,
+        "results": results,
+    }
     path = Path(__file__).with_name("compare-trees.json")
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {path}")

@@ -29,9 +29,11 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-KINDS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
-         "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
-         "/jax/core/compile/backend_compile_duration": "compile_or_load_s"}
+KINDS = {
+    "/jax/core/compile/jaxpr_trace_duration": "trace_s",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+    "/jax/core/compile/backend_compile_duration": "compile_or_load_s",
+}
 
 
 def child(events_path: str, argv: list) -> int:
@@ -43,7 +45,8 @@ def child(events_path: str, argv: list) -> int:
 
     spans, window = [], {}
     jax.monitoring.register_event_time_span_listener(
-        lambda event, start_time, end_time, **kw: spans.append((event, kw.get("fun_name", ""), start_time, end_time)))
+        lambda event, start_time, end_time, **kw: spans.append((event, kw.get("fun_name", ""), start_time, end_time))
+    )
     counts = {}
     jax.monitoring.register_event_listener(lambda event, **kw: counts.__setitem__(event, counts.get(event, 0) + 1))
     restart, tick = schedule.Clock.restart, schedule.Clock.tick
@@ -70,8 +73,12 @@ def episodes(run: Path) -> list:
 
 def one(out: Path, xdg: Path, extra: list, min_compile_s: float) -> dict:
     events = out.with_suffix(".events.json")
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               XDG_CACHE_HOME=str(xdg), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=str(min_compile_s))
+    env = dict(
+        os.environ,
+        PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+        XDG_CACHE_HOME=str(xdg),
+        JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS=str(min_compile_s),
+    )
     env.pop("JAX_COMPILATION_CACHE_DIR", None)
     cmd = [sys.executable, __file__, "--child", str(events), "train", "--out", str(out), "--no-progress", *extra]
     t0 = time.perf_counter()
@@ -90,13 +97,21 @@ def one(out: Path, xdg: Path, extra: list, min_compile_s: float) -> dict:
             by_program.setdefault(name, {v: 0.0 for v in KINDS.values()})[KINDS[event]] += inside
     top = sorted(by_program.items(), key=lambda kv: -sum(kv[1].values()))
     entries = list(xdg.rglob("*-cache"))
-    return {"compile_s": s["compile_s"], "wall_s": s["wall_s"], "process_s": wall, "window": split,
-            "window_programs": len(by_program), "window_top": [{"program": k, **v} for k, v in top[:8]],
-            "programs": e["counts"].get("/jax/compilation_cache/compile_requests_use_cache", 0),
-            "hits": e["counts"].get("/jax/compilation_cache/cache_hits", 0),
-            "written": e["counts"].get("/jax/compilation_cache/cache_misses", 0),
-            "entries": len(entries), "cache_bytes": sum(p.stat().st_size for p in entries),
-            "stderr": p.stderr.strip()[-500:], "load": os.getloadavg()[0]}
+    return {
+        "compile_s": s["compile_s"],
+        "wall_s": s["wall_s"],
+        "process_s": wall,
+        "window": split,
+        "window_programs": len(by_program),
+        "window_top": [{"program": k, **v} for k, v in top[:8]],
+        "programs": e["counts"].get("/jax/compilation_cache/compile_requests_use_cache", 0),
+        "hits": e["counts"].get("/jax/compilation_cache/cache_hits", 0),
+        "written": e["counts"].get("/jax/compilation_cache/cache_misses", 0),
+        "entries": len(entries),
+        "cache_bytes": sum(p.stat().st_size for p in entries),
+        "stderr": p.stderr.strip()[-500:],
+        "load": os.getloadavg()[0],
+    }
 
 
 def main() -> None:
@@ -115,17 +130,27 @@ def main() -> None:
             second = one(Path(tmp) / "second", Path(tmp) / "xdg", args.extra, args.min_compile_s)
             same = episodes(Path(tmp) / "first") == episodes(Path(tmp) / "second")
         rounds.append({"first": first, "second": second, "same_episodes": same})
-        print(f"round {r + 1}: compile_s {first['compile_s']:.2f} -> {second['compile_s']:.2f} "
-              f"(x{second['compile_s'] / first['compile_s']:.2f}); {second['hits']}/{second['programs']} programs "
-              f"read back, {first['entries']} entries ({first['cache_bytes'] / 1e6:.1f} MB); second run's window "
-              + ", ".join(f"{k} {v:.2f}" for k, v in second["window"].items())
-              + f"; same episodes: {same}", flush=True)
+        print(
+            f"round {r + 1}: compile_s {first['compile_s']:.2f} -> {second['compile_s']:.2f} "
+            f"(x{second['compile_s'] / first['compile_s']:.2f}); {second['hits']}/{second['programs']} programs "
+            f"read back, {first['entries']} entries ({first['cache_bytes'] / 1e6:.1f} MB); second run's window "
+            + ", ".join(f"{k} {v:.2f}" for k, v in second["window"].items())
+            + f"; same episodes: {same}",
+            flush=True,
+        )
     med = {k: statistics.median(r[k]["compile_s"] for r in rounds) for k in ("first", "second")}
-    print(f"median compile_s: first {med['first']:.2f} s, second {med['second']:.2f} s "
-          f"(x{med['second'] / med['first']:.2f}); all same episodes: {all(r['same_episodes'] for r in rounds)}")
+    print(
+        f"median compile_s: first {med['first']:.2f} s, second {med['second']:.2f} s "
+        f"(x{med['second'] / med['first']:.2f}); all same episodes: {all(r['same_episodes'] for r in rounds)}"
+    )
     if args.json:
-        Path(args.json).write_text(json.dumps({"min_compile_s": args.min_compile_s, "extra": args.extra,
-                                               "rounds": rounds, "median_compile_s": med}, indent=2) + "\n")
+        Path(args.json).write_text(
+            json.dumps(
+                {"min_compile_s": args.min_compile_s, "extra": args.extra, "rounds": rounds, "median_compile_s": med},
+                indent=2,
+            )
+            + "\n"
+        )
 
 
 if __name__ == "__main__":

@@ -33,18 +33,28 @@ def measure(sizes, precisions, steps: int, rounds: int) -> list:
         runs = {p: [] for p in precisions}
         for _ in range(rounds):
             for p in precisions:
-                changes = {"seeds": list(range(size)), "precision": p, "buffer_size": max(steps, 1000),
-                           "max_live": 0}
+                changes = {"seeds": list(range(size)), "precision": p, "buffer_size": max(steps, 1000), "max_live": 0}
                 runs[p].append(run("report", changes, steps))
         for p in precisions:
             rates = [r["env_steps_per_s"] for r in runs[p]]
             last = runs[p][-1]
-            rows.append({"agents": size, "precision": p, "agent_steps_per_s": statistics.median(rates),
-                         "runs": rates, "devices": last["devices"], "env_workers": last["env_workers"],
-                         "cores": last["cores"]})
-            print(f"{size:>6} agents  {p:<9} {rows[-1]['agent_steps_per_s']:>11,.0f} agent-steps/s  "
-                  f"(devices {last['devices']['count']} x {last['devices']['kind']}, "
-                  f"env workers {last['env_workers']})", flush=True)
+            rows.append(
+                {
+                    "agents": size,
+                    "precision": p,
+                    "agent_steps_per_s": statistics.median(rates),
+                    "runs": rates,
+                    "devices": last["devices"],
+                    "env_workers": last["env_workers"],
+                    "cores": last["cores"],
+                }
+            )
+            print(
+                f"{size:>6} agents  {p:<9} {rows[-1]['agent_steps_per_s']:>11,.0f} agent-steps/s  "
+                f"(devices {last['devices']['count']} x {last['devices']['kind']}, "
+                f"env workers {last['env_workers']})",
+                flush=True,
+            )
     return rows
 
 
@@ -71,8 +81,9 @@ def main() -> None:
     args = ap.parse_args()
     rows = measure(args.sizes, args.precisions, args.steps, args.rounds)
     print(table(rows, args.precisions))
-    args.out.write_text(json.dumps({"machine": machine(), "steps": args.steps, "rounds": args.rounds,
-                                    "rows": rows}, indent=2) + "\n")
+    args.out.write_text(
+        json.dumps({"machine": machine(), "steps": args.steps, "rounds": args.rounds, "rows": rows}, indent=2) + "\n"
+    )
     print(f"wrote {args.out}")
 
 

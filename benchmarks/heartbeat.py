@@ -83,9 +83,13 @@ def cost(args) -> dict:
                 rates[name].append(json.loads((out / "summary.json").read_text())["env_steps_per_s"])
                 print(name, round(rates[name][-1], 1), flush=True)
         heartbeat.Heartbeat.beat = real
-    result = {"beat_ns": per_call, "write_us": statistics.median(writes), "env_steps_per_s": rates,
-              "median_beat_ns": statistics.median(per_call),
-              "median_rate": {k: statistics.median(v) for k, v in rates.items()}}
+    result = {
+        "beat_ns": per_call,
+        "write_us": statistics.median(writes),
+        "env_steps_per_s": rates,
+        "median_beat_ns": statistics.median(per_call),
+        "median_rate": {k: statistics.median(v) for k, v in rates.items()},
+    }
     print(json.dumps({k: v for k, v in result.items() if k.startswith("median") or k == "write_us"}, indent=2))
     return result
 
@@ -99,8 +103,11 @@ def silences(args, extra: list) -> dict:
             if args.no_compile_cache:
                 flags.append("--no-compile-cache")
             t0 = time.time()
-            subprocess.run([sys.executable, "-c", RECORDER, str(record), "train", "--out", str(out), "--no-progress",
-                            *flags], check=True, cwd=ROOT)
+            subprocess.run(
+                [sys.executable, "-c", RECORDER, str(record), "train", "--out", str(out), "--no-progress", *flags],
+                check=True,
+                cwd=ROOT,
+            )
             beats = [json.loads(line) for line in record.read_text().splitlines()]
             load_avg = os.getloadavg()
     finally:
@@ -112,10 +119,17 @@ def silences(args, extra: list) -> dict:
         if phase == "compiling":
             compiles.append((what, t_next - t))
     saves, evals = spans(beats, "checkpointing"), spans(beats, "evaluating")
-    result = {"load": args.load, "loadavg_1m_at_end": load_avg[0], "flags": flags,
-              "start_to_first_beat_s": beats[0][0] - t0, "longest_silence_s": gaps,
-              "compiles": sorted(compiles, key=lambda c: -c[1])[:8], "longest_compile_s": max(c for _, c in compiles),
-              "checkpoint_saves_s": saves, "evaluations_s": evals}
+    result = {
+        "load": args.load,
+        "loadavg_1m_at_end": load_avg[0],
+        "flags": flags,
+        "start_to_first_beat_s": beats[0][0] - t0,
+        "longest_silence_s": gaps,
+        "compiles": sorted(compiles, key=lambda c: -c[1])[:8],
+        "longest_compile_s": max(c for _, c in compiles),
+        "checkpoint_saves_s": saves,
+        "evaluations_s": evals,
+    }
     print(json.dumps(result, indent=2))
     return result
 
@@ -134,8 +148,11 @@ def checkpoint_silences(args) -> dict:
     pop = Population(make_agent(config, spec.obs_dim, spec.num_actions), args.agents)
     state = pop.init_from_seeds(config.seeds)
     rows = np.random.default_rng(0).normal(size=state.buffer.rows.shape).astype(np.float32)
-    state = state.replace(buffer=state.buffer.replace(
-        rows=jnp.asarray(rows), size=jnp.full(state.buffer.size.shape, config.buffer_size, jnp.int32)))
+    state = state.replace(
+        buffer=state.buffer.replace(
+            rows=jnp.asarray(rows), size=jnp.full(state.buffer.size.shape, config.buffer_size, jnp.int32)
+        )
+    )
     load, result = busy(args.load), {"agents": args.agents, "busy": args.load}
     try:
         with tempfile.TemporaryDirectory() as tmp:
@@ -147,8 +164,11 @@ def checkpoint_silences(args) -> dict:
                 else:
                     checkpoint.load_latest(tmp, progress=progress)
                 times.append(time.perf_counter())
-                result[what] = {"s": times[-1] - times[0], "calls": len(times) - 2,
-                                "longest_silence_s": max(b - a for a, b in zip(times, times[1:]))}
+                result[what] = {
+                    "s": times[-1] - times[0],
+                    "calls": len(times) - 2,
+                    "longest_silence_s": max(b - a for a, b in zip(times, times[1:])),
+                }
         result["loadavg_1m_at_end"] = os.getloadavg()[0]
     finally:
         for p in load:
@@ -181,8 +201,11 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("extra", nargs="*", help="after --: the train flags of `silences`")
     args = ap.parse_args()
-    result = {"cost": cost, "checkpoint": checkpoint_silences}[args.what](args) if args.what != "silences" else \
-        silences(args, args.extra)
+    result = (
+        {"cost": cost, "checkpoint": checkpoint_silences}[args.what](args)
+        if args.what != "silences"
+        else silences(args, args.extra)
+    )
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")
 

@@ -42,22 +42,41 @@ def run(tree: Path, args: list, out: Path, cores_dir: Path | None = None) -> dic
         env["JAXLANDER_CORES_DIR"] = str(cores_dir)
     load = os.getloadavg()
     t = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(out), "--no-progress"],
-                       capture_output=True, text=True, env=env, cwd=out.parent)
+    p = subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(out), "--no-progress"],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=out.parent,
+    )
     wall = time.perf_counter() - t
     if p.returncode != 0:
         raise SystemExit(f"{tree}: exit {p.returncode}\n{p.stdout}\n{p.stderr}")
     s = json.loads((out / "summary.json").read_text())
-    code = subprocess.run([sys.executable, "-c", "import jaxlander; print(jaxlander.__file__)"], capture_output=True,
-                          text=True, env=env, cwd=out.parent).stdout.strip()
+    code = subprocess.run(
+        [sys.executable, "-c", "import jaxlander; print(jaxlander.__file__)"],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=out.parent,
+    ).stdout.strip()
     if not code.startswith(str(tree.resolve())):
         raise SystemExit(f"the run under {tree} imported {code}")
     keys = ("agent", "seed", "episodes", "env_steps", "final_mean100", "solved_env_steps", "eval_mean")
     agents = [{k: a.get(k) for k in keys} for a in s["agents"]]
-    return {"wall_s": wall, "load_before": load, "placement": s.get("placement"), "agents": agents,
-            "env_steps": s.get("env_steps"), "env_steps_per_s": s.get("env_steps_per_s"), "cores": s.get("cores"),
-            "shards": [{k: x.get(k) for k in ("agents", "wall_s", "compile_s", "env_steps_per_s", "cores")}
-                       for x in s.get("shards", [])]}
+    return {
+        "wall_s": wall,
+        "load_before": load,
+        "placement": s.get("placement"),
+        "agents": agents,
+        "env_steps": s.get("env_steps"),
+        "env_steps_per_s": s.get("env_steps_per_s"),
+        "cores": s.get("cores"),
+        "shards": [
+            {k: x.get(k) for k in ("agents", "wall_s", "compile_s", "env_steps_per_s", "cores")}
+            for x in s.get("shards", [])
+        ],
+    }
 
 
 def main():
@@ -68,9 +87,12 @@ def main():
     ap.add_argument("--total-steps", type=int, default=None, help="override the case's --total-steps")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--json", type=Path, default=None)
-    ap.add_argument("--private-cores", action="store_true",
-                    help="claim cores in a directory of this script's own (JAXLANDER_CORES_DIR), so jaxlander "
-                         "runs of other sessions on a shared machine do not leave a tree without its env worker")
+    ap.add_argument(
+        "--private-cores",
+        action="store_true",
+        help="claim cores in a directory of this script's own (JAXLANDER_CORES_DIR), so jaxlander "
+        "runs of other sessions on a shared machine do not leave a tree without its env worker",
+    )
     a = ap.parse_args()
     args = list(CASES[a.case])
     if a.total_steps is not None:
@@ -79,16 +101,31 @@ def main():
     tmp = Path(tempfile.mkdtemp(prefix="learners_ab-"))
     runs = {"old": [], "new": []}
     for r in range(a.rounds):
-        for name in (("old", "new") if r % 2 == 0 else ("new", "old")):
+        for name in ("old", "new") if r % 2 == 0 else ("new", "old"):
             tree = a.old if name == "old" else a.new
             got = run(tree, args, tmp / f"{name}{r}", tmp / "cores" if a.private_cores else None)
             runs[name].append(got)
-            print(json.dumps({"round": r, "tree": name, "wall_s": round(got["wall_s"], 1),
-                              "load_before": [round(x, 2) for x in got["load_before"]]}), flush=True)
+            print(
+                json.dumps(
+                    {
+                        "round": r,
+                        "tree": name,
+                        "wall_s": round(got["wall_s"], 1),
+                        "load_before": [round(x, 2) for x in got["load_before"]],
+                    }
+                ),
+                flush=True,
+            )
     med = {k: statistics.median(x["wall_s"] for x in v) for k, v in runs.items()}
-    report = {"case": a.case, "command": "jaxlander train " + " ".join(args), "cpu_count": os.cpu_count(),
-              "private_cores": a.private_cores,
-              "median_wall_s": med, "speedup": med["old"] / med["new"], "runs": runs}
+    report = {
+        "case": a.case,
+        "command": "jaxlander train " + " ".join(args),
+        "cpu_count": os.cpu_count(),
+        "private_cores": a.private_cores,
+        "median_wall_s": med,
+        "speedup": med["old"] / med["new"],
+        "runs": runs,
+    }
     print(json.dumps({k: report[k] for k in ("case", "command", "median_wall_s", "speedup")}), flush=True)
     if a.json:
         a.json.write_text(json.dumps(report, indent=2) + "\n")

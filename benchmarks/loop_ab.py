@@ -82,10 +82,13 @@ def main() -> None:
         for k in "ab":
             shutil.rmtree(tmp / f"{k}{r}")  # the runs' checkpoints: tens of MB each
     ratios = [b["rate"] / a["rate"] for a, b in zip(runs[0::2], runs[1::2])]
-    print(f"B / A env steps/s per round: {', '.join(f'{x:.3f}' for x in ratios)}; median {statistics.median(ratios):.3f}")
+    print(
+        f"B / A env steps/s per round: {', '.join(f'{x:.3f}' for x in ratios)}; median {statistics.median(ratios):.3f}"
+    )
     if args.json:
-        args.json.write_text(json.dumps({"a": str(args.tree_a), "b": str(args.tree_b), "runs": runs,
-                                         "ratios": ratios}, indent=2) + "\n")
+        args.json.write_text(
+            json.dumps({"a": str(args.tree_a), "b": str(args.tree_b), "runs": runs, "ratios": ratios}, indent=2) + "\n"
+        )
     tmp.rmdir()
 
 

@@ -44,18 +44,42 @@ def main():
     ap.add_argument("--seeds", type=int, default=1)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "jaxlander.cli", "train", "--preset", "report", "--total-steps", str(args.steps),
-               "--checkpoint-every", str(args.steps // 3), "--eval-episodes", "10", "--no-stop-when-solved",
-               "--seeds", f"0-{args.seeds - 1}", "--no-progress", "--out", str(Path(tmp) / "run")]
+        cmd = [
+            sys.executable,
+            "-m",
+            "jaxlander.cli",
+            "train",
+            "--preset",
+            "report",
+            "--total-steps",
+            str(args.steps),
+            "--checkpoint-every",
+            str(args.steps // 3),
+            "--eval-episodes",
+            "10",
+            "--no-stop-when-solved",
+            "--seeds",
+            f"0-{args.seeds - 1}",
+            "--no-progress",
+            "--out",
+            str(Path(tmp) / "run"),
+        ]
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024  # KiB on Linux
     worker_mb = env_worker_peak_mib(args.seeds) if envworker.supported() else 0.0
     buffer_mb = args.seeds * 1_000_000 * 19 * 4 / 2**20
-    result = {"command": " ".join(cmd[1:]), "peak_rss_mib": peak_mb, "env_worker_peak_rss_mib": worker_mb,
-              "total_peak_rss_mib": peak_mb + worker_mb, "replay_mib": buffer_mb}
-    print(f"report preset, {args.seeds} agent(s) with a 1,000,000 buffer ({buffer_mb:.0f} MiB of replay): "
-          f"peak RSS {peak_mb:,.0f} MiB (training process) + {worker_mb:,.0f} MiB (env worker) = "
-          f"{peak_mb + worker_mb:,.0f} MiB")
+    result = {
+        "command": " ".join(cmd[1:]),
+        "peak_rss_mib": peak_mb,
+        "env_worker_peak_rss_mib": worker_mb,
+        "total_peak_rss_mib": peak_mb + worker_mb,
+        "replay_mib": buffer_mb,
+    }
+    print(
+        f"report preset, {args.seeds} agent(s) with a 1,000,000 buffer ({buffer_mb:.0f} MiB of replay): "
+        f"peak RSS {peak_mb:,.0f} MiB (training process) + {worker_mb:,.0f} MiB (env worker) = "
+        f"{peak_mb + worker_mb:,.0f} MiB"
+    )
     out = Path(__file__).with_name("memory.json")
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")

@@ -63,11 +63,17 @@ def ensure_sbx_venv() -> Path:
     if not python.exists():
         print(f"creating {SBX_VENV}", file=sys.stderr, flush=True)
         subprocess.run([sys.executable, "-m", "venv", str(SBX_VENV)], check=True)
-    probe = subprocess.run([str(python), "-c", "import sbx, stable_baselines3, gymnasium, Box2D"],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    probe = subprocess.run(
+        [str(python), "-c", "import sbx, stable_baselines3, gymnasium, Box2D"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     if probe.returncode != 0:
-        print(f"installing {' '.join(SBX_PACKAGES)} into {SBX_VENV} (a few minutes: it pulls torch)",
-              file=sys.stderr, flush=True)
+        print(
+            f"installing {' '.join(SBX_PACKAGES)} into {SBX_VENV} (a few minutes: it pulls torch)",
+            file=sys.stderr,
+            flush=True,
+        )
         subprocess.run([str(SBX_VENV / "bin" / "pip"), "install", *SBX_PACKAGES], check=True)
     return python
 
@@ -92,9 +98,20 @@ def main():
     jl_cmd = [sys.executable, "-c", JAXLANDER_CHILD, str(args.steps)]
     from jaxlander.envs import envworker
 
-    jl = {"jaxlander": jl_cmd + ["worker" if envworker.supported() else "pinned"], "jaxlander 1 core": jl_cmd + ["pinned"]}
-    sbx_cmd = [str(sbx_python), str(SBX_CHILD), "--steps", str(args.steps), "--warmup", str(WARMUP_STEPS),
-               "--exploration-fraction", str(EXPLORATION_FRACTION)]
+    jl = {
+        "jaxlander": jl_cmd + ["worker" if envworker.supported() else "pinned"],
+        "jaxlander 1 core": jl_cmd + ["pinned"],
+    }
+    sbx_cmd = [
+        str(sbx_python),
+        str(SBX_CHILD),
+        "--steps",
+        str(args.steps),
+        "--warmup",
+        str(WARMUP_STEPS),
+        "--exploration-fraction",
+        str(EXPLORATION_FRACTION),
+    ]
     measures = {**jl, "sbx pinned": sbx_cmd + ["--pin"], "sbx unpinned": sbx_cmd}
     runs: dict[str, list[dict]] = {name: [] for name in measures}
     load_before = os.getloadavg()
@@ -102,26 +119,41 @@ def main():
         for name, cmd in measures.items():
             r = run_child(name, cmd)
             runs[name].append(r)
-            print(f"[{i + 1}/{args.repeats}] {name:<13}{r['env_steps_per_s']:>10,.0f} env steps/s",
-                  file=sys.stderr, flush=True)
+            print(
+                f"[{i + 1}/{args.repeats}] {name:<13}{r['env_steps_per_s']:>10,.0f} env steps/s",
+                file=sys.stderr,
+                flush=True,
+            )
     rates = {name: [r["env_steps_per_s"] for r in rs] for name, rs in runs.items()}
     median = {name: statistics.median(x) for name, x in rates.items()}
-    ratio = {"jaxlander / sbx pinned": median["jaxlander"] / median["sbx pinned"],
-             "jaxlander / sbx unpinned": median["jaxlander"] / median["sbx unpinned"],
-             "jaxlander 1 core / sbx pinned": median["jaxlander 1 core"] / median["sbx pinned"]}
+    ratio = {
+        "jaxlander / sbx pinned": median["jaxlander"] / median["sbx pinned"],
+        "jaxlander / sbx unpinned": median["jaxlander"] / median["sbx unpinned"],
+        "jaxlander 1 core / sbx pinned": median["jaxlander 1 core"] / median["sbx pinned"],
+    }
     jl, sb = runs["jaxlander"][0], runs["sbx pinned"][0]
     result = {
-        "machine": {"platform": platform.platform(), "cpu": platform.processor() or platform.machine(),
-                    "cpu_count": os.cpu_count(), "cores_allowed": len(os.sched_getaffinity(0)),
-                    "loadavg_before": load_before, "loadavg_after": os.getloadavg()},
+        "machine": {
+            "platform": platform.platform(),
+            "cpu": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(),
+            "cores_allowed": len(os.sched_getaffinity(0)),
+            "loadavg_before": load_before,
+            "loadavg_after": os.getloadavg(),
+        },
         "versions": {"jaxlander_side": jl["versions"], "sbx_side": sb["versions"]},
-        "settings": {"env": "LunarLander-v3, 1 env", "steps": args.steps, "repeats": args.repeats,
-                     "sbx_warmup_steps": WARMUP_STEPS, "jaxlander_config": jl["config"],
-                     "sbx_dqn_kwargs": sb["settings"],
-                     "jaxlander_placement": "as the CLI: env worker process on one core, learner on "
-                                            "the other (x86-64, 2+ cores); 'jaxlander 1 core': --no-env-worker",
-                     "differences": "SBX DQN: target-net max bootstrap (no Double DQN), Huber loss, linear "
-                                    "epsilon; jaxlander: Double DQN, MSE, epsilon x0.996 per update"},
+        "settings": {
+            "env": "LunarLander-v3, 1 env",
+            "steps": args.steps,
+            "repeats": args.repeats,
+            "sbx_warmup_steps": WARMUP_STEPS,
+            "jaxlander_config": jl["config"],
+            "sbx_dqn_kwargs": sb["settings"],
+            "jaxlander_placement": "as the CLI: env worker process on one core, learner on "
+            "the other (x86-64, 2+ cores); 'jaxlander 1 core': --no-env-worker",
+            "differences": "SBX DQN: target-net max bootstrap (no Double DQN), Huber loss, linear "
+            "epsilon; jaxlander: Double DQN, MSE, epsilon x0.996 per update",
+        },
         "runs_env_steps_per_s": rates,
         "runs": runs,
         "median": median,

@@ -51,16 +51,47 @@ def main() -> None:
             while time.time() < deadline:
                 out = Path(tmp) / f"study-{len(runs)}"
                 t = time.time()
-                p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", *STUDY, "--shards", "2",
-                                    "--launcher", "ray", "--ray-address", cluster.address, "--cpus-per-shard", "1",
-                                    "--out", str(out), "--compile-timeout", str(args.compile_timeout),
-                                    "--no-compile-cache"],
-                                   capture_output=True, text=True, env=cli_env(), timeout=3600)
+                p = subprocess.run(
+                    [
+                        sys.executable,
+                        "-m",
+                        "jaxlander.cli",
+                        "train",
+                        *STUDY,
+                        "--shards",
+                        "2",
+                        "--launcher",
+                        "ray",
+                        "--ray-address",
+                        cluster.address,
+                        "--cpus-per-shard",
+                        "1",
+                        "--out",
+                        str(out),
+                        "--compile-timeout",
+                        str(args.compile_timeout),
+                        "--no-compile-cache",
+                    ],
+                    capture_output=True,
+                    text=True,
+                    env=cli_env(),
+                    timeout=3600,
+                )
                 stalls = [line for line in p.stdout.splitlines() if " stalled: " in line]
-                tasks = sum(1 for i in range(2) for _ in (out / "launch" / f"{i}.jsonl").read_text().splitlines()) \
-                    if (out / "launch").is_dir() else 0
-                runs.append({"wall_s": round(time.time() - t, 1), "exit": p.returncode, "stalls": stalls,
-                             "tasks": tasks, "loadavg": os.getloadavg()[0]})
+                tasks = (
+                    sum(1 for i in range(2) for _ in (out / "launch" / f"{i}.jsonl").read_text().splitlines())
+                    if (out / "launch").is_dir()
+                    else 0
+                )
+                runs.append(
+                    {
+                        "wall_s": round(time.time() - t, 1),
+                        "exit": p.returncode,
+                        "stalls": stalls,
+                        "tasks": tasks,
+                        "loadavg": os.getloadavg()[0],
+                    }
+                )
                 print(json.dumps(runs[-1]), flush=True)
                 if stalls and args.json:
                     shutil.copytree(out / "launch", args.json.with_name(f"{args.json.stem}-run{len(runs)}-launch"))
@@ -68,14 +99,18 @@ def main() -> None:
         for p in load:
             p.kill()
         cluster.shutdown()
-    totals = {"runs": len(runs), "shard_tasks": sum(r["tasks"] for r in runs),
-              "compile_stalls": sum(" while compiling" in s for r in runs for s in r["stalls"]),
-              "other_stalls": sum(" while compiling" not in s for r in runs for s in r["stalls"]),
-              "failed_runs": sum(r["exit"] != 0 for r in runs)}
+    totals = {
+        "runs": len(runs),
+        "shard_tasks": sum(r["tasks"] for r in runs),
+        "compile_stalls": sum(" while compiling" in s for r in runs for s in r["stalls"]),
+        "other_stalls": sum(" while compiling" not in s for r in runs for s in r["stalls"]),
+        "failed_runs": sum(r["exit"] != 0 for r in runs),
+    }
     print(json.dumps(totals))
     if args.json:
-        args.json.write_text(json.dumps({"args": vars(args) | {"json": str(args.json)}, "runs": runs,
-                                         "totals": totals}, indent=2) + "\n")
+        args.json.write_text(
+            json.dumps({"args": vars(args) | {"json": str(args.json)}, "runs": runs, "totals": totals}, indent=2) + "\n"
+        )
 
 
 if __name__ == "__main__":

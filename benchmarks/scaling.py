@@ -45,8 +45,14 @@ def run(preset: str, changes: dict, steps: int, xla_devices: int = 0) -> dict:
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     if xla_devices:
         env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={xla_devices}"
-    out = subprocess.run([sys.executable, "-c", _CHILD, preset, json.dumps(changes), str(steps)], env=env,
-                         capture_output=True, text=True, check=True, cwd=ROOT)
+    out = subprocess.run(
+        [sys.executable, "-c", _CHILD, preset, json.dumps(changes), str(steps)],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=ROOT,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -59,8 +65,16 @@ def compare(preset: str, base: dict, variants: list, steps: int, rounds: int, xl
     results = []
     for v, rs in zip(variants, runs):
         rates = [r["env_steps_per_s"] for r in rs]
-        results.append({"variant": v, "rates": rates, "median": statistics.median(rates),
-                        "devices": rs[-1]["devices"], "env_workers": rs[-1]["env_workers"], "cores": rs[-1]["cores"]})
+        results.append(
+            {
+                "variant": v,
+                "rates": rates,
+                "median": statistics.median(rates),
+                "devices": rs[-1]["devices"],
+                "env_workers": rs[-1]["env_workers"],
+                "cores": rs[-1]["cores"],
+            }
+        )
     for r in results:
         r["ratio_to_first"] = r["median"] / results[0]["median"]
     return results
@@ -69,8 +83,12 @@ def compare(preset: str, base: dict, variants: list, steps: int, rounds: int, xl
 def machine() -> dict:
     import jax
 
-    return {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-            "python": platform.python_version(), "jax": jax.__version__}
+    return {
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+    }
 
 
 def main() -> None:
@@ -85,12 +103,19 @@ def main() -> None:
     args = ap.parse_args()
     results = compare(args.preset, args.base, args.variants, args.steps, args.rounds, args.xla_devices)
     for r in results:
-        print(f"{json.dumps(r['variant']):<40} median {r['median']:>8,.0f} env steps/s  x{r['ratio_to_first']:.3f}  "
-              f"({', '.join(f'{x:,.0f}' for x in r['rates'])}; devices {r['devices']['count']}, "
-              f"env workers {r['env_workers']}, cores {r['cores']})", flush=True)
+        print(
+            f"{json.dumps(r['variant']):<40} median {r['median']:>8,.0f} env steps/s  x{r['ratio_to_first']:.3f}  "
+            f"({', '.join(f'{x:,.0f}' for x in r['rates'])}; devices {r['devices']['count']}, "
+            f"env workers {r['env_workers']}, cores {r['cores']})",
+            flush=True,
+        )
     if args.json:
-        args.json.write_text(json.dumps({"machine": machine(), "args": vars(args) | {"json": str(args.json)},
-                                         "results": results}, indent=2) + "\n")
+        args.json.write_text(
+            json.dumps(
+                {"machine": machine(), "args": vars(args) | {"json": str(args.json)}, "results": results}, indent=2
+            )
+            + "\n"
+        )
 
 
 if __name__ == "__main__":

@@ -50,7 +50,9 @@ SETTINGS = {
     "report": lambda: preset("report", "double_dqn"),
     "env8": lambda: preset("report", "double_dqn").replace(num_envs=8, updates_per_step=8),
     "pop8": lambda: preset("report", "double_dqn").replace(seeds=tuple(range(8))),
-    "fast": lambda: preset("fast", "double_dqn").replace(eval_every=0, solved_by="train"),  # the loop without evaluations
+    "fast": lambda: preset("fast", "double_dqn").replace(
+        eval_every=0, solved_by="train"
+    ),  # the loop without evaluations
 }
 
 
@@ -145,8 +147,12 @@ def end_to_end(config, steps: int, placement: str) -> float:
     "worker" (envs in a worker process on one core, the learner on the other: the CLI's default
     on x86-64 with 2+ cores) or "pinned" (everything on one core: --no-env-worker)."""
     cfg = config.replace(total_steps=steps, eval_episodes=0, stop_when_solved=False)
-    out = subprocess.run([sys.executable, "-c", _E2E_CHILD, json.dumps(cfg.to_dict()), placement,
-                          json.dumps(ALL_CORES)], capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", _E2E_CHILD, json.dumps(cfg.to_dict()), placement, json.dumps(ALL_CORES)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -185,9 +191,15 @@ def measure(name: str, steps: int, repeats: int, spec) -> dict:
         "config": f"{config.preset} preset, double_dqn, {p} seed(s), {n} env(s) each, {u} update(s) per vector step",
         "end_to_end_placement": placements[0],
         "runs": {"env_only": env, "device": dev, "end_to_end": e2e, "end_to_end_one_core": e2e_pinned},
-        "median": {"env_only": med(env), "learner_grad_steps_per_s": learner, "act_calls_per_s": act,
-                   "device_only": device, "end_to_end": med(e2e), "end_to_end_one_core": med(e2e_pinned),
-                   **{f"{k}_ceiling": v for k, v in ceil.items()}},
+        "median": {
+            "env_only": med(env),
+            "learner_grad_steps_per_s": learner,
+            "act_calls_per_s": act,
+            "device_only": device,
+            "end_to_end": med(e2e),
+            "end_to_end_one_core": med(e2e_pinned),
+            **{f"{k}_ceiling": v for k, v in ceil.items()},
+        },
         "end_to_end_fraction": {k: med(e2e) / v for k, v in ceil.items()},
     }
 
@@ -204,21 +216,32 @@ def main():
     spec = check_env("LunarLander-v3")
     results = [measure(name, args.steps, args.repeats, spec) for name in args.settings]
     single = next((r["median"]["end_to_end"] for r in results if r["setting"] == "report"), None)
-    header = (f"{'setting':<8}{'env-only':>10}{'learner':>10}{'act':>9}{'device':>9}{'serial':>9}{'overlap':>9}"
-              f"{'e2e 1core':>10}{'e2e':>9}{'e2e/ser':>9}{'e2e/ovl':>9}")
+    header = (
+        f"{'setting':<8}{'env-only':>10}{'learner':>10}{'act':>9}{'device':>9}{'serial':>9}{'overlap':>9}"
+        f"{'e2e 1core':>10}{'e2e':>9}{'e2e/ser':>9}{'e2e/ovl':>9}"
+    )
     print(header)
     for r in results:
         m, f = r["median"], r["end_to_end_fraction"]
-        print(f"{r['setting']:<8}{m['env_only']:>10,.0f}{m['learner_grad_steps_per_s']:>10,.0f}{m['act_calls_per_s']:>9,.0f}"
-              f"{m['device_only']:>9,.0f}{m['serial_ceiling']:>9,.0f}{m['overlapped_ceiling']:>9,.0f}"
-              f"{m['end_to_end_one_core']:>10,.0f}{m['end_to_end']:>9,.0f}{f['serial']:>9.2f}{f['overlapped']:>9.2f}")
+        print(
+            f"{r['setting']:<8}{m['env_only']:>10,.0f}{m['learner_grad_steps_per_s']:>10,.0f}{m['act_calls_per_s']:>9,.0f}"
+            f"{m['device_only']:>9,.0f}{m['serial_ceiling']:>9,.0f}{m['overlapped_ceiling']:>9,.0f}"
+            f"{m['end_to_end_one_core']:>10,.0f}{m['end_to_end']:>9,.0f}{f['serial']:>9.2f}{f['overlapped']:>9.2f}"
+        )
         if single and r["setting"] == "pop8":
             r["aggregate_over_single_seed"] = m["end_to_end"] / single
             print(f"  population of 8 / single seed (end to end): {r['aggregate_over_single_seed']:.2f}x")
     out = {
-        "machine": {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-                    "python": platform.python_version(), "jax": jax.__version__},
-        "pinned_to_one_core": not args.no_pin, "steps": args.steps, "repeats": args.repeats, "results": results,
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+        },
+        "pinned_to_one_core": not args.no_pin,
+        "steps": args.steps,
+        "repeats": args.repeats,
+        "results": results,
     }
     path = Path(__file__).with_name(f"throughput-{'-'.join(args.settings)}{'-unpinned' if args.no_pin else ''}.json")
     path.write_text(json.dumps(out, indent=2) + "\n")

@@ -35,11 +35,18 @@ def main():
     for name in args.presets:
         runs = []
         for seed in seeds:
-            cfg = preset(name, "double_dqn").replace(seeds=(seed,), stop_when_solved=True, max_episodes=1000,
-                                                     eval_episodes=0)
+            cfg = preset(name, "double_dqn").replace(
+                seeds=(seed,), stop_when_solved=True, max_episodes=1000, eval_episodes=0
+            )
             a = train(cfg, execution=Execution(checkpoint_every=0, pin_cpu=placement)).summary["agents"][0]
-            runs.append({"seed": seed, "solved_episode": a["solved_episode"], "solved_env_steps": a["solved_env_steps"],
-                         "solved_wall_s": a["solved_wall_s"]})
+            runs.append(
+                {
+                    "seed": seed,
+                    "solved_episode": a["solved_episode"],
+                    "solved_env_steps": a["solved_env_steps"],
+                    "solved_wall_s": a["solved_wall_s"],
+                }
+            )
             print(name, runs[-1], flush=True)
         solved = [r for r in runs if r["solved_wall_s"] is not None]
         summary = {"solved": len(solved), "n": len(runs)}
@@ -50,10 +57,13 @@ def main():
         out[name] = {"runs": runs, "summary": summary}
         s = summary
         if solved:
-            print(f"{name}: {s['solved']}/{s['n']} solved; wall-clock median {s['solved_wall_s']['median']:.0f} s "
-                  f"[{s['solved_wall_s']['min']:.0f}, {s['solved_wall_s']['max']:.0f}], env steps median "
-                  f"{s['solved_env_steps']['median']:,.0f} [{s['solved_env_steps']['min']:,}, "
-                  f"{s['solved_env_steps']['max']:,}]", flush=True)
+            print(
+                f"{name}: {s['solved']}/{s['n']} solved; wall-clock median {s['solved_wall_s']['median']:.0f} s "
+                f"[{s['solved_wall_s']['min']:.0f}, {s['solved_wall_s']['max']:.0f}], env steps median "
+                f"{s['solved_env_steps']['median']:,.0f} [{s['solved_env_steps']['min']:,}, "
+                f"{s['solved_env_steps']['max']:,}]",
+                flush=True,
+            )
     path = Path(args.json) if args.json else Path(__file__).with_name("time_to_solve.json")
     out["placement"] = "env worker + learner, one core each" if placement == "worker" else "one core"
     path.write_text(json.dumps(out, indent=2) + "\n")

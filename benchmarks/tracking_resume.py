@@ -24,8 +24,16 @@ AGENTS, PENDING, POINTS_ROWS = (2, 10, 50), 20, 40_000
 
 
 def row(agent: int, step: int) -> dict:
-    return {"agent": agent, "seed": agent, "episode": step, "env_steps": step, "return": 0.5 * step, "length": 9,
-            "epsilon": 0.5, "wall_s": step / 7}
+    return {
+        "agent": agent,
+        "seed": agent,
+        "episode": step,
+        "env_steps": step,
+        "return": 0.5 * step,
+        "length": 9,
+        "epsilon": 0.5,
+        "wall_s": step / 7,
+    }
 
 
 def per_row(root: Path) -> float:
@@ -89,10 +97,13 @@ def main() -> None:
             print(f"repeat {rep + 1}: {per_row(root):.1f} us per episodes row (5 scalars), either way")
             for n in AGENTS:
                 flush_ms, drain_ms = drain(root / str(rep), n)
-                print(f"  (a) {n} agents: flush() {flush_ms:.2f} ms, close() + new writer {drain_ms:.2f} ms "
-                      f"({drain_ms / n:.2f} ms an agent) per checkpoint")
-            print(f"  (b) {compare(root / f'compare{rep}'):.2f} s per million points read and compared, "
-                  f"once per resume")
+                print(
+                    f"  (a) {n} agents: flush() {flush_ms:.2f} ms, close() + new writer {drain_ms:.2f} ms "
+                    f"({drain_ms / n:.2f} ms an agent) per checkpoint"
+                )
+            print(
+                f"  (b) {compare(root / f'compare{rep}'):.2f} s per million points read and compared, once per resume"
+            )
 
 
 if __name__ == "__main__":

@@ -28,9 +28,16 @@ def run_stats(run: Path) -> dict:
     summary = json.loads((run / "summary.json").read_text())
     agents = sorted(summary["agents"], key=lambda a: a["seed"])
     evals = np.array([a["eval_mean"] for a in agents], float)
-    return {"run": str(run), "seeds": [a["seed"] for a in agents], "eval_per_seed": evals.round(2).tolist(),
-            "eval_iqm": iqm_ci(evals), "eval_mean": float(evals.mean()), "landed": int((evals >= 200).sum()),
-            "env_steps": int(sum(a["env_steps"] for a in agents)), "wall_s": summary["wall_s"]}
+    return {
+        "run": str(run),
+        "seeds": [a["seed"] for a in agents],
+        "eval_per_seed": evals.round(2).tolist(),
+        "eval_iqm": iqm_ci(evals),
+        "eval_mean": float(evals.mean()),
+        "landed": int((evals >= 200).sum()),
+        "env_steps": int(sum(a["env_steps"] for a in agents)),
+        "wall_s": summary["wall_s"],
+    }
 
 
 def main(argv=None) -> int:
@@ -48,8 +55,10 @@ def main(argv=None) -> int:
     result = {"tuned": tuned, "baseline": base, "iqm_difference_ci": iqm_difference_ci(a, b)}
     for name, s in (("tuned", tuned), ("baseline", base)):
         iqm, lo, hi = s["eval_iqm"]
-        print(f"{name}: {s['run']}: eval IQM {iqm:.1f} [{lo:.1f}, {hi:.1f}], mean {s['eval_mean']:.1f}, "
-              f"{s['landed']}/{len(s['seeds'])} land (>= 200), {s['env_steps']:,} env steps, {s['wall_s']:.0f} s")
+        print(
+            f"{name}: {s['run']}: eval IQM {iqm:.1f} [{lo:.1f}, {hi:.1f}], mean {s['eval_mean']:.1f}, "
+            f"{s['landed']}/{len(s['seeds'])} land (>= 200), {s['env_steps']:,} env steps, {s['wall_s']:.0f} s"
+        )
     lo, hi = result["iqm_difference_ci"]
     print(f"IQM(tuned) - IQM(baseline): 95% CI [{lo:.1f}, {hi:.1f}]")
     if ns.json:

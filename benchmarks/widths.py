@@ -31,11 +31,20 @@ print(json.dumps(train(config, execution=Execution(checkpoint_every=0, pin_cpu=T
 
 
 def one_core_rate(name: str, width: int, steps: int, core: int) -> float:
-    config = preset(name, "double_dqn").replace(seeds=tuple(range(width)), total_steps=steps, eval_every=0,
-                                                eval_episodes=0, stop_when_solved=False,
-                                                solved_by="train")
-    out = subprocess.run(["taskset", "-c", str(core), sys.executable, "-c", _CHILD, json.dumps(config.to_dict())],
-                         capture_output=True, text=True, check=True)
+    config = preset(name, "double_dqn").replace(
+        seeds=tuple(range(width)),
+        total_steps=steps,
+        eval_every=0,
+        eval_episodes=0,
+        stop_when_solved=False,
+        solved_by="train",
+    )
+    out = subprocess.run(
+        ["taskset", "-c", str(core), sys.executable, "-c", _CHILD, json.dumps(config.to_dict())],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

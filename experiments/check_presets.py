@@ -23,21 +23,30 @@ RUNS = {
 
 
 def table(name: str, summary: dict) -> list[str]:
-    lines = [f"### {name}", "",
-             f"{summary['env_steps']:,} env steps in {summary['wall_s']:.0f} s "
-             f"({summary['env_steps_per_s']:,.0f} env steps/s over the whole population)", "",
-             "| seed | solved episode | solved env steps | solved wall s | final mean-100 | greedy eval (100 ep) |",
-             "| --- | --- | --- | --- | --- | --- |"]
+    lines = [
+        f"### {name}",
+        "",
+        f"{summary['env_steps']:,} env steps in {summary['wall_s']:.0f} s "
+        f"({summary['env_steps_per_s']:,.0f} env steps/s over the whole population)",
+        "",
+        "| seed | solved episode | solved env steps | solved wall s | final mean-100 | greedy eval (100 ep) |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
     for a in summary["agents"]:
         fmt = lambda v, spec: "—" if v is None else format(v, spec)  # noqa: E731
-        lines.append(f"| {a['seed']} | {fmt(a['solved_episode'], 'd')} | {fmt(a['solved_env_steps'], ',d')} | "
-                     f"{fmt(a['solved_wall_s'], '.0f')} | {fmt(a['final_mean100'], '.1f')} | "
-                     f"{a['eval_mean']:.1f} ± {a['eval_std']:.1f} |")
+        lines.append(
+            f"| {a['seed']} | {fmt(a['solved_episode'], 'd')} | {fmt(a['solved_env_steps'], ',d')} | "
+            f"{fmt(a['solved_wall_s'], '.0f')} | {fmt(a['final_mean100'], '.1f')} | "
+            f"{a['eval_mean']:.1f} ± {a['eval_std']:.1f} |"
+        )
     solved = [a for a in summary["agents"] if a["solved_episode"] is not None]
     if solved:
-        lines += ["", f"solved {len(solved)}/{len(summary['agents'])}; median solved env steps "
-                  f"{statistics.median(a['solved_env_steps'] for a in solved):,.0f}, median episodes "
-                  f"{statistics.median(a['solved_episode'] for a in solved):.0f}"]
+        lines += [
+            "",
+            f"solved {len(solved)}/{len(summary['agents'])}; median solved env steps "
+            f"{statistics.median(a['solved_env_steps'] for a in solved):,.0f}, median episodes "
+            f"{statistics.median(a['solved_episode'] for a in solved):.0f}",
+        ]
     return lines + [""]
 
 

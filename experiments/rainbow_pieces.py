@@ -47,9 +47,25 @@ def slug(label: str) -> str:
 
 def train_all(labels, seeds, out: Path, workers: int, max_episodes: int = MAX_EPISODES) -> None:
     """Train each configuration's population, `workers` at a time."""
-    base = ["--preset", "report", "--algo", "double_dqn", "--seeds", *map(str, seeds), "--max-episodes",
-            str(max_episodes), "--total-steps", str(max_episodes * 1000), "--eval-episodes", "100",
-            "--log-every", "2000", "--checkpoint-every", "250000", "--no-progress"]
+    base = [
+        "--preset",
+        "report",
+        "--algo",
+        "double_dqn",
+        "--seeds",
+        *map(str, seeds),
+        "--max-episodes",
+        str(max_episodes),
+        "--total-steps",
+        str(max_episodes * 1000),
+        "--eval-episodes",
+        "100",
+        "--log-every",
+        "2000",
+        "--checkpoint-every",
+        "250000",
+        "--no-progress",
+    ]
     queue, running = list(labels), {}
     while queue or running:
         while queue and len(running) < workers:
@@ -80,13 +96,19 @@ def analyze(labels, out: Path, max_episodes: int = MAX_EPISODES) -> dict:
         eps = episodes_to_solve(agents, max_episodes)
         evals = np.array([a["eval_mean"] for a in agents], float)
         stats[label] = {
-            "flags": CONFIGS[label], "seeds": [a["seed"] for a in agents], "solved": len(solved), "n": len(agents),
-            "episodes_iqm": iqm_ci(eps), "episodes_per_seed": [a["solved_episode"] for a in agents],
+            "flags": CONFIGS[label],
+            "seeds": [a["seed"] for a in agents],
+            "solved": len(solved),
+            "n": len(agents),
+            "episodes_iqm": iqm_ci(eps),
+            "episodes_per_seed": [a["solved_episode"] for a in agents],
             "env_steps_median": float(np.median([a["solved_env_steps"] for a in solved])) if solved else None,
             "env_steps_per_seed": [a["solved_env_steps"] for a in agents],
-            "eval_iqm": iqm_ci(evals), "eval_per_seed": evals.tolist(),
+            "eval_iqm": iqm_ci(evals),
+            "eval_per_seed": evals.tolist(),
             "landed": int((evals >= 200).sum()),
-            "wall_s": summary["wall_s"], "env_steps_per_s": summary["env_steps_per_s"],
+            "wall_s": summary["wall_s"],
+            "env_steps_per_s": summary["env_steps_per_s"],
         }
     (out / "results.json").write_text(json.dumps(stats, indent=2) + "\n")
     (out / "results.md").write_text(markdown(stats))
@@ -97,17 +119,23 @@ def markdown(stats: dict) -> str:
     def ci(t, fmt):
         return f"{t[0]:{fmt}} [{t[1]:{fmt}}, {t[2]:{fmt}}]"
 
-    lines = ["# Rainbow's pieces on the report preset (Double DQN, LunarLander-v3)", "",
-             "`python experiments/rainbow_pieces.py`: one population of 10 seeds per configuration; IQM "
-             "[95% CI] over seeds (rliable); an unsolved seed counts as 1,000 episodes.", "",
-             "| configuration | flags | solved | episodes to solve | env steps to solve (median) "
-             "| final greedy eval (100 ep) | eval ≥ 200 | population wall-clock |",
-             "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    lines = [
+        "# Rainbow's pieces on the report preset (Double DQN, LunarLander-v3)",
+        "",
+        "`python experiments/rainbow_pieces.py`: one population of 10 seeds per configuration; IQM "
+        "[95% CI] over seeds (rliable); an unsolved seed counts as 1,000 episodes.",
+        "",
+        "| configuration | flags | solved | episodes to solve | env steps to solve (median) "
+        "| final greedy eval (100 ep) | eval ≥ 200 | population wall-clock |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
     for label, s in stats.items():
         steps = "—" if s["env_steps_median"] is None else f"{s['env_steps_median']:,.0f}"
-        lines.append(f"| {label} | `{' '.join(s['flags']) or '(none)'}` | {s['solved']}/{s['n']} | "
-                     f"{ci(s['episodes_iqm'], '.0f')} | {steps} | {ci(s['eval_iqm'], '.1f')} | "
-                     f"{s['landed']}/{s['n']} | {s['wall_s']:.0f} s |")
+        lines.append(
+            f"| {label} | `{' '.join(s['flags']) or '(none)'}` | {s['solved']}/{s['n']} | "
+            f"{ci(s['episodes_iqm'], '.0f')} | {steps} | {ci(s['eval_iqm'], '.1f')} | "
+            f"{s['landed']}/{s['n']} | {s['wall_s']:.0f} s |"
+        )
     lines += ["", "Per seed (episodes to solve; final greedy eval):", ""]
     for label, s in stats.items():
         eps = ", ".join("—" if e is None else str(e) for e in s["episodes_per_seed"])

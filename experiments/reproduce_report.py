@@ -70,8 +70,14 @@ def study_config(labels, seeds, eps_unit: str, max_episodes: int, eval_episodes:
 
     variants = tuple(CONFIGS[label] + (("eps_decay_unit", eps_unit),) for label in labels)
     return preset("report", "double_dqn").replace(
-        seeds=tuple(seeds), variants=variants, stop_when_solved=True, max_episodes=max_episodes,
-        total_steps=max_episodes * 1000, eval_episodes=eval_episodes, log_every=2_000, max_live=max_live,
+        seeds=tuple(seeds),
+        variants=variants,
+        stop_when_solved=True,
+        max_episodes=max_episodes,
+        total_steps=max_episodes * 1000,
+        eval_episodes=eval_episodes,
+        log_every=2_000,
+        max_live=max_live,
     )
 
 
@@ -113,9 +119,12 @@ def run(args, labels, seeds) -> float:
     cfg = study_config(labels, seeds, args.eps_decay_unit, args.max_episodes, args.eval_episodes, args.max_live)
     (args.out / "study-config.json").write_text(json.dumps(cfg.to_dict(), indent=2) + "\n")
     cpus = max(1, len(os.sched_getaffinity(0)) // max(1, args.workers))
-    print(f"training {len(labels)} configurations x {len(seeds)} seeds = {len(labels) * len(seeds)} agents "
-          f"in {n} mixed populations of about {len(labels) * k} ({args.max_live or 'all'} training at once), "
-          f"launcher {args.launcher}, {cpus} core{'s' * (cpus != 1)} each", flush=True)
+    print(
+        f"training {len(labels)} configurations x {len(seeds)} seeds = {len(labels) * len(seeds)} agents "
+        f"in {n} mixed populations of about {len(labels) * k} ({args.max_live or 'all'} training at once), "
+        f"launcher {args.launcher}, {cpus} core{'s' * (cpus != 1)} each",
+        flush=True,
+    )
     t0 = time.perf_counter()
     done = threading.Event()
 
@@ -124,28 +133,53 @@ def run(args, labels, seeds) -> float:
             shard_dirs = sorted((runs / "study" / "shards").glob("*"))
             running = [d for d in shard_dirs if not (d / "summary.json").exists()]
             rates = [_last_rate(d) for d in running]
-            print(f"[{time.perf_counter() - t0:6.0f} s] aggregate {sum(r or 0 for r in rates):,.0f} env steps/s "
-                  f"(per shard: {', '.join('-' if r is None else f'{r:,.0f}' for r in rates)}; "
-                  f"{len(shard_dirs) - len(running)}/{n} populations done)", flush=True)
+            print(
+                f"[{time.perf_counter() - t0:6.0f} s] aggregate {sum(r or 0 for r in rates):,.0f} env steps/s "
+                f"(per shard: {', '.join('-' if r is None else f'{r:,.0f}' for r in rates)}; "
+                f"{len(shard_dirs) - len(running)}/{n} populations done)",
+                flush=True,
+            )
 
     threading.Thread(target=report_progress, daemon=True).start()
     launch = dict(cpus_per_shard=cpus, **({"ray_address": args.ray_address} if args.ray_address else {}))
     try:
-        study.run(cfg, shards=n, out=runs / "study", launcher=args.launcher,
-                  execution=Execution(checkpoint_every=CHECKPOINT_EVERY, pin_cpu="auto"), **launch)
+        study.run(
+            cfg,
+            shards=n,
+            out=runs / "study",
+            launcher=args.launcher,
+            execution=Execution(checkpoint_every=CHECKPOINT_EVERY, pin_cpu="auto"),
+            **launch,
+        )
     except (errors.StudyFailed, errors.StudyInterrupted) as exc:
-        sys.exit(f"reproduce_report: the study in {runs / 'study'} stopped: {exc} "
-                 f"(continue it with: jaxlander train --resume {runs / 'study'})")
+        sys.exit(
+            f"reproduce_report: the study in {runs / 'study'} stopped: {exc} "
+            f"(continue it with: jaxlander train --resume {runs / 'study'})"
+        )
     finally:
         done.set()
     wall = time.perf_counter() - t0
-    (args.out / "study.json").write_text(json.dumps({"wall_s": wall, "workers": args.workers, "seeds": seeds,
-                                                     "seeds_per_shard": k, "shards": n, "launcher": args.launcher,
-                                                     "max_live": args.max_live, "configs": labels}, indent=2) + "\n")
+    (args.out / "study.json").write_text(
+        json.dumps(
+            {
+                "wall_s": wall,
+                "workers": args.workers,
+                "seeds": seeds,
+                "seeds_per_shard": k,
+                "shards": n,
+                "launcher": args.launcher,
+                "max_live": args.max_live,
+                "configs": labels,
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     return wall
 
 
 # ---- analysis -------------------------------------------------------------------------------------
+
 
 def label_of(variant) -> str:
     """The CONFIGS label of a run's variant ((name, value) pairs)."""
@@ -185,7 +219,8 @@ def iqm_ci(values: np.ndarray):
 
     point, interval = rly.get_interval_estimates(
         {"x": np.asarray(values, float).reshape(-1, 1)},
-        lambda x: np.array([metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS,
+        lambda x: np.array([metrics.aggregate_iqm(x)]),
+        reps=BOOTSTRAP_REPS,
     )
     return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
 
@@ -226,20 +261,35 @@ def analyze(out: Path, cap: int, wall_s: float | None, eps_unit: str, eval_episo
         evals = np.array([a["eval_mean"] for a in agents], float)
         stats[label] = {
             "seeds": [a["seed"] for a in agents],
-            "solved": len(solved), "n": len(agents),
-            "episodes_median": float(np.median(eps)), "episodes_iqm": iqm_ci(eps),
+            "solved": len(solved),
+            "n": len(agents),
+            "episodes_median": float(np.median(eps)),
+            "episodes_iqm": iqm_ci(eps),
             "episodes_per_seed": [a["solved_episode"] for a in agents],
             "env_steps_median": float(np.median([a["solved_env_steps"] for a in solved])) if solved else None,
             "wall_median": float(np.median([a["solved_wall_s"] for a in solved])) if solved else None,
-            "eval_iqm": iqm_ci(evals), "eval_per_seed": evals.tolist(),
+            "eval_iqm": iqm_ci(evals),
+            "eval_per_seed": evals.tolist(),
             "eval_iqr": [float(np.percentile(evals, 25)), float(np.percentile(evals, 75))],
         }
     verdicts = judge(groups, stats, cap)
-    figures = plot_study({lab: [a["returns"] for a in sorted(groups[lab], key=lambda a: a["seed"])] for lab in stats},
-                         {lab: stats[lab]["episodes_per_seed"] for lab in stats}, out, cap=cap)
-    result = {"wall_s": wall, "env_steps": steps, "env_steps_per_s": steps / wall if wall else None,
-              "eps_decay_unit": eps_unit, "max_episodes": cap, "eval_episodes": eval_episodes, "configs": stats, "verdicts": verdicts,
-              "figures": [f.name for f in figures]}
+    figures = plot_study(
+        {lab: [a["returns"] for a in sorted(groups[lab], key=lambda a: a["seed"])] for lab in stats},
+        {lab: stats[lab]["episodes_per_seed"] for lab in stats},
+        out,
+        cap=cap,
+    )
+    result = {
+        "wall_s": wall,
+        "env_steps": steps,
+        "env_steps_per_s": steps / wall if wall else None,
+        "eps_decay_unit": eps_unit,
+        "max_episodes": cap,
+        "eval_episodes": eval_episodes,
+        "configs": stats,
+        "verdicts": verdicts,
+        "figures": [f.name for f in figures],
+    }
     result["eps_comparison"] = eps_comparison(result, out)
     (out / "results.json").write_text(json.dumps(result, indent=2) + "\n")
     (out / "results.md").write_text(markdown(result))
@@ -251,8 +301,11 @@ def judge(groups, stats, cap) -> list[dict]:
     out = []
 
     def diff(metric, x, y):
-        f = (lambda ags: episodes_to_solve(ags, cap)) if metric == "episodes" else (
-            lambda ags: np.array([a["eval_mean"] for a in ags], float))
+        f = (
+            (lambda ags: episodes_to_solve(ags, cap))
+            if metric == "episodes"
+            else (lambda ags: np.array([a["eval_mean"] for a in ags], float))
+        )
         return iqm_difference_ci(f(groups[x]), f(groups[y]))
 
     def has(*labels):
@@ -268,10 +321,17 @@ def judge(groups, stats, cap) -> list[dict]:
             v, why = "supports", "both 451 episodes and evaluation 208 lie inside our 95% CIs"
         else:
             v = "refutes" if not (lo <= 451 <= hi) and not (elo <= 208 <= ehi) else "partly supports"
-            why = (f"episodes to solve IQM 95% CI [{lo:.0f}, {hi:.0f}] vs 451; "
-                   f"evaluation IQM 95% CI [{elo:.0f}, {ehi:.0f}] vs 208")
-        out.append({"claim": "DQN (no target network) solves LunarLander, in 451 episodes, evaluating at 208",
-                    "verdict": v, "why": f"{s['solved']}/{s['n']} seeds solved; {why}"})
+            why = (
+                f"episodes to solve IQM 95% CI [{lo:.0f}, {hi:.0f}] vs 451; "
+                f"evaluation IQM 95% CI [{elo:.0f}, {ehi:.0f}] vs 208"
+            )
+        out.append(
+            {
+                "claim": "DQN (no target network) solves LunarLander, in 451 episodes, evaluating at 208",
+                "verdict": v,
+                "why": f"{s['solved']}/{s['n']} seeds solved; {why}",
+            }
+        )
     if has("DQN", "DDQN hard 100"):
         e_lo, e_hi = diff("episodes", "DDQN hard 100", "DQN")
         v_lo, v_hi = diff("eval", "DDQN hard 100", "DQN")
@@ -287,18 +347,28 @@ def judge(groups, stats, cap) -> list[dict]:
             v = "partly supports"
         else:
             v = "cannot tell"
-        out.append({"claim": "Double DQN with target update 100 beats DQN: fewer episodes (387 vs 451) and a "
-                             "higher evaluation (230 vs 208)", "verdict": v,
-                    "why": f"IQM difference DDQN-100 minus DQN, 95% CI: episodes [{e_lo:+.0f}, {e_hi:+.0f}], "
-                           f"evaluation [{v_lo:+.1f}, {v_hi:+.1f}]"})
+        out.append(
+            {
+                "claim": "Double DQN with target update 100 beats DQN: fewer episodes (387 vs 451) and a "
+                "higher evaluation (230 vs 208)",
+                "verdict": v,
+                "why": f"IQM difference DDQN-100 minus DQN, 95% CI: episodes [{e_lo:+.0f}, {e_hi:+.0f}], "
+                f"evaluation [{v_lo:+.1f}, {v_hi:+.1f}]",
+            }
+        )
     if has("DQN", "DDQN hard 200"):
         e_lo, e_hi = diff("episodes", "DDQN hard 200", "DQN")
         v_lo, v_hi = diff("eval", "DDQN hard 200", "DQN")
         same = e_lo <= 0 <= e_hi and v_lo <= 0 <= v_hi
         v = "supports (no difference found)" if same else "refutes"
-        out.append({"claim": "Double DQN with target update 200 is about as good as DQN", "verdict": v,
-                    "why": f"IQM difference DDQN-200 minus DQN, 95% CI: episodes [{e_lo:+.0f}, {e_hi:+.0f}], "
-                           f"evaluation [{v_lo:+.1f}, {v_hi:+.1f}]; 'no difference found' is not proof of equality"})
+        out.append(
+            {
+                "claim": "Double DQN with target update 200 is about as good as DQN",
+                "verdict": v,
+                "why": f"IQM difference DDQN-200 minus DQN, 95% CI: episodes [{e_lo:+.0f}, {e_hi:+.0f}], "
+                f"evaluation [{v_lo:+.1f}, {v_hi:+.1f}]; 'no difference found' is not proof of equality",
+            }
+        )
     if has("DDQN hard 100", "DDQN hard 400"):
         v_lo, v_hi = diff("eval", "DDQN hard 400", "DDQN hard 100")
         e_lo, e_hi = diff("episodes", "DDQN hard 400", "DDQN hard 100")
@@ -312,42 +382,53 @@ def judge(groups, stats, cap) -> list[dict]:
             v = "refutes"
         else:
             v = "cannot tell"
-        out.append({"claim": "Double DQN with target update 400 is worse (evaluation 120) and has high variance",
-                    "verdict": v,
-                    "why": f"DDQN-400 evaluation IQM {s400['eval_iqm'][0]:.0f}, 95% CI [{lo400:.0f}, {hi400:.0f}] "
-                           f"(120 {'lies below it' if lo400 > 120 else 'is inside it'}); IQM difference DDQN-400 "
-                           f"minus DDQN-100, 95% CI: evaluation [{v_lo:+.1f}, {v_hi:+.1f}], episodes to solve "
-                           f"[{e_lo:+.0f}, {e_hi:+.0f}]; interquartile range of evaluations across seeds "
-                           f"{iqr400:.0f} (DDQN-400) vs {iqr100:.0f} (DDQN-100)"})
+        out.append(
+            {
+                "claim": "Double DQN with target update 400 is worse (evaluation 120) and has high variance",
+                "verdict": v,
+                "why": f"DDQN-400 evaluation IQM {s400['eval_iqm'][0]:.0f}, 95% CI [{lo400:.0f}, {hi400:.0f}] "
+                f"(120 {'lies below it' if lo400 > 120 else 'is inside it'}); IQM difference DDQN-400 "
+                f"minus DDQN-100, 95% CI: evaluation [{v_lo:+.1f}, {v_hi:+.1f}], episodes to solve "
+                f"[{e_lo:+.0f}, {e_hi:+.0f}]; interquartile range of evaluations across seeds "
+                f"{iqr400:.0f} (DDQN-400) vs {iqr100:.0f} (DDQN-100)",
+            }
+        )
     return out
 
 
 def markdown(r: dict) -> str:
     fmt = lambda x, spec=",.0f": "—" if x is None else format(x, spec)  # noqa: E731
     lines = [
-        f"# The report's comparison, rerun with {max(c['n'] for c in r['configs'].values())} seeds per configuration", "",
+        f"# The report's comparison, rerun with {max(c['n'] for c in r['configs'].values())} seeds per configuration",
+        "",
         f"Report preset (1 env, 1 gradient step per env step, buffer 1,000,000, MSE, Adam 1e-3, batch 64, "
         f"ε 1.0 × 0.996 per {'gradient step' if r['eps_decay_unit'] == 'update' else 'episode'} to 0.01), "
         f"stop at mean-100 ≥ 200 or {r['max_episodes']:,} episodes; greedy evaluation over {r['eval_episodes']} episodes per agent.",
         f"All agents trained in {fmt(r['wall_s'])} s wall-clock, {r['env_steps']:,} env steps in all "
-        f"({fmt(r['env_steps_per_s'])} env steps/s aggregate).", "",
+        f"({fmt(r['env_steps_per_s'])} env steps/s aggregate).",
+        "",
         "Episodes to solve count an unsolved seed as the cap (a lower bound on its true value). "
         "IQM = interquartile mean over seeds; [CI] = 95% stratified-bootstrap interval (rliable). "
         "Env steps and wall-clock are medians over the seeds that solved; wall-clock is from the agent's "
-        "own start, while it shared its core with the other agents training at once.", "",
+        "own start, while it shared its core with the other agents training at once.",
+        "",
         "| configuration | solved | episodes to solve: median | IQM [95% CI] | env steps to solve | "
         "wall-clock to solve (s) | greedy eval IQM [95% CI] | the report |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for label, s in r["configs"].items():
         e, v = s["episodes_iqm"], s["eval_iqm"]
-        lines.append(f"| {label} | {s['solved']}/{s['n']} | {s['episodes_median']:.0f} | "
-                     f"{e[0]:.0f} [{e[1]:.0f}, {e[2]:.0f}] | {fmt(s['env_steps_median'])} | {fmt(s['wall_median'])} | "
-                     f"{v[0]:.1f} [{v[1]:.1f}, {v[2]:.1f}] | {REPORT[label]['words']} |")
+        lines.append(
+            f"| {label} | {s['solved']}/{s['n']} | {s['episodes_median']:.0f} | "
+            f"{e[0]:.0f} [{e[1]:.0f}, {e[2]:.0f}] | {fmt(s['env_steps_median'])} | {fmt(s['wall_median'])} | "
+            f"{v[0]:.1f} [{v[1]:.1f}, {v[2]:.1f}] | {REPORT[label]['words']} |"
+        )
     lines += ["", "Per seed (episodes to solve; — = not solved; greedy evaluation):", ""]
     for label, s in r["configs"].items():
-        cells = ", ".join(f"{seed}: {'—' if ep is None else ep} / {ev:.0f}"
-                          for seed, ep, ev in zip(s["seeds"], s["episodes_per_seed"], s["eval_per_seed"]))
+        cells = ", ".join(
+            f"{seed}: {'—' if ep is None else ep} / {ev:.0f}"
+            for seed, ep, ev in zip(s["seeds"], s["episodes_per_seed"], s["eval_per_seed"])
+        )
         lines.append(f"- **{label}**: {cells}")
     lines += ["", "## The report's claims", ""]
     for v in r["verdicts"]:
@@ -375,7 +456,9 @@ def eps_comparison(ours: dict, out: Path):
         for unit in ("update", "episode"):
             c = runs[unit][label]
             iqm, lo, hi = c["episodes_iqm"]
-            cells[unit] = f"{c['episodes_median']:.0f}; IQM {iqm:.0f} [{lo:.0f}, {hi:.0f}] ({c['solved']}/{c['n']} solved)"
+            cells[unit] = (
+                f"{c['episodes_median']:.0f}; IQM {iqm:.0f} [{lo:.0f}, {hi:.0f}] ({c['solved']}/{c['n']} solved)"
+            )
             if lo <= want <= hi:
                 inside.append(unit)
         rows.append({"config": label, "report": want, "cells": cells, "inside": inside})
@@ -383,24 +466,35 @@ def eps_comparison(ours: dict, out: Path):
 
 
 def eps_section(cmp: dict) -> list:
-    lines = ["## ε decay: per gradient step or per episode?", "",
-             "The report multiplies ε by 0.996 without saying per what. Episodes to solve under each reading "
-             f"(the other reading: [{cmp['other_dir']}](../{Path(cmp['other_dir']).name}/results.md)):", "",
-             "| configuration | the report | ε per gradient step: median; IQM [95% CI] | ε per episode: median; IQM [95% CI] | "
-             "report's count inside the CI of |", "| --- | ---: | --- | --- | --- |"]
+    lines = [
+        "## ε decay: per gradient step or per episode?",
+        "",
+        "The report multiplies ε by 0.996 without saying per what. Episodes to solve under each reading "
+        f"(the other reading: [{cmp['other_dir']}](../{Path(cmp['other_dir']).name}/results.md)):",
+        "",
+        "| configuration | the report | ε per gradient step: median; IQM [95% CI] | ε per episode: median; IQM [95% CI] | "
+        "report's count inside the CI of |",
+        "| --- | ---: | --- | --- | --- |",
+    ]
     for row in cmp["rows"]:
-        lines.append(f"| {row['config']} | {row['report']} | {row['cells']['update']} | {row['cells']['episode']} | "
-                     f"{', '.join('per ' + u for u in row['inside']) or 'neither'} |")
+        lines.append(
+            f"| {row['config']} | {row['report']} | {row['cells']['update']} | {row['cells']['episode']} | "
+            f"{', '.join('per ' + u for u in row['inside']) or 'neither'} |"
+        )
     units = {u for row in cmp["rows"] for u in row["inside"]}
     if units == {"update"} and all(row["inside"] for row in cmp["rows"]):
-        verdict = ("Decaying ε per gradient step reproduces the report's episode counts; per episode, ε is still "
-                   "0.13 at episode 500 and the agents need far more episodes.")
+        verdict = (
+            "Decaying ε per gradient step reproduces the report's episode counts; per episode, ε is still "
+            "0.13 at episode 500 and the agents need far more episodes."
+        )
     elif units == {"update"}:
         inside = [row["config"] for row in cmp["rows"] if row["inside"]]
         outside = [row["config"] for row in cmp["rows"] if not row["inside"]]
-        verdict = (f"Decaying ε per gradient step is the reading the report's counts support: they lie inside its "
-                   f"CI for {', '.join(inside)}, and inside neither reading's for {', '.join(outside)}. "
-                   f"Per episode, ε is still 0.13 at episode 500 and the agents need far more episodes.")
+        verdict = (
+            f"Decaying ε per gradient step is the reading the report's counts support: they lie inside its "
+            f"CI for {', '.join(inside)}, and inside neither reading's for {', '.join(outside)}. "
+            f"Per episode, ε is still 0.13 at episode 500 and the agents need far more episodes."
+        )
     elif units == {"episode"}:
         verdict = "Decaying ε per episode reproduces the report's episode counts; per gradient step does not."
     else:
@@ -411,26 +505,55 @@ def eps_section(cmp: dict) -> list:
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", nargs="+", default=["0-9"], help="seeds per configuration (default 0-9)")
-    ap.add_argument("--configs", nargs="+", choices=list(CONFIGS), default=list(CONFIGS), metavar="LABEL",
-                    help=f"configurations to train (default all: {', '.join(CONFIGS)})")
-    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1),
-                    help="populations training at once with --launcher local, each on its share of the "
-                         "cores (default 2)")
-    ap.add_argument("--launcher", choices=["local", "ray"], default="local",
-                    help="run the shards as local processes or as Ray tasks (jaxlander train --launcher)")
+    ap.add_argument(
+        "--configs",
+        nargs="+",
+        choices=list(CONFIGS),
+        default=list(CONFIGS),
+        metavar="LABEL",
+        help=f"configurations to train (default all: {', '.join(CONFIGS)})",
+    )
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=min(2, os.cpu_count() or 1),
+        help="populations training at once with --launcher local, each on its share of the cores (default 2)",
+    )
+    ap.add_argument(
+        "--launcher",
+        choices=["local", "ray"],
+        default="local",
+        help="run the shards as local processes or as Ray tasks (jaxlander train --launcher)",
+    )
     ap.add_argument("--ray-address", default=None, help="the Ray cluster (default $RAY_ADDRESS, else a local Ray)")
-    ap.add_argument("--seeds-per-shard", type=int, default=None,
-                    help="seeds per population: each is every configuration x this many seeds "
-                         "(default: the seeds split evenly over the workers)")
-    ap.add_argument("--max-live", type=int, default=6,
-                    help="agents of a population training at once; a waiting one starts in the slot of "
-                         "each that stops (default 6; 0: all at once)")
-    ap.add_argument("--eps-decay-unit", choices=["update", "episode"], default="update",
-                    help="what the report's ε decay of 0.996 is applied per (default update)")
+    ap.add_argument(
+        "--seeds-per-shard",
+        type=int,
+        default=None,
+        help="seeds per population: each is every configuration x this many seeds "
+        "(default: the seeds split evenly over the workers)",
+    )
+    ap.add_argument(
+        "--max-live",
+        type=int,
+        default=6,
+        help="agents of a population training at once; a waiting one starts in the slot of "
+        "each that stops (default 6; 0: all at once)",
+    )
+    ap.add_argument(
+        "--eps-decay-unit",
+        choices=["update", "episode"],
+        default="update",
+        help="what the report's ε decay of 0.996 is applied per (default update)",
+    )
     ap.add_argument("--max-episodes", type=int, default=1000)
     ap.add_argument("--eval-episodes", type=int, default=100)
-    ap.add_argument("--out", type=Path, default=None,
-                    help="results folder (default experiments/results/report, or report-eps-episode)")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="results folder (default experiments/results/report, or report-eps-episode)",
+    )
     ap.add_argument("--analyze-only", action="store_true", help="only redo results.md and figures")
     args = ap.parse_args()
     try:

@@ -49,8 +49,22 @@ BOOTSTRAP_REPS = 20_000
 def train_env(env_id: str, seeds: str, out: Path, work: Path, nice: int) -> None:
     """Train one env's population in one process and keep its logs under out/runs/<env>."""
     run_dir = work / f"{env_id}-{time.strftime('%Y%m%d-%H%M%S')}"
-    cmd = ["nice", "-n", str(nice), sys.executable, "-m", "jaxlander.cli", "train",
-           "--config", f"zoo:{env_id}", "--seeds", seeds, "--out", str(run_dir), "--no-progress"]
+    cmd = [
+        "nice",
+        "-n",
+        str(nice),
+        sys.executable,
+        "-m",
+        "jaxlander.cli",
+        "train",
+        "--config",
+        f"zoo:{env_id}",
+        "--seeds",
+        seeds,
+        "--out",
+        str(run_dir),
+        "--no-progress",
+    ]
     print(" ".join(cmd), flush=True)
     start = time.perf_counter()
     subprocess.run(cmd, check=True)
@@ -82,7 +96,8 @@ def iqm_ci(values) -> tuple:
     np.random.seed(0)  # rliable's bootstrap draws from numpy's global RNG: the same CI every time
     point, interval = rly.get_interval_estimates(
         {"x": np.asarray(values, float).reshape(-1, 1)},
-        lambda x: np.array([metrics.aggregate_iqm(x)]), reps=BOOTSTRAP_REPS,
+        lambda x: np.array([metrics.aggregate_iqm(x)]),
+        reps=BOOTSTRAP_REPS,
     )
     return float(point["x"][0]), float(interval["x"][0, 0]), float(interval["x"][1, 0])
 
@@ -110,12 +125,25 @@ def env_row(env_id: str, out: Path) -> dict | None:
     verdict = "beats" if iqm > mean else "matches" if iqm == mean or lo <= mean <= hi else "falls short"
     if max(steps) > budget:
         verdict = "over budget"
-    return {"env": env_id, "seeds": len(evals), "iqm": iqm, "lo": lo, "hi": hi, "mean": float(evals.mean()),
-            "per_seed": evals.tolist(), "seed_ids": [a["seed"] for a in summary["agents"]],
-            "env_steps": max(steps), "budget": budget, "wall_s": summary["wall_s"],
-            "process_s": process.get("process_wall_s"), "published": (mean, std), "verdict": verdict,
-            "gap": iqm - mean, "params": "/".join(sources),
-            "final_iqm": iqm_point(finals) if None not in finals else None}
+    return {
+        "env": env_id,
+        "seeds": len(evals),
+        "iqm": iqm,
+        "lo": lo,
+        "hi": hi,
+        "mean": float(evals.mean()),
+        "per_seed": evals.tolist(),
+        "seed_ids": [a["seed"] for a in summary["agents"]],
+        "env_steps": max(steps),
+        "budget": budget,
+        "wall_s": summary["wall_s"],
+        "process_s": process.get("process_wall_s"),
+        "published": (mean, std),
+        "verdict": verdict,
+        "gap": iqm - mean,
+        "params": "/".join(sources),
+        "final_iqm": iqm_point(finals) if None not in finals else None,
+    }
 
 
 def markdown(rows: list, missing=()) -> str:
@@ -144,15 +172,22 @@ def markdown(rows: list, missing=()) -> str:
         lines.append(
             f"| {r['env']} | {r['params']} | {r['iqm']:.1f} [{r['lo']:.1f}, {r['hi']:.1f}] | {r['mean']:.1f} | "
             f"{final} | {r['env_steps']:,} / {r['budget']:,} | {r['wall_s']:.0f}{proc} | "
-            f"{r['published'][0]:.1f} ± {r['published'][1]:.1f} | {r['verdict']} ({r['gap']:+.1f}) |")
+            f"{r['published'][0]:.1f} ± {r['published'][1]:.1f} | {r['verdict']} ({r['gap']:+.1f}) |"
+        )
     for env_id in missing:
         mean, std, budget = PUBLISHED[env_id]
         lines.append(f"| {env_id} | | not trained yet | | | 0 / {budget:,} | | {mean:.1f} ± {std:.1f} | |")
     won = sum(r["verdict"] in ("beats", "matches") for r in rows)
-    lines += ["", f"Matched or beaten on {won} of {len(PUBLISHED)} envs ({len(rows)} trained).", "",
-              "Per seed (greedy eval):", ""]
-    lines += [f"- {r['env']}: " + ", ".join(f"seed {s} {v:.1f}" for s, v in zip(r["seed_ids"], r["per_seed"]))
-              for r in rows]
+    lines += [
+        "",
+        f"Matched or beaten on {won} of {len(PUBLISHED)} envs ({len(rows)} trained).",
+        "",
+        "Per seed (greedy eval):",
+        "",
+    ]
+    lines += [
+        f"- {r['env']}: " + ", ".join(f"seed {s} {v:.1f}" for s, v in zip(r["seed_ids"], r["per_seed"])) for r in rows
+    ]
     return "\n".join(lines) + "\n"
 
 

@@ -69,11 +69,41 @@ def __dir__():
     """The lazy exports too (PEP 562), so dir(), tab completion and help(jaxlander) list them."""
     return sorted(set(globals()) | set(_LAZY))
 
+
 __version__ = "0.1.0"
 
 __all__ = [
-    "AgentState", "Callback", "Config", "ConfigError", "Execution", "HParams", "Policy", "Population", "ReplayBuffer", "RunView",
-    "StepMetrics", "TD_TARGETS", "TrainResult", "Transition", "double_q_target", "epsilon_greedy",
-    "exponential_epsilon", "hparams", "linear_epsilon", "load_policy", "make_agent", "members", "preset", "q_learning_target",
-    "register_td_target", "resume", "resume_tune", "td_loss", "Tracking", "train", "tune", "validate", "varied",
+    "AgentState",
+    "Callback",
+    "Config",
+    "ConfigError",
+    "Execution",
+    "HParams",
+    "Policy",
+    "Population",
+    "ReplayBuffer",
+    "RunView",
+    "StepMetrics",
+    "TD_TARGETS",
+    "TrainResult",
+    "Transition",
+    "double_q_target",
+    "epsilon_greedy",
+    "exponential_epsilon",
+    "hparams",
+    "linear_epsilon",
+    "load_policy",
+    "make_agent",
+    "members",
+    "preset",
+    "q_learning_target",
+    "register_td_target",
+    "resume",
+    "resume_tune",
+    "td_loss",
+    "Tracking",
+    "train",
+    "tune",
+    "validate",
+    "varied",
 ]

@@ -51,8 +51,10 @@ class RunDirLocked(Exception):
 
     def __init__(self, run_dir: Path, pid: int | None):
         who = f"process {pid}" if pid is not None else "another process"
-        super().__init__(f"{run_dir} is in use: {who} is training in it (one writer per run directory); "
-                         f"wait for it to finish or stop it first")
+        super().__init__(
+            f"{run_dir} is in use: {who} is training in it (one writer per run directory); "
+            f"wait for it to finish or stop it first"
+        )
         self.run_dir, self.pid = run_dir, pid
 
 
@@ -117,8 +119,11 @@ class StudyInterrupted(Interrupted):
 
     def __init__(self, signum: int, out):
         self.signum, self.path, self.out = signum, None, out
-        Exception.__init__(self, f"interrupted by {signal.Signals(signum).name}; the shards saved checkpoints; "
-                                 f"continue with: jaxlander train --resume {out}")
+        Exception.__init__(
+            self,
+            f"interrupted by {signal.Signals(signum).name}; the shards saved checkpoints; "
+            f"continue with: jaxlander train --resume {out}",
+        )
 
 
 class AlreadyFinished(Exception):
@@ -137,8 +142,19 @@ class ShardFailed(RuntimeError):
 
 
 EXIT_OK, EXIT_FAILURE, EXIT_USAGE = 0, 1, 2
-_USAGE = (UsageError, ConfigError, EnvError, CheckpointError, MissingDependency, FileNotFoundError, RunDirLocked,
-          TrackingError, PolicyError, LogError, MergeError)
+_USAGE = (
+    UsageError,
+    ConfigError,
+    EnvError,
+    CheckpointError,
+    MissingDependency,
+    FileNotFoundError,
+    RunDirLocked,
+    TrackingError,
+    PolicyError,
+    LogError,
+    MergeError,
+)
 _FAILURE = (TrainingError, CheckpointSaveError, ShardFailed)
 
 

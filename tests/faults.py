@@ -132,8 +132,14 @@ def kill_in_prune(n: int) -> None:
     trials.Trials._decide = staticmethod(decided)
 
 
-FAULTS = {"kill-before-save": kill_before_save, "kill-in-save": kill_in_save, "kill-after-save": kill_after_save,
-          "kill-after-ask": kill_after_ask, "kill-after-tell": kill_after_tell, "kill-in-prune": kill_in_prune}
+FAULTS = {
+    "kill-before-save": kill_before_save,
+    "kill-in-save": kill_in_save,
+    "kill-after-save": kill_after_save,
+    "kill-after-ask": kill_after_ask,
+    "kill-after-tell": kill_after_tell,
+    "kill-in-prune": kill_in_prune,
+}
 
 
 def main(argv: list[str]) -> int:

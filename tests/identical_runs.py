@@ -66,13 +66,15 @@ def command(fixture_set: Path, out: Path) -> list[str]:
 def reference_tree(dest: Path, commit: str = REFERENCE) -> str | None:
     """Extract `commit`'s jaxlander/ (6986649's by default) into `dest`; None, or why it cannot be had here."""
     try:
-        found = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", f"{commit}^{{commit}}"],
-                               capture_output=True, timeout=60)
+        found = subprocess.run(
+            ["git", "-C", str(ROOT), "cat-file", "-e", f"{commit}^{{commit}}"], capture_output=True, timeout=60
+        )
         if found.returncode != 0:
             return f"commit {commit} is not in this checkout (a shallow clone, or no git history)"
         dest.mkdir(parents=True, exist_ok=True)
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", commit, "jaxlander"], capture_output=True,
-                                 timeout=120, check=True).stdout
+        archive = subprocess.run(
+            ["git", "-C", str(ROOT), "archive", commit, "jaxlander"], capture_output=True, timeout=120, check=True
+        ).stdout
         subprocess.run(["tar", "-x", "-C", str(dest)], input=archive, check=True, timeout=120)
     except (OSError, subprocess.SubprocessError) as e:
         return f"cannot extract commit {commit} with git: {e}"

@@ -11,7 +11,20 @@ from pathlib import Path
 
 # From the top down: a module may import its own subpackage and the layers below it, never above.
 # (`__main__` is `python -m jaxlander`: the CLI's entry point, above it.)
-LAYERS = ("__main__", "cli", "study", "api", "runtime", "population", "learn", "replay", "system", "envs", "config", "errors")
+LAYERS = (
+    "__main__",
+    "cli",
+    "study",
+    "api",
+    "runtime",
+    "population",
+    "learn",
+    "replay",
+    "system",
+    "envs",
+    "config",
+    "errors",
+)
 # The one place a module may import one of ours inside a function: the CLI, which must claim its
 # core and parse its flags before JAX is imported (system/placement.py says why).
 LOCAL_IMPORTS_ALLOWED = ("cli",)
@@ -53,15 +66,19 @@ def imports(root: Path, package: str = "jaxlander") -> list[Import]:
                 if isinstance(child, ast.Import):
                     targets = [a.name for a in child.names]
                 elif isinstance(child, ast.ImportFrom) and child.level == 0 and child.module:
-                    targets = [f"{child.module}.{a.name}" if f"{child.module}.{a.name}"[len(package) + 1:] in mods
-                               else child.module for a in child.names]
+                    targets = [
+                        f"{child.module}.{a.name}"
+                        if f"{child.module}.{a.name}"[len(package) + 1 :] in mods
+                        else child.module
+                        for a in child.names
+                    ]
                 elif isinstance(child, ast.ImportFrom) and child.level:
                     raise ValueError(f"{path}:{child.lineno}: relative import; write it absolute")
                 for t in dict.fromkeys(targets):
                     if t == package or t.startswith(package + "."):
                         line = lines[child.lineno - 1]
                         reason = line.split("#", 1)[1].strip() if "#" in line else ""
-                        found.append(Import(name, t[len(package) + 1:], child.lineno, local, reason))
+                        found.append(Import(name, t[len(package) + 1 :], child.lineno, local, reason))
                 visit(child, inner)
 
         visit(tree, False)

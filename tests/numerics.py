@@ -27,8 +27,12 @@ import hashlib
 import json
 
 KEYS = ("jax", "jaxlib", "learner", "physics")
-WHAT = {"jax": "the jax version", "jaxlib": "the jaxlib version",
-        "learner": "a fused Q-network update (XLA's CPU numerics)", "physics": "LunarLander-v3's physics"}
+WHAT = {
+    "jax": "the jax version",
+    "jaxlib": "the jaxlib version",
+    "learner": "a fused Q-network update (XLA's CPU numerics)",
+    "physics": "LunarLander-v3's physics",
+}
 
 
 def _digest(arrays) -> str:
@@ -53,12 +57,17 @@ def _learner(obs_dim: int, hidden: int, actions: int, batch: int, seed: int):
         return (rng.integers(-1000, 1001, size=(2, *shape)) * (scale / 1000)).astype(np.float32)
 
     sizes = (obs_dim, hidden, hidden, actions)
-    params = [(uniform(a, b, scale=np.sqrt(6.0 / a)), np.zeros((2, b), np.float32))
-              for a, b in zip(sizes[:-1], sizes[1:])]
+    params = [
+        (uniform(a, b, scale=np.sqrt(6.0 / a)), np.zeros((2, b), np.float32)) for a, b in zip(sizes[:-1], sizes[1:])
+    ]
     n = 24
-    data = (uniform(n, batch, obs_dim), rng.integers(0, actions, size=(2, n, batch)).astype(np.int32),
-            uniform(n, batch), uniform(n, batch, obs_dim),
-            (rng.integers(0, 10, size=(2, n, batch)) == 0).astype(np.float32))
+    data = (
+        uniform(n, batch, obs_dim),
+        rng.integers(0, actions, size=(2, n, batch)).astype(np.int32),
+        uniform(n, batch),
+        uniform(n, batch, obs_dim),
+        (rng.integers(0, 10, size=(2, n, batch)) == 0).astype(np.float32),
+    )
 
     def q(params, x):
         for i, (w, b) in enumerate(params):
@@ -111,8 +120,7 @@ def fingerprint() -> dict:
     import jaxlib
 
     learner = _learner(8, 128, 4, 64, 0) + _learner(4, 32, 2, 32, 1)
-    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "learner": _digest(learner),
-            "physics": _physics()}
+    return {"jax": jax.__version__, "jaxlib": jaxlib.__version__, "learner": _digest(learner), "physics": _physics()}
 
 
 def differences(recorded: dict, here: dict) -> list[str]:

@@ -23,11 +23,45 @@ from jaxlander import cli
 from jaxlander.runtime import checkpoint, heartbeat
 
 TESTS = Path(__file__).parent
-STUDY = ["--env-id", "CartPole-v1", "--preset", "report", "--seeds", "0", "1", "--lr", "0.001", "0.003",
-         "--max-live", "2", "--buffer-size", "5000", "--learning-starts", "100", "--batch-size", "32",
-         "--hidden", "16", "16", "--total-steps", "1500", "--log-every", "250", "--checkpoint-every", "250",
-         "--keep-checkpoints", "10", "--eval-episodes", "2", "--eval-every", "500", "--eval-during-episodes", "2",
-         "--no-stop-when-solved", "--no-progress"]
+STUDY = [
+    "--env-id",
+    "CartPole-v1",
+    "--preset",
+    "report",
+    "--seeds",
+    "0",
+    "1",
+    "--lr",
+    "0.001",
+    "0.003",
+    "--max-live",
+    "2",
+    "--buffer-size",
+    "5000",
+    "--learning-starts",
+    "100",
+    "--batch-size",
+    "32",
+    "--hidden",
+    "16",
+    "16",
+    "--total-steps",
+    "1500",
+    "--log-every",
+    "250",
+    "--checkpoint-every",
+    "250",
+    "--keep-checkpoints",
+    "10",
+    "--eval-episodes",
+    "2",
+    "--eval-every",
+    "500",
+    "--eval-during-episodes",
+    "2",
+    "--no-stop-when-solved",
+    "--no-progress",
+]
 TIMING = ("wall_s", "env_steps_per_s", "solved_wall_s", "started_wall_s")
 
 
@@ -40,13 +74,23 @@ def cli_env(**extra):
 
 def start_cli(*args, log: Path, env=None):
     with open(log, "w") as f:  # a file, not a pipe nobody reads while it runs
-        return subprocess.Popen([sys.executable, "-m", "jaxlander.cli", *map(str, args)], stdout=f,
-                                stderr=subprocess.STDOUT, text=True, env=env or cli_env())
+        return subprocess.Popen(
+            [sys.executable, "-m", "jaxlander.cli", *map(str, args)],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=env or cli_env(),
+        )
 
 
 def run_cli(*args, timeout=600, env=None):
-    return subprocess.run([sys.executable, "-m", "jaxlander.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, env=env or cli_env())
+    return subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env or cli_env(),
+    )
 
 
 def train_reference(out: Path) -> Path:
@@ -79,8 +123,12 @@ def run_tune(args, fault=None, check=True):
 
 def summary(path: Path) -> dict:
     s = json.loads(path.read_text())
-    return {"env_steps": s["env_steps"], "varied": s["varied"], "precision": s["precision"],
-            "agents": [{k: v for k, v in a.items() if k not in TIMING} for a in s["agents"]]}
+    return {
+        "env_steps": s["env_steps"],
+        "varied": s["varied"],
+        "precision": s["precision"],
+        "agents": [{k: v for k, v in a.items() if k not in TIMING} for a in s["agents"]],
+    }
 
 
 def assert_same_results(study: Path, single: Path) -> None:

@@ -17,8 +17,17 @@ OBS_DIM, N_ACTIONS = 3, 2
 
 
 def tiny_config(**kw):
-    base = dict(env_id="CartPole-v1", buffer_size=8, batch_size=2, learning_starts=2, hidden=(8,),
-                algo="dqn", target_update="hard", target_period=3, seeds=(0,))
+    base = dict(
+        env_id="CartPole-v1",
+        buffer_size=8,
+        batch_size=2,
+        learning_starts=2,
+        hidden=(8,),
+        algo="dqn",
+        target_update="hard",
+        target_period=3,
+        seeds=(0,),
+    )
     base.update(kw)
     return pinned_config(**base)
 
@@ -47,6 +56,7 @@ def leaves_all_differ(a, b):
 
 # ---- initialisation ----------------------------------------------------------------------------
 
+
 @pytest.mark.slow
 def test_same_seed_same_params_different_seed_different_params():
     pop = Population(make_agent(tiny_config(), OBS_DIM, N_ACTIONS), 3)
@@ -55,8 +65,11 @@ def test_same_seed_same_params_different_seed_different_params():
     assert leaves_equal(one(0), one(1))
     # Flax initialises biases to zero; every kernel differs between seeds.
     tree = pop.agent.param_tree
-    kernels = lambda p: [x for path, x in jax.tree_util.tree_flatten_with_path(tree(p))[0]  # noqa: E731
-                         if "kernel" in jax.tree_util.keystr(path)]
+    kernels = lambda p: [
+        x
+        for path, x in jax.tree_util.tree_flatten_with_path(tree(p))[0]  # noqa: E731
+        if "kernel" in jax.tree_util.keystr(path)
+    ]
     assert len(kernels(one(0))) == 2
     assert leaves_all_differ(kernels(one(0)), kernels(one(2)))
     # The same seed gives the same agent in another population, and for the plain agent.init.
@@ -72,6 +85,7 @@ def test_same_seed_same_params_different_seed_different_params():
 
 
 # ---- compile once ------------------------------------------------------------------------------
+
 
 class CountingAgent(Agent):
     """An Agent that counts how often its step is traced (Python runs only while tracing)."""
@@ -120,6 +134,7 @@ def test_population_step_compiles_once(num_agents):
 
 
 # ---- target updates ----------------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("algo", ["dqn", "double_dqn"])
 def test_hard_target_update_every_period(algo):
@@ -232,8 +247,12 @@ def np_td_targets(algo, target_update, swap_nets=False, bootstrap_from="next_obs
 def hand_params(agent, net) -> jnp.ndarray:
     """The flat params vector of a hand-set net."""
     f32 = lambda k: jnp.asarray(net[k], jnp.float32)  # noqa: E731
-    tree = {"params": {"Dense_0": {"kernel": f32("W1"), "bias": f32("b1")},
-                       "Dense_1": {"kernel": f32("W2"), "bias": f32("b2")}}}
+    tree = {
+        "params": {
+            "Dense_0": {"kernel": f32("W1"), "bias": f32("b1")},
+            "Dense_1": {"kernel": f32("W2"), "bias": f32("b2")},
+        }
+    }
     flat = agent.flatten(tree)
     assert flat.shape == agent.init(jax.random.PRNGKey(0)).params.shape
     return flat
@@ -249,10 +268,15 @@ def assert_td_values(got_loss, q_taken, td_error, algo, target_update, label):
     got = q_taken - td_error
     want = np_td_targets(algo, target_update)
     if not np.allclose(got, want, rtol=1e-5, atol=1e-6):
-        matches = [bug for bug, kw in PLANTED.items()
-                   if np.allclose(got, np_td_targets(algo, target_update, **kw), rtol=1e-5, atol=1e-6)]
-        pytest.fail(f"{label}: TD targets {got.tolist()} != {want.tolist()} (row 0 terminated, row 1 truncated); "
-                    f"they are what {' or '.join(matches) if matches else 'no known bug'} gives")
+        matches = [
+            bug
+            for bug, kw in PLANTED.items()
+            if np.allclose(got, np_td_targets(algo, target_update, **kw), rtol=1e-5, atol=1e-6)
+        ]
+        pytest.fail(
+            f"{label}: TD targets {got.tolist()} != {want.tolist()} (row 0 terminated, row 1 truncated); "
+            f"they are what {' or '.join(matches) if matches else 'no known bug'} gives"
+        )
     assert float(got[0]) == float(b.reward[0]), f"{label}: the terminated row must not bootstrap"
     assert float(got_loss) == pytest.approx(np.mean(np.square(want_q - want)), rel=1e-5), f"{label}: mse loss"
 
@@ -275,8 +299,9 @@ def test_td_targets_and_loss_equal_numpy_with_the_algorithm_compiled_in(algo, ta
     agent = make_agent(cfg, OBS_DIM, N_ACTIONS)
     assert agent.choices.td_target == (algo,)  # one option: compiled in, no lax.switch
     params, target_params = hand_params(agent, ONLINE), hand_params(agent, TARGET)
-    np.testing.assert_allclose(np.asarray(agent.q_values(params, HAND_BATCH.next_obs)),
-                               np_q(ONLINE, HAND_BATCH.next_obs), rtol=1e-6)
+    np.testing.assert_allclose(
+        np.asarray(agent.q_values(params, HAND_BATCH.next_obs)), np_q(ONLINE, HAND_BATCH.next_obs), rtol=1e-6
+    )
     loss_fn = jax.jit(agent.loss) if jit else agent.loss
     loss, (q_taken, td_error) = loss_fn(params, target_params, HAND_BATCH, agent_lib.hparams(cfg))
     assert_td_values(loss, q_taken, td_error, algo, target_update, f"{algo} target_update={target_update}")
@@ -295,7 +320,8 @@ def test_td_targets_and_loss_equal_numpy_with_per_agent_selectors_in_a_mixed_pop
     params = jnp.stack([hand_params(agent, ONLINE)] * 3)
     target_params = jnp.stack([hand_params(agent, TARGET)] * 3)
     loss, (q_taken, td_error) = jax.jit(jax.vmap(agent.loss, in_axes=(0, 0, None, 0)))(
-        params, target_params, HAND_BATCH, hps)
+        params, target_params, HAND_BATCH, hps
+    )
     for i, m in enumerate(ms):
         label = f"agent {i} ({m.algo} target_update={m.target_update}) of the mixed population"
         assert_td_values(loss[i], q_taken[i], td_error[i], m.algo, m.target_update, label)
@@ -306,6 +332,7 @@ def test_td_targets_and_loss_equal_numpy_with_per_agent_selectors_in_a_mixed_pop
 
 
 # ---- freezing and gating -----------------------------------------------------------------------
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize("jit", [False, True], ids=["eager", "jit"])
@@ -366,12 +393,17 @@ def test_first_adam_step_moves_params_by_lr_times_sign_of_gradient():
     """With a buffer of one repeated transition every minibatch is known, so the first update is
     Adam's first step: -lr * g / (|g| + 1e-8), i.e. -lr * sign(g) wherever g is not tiny."""
     lr = 0.01
-    agent = make_agent(tiny_config(lr=lr, buffer_size=2, batch_size=2, learning_starts=2, loss="mse"),
-                       OBS_DIM, N_ACTIONS)
+    agent = make_agent(
+        tiny_config(lr=lr, buffer_size=2, batch_size=2, learning_starts=2, loss="mse"), OBS_DIM, N_ACTIONS
+    )
     state = agent.init(jax.random.PRNGKey(7))
-    one = replay.Transition(obs=jnp.array([[0.3, -1.0, 2.0]]), action=jnp.array([1], jnp.int32),
-                            reward=jnp.array([1.5]), next_obs=jnp.array([[0.1, 0.2, -0.3]]),
-                            terminated=jnp.array([False]))
+    one = replay.Transition(
+        obs=jnp.array([[0.3, -1.0, 2.0]]),
+        action=jnp.array([1], jnp.int32),
+        reward=jnp.array([1.5]),
+        next_obs=jnp.array([[0.1, 0.2, -0.3]]),
+        terminated=jnp.array([False]),
+    )
     two = jax.tree.map(lambda x: jnp.concatenate([x, x]), one)
     grads, _ = jax.grad(agent.loss, has_aux=True)(state.params, state.target_params, two, state.hp)
     new, _, m = jax.jit(agent.step)(state, two, jnp.zeros(2, bool), two.next_obs)
@@ -436,9 +468,13 @@ def test_per_agent_hparams_in_one_population():
     packed = pop.pack(state0)
     rng = np.random.default_rng(1)
     for _ in range(4):
-        batch = replay.Transition(obs=rng.normal(size=(2, 2, OBS_DIM)), action=rng.integers(0, 2, (2, 2)),
-                                  reward=rng.normal(size=(2, 2)), next_obs=rng.normal(size=(2, 2, OBS_DIM)),
-                                  terminated=np.zeros((2, 2), bool))
+        batch = replay.Transition(
+            obs=rng.normal(size=(2, 2, OBS_DIM)),
+            action=rng.integers(0, 2, (2, 2)),
+            reward=rng.normal(size=(2, 2)),
+            next_obs=rng.normal(size=(2, 2, OBS_DIM)),
+            terminated=np.zeros((2, 2), bool),
+        )
         packed, _ = pop.step(packed, host_rows(batch, np.zeros((2, 2), bool), batch.next_obs), np.ones(2, bool))
     state = pop.unpack(packed)
     np.testing.assert_array_equal(np.asarray(state.grad_steps), [4, 4])
@@ -460,14 +496,28 @@ def test_population_greedy_action_and_q_values():
 
 # ---- population equivalence --------------------------------------------------------------------
 
-EQUIV = pinned_config(env_id="CartPole-v1", algo="double_dqn", target_update="soft", tau=0.005, loss="huber",
-                      buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32), total_steps=3000,
-                      eval_episodes=0, stop_when_solved=False, log_every=1000)
+EQUIV = pinned_config(
+    env_id="CartPole-v1",
+    algo="double_dqn",
+    target_update="soft",
+    tau=0.005,
+    loss="huber",
+    buffer_size=5000,
+    learning_starts=100,
+    batch_size=32,
+    hidden=(32, 32),
+    total_steps=3000,
+    eval_episodes=0,
+    stop_when_solved=False,
+    log_every=1000,
+)
 
 
 # (num_envs, updates_per_step): the report's layout and the default preset's agents x envs one.
-LAYOUTS = [pytest.param((1, 1), id="1env-1update"),
-           pytest.param((4, 4), id="4envs-4updates", marks=pytest.mark.slow)]  # ~20 s on 2 shared cores
+LAYOUTS = [
+    pytest.param((1, 1), id="1env-1update"),
+    pytest.param((4, 4), id="4envs-4updates", marks=pytest.mark.slow),
+]  # ~20 s on 2 shared cores
 
 
 @pytest.fixture(scope="module", params=LAYOUTS)
@@ -522,5 +572,6 @@ def test_flat_params_round_trip_the_flax_tree():
     assert tree["params"]["Dense_0"]["kernel"].shape == (OBS_DIM, h)
     np.testing.assert_array_equal(np.asarray(agent.flatten(tree)), np.asarray(state.params))
     obs = jax.random.normal(jax.random.PRNGKey(5), (7, OBS_DIM))
-    np.testing.assert_array_equal(np.asarray(agent.q_values(state.params, obs)),
-                                  np.asarray(agent.network.apply(tree, obs)))
+    np.testing.assert_array_equal(
+        np.asarray(agent.q_values(state.params, obs)), np.asarray(agent.network.apply(tree, obs))
+    )

@@ -117,10 +117,13 @@ def test_cli_writes_the_figure_and_its_values(tmp_path):
     assert all(abs(float(r["iqm"]) - 70 / 3) < 1e-4 and r["seeds"] == "5" for r in a)
 
 
-@pytest.mark.parametrize("args, words", [
-    (["--stat", "mean"], "invalid choice: 'mean'"),
-    (["--points", "1"], "--points must be >= 2"),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["--stat", "mean"], "invalid choice: 'mean'"),
+        (["--points", "1"], "--points must be >= 2"),
+    ],
+)
 def test_bad_flags_are_one_line(tmp_path, capsys, args, words):
     run = write_run(tmp_path / "grid")
     code = cli.main(["plot", str(run), "--aggregate", "--out", str(tmp_path / "f.png"), *args])

@@ -14,8 +14,16 @@ from jaxlander.config import Execution
 
 pytestmark = pytest.mark.slow  # each test trains a run
 
-CFG = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
-                    seeds=(0, 1), total_steps=1200, log_every=300)
+CFG = pinned_config(
+    env_id="CartPole-v1",
+    buffer_size=2000,
+    learning_starts=100,
+    batch_size=32,
+    hidden=(16,),
+    seeds=(0, 1),
+    total_steps=1200,
+    log_every=300,
+)
 CHECKPOINTS = Execution(checkpoint_every=300, keep_checkpoints=20)
 
 
@@ -39,15 +47,20 @@ def test_hooks_see_what_the_logs_hold(tmp_path):
     with open(tmp_path / "run" / "episodes.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert [(e.agent, e.episode, e.env_steps, f"{e.ret:.3f}") for e in rec.episodes] == [
-        (int(r["agent"]), int(r["episode"]), int(r["env_steps"]), r["return"]) for r in rows]
+        (int(r["agent"]), int(r["episode"]), int(r["env_steps"]), r["return"]) for r in rows
+    ]
     # A metrics row per live agent at each log point (every 300 steps), as metrics.csv holds them.
     assert [[(a, s) for a, s, _ in log] for log in rec.logs] == [[(0, s), (1, s)] for s in (300, 600, 900, 1200)]
     with open(tmp_path / "run" / "metrics.csv", newline="") as f:
         metrics = list(csv.DictReader(f))
     assert [int(m["grad_steps"]) for m in metrics] == [log[a][2]["grad_steps"] for log in rec.logs for a in (0, 1)]
     # Every checkpoint, the final one included, with the run's total env steps at that moment.
-    assert rec.checkpoints == [("ckpt-000000000300", 600), ("ckpt-000000000600", 1200), ("ckpt-000000000900", 1800),
-                               ("ckpt-000000001200", 2400)]
+    assert rec.checkpoints == [
+        ("ckpt-000000000300", 600),
+        ("ckpt-000000000600", 1200),
+        ("ckpt-000000000900", 1800),
+        ("ckpt-000000001200", 2400),
+    ]
     assert sum(a["episodes"] for a in result.summary["agents"]) == len(rec.episodes)
 
 
@@ -76,8 +89,12 @@ def test_a_callback_stops_one_agent_and_the_other_trains_on(tmp_path):
 
 
 def test_a_callback_stops_the_run_which_still_finishes(tmp_path):
-    result = train(CFG, out=tmp_path / "run", callbacks=[StopAgentAfter(agent=-1, episodes=0, run_steps=1200)],
-                   execution=CHECKPOINTS)
+    result = train(
+        CFG,
+        out=tmp_path / "run",
+        callbacks=[StopAgentAfter(agent=-1, episodes=0, run_steps=1200)],
+        execution=CHECKPOINTS,
+    )
     assert [a["env_steps"] for a in result.summary["agents"]] == [600, 600]
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["env_steps"] == 1200
 

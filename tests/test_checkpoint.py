@@ -27,8 +27,9 @@ def state():
     # A buffer filled up to row 37 of 100 (rows past the fullest buffer are zeros and not saved).
     rows = np.zeros(s.buffer.rows.shape, np.float32)
     rows[:, :37] = np.random.default_rng(0).normal(size=(2, 37, rows.shape[-1]))
-    return s.replace(buffer=s.buffer.replace(rows=jax.numpy.asarray(rows),
-                                             size=jax.numpy.array([37, 20], jax.numpy.int32)))
+    return s.replace(
+        buffer=s.buffer.replace(rows=jax.numpy.asarray(rows), size=jax.numpy.array([37, 20], jax.numpy.int32))
+    )
 
 
 def save(run, state, step, keep=3):
@@ -54,8 +55,9 @@ def test_round_trip_is_exact(tmp_path, state):
 def test_a_save_and_a_load_call_progress_as_they_go_and_write_the_same_bytes(tmp_path, state):
     calls = []
     arrays = {"obs": np.arange(8.0).reshape(2, 4)}
-    beating = checkpoint.save(tmp_path / "a", state, CFG, SPEC, HOST, arrays, 10, keep=1,
-                              progress=lambda: calls.append("save"))
+    beating = checkpoint.save(
+        tmp_path / "a", state, CFG, SPEC, HOST, arrays, 10, keep=1, progress=lambda: calls.append("save")
+    )
     quiet = checkpoint.save(tmp_path / "b", state, CFG, SPEC, HOST, arrays, 10, keep=1)
     for name in checkpoint.FILES:
         assert (beating / name).read_bytes() == (quiet / name).read_bytes(), name

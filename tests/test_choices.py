@@ -24,7 +24,10 @@ CHANGES = {
     "eps_min": (dict(eps_min=0.01), dict(eps_min=0.05)),
     "eps_decay": (dict(eps_decay=0.996), dict(eps_decay=0.99)),
     "eps_decay_unit": (dict(eps_decay_unit="update"), dict(eps_decay_unit="episode")),
-    "eps_decay_steps": (dict(eps_schedule="linear", eps_decay_steps=100), dict(eps_schedule="linear", eps_decay_steps=200)),
+    "eps_decay_steps": (
+        dict(eps_schedule="linear", eps_decay_steps=100),
+        dict(eps_schedule="linear", eps_decay_steps=200),
+    ),
     "per_alpha": (dict(prioritized=True, per_alpha=0.6), dict(prioritized=True, per_alpha=0.5)),
     "per_beta": (dict(prioritized=True, per_beta=0.4), dict(prioritized=True, per_beta=0.5)),
     "per_beta_steps": (dict(prioritized=True, per_beta_steps=100), dict(prioritized=True, per_beta_steps=200)),
@@ -57,10 +60,16 @@ def test_relevant_follows_the_table():
 
 
 def test_choices_hold_each_selectors_options_in_order_of_first_use():
-    cfg = pinned_config(variants=((("algo", "dqn"), ("target_update", "none")), (("algo", "double_dqn"),),
-                                  (("algo", "dqn"), ("eps_decay_unit", "episode"))))
-    assert Choices.of(cfg) == Choices(td_target=("dqn", "double_dqn"), use_target=(False, True),
-                                      eps_per_episode=(False, True))
+    cfg = pinned_config(
+        variants=(
+            (("algo", "dqn"), ("target_update", "none")),
+            (("algo", "double_dqn"),),
+            (("algo", "dqn"), ("eps_decay_unit", "episode")),
+        )
+    )
+    assert Choices.of(cfg) == Choices(
+        td_target=("dqn", "double_dqn"), use_target=(False, True), eps_per_episode=(False, True)
+    )
     assert {f.selector for f in PER_AGENT if f.selector} == set(Choices._fields)
 
 

@@ -48,8 +48,9 @@ BAD_TRAIN_FLAGS = [
     pytest.param(["--seeds", "1", "1"], "distinct", id="repeated-seeds"),
     pytest.param(["--hidden", "0"], "--hidden", id="zero-width"),
     pytest.param(["--preset", "slow"], "--preset", id="bad-preset"),
-    pytest.param(["--algo", "dqn", "double_dqn", "--target-update", "none"], "combination --algo double_dqn",
-                 id="grid-ddqn-none"),
+    pytest.param(
+        ["--algo", "dqn", "double_dqn", "--target-update", "none"], "combination --algo double_dqn", id="grid-ddqn-none"
+    ),
     pytest.param(["--target-update", "soft", "--target-period", "100", "200"], "no effect", id="grid-no-effect"),
     pytest.param(["--lr", "1e-3", "1e-3"], "twice", id="grid-duplicate"),
     pytest.param(["--lr", "1e-3", "-1"], "--lr must be > 0", id="grid-bad-value"),
@@ -90,8 +91,9 @@ def test_existing_nonempty_out_is_refused(capsys, tmp_path):
     out = tmp_path / "run"
     out.mkdir()
     (out / "keep.txt").write_text("precious\n")
-    code, _, err = run_main(capsys, ["train", "--env-id", "CartPole-v1", "--total-steps", "10", "--out", out,
-                                     "--no-progress"])
+    code, _, err = run_main(
+        capsys, ["train", "--env-id", "CartPole-v1", "--total-steps", "10", "--out", out, "--no-progress"]
+    )
     assert code == EXIT_USAGE
     assert_one_line_error(err)
     assert "already exists" in err
@@ -120,10 +122,37 @@ def test_default_is_fast_preset():
 
 
 def test_explicit_flags_override_preset():
-    c = parse_config("--preset", "report", "--algo", "dqn", "--loss", "huber", "--buffer-size", "5000",
-                     "--target-update", "soft", "--tau", "0.1", "--hidden", "32", "16", "--seeds", "0-2", "7",
-                     "--max-grad-norm", "10", "--max-episodes", "none", "--no-stop-when-solved", "--lr", "3e-4",
-                     "--eps-schedule", "linear", "--env-id", "CartPole-v1")
+    c = parse_config(
+        "--preset",
+        "report",
+        "--algo",
+        "dqn",
+        "--loss",
+        "huber",
+        "--buffer-size",
+        "5000",
+        "--target-update",
+        "soft",
+        "--tau",
+        "0.1",
+        "--hidden",
+        "32",
+        "16",
+        "--seeds",
+        "0-2",
+        "7",
+        "--max-grad-norm",
+        "10",
+        "--max-episodes",
+        "none",
+        "--no-stop-when-solved",
+        "--lr",
+        "3e-4",
+        "--eps-schedule",
+        "linear",
+        "--env-id",
+        "CartPole-v1",
+    )
     assert (c.algo, c.loss, c.buffer_size, c.target_update, c.tau) == ("dqn", "huber", 5000, "soft", 0.1)
     assert c.hidden == (32, 16) and c.seeds == (0, 1, 2, 7)
     assert c.max_grad_norm == 10.0 and c.max_episodes is None and c.stop_when_solved is False
@@ -137,8 +166,9 @@ def test_grid_of_the_report_study():
     grid of the issue's example is the report's four configurations, each with every seed."""
     from jaxlander.config import describe, members, variant_configs, varied
 
-    c = parse_config("--preset", "report", "--algo", "dqn", "double_dqn", "--target-period", "100", "200", "400",
-                     "--seeds", "0-9")
+    c = parse_config(
+        "--preset", "report", "--algo", "dqn", "double_dqn", "--target-period", "100", "200", "400", "--seeds", "0-9"
+    )
     assert varied(c) == ["algo", "target_update", "target_period"]
     assert [describe(v, varied(c)) for v in variant_configs(c)] == [
         "algo=dqn target_update=none",
@@ -178,27 +208,52 @@ def test_every_config_field_is_a_flag_with_help(capsys):
 
 # ---- subprocess ----------------------------------------------------------------------------------
 
+
 def jaxlander_cmd():
     return [sys.executable, "-m", "jaxlander.cli"]
 
 
 def run_cli(*args, timeout=120):
     env = dict(os.environ, JAX_NUMPY_RANK_PROMOTION="raise", JAX_PLATFORMS="cpu")
-    return subprocess.run(jaxlander_cmd() + [str(a) for a in args], capture_output=True, text=True,
-                          timeout=timeout, env=env, cwd=Path(__file__).parent)
+    return subprocess.run(
+        jaxlander_cmd() + [str(a) for a in args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+        cwd=Path(__file__).parent,
+    )
 
 
 @pytest.mark.slow
 def test_cli_end_to_end(tmp_path):
     run = tmp_path / "run"
-    p = run_cli("train", "--preset", "report", "--env-id", "CartPole-v1", "--total-steps", 600,
-                "--eval-episodes", 2, "--seeds", 0, 1, "--buffer-size", 5000, "--out", run, "--no-progress")
+    p = run_cli(
+        "train",
+        "--preset",
+        "report",
+        "--env-id",
+        "CartPole-v1",
+        "--total-steps",
+        600,
+        "--eval-episodes",
+        2,
+        "--seeds",
+        0,
+        1,
+        "--buffer-size",
+        5000,
+        "--out",
+        run,
+        "--no-progress",
+    )
     assert p.returncode == 0, p.stderr
     assert f"run: {run}" in p.stdout
     assert "seed 0:" in p.stdout and "seed 1:" in p.stdout
 
     assert {"config.json", "episodes.csv", "metrics.csv", "summary.json", "checkpoints"} <= {
-        x.name for x in run.iterdir()}
+        x.name for x in run.iterdir()
+    }
     config = json.loads((run / "config.json").read_text())
     assert config["preset"] == "report" and config["seeds"] == [0, 1] and config["buffer_size"] == 5000
     assert config["total_steps"] == 600 and config["target_update"] == "hard"
@@ -219,8 +274,18 @@ def test_cli_end_to_end(tmp_path):
     assert {"wall_s", "compile_s", "env_steps_per_s", "agents"} <= set(summary)
     assert [a["seed"] for a in summary["agents"]] == [0, 1]
     for a in summary["agents"]:
-        assert set(a) >= {"agent", "seed", "episodes", "env_steps", "solved_episode", "solved_env_steps",
-                          "solved_wall_s", "final_mean100", "eval_mean", "eval_std"}
+        assert set(a) >= {
+            "agent",
+            "seed",
+            "episodes",
+            "env_steps",
+            "solved_episode",
+            "solved_env_steps",
+            "solved_wall_s",
+            "final_mean100",
+            "eval_mean",
+            "eval_std",
+        }
         assert a["env_steps"] == 600
         assert a["eval_mean"] is not None and a["eval_std"] is not None
         assert a["episodes"] == sum(1 for r in episodes if int(r[1]) == a["seed"])
@@ -266,6 +331,7 @@ def test_cli_bad_input_subprocess(tmp_path, case):
 
 # ---- packaging basics (issue 26) -----------------------------------------------------------------
 
+
 def test_version(capsys):
     import jaxlander
 
@@ -291,8 +357,15 @@ def test_train_help_is_grouped_with_defaults(capsys):
     with pytest.raises(SystemExit):
         parser.build_parser().parse_args(["train", "--help"])
     text = capsys.readouterr().out
-    for heading in ("the run:", "experiment: environment:", "experiment: algorithm and network:",
-                    "experiment: exploration:", "how it runs (never changes a result", "studies:", "tracking:"):
+    for heading in (
+        "the run:",
+        "experiment: environment:",
+        "experiment: algorithm and network:",
+        "experiment: exploration:",
+        "how it runs (never changes a result",
+        "studies:",
+        "tracking:",
+    ):
         assert f"\n{heading}" in text, heading
     flat = " ".join(text.split())
     assert "Adam learning rate. (default 0.001)" in flat

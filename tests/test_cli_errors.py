@@ -11,9 +11,30 @@ from jaxlander import cli
 from jaxlander.runtime import checkpoint
 
 EXIT_USAGE = 2
-TINY = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "500", "--hidden", "8",
-        "--learning-starts", "64", "--batch-size", "32", "--total-steps", "200", "--checkpoint-every", "100",
-        "--eval-episodes", "0", "--no-stop-when-solved", "--no-progress", "--no-pin-cpu", "--no-env-worker"]
+TINY = [
+    "--env-id",
+    "CartPole-v1",
+    "--preset",
+    "report",
+    "--buffer-size",
+    "500",
+    "--hidden",
+    "8",
+    "--learning-starts",
+    "64",
+    "--batch-size",
+    "32",
+    "--total-steps",
+    "200",
+    "--checkpoint-every",
+    "100",
+    "--eval-episodes",
+    "0",
+    "--no-stop-when-solved",
+    "--no-progress",
+    "--no-pin-cpu",
+    "--no-env-worker",
+]
 
 
 def run_main(capsys, argv):
@@ -39,13 +60,16 @@ def stopped_run(tmp_path_factory):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("text, fragment", [
-    pytest.param('{"lr": 0.001,', "Expecting", id="truncated-json"),
-    pytest.param("[1, 2]", "a JSON list, not an object", id="not-an-object"),
-    pytest.param('{"no_such_field": 1}', "unknown config keys: no_such_field", id="unknown-key"),
-    pytest.param('{"lr": -1}', "--lr must be > 0", id="invalid-value"),
-    pytest.param('{"hidden": 5}', "config.json is not a readable jaxlander config", id="wrong-type"),
-])
+@pytest.mark.parametrize(
+    "text, fragment",
+    [
+        pytest.param('{"lr": 0.001,', "Expecting", id="truncated-json"),
+        pytest.param("[1, 2]", "a JSON list, not an object", id="not-an-object"),
+        pytest.param('{"no_such_field": 1}', "unknown config keys: no_such_field", id="unknown-key"),
+        pytest.param('{"lr": -1}', "--lr must be > 0", id="invalid-value"),
+        pytest.param('{"hidden": 5}', "config.json is not a readable jaxlander config", id="wrong-type"),
+    ],
+)
 def test_resume_with_a_corrupt_config_json(stopped_run, tmp_path, capsys, text, fragment):
     run = tmp_path / "run"
     shutil.copytree(stopped_run, run)
@@ -111,11 +135,14 @@ def test_env_step_timeout_must_be_positive(tmp_path, capsys):
     assert not (tmp_path / "run").exists()
 
 
-@pytest.mark.parametrize("flags, fragment", [
-    (["--prioritized", "--per-alpha", "-1"], "--per-alpha must be >= 0, got -1.0"),
-    (["--n-step", "0"], "--n-step must be >= 1, got 0"),
-    (["--prioritized", "--per-beta", "2"], "--per-beta must be in [0, 1], got 2.0"),
-])
+@pytest.mark.parametrize(
+    "flags, fragment",
+    [
+        (["--prioritized", "--per-alpha", "-1"], "--per-alpha must be >= 0, got -1.0"),
+        (["--n-step", "0"], "--n-step must be >= 1, got 0"),
+        (["--prioritized", "--per-beta", "2"], "--per-beta must be in [0, 1], got 2.0"),
+    ],
+)
 def test_bad_rainbow_flags_are_one_line_exit_2(tmp_path, capsys, flags, fragment):
     code, _, err = run_main(capsys, ["train", *TINY, *flags, "--out", tmp_path / "run"])
     assert code == EXIT_USAGE
@@ -133,8 +160,7 @@ def test_a_log_shorter_than_its_checkpoint_is_one_line_exit_2(tmp_path, capsys):
     from jaxlander.api.training import train
     from jaxlander.config import Execution
 
-    cfg = pinned_config(buffer_size=500, learning_starts=50, batch_size=16, hidden=(8,), total_steps=600,
-                        log_every=200)
+    cfg = pinned_config(buffer_size=500, learning_starts=50, batch_size=16, hidden=(8,), total_steps=600, log_every=200)
     train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=200, keep_checkpoints=10))
     rewind(tmp_path / "run", tmp_path / "copy", keep_step=400)
     (tmp_path / "copy" / "episodes.csv").write_text("agent,seed\n")

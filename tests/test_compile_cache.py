@@ -27,12 +27,39 @@ from jaxlander.api.training import train
 from jaxlander.system import compile_cache
 
 TESTS = Path(__file__).parent
-RUN = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "5000", "--learning-starts", "100",
-       "--batch-size", "32", "--hidden", "16", "16", "--total-steps", "600", "--log-every", "200",
-       "--checkpoint-every", "300", "--keep-checkpoints", "5", "--eval-episodes", "2", "--no-stop-when-solved",
-       "--no-progress", "--no-pin-cpu"]
-USED, HITS, WRITES = ("/jax/compilation_cache/compile_requests_use_cache", "/jax/compilation_cache/cache_hits",
-                      "/jax/compilation_cache/cache_misses")
+RUN = [
+    "--env-id",
+    "CartPole-v1",
+    "--preset",
+    "report",
+    "--buffer-size",
+    "5000",
+    "--learning-starts",
+    "100",
+    "--batch-size",
+    "32",
+    "--hidden",
+    "16",
+    "16",
+    "--total-steps",
+    "600",
+    "--log-every",
+    "200",
+    "--checkpoint-every",
+    "300",
+    "--keep-checkpoints",
+    "5",
+    "--eval-episodes",
+    "2",
+    "--no-stop-when-solved",
+    "--no-progress",
+    "--no-pin-cpu",
+]
+USED, HITS, WRITES = (
+    "/jax/compilation_cache/compile_requests_use_cache",
+    "/jax/compilation_cache/cache_hits",
+    "/jax/compilation_cache/cache_misses",
+)
 COMPILES = "/jax/core/compile/backend_compile_duration"  # every compilation, cached or not
 
 
@@ -47,8 +74,13 @@ def run_cli(tmp: Path, *args, cache: Path | None = None, xdg: Path | None = None
         environ["JAX_COMPILATION_CACHE_DIR"] = str(cache)
     if xdg is not None:
         environ["XDG_CACHE_HOME"] = str(xdg)
-    p = subprocess.run([sys.executable, str(TESTS / "cache_runner.py"), *map(str, args)], capture_output=True,
-                       text=True, timeout=120, env=environ)
+    p = subprocess.run(
+        [sys.executable, str(TESTS / "cache_runner.py"), *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=environ,
+    )
     counts = Counter(json.loads(events.read_text())["counts"]) if events.exists() else Counter()
     return p, counts
 
@@ -134,7 +166,7 @@ def test_a_corrupted_cache_warns_once_and_is_repaired(reference, filled):
     shutil.copytree(cache, backup)
     try:
         for i, path in enumerate(sorted(cache.glob("*-cache"))):  # cut short (a killed write) or garbage
-            path.write_bytes(path.read_bytes()[: 100] if i % 2 else os.urandom(3000))
+            path.write_bytes(path.read_bytes()[:100] if i % 2 else os.urandom(3000))
             os.utime(path, (path.stat().st_atime, path.stat().st_mtime - 3600))  # broken an hour ago
         p, counts = run_cli(tmp, "train", *RUN, "--out", tmp / "corrupted", xdg=tmp / "xdg")
         assert_one_cache_warning(p)
@@ -178,8 +210,11 @@ def test_resume_takes_the_choice(reference, tmp_path, flag):
     p, counts = run_cli(tmp_path, "train", "--resume", run, "--no-pin-cpu", *flag, cache=tmp_path / "cache")
     assert p.returncode == 0 and "cache" not in p.stderr, p.stderr
     assert counts[COMPILES] > 10
-    assert (counts[USED] > 0 and len(entries(tmp_path / "cache")) > 0) if not flag else (
-        counts[USED] == 0 and not (tmp_path / "cache").exists())
+    assert (
+        (counts[USED] > 0 and len(entries(tmp_path / "cache")) > 0)
+        if not flag
+        else (counts[USED] == 0 and not (tmp_path / "cache").exists())
+    )
     assert_same_results(run, reference[0])
 
 
@@ -232,8 +267,11 @@ def test_jax_entry_warnings_are_one_line_and_never_errors(tmp_path):
     """jax's per-program warnings, as jax/_src/compiler.py words them, under `-W error`: no
     exception, one line; a failed read removes that program's entries and no other's, but not an
     entry written in the last minute (another process may be writing it: jax writes in place)."""
-    names = {"old": f"jit_stage-{'a' * 64}-cache", "other": f"jit_step-{'b' * 64}-cache",
-             "young": f"jit_act-{'c' * 64}-cache"}
+    names = {
+        "old": f"jit_stage-{'a' * 64}-cache",
+        "other": f"jit_step-{'b' * 64}-cache",
+        "young": f"jit_act-{'c' * 64}-cache",
+    }
     for age, name in names.items():
         (tmp_path / name).write_bytes(b"cut short")
         if age != "young":
@@ -246,8 +284,9 @@ warnings.warn("Error reading persistent compilation cache entry for 'jit_act': e
 warnings.warn("Error reading persistent compilation cache entry for 'jit_stage': error: Error -5 while decompressing")
 warnings.warn("Error writing persistent compilation cache entry for 'jit_init': OSError: [Errno 28] No space left")
 """
-    p = subprocess.run([sys.executable, "-W", "error", "-c", script], capture_output=True, text=True, timeout=60,
-                       env=cli_env())
+    p = subprocess.run(
+        [sys.executable, "-W", "error", "-c", script], capture_output=True, text=True, timeout=60, env=cli_env()
+    )
     assert_one_cache_warning(p)
     assert "could not read an entry of jit_stage" in p.stderr
     assert sorted(x.name for x in tmp_path.iterdir()) == sorted([names["other"], names["young"]])

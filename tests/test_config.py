@@ -91,10 +91,18 @@ def test_run_layout_fields_are_no_config_fields():
     "changes",
     [
         {},
-        dict(gamma=0.0), dict(gamma=1.0), dict(tau=1.0), dict(target_period=1),
-        dict(batch_size=64, buffer_size=64, learning_starts=64), dict(algo="dqn", target_update="none"),
-        dict(algo="dqn", target_update="hard"), dict(max_grad_norm=10.0), dict(max_episodes=3),
-        dict(prioritized=True, per_alpha=0.0, per_beta=1.0, per_beta_steps=1), dict(n_step=5), dict(dueling=True),
+        dict(gamma=0.0),
+        dict(gamma=1.0),
+        dict(tau=1.0),
+        dict(target_period=1),
+        dict(batch_size=64, buffer_size=64, learning_starts=64),
+        dict(algo="dqn", target_update="none"),
+        dict(algo="dqn", target_update="hard"),
+        dict(max_grad_norm=10.0),
+        dict(max_episodes=3),
+        dict(prioritized=True, per_alpha=0.0, per_beta=1.0, per_beta_steps=1),
+        dict(n_step=5),
+        dict(dueling=True),
     ],
 )
 def test_valid_configs_pass(changes):
@@ -139,9 +147,17 @@ def test_fast_preset_is_the_report_learner_on_four_envs():
     # too, on 4 envs with 4 gradient steps per vector step (the report's replay ratio of 1), that
     # stops by a greedy evaluation's lower bound (issue 12).
     for algo in ("dqn", "double_dqn"):
-        expected = preset("report", algo).replace(target_update="hard", num_envs=4, updates_per_step=4, preset="fast",
-                                                  eval_every=10_000, eval_starts=50_000, eval_during_episodes=30,
-                                                  solved_by="eval", eval_lcb_z=2.0)
+        expected = preset("report", algo).replace(
+            target_update="hard",
+            num_envs=4,
+            updates_per_step=4,
+            preset="fast",
+            eval_every=10_000,
+            eval_starts=50_000,
+            eval_during_episodes=30,
+            solved_by="eval",
+            eval_lcb_z=2.0,
+        )
         assert preset("fast", algo) == expected
 
 
@@ -184,8 +200,12 @@ def test_prioritized_exponents_vary_in_a_grid_only_with_prioritized_replay():
 
     base = lambda algo: pinned_config(algo=algo)  # noqa: E731
     c = grid(base, {"prioritized": True}, {"per_alpha": [0.4, 0.6], "per_beta": [0.4, 1.0]})
-    assert sorted((v.per_alpha, v.per_beta) for v in variant_configs(c)) == [(0.4, 0.4), (0.4, 1.0), (0.6, 0.4),
-                                                                            (0.6, 1.0)]
+    assert sorted((v.per_alpha, v.per_beta) for v in variant_configs(c)) == [
+        (0.4, 0.4),
+        (0.4, 1.0),
+        (0.6, 0.4),
+        (0.6, 1.0),
+    ]
     assert "per_alpha=0.4" in describe(variant_configs(c)[0])
     assert not relevant(pinned_config(), "per_alpha")
     with pytest.raises(ConfigError, match="--per-alpha is given several values but has no effect"):

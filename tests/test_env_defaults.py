@@ -26,12 +26,15 @@ def test_lunarlander_keeps_200_and_says_nothing():
 
 
 def test_cartpole_solves_at_its_reward_threshold_and_the_preset_says_so():
-    config, note = env_defaults(preset("fast").replace(env_id="CartPole-v1", total_steps=10_000),
-                                check_env("CartPole-v1"))
+    config, note = env_defaults(
+        preset("fast").replace(env_id="CartPole-v1", total_steps=10_000), check_env("CartPole-v1")
+    )
     assert config.solved_threshold == 475.0
-    assert note == ("the fast preset is tuned for LunarLander-v3; on CartPole-v1 an agent is solved at the env's "
-                    "reward_threshold 475 (--solved-threshold); it evaluates every 10,000 env steps from 50,000 on "
-                    "(--eval-every, --eval-starts), which --total-steps 10,000 never reaches, so no agent can solve")
+    assert note == (
+        "the fast preset is tuned for LunarLander-v3; on CartPole-v1 an agent is solved at the env's "
+        "reward_threshold 475 (--solved-threshold); it evaluates every 10,000 env steps from 50,000 on "
+        "(--eval-every, --eval-starts), which --total-steps 10,000 never reaches, so no agent can solve"
+    )
 
 
 def test_a_threshold_given_is_kept_and_an_env_without_one_never_solves():
@@ -44,8 +47,17 @@ def test_a_threshold_given_is_kept_and_an_env_without_one_never_solves():
 @pytest.mark.slow  # trains a run: the full tier
 def test_a_cartpole_run_records_475_and_its_plot_draws_it(tmp_path, capsys):
     run = tmp_path / "run"
-    jaxlander.train(pinned_config(solved_threshold=None, stop_when_solved=True, total_steps=300, hidden=(8,),
-                                  learning_starts=64, buffer_size=1_000), out=run)
+    jaxlander.train(
+        pinned_config(
+            solved_threshold=None,
+            stop_when_solved=True,
+            total_steps=300,
+            hidden=(8,),
+            learning_starts=64,
+            buffer_size=1_000,
+        ),
+        out=run,
+    )
     assert json.loads((run / "config.json").read_text())["solved_threshold"] == 475.0
     err = capsys.readouterr().err
     assert err.count("jaxlander: warning: the fast preset is tuned for LunarLander-v3; on CartPole-v1") == 1
@@ -56,13 +68,16 @@ def test_a_cartpole_run_records_475_and_its_plot_draws_it(tmp_path, capsys):
 def test_plot_titles_name_the_variant_and_each_run_its_own_threshold(tmp_path):
     run = tmp_path / "grid"
     run.mkdir()
-    (run / "episodes.csv").write_text("agent,seed,lr,episode,env_steps,return,length,epsilon,wall_s\n"
-                                      "0,0,0.001,1,10,1.0,10,0.5,0.1\n1,0,0.0005,1,10,2.0,10,0.5,0.1\n")
+    (run / "episodes.csv").write_text(
+        "agent,seed,lr,episode,env_steps,return,length,epsilon,wall_s\n"
+        "0,0,0.001,1,10,1.0,10,0.5,0.1\n1,0,0.0005,1,10,2.0,10,0.5,0.1\n"
+    )
     (run / "config.json").write_text(json.dumps({"solved_threshold": -100.0}))
     old = tmp_path / "old"  # a run directory without config.json: no line
     old.mkdir()
-    (old / "episodes.csv").write_text("agent,seed,episode,env_steps,return,length,epsilon,wall_s\n"
-                                      "0,3,1,10,4.0,10,0.5,0.1\n")
+    (old / "episodes.csv").write_text(
+        "agent,seed,episode,env_steps,return,length,epsilon,wall_s\n0,3,1,10,4.0,10,0.5,0.1\n"
+    )
     curves = run_curves([run, old])
     assert [c.label for c in curves] == ["grid seed 0 lr=0.001", "grid seed 0 lr=0.0005", "old seed 3"]
     assert [c.threshold for c in curves] == [-100.0, -100.0, None]

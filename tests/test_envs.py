@@ -65,8 +65,18 @@ gym.register(id=SHIFTED_ID, entry_point=ShiftedEnv, max_episode_steps=TRUNC_AT)
 
 
 def small_config(**kw):
-    base = dict(env_id=COUNTER_ID, buffer_size=1000, learning_starts=10, batch_size=4, hidden=(8,),
-                total_steps=200, eval_episodes=0, stop_when_solved=False, seeds=(0,), log_every=50)
+    base = dict(
+        env_id=COUNTER_ID,
+        buffer_size=1000,
+        learning_starts=10,
+        batch_size=4,
+        hidden=(8,),
+        total_steps=200,
+        eval_episodes=0,
+        stop_when_solved=False,
+        seeds=(0,),
+        log_every=50,
+    )
     base.update(kw)
     return pinned_config(**base)
 
@@ -77,8 +87,11 @@ HAS_OVERLAP = "overlap" in Config.__dataclass_fields__
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "num_envs, overlap",
-    [(1, False), (2, False),
-     pytest.param(2, True, marks=pytest.mark.skipif(not HAS_OVERLAP, reason="no overlap option"))],
+    [
+        (1, False),
+        (2, False),
+        pytest.param(2, True, marks=pytest.mark.skipif(not HAS_OVERLAP, reason="no overlap option")),
+    ],
 )
 def test_no_transition_spans_an_autoreset_boundary(num_envs, overlap, tmp_path):
     cfg = small_config(num_envs=num_envs)

@@ -21,8 +21,10 @@ from jaxlander.envs.vector import SubEnvError, env_seeds, failed_sub_env, make_v
 from jaxlander.errors import TrainingError
 from jaxlander.runtime import checkpoint
 
-pytestmark = [pytest.mark.slow,  # training runs through the env worker process
-              pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores")]
+pytestmark = [
+    pytest.mark.slow,  # training runs through the env worker process
+    pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores"),
+]
 
 
 def _drive(envs, steps: int, seed: int = 0):
@@ -49,8 +51,10 @@ def test_steps_resets_and_infos_equal_the_in_process_env():
             assert sorted(info_x) == sorted(info_y)
             if "final_obs" in info_x:
                 ends += 1
-                np.testing.assert_array_equal(np.stack(info_x["final_obs"][info_x["_final_obs"]]),
-                                              np.stack(info_y["final_obs"][info_y["_final_obs"]]))
+                np.testing.assert_array_equal(
+                    np.stack(info_x["final_obs"][info_x["_final_obs"]]),
+                    np.stack(info_y["final_obs"][info_y["_final_obs"]]),
+                )
         assert ends > 5  # episode ends (and their infos through the pipe) were exercised
         # Snapshots taken in the child rebuild the same episodes here.
         obs = restore(local, snapshot(worker))
@@ -85,8 +89,16 @@ def test_a_dead_child_is_an_error_not_a_hang():
 
 
 def test_training_with_the_worker_equals_training_in_process(tmp_path):
-    cfg = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
-                        seeds=(0, 1), num_envs=2, total_steps=1500)
+    cfg = pinned_config(
+        env_id="CartPole-v1",
+        buffer_size=2000,
+        learning_starts=100,
+        batch_size=32,
+        hidden=(16,),
+        seeds=(0, 1),
+        num_envs=2,
+        total_steps=1500,
+    )
     a = train(cfg, out=tmp_path / "a", execution=Execution(checkpoint_every=600, pin_cpu=True))
     b = train(cfg, out=tmp_path / "b", execution=Execution(checkpoint_every=600, pin_cpu="worker"))
     for ra, rb in zip(a.agents, b.agents):
@@ -102,8 +114,9 @@ def test_the_worker_cannot_be_combined_with_async_envs():
 
 
 def test_an_env_crash_through_the_worker_is_a_training_error(tmp_path):
-    cfg = pinned_config(env_id=f"fake_envs:{fake_envs.CRASH_ID}", buffer_size=2000, hidden=(16,), seeds=(5,),
-                        total_steps=5000)
+    cfg = pinned_config(
+        env_id=f"fake_envs:{fake_envs.CRASH_ID}", buffer_size=2000, hidden=(16,), seeds=(5,), total_steps=5000
+    )
     with pytest.raises(TrainingError, match=r"of agent 0 \(seed 5\) .* failed: sub-env 0 .*last checkpoint is kept"):
         train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=100, pin_cpu="worker"))
 
@@ -114,13 +127,22 @@ def test_resume_with_the_worker_equals_the_uninterrupted_in_process_run(tmp_path
     from test_resume import assert_same_run, rewind
 
     from jaxlander.api.training import resume
-    cfg = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
-                        seeds=(0, 1), total_steps=1500)
+
+    cfg = pinned_config(
+        env_id="CartPole-v1",
+        buffer_size=2000,
+        learning_starts=100,
+        batch_size=32,
+        hidden=(16,),
+        seeds=(0, 1),
+        total_steps=1500,
+    )
     checkpoints = Execution(checkpoint_every=300, keep_checkpoints=10)
     train(cfg, out=tmp_path / "ref", execution=checkpoints.replace(pin_cpu=True))
     train(cfg, out=tmp_path / "worker", execution=checkpoints.replace(pin_cpu="worker"))
     assert_same_run(tmp_path / "ref", tmp_path / "worker")
     from jaxlander.runtime import checkpoint
+
     ref_ckpts, wk_ckpts = (checkpoint.checkpoints(tmp_path / r) for r in ("ref", "worker"))
     assert [p.name for p in ref_ckpts] == [p.name for p in wk_ckpts] and len(ref_ckpts) == 5
     for a, b in zip(ref_ckpts, wk_ckpts):  # the envs' snapshots too: no prefetched step leaked into them
@@ -139,8 +161,11 @@ def test_a_stuck_step_times_out_naming_its_sub_env():
     for _ in range(fake_envs.HANG_AT - 1):
         worker.step(np.zeros(2, np.int64))
     t = time.perf_counter()
-    with pytest.raises(envworker.EnvStepTimeout, match=r"^sub-env 1 \(fake_envs:.*Hang-v0\) did not finish a step "
-                                                       r"within 0.5 s \(--env-step-timeout\)"):
+    with pytest.raises(
+        envworker.EnvStepTimeout,
+        match=r"^sub-env 1 \(fake_envs:.*Hang-v0\) did not finish a step "
+        r"within 0.5 s \(--env-step-timeout\)",
+    ):
         worker.step(np.zeros(2, np.int64))
     assert 0.5 <= time.perf_counter() - t < 3
     assert failed_sub_env(envworker.EnvStepTimeout("sub-env 1 (x) did not finish")) == 1
@@ -151,16 +176,21 @@ def test_a_stuck_step_times_out_naming_its_sub_env():
 def test_a_stuck_env_in_training_is_a_training_error_naming_agent_and_seed(tmp_path):
     """Agent 1's env (seed 5: its env seed is odd, agent 0's is even) hangs: the error names it."""
     assert [s % 2 for s in env_seeds([4, 5], 1)] == [0, 1]
-    cfg = pinned_config(env_id=f"fake_envs:{fake_envs.HANG_ID}", buffer_size=2000, hidden=(16,), seeds=(4, 5),
-                        total_steps=5000)
+    cfg = pinned_config(
+        env_id=f"fake_envs:{fake_envs.HANG_ID}", buffer_size=2000, hidden=(16,), seeds=(4, 5), total_steps=5000
+    )
     t = time.perf_counter()
     with pytest.raises(TrainingError) as err:
-        train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=100, env_step_timeout=1.0, pin_cpu="worker"))
+        train(
+            cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=100, env_step_timeout=1.0, pin_cpu="worker")
+        )
     assert time.perf_counter() - t < 60
-    assert re.fullmatch(rf"env fake_envs:{re.escape(fake_envs.HANG_ID)} of agent 1 \(seed 5\) at its env step "
-                        rf"{fake_envs.HANG_AT - 1} failed: sub-env 1 \(.*\) did not finish a step within 1 s "
-                        rf"\(--env-step-timeout\); its process was killed; the last checkpoint is kept",
-                        str(err.value)), str(err.value)
+    assert re.fullmatch(
+        rf"env fake_envs:{re.escape(fake_envs.HANG_ID)} of agent 1 \(seed 5\) at its env step "
+        rf"{fake_envs.HANG_AT - 1} failed: sub-env 1 \(.*\) did not finish a step within 1 s "
+        rf"\(--env-step-timeout\); its process was killed; the last checkpoint is kept",
+        str(err.value),
+    ), str(err.value)
     loaded = checkpoint.load_latest(tmp_path / "run")  # intact
     assert max(r["env_steps"] for r in loaded.host["records"]) == 200
 

@@ -9,11 +9,21 @@ import pytest
 from jaxlander import errors
 
 EXPECTED = {
-    errors.UsageError("x"): 2, errors.ConfigError("x"): 2, errors.InsufficientMemory("x"): 2,
-    errors.EnvError("x"): 2, errors.CheckpointError("x"): 2, errors.MissingDependency("x"): 2,
-    errors.RunDirLocked(Path("run"), 1): 2, errors.TrackingError("x"): 2, errors.PolicyError("x"): 2,
-    errors.LogError("x"): 2, errors.MergeError("x"): 2, FileNotFoundError("x"): 2,
-    errors.TrainingError("x"): 1, errors.CheckpointSaveError("x"): 1, errors.StudyFailed("x"): 1,
+    errors.UsageError("x"): 2,
+    errors.ConfigError("x"): 2,
+    errors.InsufficientMemory("x"): 2,
+    errors.EnvError("x"): 2,
+    errors.CheckpointError("x"): 2,
+    errors.MissingDependency("x"): 2,
+    errors.RunDirLocked(Path("run"), 1): 2,
+    errors.TrackingError("x"): 2,
+    errors.PolicyError("x"): 2,
+    errors.LogError("x"): 2,
+    errors.MergeError("x"): 2,
+    FileNotFoundError("x"): 2,
+    errors.TrainingError("x"): 1,
+    errors.CheckpointSaveError("x"): 1,
+    errors.StudyFailed("x"): 1,
     errors.ShardFailed("x"): 1,
     errors.AlreadyFinished("x"): 0,
     errors.Interrupted(signal.SIGTERM, None): 128 + signal.SIGTERM,
@@ -28,8 +38,9 @@ def test_exit_code_of_each_exception(exc):
     assert errors.exit_code(exc) == EXPECTED[exc]
 
 
-@pytest.mark.parametrize("exc", [ValueError("x"), RuntimeError("x"), errors.EnvWorkerError("x"),
-                                 errors.SubEnvError("x"), SystemExit(0)])
+@pytest.mark.parametrize(
+    "exc", [ValueError("x"), RuntimeError("x"), errors.EnvWorkerError("x"), errors.SubEnvError("x"), SystemExit(0)]
+)
 def test_other_exceptions_are_not_ours_to_end(exc):
     assert errors.exit_code(exc) is None
 
@@ -38,9 +49,13 @@ def test_every_exception_class_lives_in_errors():
     import jaxlander
 
     root = Path(jaxlander.__file__).parent
-    found = [f"{p.relative_to(root)}: {line.strip()}" for p in root.rglob("*.py") if p.name != "errors.py"
-             for line in p.read_text().splitlines()
-             if line.startswith("class ") and ("Error" in line or "Exception" in line or "Interrupted" in line)]
+    found = [
+        f"{p.relative_to(root)}: {line.strip()}"
+        for p in root.rglob("*.py")
+        if p.name != "errors.py"
+        for line in p.read_text().splitlines()
+        if line.startswith("class ") and ("Error" in line or "Exception" in line or "Interrupted" in line)
+    ]
     assert found == []
 
 

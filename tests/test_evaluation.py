@@ -25,8 +25,16 @@ from jaxlander.runtime.rollout import evaluate_policies
 from jaxlander.runtime.runlog import EVAL_COLUMNS, postfix
 
 EVERY = 300
-BASE = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16, 16), seeds=(0, 1, 2),
-                     total_steps=1200, log_every=300, eval_episodes=3)
+BASE = pinned_config(
+    buffer_size=2000,
+    learning_starts=100,
+    batch_size=32,
+    hidden=(16, 16),
+    seeds=(0, 1, 2),
+    total_steps=1200,
+    log_every=300,
+    eval_episodes=3,
+)
 WITH_EVAL = BASE.replace(eval_every=EVERY, eval_during_episodes=2)
 CHECKPOINTS = Execution(checkpoint_every=EVERY, keep_checkpoints=100)
 
@@ -54,8 +62,9 @@ def test_evaluation_changes_no_training_result(runs):
     off, on, _, _ = runs
     assert not (off / "evals.csv").exists()
     assert without(read_rows(off, "episodes.csv"), "wall_s") == without(read_rows(on, "episodes.csv"), "wall_s")
-    assert (without(read_rows(off, "metrics.csv"), "wall_s", "env_steps_per_s")
-            == without(read_rows(on, "metrics.csv"), "wall_s", "env_steps_per_s"))
+    assert without(read_rows(off, "metrics.csv"), "wall_s", "env_steps_per_s") == without(
+        read_rows(on, "metrics.csv"), "wall_s", "env_steps_per_s"
+    )
     a, b = checkpoint.load_latest(off), checkpoint.load_latest(on)
     for x, y in zip(jax.tree.leaves(a.state), jax.tree.leaves(b.state)):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
@@ -106,18 +115,23 @@ def test_summary_and_the_best_params(runs):
 @pytest.mark.slow
 def test_resume_keeps_evals_and_best_params_exactly(tmp_path):
     cfg = WITH_EVAL.replace(seeds=(0, 1))
-    train(cfg, out=tmp_path / "run", execution=CHECKPOINTS.replace(checkpoint_every=250))  # checkpoints between evaluations
+    train(
+        cfg, out=tmp_path / "run", execution=CHECKPOINTS.replace(checkpoint_every=250)
+    )  # checkpoints between evaluations
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
     for step in (steps[1], steps[-2]):  # 500 (one evaluation done), 1000 (three)
         copy = tmp_path / f"copy-{step}"
         rewind(tmp_path / "run", copy, step)
         resume(copy)
         assert_same_run(tmp_path / "run", copy)
-        assert without(read_rows(tmp_path / "run", "evals.csv"), "wall_s") == without(read_rows(copy, "evals.csv"),
-                                                                                        "wall_s")
+        assert without(read_rows(tmp_path / "run", "evals.csv"), "wall_s") == without(
+            read_rows(copy, "evals.csv"), "wall_s"
+        )
         a, b = checkpoint.load_latest(tmp_path / "run"), checkpoint.load_latest(copy)
-        for x, y in zip(jax.tree.leaves(best_params(a.host_arrays, a.state.params)),
-                        jax.tree.leaves(best_params(b.host_arrays, b.state.params))):
+        for x, y in zip(
+            jax.tree.leaves(best_params(a.host_arrays, a.state.params)),
+            jax.tree.leaves(best_params(b.host_arrays, b.state.params)),
+        ):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
@@ -125,9 +139,22 @@ def test_resume_keeps_evals_and_best_params_exactly(tmp_path):
 def test_solved_by_eval_stops_the_agent_at_its_first_good_evaluation(tmp_path):
     """On the scripted env (return = rewarded actions, at most 10), an agent stops at the first
     greedy evaluation whose mean reaches the threshold: not before, and not later."""
-    cfg = pinned_config(env_id=REWARDED_ID, hidden=(16,), buffer_size=2000, learning_starts=64, batch_size=32,
-                        lr=3e-3, eps_decay=0.99, total_steps=5000, stop_when_solved=True, solved_threshold=9.0,
-                        solved_by="eval", eval_every=200, eval_during_episodes=2, eval_episodes=0)
+    cfg = pinned_config(
+        env_id=REWARDED_ID,
+        hidden=(16,),
+        buffer_size=2000,
+        learning_starts=64,
+        batch_size=32,
+        lr=3e-3,
+        eps_decay=0.99,
+        total_steps=5000,
+        stop_when_solved=True,
+        solved_threshold=9.0,
+        solved_by="eval",
+        eval_every=200,
+        eval_during_episodes=2,
+        eval_episodes=0,
+    )
     result = train(cfg, out=tmp_path / "run")
     rec = result.agents[0]
     rows = read_rows(tmp_path / "run", "evals.csv")
@@ -150,18 +177,19 @@ def test_lcb_score_decides_the_stop_and_the_best_params():
     from jaxlander.learn.agent import make_agent
     from jaxlander.population.vmapped import Population
 
-    cfg = pinned_config(hidden=(8,), eval_every=100, eval_during_episodes=4, solved_by="eval", eval_lcb_z=2.0,
-                        stop_when_solved=True)
+    cfg = pinned_config(
+        hidden=(8,), eval_every=100, eval_during_episodes=4, solved_by="eval", eval_lcb_z=2.0, stop_when_solved=True
+    )
     rec = AgentRecord(0, 0, cfg)
     ev = Evaluation(cfg, Population(make_agent(cfg, 8, 4), 1), None, [rec], [cfg], print)
     rec.env_steps = 100
     assert ev._record(rec, np.array([300.0, 300.0, 100.0, 100.0]), 1.0)
-    assert rec.solved_episode is None and rec.active and rec.best_eval_score == pytest.approx(200 - 200 / 3 ** 0.5)
+    assert rec.solved_episode is None and rec.active and rec.best_eval_score == pytest.approx(200 - 200 / 3**0.5)
     rec.env_steps = 200
     assert ev._record(rec, np.array([215.0, 225.0, 215.0, 225.0]), 2.0)
     assert rec.solved_env_steps == 200 and not rec.active
     assert (rec.best_eval_mean, rec.best_eval_env_steps) == (220.0, 200)
-    assert rec.best_eval_score == pytest.approx(220 - 10 / 3 ** 0.5)
+    assert rec.best_eval_score == pytest.approx(220 - 10 / 3**0.5)
     rec.env_steps = 300
     assert not ev._record(rec, np.array([400.0, 400.0, 0.0, 400.0]), 3.0)
     assert (rec.eval_mean, rec.best_eval_mean, rec.best_eval_env_steps) == (300.0, 220.0, 200)
@@ -224,25 +252,42 @@ def test_divergence_warning_in_a_training_run(capfd):
     """DQN without a target net on observations of size 1000, bootstrapping on every step (the
     episodes only truncate), at lr 0.01: |Q| runs past 10 x 1 / (1 - 0.99) = 1000 within a few dozen
     steps (and on to ~1e7), and stderr says so once."""
-    cfg = pinned_config(env_id=LOUD_ID, hidden=(16,), buffer_size=500, learning_starts=32, batch_size=32, lr=0.01,
-                        loss="mse", target_update="none", algo="dqn", total_steps=200, eval_episodes=0)
+    cfg = pinned_config(
+        env_id=LOUD_ID,
+        hidden=(16,),
+        buffer_size=500,
+        learning_starts=32,
+        batch_size=32,
+        lr=0.01,
+        loss="mse",
+        target_update="none",
+        algo="dqn",
+        total_steps=200,
+        eval_episodes=0,
+    )
     train(cfg)
     err = capfd.readouterr().err
     assert err.count("may be diverging") == 1, err
     assert "agent 0 (seed 0) may be diverging at env step" in err
 
 
-@pytest.mark.parametrize("changes, fragment", [
-    (dict(eval_every=-1), "--eval-every must be >= 0"),
-    (dict(eval_every=100, eval_during_episodes=0), "--eval-during-episodes must be >= 1"),
-    (dict(solved_by="eval"), "--solved-by eval needs --eval-every"),
-    (dict(solved_by="greedy"), "--solved-by must be one of train, eval"),
-    (dict(params="last"), "--params must be one of best, final"),
-    (dict(eval_starts=-5), "--eval-starts must be >= 0"),
-    (dict(eval_lcb_z=-1.0), "--eval-lcb-z must be a number >= 0"),
-    (dict(eval_lcb_z=float("nan")), "--eval-lcb-z must be a number >= 0"),
-    (dict(eval_every=100, eval_lcb_z=2.0, eval_during_episodes=1), "--eval-lcb-z needs --eval-during-episodes >= 2"),
-])
+@pytest.mark.parametrize(
+    "changes, fragment",
+    [
+        (dict(eval_every=-1), "--eval-every must be >= 0"),
+        (dict(eval_every=100, eval_during_episodes=0), "--eval-during-episodes must be >= 1"),
+        (dict(solved_by="eval"), "--solved-by eval needs --eval-every"),
+        (dict(solved_by="greedy"), "--solved-by must be one of train, eval"),
+        (dict(params="last"), "--params must be one of best, final"),
+        (dict(eval_starts=-5), "--eval-starts must be >= 0"),
+        (dict(eval_lcb_z=-1.0), "--eval-lcb-z must be a number >= 0"),
+        (dict(eval_lcb_z=float("nan")), "--eval-lcb-z must be a number >= 0"),
+        (
+            dict(eval_every=100, eval_lcb_z=2.0, eval_during_episodes=1),
+            "--eval-lcb-z needs --eval-during-episodes >= 2",
+        ),
+    ],
+)
 def test_bad_evaluation_settings_are_one_line(changes, fragment):
     with pytest.raises(ConfigError, match=fragment.replace("|", r"\|")) as info:
         validate(pinned_config(**changes))
@@ -262,7 +307,9 @@ def test_cli_train_and_evaluate_with_best_params(runs, tmp_path, capsys):
     assert [p.params_source for p in load_policies(off)] == ["final"] * 3
     with pytest.raises(PolicyError, match="did not evaluate during training"):
         jaxlander.load_policy(off, params="best")
-    code = cli.main(["train", "--eval-every", "0", "--out", str(tmp_path / "x"), "--no-progress"])  # the fast preset's --solved-by eval
+    code = cli.main(
+        ["train", "--eval-every", "0", "--out", str(tmp_path / "x"), "--no-progress"]
+    )  # the fast preset's --solved-by eval
     err = capsys.readouterr().err
     assert code == 2 and "--solved-by eval needs --eval-every" in err and "add --solved-by train" in err
     assert not (tmp_path / "x").exists()
@@ -304,7 +351,7 @@ def test_agents_at_different_evaluation_numbers_each_get_their_own_episodes_and_
     log = _Log()
     ev.evaluate_slots(slots, [0, 1], log, 0.0)
     for g, number in ((1, 1), (0, 0)):  # slot 0 holds agent 1 (at its 2nd evaluation), slot 1 agent 0
-        one = jax.tree.map(lambda x, s=1 - g: x[s:s + 1], state.params)
+        one = jax.tree.map(lambda x, s=1 - g: x[s : s + 1], state.params)
         want = evaluation.evaluate(pop, one, spec, 2, agent_seeds=[g], stream=evaluation.STREAM + number)
         assert records[g].eval_mean == pytest.approx(float(np.mean(want)))
     assert sorted(log.rows) == [(0, 100, records[0].eval_mean), (1, 200, records[1].eval_mean)]

@@ -21,10 +21,16 @@ def test_unset_fields_resolve_to_the_saved_run_then_the_defaults():
     assert Execution(keep_checkpoints=3).given() == {"keep_checkpoints": 3}
 
 
-@pytest.mark.parametrize("field, value, flag", [
-    ("env_workers", -1, "--env-workers"), ("devices", -1, "--devices"), ("checkpoint_every", -5, "--checkpoint-every"),
-    ("keep_checkpoints", 0, "--keep-checkpoints"), ("env_step_timeout", 0.0, "--env-step-timeout"),
-])
+@pytest.mark.parametrize(
+    "field, value, flag",
+    [
+        ("env_workers", -1, "--env-workers"),
+        ("devices", -1, "--devices"),
+        ("checkpoint_every", -5, "--checkpoint-every"),
+        ("keep_checkpoints", 0, "--keep-checkpoints"),
+        ("env_step_timeout", 0.0, "--env-step-timeout"),
+    ],
+)
 def test_a_bad_run_layout_is_one_line_naming_its_flag(field, value, flag):
     with pytest.raises(ConfigError, match=flag):
         Execution(**{field: value}).resolved()
@@ -43,8 +49,9 @@ def test_one_entry_checks_the_config_the_execution_and_both_together():
 def test_a_config_json_from_before_execution_still_reads():
     old = dict(pinned_config().to_dict(), checkpoint_every=400, compact=False, keep_checkpoints=9)
     config, layout = split_legacy(old)
-    assert Config.from_dict(old) == pinned_config() and layout == dict(checkpoint_every=400, compact=False,
-                                                                       keep_checkpoints=9)
+    assert Config.from_dict(old) == pinned_config() and layout == dict(
+        checkpoint_every=400, compact=False, keep_checkpoints=9
+    )
     assert set(layout) <= set(RUN_FIELDS)
 
 
@@ -66,8 +73,9 @@ def test_the_cli_prints_the_run_layout_it_was_given_and_reads_it_back(tmp_path):
     from jaxlander.cli import parser
 
     args = ["train", "--env-id", "CartPole-v1", "--checkpoint-every", "0", "--no-compact"]
-    out = subprocess.run([sys.executable, "-m", "jaxlander.cli", *args, "--print-config"], capture_output=True,
-                         text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", *args, "--print-config"], capture_output=True, text=True, check=True
+    ).stdout
     assert out.startswith("compact = false\ncheckpoint_every = 0\n")
     (tmp_path / "c.toml").write_text(out)
     ns = parser.build_parser().parse_args(["train", "--config", str(tmp_path / "c.toml")])

@@ -27,8 +27,12 @@ def readme_numpy_policy():
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     path = tmp_path_factory.mktemp("export") / "run"
-    jaxlander.train(pinned_config(total_steps=400, hidden=(16, 8), learning_starts=64, buffer_size=1_000,
-                                  seeds=(0, 1), eval_episodes=2), out=path)
+    jaxlander.train(
+        pinned_config(
+            total_steps=400, hidden=(16, 8), learning_starts=64, buffer_size=1_000, seeds=(0, 1), eval_episodes=2
+        ),
+        out=path,
+    )
     return path
 
 
@@ -40,8 +44,14 @@ def test_export_writes_a_small_self_contained_directory(run, tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["README.md", "config.json", "params.npz", "policy.json"]
     with np.load(out / "params.npz") as p:
         shapes = {k: p[k].shape for k in p.files}
-    assert shapes == {"Dense_0/kernel": (4, 16), "Dense_0/bias": (16,), "Dense_1/kernel": (16, 8),
-                      "Dense_1/bias": (8,), "Dense_2/kernel": (8, 2), "Dense_2/bias": (2,)}
+    assert shapes == {
+        "Dense_0/kernel": (4, 16),
+        "Dense_0/bias": (16,),
+        "Dense_1/kernel": (16, 8),
+        "Dense_1/bias": (8,),
+        "Dense_2/kernel": (8, 2),
+        "Dense_2/bias": (2,),
+    }
     assert json.loads((out / "config.json").read_text())["seeds"] == [1]
     card = (out / "README.md").read_text()
     assert "# double_dqn agent for CartPole-v1" in card and "| 400 |" in card and "jaxlander export" in card

@@ -98,9 +98,18 @@ def test_a_run_beats_through_its_phases_and_ends_at_its_last_step(tmp_path, monk
             seen.append((self.phase, self.what))
 
     monkeypatch.setattr(Heartbeat, "write", recording)
-    config = jaxlander.preset("report").replace(env_id="CartPole-v1", total_steps=300, learning_starts=50,
-                                                buffer_size=1000, batch_size=16, hidden=(8, 8), eval_episodes=2,
-                                                eval_every=150, eval_during_episodes=1, seeds=(0, 1))
+    config = jaxlander.preset("report").replace(
+        env_id="CartPole-v1",
+        total_steps=300,
+        learning_starts=50,
+        buffer_size=1000,
+        batch_size=16,
+        hidden=(8, 8),
+        eval_episodes=2,
+        eval_every=150,
+        eval_during_episodes=1,
+        seeds=(0, 1),
+    )
     jaxlander.train(config, out=tmp_path / "run", execution=jaxlander.Execution(checkpoint_every=150))
     phases = [p for p, _ in seen]
     assert phases[0] == "starting" and {"compiling", "training", "evaluating", "checkpointing"} <= set(phases)

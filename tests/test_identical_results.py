@@ -55,8 +55,9 @@ def summary(path: Path, keys=None) -> dict:
 def assert_same_results(run: Path, want: Path) -> None:
     """`run`'s logs equal `want`'s (a fixture case or another run), timings aside."""
     assert rows(run / "episodes.csv", "wall_s") == rows(want / "episodes.csv", "wall_s")
-    assert (rows(run / "metrics.csv", "wall_s", "env_steps_per_s")
-            == rows(want / "metrics.csv", "wall_s", "env_steps_per_s"))
+    assert rows(run / "metrics.csv", "wall_s", "env_steps_per_s") == rows(
+        want / "metrics.csv", "wall_s", "env_steps_per_s"
+    )
     wanted = json.loads((want / "summary.json").read_text())
     assert summary(run / "summary.json", keys=wanted) == summary(want / "summary.json")
 
@@ -92,8 +93,9 @@ def runs(tmp_path_factory, numerics):
     if numerics[0] is None:
         tree = root / "tree-6986649"
         why = reference_tree(tree)
-        procs["reference"] = (why, None) if why else (train_in(root / "reference", reference_env(tree), cwd=root),
-                                                      root / "reference")
+        procs["reference"] = (
+            (why, None) if why else (train_in(root / "reference", reference_env(tree), cwd=root), root / "reference")
+        )
     return {k: p if out is None else finished(p, out) for k, (p, out) in procs.items()}
 
 
@@ -107,7 +109,7 @@ def resumed(runs, tmp_path_factory):
         shutil.copytree(runs["first"] / "runs" / name, copy)
         (copy / "summary.json").unlink()
         found = sorted(checkpoint.checkpoints(copy), key=lambda p: p.name)
-        for later in found[len(found) // 2:]:
+        for later in found[len(found) // 2 :]:
             shutil.rmtree(later)
         resume(copy)
         done[name] = copy

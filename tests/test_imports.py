@@ -11,7 +11,9 @@ MODULES = sorted(m.name for m in pkgutil.walk_packages(jaxlander.__path__, prefi
 
 
 def test_the_package_has_its_modules():
-    assert {"jaxlander.cli", "jaxlander.api.training", "jaxlander.learn.agent", "jaxlander.learn.losses"} <= set(MODULES)
+    assert {"jaxlander.cli", "jaxlander.api.training", "jaxlander.learn.agent", "jaxlander.learn.losses"} <= set(
+        MODULES
+    )
 
 
 def test_every_module_imports():

@@ -42,18 +42,29 @@ def test_a_tree_that_keeps_the_layers_passes(tmp_path):
     assert violations(write(tmp_path, GOOD)) == []
 
 
-@pytest.mark.parametrize("files, fragment", [
-    ({"config/__init__.py": "from jaxlander.learn import agent\n"},
-     "jaxlander.config:1 imports jaxlander.learn.agent: learn is above config"),
-    ({"errors.py": "import jaxlander.cli\n"}, "jaxlander.errors:1 imports jaxlander.cli: cli is above errors"),
-    ({"learn/agent.py": "def f():\n    from jaxlander.learn import losses\n"},
-     "jaxlander.learn.agent:2 imports jaxlander.learn.losses inside a function"),
-    ({"cli/__init__.py": "def main():\n    from jaxlander.learn import agent\n"},
-     "jaxlander.cli:2 imports jaxlander.learn.agent inside a function without a one-line reason"),
-    ({"learn/losses.py": "from jaxlander.learn import agent\n"},
-     "import circle: jaxlander.learn.agent -> jaxlander.learn.losses"),
-    ({"utils.py": ""}, "jaxlander.utils: in no layer"),
-])
+@pytest.mark.parametrize(
+    "files, fragment",
+    [
+        (
+            {"config/__init__.py": "from jaxlander.learn import agent\n"},
+            "jaxlander.config:1 imports jaxlander.learn.agent: learn is above config",
+        ),
+        ({"errors.py": "import jaxlander.cli\n"}, "jaxlander.errors:1 imports jaxlander.cli: cli is above errors"),
+        (
+            {"learn/agent.py": "def f():\n    from jaxlander.learn import losses\n"},
+            "jaxlander.learn.agent:2 imports jaxlander.learn.losses inside a function",
+        ),
+        (
+            {"cli/__init__.py": "def main():\n    from jaxlander.learn import agent\n"},
+            "jaxlander.cli:2 imports jaxlander.learn.agent inside a function without a one-line reason",
+        ),
+        (
+            {"learn/losses.py": "from jaxlander.learn import agent\n"},
+            "import circle: jaxlander.learn.agent -> jaxlander.learn.losses",
+        ),
+        ({"utils.py": ""}, "jaxlander.utils: in no layer"),
+    ],
+)
 def test_each_way_of_breaking_the_layers_is_named(tmp_path, files, fragment):
     found = violations(write(tmp_path, {**GOOD, **files}))
     assert any(fragment in v for v in found), found

@@ -24,16 +24,33 @@ from jaxlander.study import learners as study_learners
 from jaxlander.system.learners import CHUNK_AGENTS, balanced, chunk_width, decide
 
 
-@pytest.mark.parametrize("agents,num_envs,widths", [
-    (1, 1, (1,)), (5, 1, (5,)), (6, 1, (3, 3)), (8, 1, (4, 4)), (10, 1, (5, 5)), (11, 1, (4, 4, 3)),
-    (64, 1, (5,) * 12 + (4,)), (1, 4, (1,)), (2, 4, (2,)), (10, 4, (5, 5)), (3, 8, (2, 1)), (2, 16, (1, 1)),
-], ids=lambda v: str(v))
+@pytest.mark.parametrize(
+    "agents,num_envs,widths",
+    [
+        (1, 1, (1,)),
+        (5, 1, (5,)),
+        (6, 1, (3, 3)),
+        (8, 1, (4, 4)),
+        (10, 1, (5, 5)),
+        (11, 1, (4, 4, 3)),
+        (64, 1, (5,) * 12 + (4,)),
+        (1, 4, (1,)),
+        (2, 4, (2,)),
+        (10, 4, (5, 5)),
+        (3, 8, (2, 1)),
+        (2, 16, (1, 1)),
+    ],
+    ids=lambda v: str(v),
+)
 def test_chunk_widths_follow_agents_and_envs_not_cores(agents, num_envs, widths):
     plans = [decide(agents, num_envs, cores) for cores in (1, 2, 16)]
     assert {p.widths for p in plans} == {widths}  # the results' shape: the same on every machine
     assert max(widths) <= chunk_width(num_envs) and sum(widths) == agents
     assert [(p.at_once, p.cores_each) for p in plans] == [
-        (1, 1), (min(2, len(widths)), max(1, 2 // len(widths))), (min(16, len(widths)), max(1, 16 // len(widths)))]
+        (1, 1),
+        (min(2, len(widths)), max(1, 2 // len(widths))),
+        (min(16, len(widths)), max(1, 16 // len(widths))),
+    ]
 
 
 def test_one_agent_and_narrow_populations_keep_one_learner():
@@ -62,10 +79,13 @@ def test_max_live_keeps_one_learner():
     assert study_learners.plan(config.replace(max_live=0), learners=1).widths == (8,)
 
 
-@pytest.mark.parametrize("extra,words", [
-    (["--shards", "2"], "--learners cuts one run"),
-    (["--resume", "somewhere"], "--learners"),
-])
+@pytest.mark.parametrize(
+    "extra,words",
+    [
+        (["--shards", "2"], "--learners cuts one run"),
+        (["--resume", "somewhere"], "--learners"),
+    ],
+)
 def test_learners_refused_with_a_study_or_a_resume(extra, words, capsys, tmp_path):
     if extra[0] == "--resume":
         extra = ["--resume", str(tmp_path)]
@@ -75,11 +95,31 @@ def test_learners_refused_with_a_study_or_a_resume(extra, words, capsys, tmp_pat
 
 def _train(tmp_path: Path, name: str, cpus: str, *extra) -> Path:
     out = tmp_path / name
-    args = ["train", "--preset", "report", "--seeds", "0-6", "--total-steps", "300", "--buffer-size", "2000",
-            "--eval-episodes", "2", "--no-progress", "--out", str(out), *extra]
+    args = [
+        "train",
+        "--preset",
+        "report",
+        "--seeds",
+        "0-6",
+        "--total-steps",
+        "300",
+        "--buffer-size",
+        "2000",
+        "--eval-episodes",
+        "2",
+        "--no-progress",
+        "--out",
+        str(out),
+        *extra,
+    ]
     env = cli_env(JAXLANDER_CORES_DIR=str(tmp_path / f"cores-{name}"))
-    p = subprocess.run(["taskset", "-c", cpus, sys.executable, "-m", "jaxlander.cli", *args], capture_output=True,
-                       text=True, timeout=900, env=env)
+    p = subprocess.run(
+        ["taskset", "-c", cpus, sys.executable, "-m", "jaxlander.cli", *args],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=env,
+    )
     assert p.returncode == 0, p.stdout + p.stderr
     return out
 
@@ -95,15 +135,30 @@ def test_same_results_on_one_core_and_on_two(tmp_path):
     for name in ("episodes.csv", "metrics.csv"):
         assert rows(one / name) == rows(two / name), name
         assert {r["agent"] for r in rows(one / name)} == {str(i) for i in range(7)}
-    agents = [[{k: v for k, v in a.items() if "wall" not in k} for a in json.loads((d / "summary.json").read_text())
-               ["agents"]] for d in (one, two)]
+    agents = [
+        [
+            {k: v for k, v in a.items() if "wall" not in k}
+            for a in json.loads((d / "summary.json").read_text())["agents"]
+        ]
+        for d in (one, two)
+    ]
     assert agents[0] == agents[1]  # the final evaluations too
-    p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "evaluate", str(two), "--episodes", "1"],
-                       capture_output=True, text=True, timeout=300, env=cli_env())
+    p = subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", "evaluate", str(two), "--episodes", "1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=cli_env(),
+    )
     assert p.returncode == 0, p.stderr
     assert len(json.loads(p.stdout)["agents"]) == 7  # one run of 7 agents
-    p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", "--resume", str(two), "--no-progress"],
-                       capture_output=True, text=True, timeout=300, env=cli_env())
+    p = subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", "train", "--resume", str(two), "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=cli_env(),
+    )
     assert p.returncode == 0 and "already finished" in p.stdout, p.stdout + p.stderr
 
 
@@ -122,23 +177,53 @@ def test_a_run_of_learners_killed_with_sigkill_resumes_bit_for_bit(tmp_path):
     import signal
     import time
 
-    args = ["--preset", "report", "--seeds", "0-5", "--total-steps", "6000", "--buffer-size", "5000",
-            "--eval-episodes", "2", "--checkpoint-every", "1000", "--log-every", "500", "--no-progress"]
+    args = [
+        "--preset",
+        "report",
+        "--seeds",
+        "0-5",
+        "--total-steps",
+        "6000",
+        "--buffer-size",
+        "5000",
+        "--eval-episodes",
+        "2",
+        "--checkpoint-every",
+        "1000",
+        "--log-every",
+        "500",
+        "--no-progress",
+    ]
     env = cli_env(JAXLANDER_CORES_DIR=str(tmp_path / "cores"))
-    whole = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(tmp_path / "a")],
-                           capture_output=True, text=True, timeout=600, env=env)
+    whole = subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(tmp_path / "a")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert whole.returncode == 0, whole.stderr
     killed = tmp_path / "b"
-    p = subprocess.Popen([sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(killed)], env=env,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    p = subprocess.Popen(
+        [sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(killed)],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     deadline = time.monotonic() + 300
     while not list(killed.glob("shards/*/checkpoints/ckpt-*")) and time.monotonic() < deadline:
         time.sleep(0.2)
     os.killpg(p.pid, signal.SIGKILL)  # the launcher and both learners, mid-run
     p.wait()
     assert not (killed / "summary.json").exists()
-    again = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", "--resume", str(killed), "--no-progress"],
-                           capture_output=True, text=True, timeout=600, env=env)
+    again = subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", "train", "--resume", str(killed), "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=env,
+    )
     assert again.returncode == 0, again.stdout + again.stderr
     study = shards.open_study(killed)
     assert any(a["resumes_from"] for i in range(study.n) for a in shards.attempts(study, i))
@@ -154,13 +239,16 @@ def test_a_run_cut_into_learners_prints_each_learners_phase_and_steps(tmp_path):
     from jaxlander.study.local import progress_line
 
     study = Study(tmp_path, Config(), ((0, 1), (2, 3), (4,)))
-    for i, beat in ((0, {"phase": "training", "what": None, "env_steps": 12345}),
-                    (2, {"phase": "compiling", "what": "jit(_step)", "env_steps": 0})):
+    for i, beat in (
+        (0, {"phase": "training", "what": None, "env_steps": 12345}),
+        (2, {"phase": "compiling", "what": "jit(_step)", "env_steps": 0}),
+    ):
         study.shard_dir(i).mkdir(parents=True)
         (study.shard_dir(i) / "heartbeat.json").write_text(json.dumps({"pid": 1, "seq": 3, **beat}))
     assert progress_line(study, [0, 1, 2]) == (
         "jaxlander: learners 0/3 training, 12,345 env steps per agent; 1/3 starting, 0 env steps per agent; "
-        "2/3 compiling jit(_step), 0 env steps per agent")
+        "2/3 compiling jit(_step), 0 env steps per agent"
+    )
 
 
 def test_a_one_learner_run_keeps_its_plan_at_its_first_checkpoint_for_its_resume(tmp_path):
@@ -182,8 +270,16 @@ def test_a_one_learner_run_keeps_its_plan_at_its_first_checkpoint_for_its_resume
     assert resumed["placement"]["why"] == "--learners 1" and resumed["placement"]["cores"] == 16
 
 
-KEPT = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
-                     seeds=(0, 1), total_steps=600, log_every=150)
+KEPT = pinned_config(
+    env_id="CartPole-v1",
+    buffer_size=2000,
+    learning_starts=100,
+    batch_size=32,
+    hidden=(16,),
+    seeds=(0, 1),
+    total_steps=600,
+    log_every=150,
+)
 
 
 @pytest.mark.slow
@@ -219,22 +315,59 @@ def test_the_cli_resumes_a_one_learner_run_with_the_plan_of_the_run_never_stoppe
     does) and continued with `jaxlander train --resume`: its summary.json has the uninterrupted
     run's "placement" ("--learners 1" included, a flag the resume does not take) and its results."""
     full, copy = tmp_path / "full", tmp_path / "copy"
-    args = ["train", "--env-id", "CartPole-v1", "--preset", "report", "--seeds", "0", "1", "--total-steps", "600",
-            "--buffer-size", "2000", "--learning-starts", "100", "--batch-size", "32", "--hidden", "16",
-            "--log-every", "150", "--checkpoint-every", "150", "--keep-checkpoints", "10", "--eval-episodes", "2",
-            "--learners", "1", "--no-progress", "--out", str(full)]
-    p = subprocess.run([sys.executable, "-m", "jaxlander.cli", *args], capture_output=True, text=True, timeout=600,
-                       env=cli_env())
+    args = [
+        "train",
+        "--env-id",
+        "CartPole-v1",
+        "--preset",
+        "report",
+        "--seeds",
+        "0",
+        "1",
+        "--total-steps",
+        "600",
+        "--buffer-size",
+        "2000",
+        "--learning-starts",
+        "100",
+        "--batch-size",
+        "32",
+        "--hidden",
+        "16",
+        "--log-every",
+        "150",
+        "--checkpoint-every",
+        "150",
+        "--keep-checkpoints",
+        "10",
+        "--eval-episodes",
+        "2",
+        "--learners",
+        "1",
+        "--no-progress",
+        "--out",
+        str(full),
+    ]
+    p = subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", *args], capture_output=True, text=True, timeout=600, env=cli_env()
+    )
     assert p.returncode == 0, p.stdout + p.stderr
-    assert json.loads((full / study_learners.PLAN_FILE).read_text()) == json.loads(
-        (full / "summary.json").read_text())["placement"]
+    assert (
+        json.loads((full / study_learners.PLAN_FILE).read_text())
+        == json.loads((full / "summary.json").read_text())["placement"]
+    )
     shutil.copytree(full, copy)
     (copy / "summary.json").unlink()
     for ckpt in checkpoint.checkpoints(copy):
         if int(ckpt.name.split("-")[1]) > 300:
             shutil.rmtree(ckpt)
-    p = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", "--resume", str(copy), "--no-progress"],
-                       capture_output=True, text=True, timeout=600, env=cli_env())
+    p = subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", "train", "--resume", str(copy), "--no-progress"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env=cli_env(),
+    )
     assert p.returncode == 0, p.stdout + p.stderr
     want = json.loads((full / "summary.json").read_text())["placement"]
     assert json.loads((copy / "summary.json").read_text())["placement"] == want and want["why"] == "--learners 1"

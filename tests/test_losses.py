@@ -82,6 +82,7 @@ def test_a_notebook_cell_run_again_redefines_its_target_in_place(monkeypatch):
     def cell():
         def mine(reward, discount, q_next_online, q_next_target):
             return reward + discount * jnp.max(q_next_target)
+
         return mine
 
     first, second = cell(), cell()
@@ -95,6 +96,7 @@ def test_a_notebook_cell_run_again_redefines_its_target_in_place(monkeypatch):
 
     def other(reward, discount, q_next_online, q_next_target):
         return reward
+
     with pytest.raises(ValueError, match="already registered"):
         losses.register_td_target("mine", other)
 

@@ -68,8 +68,14 @@ def test_mid_episode_snapshot_restores_bitwise_in_a_new_process():
     assert kinds == {True, False}, kinds  # from a reset seed, and from an autoreset's RNG state
 
     given = json.dumps({"env_id": ENV_ID, "snapshots": snapshots, "actions": more})
-    p = subprocess.run([sys.executable, "-c", RESTORE], input=given, capture_output=True, text=True, timeout=120,
-                       env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    p = subprocess.run(
+        [sys.executable, "-c", RESTORE],
+        input=given,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=dict(os.environ, JAX_PLATFORMS="cpu"),
+    )
     assert p.returncode == 0, p.stderr
     restored = json.loads(p.stdout)
     want = [obs[-1]] + then_obs
@@ -82,8 +88,18 @@ def test_mid_episode_snapshot_restores_bitwise_in_a_new_process():
 
 # Train, then resume from step 1200 of 1600: 6 s on an idle 2-core machine, 10-16 s while it is shared
 # (most of it compiling), so marked slow.
-RUN = pinned_config(env_id=ENV_ID, buffer_size=2000, hidden=(16,), batch_size=32, learning_starts=200,
-                    target_period=100, total_steps=1600, log_every=400, eval_episodes=1, seeds=(0,))
+RUN = pinned_config(
+    env_id=ENV_ID,
+    buffer_size=2000,
+    hidden=(16,),
+    batch_size=32,
+    learning_starts=200,
+    target_period=100,
+    total_steps=1600,
+    log_every=400,
+    eval_episodes=1,
+    seeds=(0,),
+)
 CHECKPOINTS = Execution(checkpoint_every=400, keep_checkpoints=100)
 
 

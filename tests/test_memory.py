@@ -42,15 +42,19 @@ def test_a_tight_fit_warns_and_a_misfit_names_both_figures_and_the_flag(monkeypa
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "warning" in err and "under 10%" in err
     monkeypatch.setattr(memory, "host_available", lambda: need // 2)
-    with pytest.raises(memory.InsufficientMemory, match=r"needs about \S+ (MiB|GB) .* but \S+ (MiB|GB) is available; "
-                                                        r"lower --buffer-size"):
+    with pytest.raises(
+        memory.InsufficientMemory,
+        match=r"needs about \S+ (MiB|GB) .* but \S+ (MiB|GB) is available; "
+        r"lower --buffer-size",
+    ):
         memory.check(cfg, **LUNAR)
 
 
 def test_oversized_buffer_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys):
     out = tmp_path / "run"
-    code = cli.main(["train", "--preset", "report", "--env-id", "LunarLander-v3", "--buffer-size", "2000000000",
-                     "--out", str(out)])
+    code = cli.main(
+        ["train", "--preset", "report", "--env-id", "LunarLander-v3", "--buffer-size", "2000000000", "--out", str(out)]
+    )
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
     assert "--buffer-size 2,000,000,000" in err and "152.0 GB" in err and "available" in err
@@ -69,9 +73,29 @@ def test_out_of_memory_mid_run_is_one_line_exit_1_and_keeps_the_checkpoint(tmp_p
 
     monkeypatch.setattr(population.Population, "step", exhausted)
     run = tmp_path / "run"
-    code = cli.main(["train", "--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "5000",
-                     "--hidden", "16", "--total-steps", "3000", "--checkpoint-every", "250", "--no-progress",
-                     "--solved-threshold", "475", "--no-pin-cpu", "--out", str(run)])  # 475: no preset warning line
+    code = cli.main(
+        [
+            "train",
+            "--env-id",
+            "CartPole-v1",
+            "--preset",
+            "report",
+            "--buffer-size",
+            "5000",
+            "--hidden",
+            "16",
+            "--total-steps",
+            "3000",
+            "--checkpoint-every",
+            "250",
+            "--no-progress",
+            "--solved-threshold",
+            "475",
+            "--no-pin-cpu",
+            "--out",
+            str(run),
+        ]
+    )  # 475: no preset warning line
     err = capsys.readouterr().err
     assert code == 1 and err.count("\n") == 1 and "Traceback" not in err, err
     assert "out of memory" in err and "1 agent with --buffer-size 5,000" in err and "ckpt-000000000500 is kept" in err
@@ -85,8 +109,19 @@ if __name__ == "__main__":  # the env worker is spawned: it imports this file as
     code = cli.main(sys.argv[1:])
     print(re.search(r"VmHWM:\\s+(\\d+) kB", open("/proc/self/status").read()).group(1), code)
 """
-REPORT_RUN = ["--preset", "report", "--env-id", "LunarLander-v3", "--buffer-size", "1000000", "--total-steps", "2000",
-              "--eval-episodes", "0", "--no-progress"]
+REPORT_RUN = [
+    "--preset",
+    "report",
+    "--env-id",
+    "LunarLander-v3",
+    "--buffer-size",
+    "1000000",
+    "--total-steps",
+    "2000",
+    "--eval-episodes",
+    "0",
+    "--no-progress",
+]
 
 
 @pytest.mark.slow
@@ -96,8 +131,13 @@ def test_estimate_within_25_percent_of_the_measured_peak_rss(tmp_path, seeds):
     script = tmp_path / "peak.py"
     script.write_text(PEAK)
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(TESTS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    p = subprocess.run([sys.executable, str(script), *args, "--out", str(tmp_path / "run")], capture_output=True,
-                       text=True, timeout=300, env=env)
+    p = subprocess.run(
+        [sys.executable, str(script), *args, "--out", str(tmp_path / "run")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
     peak_kb, code = p.stdout.split("\n")[-2].split()
     assert code == "0", p.stderr
     peak = int(peak_kb) * 1024

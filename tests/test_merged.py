@@ -42,15 +42,26 @@ def test_a_shard_without_a_rate_or_compile_is_left_out_of_them():
 
 
 def _shard_summary(timing: dict, agents: int) -> dict:
-    return {**timing, "varied": [], "peak_training_agents": agents, "env_workers": 1, "cores": {"loop": 0},
-            "devices": {"kind": "cpu", "count": 1}, "agents": [{"agent": j, "seed": j} for j in range(agents)]}
+    return {
+        **timing,
+        "varied": [],
+        "peak_training_agents": agents,
+        "env_workers": 1,
+        "cores": {"loop": 0},
+        "devices": {"kind": "cpu", "count": 1},
+        "agents": [{"agent": j, "seed": j} for j in range(agents)],
+    }
 
 
-@pytest.mark.parametrize("placement, wall, compile_s, rate", [
-    ({"learners": 2, "chunk_widths": [2, 1], "at_once": 2}, 30.0, 4.0, 450.0),  # two cores
-    ({"learners": 2, "chunk_widths": [2, 1], "at_once": 1}, 50.0, 7.0, 10000 / 44),  # one core
-    (None, 30.0, 4.0, 450.0),  # a study of --shards: side by side
-], ids=["side-by-side", "one-core", "shards"])
+@pytest.mark.parametrize(
+    "placement, wall, compile_s, rate",
+    [
+        ({"learners": 2, "chunk_widths": [2, 1], "at_once": 2}, 30.0, 4.0, 450.0),  # two cores
+        ({"learners": 2, "chunk_widths": [2, 1], "at_once": 1}, 50.0, 7.0, 10000 / 44),  # one core
+        (None, 30.0, 4.0, 450.0),  # a study of --shards: side by side
+    ],
+    ids=["side-by-side", "one-core", "shards"],
+)
 def test_the_merged_summary_has_the_runs_timings_and_keeps_each_shards(tmp_path, placement, wall, compile_s, rate):
     study = Study(tmp_path, Config(), ((0, 1), (2,)))
     layout = {"shards": 2, "agents": [[0, 1], [2]], **({"placement": placement} if placement else {})}
@@ -61,4 +72,6 @@ def test_the_merged_summary_has_the_runs_timings_and_keeps_each_shards(tmp_path,
     assert merged["env_steps"] == 10000 and merged["peak_training_agents"] == 3 and merged["env_workers"] == 2
     assert [a["agent"] for a in merged["agents"]] == [0, 1, 2] and merged.get("placement") == placement
     assert [(s["wall_s"], s["compile_s"], s["env_steps_per_s"]) for s in merged["shards"]] == [
-        (30.0, 4.0, 250.0), (20.0, 3.0, 200.0)]
+        (30.0, 4.0, 250.0),
+        (20.0, 3.0, 200.0),
+    ]

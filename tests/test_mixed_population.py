@@ -11,8 +11,16 @@ from jaxlander.config import ConfigError, Execution, members, validate, varied
 
 pytestmark = pytest.mark.slow  # whole populations trained side by side
 
-BASE = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32),
-                     total_steps=2000, log_every=1000, seeds=(3, 4))
+BASE = pinned_config(
+    env_id="CartPole-v1",
+    buffer_size=5000,
+    learning_starts=100,
+    batch_size=32,
+    hidden=(32, 32),
+    total_steps=2000,
+    log_every=1000,
+    seeds=(3, 4),
+)
 # Each agent of the mixed population is compared with its config trained in a population of the
 # same size (its two seeds beside six dummy partners of its own config), so both sides run the same
 # batched program but for the per-agent selectors: bitwise equal, and the run can be long. A
@@ -33,18 +41,24 @@ MIXED = BASE.replace(variants=MIXED_VARIANTS, total_steps=MIXED_STEPS)
 def test_members_are_variant_major_with_one_seed_each():
     ms = members(MIXED)
     assert [(m.algo, m.target_update, m.seeds) for m in ms[:3]] == [
-        ("dqn", "none", (3,)), ("dqn", "none", (4,)), ("double_dqn", "hard", (3,))]
+        ("dqn", "none", (3,)),
+        ("dqn", "none", (4,)),
+        ("double_dqn", "hard", (3,)),
+    ]
     assert len(ms) == 8 and all(m.variants == () for m in ms)
     assert ms[4].tau == 0.05 and ms[4].lr == 3e-3 and ms[2].target_period == 50
     assert varied(MIXED) == ["algo", "target_update", "target_period", "tau", "lr", "eps_decay", "eps_decay_unit"]
 
 
-@pytest.mark.parametrize("variants, fragment", [
-    (((("algo", "double_dqn"), ("target_update", "none")),), "needs a target network"),
-    (((("batch_size", 16),),), "cannot vary batch_size"),
-    (((("lr", 0.1),), (("lr", 0.1),)), "listed twice"),
-    (((("lr", -1.0),),), "--lr must be > 0"),
-])
+@pytest.mark.parametrize(
+    "variants, fragment",
+    [
+        (((("algo", "double_dqn"), ("target_update", "none")),), "needs a target network"),
+        (((("batch_size", 16),),), "cannot vary batch_size"),
+        (((("lr", 0.1),), (("lr", 0.1),)), "listed twice"),
+        (((("lr", -1.0),),), "--lr must be > 0"),
+    ],
+)
 def test_bad_variants_are_one_line_errors(variants, fragment):
     with pytest.raises(ConfigError, match=fragment) as err:
         validate(BASE.replace(variants=variants))
@@ -105,8 +119,9 @@ def test_compaction_keeps_every_agents_results():
     take exactly the same actions, so returns, replay rows and counters are bitwise those of the
     uncompacted run; params agree to float tolerance, because XLA's batched matmul rounds
     differently for a different number of agents."""
-    cfg = BASE.replace(seeds=(0, 1, 2, 3, 4), total_steps=4000, max_episodes=60,
-                       variants=((("lr", 1e-3),), (("lr", 3e-3),)))
+    cfg = BASE.replace(
+        seeds=(0, 1, 2, 3, 4), total_steps=4000, max_episodes=60, variants=((("lr", 1e-3),), (("lr", 3e-3),))
+    )
     a, b = train(cfg, execution=Execution(compact=True)), train(cfg, execution=Execution(compact=False))
     steps = [r.env_steps for r in a.agents]
     assert sum(s < 4000 for s in steps) >= 6  # most stopped early, so compaction happened
@@ -118,8 +133,11 @@ def test_compaction_keeps_every_agents_results():
     for x, y in zip(jax.tree.leaves(a.state.params), jax.tree.leaves(b.state.params)):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
     for x, y in zip(a.summary["agents"], b.summary["agents"]):
-        assert (x["episodes"], x["solved_episode"], x["final_mean100"]) == (y["episodes"], y["solved_episode"],
-                                                                            y["final_mean100"])
+        assert (x["episodes"], x["solved_episode"], x["final_mean100"]) == (
+            y["episodes"],
+            y["solved_episode"],
+            y["final_mean100"],
+        )
 
 
 def test_max_live_starts_waiting_agents_in_freed_slots_as_they_would_train_alone(tmp_path):
@@ -127,8 +145,12 @@ def test_max_live_starts_waiting_agents_in_freed_slots_as_they_would_train_alone
     one that stopped, from its own initial state and freshly seeded envs. Every agent's actions,
     returns, replay rows and counters are bitwise those of the run with all 6 at once; params agree
     to float tolerance (XLA's batched matmul rounds differently for 2 agents than for 6)."""
-    cfg = BASE.replace(seeds=(0, 1, 2), total_steps=1500, max_episodes=40,
-                       variants=((("lr", 1e-3),), (("lr", 3e-3), ("target_update", "soft"))))
+    cfg = BASE.replace(
+        seeds=(0, 1, 2),
+        total_steps=1500,
+        max_episodes=40,
+        variants=((("lr", 1e-3),), (("lr", 3e-3), ("target_update", "soft"))),
+    )
     uncompacted = Execution(compact=False)
     capped = train(cfg.replace(max_live=2), out=tmp_path / "capped", execution=uncompacted)
     full = train(cfg, execution=uncompacted)

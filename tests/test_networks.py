@@ -9,8 +9,9 @@ from jaxlander.learn.networks import QNetwork, dueling_q
 
 def test_dueling_q_by_hand():
     # V = 2, A = (1, 2, 6): mean 3, so Q = 2 + (1, 2, 6) - 3 = (0, 1, 5).
-    np.testing.assert_array_equal(np.asarray(dueling_q(jnp.array([[2.0]]), jnp.array([[1.0, 2.0, 6.0]]))),
-                                  [[0.0, 1.0, 5.0]])
+    np.testing.assert_array_equal(
+        np.asarray(dueling_q(jnp.array([[2.0]]), jnp.array([[1.0, 2.0, 6.0]]))), [[0.0, 1.0, 5.0]]
+    )
     # The head fixes what V and A mean: mean_a Q = V, and a constant added to A changes nothing.
     a = jnp.array([0.5, -1.0, 3.0])
     q = dueling_q(jnp.array([1.5]), a)

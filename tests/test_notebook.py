@@ -16,8 +16,14 @@ pytestmark = pytest.mark.slow  # each example trains: the full tier
 README = Path(__file__).parent.parent / "README.md"
 # The library examples a notebook runs as they are (the Execution and study fragments go on from
 # the first example's `config` into a 4-shard study: the study tests run those).
-EXAMPLES = ["result = jaxlander.train(config)", "import mycustom", 'run = "runs/policy-example"',
-            "def load_numpy_policy(out)", "class StopAt(jaxlander.Callback)", "register_td_target("]
+EXAMPLES = [
+    "result = jaxlander.train(config)",
+    "import mycustom",
+    'run = "runs/policy-example"',
+    "def load_numpy_policy(out)",
+    "class StopAt(jaxlander.Callback)",
+    "register_td_target(",
+]
 # After the examples: the numpy forward pass of the README gives load_policy's actions.
 CHECK = """
 import tempfile
@@ -40,8 +46,9 @@ def test_the_readme_examples_run_twice_in_one_kernel(tmp_path):
     (tmp_path / "mycustom.py").write_text(block("# mycustom.py"))
     cells = [block(m) for m in EXAMPLES] + ["from pathlib import Path\n" + CHECK]
     nb = nbformat.v4.new_notebook(cells=[nbformat.v4.new_code_cell(c) for c in cells + cells])
-    client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
-                                     resources={"metadata": {"path": str(tmp_path)}})
+    client = nbclient.NotebookClient(
+        nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(tmp_path)}}
+    )
     client.execute()  # raises CellExecutionError, with the cell and its traceback, where one fails
     outputs = ["".join(o.get("text", "") for o in cell.outputs if o.get("name") == "stdout") for cell in nb.cells]
     n = len(cells)

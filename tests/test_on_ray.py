@@ -66,8 +66,12 @@ def test_finished_and_died_shards_are_waited_for_and_the_dead_restarted(tmp_path
     assert ray.submitted == [0, 1, 2, 1, 2]
     lines = capsys.readouterr().out.splitlines()
     assert [line.split(" (")[0] for line in lines] == [
-        "jaxlander: shard 0/3 finished", "jaxlander: shard 1/3 died", "jaxlander: shard 2/3 died",
-        "jaxlander: shard 1/3 finished", "jaxlander: shard 2/3 finished"]
+        "jaxlander: shard 0/3 finished",
+        "jaxlander: shard 1/3 died",
+        "jaxlander: shard 2/3 died",
+        "jaxlander: shard 1/3 finished",
+        "jaxlander: shard 2/3 finished",
+    ]
     assert "WorkerCrashedError: the worker died); restarting it from its newest checkpoint (retry 1 of 3)" in lines[1]
     assert "stopped by signal 15 (exit 143)); restarting it" in lines[2]
 

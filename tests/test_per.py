@@ -48,8 +48,9 @@ def test_sampling_frequencies_follow_priorities_chi_square():
 def test_a_uniform_sampler_fails_the_same_chi_square():
     """The test above can fail: uniform draws from the same rows are far off."""
     priorities = np.array([1.0, 2.0, 3.0, 4.0, 10.0])
-    idx = np.asarray(replay.sample(replay.init(8, OBS_DIM).replace(size=jnp.int32(5)), jax.random.PRNGKey(0),
-                                   (20_000,)).indices)
+    idx = np.asarray(
+        replay.sample(replay.init(8, OBS_DIM).replace(size=jnp.int32(5)), jax.random.PRNGKey(0), (20_000,)).indices
+    )
     expected = 20_000 * priorities / priorities.sum()
     assert float(np.sum((np.bincount(idx, minlength=5) - expected) ** 2 / expected)) > CHI2_4DOF_999
 
@@ -58,15 +59,14 @@ def test_importance_weights_by_hand():
     # N = 4 rows, probs 0.5, 0.25, 0.125, 0.125, beta 0.5: (N P)^-beta = 2^-0.5, 1, 2^0.5, 2^0.5,
     # divided by the largest (2^0.5): 0.5, 2^-0.5, 1, 1.
     w = per.importance_weights(jnp.array([0.5, 0.25, 0.125, 0.125]), jnp.int32(4), jnp.float32(0.5))
-    np.testing.assert_allclose(np.asarray(w), [0.5, 2 ** -0.5, 1.0, 1.0], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(w), [0.5, 2**-0.5, 1.0, 1.0], rtol=1e-6)
     # beta 1: 1/(N P) = 0.5, 1, 2, 2 over 2.
     w = per.importance_weights(jnp.array([[0.5, 0.25, 0.125, 0.125]]), jnp.int32(4), jnp.float32(1.0))
     np.testing.assert_allclose(np.asarray(w), [[0.25, 0.5, 1.0, 1.0]], rtol=1e-6)
 
 
 def test_beta_anneals_linearly_to_one_and_priorities_by_hand():
-    hp = per.per_params(pinned_config(prioritized=True, per_alpha=0.5, per_beta=0.4, per_beta_steps=1000,
-                                      per_eps=0.25))
+    hp = per.per_params(pinned_config(prioritized=True, per_alpha=0.5, per_beta=0.4, per_beta_steps=1000, per_eps=0.25))
     got = [float(per.beta(hp, jnp.int32(t))) for t in (0, 250, 1000, 5000)]
     np.testing.assert_allclose(got, [0.4, 0.55, 1.0, 1.0], rtol=1e-6)
     # (|delta| + 0.25)^0.5
@@ -100,8 +100,17 @@ def test_trim_and_untrim_restore_the_tree_exactly():
 
 @pytest.mark.slow
 def test_learning_steps_set_each_sampled_rows_priority_from_its_td_error():
-    cfg = pinned_config(prioritized=True, per_alpha=0.5, per_eps=0.01, buffer_size=16, batch_size=4,
-                        learning_starts=4, hidden=(8,), updates_per_step=1, num_envs=4)
+    cfg = pinned_config(
+        prioritized=True,
+        per_alpha=0.5,
+        per_eps=0.01,
+        buffer_size=16,
+        batch_size=4,
+        learning_starts=4,
+        hidden=(8,),
+        updates_per_step=1,
+        num_envs=4,
+    )
     agent = make_agent(cfg, OBS_DIM, 4)  # transitions() takes actions 0-3
     state = agent.init(jax.random.PRNGKey(0))
     rows = transitions(np.arange(4))
@@ -112,8 +121,9 @@ def test_learning_steps_set_each_sampled_rows_priority_from_its_td_error():
     # The same minibatch's TD errors at the params before the step, as the scan computed them.
     w = per.importance_weights(samples.probs, state.buffer.size, per.beta(state.hp.per, state.env_steps))
     np.testing.assert_array_equal(np.asarray(w), np.ones((1, 4)))  # all rows at priority 1: equal weights
-    _, (_, td) = agent.loss(state.params, state.target_params, jax.tree.map(lambda x: x[0], samples.batch),
-                            state.hp, w[0])
+    _, (_, td) = agent.loss(
+        state.params, state.target_params, jax.tree.map(lambda x: x[0], samples.batch), state.hp, w[0]
+    )
     leaves = np.asarray(sumtree.leaves(new.buffer.tree))
     want = (np.abs(np.asarray(td)) + 0.01) ** 0.5
     for i, row in enumerate(np.asarray(samples.indices)[0]):
@@ -124,12 +134,21 @@ def test_learning_steps_set_each_sampled_rows_priority_from_its_td_error():
 
 @pytest.mark.slow
 def test_a_checkpoint_restores_the_priorities_exactly(tmp_path):
-    cfg = pinned_config(prioritized=True, buffer_size=600, learning_starts=100, batch_size=16, hidden=(8,),
-                        num_envs=2, updates_per_step=2, total_steps=400, seeds=(0, 1))
+    cfg = pinned_config(
+        prioritized=True,
+        buffer_size=600,
+        learning_starts=100,
+        batch_size=16,
+        hidden=(8,),
+        num_envs=2,
+        updates_per_step=2,
+        total_steps=400,
+        seeds=(0, 1),
+    )
     result = train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=200))
     loaded = checkpoint.load_latest(tmp_path / "run")
     final = jax.device_get(result.state.buffer)
-    assert np.unique(np.asarray(final.tree)[0, 1024:1024 + 400]).size > 100  # learned priorities, not all 1
+    assert np.unique(np.asarray(final.tree)[0, 1024 : 1024 + 400]).size > 100  # learned priorities, not all 1
     for name in ("tree", "max_priority", "rows", "size", "index"):
         np.testing.assert_array_equal(np.asarray(getattr(loaded.state.buffer, name)), np.asarray(getattr(final, name)))
 
@@ -137,8 +156,16 @@ def test_a_checkpoint_restores_the_priorities_exactly(tmp_path):
 @pytest.mark.slow
 def test_the_compiled_population_calls_update_the_tree_in_place():
     # sumtree.py's rules: break one and XLA copies the whole tree twice per call (11x slower on a 1M buffer).
-    cfg = pinned_config(prioritized=True, buffer_size=4096, learning_starts=64, batch_size=32, hidden=(8,),
-                        num_envs=2, updates_per_step=2, seeds=(0, 1))
+    cfg = pinned_config(
+        prioritized=True,
+        buffer_size=4096,
+        learning_starts=64,
+        batch_size=32,
+        hidden=(8,),
+        num_envs=2,
+        updates_per_step=2,
+        seeds=(0, 1),
+    )
     pop = Population(make_agent(cfg, OBS_DIM, 4), 2)
     packed = pop.pack(pop.init_from_seeds(cfg.seeds))
     rows = np.zeros((2, cfg.num_envs, 3 * OBS_DIM + 4), np.float32)

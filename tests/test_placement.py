@@ -60,11 +60,33 @@ def test_gpu_memory_default_respects_the_users_choice(monkeypatch):
 @needs_two
 def test_two_train_processes_started_together_report_disjoint_cores(tmp_path):
     env = dict(os.environ, JAX_PLATFORMS="cpu", JAXLANDER_CORES_DIR=str(tmp_path / "cores"))
-    args = ["train", "--env-id", "CartPole-v1", "--total-steps", "300", "--buffer-size", "1000", "--hidden", "16",
-            "--eval-episodes", "0", "--no-progress", "--num-envs", "2"]
-    procs = [subprocess.Popen([sys.executable, "-m", "jaxlander.cli", *args, "--out", str(tmp_path / f"r{i}")],
-                              env=env, cwd=Path(__file__).parent, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True) for i in range(2)]
+    args = [
+        "train",
+        "--env-id",
+        "CartPole-v1",
+        "--total-steps",
+        "300",
+        "--buffer-size",
+        "1000",
+        "--hidden",
+        "16",
+        "--eval-episodes",
+        "0",
+        "--no-progress",
+        "--num-envs",
+        "2",
+    ]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "jaxlander.cli", *args, "--out", str(tmp_path / f"r{i}")],
+            env=env,
+            cwd=Path(__file__).parent,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
     used = []
     for i, p in enumerate(procs):
         out, err = p.communicate(timeout=180)

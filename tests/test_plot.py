@@ -121,6 +121,7 @@ def test_plot_study_draws_the_study_curves(study, tmp_path, monkeypatch):
     scatters = [c for c in points.collections if isinstance(c, matplotlib.collections.PathCollection)]
     ys = np.concatenate([c.get_offsets()[:, 1] for c in scatters])
     np.testing.assert_array_equal(np.sort(ys), [1, 3, CAP, CAP, CAP, CAP])  # 2 solved, 4 unsolved at the cap
-    bars = [s for c in points.collections if isinstance(c, matplotlib.collections.LineCollection)
-            for s in c.get_segments()]
+    bars = [
+        s for c in points.collections if isinstance(c, matplotlib.collections.LineCollection) for s in c.get_segments()
+    ]
     assert [tuple(s[:, 1]) for s in bars] == [(2.0, 2.0)]  # the median of A's solved seeds; B has none

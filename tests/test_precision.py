@@ -26,8 +26,15 @@ def test_bfloat16_matmuls_with_float32_params_and_q_values():
 
 @pytest.mark.slow
 def test_bfloat16_trains_and_keeps_its_state_float32():
-    cfg = pinned_config(precision="bfloat16", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
-                        seeds=(0, 1), total_steps=800)
+    cfg = pinned_config(
+        precision="bfloat16",
+        buffer_size=2000,
+        learning_starts=100,
+        batch_size=32,
+        hidden=(16,),
+        seeds=(0, 1),
+        total_steps=800,
+    )
     result = train(cfg)
     ref = train(cfg.replace(precision="float32"))
     s = result.state

@@ -37,8 +37,20 @@ def cluster():
 
 
 def ray_args(cluster, out):
-    return ["train", *STUDY, "--shards", "2", "--launcher", "ray", "--ray-address", cluster.address,
-            "--cpus-per-shard", "1", "--out", out]
+    return [
+        "train",
+        *STUDY,
+        "--shards",
+        "2",
+        "--launcher",
+        "ray",
+        "--ray-address",
+        cluster.address,
+        "--cpus-per-shard",
+        "1",
+        "--out",
+        out,
+    ]
 
 
 def test_ray_shards_equal_one_population(cluster, reference, tmp_path):
@@ -102,7 +114,9 @@ def test_sigusr2_to_the_driver_stops_the_tasks_and_resume_finishes_the_study(clu
     assert "interrupted by SIGUSR2" in log.read_text() and f"--resume {out}" in log.read_text()
     stopped = [i for i in range(2) if not (out / "shards" / str(i) / "summary.json").exists()]
     assert stopped, "both shards finished before the signal"
-    p = run_cli("train", "--resume", out, "--launcher", "ray", "--ray-address", cluster.address, "--cpus-per-shard", "1")
+    p = run_cli(
+        "train", "--resume", out, "--launcher", "ray", "--ray-address", cluster.address, "--cpus-per-shard", "1"
+    )
     assert p.returncode == 0, p.stdout + p.stderr
     for i in stopped:  # continued from a checkpoint, not started again
         assert shards.attempts(shards.open_study(out), i)[-1]["resumes_from"] is not None

@@ -23,8 +23,9 @@ def example(marker: str) -> str:
 
 @pytest.mark.parametrize("marker", ["class StopAt(jaxlander.Callback)", "register_td_target(", "load_policy(run"])
 def test_readme_example_runs(marker, tmp_path):
-    proc = subprocess.run([sys.executable, "-c", example(marker)], capture_output=True, text=True, timeout=300,
-                          cwd=tmp_path)  # the policy example writes runs/ in its working directory
+    proc = subprocess.run(
+        [sys.executable, "-c", example(marker)], capture_output=True, text=True, timeout=300, cwd=tmp_path
+    )  # the policy example writes runs/ in its working directory
     assert proc.returncode == 0, proc.stderr[-2000:]
 
 
@@ -55,11 +56,21 @@ def test_your_own_environment_runs_as_written(tmp_path):
 
 
 def test_the_callback_example_logs_and_the_policy_example_runs_twice(tmp_path):
-    proc = subprocess.run([sys.executable, "-c", example("class StopAt(jaxlander.Callback)")], capture_output=True,
-                          text=True, timeout=300, cwd=tmp_path)
+    proc = subprocess.run(
+        [sys.executable, "-c", example("class StopAt(jaxlander.Callback)")],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.count("[(0, ") >= 1  # on_log fired: a log point printed before the agents stopped
     for _ in range(2):  # a notebook cell run again: exist_ok=True reads the finished run back
-        proc = subprocess.run([sys.executable, "-c", example("load_policy(run")], capture_output=True, text=True,
-                              timeout=300, cwd=tmp_path)
+        proc = subprocess.run(
+            [sys.executable, "-c", example("load_policy(run")],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            cwd=tmp_path,
+        )
         assert proc.returncode == 0, proc.stderr[-2000:]

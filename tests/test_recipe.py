@@ -78,8 +78,9 @@ def sign_dir(tmp_path, monkeypatch):
 
 
 def tiny(**changes) -> Config:
-    return pinned_config(env_id="Sign-v0", total_steps=300, learning_starts=64, buffer_size=1_000,
-                         hidden=(8,), **changes)
+    return pinned_config(
+        env_id="Sign-v0", total_steps=300, learning_starts=64, buffer_size=1_000, hidden=(8,), **changes
+    )
 
 
 def episodes(run_dir: Path) -> list:
@@ -88,6 +89,7 @@ def episodes(run_dir: Path) -> list:
 
 
 # ---- the recipe --------------------------------------------------------------------------------
+
 
 def test_env_kwargs_are_canonical_json_and_a_dict_in_config_json():
     a = Config(env_kwargs={"b": 1, "a": [1, 2]})
@@ -99,12 +101,15 @@ def test_env_kwargs_are_canonical_json_and_a_dict_in_config_json():
     assert Config().to_dict()["env_kwargs"] == {} and Config().env_imports == ()
 
 
-@pytest.mark.parametrize("changes, fragment", [
-    (dict(env_kwargs="{not json"), "--env-kwargs must be a JSON object"),
-    (dict(env_kwargs="[1, 2]"), "--env-kwargs must be a JSON object"),
-    (dict(env_imports=("my-module",)), "--env-import"),
-    (dict(env_fn="no_colon"), "--env-fn must be MODULE:FUNCTION"),
-])
+@pytest.mark.parametrize(
+    "changes, fragment",
+    [
+        (dict(env_kwargs="{not json"), "--env-kwargs must be a JSON object"),
+        (dict(env_kwargs="[1, 2]"), "--env-kwargs must be a JSON object"),
+        (dict(env_imports=("my-module",)), "--env-import"),
+        (dict(env_fn="no_colon"), "--env-fn must be MODULE:FUNCTION"),
+    ],
+)
 def test_bad_recipes_are_one_line(changes, fragment):
     with pytest.raises(ConfigError, match=fragment):
         validate(Config(**changes))
@@ -138,8 +143,11 @@ def test_module_colon_id_is_found_in_the_working_directory(sign_dir):
 
 def test_a_missing_module_is_one_line_naming_the_working_directory(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(EnvError, match=r"cannot import 'nosuchmodule' \(--env-import\): no module named "
-                                       r"'nosuchmodule' in the working directory"):
+    with pytest.raises(
+        EnvError,
+        match=r"cannot import 'nosuchmodule' \(--env-import\): no module named "
+        r"'nosuchmodule' in the working directory",
+    ):
         check_env(EnvRecipe("Sign-v0", imports=("nosuchmodule",)))
 
 
@@ -149,6 +157,7 @@ def test_an_unregistered_id_hints_at_env_import():
 
 
 # ---- the library ---------------------------------------------------------------------------------
+
 
 @pytest.mark.slow  # trains a run: the full tier
 def test_train_with_env_fn_and_wrappers_resume_and_load_policy(sign_dir, tmp_path):
@@ -183,6 +192,7 @@ def test_a_notebook_env_fn_trains_and_another_process_says_what_to_do(sign_dir, 
 
 # ---- the command line ----------------------------------------------------------------------------
 
+
 def console_script() -> list:
     """The installed `jaxlander` script: its sys.path starts with its bin directory, not the working
     directory (which `python -m` would add)."""
@@ -194,8 +204,9 @@ def console_script() -> list:
 
 def run_script(*args, cwd):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
-    return subprocess.run(console_script() + [str(a) for a in args], capture_output=True, text=True,
-                          timeout=300, cwd=cwd, env=env)
+    return subprocess.run(
+        console_script() + [str(a) for a in args], capture_output=True, text=True, timeout=300, cwd=cwd, env=env
+    )
 
 
 @pytest.mark.slow  # three processes, one of them training (~20 s)
@@ -204,9 +215,29 @@ def test_cli_env_import_train_evaluate_and_missing_module(tmp_path):
     work.mkdir(), elsewhere.mkdir()
     (work / "signenv.py").write_text(SIGN_MODULE)
     run = tmp_path / "run"
-    p = run_script("train", "--env-id", "Sign-v0", "--env-import", "signenv", "--env-kwargs", '{"length": 4}',
-                   "--total-steps", 200, "--learning-starts", 64, "--buffer-size", 1000, "--hidden", 8,
-                   "--eval-episodes", 2, "--out", run, "--no-progress", cwd=work)  # with the env worker
+    p = run_script(
+        "train",
+        "--env-id",
+        "Sign-v0",
+        "--env-import",
+        "signenv",
+        "--env-kwargs",
+        '{"length": 4}',
+        "--total-steps",
+        200,
+        "--learning-starts",
+        64,
+        "--buffer-size",
+        1000,
+        "--hidden",
+        8,
+        "--eval-episodes",
+        2,
+        "--out",
+        run,
+        "--no-progress",
+        cwd=work,
+    )  # with the env worker
     assert p.returncode == 0, p.stderr
     assert {r.split(",")[5] for r in episodes(run)} == {"4"}
     p = run_script("evaluate", run, "--episodes", 2, cwd=work)
@@ -214,8 +245,10 @@ def test_cli_env_import_train_evaluate_and_missing_module(tmp_path):
     assert json.loads(p.stdout)["mean"] <= 4
     p = run_script("evaluate", run, "--episodes", 2, cwd=elsewhere)
     assert p.returncode == 2
-    assert p.stderr.splitlines() == [f"jaxlander: error: cannot import 'signenv' (--env-import): no module named "
-                                     f"'signenv' in the working directory ({elsewhere}) or on PYTHONPATH"]
+    assert p.stderr.splitlines() == [
+        f"jaxlander: error: cannot import 'signenv' (--env-import): no module named "
+        f"'signenv' in the working directory ({elsewhere}) or on PYTHONPATH"
+    ]
     p = run_script("train", "--env-id", "Sign-v0", "--out", tmp_path / "r2", "--no-progress", cwd=work)
     assert p.returncode == 2 and len(p.stderr.splitlines()) == 1 and "--env-import MODULE" in p.stderr, p.stderr
 
@@ -226,10 +259,32 @@ def test_cli_module_colon_id_env_fn_resume_and_plot(tmp_path):
     work.mkdir()
     (work / "signenv.py").write_text(SIGN_MODULE)
     run = tmp_path / "run"
-    common = ["--total-steps", 400, "--learning-starts", 64, "--buffer-size", 1000, "--hidden", 8,
-              "--eval-episodes", 2, "--no-progress"]
-    p = run_script("train", "--env-id", "signenv:Sign-v0", "--env-fn", "signenv:make_doubled", *common,
-                   "--checkpoint-every", 200, "--out", run, cwd=work)
+    common = [
+        "--total-steps",
+        400,
+        "--learning-starts",
+        64,
+        "--buffer-size",
+        1000,
+        "--hidden",
+        8,
+        "--eval-episodes",
+        2,
+        "--no-progress",
+    ]
+    p = run_script(
+        "train",
+        "--env-id",
+        "signenv:Sign-v0",
+        "--env-fn",
+        "signenv:make_doubled",
+        *common,
+        "--checkpoint-every",
+        200,
+        "--out",
+        run,
+        cwd=work,
+    )
     assert p.returncode == 0, p.stderr
     assert all(float(r.split(",")[4]) % 2 == 0 for r in episodes(run))
     (run / "summary.json").unlink()  # rewind to the middle checkpoint and resume: the same rows
@@ -249,8 +304,20 @@ def test_fn_name():
 
 
 def test_the_cli_has_the_env_flags(capsys):
-    code = cli.main(["train", "--env-id", "Sign-v0", "--env-import", "a", "--env-import", "b.c",
-                     "--env-kwargs", '{"x": 1}', "--print-config"])
+    code = cli.main(
+        [
+            "train",
+            "--env-id",
+            "Sign-v0",
+            "--env-import",
+            "a",
+            "--env-import",
+            "b.c",
+            "--env-kwargs",
+            '{"x": 1}',
+            "--print-config",
+        ]
+    )
     out = capsys.readouterr().out
     assert code == 0
     assert 'env_imports = ["a", "b.c"]' in out and "env_kwargs = { x = 1 }" in out.replace('"x"', "x")

@@ -124,9 +124,13 @@ def test_terminated_round_trips():
 def test_truncated_steps_are_stored_not_terminated():
     """A truncated step is an ordinary transition: terminated False, with its true next_obs."""
     last_obs = np.array([[5.0, 6.0]], np.float32)
-    t = replay.Transition(obs=np.array([[4.0, 5.0]], np.float32), action=np.array([1], np.int32),
-                          reward=np.array([1.0], np.float32), next_obs=last_obs,
-                          terminated=np.array([False]))
+    t = replay.Transition(
+        obs=np.array([[4.0, 5.0]], np.float32),
+        action=np.array([1], np.int32),
+        reward=np.array([1.0], np.float32),
+        next_obs=last_obs,
+        terminated=np.array([False]),
+    )
     buf = replay.add(replay.init(4, OBS_DIM), t)
     got = replay.contents(buf)
     assert not bool(got.terminated[0])

@@ -30,9 +30,22 @@ pytestmark = pytest.mark.slow  # each test trains and resumes whole runs (CLI pr
 
 TESTS = Path(__file__).parent
 # A mixed population whose agents stop at different times (so it is compacted mid-run).
-MIXED = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(32, 32),
-                      seeds=(0, 1, 2), total_steps=3000, max_episodes=None, log_every=400, eval_episodes=3,
-                      variants=((("lr", 1e-3),), (("lr", 3e-3), ("target_update", "soft")),))
+MIXED = pinned_config(
+    env_id="CartPole-v1",
+    buffer_size=5000,
+    learning_starts=100,
+    batch_size=32,
+    hidden=(32, 32),
+    seeds=(0, 1, 2),
+    total_steps=3000,
+    max_episodes=None,
+    log_every=400,
+    eval_episodes=3,
+    variants=(
+        (("lr", 1e-3),),
+        (("lr", 3e-3), ("target_update", "soft")),
+    ),
+)
 MIXED_CHECKPOINTS = Execution(checkpoint_every=400, keep_checkpoints=100)
 
 
@@ -48,11 +61,13 @@ def read_rows(run, name):
 def assert_same_run(a: Path, b: Path):
     """Everything but wall-clock times and rates is identical, the final state bit for bit."""
     assert without(read_rows(a, "episodes.csv"), "wall_s") == without(read_rows(b, "episodes.csv"), "wall_s")
-    assert (without(read_rows(a, "metrics.csv"), "wall_s", "env_steps_per_s")
-            == without(read_rows(b, "metrics.csv"), "wall_s", "env_steps_per_s"))
+    assert without(read_rows(a, "metrics.csv"), "wall_s", "env_steps_per_s") == without(
+        read_rows(b, "metrics.csv"), "wall_s", "env_steps_per_s"
+    )
     sa, sb = (json.loads((r / "summary.json").read_text()) for r in (a, b))
-    assert without(sa["agents"], "solved_wall_s", "started_wall_s") == without(sb["agents"], "solved_wall_s",
-                                                                                 "started_wall_s")
+    assert without(sa["agents"], "solved_wall_s", "started_wall_s") == without(
+        sb["agents"], "solved_wall_s", "started_wall_s"
+    )
     la, lb = checkpoint.load_latest(a), checkpoint.load_latest(b)
     assert la.path.name == lb.path.name
     for x, y in zip(jax.tree.leaves(la.state), jax.tree.leaves(lb.state)):
@@ -70,8 +85,10 @@ def rewind(run: Path, to: Path, keep_step: int) -> None:
 
 
 # (num_envs, updates_per_step): the report's layout and the default preset's agents x envs one.
-LAYOUTS = [pytest.param((1, 1), id="1env-1update"),
-           pytest.param((4, 4), id="4envs-4updates", marks=pytest.mark.slow)]  # its reference run: ~23 s
+LAYOUTS = [
+    pytest.param((1, 1), id="1env-1update"),
+    pytest.param((4, 4), id="4envs-4updates", marks=pytest.mark.slow),
+]  # its reference run: ~23 s
 
 
 @pytest.fixture(scope="module", params=LAYOUTS)
@@ -104,8 +121,18 @@ def test_resume_from_a_checkpoint_equals_the_uninterrupted_run(reference, tmp_pa
 
 
 def test_resume_with_overlap_and_two_envs(tmp_path):
-    cfg = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(16,),
-                        num_envs=2, overlap=True, updates_per_step=2, total_steps=2000, log_every=300)
+    cfg = pinned_config(
+        env_id="CartPole-v1",
+        buffer_size=5000,
+        learning_starts=100,
+        batch_size=32,
+        hidden=(16,),
+        num_envs=2,
+        overlap=True,
+        updates_per_step=2,
+        total_steps=2000,
+        log_every=300,
+    )
     train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=300, keep_checkpoints=50))
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
     rewind(tmp_path / "run", tmp_path / "copy", steps[len(steps) // 2])
@@ -115,9 +142,21 @@ def test_resume_with_overlap_and_two_envs(tmp_path):
 
 def test_resume_with_prioritized_replay_n_step_returns_and_dueling(tmp_path):
     """The sum tree, the n-step windows and the dueling params resume bit for bit."""
-    cfg = pinned_config(env_id="CartPole-v1", buffer_size=3000, learning_starts=100, batch_size=32, hidden=(16,),
-                        num_envs=2, updates_per_step=2, total_steps=1200, log_every=300, seeds=(0, 1),
-                        prioritized=True, n_step=3, dueling=True)
+    cfg = pinned_config(
+        env_id="CartPole-v1",
+        buffer_size=3000,
+        learning_starts=100,
+        batch_size=32,
+        hidden=(16,),
+        num_envs=2,
+        updates_per_step=2,
+        total_steps=1200,
+        log_every=300,
+        seeds=(0, 1),
+        prioritized=True,
+        n_step=3,
+        dueling=True,
+    )
     train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=300, keep_checkpoints=50))
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
     rewind(tmp_path / "run", tmp_path / "copy", steps[len(steps) // 2])
@@ -132,8 +171,9 @@ def test_resume_with_max_live_equals_the_uninterrupted_run(tmp_path, placement):
     if placement == "worker" and not envworker.supported():
         pytest.skip("the env worker needs x86-64 and 2 cores")
     cfg = MIXED.replace(seeds=(0, 1), max_live=2, max_episodes=40, total_steps=2500, eval_episodes=0)
-    result = train(cfg, out=tmp_path / "run",
-                   execution=MIXED_CHECKPOINTS.replace(checkpoint_every=200, pin_cpu=placement))
+    result = train(
+        cfg, out=tmp_path / "run", execution=MIXED_CHECKPOINTS.replace(checkpoint_every=200, pin_cpu=placement)
+    )
     started = [r.started_wall_s for r in result.agents]
     assert started[:2] == [0.0, 0.0] and min(started[2:]) > 0  # agents 2 and 3 waited for a slot
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "run"))
@@ -147,10 +187,27 @@ def test_resume_with_max_live_equals_the_uninterrupted_run(tmp_path, placement):
 
 # ---- the CLI, in subprocesses ----------------------------------------------------------------------
 
-CLI_RUN = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "20000", "--hidden", "32", "32",
-           "--total-steps", "5000", "--checkpoint-every", "250", "--log-every", "100", "--eval-episodes", "5",
-           "--no-stop-when-solved",
-           "--no-progress"]
+CLI_RUN = [
+    "--env-id",
+    "CartPole-v1",
+    "--preset",
+    "report",
+    "--buffer-size",
+    "20000",
+    "--hidden",
+    "32",
+    "32",
+    "--total-steps",
+    "5000",
+    "--checkpoint-every",
+    "250",
+    "--log-every",
+    "100",
+    "--eval-episodes",
+    "5",
+    "--no-stop-when-solved",
+    "--no-progress",
+]
 
 
 def cli_env():
@@ -158,13 +215,23 @@ def cli_env():
 
 
 def start(*args):
-    return subprocess.Popen([sys.executable, "-m", "jaxlander.cli", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=cli_env())
+    return subprocess.Popen(
+        [sys.executable, "-m", "jaxlander.cli", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=cli_env(),
+    )
 
 
 def run_cli(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "jaxlander.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout, env=cli_env())
+    return subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=cli_env(),
+    )
 
 
 def uninterrupted(tmp_path_factory, name, args):
@@ -187,9 +254,27 @@ def cli_reference(tmp_path_factory):
 # outrun its kill. So each kill costs at most 3 of the run's 100 checkpoint intervals, and ten of
 # them can never finish it, at any speed (nor at half the --total-steps).
 KILL_EVERY = 60
-KILL_RUN = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "20000", "--hidden", "32", "32",
-            "--total-steps", "6000", "--checkpoint-every", str(KILL_EVERY), "--log-every", "25",
-            "--eval-episodes", "5", "--no-stop-when-solved", "--no-progress"]
+KILL_RUN = [
+    "--env-id",
+    "CartPole-v1",
+    "--preset",
+    "report",
+    "--buffer-size",
+    "20000",
+    "--hidden",
+    "32",
+    "32",
+    "--total-steps",
+    "6000",
+    "--checkpoint-every",
+    str(KILL_EVERY),
+    "--log-every",
+    "25",
+    "--eval-episodes",
+    "5",
+    "--no-stop-when-solved",
+    "--no-progress",
+]
 IN_SAVE, TRAINING = "in-save", "training"
 
 
@@ -214,8 +299,13 @@ def kill_plan(rng: random.Random) -> list:
 def start_logged(log: Path, args, kill_in_save: int):
     """The CLI with `args`, SIGKILLed by tests/faults.py inside its `kill_in_save`-th checkpoint save."""
     with open(log, "w") as f:  # a file, not a pipe nobody reads while it runs
-        return subprocess.Popen([sys.executable, str(TESTS / "faults.py"), f"kill-in-save={kill_in_save}",
-                                 *map(str, args)], stdout=f, stderr=subprocess.STDOUT, text=True, env=cli_env())
+        return subprocess.Popen(
+            [sys.executable, str(TESTS / "faults.py"), f"kill-in-save={kill_in_save}", *map(str, args)],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=cli_env(),
+        )
 
 
 def wait_for(condition, proc, what: str, limit_s: float = 300) -> bool:
@@ -290,8 +380,9 @@ def test_signal_saves_a_checkpoint_and_exits_cleanly(cli_reference, tmp_path, si
 def assert_same_run_except_checkpoints(a, b):
     assert without(read_rows(a, "episodes.csv"), "wall_s") == without(read_rows(b, "episodes.csv"), "wall_s")
     sa, sb = (json.loads((r / "summary.json").read_text()) for r in (a, b))
-    assert without(sa["agents"], "solved_wall_s", "started_wall_s") == without(sb["agents"], "solved_wall_s",
-                                                                                 "started_wall_s")
+    assert without(sa["agents"], "solved_wall_s", "started_wall_s") == without(
+        sb["agents"], "solved_wall_s", "started_wall_s"
+    )
 
 
 def test_resume_refuses_another_config_and_a_finished_run(cli_reference, capsys, tmp_path):
@@ -312,8 +403,16 @@ def test_resume_refuses_another_config_and_a_finished_run(cli_reference, capsys,
 # change at each resume; the results may not.
 
 # 3 agents of one sub-env each: 3 sub-envs, so 1 or 2 env workers (slices of 3, or of 2 and 1).
-LAYOUT = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
-                       seeds=(0, 1, 2), total_steps=600, log_every=150)
+LAYOUT = pinned_config(
+    env_id="CartPole-v1",
+    buffer_size=2000,
+    learning_starts=100,
+    batch_size=32,
+    hidden=(16,),
+    seeds=(0, 1, 2),
+    total_steps=600,
+    log_every=150,
+)
 LAYOUT_EVERY = 150
 # summary.json's timings, and its entries saying where the run executed (the tests check those).
 NOT_RESULTS = {"wall_s", "compile_s", "env_steps_per_s", "devices", "env_workers", "cores"}
@@ -335,9 +434,11 @@ def assert_same_results_across_layouts(a: Path, b: Path):
 def test_a_run_on_one_env_worker_resumed_on_two_equals_the_uninterrupted_run(tmp_path):
     if not envworker.supported():
         pytest.skip("the env worker needs x86-64 and 2 cores")
-    full = train(LAYOUT, out=tmp_path / "full", execution=Execution(env_workers=1, pin_cpu="worker",
-                                                                     checkpoint_every=LAYOUT_EVERY,
-                                                                     keep_checkpoints=10))
+    full = train(
+        LAYOUT,
+        out=tmp_path / "full",
+        execution=Execution(env_workers=1, pin_cpu="worker", checkpoint_every=LAYOUT_EVERY, keep_checkpoints=10),
+    )
     assert full.summary["env_workers"] == 1 and len(full.agents[0].returns) > 10
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(tmp_path / "full"))
     assert steps == [150, 300, 450, 600]
@@ -378,10 +479,20 @@ print(json.dumps({"devices": [full.summary["devices"], resumed.summary["devices"
 
 def test_a_run_on_one_device_resumed_on_two_equals_the_uninterrupted_run(tmp_path):
     """4 agents on 1 of 2 forced host devices, resumed from its middle checkpoint sharded over both."""
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu",
-               PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
-    p = subprocess.run([sys.executable, "-c", _RESUME_ON_TWO_DEVICES, str(tmp_path)], env=env, capture_output=True,
-                       text=True, timeout=300, cwd=TESTS)
+    env = dict(
+        os.environ,
+        XLA_FLAGS="--xla_force_host_platform_device_count=2",
+        JAX_PLATFORMS="cpu",
+        PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]),
+    )
+    p = subprocess.run(
+        [sys.executable, "-c", _RESUME_ON_TWO_DEVICES, str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=TESTS,
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert "from the beginning" not in p.stderr  # it continued from the checkpoint
     r = json.loads(p.stdout.strip().splitlines()[-1])
@@ -422,28 +533,65 @@ def test_the_cli_resumes_with_new_execution_flags_but_refuses_other_config_flags
 
 # ---- faults ----------------------------------------------------------------------------------------
 
+
 @pytest.mark.parametrize("async_envs", [False, True])
 def test_env_raising_mid_episode_names_env_and_agent(tmp_path, async_envs):
     run = tmp_path / "run"
-    p = run_cli("train", "--env-id", f"fake_envs:{fake_envs.CRASH_ID}", "--preset", "report", "--seeds", "5", "6",
-                "--buffer-size", "5000", "--hidden", "16", "--total-steps", "5000", "--checkpoint-every", "100",
-                "--no-progress", "--solved-threshold", "200", "--out", run, *(["--async-envs"] if async_envs else []), timeout=180)
+    p = run_cli(
+        "train",
+        "--env-id",
+        f"fake_envs:{fake_envs.CRASH_ID}",
+        "--preset",
+        "report",
+        "--seeds",
+        "5",
+        "6",
+        "--buffer-size",
+        "5000",
+        "--hidden",
+        "16",
+        "--total-steps",
+        "5000",
+        "--checkpoint-every",
+        "100",
+        "--no-progress",
+        "--solved-threshold",
+        "200",
+        "--out",
+        run,
+        *(["--async-envs"] if async_envs else []),
+        timeout=180,
+    )
     assert p.returncode == 1, p.stderr
     lines = [l for l in p.stderr.splitlines() if l.strip()]
     assert len(lines) == 1, p.stderr
     # Both agents' envs fail on the same step; async workers race to report, so either may be named,
     # but always with its own seed and sub-env.
-    m = re.search(rf"env fake_envs:{re.escape(fake_envs.CRASH_ID)} of agent (\d) \(seed (\d)\) at its env step "
-                  rf"{fake_envs.CRASH_AT - 1} failed: sub-env (\d) ", lines[0])
-    assert m and (m.groups() in {("0", "5", "0"), ("1", "6", "1")} if async_envs else m.groups() == ("0", "5", "0")), lines[0]
+    m = re.search(
+        rf"env fake_envs:{re.escape(fake_envs.CRASH_ID)} of agent (\d) \(seed (\d)\) at its env step "
+        rf"{fake_envs.CRASH_AT - 1} failed: sub-env (\d) ",
+        lines[0],
+    )
+    assert m and (m.groups() in {("0", "5", "0"), ("1", "6", "1")} if async_envs else m.groups() == ("0", "5", "0")), (
+        lines[0]
+    )
     assert "simulated physics failure" in lines[0] and "last checkpoint is kept" in lines[0]
     loaded = checkpoint.load_latest(run)  # the last checkpoint is intact
     assert max(r["env_steps"] for r in loaded.host["records"]) == 300
 
 
 def test_diverging_agent_is_frozen_and_reported_others_go_on(tmp_path, capfd):
-    cfg = pinned_config(env_id="CartPole-v1", buffer_size=5000, learning_starts=100, batch_size=32, hidden=(16,),
-                        seeds=(0,), total_steps=2000, loss="mse", variants=((("lr", 1e-3),), (("lr", 1e30),)))
+    cfg = pinned_config(
+        env_id="CartPole-v1",
+        buffer_size=5000,
+        learning_starts=100,
+        batch_size=32,
+        hidden=(16,),
+        seeds=(0,),
+        total_steps=2000,
+        loss="mse",
+        variants=((("lr", 1e-3),), (("lr", 1e30),)),
+    )
     result = train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=500, keep_checkpoints=10))
     err = capfd.readouterr().err
     good, bad = result.summary["agents"]
@@ -457,9 +605,24 @@ def test_diverging_agent_is_frozen_and_reported_others_go_on(tmp_path, capfd):
 
 
 def test_single_agent_nan_reward_stops_with_a_message(tmp_path, capsys):
-    code = cli.main(["train", "--env-id", f"fake_envs:{fake_envs.NAN_REWARD_ID}", "--preset", "report",
-                     "--buffer-size", "5000", "--hidden", "16", "--total-steps", "3000", "--no-progress",
-                     "--out", str(tmp_path / "run")])
+    code = cli.main(
+        [
+            "train",
+            "--env-id",
+            f"fake_envs:{fake_envs.NAN_REWARD_ID}",
+            "--preset",
+            "report",
+            "--buffer-size",
+            "5000",
+            "--hidden",
+            "16",
+            "--total-steps",
+            "3000",
+            "--no-progress",
+            "--out",
+            str(tmp_path / "run"),
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 1
     assert f"agent 0 (seed 0) diverged at env step {fake_envs.NAN_AT - 1} (non-finite reward" in err

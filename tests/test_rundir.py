@@ -25,8 +25,13 @@ TESTS = Path(__file__).parent
 
 def cli(*args):
     env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=str(TESTS) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    return subprocess.Popen([sys.executable, "-m", "jaxlander.cli", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env=env)
+    return subprocess.Popen(
+        [sys.executable, "-m", "jaxlander.cli", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
 
 
 def test_a_second_holder_is_refused_at_once_naming_the_pid(tmp_path):
@@ -53,8 +58,9 @@ def test_a_filesystem_without_flock_warns_once_and_goes_on(tmp_path, monkeypatch
 
 @pytest.mark.slow  # two CLI processes starting JAX at once: ~20 s on this loaded 2-core machine
 def test_two_concurrent_resumes_one_trains_the_other_exits_2(tmp_path):
-    cfg = pinned_config(buffer_size=5000, learning_starts=100, batch_size=32, hidden=(16,), total_steps=1500,
-                        log_every=500)
+    cfg = pinned_config(
+        buffer_size=5000, learning_starts=100, batch_size=32, hidden=(16,), total_steps=1500, log_every=500
+    )
     train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=500, keep_checkpoints=10))
     rewind(tmp_path / "run", tmp_path / "copy", 500)  # killed after its first checkpoint
     procs = [cli("train", "--resume", tmp_path / "copy", "--no-progress", "--no-pin-cpu") for _ in range(2)]
@@ -80,15 +86,37 @@ def test_two_concurrent_resumes_one_trains_the_other_exits_2(tmp_path):
 @pytest.mark.slow
 def test_evaluate_reads_while_training_and_kill_9_frees_the_lock(tmp_path):
     run = tmp_path / "run"
-    proc = cli("train", "--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "20000", "--hidden", "16",
-               "--total-steps", "200000", "--checkpoint-every", "200", "--eval-episodes", "0", "--no-progress",
-               "--out", run)
+    proc = cli(
+        "train",
+        "--env-id",
+        "CartPole-v1",
+        "--preset",
+        "report",
+        "--buffer-size",
+        "20000",
+        "--hidden",
+        "16",
+        "--total-steps",
+        "200000",
+        "--checkpoint-every",
+        "200",
+        "--eval-episodes",
+        "0",
+        "--no-progress",
+        "--out",
+        run,
+    )
     started = time.time()
     while not checkpoint.checkpoints(run) or rundir.holder(run) != proc.pid:
         assert proc.poll() is None and time.time() - started < 60, proc.communicate()
         time.sleep(0.05)
-    ev = subprocess.run([sys.executable, "-m", "jaxlander.cli", "evaluate", run, "--episodes", "2"],
-                        capture_output=True, text=True, timeout=60, env=dict(os.environ, JAX_PLATFORMS="cpu"))
+    ev = subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", "evaluate", run, "--episodes", "2"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=dict(os.environ, JAX_PLATFORMS="cpu"),
+    )
     assert ev.returncode == 0, ev.stderr
     assert json.loads(ev.stdout)["agents"][0]["seed"] == 0
     assert proc.poll() is None  # still training: evaluate did not wait for it, nor stop it

@@ -51,11 +51,17 @@ def test_the_bar_has_no_total_when_agents_stop_early():
 
 # ---- issue 26: one rate, integer counts, waiting agents, plain lines off a terminal, the end line ----
 
+
 def test_counts_are_integers_and_waiting_agents_say_so():
     from jaxlander.runtime.runlog import count
 
-    assert [count(4), count(999), count(1_300), count(20_000), count(1_000_000)] == ["4", "999", "1.30k", "20.0k",
-                                                                                      "1.00M"]
+    assert [count(4), count(999), count(1_300), count(20_000), count(1_000_000)] == [
+        "4",
+        "999",
+        "1.30k",
+        "20.0k",
+        "1.00M",
+    ]
     recs = records()
     recs[1].active = True  # waiting for a slot (--max-live): no ε of its own yet
     recs[0].env_steps = 4
@@ -105,5 +111,7 @@ def test_the_end_line_labels_wall_compile_and_both_rates():
     from jaxlander.runtime.runlog import end_line
 
     s = {"env_steps": 20_000, "wall_s": 29.3, "compile_s": 5.2, "env_steps_per_s": 922.4}
-    assert end_line("runs/x", s) == ("run: runs/x: 20,000 env steps | wall 29.3 s, of it compiling 5.2 s | 683 env "
-                                     "steps/s over the wall time, 922 training (without compiling and evaluation)")
+    assert end_line("runs/x", s) == (
+        "run: runs/x: 20,000 env steps | wall 29.3 s, of it compiling 5.2 s | 683 env "
+        "steps/s over the wall time, 922 training (without compiling and evaluation)"
+    )

@@ -45,8 +45,7 @@ def test_local_shards_equal_one_population(local_study, reference):
 @pytest.mark.slow
 def test_shards_by_hand_then_merge_give_the_same_directory(local_study, tmp_path, capsys):
     out = tmp_path / "study"
-    procs = [start_cli("train", *STUDY, "--shard", f"{i}/2", "--out", out, log=tmp_path / f"{i}.log")
-             for i in range(2)]
+    procs = [start_cli("train", *STUDY, "--shard", f"{i}/2", "--out", out, log=tmp_path / f"{i}.log") for i in range(2)]
     for i, p in enumerate(procs):
         assert p.wait(timeout=600) == 0, (tmp_path / f"{i}.log").read_text()
     assert not (out / "summary.json").exists()  # merged only when asked
@@ -129,24 +128,30 @@ def test_a_second_launch_on_a_study_refuses_or_resumes_and_changes_nothing(local
     assert code == 0 and "already finished" in out
     code, _, err = run_main(capsys, "train", *STUDY, "--shard", "0/3", "--out", local_study, "--no-pin-cpu")
     assert code == 2 and "holds another study" in err
-    code, _, err = run_main(capsys, "train", *STUDY, "--lr", "0.01", "--shard", "0/2", "--out", local_study,
-                            "--no-pin-cpu")
+    code, _, err = run_main(
+        capsys, "train", *STUDY, "--lr", "0.01", "--shard", "0/2", "--out", local_study, "--no-pin-cpu"
+    )
     assert code == 2 and "holds another study" in err
     assert files() == before
 
 
-@pytest.mark.parametrize("args, fragment", [
-    pytest.param(["--shards", "0"], "--shards must be >= 1", id="no-shards"),
-    pytest.param(["--shards", "5"], "of a study of 4 agents: at most 4", id="more-shards-than-agents"),
-    pytest.param(["--shard", "3/2"], "I must be 0 to N-1", id="shard-beyond-N"),
-    pytest.param(["--shard", "1"], "--shard takes I/N", id="shard-without-N"),
-    pytest.param(["--shard", "0/5"], "5 shards of a study of 4 agents", id="shard-of-too-many"),
-    pytest.param(["--shards", "2", "--shard", "0/2"], "not both", id="both"),
-    pytest.param(["--shards", "2", "--ray-address", "localhost:1"], "need --launcher ray", id="address-without-ray"),
-    pytest.param(["--shard", "0/2", "--launcher", "local"], "runs one shard in this process", id="shard-launcher"),
-    pytest.param(["--shards", "2", "--cpus-per-shard", "0"], "--cpus-per-shard must be >= 1", id="no-cpus"),
-    pytest.param(["--launcher", "local"], "--launcher needs --shards N", id="launcher-without-shards"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        pytest.param(["--shards", "0"], "--shards must be >= 1", id="no-shards"),
+        pytest.param(["--shards", "5"], "of a study of 4 agents: at most 4", id="more-shards-than-agents"),
+        pytest.param(["--shard", "3/2"], "I must be 0 to N-1", id="shard-beyond-N"),
+        pytest.param(["--shard", "1"], "--shard takes I/N", id="shard-without-N"),
+        pytest.param(["--shard", "0/5"], "5 shards of a study of 4 agents", id="shard-of-too-many"),
+        pytest.param(["--shards", "2", "--shard", "0/2"], "not both", id="both"),
+        pytest.param(
+            ["--shards", "2", "--ray-address", "localhost:1"], "need --launcher ray", id="address-without-ray"
+        ),
+        pytest.param(["--shard", "0/2", "--launcher", "local"], "runs one shard in this process", id="shard-launcher"),
+        pytest.param(["--shards", "2", "--cpus-per-shard", "0"], "--cpus-per-shard must be >= 1", id="no-cpus"),
+        pytest.param(["--launcher", "local"], "--launcher needs --shards N", id="launcher-without-shards"),
+    ],
+)
 def test_bad_shard_flags_are_one_line_and_write_nothing(tmp_path, capsys, args, fragment):
     out = tmp_path / "study"
     code, stdout, err = run_main(capsys, "train", *STUDY, *args, "--out", out, "--no-pin-cpu")

@@ -28,9 +28,19 @@ if NAME not in losses.TD_TARGETS:
     losses.register_td_target(NAME, expected_sarsa_uniform, needs_target_net=True)
 
 f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-TRAIN = pinned_config(env_id="CartPole-v1", algo=NAME, target_update="hard", target_period=50, buffer_size=2000,
-                      learning_starts=100, batch_size=32, hidden=(16,), total_steps=400, log_every=200,
-                      seeds=(0,))
+TRAIN = pinned_config(
+    env_id="CartPole-v1",
+    algo=NAME,
+    target_update="hard",
+    target_period=50,
+    buffer_size=2000,
+    learning_starts=100,
+    batch_size=32,
+    hidden=(16,),
+    total_steps=400,
+    log_every=200,
+    seeds=(0,),
+)
 
 
 @pytest.mark.parametrize("jit", [False, True], ids=["eager", "jit"])
@@ -48,8 +58,13 @@ def one_transition(agent):
     """(params, target_params, batch of one transition); target_params = 2 * params, so the nets differ."""
     params = agent.init(jax.random.PRNGKey(0)).params
     target_params = 2.0 * params
-    batch = Transition(obs=f32([[0.1, -0.2, 0.3, 0.4]]), action=jnp.asarray([1], jnp.int32), reward=f32([0.5]),
-                       next_obs=f32([[0.2, 0.1, -0.3, 0.0]]), terminated=jnp.asarray([False]))
+    batch = Transition(
+        obs=f32([[0.1, -0.2, 0.3, 0.4]]),
+        action=jnp.asarray([1], jnp.int32),
+        reward=f32([0.5]),
+        next_obs=f32([[0.2, 0.1, -0.3, 0.0]]),
+        terminated=jnp.asarray([False]),
+    )
     return params, target_params, batch
 
 
@@ -87,7 +102,8 @@ def test_a_mixed_population_with_double_dqn_trains_and_selects_per_agent():
     params, target_params, batch = one_transition(agent)
     stack = lambda x: jnp.stack([x] * len(ms))  # noqa: E731
     _, (_, td_error) = jax.jit(jax.vmap(agent.loss, in_axes=(0, 0, None, 0)))(
-        stack(params), stack(target_params), batch, hps)
+        stack(params), stack(target_params), batch, hps
+    )
     for i, m in enumerate(ms):
         alone = make_agent(m, 4, 2)
         assert alone.choices.td_target == (m.algo,)

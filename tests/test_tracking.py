@@ -71,13 +71,18 @@ def tracked_minus_logged(run_dir) -> list:
                 if [s for s, _ in got] != [s for s, _ in want]:
                     missing = collections.Counter(s for s, _ in want) - collections.Counter(s for s, _ in got)
                     twice = collections.Counter(s for s, _ in got) - collections.Counter(s for s, _ in want)
-                    problems.append(f"{agent} {table}/{column}: {sum(missing.values())} missing "
-                                    f"{sorted(missing.elements())[:6]}, {sum(twice.values())} extra "
-                                    f"{sorted(twice.elements())[:6]} of {len(want)}")
+                    problems.append(
+                        f"{agent} {table}/{column}: {sum(missing.values())} missing "
+                        f"{sorted(missing.elements())[:6]}, {sum(twice.values())} extra "
+                        f"{sorted(twice.elements())[:6]} of {len(want)}"
+                    )
                 elif [v for _, v in got] != pytest.approx([v for _, v in want], rel=1e-5, abs=_tolerance(column)):
                     problems.append(f"{agent} {table}/{column}: values differ")
-    problems += [f"{agent} {tag}: {len(points)} points, no CSV column" for (agent, tag), points in events.items()
-                 if (agent, tag) not in series]
+    problems += [
+        f"{agent} {tag}: {len(points)} points, no CSV column"
+        for (agent, tag), points in events.items()
+        if (agent, tag) not in series
+    ]
     return problems
 
 
@@ -95,8 +100,12 @@ def test_tensorboard_points_are_the_csv_rows_across_a_resume(tmp_path):
     pytest.importorskip("tensorboardX")
     pytest.importorskip("tensorboard")
     run = tmp_path / "run"
-    train(CFG, out=run, callbacks=[_StopAgent1()],
-          execution=CHECKPOINTS.replace(track=tracking.Tracking(("tensorboard",))))
+    train(
+        CFG,
+        out=run,
+        callbacks=[_StopAgent1()],
+        execution=CHECKPOINTS.replace(track=tracking.Tracking(("tensorboard",))),
+    )
     assert tracked_minus_logged(run) == []
     assert [s for s, _ in _events(run)["agent1-seed1", "metrics/loss"]] == [500] * 4  # one step, four rows
     steps = sorted(int(p.name.split("-")[1]) for p in checkpoint.checkpoints(run))
@@ -117,8 +126,11 @@ def test_wandb_offline_writes_its_run_directory(tmp_path, monkeypatch):
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
     run = tmp_path / "run"
-    train(pinned_config(total_steps=600, learning_starts=200, log_every=200), out=run,
-          track=tracking.Tracking(("wandb",), wandb_project="jaxlander-test"))
+    train(
+        pinned_config(total_steps=600, learning_starts=200, log_every=200),
+        out=run,
+        track=tracking.Tracking(("wandb",), wandb_project="jaxlander-test"),
+    )
     saved = json.loads((run / "tracking.json").read_text())
     assert saved["track"] == ["wandb"] and saved["wandb_id"]
     offline = list((run / "wandb").glob(f"offline-run-*-{saved['wandb_id']}"))
@@ -136,22 +148,46 @@ def test_track_without_its_extra_is_one_line(monkeypatch, capsys, tmp_path):
 
 # ---- a resume makes the trackers hold the CSVs' rows, once -----------------------------------------
 
+
 def _episode(agent, step, ret):
-    return {"agent": agent, "seed": agent, "episode": 0, "env_steps": step, "return": ret, "length": 9,
-            "epsilon": 0.5, "wall_s": step / 7}
+    return {
+        "agent": agent,
+        "seed": agent,
+        "episode": 0,
+        "env_steps": step,
+        "return": ret,
+        "length": 9,
+        "epsilon": 0.5,
+        "wall_s": step / 7,
+    }
 
 
 def _metrics(agent, step, loss):
-    return {"agent": agent, "seed": agent, "env_steps": step, "grad_steps": step, "loss": loss, "q_mean": 1.5,
-            "epsilon": 0.5, "env_steps_per_s": 123.4, "wall_s": step / 7}
+    return {
+        "agent": agent,
+        "seed": agent,
+        "env_steps": step,
+        "grad_steps": step,
+        "loss": loss,
+        "q_mean": 1.5,
+        "epsilon": 0.5,
+        "env_steps_per_s": 123.4,
+        "wall_s": step / 7,
+    }
 
 
 # Rows up to a checkpoint at env step 40, and after it. Agent 0's two envs end two episodes in one
 # vector step (20 and 40); agent 1 stopped at 25 while agent 0 trains, so its metrics rows repeat 25.
-BEFORE = [("episodes", _episode(0, s, r)) for s, r in ((10, 1.0), (20, 2.0), (20, 3.0), (30, 4.0), (40, 5.0),
-                                                         (40, 6.0))]
-BEFORE += [("metrics", _metrics(0, 20, 0.1)), ("metrics", _metrics(1, 25, 0.2)), ("metrics", _metrics(1, 25, 0.2)),
-           ("metrics", _metrics(0, 40, 0.3)), ("metrics", _metrics(1, 25, 0.2))]
+BEFORE = [
+    ("episodes", _episode(0, s, r)) for s, r in ((10, 1.0), (20, 2.0), (20, 3.0), (30, 4.0), (40, 5.0), (40, 6.0))
+]
+BEFORE += [
+    ("metrics", _metrics(0, 20, 0.1)),
+    ("metrics", _metrics(1, 25, 0.2)),
+    ("metrics", _metrics(1, 25, 0.2)),
+    ("metrics", _metrics(0, 40, 0.3)),
+    ("metrics", _metrics(1, 25, 0.2)),
+]
 AFTER = [("episodes", _episode(0, s, r)) for s, r in ((50, 7.0), (60, 8.0), (60, 9.0))]
 AFTER += [("metrics", _metrics(0, 60, 0.4)), ("metrics", _metrics(1, 25, 0.2))]
 LOST = (2, 4, 8)  # rows of BEFORE a killed writer had not written: the second at 20, the first at 40, one at 25
@@ -245,8 +281,11 @@ def test_wandb_offline_resume_logs_each_csv_row_once(tmp_path, monkeypatch):
     track = tracking.Tracking.load(run)  # with the W&B run's id
     _resume(run, records, track, _killed_run(run, [sink]))
     held = collections.Counter((r.label, r.table, r.env_steps) for r in tracked.wandb_rows(run, track.wandb_id))
-    want = collections.Counter((f"agent{r['agent']}-seed{r['seed']}", table, r["env_steps"])
-                               for table, rows in read_logs(run).items() for r in rows)
+    want = collections.Counter(
+        (f"agent{r['agent']}-seed{r['seed']}", table, r["env_steps"])
+        for table, rows in read_logs(run).items()
+        for r in rows
+    )
     assert held == want and sum(want.values()) == len(BEFORE) + len(AFTER)
     assert len(list((run / "wandb").glob(f"offline-run-*/run-{track.wandb_id}.wandb"))) == 2
 
@@ -261,24 +300,58 @@ def test_wandb_offline_resume_logs_each_csv_row_once(tmp_path, monkeypatch):
 # 2 (its first, then the SIGINT's one step later), so ten rounds end before 1,210 of the 1,400
 # --total-steps, at any speed; the last resume runs to the end.
 TRACK_EVERY = 40
-TRACK_RUN = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "5000", "--hidden", "32", "32",
-             "--seeds", "0", "1", "--learning-starts", "200", "--total-steps", "1400",
-             "--checkpoint-every", str(TRACK_EVERY), "--log-every", "20", "--eval-every", "300",
-             "--eval-during-episodes", "2", "--eval-episodes", "2", "--no-stop-when-solved", "--no-progress",
-             "--track", "tensorboard"]
+TRACK_RUN = [
+    "--env-id",
+    "CartPole-v1",
+    "--preset",
+    "report",
+    "--buffer-size",
+    "5000",
+    "--hidden",
+    "32",
+    "32",
+    "--seeds",
+    "0",
+    "1",
+    "--learning-starts",
+    "200",
+    "--total-steps",
+    "1400",
+    "--checkpoint-every",
+    str(TRACK_EVERY),
+    "--log-every",
+    "20",
+    "--eval-every",
+    "300",
+    "--eval-during-episodes",
+    "2",
+    "--eval-episodes",
+    "2",
+    "--no-stop-when-solved",
+    "--no-progress",
+    "--track",
+    "tensorboard",
+]
 KILLS = ("kill-before-save", "kill-in-save", "kill-after-save")
+
+
 def start_cli(log, args, cache, fault: str | None = None):
     """The CLI with `args`, its output in `log`; with `fault` ("kill-...=n"), run by tests/faults.py.
     Its compiled programs are cached in `cache` (every process of a test compiles the same ones)."""
-    env = dict(cli_env(), JAX_COMPILATION_CACHE_DIR=str(cache), JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
-               JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0")
+    env = dict(
+        cli_env(),
+        JAX_COMPILATION_CACHE_DIR=str(cache),
+        JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS="0",
+        JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES="0",
+    )
     # An in-process W&B test leaves this session's W&B service in WANDB_SERVICE: a child would share it, and a
     # killed child's run would stay "in use" there for good. Each process gets its own, as a user's does.
     env.pop("WANDB_SERVICE", None)
     head = [str(TESTS / "faults.py"), fault] if fault else ["-m", "jaxlander.cli"]
     with open(log, "w") as f:
-        return subprocess.Popen([sys.executable, *head, *map(str, args)], stdout=f, stderr=subprocess.STDOUT,
-                                text=True, env=env)
+        return subprocess.Popen(
+            [sys.executable, *head, *map(str, args)], stdout=f, stderr=subprocess.STDOUT, text=True, env=env
+        )
 
 
 def track_kill_plan(rng: random.Random) -> list:
@@ -328,7 +401,7 @@ def _with(args: list, **flags) -> list:
     out = list(args)
     for name, value in flags.items():
         i = out.index("--" + name.replace("_", "-"))
-        out[i + 1:i + 2] = [str(value)] if not isinstance(value, list) else value
+        out[i + 1 : i + 2] = [str(value)] if not isinstance(value, list) else value
     return out
 
 
@@ -344,8 +417,12 @@ def test_wandb_offline_holds_every_csv_row_once_after_kill_9(tmp_path, monkeypat
     monkeypatch.setenv("WANDB_MODE", "offline")
     monkeypatch.setenv("WANDB_SILENT", "true")
     run, cache = tmp_path / "run", tmp_path / "jax-cache"
-    args = ["train", *_with(TRACK_RUN, total_steps=600, track=["wandb", "--wandb-project", "jaxlander-test"]),
-            "--out", run]
+    args = [
+        "train",
+        *_with(TRACK_RUN, total_steps=600, track=["wandb", "--wandb-project", "jaxlander-test"]),
+        "--out",
+        run,
+    ]
     for i, (fault, n) in enumerate((("kill-after-save", 2), ("kill-before-save", 2))):
         proc = start_cli(tmp_path / f"kill-{i}.log", args, cache, fault=f"{fault}={n}")
         proc.wait(timeout=300)
@@ -366,5 +443,6 @@ def test_wandb_offline_holds_every_csv_row_once_after_kill_9(tmp_path, monkeypat
     for key in want:
         assert sorted(s for s, *_ in got[key]) == sorted(s for s, *_ in want[key]), key  # each row once
         for (_, *a), (_, *b) in zip(sorted(got[key]), sorted(want[key])):
-            assert [x for x in a if x is not None] == pytest.approx([x for x in b if x is not None], rel=1e-5,
-                                                                     abs=6e-4), key
+            assert [x for x in a if x is not None] == pytest.approx(
+                [x for x in b if x is not None], rel=1e-5, abs=6e-4
+            ), key

@@ -48,4 +48,6 @@ def test_bad_requests_are_one_line(run):
 def test_evaluate_cli_uses_the_policies(run, capsys):
     assert cli.main(["evaluate", str(run), "--episodes", "2"]) == 0
     out = capsys.readouterr().out
-    assert [a["seed"] for a in __import__("json").loads(out)["agents"]] == [p.config.seeds[0] for p in load_policies(run)]
+    assert [a["seed"] for a in __import__("json").loads(out)["agents"]] == [
+        p.config.seeds[0] for p in load_policies(run)
+    ]

@@ -25,23 +25,26 @@ def space_file(tmp_path, text=SPACE, name="space.toml") -> Path:
 
 
 # ---- bad input: one line, exit 2, nothing written ------------------------------------------------
-@pytest.mark.parametrize("text, words", [
-    ('[lrr]\ntype = "float"\nlow = 1\nhigh = 2\n', "unknown field 'lrr'"),
-    ('[hidden]\ntype = "int"\nlow = 32\nhigh = 64\n', "hidden is searched as a categorical"),
-    ('[hidden]\ntype = "categorical"\nchoices = [[64, 0]]\n', "each choice is a list of layer widths"),
-    ('[dueling]\ntype = "int"\nlow = 0\nhigh = 1\n', "dueling is searched as a categorical"),
-    ('[batch_size]\ntype = "int"\nlow = 0\nhigh = 64\n', "batch_size: 0 is not a valid value here"),
-    ('[total_steps]\ntype = "int"\nlow = 1000\nhigh = 2000\n', "total_steps cannot be searched (it is shared"),
-    ('[lr]\ntype = "float"\nlow = 1e-3\nhigh = 1e-3\n', "lr: the range is empty"),
-    ('[lr]\ntype = "float"\nlow = 1e-2\nhigh = 1e-3\n', "lr: the range is inverted"),
-    ('[gamma]\ntype = "float"\nlow = 0.9\nhigh = 1.5\n', "gamma: 1.5 is not a valid value here"),
-    ('[lr]\ntype = "log_uniform"\nlow = 0\nhigh = 1e-3\n', "a log range needs low > 0"),
-    ('[algo]\ntype = "categorical"\nchoices = []\n', "a non-empty list of choices"),
-    ('[algo]\ntype = "categorical"\nchoices = ["dqn", "nope"]\n', "'nope' is not a valid value here"),
-    ('[lr]\ntype = "normal"\nlow = 1\nhigh = 2\n', "type must be one of"),
-    ('', "the space is empty"),
-    ('[tau]\ntype = "float"\nlow = 0.001\nhigh = 0.1\n', "tau has no effect in the base config"),
-])
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        ('[lrr]\ntype = "float"\nlow = 1\nhigh = 2\n', "unknown field 'lrr'"),
+        ('[hidden]\ntype = "int"\nlow = 32\nhigh = 64\n', "hidden is searched as a categorical"),
+        ('[hidden]\ntype = "categorical"\nchoices = [[64, 0]]\n', "each choice is a list of layer widths"),
+        ('[dueling]\ntype = "int"\nlow = 0\nhigh = 1\n', "dueling is searched as a categorical"),
+        ('[batch_size]\ntype = "int"\nlow = 0\nhigh = 64\n', "batch_size: 0 is not a valid value here"),
+        ('[total_steps]\ntype = "int"\nlow = 1000\nhigh = 2000\n', "total_steps cannot be searched (it is shared"),
+        ('[lr]\ntype = "float"\nlow = 1e-3\nhigh = 1e-3\n', "lr: the range is empty"),
+        ('[lr]\ntype = "float"\nlow = 1e-2\nhigh = 1e-3\n', "lr: the range is inverted"),
+        ('[gamma]\ntype = "float"\nlow = 0.9\nhigh = 1.5\n', "gamma: 1.5 is not a valid value here"),
+        ('[lr]\ntype = "log_uniform"\nlow = 0\nhigh = 1e-3\n', "a log range needs low > 0"),
+        ('[algo]\ntype = "categorical"\nchoices = []\n', "a non-empty list of choices"),
+        ('[algo]\ntype = "categorical"\nchoices = ["dqn", "nope"]\n', "'nope' is not a valid value here"),
+        ('[lr]\ntype = "normal"\nlow = 1\nhigh = 2\n', "type must be one of"),
+        ("", "the space is empty"),
+        ('[tau]\ntype = "float"\nlow = 0.001\nhigh = 0.1\n', "tau has no effect in the base config"),
+    ],
+)
 def test_bad_space_is_one_line_exit_2(tmp_path, capsys, text, words):
     out = tmp_path / "t"
     code = cli.main(["tune", "--space", space_file(tmp_path, text), "--out", out, "--no-pin-cpu"])
@@ -51,13 +54,17 @@ def test_bad_space_is_one_line_exit_2(tmp_path, capsys, text, words):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("storage, words", [
-    ("bogus", "Could not parse"),
-    ("sqlite:////nonexistent/dir/x.db", "unable to open database file"),
-])
+@pytest.mark.parametrize(
+    "storage, words",
+    [
+        ("bogus", "Could not parse"),
+        ("sqlite:////nonexistent/dir/x.db", "unable to open database file"),
+    ],
+)
 def test_storage_that_cannot_be_opened_is_one_line_exit_2(tmp_path, capsys, storage, words):
-    code = cli.main(["tune", "--space", space_file(tmp_path), "--out", tmp_path / "t", "--storage", storage,
-                     "--no-pin-cpu"])
+    code = cli.main(
+        ["tune", "--space", space_file(tmp_path), "--out", tmp_path / "t", "--storage", storage, "--no-pin-cpu"]
+    )
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and f"--storage {storage} cannot be opened" in err and words in err
 
@@ -78,9 +85,17 @@ def test_second_writer_to_a_tune_dir_is_refused(tmp_path, capsys):
     d.mkdir()
     base = preset("fast").replace(total_steps=2000)
     (d / "config.json").write_text(json.dumps(base.replace(seeds=(0, 1), max_live=1).to_dict()))
-    meta = {"space": {"lr": {"type": "float", "low": 1e-4, "high": 1e-3, "log": True}}, "trials": 2, "max_live": 1,
-            "storage": f"sqlite:///{d / 'optuna.db'}", "storage_given": False, "sampler": "tpe", "pruner": "median",
-            "startup_trials": 10, "seed": 0}
+    meta = {
+        "space": {"lr": {"type": "float", "low": 1e-4, "high": 1e-3, "log": True}},
+        "trials": 2,
+        "max_live": 1,
+        "storage": f"sqlite:///{d / 'optuna.db'}",
+        "storage_given": False,
+        "sampler": "tpe",
+        "pruner": "median",
+        "startup_trials": 10,
+        "seed": 0,
+    }
     (d / "tune.json").write_text(json.dumps(meta))
     with rundir.run_lock(d):
         code = cli.main(["tune", "--resume", d, "--no-pin-cpu"])
@@ -98,23 +113,70 @@ def test_without_optuna_the_error_names_the_extra(tmp_path, capsys, monkeypatch)
 
 def test_space_kinds_are_optunas():
     base = preset("fast")
-    lr, period, algo = parse_space({"lr": {"type": "log_uniform", "low": 1e-4, "high": 1e-3},
-                                    "target-period": {"type": "int", "low": 50, "high": 500, "step": 50},
-                                    "algo": {"type": "categorical", "choices": ["dqn", "double_dqn"]}}, base)
+    lr, period, algo = parse_space(
+        {
+            "lr": {"type": "log_uniform", "low": 1e-4, "high": 1e-3},
+            "target-period": {"type": "int", "low": 50, "high": 500, "step": 50},
+            "algo": {"type": "categorical", "choices": ["dqn", "double_dqn"]},
+        },
+        base,
+    )
     assert (lr.kind, lr.log, period.kind, period.name, period.step, algo.choices) == (
-        "float", True, "int", "target_period", 50, ("dqn", "double_dqn"))
+        "float",
+        True,
+        "int",
+        "target_period",
+        50,
+        ("dqn", "double_dqn"),
+    )
     # a field that only some categorical choices use may be searched beside it
-    parse_space({"target_update": {"type": "categorical", "choices": ["hard", "soft"]},
-                 "tau": {"type": "float", "low": 1e-3, "high": 0.1, "log": True}}, base)
+    parse_space(
+        {
+            "target_update": {"type": "categorical", "choices": ["hard", "soft"]},
+            "tau": {"type": "float", "low": 1e-3, "high": 0.1, "log": True},
+        },
+        base,
+    )
     with pytest.raises(ConfigError, match="step and log cannot be combined"):
         parse_space({"lr": {"type": "float", "low": 1e-4, "high": 1e-3, "log": True, "step": 1e-4}}, base)
 
 
 # ---- a whole tune, and its exact resume ----------------------------------------------------------
-TUNE = ["--env-id", "CartPole-v1", "--no-stop-when-solved", "--total-steps", "2000", "--eval-every", "500",
-        "--eval-starts", "0", "--eval-during-episodes", "2", "--eval-episodes", "2", "--buffer-size", "4000",
-        "--hidden", "32", "32", "--log-every", "500", "--checkpoint-every", "400", "--keep-checkpoints", "100",
-        "--trials", "5", "--max-live", "2", "--pruner", "halving", "--startup-trials", "2", "--no-progress"]
+TUNE = [
+    "--env-id",
+    "CartPole-v1",
+    "--no-stop-when-solved",
+    "--total-steps",
+    "2000",
+    "--eval-every",
+    "500",
+    "--eval-starts",
+    "0",
+    "--eval-during-episodes",
+    "2",
+    "--eval-episodes",
+    "2",
+    "--buffer-size",
+    "4000",
+    "--hidden",
+    "32",
+    "32",
+    "--log-every",
+    "500",
+    "--checkpoint-every",
+    "400",
+    "--keep-checkpoints",
+    "100",
+    "--trials",
+    "5",
+    "--max-live",
+    "2",
+    "--pruner",
+    "halving",
+    "--startup-trials",
+    "2",
+    "--no-progress",
+]
 
 
 def assert_same_tune(a: Path, b: Path):
@@ -142,18 +204,34 @@ def test_a_tune_writes_its_outputs(reference, tmp_path):
     for name in ("best.toml", "optimization_history.png", "param_importances.png", "optuna.db", "tune.json"):
         assert (reference / name).is_file(), name
     # best.toml is an experiment file: train --config reads it (its params, its seed)
-    done = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", "--config", reference / "best.toml",
-                           "--print-config"], capture_output=True, text=True, env=cli_env())
+    done = subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", "train", "--config", reference / "best.toml", "--print-config"],
+        capture_output=True,
+        text=True,
+        env=cli_env(),
+    )
     best = max((t for t in trials if t["state"] == "COMPLETE"), key=lambda t: float(t["score"]))
     assert done.returncode == 0 and f"lr = {best['lr']}" in done.stdout and f"seeds = [{best['seed']}]" in done.stdout
     # its params export like any run's, with the trial's own config
     out = tmp_path / "best"
-    assert subprocess.run([sys.executable, "-m", "jaxlander.cli", "export", reference, out, "--agent", best["trial"]],
-                          capture_output=True, env=cli_env()).returncode == 0
+    assert (
+        subprocess.run(
+            [sys.executable, "-m", "jaxlander.cli", "export", reference, out, "--agent", best["trial"]],
+            capture_output=True,
+            env=cli_env(),
+        ).returncode
+        == 0
+    )
     assert json.loads((out / "config.json").read_text())["lr"] == float(best["lr"])
     # plot reads a tune directory as a run
-    assert subprocess.run([sys.executable, "-m", "jaxlander.cli", "plot", reference, "--out", tmp_path / "p.png"],
-                          capture_output=True, env=cli_env()).returncode == 0
+    assert (
+        subprocess.run(
+            [sys.executable, "-m", "jaxlander.cli", "plot", reference, "--out", tmp_path / "p.png"],
+            capture_output=True,
+            env=cli_env(),
+        ).returncode
+        == 0
+    )
 
 
 @pytest.mark.slow
@@ -173,8 +251,14 @@ def test_kill_9_between_storage_and_checkpoint_resumes_exactly(reference, tmp_pa
     if fault.startswith("kill-after-ask"):
         assert len(stored) == 3 and "2" not in saved["params"] and stored[2].state.name == "RUNNING"
     elif fault.startswith("kill-in-prune"):  # successive halving's decision stored, its rungs not yet
-        held = [k for t in stored for d in t.user_attrs.values() if isinstance(d, dict) for k in d.get("rungs", {})
-                if k not in t.system_attrs]
+        held = [
+            k
+            for t in stored
+            for d in t.user_attrs.values()
+            if isinstance(d, dict)
+            for k in d.get("rungs", {})
+            if k not in t.system_attrs
+        ]
         assert held, [t.user_attrs for t in stored]
     else:
         told = {t.number for t in stored if t.state.is_finished()}
@@ -190,13 +274,30 @@ def test_the_library_returns_the_study_and_tracks_to_tensorboard(tmp_path):
     from jaxlander.config import Execution
     from jaxlander.runtime.tracking import Tracking
 
-    base = preset("fast").replace(env_id="CartPole-v1", stop_when_solved=False, total_steps=1000, eval_every=500,
-                                  eval_starts=0, eval_during_episodes=2, eval_episodes=0, buffer_size=2000,
-                                  hidden=(16, 16))
-    space = {"lr": {"type": "float", "low": 1e-4, "high": 1e-3, "log": True},
-             "algo": {"type": "categorical", "choices": ["dqn", "double_dqn"]}}
-    study = jaxlander.tune(base, space, trials=3, max_live=2, out=tmp_path / "t", progress=False,
-                           execution=Execution(track=Tracking(("tensorboard",)), progress=False))
+    base = preset("fast").replace(
+        env_id="CartPole-v1",
+        stop_when_solved=False,
+        total_steps=1000,
+        eval_every=500,
+        eval_starts=0,
+        eval_during_episodes=2,
+        eval_episodes=0,
+        buffer_size=2000,
+        hidden=(16, 16),
+    )
+    space = {
+        "lr": {"type": "float", "low": 1e-4, "high": 1e-3, "log": True},
+        "algo": {"type": "categorical", "choices": ["dqn", "double_dqn"]},
+    }
+    study = jaxlander.tune(
+        base,
+        space,
+        trials=3,
+        max_live=2,
+        out=tmp_path / "t",
+        progress=False,
+        execution=Execution(track=Tracking(("tensorboard",)), progress=False),
+    )
     assert isinstance(study, optuna.Study) and len(study.trials) == 3
     assert {t.state.name for t in study.trials} == {"COMPLETE"}
     assert list((tmp_path / "t" / "tb").glob("**/events.out.tfevents.*"))
@@ -205,8 +306,18 @@ def test_the_library_returns_the_study_and_tracks_to_tensorboard(tmp_path):
 
 # ---- a trial whose params break a rule fails alone -----------------------------------------------
 EPS = '[eps_start]\ntype = "float"\nlow = 0.05\nhigh = 1.0\n[eps_min]\ntype = "float"\nlow = 0.05\nhigh = 1.0\n'
-RULE = [*TUNE[:TUNE.index("--trials")], "--trials", "6", "--max-live", "2", "--sampler", "random", "--pruner", "none",
-        "--no-progress"]
+RULE = [
+    *TUNE[: TUNE.index("--trials")],
+    "--trials",
+    "6",
+    "--max-live",
+    "2",
+    "--sampler",
+    "random",
+    "--pruner",
+    "none",
+    "--no-progress",
+]
 
 
 @pytest.fixture(scope="module")

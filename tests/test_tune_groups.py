@@ -16,21 +16,40 @@ from jaxlander.api.trials import Trials, open_study
 from jaxlander.config import ConfigError, preset
 from jaxlander.config.space import config_values, parse_space
 
-SHAPES = {"lr": {"type": "log_uniform", "low": 1e-4, "high": 3e-3},
-          "hidden": {"type": "categorical", "choices": [[16, 16], [32]]},
-          "batch_size": {"type": "categorical", "choices": [32, 512]},
-          "buffer_size": {"type": "categorical", "choices": [256, 4000]}}
+SHAPES = {
+    "lr": {"type": "log_uniform", "low": 1e-4, "high": 3e-3},
+    "hidden": {"type": "categorical", "choices": [[16, 16], [32]]},
+    "batch_size": {"type": "categorical", "choices": [32, 512]},
+    "buffer_size": {"type": "categorical", "choices": [256, 4000]},
+}
 
 
 def base():
-    return preset("fast").replace(env_id="CartPole-v1", stop_when_solved=False, total_steps=1000, eval_every=500,
-                                  eval_starts=0, eval_during_episodes=2, eval_episodes=2, buffer_size=4000,
-                                  hidden=(16, 16), log_every=500)
+    return preset("fast").replace(
+        env_id="CartPole-v1",
+        stop_when_solved=False,
+        total_steps=1000,
+        eval_every=500,
+        eval_starts=0,
+        eval_during_episodes=2,
+        eval_episodes=2,
+        buffer_size=4000,
+        hidden=(16, 16),
+        log_every=500,
+    )
 
 
 def meta_of(storage: str, trials=5, group_trials=2, sampler="random"):
-    return {"trials": trials, "group_trials": group_trials, "max_live": 2, "seed": 0, "sampler": sampler,
-            "startup_trials": 2, "storage": storage, "pruner": "none"}
+    return {
+        "trials": trials,
+        "group_trials": group_trials,
+        "max_live": 2,
+        "seed": 0,
+        "sampler": sampler,
+        "startup_trials": 2,
+        "storage": storage,
+        "pruner": "none",
+    }
 
 
 # ---- the space and the groups' plan (no training) ------------------------------------------------
@@ -39,7 +58,10 @@ def test_a_hidden_choice_round_trips_through_optunas_storage():
     hidden = next(p for p in params if p.name == "hidden")
     assert hidden.choices == ((16, 16), (32,)) and hidden.optuna_choices() == ("16-16", "32")
     assert config_values(params, {"hidden": "16-16", "lr": 1e-3, "batch_size": 32}) == {
-        "hidden": (16, 16), "lr": 1e-3, "batch_size": 32}
+        "hidden": (16, 16),
+        "lr": 1e-3,
+        "batch_size": 32,
+    }
     assert [p.shape for p in params] == [False, True, True, True]
 
 
@@ -57,8 +79,9 @@ def test_each_group_is_asked_at_its_shape_and_a_shape_that_breaks_a_rule_fails_i
     params, meta = parse_space(SHAPES, base()), meta_of(storage)
     study = open_study(storage)
     dists = {p.name: tuning.distribution(p) for p in params}
-    study.sampler = optuna.samplers.PartialFixedSampler({"batch_size": 512, "buffer_size": 256},
-                                                        optuna.samplers.RandomSampler(seed=1))
+    study.sampler = optuna.samplers.PartialFixedSampler(
+        {"batch_size": 512, "buffer_size": 256}, optuna.samplers.RandomSampler(seed=1)
+    )
     study.ask(dists)  # as a killed run left it: asked, not yet judged
     groups = tuning._groups(study, meta, params, base(), ask=True)
     first = next(groups)
@@ -68,8 +91,9 @@ def test_each_group_is_asked_at_its_shape_and_a_shape_that_breaks_a_rule_fails_i
     assert first.shape == {k: trials[1].params[k] for k in ("hidden", "batch_size", "buffer_size")}
     assert first.config.seeds == (1, 2) and first.config.max_live == 2
     assert first.config.hidden == config_values(params, {"hidden": first.shape["hidden"]})["hidden"]
-    hook = Trials(tmp_path, params, storage, 0, "random", "none", first.config, 2, offset=first.offset,
-                  fixed=first.shape)
+    hook = Trials(
+        tmp_path, params, storage, 0, "random", "none", first.config, 2, offset=first.offset, fixed=first.shape
+    )
     asked = hook.config_for(1, first.config.replace(seeds=(2,)))  # the group's second agent: trial 2
     p2 = study.get_trials(deepcopy=False)[2].params
     assert {k: p2[k] for k in first.shape} == first.shape and p2["lr"] != trials[1].params["lr"]
@@ -78,7 +102,7 @@ def test_each_group_is_asked_at_its_shape_and_a_shape_that_breaks_a_rule_fails_i
     trials = study.get_trials(deepcopy=False)
     assert second.index == 1 and second.offset >= 3 and second.size == min(2, 5 - second.offset)
     assert len(trials) == second.offset + 1 and trials[second.offset].state.name == "RUNNING"
-    assert all(t.state.name == "FAIL" and "error" in t.user_attrs for t in trials[3:second.offset])
+    assert all(t.state.name == "FAIL" and "error" in t.user_attrs for t in trials[3 : second.offset])
     assert list(tuning._groups(study, meta, params, base(), ask=False))[:1] == [first]  # read back, as resume does
 
 
@@ -98,11 +122,14 @@ def test_group_trials_without_a_shape_field_is_one_line(tmp_path, capsys):
     assert [f.name for f in (tmp_path / "v").iterdir()] == ["notes.txt"]
 
 
-@pytest.mark.parametrize("argv, words", [
-    (["evaluate", "{d}"], "evaluate one of them"),
-    (["export", "{d}", "{d}/x"], "export one of them"),
-    (["train", "--resume", "{d}"], "jaxlander tune --resume continues the tune"),
-])
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["evaluate", "{d}"], "evaluate one of them"),
+        (["export", "{d}", "{d}/x"], "export one of them"),
+        (["train", "--resume", "{d}"], "jaxlander tune --resume continues the tune"),
+    ],
+)
 def test_a_command_that_needs_one_run_names_the_groups_of_a_tune(tmp_path, capsys, argv, words):
     d = tmp_path / "t"
     for name in ("group-000", "group-001"):
@@ -132,13 +159,43 @@ def test_a_second_writer_to_a_grouped_tune_is_refused(tmp_path, capsys):
 
 
 # ---- whole tunes ---------------------------------------------------------------------------------
-SPACE = ('[lr]\ntype = "log_uniform"\nlow = 1e-4\nhigh = 3e-3\n'
-         '[hidden]\ntype = "categorical"\nchoices = [[16, 16], [32]]\n'
-         '[batch_size]\ntype = "categorical"\nchoices = [32, 64]\n')
-TUNE = ["--env-id", "CartPole-v1", "--no-stop-when-solved", "--total-steps", "1000", "--eval-every", "500",
-        "--eval-starts", "0", "--eval-during-episodes", "2", "--eval-episodes", "2", "--buffer-size", "2000",
-        "--log-every", "500", "--checkpoint-every", "200", "--keep-checkpoints", "100", "--trials", "5",
-        "--max-live", "2", "--sampler", "random", "--pruner", "none", "--no-progress"]
+SPACE = (
+    '[lr]\ntype = "log_uniform"\nlow = 1e-4\nhigh = 3e-3\n'
+    '[hidden]\ntype = "categorical"\nchoices = [[16, 16], [32]]\n'
+    '[batch_size]\ntype = "categorical"\nchoices = [32, 64]\n'
+)
+TUNE = [
+    "--env-id",
+    "CartPole-v1",
+    "--no-stop-when-solved",
+    "--total-steps",
+    "1000",
+    "--eval-every",
+    "500",
+    "--eval-starts",
+    "0",
+    "--eval-during-episodes",
+    "2",
+    "--eval-episodes",
+    "2",
+    "--buffer-size",
+    "2000",
+    "--log-every",
+    "500",
+    "--checkpoint-every",
+    "200",
+    "--keep-checkpoints",
+    "100",
+    "--trials",
+    "5",
+    "--max-live",
+    "2",
+    "--sampler",
+    "random",
+    "--pruner",
+    "none",
+    "--no-progress",
+]
 
 
 @pytest.fixture(scope="module")
@@ -158,18 +215,33 @@ def test_trials_that_share_a_shape_train_as_one_population(grouped, tmp_path):
         config = json.loads((grouped / name / "config.json").read_text())
         mine = [t for t in trials if t["run"] == name]
         assert {(t["hidden"], t["batch_size"]) for t in mine} == {
-            ("-".join(map(str, config["hidden"])), str(config["batch_size"]))}  # one shape per group
+            ("-".join(map(str, config["hidden"])), str(config["batch_size"]))
+        }  # one shape per group
         assert config["seeds"] == [int(t["seed"]) for t in mine] and len({t["lr"] for t in mine}) == len(mine)
     assert not (grouped / "config.json").exists()  # the tune directory is not itself a run
     best = max(trials, key=lambda t: float(t["score"]))
-    done = subprocess.run([sys.executable, "-m", "jaxlander.cli", "train", "--config", grouped / "best.toml",
-                           "--print-config"], capture_output=True, text=True, env=cli_env())
+    done = subprocess.run(
+        [sys.executable, "-m", "jaxlander.cli", "train", "--config", grouped / "best.toml", "--print-config"],
+        capture_output=True,
+        text=True,
+        env=cli_env(),
+    )
     hidden = "[" + ", ".join(best["hidden"].split("-")) + "]"
-    assert done.returncode == 0 and f"hidden = {hidden}" in done.stdout and f"batch_size = {best['batch_size']}" in done.stdout
+    assert (
+        done.returncode == 0
+        and f"hidden = {hidden}" in done.stdout
+        and f"batch_size = {best['batch_size']}" in done.stdout
+    )
     assert f"seeds = [{best['seed']}]" in done.stdout
     # plot reads the tune directory as its groups' runs
-    assert subprocess.run([sys.executable, "-m", "jaxlander.cli", "plot", grouped, "--out", tmp_path / "p.png"],
-                          capture_output=True, env=cli_env()).returncode == 0
+    assert (
+        subprocess.run(
+            [sys.executable, "-m", "jaxlander.cli", "plot", grouped, "--out", tmp_path / "p.png"],
+            capture_output=True,
+            env=cli_env(),
+        ).returncode
+        == 0
+    )
 
 
 @pytest.mark.slow
@@ -179,8 +251,7 @@ def test_a_grouped_tune_killed_in_its_second_group_resumes_exactly(grouped, tmp_
     starts; trials and every group's episodes equal the uninterrupted tune's."""
     (tmp_path / "space.toml").write_text(SPACE)
     out = tmp_path / "t"
-    killed = run_tune(["--space", tmp_path / "space.toml", "--out", out, *TUNE], fault="kill-after-tell=3",
-                      check=False)
+    killed = run_tune(["--space", tmp_path / "space.toml", "--out", out, *TUNE], fault="kill-after-tell=3", check=False)
     assert killed.returncode == -9, killed.stderr[-2000:]
     assert (out / "group-000" / "summary.json").exists() and not (out / "group-001" / "summary.json").exists()
     run_tune(["--resume", out, "--no-progress"])

@@ -16,11 +16,37 @@ from jaxlander.config import Execution
 
 pytestmark = pytest.mark.slow  # training runs that film episodes
 
-CFG = pinned_config(env_id="CartPole-v1", buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,),
-                    seeds=(0, 1), total_steps=400, log_every=200, eval_episodes=2, stop_when_solved=False)
+CFG = pinned_config(
+    env_id="CartPole-v1",
+    buffer_size=2000,
+    learning_starts=100,
+    batch_size=32,
+    hidden=(16,),
+    seeds=(0, 1),
+    total_steps=400,
+    log_every=200,
+    eval_episodes=2,
+    stop_when_solved=False,
+)
 FINAL_CHECKPOINT_ONLY = Execution(checkpoint_every=0)
-TINY = ["--env-id", "CartPole-v1", "--preset", "report", "--buffer-size", "500", "--hidden", "8",
-        "--total-steps", "100", "--seeds", "0", "1", "--no-progress", "--no-pin-cpu", "--no-env-worker"]
+TINY = [
+    "--env-id",
+    "CartPole-v1",
+    "--preset",
+    "report",
+    "--buffer-size",
+    "500",
+    "--hidden",
+    "8",
+    "--total-steps",
+    "100",
+    "--seeds",
+    "0",
+    "1",
+    "--no-progress",
+    "--no-pin-cpu",
+    "--no-env-worker",
+]
 
 
 def episodes_without_wall(run):
@@ -79,11 +105,14 @@ def assert_one_line_error(capsys, argv, fragment):
     assert len(err.splitlines()) == 1 and err.startswith("jaxlander: error:") and fragment in err, err
 
 
-@pytest.mark.parametrize("flags, fragment", [
-    (["--capture-video", "--video-every", "0"], "--video-every must be >= 1, got 0"),
-    (["--capture-video", "--video-agents", "2"], "--video-agents must be agents 0 to 1 of this run, got [2]"),
-    (["--video-every", "5"], "--video-every only applies with --capture-video"),
-])
+@pytest.mark.parametrize(
+    "flags, fragment",
+    [
+        (["--capture-video", "--video-every", "0"], "--video-every must be >= 1, got 0"),
+        (["--capture-video", "--video-agents", "2"], "--video-agents must be agents 0 to 1 of this run, got [2]"),
+        (["--video-every", "5"], "--video-every only applies with --capture-video"),
+    ],
+)
 def test_bad_video_flags_are_one_line_errors(tmp_path, capsys, flags, fragment):
     assert_one_line_error(capsys, ["train", *TINY, *flags, "--out", tmp_path / "run"], fragment)
     assert not (tmp_path / "run").exists()
@@ -91,17 +120,21 @@ def test_bad_video_flags_are_one_line_errors(tmp_path, capsys, flags, fragment):
 
 def test_capture_video_without_the_extra_names_it(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import raises ImportError, as when absent
-    assert_one_line_error(capsys, ["train", *TINY, "--capture-video", "--out", tmp_path / "run"],
-                          "pip install 'jaxlander[video]'")
+    assert_one_line_error(
+        capsys, ["train", *TINY, "--capture-video", "--out", tmp_path / "run"], "pip install 'jaxlander[video]'"
+    )
     assert not (tmp_path / "run").exists()
 
 
 def test_capture_video_flag_films_agent_0_every_n_episodes(tmp_path, capsys):
     run = tmp_path / "run"
-    assert cli.main(["train", *TINY, "--eval-episodes", "0", "--capture-video", "--video-every", "2",
-                     "--out", str(run)]) == 0, capsys.readouterr().err
+    assert (
+        cli.main(["train", *TINY, "--eval-episodes", "0", "--capture-video", "--video-every", "2", "--out", str(run)])
+        == 0
+    ), capsys.readouterr().err
     with open(run / "episodes.csv", newline="") as f:
         episodes = sum(1 for r in csv.DictReader(f) if r["agent"] == "0")
     assert episodes >= 2
     assert sorted(p.name for p in (run / "videos").iterdir()) == sorted(
-        f"agent0-ep{k}.mp4" for k in range(2, episodes + 1, 2))
+        f"agent0-ep{k}.mp4" for k in range(2, episodes + 1, 2)
+    )

@@ -39,20 +39,36 @@ TIMEOUTS = ["--stall-timeout", "8", "--compile-timeout", "30"]
 
 
 def beat(run_dir, pid=4242, seq=1, phase="training", **more):
-    (run_dir / heartbeat.FILE).write_text(json.dumps({"pid": pid, "host": "h", "seq": seq, "phase": phase,
-                                                      "what": None, "env_steps": 100, **more}))
+    (run_dir / heartbeat.FILE).write_text(
+        json.dumps({"pid": pid, "host": "h", "seq": seq, "phase": phase, "what": None, "env_steps": 100, **more})
+    )
 
 
 # ---- the decision, without processes --------------------------------------------------------------
 
 
-@pytest.mark.parametrize("phase, silent, expected", [
-    ("training", 9.0, None), ("training", 11.0, 10.0), ("evaluating", 11.0, 10.0), ("checkpointing", 11.0, 10.0),
-    ("compiling", 11.0, None), ("compiling", 61.0, 60.0), ("starting", 59.0, None), ("starting", 61.0, 60.0),
-])
+@pytest.mark.parametrize(
+    "phase, silent, expected",
+    [
+        ("training", 9.0, None),
+        ("training", 11.0, 10.0),
+        ("evaluating", 11.0, 10.0),
+        ("checkpointing", 11.0, 10.0),
+        ("compiling", 11.0, None),
+        ("compiling", 61.0, 60.0),
+        ("starting", 59.0, None),
+        ("starting", 61.0, 60.0),
+    ],
+)
 def test_a_beat_is_stale_past_its_phases_budget(phase, silent, expected):
-    found = stalled({"pid": 7, "seq": 3, "phase": phase, "env_steps": 500}, seen_at=100.0, now=100.0 + silent,
-                    stall_timeout=10.0, compile_timeout=60.0, shard=1)
+    found = stalled(
+        {"pid": 7, "seq": 3, "phase": phase, "env_steps": 500},
+        seen_at=100.0,
+        now=100.0 + silent,
+        stall_timeout=10.0,
+        compile_timeout=60.0,
+        shard=1,
+    )
     assert (found and found.limit_s) == expected
     if found:
         assert (found.shard, found.pid, found.phase, found.env_steps) == (1, 7, phase, 500)
@@ -135,12 +151,15 @@ def test_a_stopped_process_is_killed_without_waiting_for_stacks(tmp_path):
     assert watchdog.dump_and_kill(p.pid, str(log), "header") == "it had exited"
 
 
-@pytest.mark.parametrize("args, fragment", [
-    (["--stall-timeout", "0"], "--stall-timeout must be > 0 seconds, got 0"),
-    (["--compile-timeout", "-5"], "--compile-timeout must be > 0 seconds, got -5"),
-    (["--stall-timeout", "nan"], "--stall-timeout must be > 0 seconds, got nan"),
-    (["--max-retries", "-1"], "--retries (--max-retries) must be >= 0, got -1"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--stall-timeout", "0"], "--stall-timeout must be > 0 seconds, got 0"),
+        (["--compile-timeout", "-5"], "--compile-timeout must be > 0 seconds, got -5"),
+        (["--stall-timeout", "nan"], "--stall-timeout must be > 0 seconds, got nan"),
+        (["--max-retries", "-1"], "--retries (--max-retries) must be >= 0, got -1"),
+    ],
+)
 def test_bad_watchdog_flags_are_one_line(tmp_path, capsys, args, fragment):
     out = tmp_path / "study"
     code = cli.main(["train", *STUDY, "--shards", "2", *args, "--out", str(out), "--no-pin-cpu"])
@@ -150,8 +169,9 @@ def test_bad_watchdog_flags_are_one_line(tmp_path, capsys, args, fragment):
 
 
 def test_the_watchdog_flags_are_the_launchers(tmp_path, capsys):
-    code = cli.main(["train", *STUDY, "--shard", "0/2", "--stall-timeout", "5", "--out", str(tmp_path / "s"),
-                     "--no-pin-cpu"])
+    code = cli.main(
+        ["train", *STUDY, "--shard", "0/2", "--stall-timeout", "5", "--out", str(tmp_path / "s"), "--no-pin-cpu"]
+    )
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "--stall-timeout" in err and "--shards N" in err, err
 
@@ -163,9 +183,12 @@ def stall_env(where: str, marker, times: int = 1) -> dict:
     """A child environment that plants stall_site's fault in shard 1/2's process (`where`: compile
     or train), `times` times, with stall_site's stand-in gdb first on its PATH."""
     site = str(TESTS / "stall_site")  # its sitecustomize.py, and a stand-in gdb
-    return cli_env(PYTHONPATH=os.pathsep.join([site, cli_env()["PYTHONPATH"]]),
-                   PATH=os.pathsep.join([site, os.environ.get("PATH", "")]),
-                   JAXLANDER_TEST_STALL=f"1/2:{where}:{marker}", JAXLANDER_TEST_STALLS=str(times))
+    return cli_env(
+        PYTHONPATH=os.pathsep.join([site, cli_env()["PYTHONPATH"]]),
+        PATH=os.pathsep.join([site, os.environ.get("PATH", "")]),
+        JAXLANDER_TEST_STALL=f"1/2:{where}:{marker}",
+        JAXLANDER_TEST_STALLS=str(times),
+    )
 
 
 def stall_lines(text: str, i: int = 1) -> list:
@@ -189,8 +212,22 @@ def test_a_stopped_shard_is_killed_and_retried_by_the_local_launcher(reference, 
 @pytest.mark.slow
 def test_a_shard_hung_in_its_compile_is_killed_with_its_stacks_and_retried(reference, tmp_path):
     out, log, marker = tmp_path / "study", tmp_path / "launcher.log", tmp_path / "hung"
-    proc = start_cli("train", *STUDY, "--shards", "2", "--out", out, "--stall-timeout", "8", "--compile-timeout",
-                     "15", "--max-retries", "1", log=log, env=stall_env("compile", marker))
+    proc = start_cli(
+        "train",
+        *STUDY,
+        "--shards",
+        "2",
+        "--out",
+        out,
+        "--stall-timeout",
+        "8",
+        "--compile-timeout",
+        "15",
+        "--max-retries",
+        "1",
+        log=log,
+        env=stall_env("compile", marker),
+    )
     assert proc.wait(timeout=600) == 0, log.read_text()
     (line,) = stall_lines(log.read_text())
     hung = int(marker.read_text())
@@ -208,8 +245,21 @@ def test_a_shard_hung_in_its_compile_is_killed_with_its_stacks_and_retried(refer
 @pytest.mark.slow
 def test_a_shard_stalling_past_the_retries_stops_the_study_and_resume_finishes_it(reference, tmp_path):
     out, marker = tmp_path / "study", tmp_path / "hung"
-    p = run_cli("train", *STUDY, "--shards", "2", "--out", out, "--stall-timeout", "6", "--compile-timeout", "30",
-                "--retries", "1", env=stall_env("train", marker, times=2))
+    p = run_cli(
+        "train",
+        *STUDY,
+        "--shards",
+        "2",
+        "--out",
+        out,
+        "--stall-timeout",
+        "6",
+        "--compile-timeout",
+        "30",
+        "--retries",
+        "1",
+        env=stall_env("train", marker, times=2),
+    )
     assert p.returncode == 1, p.stdout + p.stderr
     assert p.stderr.count("\n") == 1, p.stderr
     assert p.stderr.startswith("jaxlander: error: shard 1 stalled past --retries"), p.stderr

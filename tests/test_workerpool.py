@@ -15,8 +15,10 @@ from jaxlander.envs.vector import env_seeds
 from jaxlander.envs.workerpool import merge_infos, slices
 from jaxlander.errors import TrainingError
 
-pytestmark = [pytest.mark.slow,  # training runs through several env worker processes
-              pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores")]
+pytestmark = [
+    pytest.mark.slow,  # training runs through several env worker processes
+    pytest.mark.skipif(not envworker.supported(), reason="the env worker needs x86-64 and 2 cores"),
+]
 
 
 def test_slices_are_contiguous_and_cover_every_sub_env():
@@ -37,8 +39,9 @@ def test_two_env_workers_train_bitwise_as_one(tmp_path):
     resume from that checkpoint reaches the same run."""
     from jaxlander.runtime import checkpoint
 
-    cfg = pinned_config(buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,), seeds=(0, 1, 2),
-                        total_steps=600)
+    cfg = pinned_config(
+        buffer_size=2000, learning_starts=100, batch_size=32, hidden=(16,), seeds=(0, 1, 2), total_steps=600
+    )
     one = train(cfg, out=tmp_path / "one", execution=Execution(env_workers=1, checkpoint_every=300))
     two = train(cfg, out=tmp_path / "two", execution=Execution(env_workers=2, checkpoint_every=300))
     assert (one.summary["env_workers"], two.summary["env_workers"]) == (1, 2)
@@ -50,6 +53,7 @@ def test_two_env_workers_train_bitwise_as_one(tmp_path):
     from test_resume import assert_same_run, rewind
 
     from jaxlander.api.training import resume
+
     rewind(tmp_path / "two", tmp_path / "copy", 300)  # resumed from its first checkpoint, with 2 workers
     assert resume(tmp_path / "copy").summary["env_workers"] == 2
     assert_same_run(tmp_path / "one", tmp_path / "copy")
@@ -58,11 +62,14 @@ def test_two_env_workers_train_bitwise_as_one(tmp_path):
 def test_a_stuck_env_in_the_second_worker_names_its_agent_and_seed(tmp_path):
     """Agent 1's env (odd env seed) hangs in worker 1: the error names sub-env 1, agent 1, seed 5."""
     assert [s % 2 for s in env_seeds([4, 5], 1)] == [0, 1]
-    cfg = pinned_config(env_id=f"fake_envs:{fake_envs.HANG_ID}", buffer_size=2000, hidden=(16,), seeds=(4, 5),
-                        total_steps=5000)
+    cfg = pinned_config(
+        env_id=f"fake_envs:{fake_envs.HANG_ID}", buffer_size=2000, hidden=(16,), seeds=(4, 5), total_steps=5000
+    )
     with pytest.raises(TrainingError) as err:
         train(cfg, out=tmp_path / "run", execution=Execution(checkpoint_every=100, env_workers=2, env_step_timeout=1.0))
-    assert re.fullmatch(rf"env fake_envs:{re.escape(fake_envs.HANG_ID)} of agent 1 \(seed 5\) at its env step "
-                        rf"{fake_envs.HANG_AT - 1} failed: sub-env 1 \(.*\) did not finish a step within 1 s "
-                        rf"\(--env-step-timeout\); its process was killed; the last checkpoint is kept",
-                        str(err.value)), str(err.value)
+    assert re.fullmatch(
+        rf"env fake_envs:{re.escape(fake_envs.HANG_ID)} of agent 1 \(seed 5\) at its env step "
+        rf"{fake_envs.HANG_AT - 1} failed: sub-env 1 \(.*\) did not finish a step within 1 s "
+        rf"\(--env-step-timeout\); its process was killed; the last checkpoint is kept",
+        str(err.value),
+    ), str(err.value)

@@ -32,13 +32,13 @@ def test_the_zoo_files_are_package_data_an_install_ships():
     pyproject = tomllib.loads((Path(__file__).parent.parent / "pyproject.toml").read_text())
     assert "config/zoo/*.toml" in pyproject["tool"]["setuptools"]["package-data"]["jaxlander"]
     import jaxlander.config
+
     assert zoo_file("CartPole-v1").parent == Path(jaxlander.config.__file__).parent / "zoo"
 
 
 @pytest.mark.parametrize("env_id", sorted(zoo.PUBLISHED))
 def test_zoo_config_resolves_to_its_budget(env_id, capsys):
-    assert cli.main(["train", "--print-config", "--config", f"zoo:{env_id}",
-                     "--seeds", "0-9"]) == 0
+    assert cli.main(["train", "--print-config", "--config", f"zoo:{env_id}", "--seeds", "0-9"]) == 0
     resolved = tomllib.loads(capsys.readouterr().out)
     assert resolved["env_id"] == env_id
     assert resolved["total_steps"] == zoo.PUBLISHED[env_id][2]

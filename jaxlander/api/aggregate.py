@@ -74,8 +74,9 @@ def seed_values(series: list, x: np.ndarray, axis: str, window: int = 100) -> np
     return out
 
 
-def aggregate_curves(run_dirs, stat: str = "iqm", axis: str = "steps", points: int = 50, window: int = 100,
-                     reps: int = 2000) -> list:
+def aggregate_curves(
+    run_dirs, stat: str = "iqm", axis: str = "steps", points: int = 50, window: int = 100, reps: int = 2000
+) -> list:
     """An Aggregate per configuration of `run_dirs` (see the module docstring), on one grid of
     `points` x values from the longest seed's end down, the band by `reps` bootstrap draws."""
     if stat not in STATS:
@@ -96,6 +97,7 @@ def aggregate_curves(run_dirs, stat: str = "iqm", axis: str = "steps", points: i
     x = np.linspace(0, end, points + 1)[1:]
     if axis == "episodes":
         x = np.unique(np.maximum(np.round(x), 1)).astype(int)
+
     # Each point's statistic over seeds, every point at once (rliable calls it once per bootstrap
     # draw): the IQM is rliable's aggregate_iqm (scipy's 25%-trimmed mean) per point; rliable's
     # aggregate_median is the median over tasks of the mean over runs, so over seeds (one task
@@ -112,15 +114,17 @@ def aggregate_curves(run_dirs, stat: str = "iqm", axis: str = "steps", points: i
             scores = values[:, every][:, None, :]  # (seeds, 1 task, points): rliable's learning-curve shape
             with warnings.catch_warnings():  # arch's FutureWarning about rliable's random_state
                 warnings.simplefilter("ignore", FutureWarning)
-                point, band = rly.get_interval_estimates({label: scores}, aggregate, reps=reps,
-                                                         random_state=np.random.RandomState(0))  # the same band
+                point, band = rly.get_interval_estimates(
+                    {label: scores}, aggregate, reps=reps, random_state=np.random.RandomState(0)
+                )  # the same band
             value[every], (low[every], high[every]) = point[label], band[label]
         out.append(Aggregate(label, len(series), x, value, low, high, threshold))
     return out
 
 
-def plot_aggregate(run_dirs, out: Path, stat: str = "iqm", axis: str = "steps", points: int = 50,
-                   window: int = 100, reps: int = 2000) -> Path:
+def plot_aggregate(
+    run_dirs, out: Path, stat: str = "iqm", axis: str = "steps", points: int = 50, window: int = 100, reps: int = 2000
+) -> Path:
     """Draw `aggregate_curves(...)` to `out` (PNG) and write its values to `out` with .csv; returns `out`."""
     curves = aggregate_curves(run_dirs, stat, axis, points, window, reps)
     import matplotlib
@@ -136,8 +140,11 @@ def plot_aggregate(run_dirs, out: Path, stat: str = "iqm", axis: str = "steps", 
         ax.fill_between(c.x, c.low, c.high, color=color, alpha=0.2, lw=0)
     for line in sorted({c.threshold for c in curves if c.threshold is not None}):
         ax.axhline(line, ls="--", lw=1, color="gray", label=f"solved ({line:g})")
-    ax.set(title=f"{window}-episode mean return: {name} over seeds, 95% stratified-bootstrap band",
-           xlabel="env steps (per agent)" if axis == "steps" else "episode", ylabel=f"{window}-episode mean return")
+    ax.set(
+        title=f"{window}-episode mean return: {name} over seeds, 95% stratified-bootstrap band",
+        xlabel="env steps (per agent)" if axis == "steps" else "episode",
+        ylabel=f"{window}-episode mean return",
+    )
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)
     out = Path(out)

@@ -43,9 +43,19 @@ def export(run_dir, out, agent: int = 0, params: str | None = None, command: str
     np.savez(out / PARAMS_FILE, **arrays)
     (out / "config.json").write_text(json.dumps(policy.config.to_dict(), indent=2) + "\n")
     spec = policy.spec
-    meta = {"format": FORMAT, "agent": policy.index, "params": policy.params_source, "run": str(run_dir),
-            "env": {"env_id": spec.env_id, "obs_dim": spec.obs_dim, "num_actions": spec.num_actions,
-                    "action_start": spec.action_start}, "layers": sorted({k.split("/")[0] for k in arrays})}
+    meta = {
+        "format": FORMAT,
+        "agent": policy.index,
+        "params": policy.params_source,
+        "run": str(run_dir),
+        "env": {
+            "env_id": spec.env_id,
+            "obs_dim": spec.obs_dim,
+            "num_actions": spec.num_actions,
+            "action_start": spec.action_start,
+        },
+        "layers": sorted({k.split("/")[0] for k in arrays}),
+    }
     (out / POLICY_FILE).write_text(json.dumps(meta, indent=2) + "\n")
     (out / "README.md").write_text(model_card(policy, Path(run_dir), arrays, command))
     return out
@@ -59,40 +69,46 @@ def model_card(policy: Policy, run_dir: Path, arrays: dict, command: str | None)
     if summary.is_file():
         agents = json.loads(summary.read_text()).get("agents", [])
         row = next((a for a in agents if a.get("agent") == policy.index), None)
-    fmt = (lambda v: "none" if v is None else (f"{v:.1f}" if isinstance(v, float) else f"{v:,}"))
-    table = ["| env steps | episodes | solved at episode | eval mean ± std | best eval (env step) |",
-             "| ---: | ---: | ---: | ---: | ---: |"]
+    fmt = lambda v: "none" if v is None else (f"{v:.1f}" if isinstance(v, float) else f"{v:,}")
+    table = [
+        "| env steps | episodes | solved at episode | eval mean ± std | best eval (env step) |",
+        "| ---: | ---: | ---: | ---: | ---: |",
+    ]
     if row is not None:
-        table.append(f"| {row['env_steps']:,} | {row['episodes']} | {'not solved' if row['solved_episode'] is None else row['solved_episode']} | "
-                     f"{fmt(row['eval_mean'])} ± {fmt(row['eval_std'])} | {fmt(row.get('best_eval_mean'))} "
-                     f"({fmt(row.get('best_eval_env_steps'))}) |")
+        table.append(
+            f"| {row['env_steps']:,} | {row['episodes']} | {'not solved' if row['solved_episode'] is None else row['solved_episode']} | "
+            f"{fmt(row['eval_mean'])} ± {fmt(row['eval_std'])} | {fmt(row.get('best_eval_mean'))} "
+            f"({fmt(row.get('best_eval_env_steps'))}) |"
+        )
     size = sum(a.nbytes for a in arrays.values())
     made = command or f"jaxlander export {shlex.quote(str(run_dir))} OUT"
-    return "\n".join([
-        f"# {c.algo} agent for {spec.env_id}",
-        "",
-        f"Trained with jaxlander ({describe(c) or c.algo}, seed {c.seeds[0]}, preset "
-        f"{c.preset}): a {' → '.join(str(n) for n in (spec.obs_dim, *c.hidden, spec.num_actions))} ReLU MLP "
-        f"Q-network{' with a dueling head' if c.dueling else ''}, greedy actions argmax_a Q(obs, a)"
-        f"{f' + {spec.action_start}' if spec.action_start else ''}.",
-        "",
-        f"- env: `{spec.env_id}`" + (f" with kwargs `{c.env_kwargs}`" if c.env_kwargs != "{}" else ""),
-        f"- params: `{PARAMS_FILE}` ({size / 1024:.0f} KB float32, {policy.params_source} params of agent "
-        f"{policy.index}), layers {', '.join(sorted({k.split('/')[0] for k in arrays}))}",
-        "- config: `config.json` (the agent's own)",
-        "",
-        "## Evaluation (from the run's summary.json)",
-        "",
-        *table,
-        "",
-        "## How it was made",
-        "",
-        "```bash",
-        "jaxlander train --config config.json   # this agent's training run (its seed, its variant)",
-        made,
-        "```",
-        "",
-        "Load it with `jaxlander.load_policy(DIR)`, or with numpy alone (see jaxlander's README, "
-        "\"Handing on a trained agent\").",
-        "",
-    ])
+    return "\n".join(
+        [
+            f"# {c.algo} agent for {spec.env_id}",
+            "",
+            f"Trained with jaxlander ({describe(c) or c.algo}, seed {c.seeds[0]}, preset "
+            f"{c.preset}): a {' → '.join(str(n) for n in (spec.obs_dim, *c.hidden, spec.num_actions))} ReLU MLP "
+            f"Q-network{' with a dueling head' if c.dueling else ''}, greedy actions argmax_a Q(obs, a)"
+            f"{f' + {spec.action_start}' if spec.action_start else ''}.",
+            "",
+            f"- env: `{spec.env_id}`" + (f" with kwargs `{c.env_kwargs}`" if c.env_kwargs != "{}" else ""),
+            f"- params: `{PARAMS_FILE}` ({size / 1024:.0f} KB float32, {policy.params_source} params of agent "
+            f"{policy.index}), layers {', '.join(sorted({k.split('/')[0] for k in arrays}))}",
+            "- config: `config.json` (the agent's own)",
+            "",
+            "## Evaluation (from the run's summary.json)",
+            "",
+            *table,
+            "",
+            "## How it was made",
+            "",
+            "```bash",
+            "jaxlander train --config config.json   # this agent's training run (its seed, its variant)",
+            made,
+            "```",
+            "",
+            "Load it with `jaxlander.load_policy(DIR)`, or with numpy alone (see jaxlander's README, "
+            '"Handing on a trained agent").',
+            "",
+        ]
+    )

@@ -69,7 +69,7 @@ def agent_labels(run_dir: Path) -> dict:
     with open(Path(run_dir) / "episodes.csv", newline="") as f:
         reader = csv.reader(f)
         header = next(reader, [])
-        varied = header[2:header.index("episode")] if "episode" in header else []
+        varied = header[2 : header.index("episode")] if "episode" in header else []
         for row in reader:
             key = (int(row[0]), int(row[1]))
             if key not in labels:
@@ -205,20 +205,26 @@ def _draw_returns_per_config(plt, curves: StudyCurves, colors: dict, cap: int, t
     labels = curves.labels
     cols = min(len(labels), 3)
     rows = -(-len(labels) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 3.8 * rows), squeeze=False, sharey=True,
-                             constrained_layout=True)
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(5.2 * cols, 3.8 * rows), squeeze=False, sharey=True, constrained_layout=True
+    )
     for ax, lab in zip(axes.flat, labels):
         for c in curves.seed_curves[lab]:
             ax.plot(np.arange(1, len(c) + 1), c, lw=0.8, alpha=0.3, color=colors[lab])
         median = curves.medians[lab]
-        ax.plot(np.arange(1, len(median) + 1), median, lw=2.4, color=colors[lab],
-                label=f"median of {len(curves.seed_curves[lab])} seeds (a stopped seed keeps its last value)")
+        ax.plot(
+            np.arange(1, len(median) + 1),
+            median,
+            lw=2.4,
+            color=colors[lab],
+            label=f"median of {len(curves.seed_curves[lab])} seeds (a stopped seed keeps its last value)",
+        )
         ax.plot([], [], lw=0.8, alpha=0.5, color=colors[lab], label="each seed")
         ax.axhline(threshold, ls="--", lw=1, color="gray", label=f"solved ({threshold:g})")
         ax.set(title=lab, xlabel="episode", ylabel="100-episode mean return", ylim=(-400, 300))
         ax.grid(alpha=0.3)
         ax.legend(loc="lower right", fontsize=8)
-    for ax in list(axes.flat)[len(labels):]:
+    for ax in list(axes.flat)[len(labels) :]:
         ax.axis("off")
     return fig
 
@@ -232,8 +238,12 @@ def _draw_median_overlay(plt, curves: StudyCurves, colors: dict, cap: int, thres
     if curves.last_solve is not None:  # past the last solve every median is flat (stopped seeds keep their value)
         ax.set_xlim(0, curves.last_solve * 1.05)
     ax.axhline(threshold, ls="--", lw=1, color="gray", label=f"solved ({threshold:g})")
-    ax.set(title="100-episode mean return, median over seeds", xlabel="episode", ylabel="100-episode mean return",
-           ylim=(-400, 300))
+    ax.set(
+        title="100-episode mean return, median over seeds",
+        xlabel="episode",
+        ylabel="100-episode mean return",
+        ylim=(-400, 300),
+    )
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right")
     return fig
@@ -248,14 +258,15 @@ def _draw_episodes_to_solve(plt, curves: StudyCurves, colors: dict, cap: int, th
         jitter = rng.uniform(-0.15, 0.15, len(got) + missing)
         ax.scatter(i + jitter[: len(got)], got, color=colors[lab], s=36, zorder=3)
         if missing:
-            ax.scatter(i + jitter[len(got):], np.full(missing, cap), marker="x", color=colors[lab], s=44, zorder=3)
+            ax.scatter(i + jitter[len(got) :], np.full(missing, cap), marker="x", color=colors[lab], s=44, zorder=3)
         if len(got):
             ax.hlines(np.median(got), i - 0.3, i + 0.3, color="black", lw=1.5, zorder=2)
     ax.scatter([], [], marker="x", color="gray", label=f"not solved in {cap:,} episodes")
     ax.hlines([], 0, 0, color="black", lw=1.5, label="median of solved seeds")
     ax.set_xticks(range(len(curves.labels)), curves.labels)
-    ax.set(ylabel="episodes to solve (mean-100 ≥ 200)", title="Episodes to solve, one point per seed",
-           ylim=(0, cap * 1.15))
+    ax.set(
+        ylabel="episodes to solve (mean-100 ≥ 200)", title="Episodes to solve, one point per seed", ylim=(0, cap * 1.15)
+    )
     ax.grid(alpha=0.3, axis="y")
     ax.legend(loc="upper right", fontsize=8)
     return fig

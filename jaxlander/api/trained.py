@@ -49,8 +49,9 @@ class Policy:
     def _batch(self, obs):
         obs = np.asarray(obs, dtype=np.float32)
         if obs.shape[-1:] != (self.spec.obs_dim,) or obs.ndim not in (1, 2):
-            raise PolicyError(f"expected observations of shape ({self.spec.obs_dim},) or (B, {self.spec.obs_dim}), "
-                              f"got {obs.shape}")
+            raise PolicyError(
+                f"expected observations of shape ({self.spec.obs_dim},) or (B, {self.spec.obs_dim}), got {obs.shape}"
+            )
         return jnp.asarray(obs.reshape(-1, self.spec.obs_dim)), obs.ndim == 1
 
     def __call__(self, obs):
@@ -71,8 +72,14 @@ def load_policies(run_dir, params: str | None = None) -> list:
         raise PolicyError(f"params must be one of {', '.join(PARAMS)}, got {params!r}")
     if shards.is_study(run_dir):  # a sharded study: every shard's agents, under their study indices
         study = shards.open_study(run_dir)
-        return sorted((_with_index(p, study.agents[i][p.index]) for i in range(study.n)
-                       for p in load_policies(study.shard_dir(i), params)), key=lambda p: p.index)
+        return sorted(
+            (
+                _with_index(p, study.agents[i][p.index])
+                for i in range(study.n)
+                for p in load_policies(study.shard_dir(i), params)
+            ),
+            key=lambda p: p.index,
+        )
     loaded = checkpoint.load_latest(Path(run_dir))
     agent, final = loaded.population.agent, loaded.state.params
     best = best_params(loaded.host_arrays, final)
@@ -83,8 +90,11 @@ def load_policies(run_dir, params: str | None = None) -> list:
             m = m.replace(**tuned[str(i)], max_live=0)
         has_best = best is not None and loaded.host["records"][i]["best_eval_mean"] is not None
         if params == "best" and not has_best:
-            why = "the run did not evaluate during training (--eval-every)" if best is None else \
-                "it stopped before its first evaluation"
+            why = (
+                "the run did not evaluate during training (--eval-every)"
+                if best is None
+                else "it stopped before its first evaluation"
+            )
             raise PolicyError(f"agent {i} of {run_dir} has no best params ({why}); use params='final'")
         source = "best" if has_best and params != "final" else "final"
         stacked = best if source == "best" else final
@@ -121,8 +131,7 @@ def load_export(path) -> Policy:
         raise PolicyError(f"{path / POLICY_FILE} has format {meta.get('format')}; this jaxlander reads {FORMAT}")
     config = Config.from_dict(json.loads((path / "config.json").read_text()))
     env = meta["env"]
-    spec = EnvSpec(env["env_id"], env["obs_dim"], env["num_actions"], env["action_start"],
-                   recipe=EnvRecipe.of(config))
+    spec = EnvSpec(env["env_id"], env["obs_dim"], env["num_actions"], env["action_start"], recipe=EnvRecipe.of(config))
     agent = make_agent(config, spec.obs_dim, spec.num_actions)
     template = agent.param_tree(agent.init(jax.random.PRNGKey(0)).params)
     with np.load(path / PARAMS_FILE) as data:

@@ -32,8 +32,19 @@ from jaxlander.system.placement import claimed, default_pin_cpu, pinned_to, plan
 EXECUTION_FILE = "execution.json"
 
 
-def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), track=None, compile_cache=None,
-          execution: Execution | None = None, env_fn=None, exist_ok: bool = False, trials=None) -> TrainResult:
+def train(
+    config: Config,
+    out=None,
+    progress=None,
+    pin_cpu=None,
+    callbacks=(),
+    track=None,
+    compile_cache=None,
+    execution: Execution | None = None,
+    env_fn=None,
+    exist_ok: bool = False,
+    trials=None,
+) -> TrainResult:
     """Train one agent per seed in `config.seeds` (and per variant in `config.variants`) together,
     as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
 
@@ -59,10 +70,21 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
     if env_fn is not None:
         config = config.replace(env_fn=register_fn(env_fn))
     if exist_ok and out is not None and holds_files(out):
-        return _reuse(config, Path(out), dict(progress=progress, pin_cpu=pin_cpu, callbacks=callbacks, track=track,
-                                              compile_cache=compile_cache, execution=execution))
-    config, execution = check_run(config, _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track,
-                                                     compile_cache=compile_cache))
+        return _reuse(
+            config,
+            Path(out),
+            dict(
+                progress=progress,
+                pin_cpu=pin_cpu,
+                callbacks=callbacks,
+                track=track,
+                compile_cache=compile_cache,
+                execution=execution,
+            ),
+        )
+    config, execution = check_run(
+        config, _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track, compile_cache=compile_cache)
+    )
     track = tracking.checked(execution.track)
     apply_compile_cache(execution.compile_cache)
     pin_cpu = pin_choice(execution, config)
@@ -81,14 +103,23 @@ def train(config: Config, out=None, progress=None, pin_cpu=None, callbacks=(), t
                 write_execution(run_dir, execution)
                 track.save(run_dir)
             with beating(run_dir) as beat:
-                run = _Run(config, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track, beat,
-                           trials)
+                run = _Run(config, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track, beat, trials)
                 run.start()
                 return run.execute(execution.progress)
 
 
-def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track=None, compile_cache=None,
-           execution: Execution | None = None, env_fn=None, trials=None) -> TrainResult:
+def resume(
+    run_dir,
+    progress=None,
+    pin_cpu=None,
+    check=None,
+    callbacks=(),
+    track=None,
+    compile_cache=None,
+    execution: Execution | None = None,
+    env_fn=None,
+    trials=None,
+) -> TrainResult:
     """Continue the run in `run_dir` from its newest good checkpoint, exactly as if never stopped,
     executed as `execution` says (any choices: they never change a result). Its run-layout fields
     left at None are the run's own (execution.json); the other arguments are train's; a resume
@@ -103,13 +134,17 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
     run_dir = Path(run_dir)
     if not (run_dir / "config.json").exists():
         raise checkpoint.CheckpointError(f"{run_dir} is not a jaxlander run directory (no config.json)")
-    saved, execution = check_run(Config.from_dict(json.loads((run_dir / "config.json").read_text())),
-                                 _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track,
-                                            compile_cache=compile_cache), saved_execution(run_dir))
+    saved, execution = check_run(
+        Config.from_dict(json.loads((run_dir / "config.json").read_text())),
+        _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track, compile_cache=compile_cache),
+        saved_execution(run_dir),
+    )
     if env_fn is not None:
         if fn_name(env_fn) != saved.env_fn:
-            raise ConfigError(f"env_fn {fn_name(env_fn)} differs from the run's {saved.env_fn}; resuming with "
-                              f"another env is not allowed")
+            raise ConfigError(
+                f"env_fn {fn_name(env_fn)} differs from the run's {saved.env_fn}; resuming with "
+                f"another env is not allowed"
+            )
         register_fn(env_fn)
     apply_compile_cache(execution.compile_cache)
     pin_cpu = pin_choice(execution, saved)
@@ -119,8 +154,9 @@ def resume(run_dir, progress=None, pin_cpu=None, check=None, callbacks=(), track
         if (run_dir / "summary.json").exists():
             raise AlreadyFinished(f"{run_dir} has already finished (summary.json is written); nothing to resume")
         if (run_dir / "checkpoint").is_dir():
-            raise checkpoint.CheckpointError(f"{run_dir} was written by jaxlander 0.1 (checkpoint/ without host "
-                                             f"state); it cannot be resumed")
+            raise checkpoint.CheckpointError(
+                f"{run_dir} was written by jaxlander 0.1 (checkpoint/ without host state); it cannot be resumed"
+            )
         if check is not None:
             check(saved)
         with beating(run_dir) as beat:  # a watchdog sees it from here on: loading, replaying, training
@@ -135,8 +171,9 @@ def _continue(run_dir: Path, saved: Config, execution: Execution, pin_cpu, where
     if checkpoint.checkpoints(run_dir, clean=True):
         loaded = checkpoint.load_latest(run_dir, warn=warn, progress=beat.beat)
         if checkpoint.config_hash(saved) != checkpoint.config_hash(loaded.config):
-            raise checkpoint.CheckpointError(f"{loaded.path} was written with another config than "
-                                             f"{run_dir}/config.json")
+            raise checkpoint.CheckpointError(
+                f"{loaded.path} was written with another config than {run_dir}/config.json"
+            )
     track = tracking.checked(execution.track, run_dir)  # None: the run's own trackers
     spec = loaded.spec if loaded is not None else spec
     write_execution(run_dir, execution)  # the layout it continues with, for the next resume
@@ -161,13 +198,17 @@ def beating(run_dir):
 def _reuse(config: Config, run_dir: Path, options: dict) -> TrainResult:
     """train(..., exist_ok=True) where `run_dir` holds files: the run there, if it is of `config`."""
     if not (run_dir / "config.json").is_file():
-        raise ConfigError(f"out={str(run_dir)!r} holds files but no jaxlander run (no config.json); nothing there "
-                          f"is touched: choose another directory")
+        raise ConfigError(
+            f"out={str(run_dir)!r} holds files but no jaxlander run (no config.json); nothing there "
+            f"is touched: choose another directory"
+        )
     saved = Config.from_dict(json.loads((run_dir / "config.json").read_text()))
     differ = differing_fields(validate_config(config), saved)
     if differ:
-        raise ConfigError(f"out={str(run_dir)!r} holds a run of another config ({', '.join(differ)} differ); it is "
-                          f"left as it is: choose another directory, or delete it to train afresh")
+        raise ConfigError(
+            f"out={str(run_dir)!r} holds a run of another config ({', '.join(differ)} differ); it is "
+            f"left as it is: choose another directory, or delete it to train afresh"
+        )
     if not (run_dir / "summary.json").is_file():
         return resume(run_dir, **options)
     loaded = checkpoint.load_latest(run_dir)
@@ -177,8 +218,15 @@ def _reuse(config: Config, run_dir: Path, options: dict) -> TrainResult:
         rec.load_json(d)
         records.append(rec)
     summary = json.loads((run_dir / "summary.json").read_text())
-    return TrainResult(config=saved, spec=loaded.spec, population=loaded.population, state=loaded.state,
-                       agents=records, summary=summary, run_dir=run_dir)
+    return TrainResult(
+        config=saved,
+        spec=loaded.spec,
+        population=loaded.population,
+        state=loaded.state,
+        agents=records,
+        summary=summary,
+        run_dir=run_dir,
+    )
 
 
 LUNAR_LANDER = "LunarLander"
@@ -192,18 +240,28 @@ def env_defaults(config: Config, spec: EnvSpec) -> tuple:
     if config.solved_threshold is not None:
         return config, None
     if spec.reward_threshold is None:
-        return config, (f"env {config.env_id} has no reward_threshold, so no agent counts as solved; give "
-                        f"--solved-threshold to stop on one")
+        return config, (
+            f"env {config.env_id} has no reward_threshold, so no agent counts as solved; give "
+            f"--solved-threshold to stop on one"
+        )
     config = config.replace(solved_threshold=spec.reward_threshold)
     note = None
     if LUNAR_LANDER not in config.env_id and config.stop_when_solved:
-        when = (f"; it evaluates every {config.eval_every:,} env steps from {config.eval_starts:,} on "
-                f"(--eval-every, --eval-starts)" if config.eval_every else "")
-        never = (f", which --total-steps {config.total_steps:,} never reaches, so no agent can solve"
-                 if config.solved_by == "eval" and config.eval_every and config.eval_starts >= config.total_steps
-                 else "")
-        note = (f"the {config.preset} preset is tuned for LunarLander-v3; on {config.env_id} an agent is solved "
-                f"at the env's reward_threshold {config.solved_threshold:g} (--solved-threshold){when}{never}")
+        when = (
+            f"; it evaluates every {config.eval_every:,} env steps from {config.eval_starts:,} on "
+            f"(--eval-every, --eval-starts)"
+            if config.eval_every
+            else ""
+        )
+        never = (
+            f", which --total-steps {config.total_steps:,} never reaches, so no agent can solve"
+            if config.solved_by == "eval" and config.eval_every and config.eval_starts >= config.total_steps
+            else ""
+        )
+        note = (
+            f"the {config.preset} preset is tuned for LunarLander-v3; on {config.env_id} an agent is solved "
+            f"at the env's reward_threshold {config.solved_threshold:g} (--solved-threshold){when}{never}"
+        )
     return config, note
 
 

@@ -77,8 +77,9 @@ def make_pruner(name: str, config: Config):
     if name == "halving":
         return pr.SuccessiveHalvingPruner(min_resource=first_evaluation(config), reduction_factor=HALVING_FACTOR)
     if name == "hyperband":  # both resources given: "auto" would depend on when it first prunes
-        return pr.HyperbandPruner(min_resource=first_evaluation(config), max_resource=config.total_steps,
-                                  reduction_factor=HALVING_FACTOR)
+        return pr.HyperbandPruner(
+            min_resource=first_evaluation(config), max_resource=config.total_steps, reduction_factor=HALVING_FACTOR
+        )
     # rl-zoo's choice: no pruning before 5 trials have completed, nor in a trial's first third
     return pr.MedianPruner(n_startup_trials=5, n_warmup_steps=config.total_steps // 3)
 
@@ -99,8 +100,9 @@ def open_study(storage: str, pruner=None):
     """The tune's study in `storage` (created if absent); a storage that cannot be opened is one line."""
     optuna = _optuna()
     try:
-        return optuna.create_study(storage=storage, study_name=STUDY_NAME, direction="maximize", pruner=pruner,
-                                   load_if_exists=True)
+        return optuna.create_study(
+            storage=storage, study_name=STUDY_NAME, direction="maximize", pruner=pruner, load_if_exists=True
+        )
     except Exception as exc:  # SQLAlchemy's errors, a bad URL's ValueError, ...
         raise ConfigError(f"--storage {storage} cannot be opened: {' '.join(str(exc).split())[:300]}") from None
 
@@ -108,8 +110,20 @@ def open_study(storage: str, pruner=None):
 class Trials:
     """The runtime's trials hook: agent g of the run is trial `offset + g`."""
 
-    def __init__(self, tune_dir: Path, params: tuple, storage: str, seed: int, sampler: str, pruner: str,
-                 config: Config, startup_trials: int, offset: int = 0, fixed: dict | None = None, run: str = ""):
+    def __init__(
+        self,
+        tune_dir: Path,
+        params: tuple,
+        storage: str,
+        seed: int,
+        sampler: str,
+        pruner: str,
+        config: Config,
+        startup_trials: int,
+        offset: int = 0,
+        fixed: dict | None = None,
+        run: str = "",
+    ):
         self.tune_dir, self.space, self.storage_url, self.seed = Path(tune_dir), params, storage, seed
         self.sampler_name, self.pruner_name, self.config = sampler, pruner, config
         self.startup_trials, self.offset, self.fixed, self.run = startup_trials, offset, fixed or {}, run
@@ -150,8 +164,10 @@ class Trials:
         elif number == len(trials):
             params = self.ask(study, number)
         else:
-            raise TrainingError(f"the study in {self.storage_url} has {len(trials)} trials; trial {number} cannot "
-                                f"be asked before the ones between")
+            raise TrainingError(
+                f"the study in {self.storage_url} has {len(trials)} trials; trial {number} cannot "
+                f"be asked before the ones between"
+            )
         try:
             config = validate(member.replace(**config_values(self.space, params)))
         except ConfigError as exc:
@@ -175,8 +191,9 @@ class Trials:
         study.sampler = make_sampler(self.sampler_name, self.seed, number, self.startup_trials, self.fixed)
         trial = study.ask(self.distributions)
         if trial.number != number:
-            raise TrainingError(f"another writer added trials to {self.storage_url}: expected trial {number}, got "
-                                f"{trial.number}")
+            raise TrainingError(
+                f"another writer added trials to {self.storage_url}: expected trial {number}, got {trial.number}"
+            )
         return dict(trial.params)
 
     def _member(self, member: Config, number: int, params: dict) -> Config:
@@ -252,9 +269,14 @@ class Trials:
 
     def _attrs(self, trial_id: int, rec: AgentRecord, wall: float) -> None:
         storage = self.study._storage
-        attrs = (("agent", rec.index), ("seed", rec.seed), ("env_steps", int(rec.env_steps)),
-                 ("wall_s", round(wall - rec.started_wall_s, 3)), ("diverged", rec.diverged_at is not None),
-                 ("best_eval_env_steps", rec.best_eval_env_steps))
+        attrs = (
+            ("agent", rec.index),
+            ("seed", rec.seed),
+            ("env_steps", int(rec.env_steps)),
+            ("wall_s", round(wall - rec.started_wall_s, 3)),
+            ("diverged", rec.diverged_at is not None),
+            ("best_eval_env_steps", rec.best_eval_env_steps),
+        )
         for k, v in attrs + ((("run", self.run),) if self.run else ()):
             storage.set_trial_user_attr(trial_id, k, v)
 

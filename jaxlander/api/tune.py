@@ -48,9 +48,20 @@ def _storage_url(out: Path, storage: str | None) -> str:
     return storage if storage else f"sqlite:///{out.resolve() / 'optuna.db'}"
 
 
-def tune(base: Config, space, trials: int, max_live: int | None = None, out=None, storage: str | None = None,
-         sampler: str = "tpe", pruner: str = "median", startup_trials: int = 10, execution: Execution | None = None,
-         progress: bool | None = None, group_trials: int | None = None):
+def tune(
+    base: Config,
+    space,
+    trials: int,
+    max_live: int | None = None,
+    out=None,
+    storage: str | None = None,
+    sampler: str = "tpe",
+    pruner: str = "median",
+    startup_trials: int = 10,
+    execution: Execution | None = None,
+    progress: bool | None = None,
+    group_trials: int | None = None,
+):
     """Tune `base`'s hyperparameters over `space` ({field: {type, low, high, log, step, choices}},
     a space file's tables, or the path of one): `trials` Optuna trials, `max_live` of them
     (default min(trials, 8)) training at once as one vmapped population, in the tune directory
@@ -71,19 +82,35 @@ def tune(base: Config, space, trials: int, max_live: int | None = None, out=None
         raise ConfigError(f"--max-live must be >= 1, got {k}")
     shaped = any(p.shape for p in params)
     if group_trials is not None and (not shaped or group_trials < 1):
-        raise ConfigError(f"--group-trials {group_trials}: " + ("give a count >= 1" if shaped else
-                          "the space searches no shape field (hidden, batch_size, ...), so there are no groups"))
+        raise ConfigError(
+            f"--group-trials {group_trials}: "
+            + (
+                "give a count >= 1"
+                if shaped
+                else "the space searches no shape field (hidden, batch_size, ...), so there are no groups"
+            )
+        )
     s0 = base.seeds[0]
     url = _storage_url(out, storage)
     if storage:  # one the user gave: open it now, so a bad one is one line before anything runs
         found = open_study(url)
         if found.get_trials(deepcopy=False):
-            raise ConfigError(f"--storage {storage} already holds study {STUDY_NAME!r} with trials; continue it "
-                              f"with --resume {out}, or give another storage")
-    meta = {"space": space_dict(params), "trials": trials, "max_live": k, "storage": url,
-            "storage_given": bool(storage), "sampler": sampler, "pruner": pruner, "startup_trials": startup_trials,
-            "seed": s0,
-            "optuna": optuna.__version__}
+            raise ConfigError(
+                f"--storage {storage} already holds study {STUDY_NAME!r} with trials; continue it "
+                f"with --resume {out}, or give another storage"
+            )
+    meta = {
+        "space": space_dict(params),
+        "trials": trials,
+        "max_live": k,
+        "storage": url,
+        "storage_given": bool(storage),
+        "sampler": sampler,
+        "pruner": pruner,
+        "startup_trials": startup_trials,
+        "seed": s0,
+        "optuna": optuna.__version__,
+    }
     if shaped:
         meta.update(group_trials=group_trials or k, base=base.to_dict())
         return _run_groups(out, meta, params, base, _with_progress(execution, progress), resuming=False)
@@ -120,8 +147,9 @@ class _TrialsWithMeta(Trials):
     """Trials that write tune.json on opening (inside the locked, prepared tune directory)."""
 
     def __init__(self, out: Path, meta: dict, params: tuple, config: Config):
-        super().__init__(out, params, meta["storage"], meta["seed"], meta["sampler"], meta["pruner"], config,
-                         meta["startup_trials"])
+        super().__init__(
+            out, params, meta["storage"], meta["seed"], meta["sampler"], meta["pruner"], config, meta["startup_trials"]
+        )
         self.meta = meta
 
     def open(self):
@@ -157,8 +185,10 @@ def _run_groups(out: Path, meta: dict, params: tuple, base: Config, execution: E
     skipped, the one a kill stopped resumed from its checkpoint, the rest started."""
     if not resuming:
         if rundir.holds_files(out):
-            raise ConfigError(f"out={str(out)!r} already holds files; choose another directory, or continue the tune "
-                              f"there with resume_tune")
+            raise ConfigError(
+                f"out={str(out)!r} already holds files; choose another directory, or continue the tune "
+                f"there with resume_tune"
+            )
         out.mkdir(parents=True, exist_ok=True)
     with rundir.run_lock(out):  # one writer per tune directory, as per run directory
         if not (out / TUNE_FILE).exists():
@@ -168,8 +198,19 @@ def _run_groups(out: Path, meta: dict, params: tuple, base: Config, execution: E
             gdir = out / group.name
             if (gdir / "summary.json").is_file():
                 continue  # a finished group: its trials are told
-            hook = Trials(out, params, meta["storage"], meta["seed"], meta["sampler"], meta["pruner"], group.config,
-                          meta["startup_trials"], offset=group.offset, fixed=group.shape, run=group.name)
+            hook = Trials(
+                out,
+                params,
+                meta["storage"],
+                meta["seed"],
+                meta["sampler"],
+                meta["pruner"],
+                group.config,
+                meta["startup_trials"],
+                offset=group.offset,
+                fixed=group.shape,
+                run=group.name,
+            )
             if (gdir / "config.json").is_file():
                 with contextlib.suppress(AlreadyFinished):
                     resume(gdir, execution=execution, trials=hook)
@@ -201,8 +242,13 @@ def _groups(study, meta: dict, params: tuple, base: Config, ask: bool):
         shape = {name: first.params[name] for name in shape_names}
         size = min(m, n - offset)
         try:
-            config = validate(base.replace(**config_values(params, shape), seeds=tuple(range(s0 + offset,
-                                           s0 + offset + size)), max_live=min(k, size)))
+            config = validate(
+                base.replace(
+                    **config_values(params, shape),
+                    seeds=tuple(range(s0 + offset, s0 + offset + size)),
+                    max_live=min(k, size),
+                )
+            )
         except ConfigError as exc:
             if not first.state.is_finished():
                 study._storage.set_trial_user_attr(first._trial_id, "error", " ".join(str(exc).split()))
@@ -243,8 +289,9 @@ def _check(base: Config, trials: int, sampler: str, pruner: str, startup_trials:
     if startup_trials < 0:
         raise ConfigError(f"--startup-trials must be >= 0, got {startup_trials}")
     if base.eval_every <= 0:
-        raise ConfigError("tune scores trials by their evaluations during training: give --eval-every > 0 "
-                          "(the fast preset has it)")
+        raise ConfigError(
+            "tune scores trials by their evaluations during training: give --eval-every > 0 (the fast preset has it)"
+        )
     if base.variants:
         raise ConfigError("tune searches the space, not a grid: give each field of the base config one value")
     if len(base.seeds) != 1:

@@ -34,21 +34,44 @@ def write_outputs(out: Path, study, config: Config, params: tuple = (), groups: 
     tmp = out / ".trials.csv.tmp"
     with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["trial", "state", "score", *names, "seed", "env_steps", "best_eval_env_steps", "wall_s",
-                    "evaluations", *extra])
+        w.writerow(
+            [
+                "trial",
+                "state",
+                "score",
+                *names,
+                "seed",
+                "env_steps",
+                "best_eval_env_steps",
+                "wall_s",
+                "evaluations",
+                *extra,
+            ]
+        )
         for t in trials:
             a = t.user_attrs
-            w.writerow([t.number, t.state.name, "" if t.value is None else repr(t.value),
-                        *[t.params.get(n, "") for n in names], a.get("seed", config.seeds[0] + t.number),
-                        a.get("env_steps", ""), a.get("best_eval_env_steps", "") or "", a.get("wall_s", ""),
-                        len(t.intermediate_values), *[a.get(k, "") for k in extra]])
+            w.writerow(
+                [
+                    t.number,
+                    t.state.name,
+                    "" if t.value is None else repr(t.value),
+                    *[t.params.get(n, "") for n in names],
+                    a.get("seed", config.seeds[0] + t.number),
+                    a.get("env_steps", ""),
+                    a.get("best_eval_env_steps", "") or "",
+                    a.get("wall_s", ""),
+                    len(t.intermediate_values),
+                    *[a.get(k, "") for k in extra],
+                ]
+            )
     os.replace(tmp, out / "trials.csv")
     done = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
     if done:
         best = study.best_trial
-        text = (f"# the best trial of the tune in {out} (trial {best.number}, score {best.value:.6g});\n"
-                f"# run it with: jaxlander train --config best.toml\n" + to_toml(best_config(config, best, params,
-                                                                                          groups)))
+        text = (
+            f"# the best trial of the tune in {out} (trial {best.number}, score {best.value:.6g});\n"
+            f"# run it with: jaxlander train --config best.toml\n" + to_toml(best_config(config, best, params, groups))
+        )
         (out / "best.toml").write_text(text)
     _plots(out, study, len(done))
 
@@ -85,9 +108,13 @@ def describe_best(out: Path, study) -> str:
     lines = [f"{out}: {len(trials)} trials ({parts})"]
     if any(t.state == optuna.trial.TrialState.COMPLETE for t in trials):
         b = study.best_trial
-        lines.append(f"best: trial {b.number}, score {b.value:.2f}, " +
-                     ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in b.params.items()))
+        lines.append(
+            f"best: trial {b.number}, score {b.value:.2f}, "
+            + ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in b.params.items())
+        )
         run = out / b.user_attrs["run"] if b.user_attrs.get("run") else out
-        lines.append(f"train it: jaxlander train --config {out / 'best.toml'}; its params: jaxlander export {run} "
-                     f"OUT --agent {b.user_attrs.get('agent', b.number)}")
+        lines.append(
+            f"train it: jaxlander train --config {out / 'best.toml'}; its params: jaxlander export {run} "
+            f"OUT --agent {b.user_attrs.get('agent', b.number)}"
+        )
     return "\n".join(lines)

@@ -32,7 +32,9 @@ from jaxlander.study.options import Launch
 def check_video_flags(ns) -> None:
     """A video flag without --capture-video is a UsageError (one line)."""
     if not ns.capture_video:
-        given = [f for f, v in (("--video-every", ns.video_every), ("--video-agents", ns.video_agents)) if v is not None]
+        given = [
+            f for f, v in (("--video-every", ns.video_every), ("--video-agents", ns.video_agents)) if v is not None
+        ]
         if given:
             raise UsageError(f"{' and '.join(given)} only appl{'y' if len(given) > 1 else 'ies'} with --capture-video")
 
@@ -40,13 +42,15 @@ def check_video_flags(ns) -> None:
 def wanted(ns) -> bool:
     """Whether the train command is about a study (and so handled here)."""
     return any(getattr(ns, f, None) is not None for f in SHARD_FLAGS) or (
-        ns.resume is not None and shards.is_study(ns.resume))
+        ns.resume is not None and shards.is_study(ns.resume)
+    )
 
 
 def explicit_config_flags(ns) -> dict:
     """The Config fields given as flags (not --preset, which has its own default)."""
-    return {f.name: getattr(ns, f.name) for f in dataclasses.fields(Config)
-            if f.name != "preset" and hasattr(ns, f.name)}
+    return {
+        f.name: getattr(ns, f.name) for f in dataclasses.fields(Config) if f.name != "preset" and hasattr(ns, f.name)
+    }
 
 
 def config_from_args(ns: argparse.Namespace) -> Config:
@@ -115,38 +119,48 @@ def check_same_config(ns, saved: Config) -> None:
             ours = sorted({str(getattr(v, name)) for v in variant_configs(saved)})
             theirs = sorted({str(getattr(v, name)) for v in variant_configs(wanted)})
         if ours != theirs:
-            raise ConfigError(f"{flag_of(name)} {' '.join(theirs)} differs from the run's {' '.join(ours)}; "
-                              f"resuming with a different config is not allowed")
+            raise ConfigError(
+                f"{flag_of(name)} {' '.join(theirs)} differs from the run's {' '.join(ours)}; "
+                f"resuming with a different config is not allowed"
+            )
 
 
 def check_study_flags(ns) -> None:
     """Refuse study flags that do not go together (one line, before anything is written)."""
     given = [f for f in SHARD_FLAGS if getattr(ns, f, None) is not None]
     if getattr(ns, "learners", None) is not None:
-        raise UsageError("--learners cuts one run into learner processes; a study's shards are its learners "
-                         "(give --shards N, or --learners K alone)")
+        raise UsageError(
+            "--learners cuts one run into learner processes; a study's shards are its learners "
+            "(give --shards N, or --learners K alone)"
+        )
     if ns.merge is not None:
         others = [f for f in given if f != "merge"] + [f for f in ("resume", "out", "config") if getattr(ns, f)]
         if others or explicit_config_flags(ns) or ns.preset:
             raise UsageError("--merge OUT merges a finished study as it is; give it alone")
         return
     if ns.shards is None and ns.shard is None and not (ns.resume is not None and shards.is_study(ns.resume)):
-        raise UsageError(f"{', '.join('--' + f.replace('_', '-') for f in given)} {'need' if len(given) > 1 else 'needs'} "
-                         f"--shards N, --shard I/N or --resume of a sharded study")
+        raise UsageError(
+            f"{', '.join('--' + f.replace('_', '-') for f in given)} {'need' if len(given) > 1 else 'needs'} "
+            f"--shards N, --shard I/N or --resume of a sharded study"
+        )
     if ns.shards is not None and ns.shard is not None:
         raise UsageError("give --shards N (launch them all) or --shard I/N (run one here), not both")
     if ns.shards is not None and ns.resume is not None:
         raise UsageError("--resume continues the study's own shards; do not give --shards with it")
     if ns.shard is not None and any(getattr(ns, f) is not None for f in LAUNCHER_ONLY):
-        raise UsageError("--shard I/N runs one shard in this process; --launcher, --ray-address, "
-                         "--gpus-per-shard, --retries, --stall-timeout and --compile-timeout are for "
-                         "--shards N and --resume")
+        raise UsageError(
+            "--shard I/N runs one shard in this process; --launcher, --ray-address, "
+            "--gpus-per-shard, --retries, --stall-timeout and --compile-timeout are for "
+            "--shards N and --resume"
+        )
     Launch(**launch_from_args(ns))  # its own rules: ranges, Ray-only flags
     if ns.track:
         raise UsageError("--track is not supported for a sharded study yet; track a shard's run directory")
     if ns.resume is not None and (ns.config is not None or ns.print_config or ns.out is not None):
-        raise UsageError("--resume continues the study OUT in place with its own config; do not give --out, "
-                         "--config or --print-config with it")
+        raise UsageError(
+            "--resume continues the study OUT in place with its own config; do not give --out, "
+            "--config or --print-config with it"
+        )
 
 
 def execution_from_args(ns) -> Execution:
@@ -155,8 +169,13 @@ def execution_from_args(ns) -> Execution:
     in a worker process unless the flags say otherwise, the compilation cache on."""
     layout = {k: v for k, v in _config_file(ns).items() if k in RUN_FIELDS}
     layout.update({k: getattr(ns, k) for k in RUN_FIELDS if getattr(ns, k, None) is not None})
-    return Execution(**layout, pin_cpu=False if ns.no_pin_cpu else "auto", env_worker=not ns.no_env_worker,
-                     progress=not ns.no_progress, compile_cache=not ns.no_compile_cache)
+    return Execution(
+        **layout,
+        pin_cpu=False if ns.no_pin_cpu else "auto",
+        env_worker=not ns.no_env_worker,
+        progress=not ns.no_progress,
+        compile_cache=not ns.no_compile_cache,
+    )
 
 
 def _config_file(ns) -> dict:
@@ -165,15 +184,22 @@ def _config_file(ns) -> dict:
 
 def launch_from_args(ns) -> dict:
     """study.run's and study.resume's launcher arguments from the study flags."""
-    given = dict(ray_address=ns.ray_address, cpus_per_shard=ns.cpus_per_shard, gpus_per_shard=ns.gpus_per_shard,
-                 retries=ns.retries, stall_timeout=ns.stall_timeout, compile_timeout=ns.compile_timeout)
+    given = dict(
+        ray_address=ns.ray_address,
+        cpus_per_shard=ns.cpus_per_shard,
+        gpus_per_shard=ns.gpus_per_shard,
+        retries=ns.retries,
+        stall_timeout=ns.stall_timeout,
+        compile_timeout=ns.compile_timeout,
+    )
     return dict(launcher=ns.launcher or "local", **{k: v for k, v in given.items() if v is not None})
 
 
 def is_study(ns) -> bool:
     """Whether the train command is about a study (--shards, --shard, --merge, or --resume of one)."""
     return any(getattr(ns, f, None) is not None for f in SHARD_FLAGS) or (
-        ns.resume is not None and shards.is_study(ns.resume))
+        ns.resume is not None and shards.is_study(ns.resume)
+    )
 
 
 def tracking_from_args(ns, run_dir=None) -> Tracking | None:
@@ -181,5 +207,9 @@ def tracking_from_args(ns, run_dir=None) -> Tracking | None:
     if not ns.track:
         return None
     saved = Tracking.load(Path(run_dir)) if run_dir is not None and Path(run_dir).is_dir() else Tracking()
-    return Tracking(tuple(dict.fromkeys(ns.track)), ns.wandb_project or saved.wandb_project,
-                    ns.wandb_entity or saved.wandb_entity, saved.wandb_id)
+    return Tracking(
+        tuple(dict.fromkeys(ns.track)),
+        ns.wandb_project or saved.wandb_project,
+        ns.wandb_entity or saved.wandb_entity,
+        saved.wandb_id,
+    )

@@ -64,13 +64,17 @@ def train(ns) -> int:
         if ns.learners is not None:
             raise UsageError("--resume continues RUN_DIR with its own learners; do not give --learners with it")
         if ns.config is not None or ns.print_config:
-            raise UsageError("--resume continues RUN_DIR with its own config; do not give --config or "
-                             "--print-config with it")
+            raise UsageError(
+                "--resume continues RUN_DIR with its own config; do not give --config or --print-config with it"
+            )
         saved = _run_config(Path(ns.resume))
         with out_of_memory_is_one_line(ns.resume):
-            result = resume(ns.resume, check=lambda config: check_same_config(ns, config),
-                            callbacks=_videos(ns, saved, ns.resume),
-                            execution=execution.replace(track=tracking_from_args(ns, ns.resume)))
+            result = resume(
+                ns.resume,
+                check=lambda config: check_same_config(ns, config),
+                callbacks=_videos(ns, saved, ns.resume),
+                execution=execution.replace(track=tracking_from_args(ns, ns.resume)),
+            )
         learners.record_resumed(ns.resume, result.summary)  # the plan it kept at its first checkpoint
         out = ns.resume
     else:
@@ -82,14 +86,22 @@ def train(ns) -> int:
         check_creatable(Path(out))
         refuse_existing(out)
         execution = execution.replace(track=tracking_from_args(ns))
-        plan = learners.plan(config, execution, ns.learners,
-                             because="videos (--capture-video) are recorded by one process" if ns.capture_video else None)
+        plan = learners.plan(
+            config,
+            execution,
+            ns.learners,
+            because="videos (--capture-video) are recorded by one process" if ns.capture_video else None,
+        )
         if plan.learners > 1:  # one run on every core: learner processes, merged (study/learners.py)
             print_summary(out, learners.run(config, plan, out, execution=execution))
             return 0
         with out_of_memory_is_one_line(out, config):
-            result = train_run(config, out=out, callbacks=[*_videos(ns, config, out), learners.KeepPlan(out, plan)],
-                               execution=execution)
+            result = train_run(
+                config,
+                out=out,
+                callbacks=[*_videos(ns, config, out), learners.KeepPlan(out, plan)],
+                execution=execution,
+            )
         learners.record(out, plan, result.summary)
     print_summary(out, result.summary)
     return 0
@@ -112,15 +124,17 @@ def _study(ns) -> int:
             if ns.print_config:
                 print(to_toml(config, execution.given()), end="")
                 return 0
-            found = study.study_for_shard(ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S")), i, n,
-                                          config=config)
+            found = study.study_for_shard(
+                ns.out or os.path.join("runs", time.strftime("%Y%m%d-%H%M%S")), i, n, config=config
+            )
         result = study.run_shard(found, i, ns.cpus_per_shard, execution)
         print_summary(found.shard_dir(i), result.summary)
         return 0
     if ns.resume is not None:
         out = ns.resume
-        summary = study.resume(out, execution=execution, check=lambda config: check_same_config(ns, config),
-                               **launch_from_args(ns))
+        summary = study.resume(
+            out, execution=execution, check=lambda config: check_same_config(ns, config), **launch_from_args(ns)
+        )
     else:
         config = config_from_args(ns)
         if ns.print_config:
@@ -144,8 +158,9 @@ def _run_config(run_dir: Path) -> Config | None:
             raise ValueError(f"a JSON {type(saved).__name__}, not an object")
         return validate(Config.from_dict(saved))
     except (OSError, ValueError, TypeError) as exc:  # ConfigError and JSON errors are ValueErrors
-        raise UsageError(f"--resume {run_dir}: {path} is not a readable jaxlander config ({exc}); "
-                         f"it cannot be resumed") from None
+        raise UsageError(
+            f"--resume {run_dir}: {path} is not a readable jaxlander config ({exc}); it cannot be resumed"
+        ) from None
 
 
 def _videos(ns, config: Config | None, run_dir) -> list:
@@ -170,8 +185,9 @@ def evaluate(ns) -> int:
     policies = load_policies(Path(ns.run_dir), ns.params)
     returns = evaluate_policies(policies, ns.episodes, seed=ns.seed, epsilon=ns.epsilon)
     report = summarize(returns.reshape(-1))
-    report["agents"] = [dict(seed=p.config.seeds[0], params=p.params_source, **summarize(r))
-                        for p, r in zip(policies, returns)]
+    report["agents"] = [
+        dict(seed=p.config.seeds[0], params=p.params_source, **summarize(r)) for p, r in zip(policies, returns)
+    ]
     if ns.video:
         report["video"] = ns.video
         report["video_return"] = record_video(policies[0], ns.video, seed=ns.seed, epsilon=ns.epsilon)
@@ -183,7 +199,8 @@ def export(ns) -> int:
     """`jaxlander export RUN_DIR OUT`: prints OUT."""
     refuse_shape_groups(ns.run_dir, "export")
     command = f"jaxlander export {shlex.quote(ns.run_dir)} {shlex.quote(ns.out)} --agent {ns.agent}" + (
-        f" --params {ns.params}" if ns.params else "")
+        f" --params {ns.params}" if ns.params else ""
+    )
     print(export_agent(ns.run_dir, ns.out, ns.agent, ns.params, command=command))
     return 0
 
@@ -204,8 +221,10 @@ def tune(ns) -> int:
     execution = execution_from_args(ns).replace(track=tracking_from_args(ns, ns.resume))
     if ns.resume is not None:
         if ns.out or ns.space or ns.config or ns.trials is not None or explicit_config_flags(ns) or ns.storage:
-            raise UsageError("--resume continues TUNE_DIR's study with its own space, config and storage; give no "
-                             "--out, --space, --config, --trials, --storage or config flags with it")
+            raise UsageError(
+                "--resume continues TUNE_DIR's study with its own space, config and storage; give no "
+                "--out, --space, --config, --trials, --storage or config flags with it"
+            )
         out = ns.resume
         study = tuning.resume_tune(out, execution=execution)
     else:
@@ -216,10 +235,19 @@ def tune(ns) -> int:
         check_creatable(Path(out))
         refuse_existing(out)
         with out_of_memory_is_one_line(out, config):
-            study = tuning.tune(config, ns.space, trials=16 if ns.trials is None else ns.trials,
-                                max_live=config.max_live, out=out, storage=ns.storage, sampler=ns.sampler,
-                                pruner=ns.pruner, startup_trials=ns.startup_trials, execution=execution,
-                                group_trials=ns.group_trials)
+            study = tuning.tune(
+                config,
+                ns.space,
+                trials=16 if ns.trials is None else ns.trials,
+                max_live=config.max_live,
+                out=out,
+                storage=ns.storage,
+                sampler=ns.sampler,
+                pruner=ns.pruner,
+                startup_trials=ns.startup_trials,
+                execution=execution,
+                group_trials=ns.group_trials,
+            )
     print(describe_best(Path(out), study))
     return 0
 

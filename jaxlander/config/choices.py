@@ -55,7 +55,9 @@ PER_AGENT = (
     PerAgent("eps_start"),
     PerAgent("eps_min"),
     PerAgent("eps_decay", applies=_exp),
-    PerAgent("eps_decay_unit", applies=_exp, selector="eps_per_episode", option=lambda c: c.eps_decay_unit == "episode"),
+    PerAgent(
+        "eps_decay_unit", applies=_exp, selector="eps_per_episode", option=lambda c: c.eps_decay_unit == "episode"
+    ),
     PerAgent("eps_decay_steps", applies=lambda c: c.eps_schedule == "linear"),
     PerAgent("per_alpha", applies=_per),
     PerAgent("per_beta", applies=_per),

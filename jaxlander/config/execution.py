@@ -24,8 +24,15 @@ from typing import Any, Optional, Union
 from jaxlander.errors import ConfigError
 
 # The run-layout fields and their values for a new run (None in an Execution: not chosen).
-DEFAULTS = dict(env_workers=0, devices=0, async_envs=False, compact=True, env_step_timeout=60.0,
-                checkpoint_every=50_000, keep_checkpoints=2)
+DEFAULTS = dict(
+    env_workers=0,
+    devices=0,
+    async_envs=False,
+    compact=True,
+    env_step_timeout=60.0,
+    checkpoint_every=50_000,
+    keep_checkpoints=2,
+)
 RUN_FIELDS = tuple(DEFAULTS)
 
 

@@ -169,8 +169,11 @@ class Config:
             except (TypeError, ValueError) as exc:
                 raise ConfigError(f"--env-kwargs must be JSON-serializable: {exc}") from None
         if isinstance(self.env_imports, (list, str)):
-            object.__setattr__(self, "env_imports", (self.env_imports,) if isinstance(self.env_imports, str)
-                               else tuple(self.env_imports))
+            object.__setattr__(
+                self,
+                "env_imports",
+                (self.env_imports,) if isinstance(self.env_imports, str) else tuple(self.env_imports),
+            )
 
     def replace(self, **changes) -> "Config":
         return dataclasses.replace(self, **changes)
@@ -338,8 +341,9 @@ def check_run(config: Config, execution: Execution | None = None, saved: dict | 
     where the machine is known."""
     execution = (execution or Execution()).resolved(saved)
     if execution.async_envs and execution.env_workers:
-        raise ConfigError("--env-workers steps the envs in processes of its own; it cannot be combined "
-                          "with --async-envs")
+        raise ConfigError(
+            "--env-workers steps the envs in processes of its own; it cannot be combined with --async-envs"
+        )
     return validate(config), execution
 
 
@@ -349,8 +353,9 @@ def validate(c: Config) -> Config:
     each member)."""
     study = len(c.seeds) * max(1, len(c.variants))  # agent_subset indexes the study's agents
     if not (list(c.agent_subset) == sorted(set(c.agent_subset)) and all(0 <= g < study for g in c.agent_subset)):
-        raise ConfigError(f"agent_subset must list distinct agents 0-{study - 1} in increasing order, "
-                          f"got {list(c.agent_subset)}")
+        raise ConfigError(
+            f"agent_subset must list distinct agents 0-{study - 1} in increasing order, got {list(c.agent_subset)}"
+        )
     if not c.variants:
         return check_one(c)
     seen = set()

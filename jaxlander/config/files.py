@@ -48,15 +48,25 @@ SB3_NAMES = {
     "learning_rate": ("lr", ""),
     "exploration_final_eps": ("eps_min", ""),
     "exploration_initial_eps": ("eps_start", ""),
-    "exploration_fraction": ("eps_decay_steps", "with eps_schedule = \"linear\"; it counts env steps per agent, "
-                                                "not a fraction of the run (fraction x total_steps)"),
-    "target_update_interval": ("target_period", "counted in gradient steps, not env steps (SB3's env steps / "
-                                                "train_freq x gradient_steps)"),
-    "train_freq": ("updates_per_step", "jaxlander takes updates_per_step gradient steps every vector step of "
-                                       "num_envs env steps: SB3's gradient_steps / train_freq is "
-                                       "updates_per_step / num_envs"),
-    "gradient_steps": ("updates_per_step", "gradient steps per vector step (num_envs env steps), not per "
-                                           "train_freq env steps"),
+    "exploration_fraction": (
+        "eps_decay_steps",
+        'with eps_schedule = "linear"; it counts env steps per agent, '
+        "not a fraction of the run (fraction x total_steps)",
+    ),
+    "target_update_interval": (
+        "target_period",
+        "counted in gradient steps, not env steps (SB3's env steps / train_freq x gradient_steps)",
+    ),
+    "train_freq": (
+        "updates_per_step",
+        "jaxlander takes updates_per_step gradient steps every vector step of "
+        "num_envs env steps: SB3's gradient_steps / train_freq is "
+        "updates_per_step / num_envs",
+    ),
+    "gradient_steps": (
+        "updates_per_step",
+        "gradient steps per vector step (num_envs env steps), not per train_freq env steps",
+    ),
     "n_timesteps": ("total_steps", "env steps per agent"),
     "n_envs": ("num_envs", ""),
     "seed": ("seeds", "a list: one agent per seed"),
@@ -89,15 +99,16 @@ def _zoo_dir():
 
 def zoo_envs() -> list:
     """The env ids the packaged zoo has a tuned file for, sorted."""
-    return sorted(p.name[:-len(".toml")] for p in _zoo_dir().iterdir()
-                  if p.name.endswith(".toml"))
+    return sorted(p.name[: -len(".toml")] for p in _zoo_dir().iterdir() if p.name.endswith(".toml"))
 
 
 def zoo_file(env_id: str) -> Path:
     """The packaged zoo file of `env_id` (`--config zoo:ENV_ID`); ConfigError naming those there are."""
     if env_id not in zoo_envs():
-        raise ConfigError(f"--config {ZOO}{env_id}: the zoo has no file for {env_id!r}; it has "
-                          f"{', '.join(ZOO + e for e in zoo_envs())}")
+        raise ConfigError(
+            f"--config {ZOO}{env_id}: the zoo has no file for {env_id!r}; it has "
+            f"{', '.join(ZOO + e for e in zoo_envs())}"
+        )
     return Path(str(_zoo_dir() / f"{env_id}.toml"))
 
 
@@ -107,7 +118,7 @@ def read_config_file(path) -> dict:
     ConfigError (one line) for an unreadable file, an unknown key (naming the nearest valid one) or a
     value of the wrong type."""
     if str(path).startswith(ZOO):
-        path = zoo_file(str(path)[len(ZOO):])
+        path = zoo_file(str(path)[len(ZOO) :])
     path = Path(path)
     if path.suffix not in (".toml", ".yaml", ".yml", ".json"):
         raise ConfigError(f"--config {path}: use a .toml, .yaml, .yml or .json file")
@@ -134,8 +145,10 @@ def _field(path: Path, key) -> str:
     name = ALIASES.get(name, name)
     if name not in names and name in SB3_NAMES:
         ours, differs = SB3_NAMES[name]
-        raise ConfigError(f"--config {path}: unknown key {key!r}; jaxlander calls it {ours!r} (Stable-Baselines3's "
-                          f"{name}){': ' + differs if differs else ''}")
+        raise ConfigError(
+            f"--config {path}: unknown key {key!r}; jaxlander calls it {ours!r} (Stable-Baselines3's "
+            f"{name}){': ' + differs if differs else ''}"
+        )
     if name not in names:
         near = difflib.get_close_matches(name, names, n=1)
         hint = f"; did you mean {near[0]!r}?" if near else ""
@@ -160,8 +173,10 @@ def _checked(path: Path, name: str, value):
             raise ConfigError(f"--config {path}: {name} is an empty list")
         return [_typed(path, name, hint, v) for v in value]
     if isinstance(value, list) and typing.get_origin(hint) is not tuple:
-        raise ConfigError(f"--config {path}: {name} cannot be a grid (a list of values); the fields a grid may "
-                          f"vary are {', '.join(VARIABLE_FIELDS)}")
+        raise ConfigError(
+            f"--config {path}: {name} cannot be a grid (a list of values); the fields a grid may "
+            f"vary are {', '.join(VARIABLE_FIELDS)}"
+        )
     return _typed(path, name, hint, value)
 
 
@@ -176,7 +191,8 @@ def _typed(path: Path, name: str, hint, value):
         if isinstance(value, str) and kind is str:
             value = [value]
         if not isinstance(value, (list, tuple)) or not all(
-                isinstance(v, str) if kind is str else _is_int(v) for v in value):
+            isinstance(v, str) if kind is str else _is_int(v) for v in value
+        ):
             raise ConfigError(f"--config {path}: {name} must be a list of {want}, got {value!r}")
         return tuple(value)
     if origin is typing.Literal or hint is str:
@@ -220,13 +236,17 @@ def _toml(value) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
-        return ("nan" if math.isnan(value) else ("inf" if value > 0 else "-inf")) if not math.isfinite(value) \
+        return (
+            ("nan" if math.isnan(value) else ("inf" if value > 0 else "-inf"))
+            if not math.isfinite(value)
             else repr(value)
+        )
     if isinstance(value, int):
         return str(value)
     if isinstance(value, str):
         return json.dumps(value)  # a TOML basic string for anything a Config holds
     if isinstance(value, dict):  # env_kwargs: an inline table
-        return "{ " + ", ".join(f"{json.dumps(str(k))} = {_toml(v)}" for k, v in value.items()) + " }" if value \
-            else "{}"
+        return (
+            "{ " + ", ".join(f"{json.dumps(str(k))} = {_toml(v)}" for k, v in value.items()) + " }" if value else "{}"
+        )
     return "[" + ", ".join(_toml(v) for v in value) + "]"

@@ -97,11 +97,15 @@ def _validate_run(c):
     check(c.eval_starts >= 0, f"--eval-starts must be >= 0, got {c.eval_starts}")
     check(c.eval_during_episodes >= 1, f"--eval-during-episodes must be >= 1, got {c.eval_during_episodes}")
     check(c.solved_by in SOLVED_BY, f"--solved-by must be one of {', '.join(SOLVED_BY)}, got {c.solved_by!r}")
-    check(c.solved_by == "train" or c.eval_every > 0,
-          "--solved-by eval needs --eval-every N (N > 0); add --solved-by train to train without evaluations")
+    check(
+        c.solved_by == "train" or c.eval_every > 0,
+        "--solved-by eval needs --eval-every N (N > 0); add --solved-by train to train without evaluations",
+    )
     check(math.isfinite(c.eval_lcb_z) and c.eval_lcb_z >= 0, f"--eval-lcb-z must be a number >= 0, got {c.eval_lcb_z}")
-    check(c.eval_lcb_z == 0 or c.eval_during_episodes >= 2,
-          "--eval-lcb-z needs --eval-during-episodes >= 2 (a standard error needs two episodes)")
+    check(
+        c.eval_lcb_z == 0 or c.eval_during_episodes >= 2,
+        "--eval-lcb-z needs --eval-during-episodes >= 2 (a standard error needs two episodes)",
+    )
     check(c.params in PARAMS, f"--params must be one of {', '.join(PARAMS)}, got {c.params!r}")
     check(c.log_every >= 1, f"--log-every must be >= 1, got {c.log_every}")
     check(c.max_live >= 0, f"--max-live must be >= 0 (0: all agents at once), got {c.max_live}")
@@ -111,15 +115,19 @@ def _validate_run(c):
 
 def _check_env_recipe(c) -> None:
     """--env-id, --env-import, --env-kwargs and --env-fn, before any module is imported."""
-    check(isinstance(c.env_id, str) and c.env_id.strip() != "", f"--env-id must be a non-empty string, got {c.env_id!r}")
+    check(
+        isinstance(c.env_id, str) and c.env_id.strip() != "", f"--env-id must be a non-empty string, got {c.env_id!r}"
+    )
     try:
         kwargs = json.loads(c.env_kwargs)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"--env-kwargs must be a JSON object, e.g. '{{\"gravity\": -5.0}}': {exc}") from None
     check(isinstance(kwargs, dict), f"--env-kwargs must be a JSON object (a table in a file), got {c.env_kwargs}")
     for name in c.env_imports:
-        check(isinstance(name, str) and all(p.isidentifier() for p in name.split(".")),
-              f"--env-import takes a module name such as mypackage.envs, got {name!r}")
+        check(
+            isinstance(name, str) and all(p.isidentifier() for p in name.split(".")),
+            f"--env-import takes a module name such as mypackage.envs, got {name!r}",
+        )
     if c.env_fn is not None:
         module, sep, fn = c.env_fn.partition(":")
         check(bool(sep and module and fn), f"--env-fn must be MODULE:FUNCTION, got {c.env_fn!r}")

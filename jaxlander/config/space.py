@@ -45,8 +45,17 @@ PRUNERS = ("median", "halving", "hyperband", "none")
 
 KINDS = ("float", "uniform", "log_uniform", "int", "categorical")
 # The fields a tune may search by shape group: each value is another compiled program.
-SHAPE_FIELDS = ("hidden", "batch_size", "buffer_size", "num_envs", "updates_per_step", "n_step", "prioritized",
-                "dueling", "precision")
+SHAPE_FIELDS = (
+    "hidden",
+    "batch_size",
+    "buffer_size",
+    "num_envs",
+    "updates_per_step",
+    "n_step",
+    "prioritized",
+    "dueling",
+    "precision",
+)
 CATEGORICAL_ONLY = ("hidden", "prioritized", "dueling", "precision")
 
 
@@ -103,8 +112,9 @@ def read_space(path) -> dict:
     try:
         data = tomllib.loads(text) if path.suffix == ".toml" else yaml.safe_load(text)
     except (tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
-        raise ConfigError(f"--space {path}: not valid {path.suffix.lstrip('.') or 'TOML'} "
-                          f"({' '.join(str(exc).split())})") from None
+        raise ConfigError(
+            f"--space {path}: not valid {path.suffix.lstrip('.') or 'TOML'} ({' '.join(str(exc).split())})"
+        ) from None
     if not isinstance(data, dict):
         raise ConfigError(f"--space {path}: a table of fields, not a {type(data).__name__}")
     return data
@@ -120,12 +130,16 @@ def parse_space(data: dict, base: Config, where: str = "--space") -> tuple:
     for name, spec in data.items():
         key = str(name).replace("-", "_")
         if key not in fields:
-            raise ConfigError(f"{where}: unknown field {name!r}; the fields that may be searched are "
-                              f"{', '.join(VARIABLE_FIELDS + SHAPE_FIELDS)}")
+            raise ConfigError(
+                f"{where}: unknown field {name!r}; the fields that may be searched are "
+                f"{', '.join(VARIABLE_FIELDS + SHAPE_FIELDS)}"
+            )
         if key not in VARIABLE_FIELDS and key not in SHAPE_FIELDS:
-            raise ConfigError(f"{where}: {key} cannot be searched (it is shared by every agent of the population); "
-                              f"tune once per value of it instead. The fields that may be searched are "
-                              f"{', '.join(VARIABLE_FIELDS + SHAPE_FIELDS)}")
+            raise ConfigError(
+                f"{where}: {key} cannot be searched (it is shared by every agent of the population); "
+                f"tune once per value of it instead. The fields that may be searched are "
+                f"{', '.join(VARIABLE_FIELDS + SHAPE_FIELDS)}"
+            )
         params.append(_param(key, spec, base, where))
     _check_effect(params, base, where)
     return tuple(params)
@@ -135,20 +149,26 @@ def _check_effect(params: list, base: Config, where: str) -> None:
     """Refuse a field that no trial would use: --tau without soft target updates, an ε decay of the
     other schedule, PER's exponents without --prioritized (a categorical searched beside it counts)."""
     cats = [p for p in params if p.kind == "categorical"]
-    bases = [base.replace(**dict(zip([p.name for p in cats], combo)))
-             for combo in itertools.product(*[p.choices for p in cats])]
+    bases = [
+        base.replace(**dict(zip([p.name for p in cats], combo)))
+        for combo in itertools.product(*[p.choices for p in cats])
+    ]
     for p in params:
         if not any(relevant(c, p.name) for c in bases):
-            raise ConfigError(f"{where}: {p.name} has no effect in the base config (see --{p.name.replace('_', '-')}'s "
-                              f"help: it needs another --target-update, --eps-schedule or --prioritized), so no trial "
-                              f"would use it")
+            raise ConfigError(
+                f"{where}: {p.name} has no effect in the base config (see --{p.name.replace('_', '-')}'s "
+                f"help: it needs another --target-update, --eps-schedule or --prioritized), so no trial "
+                f"would use it"
+            )
 
 
 def _param(name: str, spec, base: Config, where: str) -> Param:
     at = f"{where}: {name}"
     if not isinstance(spec, dict):
-        raise ConfigError(f"{at}: give a table {{type = ..., low = ..., high = ...}} or {{type = \"categorical\", "
-                          f"choices = [...]}}, not {spec!r}")
+        raise ConfigError(
+            f'{at}: give a table {{type = ..., low = ..., high = ...}} or {{type = "categorical", '
+            f"choices = [...]}}, not {spec!r}"
+        )
     unknown = set(spec) - {"type", "low", "high", "log", "step", "choices"}
     if unknown:
         raise ConfigError(f"{at}: unknown key {sorted(unknown)[0]!r} (type, low, high, log, step, choices)")
@@ -157,7 +177,7 @@ def _param(name: str, spec, base: Config, where: str) -> Param:
         raise ConfigError(f"{at}: type must be one of {', '.join(KINDS)}, got {kind!r}")
     if name in CATEGORICAL_ONLY and kind != "categorical":
         example = "[[64, 64], [256, 256]]" if name == "hidden" else "[...]"
-        raise ConfigError(f"{at}: {name} is searched as a categorical (type = \"categorical\", choices = {example})")
+        raise ConfigError(f'{at}: {name} is searched as a categorical (type = "categorical", choices = {example})')
     if kind == "categorical":
         choices = spec.get("choices")
         if not isinstance(choices, list) or not choices:
@@ -191,14 +211,18 @@ def _param(name: str, spec, base: Config, where: str) -> Param:
     for v in (low, high):
         _check_value(name, int(v) if kind == "int" else float(v), base, at)
     kind = "int" if kind == "int" else "float"
-    return Param(name, kind, int(low) if kind == "int" else float(low), int(high) if kind == "int" else float(high),
-                 log, step)
+    return Param(
+        name, kind, int(low) if kind == "int" else float(low), int(high) if kind == "int" else float(high), log, step
+    )
 
 
 def _layers(choice, at: str) -> tuple:
     """A hidden choice: a non-empty list of positive layer widths, as the Config's tuple."""
-    if (not isinstance(choice, (list, tuple)) or not choice
-            or not all(isinstance(w, int) and not isinstance(w, bool) and w > 0 for w in choice)):
+    if (
+        not isinstance(choice, (list, tuple))
+        or not choice
+        or not all(isinstance(w, int) and not isinstance(w, bool) and w > 0 for w in choice)
+    ):
         raise ConfigError(f"{at}: each choice is a list of layer widths, such as [64, 64], not {choice!r}")
     return tuple(choice)
 

@@ -109,9 +109,11 @@ def _mark_sub_envs(envs, hdr) -> None:
     """Make each sub-env write its index into the header before it steps (SyncVectorEnv steps them
     in order, each with its autoreset), so the parent can name the one a step is stuck in."""
     for env in envs.envs:
+
         def step(action, _step=env.step, _index=env.env_index):
             hdr[_CURRENT] = _index
             return _step(action)
+
         env.step = step
 
 
@@ -167,8 +169,7 @@ class EnvWorker(gym.vector.VectorEnv):
     """`make_vector_env(env_id, num_envs)` running in a child process pinned to `core`; a step that
     takes longer than `timeout` seconds (None: no limit) is an EnvStepTimeout."""
 
-    def __init__(self, env, num_envs: int, core: int | None = None, timeout: float | None = None,
-                 **make_kwargs):
+    def __init__(self, env, num_envs: int, core: int | None = None, timeout: float | None = None, **make_kwargs):
         recipe = as_recipe(env)  # names and JSON only: the child rebuilds it, --env-import included
         env_id = recipe.env_id
         probe = make_vector_env(recipe, 1, **make_kwargs)  # spaces and metadata, in-process
@@ -183,8 +184,12 @@ class EnvWorker(gym.vector.VectorEnv):
         self.spec = None
         self.closed = False
         self.env_id, self.timeout = env_id, timeout
-        layout, size = _layout(num_envs, self.single_observation_space.shape,
-                               self.single_observation_space.dtype, self.single_action_space.dtype)
+        layout, size = _layout(
+            num_envs,
+            self.single_observation_space.shape,
+            self.single_observation_space.dtype,
+            self.single_action_space.dtype,
+        )
         self._shm = shared_memory.SharedMemory(create=True, size=size)
         self._a = _views(self._shm.buf, layout)
         self._hdr = self._a["header"]
@@ -195,7 +200,9 @@ class EnvWorker(gym.vector.VectorEnv):
         ctx = mp.get_context("spawn")  # forking a process that runs JAX's threads can deadlock
         self._conn, child_conn = ctx.Pipe()
         self._process = ctx.Process(
-            target=_child, daemon=True, name="jaxlander-env-worker",
+            target=_child,
+            daemon=True,
+            name="jaxlander-env-worker",
             args=(self._shm.name, layout, child_conn, recipe, num_envs, make_kwargs, core, os.getpid()),
         )
         self._process.start()
@@ -204,9 +211,11 @@ class EnvWorker(gym.vector.VectorEnv):
             ready = self._conn.recv()
         except EOFError:
             self._cleanup()
-            raise EnvWorkerError(f"the env worker process exited while starting (code {self._process.exitcode}); "
-                                 f"a script that trains must start it under `if __name__ == \"__main__\":`, "
-                                 f"as multiprocessing's spawn requires") from None
+            raise EnvWorkerError(
+                f"the env worker process exited while starting (code {self._process.exitcode}); "
+                f'a script that trains must start it under `if __name__ == "__main__":`, '
+                f"as multiprocessing's spawn requires"
+            ) from None
         if isinstance(ready, Exception):
             self._cleanup()
             raise ready
@@ -248,8 +257,9 @@ class EnvWorker(gym.vector.VectorEnv):
         self._in_flight = False
         self._cleanup()
         where = f"sub-env {current} ({self.env_id})" if current >= 0 else f"the env worker ({self.env_id})"
-        raise EnvStepTimeout(f"{where} did not finish a step within {self.timeout:g} s (--env-step-timeout); "
-                             f"its process was killed")
+        raise EnvStepTimeout(
+            f"{where} did not finish a step within {self.timeout:g} s (--env-step-timeout); its process was killed"
+        )
 
     def _recv(self):
         try:

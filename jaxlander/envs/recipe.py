@@ -63,11 +63,14 @@ def import_module(name: str, what: str):
     except ModuleNotFoundError as exc:
         if exc.name and name.split(".")[0] != exc.name.split(".")[0]:  # the module is there; what it imports is not
             raise EnvError(f"cannot import {name!r} ({what}): {exc}") from None
-        raise EnvError(f"cannot import {name!r} ({what}): no module named {exc.name!r} in the working directory "
-                       f"({os.getcwd()}) or on PYTHONPATH") from None
+        raise EnvError(
+            f"cannot import {name!r} ({what}): no module named {exc.name!r} in the working directory "
+            f"({os.getcwd()}) or on PYTHONPATH"
+        ) from None
     except Exception as exc:  # noqa: BLE001 - the user's module raised while importing
-        raise EnvError(f"cannot import {name!r} ({what}): it raised {type(exc).__name__}: "
-                       f"{' '.join(str(exc).split())}") from None
+        raise EnvError(
+            f"cannot import {name!r} ({what}): it raised {type(exc).__name__}: {' '.join(str(exc).split())}"
+        ) from None
 
 
 def resolve_fn(name: str) -> Callable:
@@ -81,8 +84,11 @@ def resolve_fn(name: str) -> Callable:
     for part in qualname.split("."):
         obj = getattr(obj, part, None)
         if obj is None:
-            hint = " (a function defined in a script or a notebook: pass env_fn= to resume again)" \
-                if module == "__main__" or "<" in qualname else ""
+            hint = (
+                " (a function defined in a script or a notebook: pass env_fn= to resume again)"
+                if module == "__main__" or "<" in qualname
+                else ""
+            )
             raise EnvError(f"cannot find the env function {name!r} (--env-fn){hint}")
     if not callable(obj):
         raise EnvError(f"--env-fn {name!r} is not callable")
@@ -103,8 +109,12 @@ class EnvRecipe:
     @classmethod
     def of(cls, config) -> "EnvRecipe":
         """The recipe of a Config (its env_id, env_kwargs, env_imports and env_fn)."""
-        return cls(config.env_id, getattr(config, "env_kwargs", "{}"), tuple(getattr(config, "env_imports", ())),
-                   getattr(config, "env_fn", None))
+        return cls(
+            config.env_id,
+            getattr(config, "env_kwargs", "{}"),
+            tuple(getattr(config, "env_imports", ())),
+            getattr(config, "env_fn", None),
+        )
 
     @property
     def make_kwargs(self) -> dict:
@@ -140,7 +150,9 @@ class EnvRecipe:
             text = " ".join(str(exc).split()) or type(exc).__name__
             hint = ""
             if self.fn is None and ("doesn't exist" in text or "No registered env" in text) and not self.imports:
-                hint = (f"; an env registered in a module of yours needs --env-import MODULE "
-                        f"(or --env-id MODULE:{self.env_id})")
+                hint = (
+                    f"; an env registered in a module of yours needs --env-import MODULE "
+                    f"(or --env-id MODULE:{self.env_id})"
+                )
             what = f"--env-fn {self.fn}" if self.fn is not None else repr(self.env_id)
             raise EnvError(f"cannot make env {what}: {text}{hint}") from None

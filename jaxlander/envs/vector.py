@@ -62,8 +62,14 @@ def check_env(env) -> EnvSpec:
         raise EnvError(
             f"env {env_id!r} has observation space {obs_space}; jaxlander needs a flat (1-D) Box observation"
         )
-    return EnvSpec(env_id, int(obs_space.shape[0]), int(act_space.n), int(act_space.start), recipe,
-                   None if threshold is None else float(threshold))
+    return EnvSpec(
+        env_id,
+        int(obs_space.shape[0]),
+        int(act_space.n),
+        int(act_space.start),
+        recipe,
+        None if threshold is None else float(threshold),
+    )
 
 
 def failed_sub_env(exc: BaseException) -> int | None:
@@ -93,8 +99,9 @@ class Replayable(gym.Wrapper):
             raise
         except Exception as exc:
             name = self.env.spec.id if self.env.spec is not None else type(self.env.unwrapped).__name__
-            raise SubEnvError(f"sub-env {self.env_index} ({name}) raised {type(exc).__name__}: "
-                              f"{' '.join(str(exc).split())}") from exc
+            raise SubEnvError(
+                f"sub-env {self.env_index} ({name}) raised {type(exc).__name__}: {' '.join(str(exc).split())}"
+            ) from exc
 
     def reset(self, *, seed=None, options=None):
         self._rng_state = None if seed is not None else copy.deepcopy(self.env.unwrapped.np_random.bit_generator.state)
@@ -138,8 +145,14 @@ def make_vector_env(env, num_envs: int, async_envs: bool = False, **make_kwargs)
         cls = gym.vector.AsyncVectorEnv if async_envs else gym.vector.SyncVectorEnv
         envs = cls([make_one] * num_envs, **vector_kwargs)
     else:
-        envs = gym.make_vec(env_id, num_envs=num_envs, vectorization_mode=mode, vector_kwargs=vector_kwargs,
-                            wrappers=[Replayable], **{**recipe.make_kwargs, **make_kwargs})
+        envs = gym.make_vec(
+            env_id,
+            num_envs=num_envs,
+            vectorization_mode=mode,
+            vector_kwargs=vector_kwargs,
+            wrappers=[Replayable],
+            **{**recipe.make_kwargs, **make_kwargs},
+        )
     if envs.metadata.get("autoreset_mode") != AutoresetMode.SAME_STEP:
         envs.close()
         raise EnvError(f"vector env for {env_id!r} does not use SAME_STEP autoreset")
@@ -184,9 +197,7 @@ def env_seeds(seeds, num_envs: int, stream: int = 0) -> list[int]:
     alone or in a population. `stream` separates training (0) from evaluation (1).
     """
     return [
-        int(np.random.SeedSequence([int(s), j, stream]).generate_state(1)[0])
-        for s in seeds
-        for j in range(num_envs)
+        int(np.random.SeedSequence([int(s), j, stream]).generate_state(1)[0]) for s in seeds for j in range(num_envs)
     ]
 
 

@@ -41,7 +41,7 @@ def merge_infos(parts: list, sizes: list) -> dict:
         pos = 0
         for v, n in zip(vals, sizes):
             if v is not None:
-                arr[pos:pos + n] = v
+                arr[pos : pos + n] = v
             pos += n
         out[key] = arr
     return out
@@ -72,7 +72,10 @@ class EnvWorkers(gym.vector.VectorEnv):
             self.close(terminate=True)
             raise
         first = self.workers[0]
-        self.single_observation_space, self.single_action_space = first.single_observation_space, first.single_action_space
+        self.single_observation_space, self.single_action_space = (
+            first.single_observation_space,
+            first.single_action_space,
+        )
         self.metadata, self.render_mode, self.spec, self.closed = dict(first.metadata), first.render_mode, None, False
         self.num_envs = num_envs
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
@@ -97,15 +100,21 @@ class EnvWorkers(gym.vector.VectorEnv):
             try:
                 results.append(worker.step_wait())
             except EnvStepTimeout as exc:  # its header names the local index: make it global
-                error = error or EnvStepTimeout(re.sub(r"^sub-env (\d+)", lambda m: f"sub-env {int(m[1]) + sl.start}",
-                                                       str(exc)))
+                error = error or EnvStepTimeout(
+                    re.sub(r"^sub-env (\d+)", lambda m: f"sub-env {int(m[1]) + sl.start}", str(exc))
+                )
             except Exception as exc:  # noqa: BLE001 - re-raised below, after the others are collected
                 error = error or exc
         if error is not None:
             raise error
         obs, rew, term, trunc, infos = zip(*results)
-        return (np.concatenate(obs), np.concatenate(rew), np.concatenate(term), np.concatenate(trunc),
-                merge_infos(list(infos), self.sizes))
+        return (
+            np.concatenate(obs),
+            np.concatenate(rew),
+            np.concatenate(term),
+            np.concatenate(trunc),
+            merge_infos(list(infos), self.sizes),
+        )
 
     @property
     def in_flight(self) -> bool:
@@ -113,8 +122,10 @@ class EnvWorkers(gym.vector.VectorEnv):
 
     def reset(self, *, seed=None, options=None):
         seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else seed
-        parts = [w.reset(seed=None if seeds is None else list(seeds[sl]), options=options)
-                 for w, sl in zip(self.workers, self.slices)]
+        parts = [
+            w.reset(seed=None if seeds is None else list(seeds[sl]), options=options)
+            for w, sl in zip(self.workers, self.slices)
+        ]
         return np.concatenate([o for o, _ in parts]), merge_infos([i for _, i in parts], self.sizes)
 
     def call(self, name: str, *args, **kwargs):

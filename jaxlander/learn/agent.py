@@ -174,9 +174,18 @@ class Agent(NamedTuple):
         zero = jnp.zeros((), jnp.int32)
         c = self.config
         window = nstep.init(c.n_step, c.num_envs, self.obs_dim) if c.n_step > 1 else None
-        return AgentState(params=params, target_params=jnp.copy(params),  # distinct buffers: both are donated
-                          opt_state=self.optimizer.init(params), buffer=self.replay.init(), key=k_run,
-                          env_steps=zero, grad_steps=zero, episodes=zero, hp=hp, nstep=window)
+        return AgentState(
+            params=params,
+            target_params=jnp.copy(params),  # distinct buffers: both are donated
+            opt_state=self.optimizer.init(params),
+            buffer=self.replay.init(),
+            key=k_run,
+            env_steps=zero,
+            grad_steps=zero,
+            episodes=zero,
+            hp=hp,
+            nstep=window,
+        )
 
     def epsilon(self, state: AgentState) -> jnp.ndarray:
         """The current exploration rate ()."""
@@ -248,7 +257,8 @@ class Agent(NamedTuple):
         def sgd_step(learner: Learner, xs):
             batch, w = xs
             (loss, (q_taken, td_error)), grads = jax.value_and_grad(self.loss, has_aux=True)(
-                learner.params, learner.target_params, batch, hp, w)
+                learner.params, learner.target_params, batch, hp, w
+            )
             updates, opt_state = self.optimizer.update(grads, learner.opt_state, learner.params)
             params = learner.params - hp.lr * updates
             grad_steps = learner.grad_steps + 1
@@ -301,18 +311,21 @@ class Agent(NamedTuple):
         weights = None
         if self.replay.set_priorities:
             weights = per.importance_weights(samples.probs, state.buffer.size, per.beta(new.hp.per, state.env_steps))
-        learner, out = jax.lax.cond(learn, self.learn, lambda l, b, h, w: (l, skipped),
-                                    Learner.of(new), samples.batch, new.hp, weights)
+        learner, out = jax.lax.cond(
+            learn, self.learn, lambda l, b, h, w: (l, skipped), Learner.of(new), samples.batch, new.hp, weights
+        )
         new = _keep_if_inactive(learner.into(new), state, active)
         if self.replay.set_priorities:  # the rows just learned from get their new TD errors' priorities
             # Non-finite weights (never seen: a sampled row has a positive priority) keep the old ones. Reading
             # the weights here also orders their reads of the tree before its update, else XLA copies it.
             write = learn & jnp.all(jnp.isfinite(weights))
-            new = new.replace(buffer=self.replay.set_priorities(
-                new.buffer, samples.indices, per.priorities(new.hp.per, out.td_error), write))
+            new = new.replace(
+                buffer=self.replay.set_priorities(
+                    new.buffer, samples.indices, per.priorities(new.hp.per, out.td_error), write
+                )
+            )
         finite = out.finite & jnp.isfinite(out.q_mean)
-        metrics = StepMetrics(loss=out.loss, q_mean=out.q_mean, epsilon=self.epsilon(new), learned=learn,
-                              finite=finite)
+        metrics = StepMetrics(loss=out.loss, q_mean=out.q_mean, epsilon=self.epsilon(new), learned=learn, finite=finite)
         return new, metrics
 
     def act_if_active(self, state: AgentState, obs, active=True):
@@ -352,11 +365,23 @@ def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
     if config.max_grad_norm is not None:
         chain.append(optax.clip_by_global_norm(config.max_grad_norm))
     chain.append(optax.scale_by_adam())  # the learning rate is per agent, applied in `learn`
-    network = QNetwork(num_actions=num_actions, hidden=tuple(config.hidden), dueling=config.dueling,
-                       dtype=precision.compute_dtype(config.precision))
+    network = QNetwork(
+        num_actions=num_actions,
+        hidden=tuple(config.hidden),
+        dueling=config.dueling,
+        dtype=precision.compute_dtype(config.precision),
+    )
     template = jax.eval_shape(network.init, jax.random.PRNGKey(0), jnp.zeros((1, obs_dim), jnp.float32))
     _, unravel = ravel_pytree(jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), template))
     record = replay.prioritized if config.prioritized else replay.uniform
     buffer = record(config.buffer_size, obs_dim, max(config.learning_starts, config.batch_size), config.n_step > 1)
-    return Agent(config=config, obs_dim=obs_dim, num_actions=num_actions, network=network,
-                 optimizer=optax.chain(*chain), choices=Choices.of(config), unravel=unravel, replay=buffer)
+    return Agent(
+        config=config,
+        obs_dim=obs_dim,
+        num_actions=num_actions,
+        network=network,
+        optimizer=optax.chain(*chain),
+        choices=Choices.of(config),
+        unravel=unravel,
+        replay=buffer,
+    )

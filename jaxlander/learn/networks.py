@@ -89,4 +89,6 @@ class QNetwork(nn.Module):
             x = nn.relu(out(nn.Dense(width, **kw)(x)))
         if not self.dueling:
             return out(nn.Dense(self.num_actions, **kw)(x))
-        return dueling_q(out(nn.Dense(1, name="value", **kw)(x)), out(nn.Dense(self.num_actions, name="advantage", **kw)(x)))
+        return dueling_q(
+            out(nn.Dense(1, name="value", **kw)(x)), out(nn.Dense(self.num_actions, name="advantage", **kw)(x))
+        )

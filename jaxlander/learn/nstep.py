@@ -33,8 +33,11 @@ class Window(struct.PyTreeNode):
 
 def init(n_step: int, num_envs: int, obs_dim: int) -> Window:
     """An empty window for K = n_step >= 2."""
-    return Window(rows=jnp.zeros((n_step - 1, num_envs, replay.row_width(obs_dim)), jnp.float32),
-                  done=jnp.zeros((n_step - 1, num_envs), jnp.bool_), pushed=jnp.zeros((), jnp.int32))
+    return Window(
+        rows=jnp.zeros((n_step - 1, num_envs, replay.row_width(obs_dim)), jnp.float32),
+        done=jnp.zeros((n_step - 1, num_envs), jnp.bool_),
+        pushed=jnp.zeros((), jnp.int32),
+    )
 
 
 def fold(rows, done, gamma, obs_dim: int) -> replay.Transition:
@@ -48,9 +51,14 @@ def fold(rows, done, gamma, obs_dim: int) -> replay.Transition:
     reward = jnp.sum(jnp.where(alive, powers[:, None] * t.reward, 0.0), axis=0)
     last = jnp.sum(alive.astype(jnp.int32), axis=0) - 1  # (N,) m
     pick = lambda x: jnp.take_along_axis(x, last.reshape((1, -1) + (1,) * (x.ndim - 2)), axis=0)[0]  # noqa: E731
-    return replay.Transition(obs=t.obs[0], action=t.action[0], reward=reward, next_obs=pick(t.next_obs),
-                             terminated=pick(t.terminated),
-                             discount=jnp.power(gamma, (last + 1).astype(jnp.float32)))
+    return replay.Transition(
+        obs=t.obs[0],
+        action=t.action[0],
+        reward=reward,
+        next_obs=pick(t.next_obs),
+        terminated=pick(t.terminated),
+        discount=jnp.power(gamma, (last + 1).astype(jnp.float32)),
+    )
 
 
 def push(window: Window, rows, done, gamma, obs_dim: int, write=True):
@@ -63,6 +71,9 @@ def push(window: Window, rows, done, gamma, obs_dim: int, write=True):
     k = all_rows.shape[0]
     write = jnp.asarray(write, jnp.bool_)
     full = window.pushed >= k - 1
-    new = Window(rows=jnp.where(write, all_rows[1:], window.rows), done=jnp.where(write, all_done[1:], window.done),
-                 pushed=jnp.where(write, jnp.minimum(window.pushed + 1, k - 1), window.pushed))
+    new = Window(
+        rows=jnp.where(write, all_rows[1:], window.rows),
+        done=jnp.where(write, all_done[1:], window.done),
+        pushed=jnp.where(write, jnp.minimum(window.pushed + 1, k - 1), window.pushed),
+    )
     return new, out, write & full

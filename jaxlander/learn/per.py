@@ -25,8 +25,12 @@ class PERParams(struct.PyTreeNode):
 def per_params(config) -> PERParams:
     """The PERParams of `config` (a single variant)."""
     f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
-    return PERParams(alpha=f32(config.per_alpha), beta=f32(config.per_beta),
-                     beta_steps=f32(config.per_beta_steps), eps=f32(config.per_eps))
+    return PERParams(
+        alpha=f32(config.per_alpha),
+        beta=f32(config.per_beta),
+        beta_steps=f32(config.per_beta_steps),
+        eps=f32(config.per_eps),
+    )
 
 
 def beta(hp: PERParams, env_steps) -> jnp.ndarray:

@@ -50,7 +50,7 @@ class Packer:
 
     def unpack(self, packed):
         """The tree that `pack` packed."""
-        large, groups = packed[: len(self.large)], packed[len(self.large):]
+        large, groups = packed[: len(self.large)], packed[len(self.large) :]
         by_dtype = dict(zip(self.group_dtypes, groups))
         batch = (groups or large)[0].shape[: self.batch_ndim]
         leaves = []

@@ -223,7 +223,9 @@ class Population:
             state, actions = self.agent.act_if_active(state, next_obs, active)
             return state, actions, self.agent.epsilon(state)
 
-        state, actions, eps = self._vmapped(one, (0, 0, 0, 0, ax))(self.packer.unpack(packed), batch, done, next_obs, active)
+        state, actions, eps = self._vmapped(one, (0, 0, 0, 0, ax))(
+            self.packer.unpack(packed), batch, done, next_obs, active
+        )
         out = [self._lead(actions.astype(jnp.float32)), self._out(eps)]
         return self.packer.pack(state), jnp.concatenate(out, axis=-1)
 

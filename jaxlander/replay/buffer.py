@@ -49,8 +49,14 @@ def to_rows(batch: Transition, xp=jnp) -> jnp.ndarray:
     f32 = lambda x: xp.asarray(x, xp.float32)  # noqa: E731
     extra = [] if batch.discount is None else [f32(batch.discount)[..., None]]
     return xp.concatenate(
-        [f32(batch.obs), f32(batch.action)[..., None], f32(batch.reward)[..., None], f32(batch.next_obs),
-         f32(batch.terminated)[..., None]] + extra,
+        [
+            f32(batch.obs),
+            f32(batch.action)[..., None],
+            f32(batch.reward)[..., None],
+            f32(batch.next_obs),
+            f32(batch.terminated)[..., None],
+        ]
+        + extra,
         axis=-1,
     )
 
@@ -223,8 +229,9 @@ class PrioritizedBuffer(ReplayBuffer):
 def init_prioritized(capacity: int, obs_dim: int, discount: bool = False) -> PrioritizedBuffer:
     """An empty prioritized buffer; the first rows get priority 1."""
     b = init(capacity, obs_dim, discount)
-    return PrioritizedBuffer(rows=b.rows, index=b.index, size=b.size, tree=sumtree.init(capacity),
-                             max_priority=jnp.ones((), jnp.float32))
+    return PrioritizedBuffer(
+        rows=b.rows, index=b.index, size=b.size, tree=sumtree.init(capacity), max_priority=jnp.ones((), jnp.float32)
+    )
 
 
 def add_prioritized(buffer: PrioritizedBuffer, batch, write=True) -> PrioritizedBuffer:
@@ -248,8 +255,10 @@ def set_priorities(buffer: PrioritizedBuffer, indices, priorities, write=True) -
     `write` is False or a priority is not finite, the row keeps its value."""
     old = sumtree.leaves(buffer.tree)[indices]
     values = jnp.where(jnp.asarray(write, jnp.bool_) & jnp.isfinite(priorities), priorities, old)
-    return buffer.replace(tree=sumtree.update(buffer.tree, indices, values),
-                          max_priority=jnp.maximum(buffer.max_priority, jnp.max(values)))
+    return buffer.replace(
+        tree=sumtree.update(buffer.tree, indices, values),
+        max_priority=jnp.maximum(buffer.max_priority, jnp.max(values)),
+    )
 
 
 def trim_prioritized(buffer: PrioritizedBuffer) -> PrioritizedBuffer:
@@ -257,7 +266,7 @@ def trim_prioritized(buffer: PrioritizedBuffer) -> PrioritizedBuffer:
     trimmed = trim(buffer)
     filled = trimmed.rows.shape[-2]
     half = buffer.tree.shape[-1] // 2
-    return trimmed.replace(tree=buffer.tree[..., half: half + filled])
+    return trimmed.replace(tree=buffer.tree[..., half : half + filled])
 
 
 def untrim_prioritized(buffer: PrioritizedBuffer, capacity: int) -> PrioritizedBuffer:

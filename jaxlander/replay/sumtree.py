@@ -48,7 +48,7 @@ def init(capacity: int) -> jnp.ndarray:
 
 def leaves(tree: jnp.ndarray) -> jnp.ndarray:
     """The leaf values (L,)."""
-    return tree[tree.shape[-1] // 2:]
+    return tree[tree.shape[-1] // 2 :]
 
 
 def total(tree: jnp.ndarray) -> jnp.ndarray:
@@ -87,7 +87,7 @@ def build(leaf_values) -> np.ndarray:
     start = half
     while start > 1:
         start //= 2
-        tree[..., start:2 * start] = tree[..., 2 * start:4 * start:2] + tree[..., 2 * start + 1:4 * start:2]
+        tree[..., start : 2 * start] = tree[..., 2 * start : 4 * start : 2] + tree[..., 2 * start + 1 : 4 * start : 2]
     return tree
 
 

@@ -49,9 +49,19 @@ class RunView:
 
     @property
     def agents(self) -> list:
-        return [AgentView(r.index, r.seed, len(r.returns), r.env_steps, r.mean100, r.active, r.solved_episode,
-                          MappingProxyType(self._metrics[r.index]) if r.index in self._metrics else None)
-                for r in self._records]
+        return [
+            AgentView(
+                r.index,
+                r.seed,
+                len(r.returns),
+                r.env_steps,
+                r.mean100,
+                r.active,
+                r.solved_episode,
+                MappingProxyType(self._metrics[r.index]) if r.index in self._metrics else None,
+            )
+            for r in self._records
+        ]
 
     @property
     def env_steps(self) -> int:

@@ -165,8 +165,9 @@ def checkpoints(run_dir: Path, clean: bool = False) -> list[Path]:
         _remove_leftovers(root)
     if not root.is_dir():
         return []
-    return sorted((p for p in root.iterdir() if p.is_dir() and p.name.startswith(PREFIX)),
-                  key=lambda p: p.name, reverse=True)
+    return sorted(
+        (p for p in root.iterdir() if p.is_dir() and p.name.startswith(PREFIX)), key=lambda p: p.name, reverse=True
+    )
 
 
 def _remove_leftovers(root: Path) -> None:
@@ -181,22 +182,35 @@ def _agent(config: Config, spec: EnvSpec) -> Agent:
     return make_agent(config, spec.obs_dim, spec.num_actions)
 
 
-def save_run(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: HostState, keep: int, warn,
-             progress=None):
+def save_run(
+    run_dir, state: AgentState, config: Config, spec: EnvSpec, host: HostState, keep: int, warn, progress=None
+):
     """`save` of a training run's state at its slot step, unless a parameter is not finite (then
     the previous checkpoint is kept, `warn` says so, and None is returned). progress(): called as
     the files are written and checksummed (the run's heartbeat)."""
     learner = jax.device_get((state.params, state.target_params, state.opt_state))
     if not all(np.isfinite(x).all() for x in jax.tree.leaves(learner) if np.issubdtype(x.dtype, np.floating)):
-        warn(f"not saving the checkpoint at env step {host.slot_steps}: an agent's parameters are not finite; "
-             f"the previous checkpoint is kept")
+        warn(
+            f"not saving the checkpoint at env step {host.slot_steps}: an agent's parameters are not finite; "
+            f"the previous checkpoint is kept"
+        )
         return None
-    return save(run_dir, state, config, spec, host.to_json(), host.arrays, host.slot_steps, keep=keep,
-                progress=progress)
+    return save(
+        run_dir, state, config, spec, host.to_json(), host.arrays, host.slot_steps, keep=keep, progress=progress
+    )
 
 
-def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, host_arrays: dict,
-         step: int, keep: int, progress=None) -> Path:
+def save(
+    run_dir,
+    state: AgentState,
+    config: Config,
+    spec: EnvSpec,
+    host: dict,
+    host_arrays: dict,
+    step: int,
+    keep: int,
+    progress=None,
+) -> Path:
     """Write a checkpoint named by `step` into `run_dir/checkpoints`; keep the newest `keep`.
 
     Raises CheckpointSaveError (the temporary directory removed, older checkpoints untouched) if
@@ -222,8 +236,12 @@ def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, 
             "step": step,
             "config": config.to_dict(),
             "config_hash": config_hash(config),
-            "env": {"env_id": spec.env_id, "obs_dim": spec.obs_dim, "num_actions": spec.num_actions,
-                    "action_start": spec.action_start},
+            "env": {
+                "env_id": spec.env_id,
+                "obs_dim": spec.obs_dim,
+                "num_actions": spec.num_actions,
+                "action_start": spec.action_start,
+            },
             "leaves": _leaf_names(state),
             "td_targets": list(TD_TARGETS),
             "buffer_capacity": capacity,
@@ -239,8 +257,9 @@ def save(run_dir, state: AgentState, config: Config, spec: EnvSpec, host: dict, 
     except OSError as exc:
         shutil.rmtree(tmp, ignore_errors=True)
         reason = "disk full" if exc.errno == errno.ENOSPC else (exc.strerror or str(exc))
-        raise CheckpointSaveError(f"could not save checkpoint {root / name} ({reason}); "
-                                  f"the previous checkpoints are intact") from None
+        raise CheckpointSaveError(
+            f"could not save checkpoint {root / name} ({reason}); the previous checkpoints are intact"
+        ) from None
     for old in checkpoints(run_dir)[keep:]:
         shutil.rmtree(old, ignore_errors=True)
     return final
@@ -308,8 +327,10 @@ def td_target_ids(ids, saved_names: list) -> np.ndarray:
     known = (ids >= 0) & (ids < len(saved_names))
     missing = sorted({saved_names[i] for i in np.unique(ids[known])} - set(TD_TARGETS))
     if missing:
-        raise CheckpointError(f"its agents train TD target{'s' * (len(missing) > 1)} {', '.join(missing)}, not "
-                              f"registered in this process (jaxlander.register_td_target before resuming)")
+        raise CheckpointError(
+            f"its agents train TD target{'s' * (len(missing) > 1)} {', '.join(missing)}, not "
+            f"registered in this process (jaxlander.register_td_target before resuming)"
+        )
     now = np.array([td_target_id(n) if n in TD_TARGETS else -1 for n in saved_names], ids.dtype)
     return np.where(known, now[np.clip(ids, 0, len(saved_names) - 1)], ids)
 

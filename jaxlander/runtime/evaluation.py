@@ -49,6 +49,7 @@ class FinalEval(NamedTuple):
 def _keep_best(best, params, agents, improved):
     """`best` (stacked over every agent) with the params of the slots that `improved` put at their
     agents' rows (`agents`, one per slot)."""
+
     def put(b, p):
         mask = improved.reshape((-1,) + (1,) * (p.ndim - 1))
         return b.at[agents].set(jnp.where(mask, p, b[agents]))
@@ -103,8 +104,7 @@ class Evaluation:
         """After a vector step's accounting: watch Q against the rewards, evaluate the agents due."""
         self._watch(slots.index, reward, out["q_mean"], stepped)
         if self.every:
-            due = [p for p, g in enumerate(slots.index)
-                   if stepped[p] and self.records[g].env_steps >= self.next_at(g)]
+            due = [p for p, g in enumerate(slots.index) if stepped[p] and self.records[g].env_steps >= self.next_at(g)]
             if due:
                 self.evaluate_slots(slots, due, log, wall)
 
@@ -133,9 +133,11 @@ class Evaluation:
         for p in np.flatnonzero(stepped & (q > limit) & ~self.warned[idx]):
             g = index[p]
             rec, self.warned[g] = self.records[g], True
-            self.warn(f"agent {g} (seed {rec.seed}) may be diverging at env step {rec.env_steps}: its |mean Q| "
-                      f"{q[p]:.3g} exceeds {Q_FACTOR:g} x max|r| / (1 - gamma) = {limit[p]:.3g} "
-                      f"(max|r| {self.max_reward[g]:.3g} so far)")
+            self.warn(
+                f"agent {g} (seed {rec.seed}) may be diverging at env step {rec.env_steps}: its |mean Q| "
+                f"{q[p]:.3g} exceeds {Q_FACTOR:g} x max|r| / (1 - gamma) = {limit[p]:.3g} "
+                f"(max|r| {self.max_reward[g]:.3g} so far)"
+            )
 
     def evaluate_slots(self, slots, due: list, log, wall: float) -> None:
         """Evaluate the agents of slots `due` in one vmapped call; keep each one's best params,
@@ -143,14 +145,23 @@ class Evaluation:
         params = slots.population.unpack(slots.packed).params  # (slots, ...); read before the next donation
         agents = [slots.index[p] for p in due]
         recs = [self.records[g] for g in agents]
-        if len({self.number(r) for r in recs}) > 1:  # agents at different evaluation numbers (--max-live): one call each
+        if (
+            len({self.number(r) for r in recs}) > 1
+        ):  # agents at different evaluation numbers (--max-live): one call each
             for p in due:
                 self.evaluate_slots(slots, [p], log, wall)
             return
         with self.heartbeat.during("evaluating"):
-            returns = evaluate(self.population, jax.tree.map(lambda x: x[np.asarray(due)], params), self.spec,
-                               self.config.eval_during_episodes, agent_seeds=[r.seed for r in recs],
-                               stream=STREAM + self.number(recs[0]), act=self.act, beat=self.heartbeat.beat)
+            returns = evaluate(
+                self.population,
+                jax.tree.map(lambda x: x[np.asarray(due)], params),
+                self.spec,
+                self.config.eval_during_episodes,
+                agent_seeds=[r.seed for r in recs],
+                stream=STREAM + self.number(recs[0]),
+                act=self.act,
+                beat=self.heartbeat.beat,
+            )
         improved = np.zeros(len(slots.index), bool)
         for p, rec, ret in zip(due, recs, returns):
             improved[p] = self._record(rec, ret, wall)
@@ -166,8 +177,12 @@ class Evaluation:
         rec.eval_mean, rec.eval_std = float(np.mean(returns)), float(np.std(returns))
         score = eval_score(rec.eval_mean, rec.eval_std, len(returns), self.config.eval_lcb_z)
         rules = self.rules
-        if (rules.solved_by == "eval" and rec.solved_episode is None and rules.solved_threshold is not None
-                and score >= rules.solved_threshold):
+        if (
+            rules.solved_by == "eval"
+            and rec.solved_episode is None
+            and rules.solved_threshold is not None
+            and score >= rules.solved_threshold
+        ):
             mark_solved(rec, rules, rec.env_steps, wall)
         if rec.best_eval_score is None or score > rec.best_eval_score:
             rec.best_eval_mean, rec.best_eval_score, rec.best_eval_env_steps = rec.eval_mean, score, rec.env_steps

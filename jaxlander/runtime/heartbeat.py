@@ -117,8 +117,15 @@ class Heartbeat:
         if self.path is None:
             return
         self.seq += 1
-        beat = {"pid": os.getpid(), "host": self.host, "seq": self.seq, "time": round(time.time(), 3),
-                "phase": self.phase, "what": self.what, "env_steps": int(self.env_steps)}
+        beat = {
+            "pid": os.getpid(),
+            "host": self.host,
+            "seq": self.seq,
+            "time": round(time.time(), 3),
+            "phase": self.phase,
+            "what": self.what,
+            "env_steps": int(self.env_steps),
+        }
         tmp = self.path.with_name(f".{FILE}.{os.getpid()}.tmp")
         try:
             tmp.write_text(json.dumps(beat) + "\n")
@@ -127,8 +134,10 @@ class Heartbeat:
             if self.warned or not self.path.parent.is_dir():  # not made yet, or removed: nothing to watch
                 return
             self.warned = True  # and the next beats try again
-            warn(f"cannot write the heartbeat {self.path} ({exc.strerror or exc}); a watchdog may take "
-                 f"this run for stalled")
+            warn(
+                f"cannot write the heartbeat {self.path} ({exc.strerror or exc}); a watchdog may take "
+                f"this run for stalled"
+            )
 
 
 def read(run_dir) -> dict | None:

@@ -79,16 +79,27 @@ def _signals_to(run: "_Run"):
 class _Run:
     """One training run: its slots, records, logs and schedule, and the loop that advances them."""
 
-    def __init__(self, config: Config, execution: Execution, spec: EnvSpec, run_dir: Path | None, split: bool,
-                 where, callbacks=(), track: tracking.Tracking = tracking.Tracking(),
-                 heartbeat: Heartbeat | None = None, trials=None):
+    def __init__(
+        self,
+        config: Config,
+        execution: Execution,
+        spec: EnvSpec,
+        run_dir: Path | None,
+        split: bool,
+        where,
+        callbacks=(),
+        track: tracking.Tracking = tracking.Tracking(),
+        heartbeat: Heartbeat | None = None,
+        trials=None,
+    ):
         self.config, self.execution, self.spec, self.run_dir = config, execution, spec, run_dir  # execution: resolved
         self.agent_configs, self.columns = members(config), varied(config)
         self.num_agents, self.n = len(self.agent_configs), config.num_envs
         # trials (api/trials.py's Trials, or None): each agent's config is decided as it starts (runtime/tuning.py)
         program = trials.program(config) if trials is not None else config  # the choices it compiles in
-        self.population = Population(make_agent(program, spec.obs_dim, spec.num_actions), self.num_agents,
-                                     devices=execution.devices)
+        self.population = Population(
+            make_agent(program, spec.obs_dim, spec.num_actions), self.num_agents, devices=execution.devices
+        )
         self.records = [AgentRecord(i, m.seeds[0], m) for i, m in enumerate(self.agent_configs)]
         self.rules = StopRules.of(config)
         self.split, self.where = split, where  # where.env_cores: the envs run in EnvWorkers on them
@@ -101,8 +112,7 @@ class _Run:
         self.latest_metrics: dict = {}  # agent -> its latest metrics row, for the callbacks' view
         self.view = RunView(self.records, self.latest_metrics, lambda g: self.slots.params_of(g))
         self.heartbeat = heartbeat if heartbeat is not None else Heartbeat(None)  # None: beats go nowhere
-        self.evals = Evaluation(config, self.population, spec, self.records, self.agent_configs, warn,
-                                self.heartbeat)
+        self.evals = Evaluation(config, self.population, spec, self.records, self.agent_configs, warn, self.heartbeat)
         self.tuning = Tuning(self, trials) if trials is not None else None
 
     def _make_envs(self, num_envs: int):
@@ -111,8 +121,9 @@ class _Run:
 
     def _new_envs(self, num_envs: int):
         if self.where.env_cores:
-            return workerpool.make(self.spec.make_recipe(), num_envs, self.where.env_cores,
-                                   self.execution.env_step_timeout)
+            return workerpool.make(
+                self.spec.make_recipe(), num_envs, self.where.env_cores, self.execution.env_step_timeout
+            )
         return make_vector_env(self.spec.make_recipe(), num_envs, self.execution.async_envs)
 
     # ---- starting ------------------------------------------------------------------------------
@@ -126,8 +137,9 @@ class _Run:
         self.slots = Slots.fresh(self.population, self.agent_configs, k, envs, self.n, c.eps_start)
         self.schedule.waiting = list(range(k, self.num_agents))  # --max-live: they start as slots free
         sink = CsvSink(self.run_dir, self.columns, evals=c.eval_every > 0) if self.run_dir is not None else None
-        self.log = RunLog(sink, self.columns,
-                          tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, resumed=False))
+        self.log = RunLog(
+            sink, self.columns, tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, resumed=False)
+        )
         if self.tuning is not None and self.schedule.waiting and not self._active().all():
             self._start_waiting()  # a trial that failed at its ask leaves its slot to the next
 
@@ -144,8 +156,10 @@ class _Run:
         self.clock.restart()
         self.slots, same = Slots.restore(self.population, h.live, envs, loaded.state, h.arrays, h.envs, self.n)
         if not same:
-            warn(f"replaying the envs of {loaded.path.name} did not reproduce their observations: "
-                  f"{self.config.env_id} is not deterministic, so the resumed run will differ")
+            warn(
+                f"replaying the envs of {loaded.path.name} did not reproduce their observations: "
+                f"{self.config.env_id} is not deterministic, so the resumed run will differ"
+            )
         logs = CsvSink(self.run_dir, self.columns, offsets=h.logs) if self.run_dir is not None else None
         sinks = tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, True)  # after the cut
         self.log = RunLog(logs, self.columns, sinks)
@@ -154,13 +168,28 @@ class _Run:
         if self.run_dir is None:
             return None
         host = checkpoint.HostState(
-            records=[r.to_json() for r in self.records], **self.schedule.to_host(), wall_s=self.clock.wall(),
-            compile_s=self.clock.compile_s, finished=finished, live=list(self.slots.index), logs=self.log.offsets(),
-            envs=snapshot(self.slots.envs), arrays={**self.slots.host_arrays(), **self.evals.host_arrays()},
-            trials=self.tuning.host_state() if self.tuning is not None else None)
+            records=[r.to_json() for r in self.records],
+            **self.schedule.to_host(),
+            wall_s=self.clock.wall(),
+            compile_s=self.clock.compile_s,
+            finished=finished,
+            live=list(self.slots.index),
+            logs=self.log.offsets(),
+            envs=snapshot(self.slots.envs),
+            arrays={**self.slots.host_arrays(), **self.evals.host_arrays()},
+            trials=self.tuning.host_state() if self.tuning is not None else None,
+        )
         with self.heartbeat.during("checkpointing"):
-            path = checkpoint.save_run(self.run_dir, self.slots.state_of_all(), self.config, self.spec, host,
-                                       keep=self.execution.keep_checkpoints, warn=warn, progress=self.heartbeat.beat)
+            path = checkpoint.save_run(
+                self.run_dir,
+                self.slots.state_of_all(),
+                self.config,
+                self.spec,
+                host,
+                keep=self.execution.keep_checkpoints,
+                warn=warn,
+                progress=self.heartbeat.beat,
+            )
         if path is not None:
             notify(self.callbacks, "on_checkpoint", self.view, path)
         return path
@@ -252,8 +281,10 @@ class _Run:
             return False
         if self.callbacks and self.schedule.slot_steps >= self.schedule.next_log:  # a callback may stop agents
             return False
-        return not any(active[p] and self.records[g].env_steps + self.n >= self.evals.next_stop(g)
-                       for p, g in enumerate(self.slots.index))
+        return not any(
+            active[p] and self.records[g].env_steps + self.n >= self.evals.next_stop(g)
+            for p, g in enumerate(self.slots.index)
+        )
 
     def _log(self, events, out, stepped: np.ndarray, rate: float, wall: float) -> None:
         """Episode rows and callbacks; metrics rows every --log-every slot steps; the progress bar."""
@@ -261,8 +292,12 @@ class _Run:
         for ep in events.episodes:
             rec = self.records[ep.agent]
             self.log.episode(rec, ep, float(s.eps[ep.slot]), wall)
-            notify(self.callbacks, "on_episode", self.view,
-                   EpisodeView(rec.index, rec.seed, ep.number, ep.ret, ep.length, ep.env_steps))
+            notify(
+                self.callbacks,
+                "on_episode",
+                self.view,
+                EpisodeView(rec.index, rec.seed, ep.number, ep.ret, ep.length, ep.env_steps),
+            )
         if self.log.bar is not None:
             self.log.progress(int(stepped.sum()) * self.n, self.records, s.index, s.eps, rate)
         if self.schedule.log_due(any(self.records[g].active for g in s.index)):
@@ -316,8 +351,10 @@ class _Run:
 def _freeze(run: _Run, p: int, reason: str) -> None:
     rec = run.records[run.slots.index[p]]
     if freeze(rec, reason):
-        warn(f"agent {rec.index} (seed {rec.seed}) diverged at env step {rec.env_steps} ({reason}); "
-              f"it is frozen at its last finite state")
+        warn(
+            f"agent {rec.index} (seed {rec.seed}) diverged at env step {rec.env_steps} ({reason}); "
+            f"it is frozen at its last finite state"
+        )
 
 
 def _env_failure(run: _Run, exc: Exception) -> TrainingError:
@@ -337,16 +374,28 @@ def _env_failure(run: _Run, exc: Exception) -> TrainingError:
 def _finish(run: _Run) -> TrainResult:
     """The end of a run: the final evaluation, summary.json, and an error if every agent diverged."""
     records, state, wall_train = run.records, run.slots.state_of_all(), run.clock.wall()
-    result = summary(records, run.columns, run.evals.final(state.params, EVAL_SEED),
-                     {"wall_s": wall_train, "compile_s": run.clock.compile_s, "env_steps_per_s": run.clock.rate(),
-                      "peak_training_agents": run.schedule.peak_training,
-                      "devices": run.population.devices(), "env_workers": len(run.where.env_cores),
-                      "cores": run.where.describe(), "precision": run.config.precision})
+    result = summary(
+        records,
+        run.columns,
+        run.evals.final(state.params, EVAL_SEED),
+        {
+            "wall_s": wall_train,
+            "compile_s": run.clock.compile_s,
+            "env_steps_per_s": run.clock.rate(),
+            "peak_training_agents": run.schedule.peak_training,
+            "devices": run.population.devices(),
+            "env_workers": len(run.where.env_cores),
+            "cores": run.where.describe(),
+            "precision": run.config.precision,
+        },
+    )
     if run.run_dir is not None:
         write_summary(run.run_dir, result)
     diverged = [r for r in records if r.diverged_at is not None]
     if diverged and len(diverged) == len(records):
         r = diverged[0]
-        raise TrainingError(f"training stopped: every agent diverged (agent {r.index}, seed {r.seed}, at env step "
-                            f"{r.diverged_at}: {r.diverged_reason})")
+        raise TrainingError(
+            f"training stopped: every agent diverged (agent {r.index}, seed {r.seed}, at env step "
+            f"{r.diverged_at}: {r.diverged_reason})"
+        )
     return TrainResult(run.config, run.spec, run.population, state, records, result, run.run_dir)

@@ -46,9 +46,23 @@ class AgentRecord:
     def mean100(self) -> float | None:
         return float(np.mean(self.last100)) if self.last100 else None
 
-    STATE = ("returns", "env_steps", "active", "solved_episode", "solved_env_steps", "solved_wall_s",
-             "started_wall_s", "diverged_at", "diverged_reason", "evals", "eval_mean", "eval_std", "best_eval_mean",
-             "best_eval_env_steps", "best_eval_score")
+    STATE = (
+        "returns",
+        "env_steps",
+        "active",
+        "solved_episode",
+        "solved_env_steps",
+        "solved_wall_s",
+        "started_wall_s",
+        "diverged_at",
+        "diverged_reason",
+        "evals",
+        "eval_mean",
+        "eval_std",
+        "best_eval_mean",
+        "best_eval_env_steps",
+        "best_eval_score",
+    )
 
     def to_json(self) -> dict:
         return {k: getattr(self, k) for k in self.STATE}
@@ -94,8 +108,9 @@ class Events(NamedTuple):
     stopped: list  # agents that stopped (solved, an episode or step limit)
 
 
-def account(records: list, index: list, finished: list, stepped: np.ndarray, n: int, rules: StopRules,
-            wall: float) -> Events:
+def account(
+    records: list, index: list, finished: list, stepped: np.ndarray, n: int, rules: StopRules, wall: float
+) -> Events:
     """Close the finished episodes [(sub_env, return, length)] of the slots' agents (`index`: the
     agent of each slot, `n` sub-envs each), count the env steps of the slots that `stepped`, and
     apply the stop rules. An agent stopped earlier in the same step closes no more episodes."""
@@ -109,8 +124,13 @@ def account(records: list, index: list, finished: list, stepped: np.ndarray, n: 
         rec.returns.append(ret)
         rec.last100.append(ret)
         episodes.append(Episode(rec.index, p, len(rec.returns), rec.env_steps + n, ret, length))
-        if (rules.solved_by == "train" and rec.solved_episode is None and len(rec.last100) == 100
-                and rules.solved_threshold is not None and rec.mean100 >= rules.solved_threshold):
+        if (
+            rules.solved_by == "train"
+            and rec.solved_episode is None
+            and len(rec.last100) == 100
+            and rules.solved_threshold is not None
+            and rec.mean100 >= rules.solved_threshold
+        ):
             mark_solved(rec, rules, rec.env_steps + n, wall)
             solved.append(rec.index)
         if rules.max_episodes is not None and len(rec.returns) >= rules.max_episodes:
@@ -150,19 +170,32 @@ def summary(records: list, columns: list, final_eval, run: dict) -> dict:
     """summary.json: `run` (timings, the peak of agents training at once), totals and one entry per agent.
     final_eval: evaluation.FinalEval (the returns of the params --params selects, and of the final
     params), or None without a final evaluation."""
+
     def agent(r: AgentRecord) -> dict:
         ev = final_eval.returns[r.index] if final_eval is not None else None
         return {
-            "agent": r.index, "seed": r.seed, **dict(zip(columns, varied_values(r, columns))),
-            "episodes": len(r.returns), "env_steps": r.env_steps, "solved_episode": r.solved_episode,
-            "solved_env_steps": r.solved_env_steps, "solved_wall_s": r.solved_wall_s,
-            "started_wall_s": r.started_wall_s, "final_mean100": r.mean100, "diverged_at": r.diverged_at,
+            "agent": r.index,
+            "seed": r.seed,
+            **dict(zip(columns, varied_values(r, columns))),
+            "episodes": len(r.returns),
+            "env_steps": r.env_steps,
+            "solved_episode": r.solved_episode,
+            "solved_env_steps": r.solved_env_steps,
+            "solved_wall_s": r.solved_wall_s,
+            "started_wall_s": r.started_wall_s,
+            "final_mean100": r.mean100,
+            "diverged_at": r.diverged_at,
             "eval_mean": float(np.mean(ev)) if ev is not None else None,
             "eval_std": float(np.std(ev)) if ev is not None else None,
             "eval_params": final_eval.sources[r.index] if final_eval is not None else None,
             "final_eval_mean": float(np.mean(final_eval.final[r.index])) if final_eval is not None else None,
-            "best_eval_mean": r.best_eval_mean, "best_eval_env_steps": r.best_eval_env_steps,
+            "best_eval_mean": r.best_eval_mean,
+            "best_eval_env_steps": r.best_eval_env_steps,
         }
 
-    return {**run, "env_steps": int(sum(r.env_steps for r in records)), "varied": columns,
-            "agents": [agent(r) for r in records]}
+    return {
+        **run,
+        "env_steps": int(sum(r.env_steps for r in records)),
+        "varied": columns,
+        "agents": [agent(r) for r in records],
+    }

@@ -78,8 +78,10 @@ def _try_lock(fd: int, run_dir: Path) -> bool:
     except OSError as exc:
         if exc.errno not in _UNSUPPORTED:
             raise
-        warn(f"{run_dir} is on a filesystem without a working file lock ({exc.strerror}); "
-              f"nothing stops a second process from writing into it")
+        warn(
+            f"{run_dir} is on a filesystem without a working file lock ({exc.strerror}); "
+            f"nothing stops a second process from writing into it"
+        )
         return False
     return True
 
@@ -98,8 +100,10 @@ def refuse_shape_groups(path, what: str) -> None:
     groups = shape_groups(path)
     if groups:
         names = ", ".join(g.name for g in groups[:3]) + (", ..." if len(groups) > 3 else "")
-        raise UsageError(f"{path} is a tune of {len(groups)} shape groups, each a run ({names}); {what} one of them, "
-                         f"e.g. {groups[0]}")
+        raise UsageError(
+            f"{path} is a tune of {len(groups)} shape groups, each a run ({names}); {what} one of them, "
+            f"e.g. {groups[0]}"
+        )
 
 
 def check_creatable(out: Path) -> None:
@@ -126,8 +130,10 @@ def holds_files(out) -> bool:
 def refuse_existing(out) -> None:
     """The CLI's refusal of an --out that holds files, in its words."""
     if holds_files(out):
-        raise ConfigError(f"--out {out} already exists and is not empty; choose a new run directory "
-                          f"(or continue it with --resume {out})")
+        raise ConfigError(
+            f"--out {out} already exists and is not empty; choose a new run directory "
+            f"(or continue it with --resume {out})"
+        )
 
 
 def prepare_run_dir(out) -> Path:
@@ -135,8 +141,10 @@ def prepare_run_dir(out) -> Path:
     the library's words (the CLI says it in its own first, refuse_existing)."""
     run_dir = Path(out)
     if holds_files(run_dir):
-        raise ConfigError(f"out={str(run_dir)!r} already holds files; train(..., exist_ok=True) reuses the run "
-                          f"there if it has this config (a finished run is read, an unfinished one continued), "
-                          f"or choose another directory")
+        raise ConfigError(
+            f"out={str(run_dir)!r} already holds files; train(..., exist_ok=True) reuses the run "
+            f"there if it has this config (a finished run is read, an unfinished one continued), "
+            f"or choose another directory"
+        )
     run_dir.mkdir(parents=True, exist_ok=True)
     return run_dir

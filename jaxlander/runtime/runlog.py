@@ -23,13 +23,20 @@ from jaxlander.errors import LogError
 from jaxlander.runtime.records import varied_values
 
 EPISODE_COLUMNS = ["agent", "seed", "episode", "env_steps", "return", "length", "epsilon", "wall_s"]
-METRIC_COLUMNS = ["agent", "seed", "env_steps", "grad_steps", "loss", "q_mean", "epsilon", "env_steps_per_s",
-                  "wall_s"]
+METRIC_COLUMNS = ["agent", "seed", "env_steps", "grad_steps", "loss", "q_mean", "epsilon", "env_steps_per_s", "wall_s"]
 EVAL_COLUMNS = ["agent", "seed", "env_steps", "episode", "eval_mean", "eval_std", "wall_s"]
 LOG_FILES = ("episodes.csv", "metrics.csv")
 EVAL_LOG = "evals.csv"  # written by runs that evaluate during training (--eval-every)
-_FORMATS = {"return": ".3f", "epsilon": ".5f", "wall_s": ".3f", "loss": ".6g", "q_mean": ".6g",
-            "env_steps_per_s": ".1f", "eval_mean": ".3f", "eval_std": ".3f"}
+_FORMATS = {
+    "return": ".3f",
+    "epsilon": ".5f",
+    "wall_s": ".3f",
+    "loss": ".6g",
+    "q_mean": ".6g",
+    "env_steps_per_s": ".1f",
+    "eval_mean": ".3f",
+    "eval_std": ".3f",
+}
 
 
 class Sink(Protocol):
@@ -141,8 +148,15 @@ class ProgressBar:
     and the postfix lists the agents still training, each with its steps to its own `--total-steps`.
     """
 
-    def __init__(self, total: int | None, initial: int, by_index: bool, each_to: int | None = None,
-                 plain: bool | None = None, stream=None):
+    def __init__(
+        self,
+        total: int | None,
+        initial: int,
+        by_index: bool,
+        each_to: int | None = None,
+        plain: bool | None = None,
+        stream=None,
+    ):
         self.stream = sys.stderr if stream is None else stream
         notebook = in_notebook()
         self.plain = (not notebook and not _isatty(self.stream)) if plain is None else plain
@@ -154,10 +168,20 @@ class ProgressBar:
                 from tqdm.auto import tqdm
             else:
                 from tqdm import tqdm
-            fmt = ("{desc} {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]" if total is not None
-                   else "{desc} [{elapsed}]")
-            self.bar = tqdm(total=total, initial=initial, bar_format=fmt, dynamic_ncols=True, mininterval=0.5,
-                            desc=self._counts(), file=self.stream)
+            fmt = (
+                "{desc} {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]"
+                if total is not None
+                else "{desc} [{elapsed}]"
+            )
+            self.bar = tqdm(
+                total=total,
+                initial=initial,
+                bar_format=fmt,
+                dynamic_ncols=True,
+                mininterval=0.5,
+                desc=self._counts(),
+                file=self.stream,
+            )
 
     @classmethod
     def of(cls, config, num_agents: int, initial: int, by_index: bool, plain: bool | None = None) -> "ProgressBar":
@@ -204,8 +228,10 @@ def postfix(records, eps, rate, by_index: bool, each_to: int | None = None) -> s
     --max-live: `a3: waiting`). With `each_to` (the total is unknown), only the agents still
     training, each as `a0: 152k/1.00M ep .. ε ..`."""
     waiting = [r.active and not np.isfinite(eps[r.index]) for r in records]
-    parts = [f"{rate:,.0f} env steps/s", f"{sum(r.active and not w for r, w in zip(records, waiting))}/{len(records)} "
-                                         f"training"]
+    parts = [
+        f"{rate:,.0f} env steps/s",
+        f"{sum(r.active and not w for r, w in zip(records, waiting))}/{len(records)} training",
+    ]
     if any(waiting):
         parts[-1] += f", {sum(waiting)} waiting"
     shown = [r for r in records if r.active] if each_to is not None else records
@@ -222,8 +248,11 @@ def postfix(records, eps, rate, by_index: bool, each_to: int | None = None) -> s
         else:
             name += ":"
         e = eps[r.index]
-        part = f"{name} ep {len(r.returns)}" + (f" ε {e:.2f}" if np.isfinite(e) else " stopped") + \
-            (f" m100 {m:.0f}" if m is not None else "")
+        part = (
+            f"{name} ep {len(r.returns)}"
+            + (f" ε {e:.2f}" if np.isfinite(e) else " stopped")
+            + (f" m100 {m:.0f}" if m is not None else "")
+        )
         parts.append(part + (f" eval {r.eval_mean:.0f}" if r.eval_mean is not None else ""))
     if len(shown) > 8:
         parts.append(f"... {len(shown) - 8} more")
@@ -243,25 +272,45 @@ class RunLog:
 
     def episode(self, rec, ep, epsilon: float, wall: float) -> dict:
         """Log records.Episode `ep` of agent record `rec`; returns the row."""
-        row = {**self._agent(rec), "episode": ep.number, "env_steps": ep.env_steps, "return": ep.ret,
-               "length": ep.length, "epsilon": epsilon, "wall_s": wall}
+        row = {
+            **self._agent(rec),
+            "episode": ep.number,
+            "env_steps": ep.env_steps,
+            "return": ep.ret,
+            "length": ep.length,
+            "epsilon": epsilon,
+            "wall_s": wall,
+        }
         for s in self.sinks:
             s.write("episodes", row)
         return row
 
     def metrics(self, rec, out, p: int, rate: float, wall: float) -> dict:
         """Log the agent in slot `p` of population.Outputs `out` (its latest step); returns the row."""
-        row = {**self._agent(rec), "env_steps": rec.env_steps, "grad_steps": int(out["grad_steps"][p]),
-               "loss": out["loss"][p], "q_mean": out["q_mean"][p], "epsilon": out["epsilon"][p],
-               "env_steps_per_s": rate, "wall_s": wall}
+        row = {
+            **self._agent(rec),
+            "env_steps": rec.env_steps,
+            "grad_steps": int(out["grad_steps"][p]),
+            "loss": out["loss"][p],
+            "q_mean": out["q_mean"][p],
+            "epsilon": out["epsilon"][p],
+            "env_steps_per_s": rate,
+            "wall_s": wall,
+        }
         for s in self.sinks:
             s.write("metrics", row)
         return row
 
     def evaluation(self, rec, wall: float) -> dict:
         """Log agent record `rec`'s latest evaluation during training; returns the row."""
-        row = {**self._agent(rec), "env_steps": rec.env_steps, "episode": len(rec.returns),
-               "eval_mean": rec.eval_mean, "eval_std": rec.eval_std, "wall_s": wall}
+        row = {
+            **self._agent(rec),
+            "env_steps": rec.env_steps,
+            "episode": len(rec.returns),
+            "eval_mean": rec.eval_mean,
+            "eval_std": rec.eval_std,
+            "wall_s": wall,
+        }
         for s in self.sinks:
             s.write("evals", row)
         return row
@@ -310,8 +359,11 @@ def print_summary(out, s: dict) -> None:
     """The lines `jaxlander train` prints at the end: the run's totals, then one line per agent."""
     print(end_line(out, s))
     for a in s["agents"]:
-        solved = (f"solved at episode {a['solved_episode']} ({a['solved_env_steps']:,} steps, {a['solved_wall_s']:.1f} s)"
-                  if a["solved_episode"] is not None else "not solved")
+        solved = (
+            f"solved at episode {a['solved_episode']} ({a['solved_env_steps']:,} steps, {a['solved_wall_s']:.1f} s)"
+            if a["solved_episode"] is not None
+            else "not solved"
+        )
         if a.get("diverged_at") is not None:
             solved += f", diverged at env step {a['diverged_at']}"
         ev = f", eval {a['eval_mean']:.1f} ± {a['eval_std']:.1f}" if a["eval_mean"] is not None else ""
@@ -319,5 +371,7 @@ def print_summary(out, s: dict) -> None:
             ev += f" (best params, of env step {a['best_eval_env_steps']:,}; final params {a['final_eval_mean']:.1f})"
         m100 = a["final_mean100"]
         label = " ".join(f"{k}={a[k]}" for k in s["varied"] if a[k] != "")
-        print(f"  {label + ' ' if label else ''}seed {a['seed']}: {a['episodes']} episodes, "
-              f"mean100 {m100 if m100 is None else round(m100, 1)}, {solved}{ev}")
+        print(
+            f"  {label + ' ' if label else ''}seed {a['seed']}: {a['episodes']} episodes, "
+            f"mean100 {m100 if m100 is None else round(m100, 1)}, {solved}{ev}"
+        )

@@ -60,9 +60,13 @@ class Schedule:
 
     def to_host(self) -> dict:
         """The fields checkpoint.HostState keeps."""
-        return {"next_log": self.next_log, "slot_steps": self.slot_steps, "peak_training": self.peak_training,
-                "next_checkpoint": None if math.isinf(self.next_checkpoint) else self.next_checkpoint,
-                "checkpoint_every": self.checkpoint_every}
+        return {
+            "next_log": self.next_log,
+            "slot_steps": self.slot_steps,
+            "peak_training": self.peak_training,
+            "next_checkpoint": None if math.isinf(self.next_checkpoint) else self.next_checkpoint,
+            "checkpoint_every": self.checkpoint_every,
+        }
 
     def restore(self, host, waiting: list) -> None:
         """Continue from a checkpoint's HostState; `waiting` are the agents that never started."""

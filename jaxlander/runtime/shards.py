@@ -48,12 +48,14 @@ def split(config: Config, n: int) -> list:
     if n < 1:
         raise ConfigError(f"--shards must be >= 1, got {n}")
     if n > num_agents:
-        raise ConfigError(f"{n} shards of a study of {num_agents} agent{'s' * (num_agents != 1)}: at most "
-                          f"{num_agents} (one agent each)")
+        raise ConfigError(
+            f"{n} shards of a study of {num_agents} agent{'s' * (num_agents != 1)}: at most "
+            f"{num_agents} (one agent each)"
+        )
     order = [v * num_seeds + s for s in range(num_seeds) for v in range(num_agents // num_seeds)]
     size, extra = divmod(num_agents, n)
     cuts = [i * size + min(i, extra) for i in range(n + 1)]
-    return [tuple(sorted(order[cuts[i]:cuts[i + 1]])) for i in range(n)]
+    return [tuple(sorted(order[cuts[i] : cuts[i + 1]])) for i in range(n)]
 
 
 def parse_shard(text: str) -> tuple:
@@ -127,16 +129,20 @@ def create(out, config: Config, n: int, fresh: bool, placement: dict | None = No
         raise ConfigError("this config is a shard already (it sets agent_subset); shard the study's own config")
     agents = split(config, n)
     if fresh and out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ConfigError(f"--out {out} already exists and is not empty; choose a new directory "
-                          f"(or continue the study with --resume {out})")
+        raise ConfigError(
+            f"--out {out} already exists and is not empty; choose a new directory "
+            f"(or continue the study with --resume {out})"
+        )
     out.mkdir(parents=True, exist_ok=True)
     _write_once(out / "config.json", json.dumps(config.to_dict(), indent=2) + "\n")
     layout = {"shards": n, "agents": [list(a) for a in agents], **({"placement": placement} if placement else {})}
     _write_once(out / STUDY_FILE, json.dumps(layout) + "\n")
     study = open_study(out)
     if study.config != config or study.agents != tuple(agents):
-        raise ConfigError(f"--out {out} holds another study (its config.json or shard count differs); "
-                          f"choose a new directory, or give the flags it was started with")
+        raise ConfigError(
+            f"--out {out} holds another study (its config.json or shard count differs); "
+            f"choose a new directory, or give the flags it was started with"
+        )
     return study
 
 
@@ -157,8 +163,13 @@ def record_attempt(study: Study, i: int, **fields) -> int:
     path = study.out / "launch" / f"{i}.jsonl"
     path.parent.mkdir(exist_ok=True)
     attempt = 1 + (len(path.read_text().splitlines()) if path.exists() else 0)
-    line = {"attempt": attempt, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "host": socket.gethostname(),
-            "pid": os.getpid(), **fields}
+    line = {
+        "attempt": attempt,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "host": socket.gethostname(),
+        "pid": os.getpid(),
+        **fields,
+    }
     with open(path, "a") as f:
         f.write(json.dumps(line) + "\n")
     return attempt

@@ -43,8 +43,18 @@ class EnvStep(NamedTuple):
 class Slots:
     """Per-slot host arrays, envs and device states of the agents in the vmapped program."""
 
-    def __init__(self, full: Population, index: list, envs, packed, obs, actions, eps, n: int,
-                 population: Population | None = None):
+    def __init__(
+        self,
+        full: Population,
+        index: list,
+        envs,
+        packed,
+        obs,
+        actions,
+        eps,
+        n: int,
+        population: Population | None = None,
+    ):
         self.full = full  # the Population of every agent (its Agent builds the smaller ones)
         if population is None:
             population = full if len(index) == full.num_agents else Population(full.agent, len(index), full.max_devices)
@@ -84,9 +94,13 @@ class Slots:
 
     def host_arrays(self) -> dict:
         """What a checkpoint saves of the slots' host state (see `restore`)."""
-        return {"obs": np.asarray(self.obs), "actions": np.asarray(self.actions),
-                "eps": np.asarray(self.eps), "tracker_returns": self.tracker.returns,
-                "tracker_lengths": self.tracker.lengths}
+        return {
+            "obs": np.asarray(self.obs),
+            "actions": np.asarray(self.actions),
+            "eps": np.asarray(self.eps),
+            "tracker_returns": self.tracker.returns,
+            "tracker_lengths": self.tracker.lengths,
+        }
 
     def state_of_all(self):
         """The stacked AgentState of every agent, in global order."""
@@ -164,9 +178,9 @@ class Slots:
         self.packed = self.population.pack(put_member(state, member(solo.unpack(one), 0), p))
         self.index[p] = g
         self.obs, self.eps = np.array(self.obs), np.array(self.eps)  # writable copies
-        self.obs[p * n:(p + 1) * n] = obs
+        self.obs[p * n : (p + 1) * n] = obs
         self.actions = np.array(self.actions)
         self.actions[p] = np.asarray(actions)[0]
         self.eps[p] = eps
-        self.tracker.returns[p * n:(p + 1) * n] = 0.0
-        self.tracker.lengths[p * n:(p + 1) * n] = 0
+        self.tracker.returns[p * n : (p + 1) * n] = 0.0
+        self.tracker.lengths[p * n : (p + 1) * n] = 0

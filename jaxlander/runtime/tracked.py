@@ -50,12 +50,12 @@ def _tf_records(data: bytes):
 
     i = 0
     while i + 12 <= len(data):
-        header = data[i:i + 8]
+        header = data[i : i + 8]
         (n,) = struct.unpack("<Q", header)
-        if struct.unpack("<I", data[i + 8:i + 12])[0] != masked_crc32c(header) or i + 16 + n > len(data):
+        if struct.unpack("<I", data[i + 8 : i + 12])[0] != masked_crc32c(header) or i + 16 + n > len(data):
             return
-        record = data[i + 12:i + 12 + n]
-        if struct.unpack("<I", data[i + 12 + n:i + 16 + n])[0] != masked_crc32c(record):
+        record = data[i + 12 : i + 12 + n]
+        if struct.unpack("<I", data[i + 12 + n : i + 16 + n])[0] != masked_crc32c(record):
             return
         yield record
         i += 16 + n
@@ -90,8 +90,11 @@ def wandb_rows(run_dir: Path, run_id: str) -> list:
             for key, step in items.items():
                 if key.endswith("/env_steps"):
                     name, table, _ = key.rsplit("/", 2)
-                    values = {k.rsplit("/", 1)[1]: v for k, v in items.items()
-                              if k.startswith(f"{name}/{table}/") and k != key}
+                    values = {
+                        k.rsplit("/", 1)[1]: v
+                        for k, v in items.items()
+                        if k.startswith(f"{name}/{table}/") and k != key
+                    }
                     rows.append(WandbRow(name, table, int(step), values))
     return rows
 
@@ -102,8 +105,9 @@ def wandb_exited(path: Path) -> bool:
     from wandb.proto import wandb_internal_pb2
 
     data = Path(path).read_bytes() if Path(path).exists() else b""
-    return any(wandb_internal_pb2.Record.FromString(r).WhichOneof("record_type") == "exit"
-               for r in _leveldb_records(data))
+    return any(
+        wandb_internal_pb2.Record.FromString(r).WhichOneof("record_type") == "exit" for r in _leveldb_records(data)
+    )
 
 
 def _leveldb_records(data: bytes):
@@ -118,8 +122,8 @@ def _leveldb_records(data: bytes):
             i += left
         if i + _HEADER > len(data):
             return
-        crc, n, kind = struct.unpack("<IHB", data[i:i + _HEADER])
-        piece = data[i + _HEADER:i + _HEADER + n]
+        crc, n, kind = struct.unpack("<IHB", data[i : i + _HEADER])
+        piece = data[i + _HEADER : i + _HEADER + n]
         if kind not in _TYPE_CRC or len(piece) < n or zlib.crc32(piece, _TYPE_CRC[kind]) != crc:
             return
         i += _HEADER + n

@@ -122,8 +122,11 @@ def label(rec, columns) -> str:
 def _series(row: dict, table: str, columns) -> dict:
     """`table/column` -> float for each numeric column of `row` that is a series."""
     skip = _NOT_SERIES | set(columns)
-    return {f"{table}/{k}": float(v) for k, v in row.items()
-            if k not in skip and isinstance(v, (numbers.Real, np.number)) and not isinstance(v, bool)}
+    return {
+        f"{table}/{k}": float(v)
+        for k, v in row.items()
+        if k not in skip and isinstance(v, (numbers.Real, np.number)) and not isinstance(v, bool)
+    }
 
 
 def open_sinks(tracking: Tracking, run_dir: Path | None, records, columns, resumed: bool) -> list:
@@ -190,8 +193,9 @@ class TensorBoardSink:
             # tensorboardX names a file by the second it opens it: the suffix keeps an earlier one of
             # the same second from being overwritten, and sorts after it (TensorBoard reads in name order).
             suffix = f".{len(list(logdir.glob('*tfevents*'))):04d}"
-            self.writers[rec.index] = SummaryWriter(str(logdir), flush_secs=10, purge_step=start,
-                                                    filename_suffix=suffix)
+            self.writers[rec.index] = SummaryWriter(
+                str(logdir), flush_secs=10, purge_step=start, filename_suffix=suffix
+            )
             for table, table_rows in rows.items() if start is not None else ():
                 for row in table_rows:
                     if row["env_steps"] >= start:
@@ -218,9 +222,15 @@ class WandbSink:
         # Read before this process's own offline directory exists.
         held = tracked.wandb_rows(run_dir, tracking.wandb_id) if logged is not None and tracking.wandb_id else []
         config = json.loads((run_dir / "config.json").read_text())
-        self.run = wandb.init(project=tracking.wandb_project, entity=tracking.wandb_entity, id=tracking.wandb_id,
-                              resume="allow" if tracking.wandb_id else None, dir=str(run_dir),
-                              name=run_dir.name, config=config)
+        self.run = wandb.init(
+            project=tracking.wandb_project,
+            entity=tracking.wandb_entity,
+            id=tracking.wandb_id,
+            resume="allow" if tracking.wandb_id else None,
+            dir=str(run_dir),
+            name=run_dir.name,
+            config=config,
+        )
         if tracking.wandb_id is None:  # remember the id, so a resume continues this W&B run
             Tracking(**{**asdict(tracking), "wandb_id": self.run.id}).save(run_dir)
         self.columns, self.labels = list(columns), {rec.index: label(rec, columns) for rec in records}

@@ -11,10 +11,14 @@ choices) without JAX.
 import importlib
 
 _LAZY = {
-    "run": "jaxlander.study.control", "resume": "jaxlander.study.control", "merge": "jaxlander.study.merged",
-    "LAUNCHERS": "jaxlander.study.options", "Launch": "jaxlander.study.options",
+    "run": "jaxlander.study.control",
+    "resume": "jaxlander.study.control",
+    "merge": "jaxlander.study.merged",
+    "LAUNCHERS": "jaxlander.study.options",
+    "Launch": "jaxlander.study.options",
     "train": "jaxlander.study.learners",
-    "run_shard": "jaxlander.study.shard", "study_for_shard": "jaxlander.study.shard",
+    "run_shard": "jaxlander.study.shard",
+    "study_for_shard": "jaxlander.study.shard",
 }
 
 __all__ = sorted(_LAZY)

@@ -24,8 +24,15 @@ from jaxlander.study.options import Launch
 from jaxlander.system import cores
 
 
-def run(config: Config, shards: int, out=None, launcher: str = "local", execution: Execution = Execution(),
-        placement: dict | None = None, **launch) -> dict:
+def run(
+    config: Config,
+    shards: int,
+    out=None,
+    launcher: str = "local",
+    execution: Execution = Execution(),
+    placement: dict | None = None,
+    **launch,
+) -> dict:
     """Train every agent of `config` as `shards` shards in `out` (default runs/<time>), run by
     `launcher` ("local" or "ray"; `launch`: study.options.Launch's other fields: ray_address,
     cpus_per_shard, gpus_per_shard, retries), and merge them; returns the merged summary (what

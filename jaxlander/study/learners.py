@@ -51,19 +51,32 @@ def single_because(config: Config, execution: Execution = Execution()) -> str | 
     return None
 
 
-def plan(config: Config, execution: Execution = Execution(), learners: int | None = None,
-         because: str | None = None) -> LearnerPlan:
+def plan(
+    config: Config, execution: Execution = Execution(), learners: int | None = None, because: str | None = None
+) -> LearnerPlan:
     """The learner plan of a run of `config` on this process's allowed cores. learners: K by hand
     (None: the rule). because: another reason to keep one learner (the CLI's videos)."""
-    return decide(len(members(config)), config.num_envs, len(cores.allowed()) or 1, learners,
-                  because or single_because(config, execution))
+    return decide(
+        len(members(config)),
+        config.num_envs,
+        len(cores.allowed()) or 1,
+        learners,
+        because or single_because(config, execution),
+    )
 
 
 def run(config: Config, learner_plan: LearnerPlan, out, execution: Execution = Execution(), **launch) -> dict:
     """Train `config` as `learner_plan.learners` learner processes in the one run directory `out`;
     returns its merged summary (with "placement"). launch: study.options.Launch's fields."""
-    return run_study(config, learner_plan.learners, out, launcher="local", execution=execution,
-                     placement=learner_plan.describe(), **launch)
+    return run_study(
+        config,
+        learner_plan.learners,
+        out,
+        launcher="local",
+        execution=execution,
+        placement=learner_plan.describe(),
+        **launch,
+    )
 
 
 class KeepPlan(Callback):
@@ -102,8 +115,7 @@ def _add_placement(out, placement: dict, summary: dict) -> dict:
     return summary
 
 
-def train(config: Config, out=None, learners: int | None = None, execution: Execution = Execution(),
-          **launch) -> dict:
+def train(config: Config, out=None, learners: int | None = None, execution: Execution = Execution(), **launch) -> dict:
     """Train every agent of `config` on this machine's cores (system/learners.py: K learner
     programs of widths fixed by the agents alone) in the one run directory `out`; returns its
     summary (what OUT/summary.json holds, "placement" included)."""

@@ -37,13 +37,29 @@ KILL_WAIT_S = 30.0  # the longest wait for a killed process to be gone before it
 
 def shard_argv(study: shards.Study, i: int, cpus: int, execution: Execution) -> list:
     """The `jaxlander train` arguments that start or continue shard i in a process of its own."""
-    extra = [f for f, on in (("--no-env-worker", not execution.env_worker), ("--no-pin-cpu", not execution.pin_cpu),
-                             ("--no-compile-cache", not execution.compile_cache)) if on]
+    extra = [
+        f
+        for f, on in (
+            ("--no-env-worker", not execution.env_worker),
+            ("--no-pin-cpu", not execution.pin_cpu),
+            ("--no-compile-cache", not execution.compile_cache),
+        )
+        if on
+    ]
     for name, value in execution.given().items():  # the run-layout flags given, as the CLI spells them
         flag = "--" + name.replace("_", "-")
         extra += [flag if value else f"--no-{flag[2:]}"] if isinstance(value, bool) else [flag, str(value)]
-    return ["train", "--resume", str(study.out), "--shard", f"{i}/{study.n}", "--cpus-per-shard", str(cpus),
-            "--no-progress", *extra]
+    return [
+        "train",
+        "--resume",
+        str(study.out),
+        "--shard",
+        f"{i}/{study.n}",
+        "--cpus-per-shard",
+        str(cpus),
+        "--no-progress",
+        *extra,
+    ]
 
 
 def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -> None:
@@ -68,8 +84,11 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: La
 
     stop = StopSignals(forward)
     noun = "learner" if shards.placement(study) else "shard"  # one run cut into learners (study/learners.py)
-    print(f"jaxlander: {len(todo)} {noun}{'s' * (len(todo) != 1)} of {study.out}, {parallel} at once on "
-          f"{cpus} core{'s' * (cpus != 1)} each; logs in {study.out / 'launch'}", flush=True)
+    print(
+        f"jaxlander: {len(todo)} {noun}{'s' * (len(todo) != 1)} of {study.out}, {parallel} at once on "
+        f"{cpus} core{'s' * (cpus != 1)} each; logs in {study.out / 'launch'}",
+        flush=True,
+    )
     shown = time.monotonic()
     with stop:
         while pending or running:
@@ -88,8 +107,12 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: La
                     if stall is None:
                         continue
                     retry = stop.signum is None and tries[i] <= how.retries
-                    print(stall_line(study, stall, _stop_stalled(study, stall), tries[i], how.retries, retry,
-                                     stop.signum), flush=True)
+                    print(
+                        stall_line(
+                            study, stall, _stop_stalled(study, stall), tries[i], how.retries, retry, stop.signum
+                        ),
+                        flush=True,
+                    )
                     with contextlib.suppress(subprocess.TimeoutExpired):  # a process stuck in the kernel (D)
                         p.wait(timeout=KILL_WAIT_S)  # dies when its call returns; its lock then tells the retry
                     stalled.add(i)
@@ -106,8 +129,11 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: La
                 elif code == 0:
                     print(f"jaxlander: {noun} {i}/{study.n} finished in {time.perf_counter() - t0:.1f} s", flush=True)
                 elif (code < 0 or code >= 128) and stop.signum is None and tries[i] <= how.retries:
-                    print(f"jaxlander: {noun} {i}/{study.n} died (exit {code}); restarting it from its newest "
-                          f"checkpoint (retry {tries[i]} of {how.retries})", flush=True)
+                    print(
+                        f"jaxlander: {noun} {i}/{study.n} died (exit {code}); restarting it from its newest "
+                        f"checkpoint (retry {tries[i]} of {how.retries})",
+                        flush=True,
+                    )
                     pending.insert(0, i)
                 elif stop.signum is None:
                     failed.append(i)
@@ -132,14 +158,21 @@ def _stop_stalled(study: shards.Study, stall: Stall) -> str:
     return dump_and_kill(stall.pid, str(shards.log_path(study, stall.shard)), header, native=stall.phase == "compiling")
 
 
-def stall_line(study: shards.Study, stall: Stall, stacks: str, tries: int, retries: int, retry: bool, signum,
-               where: str = "") -> str:
+def stall_line(
+    study: shards.Study, stall: Stall, stacks: str, tries: int, retries: int, retry: bool, signum, where: str = ""
+) -> str:
     """The launcher's one line about a stalled shard that it killed (where: its Ray node and task)."""
-    then = (f"restarting it from its newest checkpoint (retry {tries} of {retries})" if retry else
-            "not restarted: a stop signal came" if signum is not None else
-            f"no retries left ({retries} used): it stops here, for --resume")
-    return (f"jaxlander: shard {stall.shard}/{study.n} stalled: {stall.describe()}; pid {stall.pid}{where}; "
-            f"{stacks}; killed, {then}")
+    then = (
+        f"restarting it from its newest checkpoint (retry {tries} of {retries})"
+        if retry
+        else "not restarted: a stop signal came"
+        if signum is not None
+        else f"no retries left ({retries} used): it stops here, for --resume"
+    )
+    return (
+        f"jaxlander: shard {stall.shard}/{study.n} stalled: {stall.describe()}; pid {stall.pid}{where}; "
+        f"{stacks}; killed, {then}"
+    )
 
 
 def outcome(study: shards.Study, signum, failed: list, where: str = "", stalled=()) -> None:
@@ -150,19 +183,21 @@ def outcome(study: shards.Study, signum, failed: list, where: str = "", stalled=
         raise StudyInterrupted(signum, study.out)
     if failed:
         hung = [i for i in failed if i in stalled]
-        why = (f"{'stalled' if len(hung) == len(failed) else 'failed or stalled'} past --retries" if hung
-               else "failed")
+        why = f"{'stalled' if len(hung) == len(failed) else 'failed or stalled'} past --retries" if hung else "failed"
         resume = f"; continue with: jaxlander train --resume {study.out}" if hung else ""
-        raise StudyFailed(f"shard{'s' * (len(failed) > 1)} {', '.join(map(str, sorted(failed)))} {why}{where}; "
-                          f"the others are kept{resume}")
+        raise StudyFailed(
+            f"shard{'s' * (len(failed) > 1)} {', '.join(map(str, sorted(failed)))} {why}{where}; "
+            f"the others are kept{resume}"
+        )
 
 
 def _start(study: shards.Study, i: int, argv: list) -> subprocess.Popen:
     log = shards.log_path(study, i)
     log.parent.mkdir(exist_ok=True)
     with open(log, "a") as f:  # the child keeps its own descriptor
-        return subprocess.Popen([sys.executable, "-m", "jaxlander.cli", *argv], stdout=f, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL)
+        return subprocess.Popen(
+            [sys.executable, "-m", "jaxlander.cli", *argv], stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
 
 
 def _last_line(study: shards.Study, i: int) -> str:
@@ -192,5 +227,3 @@ class StopSignals:
         self.signum = signum
         if self.forward is not None:
             self.forward(signum)
-
-

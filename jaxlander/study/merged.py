@@ -38,8 +38,16 @@ from jaxlander.runtime.runlog import EVAL_LOG, LOG_FILES, write_summary
 from jaxlander.runtime.shards import Study, open_study, placement
 
 ADDED = ("env_steps", "peak_training_agents", "env_workers")
-PER_SHARD = ("wall_s", "compile_s", "env_steps", "env_steps_per_s", "peak_training_agents", "devices",
-             "env_workers", "cores")
+PER_SHARD = (
+    "wall_s",
+    "compile_s",
+    "env_steps",
+    "env_steps_per_s",
+    "peak_training_agents",
+    "devices",
+    "env_workers",
+    "cores",
+)
 
 
 def merge(out) -> dict:
@@ -47,9 +55,11 @@ def merge(out) -> dict:
     study = open_study(out)
     missing = study.unfinished()
     if missing:
-        raise MergeError(f"{study.out}: shard{'s' * (len(missing) > 1)} {', '.join(map(str, missing))} of {study.n} "
-                         f"{'are' if len(missing) > 1 else 'is'} not finished; continue with: "
-                         f"jaxlander train --resume {study.out}")
+        raise MergeError(
+            f"{study.out}: shard{'s' * (len(missing) > 1)} {', '.join(map(str, missing))} of {study.n} "
+            f"{'are' if len(missing) > 1 else 'is'} not finished; continue with: "
+            f"jaxlander train --resume {study.out}"
+        )
     evals = (EVAL_LOG,) if (study.shard_dir(0) / EVAL_LOG).exists() else ()  # every shard has one, or none
     for name in LOG_FILES + evals:
         _merge_csv(study, name)
@@ -89,14 +99,19 @@ def merged_summary(study: Study, summaries: list) -> dict:
     merged.update(timings(summaries, plan["at_once"] if plan is not None else study.n))
     if isinstance(first.get("devices"), dict):
         kinds = sorted({s["devices"]["kind"] for s in summaries})
-        merged["devices"] = {**first["devices"], "count": sum(s["devices"]["count"] for s in summaries),
-                             "kind": ", ".join(kinds)}
+        merged["devices"] = {
+            **first["devices"],
+            "count": sum(s["devices"]["count"] for s in summaries),
+            "kind": ", ".join(kinds),
+        }
     merged["cores"] = None  # per shard, below
     merged["agents"] = sorted(agents, key=lambda a: a["agent"])
     if plan is not None:  # one run cut into learners (study/learners.py)
         merged["placement"] = plan
-    merged["shards"] = [{"shard": i, "agents": list(study.agents[i]), **{k: s.get(k) for k in PER_SHARD}}
-                        for i, s in enumerate(summaries)]
+    merged["shards"] = [
+        {"shard": i, "agents": list(study.agents[i]), **{k: s.get(k) for k in PER_SHARD}}
+        for i, s in enumerate(summaries)
+    ]
     return merged
 
 
@@ -111,8 +126,11 @@ def timings(summaries: list, at_once: int) -> dict:
         lanes[j].append(s)
     longest = lanes[ends.index(max(ends))]
     rates = [r for r in map(_lane_rate, lanes) if r is not None]
-    return {"wall_s": max(ends), "compile_s": _added([s.get("compile_s") for s in longest]),
-            "env_steps_per_s": sum(rates) if rates else None}
+    return {
+        "wall_s": max(ends),
+        "compile_s": _added([s.get("compile_s") for s in longest]),
+        "env_steps_per_s": sum(rates) if rates else None,
+    }
 
 
 def _lane_rate(lane: list) -> float | None:

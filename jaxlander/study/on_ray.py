@@ -105,17 +105,25 @@ def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -
     address = how.ray_address or os.environ.get("RAY_ADDRESS") or None
     why = shards.node_local(study.out) if address else None
     if why:
-        print(f"jaxlander: warning: {study.out} looks node-local ({why}); every Ray node must see it "
-              f"(a shared filesystem)", file=sys.stderr, flush=True)
+        print(
+            f"jaxlander: warning: {study.out} looks node-local ({why}); every Ray node must see it "
+            f"(a shared filesystem)",
+            file=sys.stderr,
+            flush=True,
+        )
     # A local Ray shares this machine's cores out as the local launcher does.
     cpus = how.cpus_per_shard or (default_cpus(execution) if address else max(1, len(cores.allowed()) // len(todo)))
     ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING, log_to_driver=True)
     try:
         # max_retries=0: the launcher retries (a dead worker, a lost node, a stalled shard), one count for all.
-        task = ray.remote(max_calls=1)(shard_task).options(num_cpus=cpus, num_gpus=how.gpus_per_shard or 0,
-                                                           max_retries=0, runtime_env=worker_env())
-        print(f"jaxlander: {len(todo)} shard{'s' * (len(todo) != 1)} of {study.out} as Ray tasks of {cpus} "
-              f"CPU{'s' * (cpus != 1)} each", flush=True)
+        task = ray.remote(max_calls=1)(shard_task).options(
+            num_cpus=cpus, num_gpus=how.gpus_per_shard or 0, max_retries=0, runtime_env=worker_env()
+        )
+        print(
+            f"jaxlander: {len(todo)} shard{'s' * (len(todo) != 1)} of {study.out} as Ray tasks of {cpus} "
+            f"CPU{'s' * (cpus != 1)} each",
+            flush=True,
+        )
         _wait(ray, study, todo, how, lambda i: task.remote(str(study.out), i, cpus, execution))
     finally:
         ray.shutdown()
@@ -177,13 +185,18 @@ class _Tasks:
         if self.killed.pop(i, None) is not None and end is not None:
             self._after_kill(i)
         elif end is None:
-            print(f"jaxlander: shard {i}/{study.n} finished ({time.perf_counter() - self.t0:.1f} s since launch)",
-                  flush=True)
+            print(
+                f"jaxlander: shard {i}/{study.n} finished ({time.perf_counter() - self.t0:.1f} s since launch)",
+                flush=True,
+            )
         elif self.cancelled:
             return
         elif end[0] and self.tries[i] <= how.retries:
-            print(f"jaxlander: shard {i}/{study.n} died ({end[1]}); restarting it from its newest checkpoint "
-                  f"(retry {self.tries[i]} of {how.retries})", flush=True)
+            print(
+                f"jaxlander: shard {i}/{study.n} died ({end[1]}); restarting it from its newest checkpoint "
+                f"(retry {self.tries[i]} of {how.retries})",
+                flush=True,
+            )
             self.start(i)
         else:
             self.failed.append(i)
@@ -205,8 +218,10 @@ class _Tasks:
                 stacks, where = _stop_stalled(self.ray, self.study, stall, ref)
                 self.killed[i] = time.monotonic()
                 retry = stop.signum is None and self.tries[i] <= self.how.retries
-                print(stall_line(self.study, stall, stacks, self.tries[i], self.how.retries, retry, stop.signum,
-                                 where), flush=True)
+                print(
+                    stall_line(self.study, stall, stacks, self.tries[i], self.how.retries, retry, stop.signum, where),
+                    flush=True,
+                )
 
     def _after_kill(self, i: int) -> None:
         """A stalled attempt is over (its line is printed): start it again, or count it failed."""
@@ -235,8 +250,9 @@ def _stop_stalled(ray, study: shards.Study, stall: Stall, ref) -> tuple:
     """Ask a stalled task's process for its stacks and kill it (through a task on its node, or
     here if it runs on this machine), then cancel the task. Returns what became of the stacks and
     where the task ran, for the launcher's line."""
-    node = next((a.get("node") for a in reversed(shards.attempts(study, stall.shard)) if a.get("pid") == stall.pid),
-                None)
+    node = next(
+        (a.get("node") for a in reversed(shards.attempts(study, stall.shard)) if a.get("pid") == stall.pid), None
+    )
     header = f"jaxlander: watchdog: shard {stall.shard}/{study.n} (pid {stall.pid}) stalled: {stall.describe()}"
     log, stacks, native = str(shards.log_path(study, stall.shard)), None, stall.phase == "compiling"
     if node:
@@ -244,8 +260,9 @@ def _stop_stalled(ray, study: shards.Study, stall: Stall, ref) -> tuple:
             import ray.util.scheduling_strategies as strategies
 
             on_node = strategies.NodeAffinitySchedulingStrategy(node_id=node, soft=False)
-            killer = ray.remote(num_cpus=0, max_retries=0)(dump_and_kill).options(scheduling_strategy=on_node,
-                                                                                  runtime_env=worker_env())
+            killer = ray.remote(num_cpus=0, max_retries=0)(dump_and_kill).options(
+                scheduling_strategy=on_node, runtime_env=worker_env()
+            )
             stacks = ray.get(killer.remote(stall.pid, log, header, native), timeout=REMOTE_KILL_S)
         except Exception:  # noqa: BLE001 - the node did not answer: kill it from here if it is here
             stacks = None

@@ -38,9 +38,11 @@ class Launch:
             raise UsageError(f"--launcher must be one of {', '.join(LAUNCHERS)}, got {self.launcher!r}")
         if self.launcher != "ray" and (self.ray_address is not None or self.gpus_per_shard is not None):
             raise UsageError("--ray-address and --gpus-per-shard need --launcher ray")
-        for flag, value, low in (("--cpus-per-shard", self.cpus_per_shard, 1),
-                                 ("--retries (--max-retries)", self.retries, 0),
-                                 ("--gpus-per-shard", self.gpus_per_shard, 0)):
+        for flag, value, low in (
+            ("--cpus-per-shard", self.cpus_per_shard, 1),
+            ("--retries (--max-retries)", self.retries, 0),
+            ("--gpus-per-shard", self.gpus_per_shard, 0),
+        ):
             if value is not None and value < low:
                 raise UsageError(f"{flag} must be >= {low}, got {value}")
         for flag, value in (("--stall-timeout", self.stall_timeout), ("--compile-timeout", self.compile_timeout)):

@@ -46,8 +46,9 @@ def study_for_shard(out, i: int, n: int | None = None, config: Config | None = N
     return study
 
 
-def run_shard(study: shards.Study, i: int, cpus_per_shard: int | None = None,
-              execution: Execution = Execution()) -> TrainResult:
+def run_shard(
+    study: shards.Study, i: int, cpus_per_shard: int | None = None, execution: Execution = Execution()
+) -> TrainResult:
     """Train shard i of `study` in this process, or continue it from its newest checkpoint.
     Raises AlreadyFinished for a finished shard, and train's and resume's exceptions."""
     config, run_dir = study.shard_config(i), study.shard_dir(i)
@@ -59,8 +60,9 @@ def run_shard(study: shards.Study, i: int, cpus_per_shard: int | None = None,
         confine(cpus_per_shard)
     started = study.started(i)
     found = checkpoint.checkpoints(run_dir) if started else []
-    shards.record_attempt(study, i, node=_ray_node(), cores=cores.allowed(),
-                          resumes_from=found[0].name if found else None)
+    shards.record_attempt(
+        study, i, node=_ray_node(), cores=cores.allowed(), resumes_from=found[0].name if found else None
+    )
 
     def same(saved):
         if differing_fields(config, saved):

@@ -91,8 +91,9 @@ class Stall:
         return f"no heartbeat for {self.silent_s:.1f} s (limit {self.limit_s:g} s) while {doing}{steps}"
 
 
-def stalled(beat: dict | None, seen_at: float, now: float, stall_timeout: float, compile_timeout: float,
-            shard: int = 0) -> Stall | None:
+def stalled(
+    beat: dict | None, seen_at: float, now: float, stall_timeout: float, compile_timeout: float, shard: int = 0
+) -> Stall | None:
     """The decision: a Stall if the newest beat (`beat`, None: none yet, timed from the start),
     first seen at `seen_at`, is older at `now` than its phase's budget; else None."""
     phase = beat["phase"] if beat else "starting"
@@ -101,8 +102,9 @@ def stalled(beat: dict | None, seen_at: float, now: float, stall_timeout: float,
     if silent <= limit:
         return None
     beat = beat or {}
-    return Stall(shard, silent, limit, phase, beat.get("what"), beat.get("env_steps"), beat.get("pid"),
-                 beat.get("host"))
+    return Stall(
+        shard, silent, limit, phase, beat.get("what"), beat.get("env_steps"), beat.get("pid"), beat.get("host")
+    )
 
 
 def _key(beat: dict | None):
@@ -182,8 +184,7 @@ def dump_and_kill(pid: int, log: str, header: str, native: bool = False, wait_s:
     else:
         size = path.stat().st_size
         os.kill(pid, signal.SIGUSR1)
-        note = (f"its stacks are in {path}" if _grew(path, size, wait_s, pid) else
-                f"it wrote no stacks in {wait_s:g} s")
+        note = f"its stacks are in {path}" if _grew(path, size, wait_s, pid) else f"it wrote no stacks in {wait_s:g} s"
         if native and _native_stacks(pid, path):
             note += " (native ones too)"
     try:
@@ -210,7 +211,7 @@ def thread_states(pid: int) -> str:
             wchan = Path(f"/proc/{pid}/task/{tid}/wchan").read_text().strip() or "-"
         except OSError:
             continue
-        name, fields = stat[stat.index("(") + 1:stat.rindex(")")], stat[stat.rindex(")") + 2:].split()
+        name, fields = stat[stat.index("(") + 1 : stat.rindex(")")], stat[stat.rindex(")") + 2 :].split()
         cpu = (int(fields[11]) + int(fields[12])) / tick
         total += cpu
         lines.append(f"  thread {tid} {name!r}: state {fields[0]}, waiting in {wchan}, {cpu:.2f} s of CPU\n")
@@ -229,8 +230,13 @@ def _native_stacks(pid: int, path: Path) -> bool:
         f.write(f"native stacks (gdb -p {pid}):\n")
         f.flush()
         try:
-            done = subprocess.run([gdb, "-batch", "-nx", "-p", str(pid), "-ex", "thread apply all bt"], stdout=f,
-                                  stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, timeout=NATIVE_WAIT_S)
+            done = subprocess.run(
+                [gdb, "-batch", "-nx", "-p", str(pid), "-ex", "thread apply all bt"],
+                stdout=f,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                timeout=NATIVE_WAIT_S,
+            )
         except (OSError, subprocess.TimeoutExpired):
             return False
     return done.returncode == 0

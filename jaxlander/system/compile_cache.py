@@ -94,8 +94,7 @@ def apply(choice=True) -> Path | None:
         if directory is not None:
             problem = _unwritable(directory)
             if problem is not None:
-                _warn_once(f"the compilation cache {directory} cannot be written ({problem}); "
-                           f"running without it")
+                _warn_once(f"the compilation cache {directory} cannot be written ({problem}); running without it")
                 directory = None
         if _state["applied"] and directory == _state["dir"]:
             return directory
@@ -160,8 +159,10 @@ def _entry_failed(verb: str, module: str, message: str) -> None:
             removed += path.name.endswith("-cache")
     detail = message.split("': ", 1)[-1]
     gone = f", removed {removed} cached entr{'y' if removed == 1 else 'ies'} of it" if removed else ""
-    _warn_once(f"the compilation cache {directory} could not {_VERBS[verb]} an entry of {module} ({detail}); "
-               f"compiled it instead{gone}; later cache errors of this process are not shown")
+    _warn_once(
+        f"the compilation cache {directory} could not {_VERBS[verb]} an entry of {module} ({detail}); "
+        f"compiled it instead{gone}; later cache errors of this process are not shown"
+    )
 
 
 def _entries(directory: Path, module: str) -> list:
@@ -184,4 +185,3 @@ def _warn_once(msg: str) -> None:
     if not _state["warned"]:
         _state["warned"] = True
         warn(" ".join(msg.split()))
-

@@ -25,9 +25,11 @@ import contextlib
 import jax
 
 # jax's event -> how a stage is named: "jit(_step)" for XLA's compile, "tracing _step", "lowering jit(_step)".
-STAGES = {"/jax/core/compile/jaxpr_trace_duration": "tracing {}",
-          "/jax/core/compile/jaxpr_to_mlir_module_duration": "lowering {}",
-          "/jax/core/compile/backend_compile_duration": "{}"}
+STAGES = {
+    "/jax/core/compile/jaxpr_trace_duration": "tracing {}",
+    "/jax/core/compile/jaxpr_to_mlir_module_duration": "lowering {}",
+    "/jax/core/compile/backend_compile_duration": "{}",
+}
 
 _current: list = []  # the (on_start, on_end) pairs of the open `announced` blocks, innermost last
 _installed = False

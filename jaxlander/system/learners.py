@@ -70,8 +70,14 @@ class LearnerPlan:
 
     def describe(self) -> dict:
         """For summary.json's "placement"."""
-        return {"learners": self.learners, "chunk_widths": list(self.widths), "at_once": self.at_once,
-                "cores_each": self.cores_each, "cores": self.cores, "why": self.why}
+        return {
+            "learners": self.learners,
+            "chunk_widths": list(self.widths),
+            "at_once": self.at_once,
+            "cores_each": self.cores_each,
+            "cores": self.cores,
+            "why": self.why,
+        }
 
 
 def balanced(agents: int, k: int) -> tuple:
@@ -81,8 +87,9 @@ def balanced(agents: int, k: int) -> tuple:
     return tuple(size + (i < extra) for i in range(k))
 
 
-def decide(agents: int, num_envs: int, cores: int, requested: int | None = None,
-           single_because: str | None = None) -> LearnerPlan:
+def decide(
+    agents: int, num_envs: int, cores: int, requested: int | None = None, single_because: str | None = None
+) -> LearnerPlan:
     """The learner plan of a run of `agents` agents with `num_envs` sub-envs each on `cores` allowed
     cores. requested: --learners K (at most one per agent). single_because: why this run keeps one
     learner (a GPU, --max-live, a tracker, ...), or None."""
@@ -94,9 +101,16 @@ def decide(agents: int, num_envs: int, cores: int, requested: int | None = None,
     w = chunk_width(num_envs)
     k = math.ceil(agents / w)
     if k == 1:
-        return LearnerPlan((agents,), cores, f"{agents} agent{'s' * (agents != 1)} of {num_envs} sub-env"
-                           f"{'s' * (num_envs != 1)} fit one learner program (at most {w} agents)")
-    return LearnerPlan(balanced(agents, k), cores,
-                       f"ceil({agents} agents / {w} per learner) = {k} learners (at most {CHUNK_AGENTS} agents and "
-                       f"{CHUNK_ROWS} sub-envs per program, {num_envs} per agent); the core count decides only "
-                       f"how many run at once")
+        return LearnerPlan(
+            (agents,),
+            cores,
+            f"{agents} agent{'s' * (agents != 1)} of {num_envs} sub-env"
+            f"{'s' * (num_envs != 1)} fit one learner program (at most {w} agents)",
+        )
+    return LearnerPlan(
+        balanced(agents, k),
+        cores,
+        f"ceil({agents} agents / {w} per learner) = {k} learners (at most {CHUNK_AGENTS} agents and "
+        f"{CHUNK_ROWS} sub-envs per program, {num_envs} per agent); the core count decides only "
+        f"how many run at once",
+    )

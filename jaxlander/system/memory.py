@@ -61,8 +61,9 @@ def param_count(hidden, obs_dim: int, num_actions: int) -> int:
     return sum((a + 1) * b for a, b in zip(widths[:-1], widths[1:]))
 
 
-def estimate(config: Config, obs_dim: int, num_actions: int, resume: bool = False,
-             accelerator: bool = False) -> Estimate:
+def estimate(
+    config: Config, obs_dim: int, num_actions: int, resume: bool = False, accelerator: bool = False
+) -> Estimate:
     """The peak memory of training `config` (see the module docstring for each term)."""
     agents = len(members(config))
     row = (2 * obs_dim + 3 + int(config.n_step > 1)) * FLOAT_BYTES  # n-step rows carry their discount
@@ -75,8 +76,9 @@ def estimate(config: Config, obs_dim: int, num_actions: int, resume: bool = Fals
     on_device = copies * replay + learner + staging
     loading = replay if resume else 0
     if not accelerator:  # the staged slice reaches numpy without another copy (measured)
-        return Estimate(agents, replay, copies, learner, staging, BASELINE_BYTES,
-                        BASELINE_BYTES + on_device + loading, 0)
+        return Estimate(
+            agents, replay, copies, learner, staging, BASELINE_BYTES, BASELINE_BYTES + on_device + loading, 0
+        )
     host = BASELINE_BYTES + staging + loading  # the staged rows are copied to the host to be written
     return Estimate(agents, replay, copies, learner, staging, BASELINE_BYTES, host, on_device)
 
@@ -85,8 +87,10 @@ def host_available() -> int:
     """Bytes this process may still allocate: MemAvailable, capped by a cgroup limit if one is set."""
     text = Path("/proc/meminfo").read_text()
     free = int(re.search(r"MemAvailable:\s+(\d+) kB", text).group(1)) * 1024
-    for limit, usage in (("memory.max", "memory.current"),  # cgroup v2, then v1
-                         ("memory/memory.limit_in_bytes", "memory/memory.usage_in_bytes")):
+    for limit, usage in (
+        ("memory.max", "memory.current"),  # cgroup v2, then v1
+        ("memory/memory.limit_in_bytes", "memory/memory.usage_in_bytes"),
+    ):
         try:
             cap = Path("/sys/fs/cgroup", limit).read_text().strip()
             used = int(Path("/sys/fs/cgroup", usage).read_text())
@@ -116,14 +120,17 @@ def _gb(n: int) -> str:
 def _verdict(where: str, need: int, have: int, est: Estimate, config: Config) -> str | None:
     """The refusal (or None) for one memory; warns when under WARN_FREE would be left."""
     twice = ", held twice for one agent" if est.replay_copies == 2 else ""
-    what = (f"{where} memory for {est.agents} agent{'s' if est.agents > 1 else ''} with --buffer-size "
-            f"{config.buffer_size:,} (replay {_gb(est.replay)}{twice})")
+    what = (
+        f"{where} memory for {est.agents} agent{'s' if est.agents > 1 else ''} with --buffer-size "
+        f"{config.buffer_size:,} (replay {_gb(est.replay)}{twice})"
+    )
     if need > have:
-        return (f"the run needs about {_gb(need)} of {what} but {_gb(have)} is available; lower --buffer-size "
-                f"or train fewer agents (--seeds, grid values)")
+        return (
+            f"the run needs about {_gb(need)} of {what} but {_gb(have)} is available; lower --buffer-size "
+            f"or train fewer agents (--seeds, grid values)"
+        )
     if have - need < WARN_FREE * have:
-        warn(f"the run needs about {_gb(need)} of {what}, leaving under {WARN_FREE:.0%} of the "
-              f"{_gb(have)} available")
+        warn(f"the run needs about {_gb(need)} of {what}, leaving under {WARN_FREE:.0%} of the {_gb(have)} available")
     return None
 
 
@@ -150,9 +157,11 @@ def is_out_of_memory(exc: BaseException) -> bool:
 def oom_message(config: Config, newest_checkpoint: Path | None) -> str:
     """One line for an out-of-memory failure mid-run (another process took the memory)."""
     agents = len(members(config))
-    kept = (f"the newest checkpoint {newest_checkpoint} is kept" if newest_checkpoint
-            else "no checkpoint was written yet")
-    return (f"ran out of memory while training {agents} agent{'s' if agents > 1 else ''} with --buffer-size "
-            f"{config.buffer_size:,} (another process may have taken the memory); {kept}; free memory or "
-            f"lower --buffer-size, then resume")
-
+    kept = (
+        f"the newest checkpoint {newest_checkpoint} is kept" if newest_checkpoint else "no checkpoint was written yet"
+    )
+    return (
+        f"ran out of memory while training {agents} agent{'s' if agents > 1 else ''} with --buffer-size "
+        f"{config.buffer_size:,} (another process may have taken the memory); {kept}; free memory or "
+        f"lower --buffer-size, then resume"
+    )

@@ -44,7 +44,7 @@ def default_pin_cpu(env_worker: bool = True):
 
 
 def backend() -> str:
-    """"cpu" or "gpu"/"tpu": the backend JAX will use, found without starting it where possible
+    """ "cpu" or "gpu"/"tpu": the backend JAX will use, found without starting it where possible
     (starting it creates the threads pinning must reach): JAX_PLATFORMS, else an installed CUDA
     or ROCm plugin with a device node present."""
     import jax
@@ -58,7 +58,9 @@ def backend() -> str:
     import importlib.util
 
     plugins = ("jax_cuda12_plugin", "jax_cuda13_plugin", "jax_rocm60_plugin", "jax_rocm7_plugin")
-    if any(importlib.util.find_spec(m) for m in plugins) and any(os.path.exists(d) for d in ("/dev/nvidia0", "/dev/kfd")):
+    if any(importlib.util.find_spec(m) for m in plugins) and any(
+        os.path.exists(d) for d in ("/dev/nvidia0", "/dev/kfd")
+    ):
         return "gpu"
     return "cpu"
 
@@ -112,10 +114,12 @@ def plan(pin_cpu, config: Config, execution: Execution, backend_name: str | None
     num_envs = config.num_envs * (min(config.max_live, agents) if config.max_live else agents)
     if pin_cpu == "worker":
         if not envworker.supported():
-            raise ConfigError("the env worker (pin_cpu=\"worker\") needs an x86-64 CPU with at least 2 usable cores")
+            raise ConfigError('the env worker (pin_cpu="worker") needs an x86-64 CPU with at least 2 usable cores')
     if execution.async_envs and (pin_cpu == "worker" or execution.env_workers):
-        raise ConfigError("the env worker (pin_cpu=\"worker\", --env-workers) steps the envs in processes of its "
-                          "own; it cannot be combined with --async-envs")
+        raise ConfigError(
+            'the env worker (pin_cpu="worker", --env-workers) steps the envs in processes of its '
+            "own; it cannot be combined with --async-envs"
+        )
     allowed = cores.allowed()
     backend_name = backend_name or backend()
     cpu = backend_name == "cpu"

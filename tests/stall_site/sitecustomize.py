@@ -55,5 +55,5 @@ def _install(shard: str, where: str, marker: str, times: int) -> None:
 if _SPEC:
     _shard, _where, _marker = _SPEC.split(":", 2)
     _argv = sys.argv[1:]
-    if "--shard" in _argv and _argv[_argv.index("--shard") + 1:][:1] == [_shard]:
+    if "--shard" in _argv and _argv[_argv.index("--shard") + 1 :][:1] == [_shard]:
         _install(_shard, _where, _marker, int(os.environ.get("JAXLANDER_TEST_STALLS", "1")))
