@@ -85,7 +85,8 @@ def main() -> None:
         results[setting] = {"runs": rates, "median": med, "new_over_old": med["new"] / med["old"]}
         print(
             f"{setting:<8} old {med['old']:>8,.0f}  new {med['new']:>8,.0f}  new/old {med['new'] / med['old']:.3f}"
-            f"   (old {', '.join(f'{x:,.0f}' for x in rates['old'])}; new {', '.join(f'{x:,.0f}' for x in rates['new'])})",
+            f"   (old {', '.join(f'{x:,.0f}' for x in rates['old'])}; "
+            f"new {', '.join(f'{x:,.0f}' for x in rates['new'])})",
             flush=True,
         )
     out = {

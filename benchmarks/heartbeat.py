@@ -158,7 +158,7 @@ def checkpoint_silences(args) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             for what in ("save", "load"):
                 times = [time.perf_counter()]
-                progress = lambda: times.append(time.perf_counter())  # noqa: E731
+                progress = lambda: times.append(time.perf_counter())
                 if what == "save":
                     checkpoint.save(tmp, state, config, spec, {}, {"x": np.zeros(1)}, step=1, keep=1, progress=progress)
                 else:

@@ -180,7 +180,7 @@ def measure(name: str, steps: int, repeats: int, spec) -> dict:
         for k in placements:
             runs[k].append(end_to_end(config, steps, k))
     e2e, e2e_pinned = runs[placements[0]], runs["pinned"]
-    med = lambda xs: statistics.median(xs)  # noqa: E731
+    med = lambda xs: statistics.median(xs)
     learner = med([d["learner_grad_steps_per_s"] for d in dev])
     act = med([d["act_calls_per_s"] for d in dev])
     device = med([d["device_env_steps_per_s"] for d in dev])

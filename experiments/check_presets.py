@@ -33,7 +33,7 @@ def table(name: str, summary: dict) -> list[str]:
         "| --- | --- | --- | --- | --- | --- |",
     ]
     for a in summary["agents"]:
-        fmt = lambda v, spec: "—" if v is None else format(v, spec)  # noqa: E731
+        fmt = lambda v, spec: "—" if v is None else format(v, spec)
         lines.append(
             f"| {a['seed']} | {fmt(a['solved_episode'], 'd')} | {fmt(a['solved_env_steps'], ',d')} | "
             f"{fmt(a['solved_wall_s'], '.0f')} | {fmt(a['final_mean100'], '.1f')} | "

@@ -397,13 +397,14 @@ def judge(groups, stats, cap) -> list[dict]:
 
 
 def markdown(r: dict) -> str:
-    fmt = lambda x, spec=",.0f": "—" if x is None else format(x, spec)  # noqa: E731
+    fmt = lambda x, spec=",.0f": "—" if x is None else format(x, spec)
     lines = [
         f"# The report's comparison, rerun with {max(c['n'] for c in r['configs'].values())} seeds per configuration",
         "",
         f"Report preset (1 env, 1 gradient step per env step, buffer 1,000,000, MSE, Adam 1e-3, batch 64, "
         f"ε 1.0 × 0.996 per {'gradient step' if r['eps_decay_unit'] == 'update' else 'episode'} to 0.01), "
-        f"stop at mean-100 ≥ 200 or {r['max_episodes']:,} episodes; greedy evaluation over {r['eval_episodes']} episodes per agent.",
+        f"stop at mean-100 ≥ 200 or {r['max_episodes']:,} episodes; "
+        f"greedy evaluation over {r['eval_episodes']} episodes per agent.",
         f"All agents trained in {fmt(r['wall_s'])} s wall-clock, {r['env_steps']:,} env steps in all "
         f"({fmt(r['env_steps_per_s'])} env steps/s aggregate).",
         "",
@@ -472,7 +473,8 @@ def eps_section(cmp: dict) -> list:
         "The report multiplies ε by 0.996 without saying per what. Episodes to solve under each reading "
         f"(the other reading: [{cmp['other_dir']}](../{Path(cmp['other_dir']).name}/results.md)):",
         "",
-        "| configuration | the report | ε per gradient step: median; IQM [95% CI] | ε per episode: median; IQM [95% CI] | "
+        "| configuration | the report | ε per gradient step: median; IQM [95% CI] | "
+        "ε per episode: median; IQM [95% CI] | "
         "report's count inside the CI of |",
         "| --- | ---: | --- | --- | --- |",
     ]

@@ -3,8 +3,8 @@
     python experiments/zoo.py [--envs CartPole-v1 ...] [--seeds 0-9] [--out DIR] [--work DIR]
                               [--nice 10] [--report-only]
 
-For each env, trains the packaged zoo file `--config zoo:<env>` (jaxlander/config/zoo/<env>.toml) with 10 seeds (0-9) as one population in
-one `jaxlander train` process (under `nice`), to the env-step budget of rl-baselines3-zoo's
+For each env, trains the packaged zoo file `--config zoo:<env>` (jaxlander/config/zoo/<env>.toml) with 10 seeds (0-9)
+as one population in one `jaxlander train` process (under `nice`), to the env-step budget of rl-baselines3-zoo's
 published DQN score. Each agent's final score is the greedy evaluation of 100 episodes that
 training ends with (summary.json's eval_mean), of the params the config's `params` names: `best`,
 those of the agent's best greedy evaluation during training (`eval_every`), or `final`. The table
@@ -151,7 +151,8 @@ def markdown(rows: list, missing=()) -> str:
         "# The zoo: jaxlander's DQN settings against rl-baselines3-zoo",
         "",
         "Written by `experiments/zoo.py`. Each env: one population of seeds (0-9) trained in one "
-        "process on a shared 2-core CPU machine, with `--config zoo:<env>` (jaxlander/config/zoo/<env>.toml). Score: each "
+        "process on a shared 2-core CPU machine, with `--config zoo:<env>` (jaxlander/config/zoo/<env>.toml). "
+        "Score: each "
         "agent's greedy evaluation of 100 episodes at the end of training, of the params that column "
         "names: `best`, those of the agent's best greedy evaluation during training (as "
         "Stable-Baselines3's EvalCallback keeps them; evaluation episodes do not count in the "

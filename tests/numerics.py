@@ -9,7 +9,8 @@ fixtures' runs, not the fingerprint):
 
 - `learner`: the bits of two Q-networks of the fixtures' shapes (8-128-128-4 at batch 64, and
   4-32-32-2 at batch 32: the LunarLander and CartPole fixtures) after 24 Double-DQN-like Adam steps
-  on fixed data made from integers (exact everywhere), vmapped over two agents with the steps in a `lax.scan`, as the library
+  on fixed data made from integers (exact everywhere), vmapped over two agents with the steps in a `lax.scan`, as the
+  library
   runs them;
 - `physics`: the bits of 300 LunarLander-v3 observations under a fixed action sequence (Box2D
   compiled code and libm);

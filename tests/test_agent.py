@@ -61,14 +61,12 @@ def leaves_all_differ(a, b):
 def test_same_seed_same_params_different_seed_different_params():
     pop = Population(make_agent(tiny_config(), OBS_DIM, N_ACTIONS), 3)
     state = pop.init_from_seeds([0, 0, 1])
-    one = lambda i: jax.tree.map(lambda x: x[i], state.params)  # noqa: E731
+    one = lambda i: jax.tree.map(lambda x: x[i], state.params)
     assert leaves_equal(one(0), one(1))
     # Flax initialises biases to zero; every kernel differs between seeds.
     tree = pop.agent.param_tree
     kernels = lambda p: [
-        x
-        for path, x in jax.tree_util.tree_flatten_with_path(tree(p))[0]  # noqa: E731
-        if "kernel" in jax.tree_util.keystr(path)
+        x for path, x in jax.tree_util.tree_flatten_with_path(tree(p))[0] if "kernel" in jax.tree_util.keystr(path)
     ]
     assert len(kernels(one(0))) == 2
     assert leaves_all_differ(kernels(one(0)), kernels(one(2)))
@@ -246,7 +244,7 @@ def np_td_targets(algo, target_update, swap_nets=False, bootstrap_from="next_obs
 
 def hand_params(agent, net) -> jnp.ndarray:
     """The flat params vector of a hand-set net."""
-    f32 = lambda k: jnp.asarray(net[k], jnp.float32)  # noqa: E731
+    f32 = lambda k: jnp.asarray(net[k], jnp.float32)
     tree = {
         "params": {
             "Dense_0": {"kernel": f32("W1"), "bias": f32("b1")},

@@ -198,7 +198,7 @@ def test_learning_starts_beyond_buffer_is_rejected():
 def test_prioritized_exponents_vary_in_a_grid_only_with_prioritized_replay():
     from jaxlander.config import describe, grid, relevant, variant_configs
 
-    base = lambda algo: pinned_config(algo=algo)  # noqa: E731
+    base = lambda algo: pinned_config(algo=algo)
     c = grid(base, {"prioritized": True}, {"per_alpha": [0.4, 0.6], "per_beta": [0.4, 1.0]})
     assert sorted((v.per_alpha, v.per_beta) for v in variant_configs(c)) == [
         (0.4, 0.4),

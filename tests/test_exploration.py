@@ -7,13 +7,13 @@ import pytest
 
 from jaxlander.learn import exploration
 
-f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+f32 = lambda x: jnp.asarray(x, jnp.float32)
 
 
 @pytest.mark.parametrize("jit", [False, True], ids=["eager", "jit"])
 def test_exponential_epsilon(jit):
     fn = jax.jit(exploration.exponential_epsilon) if jit else exploration.exponential_epsilon
-    eps = lambda n: float(fn(jnp.asarray(n, jnp.int32), f32(1.0), f32(0.01), f32(0.996)))  # noqa: E731
+    eps = lambda n: float(fn(jnp.asarray(n, jnp.int32), f32(1.0), f32(0.01), f32(0.996)))
     assert eps(0) == pytest.approx(1.0)
     assert eps(10) == pytest.approx(1.0 * 0.996**10, rel=1e-6)
     assert eps(500) == pytest.approx(0.996**500, rel=1e-5)  # 0.1347, still above the floor
@@ -25,7 +25,7 @@ def test_exponential_epsilon(jit):
 @pytest.mark.parametrize("jit", [False, True], ids=["eager", "jit"])
 def test_linear_epsilon(jit):
     fn = jax.jit(exploration.linear_epsilon) if jit else exploration.linear_epsilon
-    eps = lambda n: float(fn(jnp.asarray(n, jnp.int32), f32(1.0), f32(0.1), f32(1000.0)))  # noqa: E731
+    eps = lambda n: float(fn(jnp.asarray(n, jnp.int32), f32(1.0), f32(0.1), f32(1000.0)))
     assert eps(0) == pytest.approx(1.0)
     assert eps(250) == pytest.approx(1.0 - 0.25 * 0.9)
     assert eps(500) == pytest.approx(0.55)

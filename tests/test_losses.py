@@ -17,7 +17,7 @@ def maybe_jit(fn, jit):
     return jax.jit(fn, static_argnames=("kind",)) if fn is losses.td_loss else jax.jit(fn)
 
 
-f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+f32 = lambda x: jnp.asarray(x, jnp.float32)
 
 # One transition: online and target nets disagree on which action is best, so the three targets differ.
 R = f32(1.0)

@@ -16,7 +16,10 @@ from jaxlander.system import cores, placement
 
 needs_two = pytest.mark.skipif(not envworker.supported(), reason="needs x86-64 and 2 cores")
 
-_HOLD = "import sys, time; from jaxlander.system import cores; print(cores.claim([int(sys.argv[1])], 1), flush=True); time.sleep(60)"
+_HOLD = (
+    "import sys, time; from jaxlander.system import cores; "
+    "print(cores.claim([int(sys.argv[1])], 1), flush=True); time.sleep(60)"
+)
 
 
 @pytest.fixture

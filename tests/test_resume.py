@@ -563,7 +563,7 @@ def test_env_raising_mid_episode_names_env_and_agent(tmp_path, async_envs):
         timeout=180,
     )
     assert p.returncode == 1, p.stderr
-    lines = [l for l in p.stderr.splitlines() if l.strip()]
+    lines = [line for line in p.stderr.splitlines() if line.strip()]
     assert len(lines) == 1, p.stderr
     # Both agents' envs fail on the same step; async workers race to report, so either may be named,
     # but always with its own seed and sub-env.

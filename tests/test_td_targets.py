@@ -27,7 +27,7 @@ def expected_sarsa_uniform(reward, discount, q_next_online, q_next_target):
 if NAME not in losses.TD_TARGETS:
     losses.register_td_target(NAME, expected_sarsa_uniform, needs_target_net=True)
 
-f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+f32 = lambda x: jnp.asarray(x, jnp.float32)
 TRAIN = pinned_config(
     env_id="CartPole-v1",
     algo=NAME,
@@ -100,7 +100,7 @@ def test_a_mixed_population_with_double_dqn_trains_and_selects_per_agent():
     ms = members(cfg)
     hps = Population(agent, len(ms)).init_members(ms).hp
     params, target_params, batch = one_transition(agent)
-    stack = lambda x: jnp.stack([x] * len(ms))  # noqa: E731
+    stack = lambda x: jnp.stack([x] * len(ms))
     _, (_, td_error) = jax.jit(jax.vmap(agent.loss, in_axes=(0, 0, None, 0)))(
         stack(params), stack(target_params), batch, hps
     )
@@ -159,7 +159,7 @@ def test_a_checkpoint_keeps_each_agents_td_target_by_name(tmp_path):
     spec = check_env(SWAP.env_id)
     ms = members(SWAP)
     state = Population(make_agent(SWAP, spec.obs_dim, spec.num_actions), len(ms)).init_members(ms)
-    names = lambda st: [list(losses.TD_TARGETS)[int(i)] for i in np.asarray(st.hp.td_target)]  # noqa: E731
+    names = lambda st: [list(losses.TD_TARGETS)[int(i)] for i in np.asarray(st.hp.td_target)]
     assert names(state) == [NAME, NAME_B]
     checkpoint.save(tmp_path, state, SWAP, spec, {}, {}, step=1, keep=1)
     with swapped_registration():

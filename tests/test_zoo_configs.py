@@ -1,5 +1,5 @@
-"""Each zoo config (packaged in jaxlander/config/zoo/, named `--config zoo:ENV_ID`) loads and resolves, and trains its env to the budget of the
-rl-baselines3-zoo score it is compared with (experiments/zoo.py's PUBLISHED)."""
+"""Each zoo config (packaged in jaxlander/config/zoo/, named `--config zoo:ENV_ID`) loads and resolves, and trains
+its env to the budget of the rl-baselines3-zoo score it is compared with (experiments/zoo.py's PUBLISHED)."""
 
 import importlib.util
 import tomllib

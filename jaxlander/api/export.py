@@ -76,7 +76,8 @@ def model_card(policy: Policy, run_dir: Path, arrays: dict, command: str | None)
     ]
     if row is not None:
         table.append(
-            f"| {row['env_steps']:,} | {row['episodes']} | {'not solved' if row['solved_episode'] is None else row['solved_episode']} | "
+            f"| {row['env_steps']:,} | {row['episodes']} | "
+            f"{'not solved' if row['solved_episode'] is None else row['solved_episode']} | "
             f"{fmt(row['eval_mean'])} ± {fmt(row['eval_std'])} | {fmt(row.get('best_eval_mean'))} "
             f"({fmt(row.get('best_eval_env_steps'))}) |"
         )

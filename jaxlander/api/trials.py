@@ -103,7 +103,7 @@ def open_study(storage: str, pruner=None):
         return optuna.create_study(
             storage=storage, study_name=STUDY_NAME, direction="maximize", pruner=pruner, load_if_exists=True
         )
-    except Exception as exc:  # SQLAlchemy's errors, a bad URL's ValueError, ...
+    except Exception as exc:  # noqa: BLE001 - SQLAlchemy's errors, a bad URL's ValueError, ...
         raise ConfigError(f"--storage {storage} cannot be opened: {' '.join(str(exc).split())[:300]}") from None
 
 

@@ -1,6 +1,7 @@
 """`jaxlander train | tune | evaluate | export | plot`: the command line, a thin main over the library.
 
-`cli.parser` defines the flags, `cli.args` turns them into a Config, an Execution and a launcher, `cli.commands` hands them
+`cli.parser` defines the flags, `cli.args` turns them into a Config, an Execution and a launcher, `cli.commands`
+hands them
 to the library (`jaxlander.train`, `resume`, `study.run`, ...), and `main` turns whatever ends a
 command into one line and the exit status of `errors.exit_code`. Bad input ends with one line on
 stderr and exit code 2.

@@ -130,7 +130,7 @@ def read_config_file(path) -> dict:
             data = json.loads(text)
         else:
             data = yaml.load(text, Loader=_Loader)
-    except Exception as exc:  # OSError, or the format's own error (yaml's is not a ValueError)
+    except Exception as exc:  # noqa: BLE001 - OSError, or the format's own error (yaml's is not a ValueError)
         raise ConfigError(f"--config {path}: cannot read it ({' '.join(str(exc).split())})") from None
     if data is None:
         return {}

@@ -146,7 +146,7 @@ class EnvRecipe:
                 return self.make(**extra)
         except EnvError:
             raise
-        except Exception as exc:  # gymnasium raises several error types for unknown or broken ids
+        except Exception as exc:  # noqa: BLE001 - gymnasium raises several error types for unknown or broken ids
             text = " ".join(str(exc).split()) or type(exc).__name__
             hint = ""
             if self.fn is None and ("doesn't exist" in text or "No registered env" in text) and not self.imports:

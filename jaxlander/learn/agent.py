@@ -49,7 +49,7 @@ class HParams(struct.PyTreeNode):
 def hparams(config: Config) -> HParams:
     """The per-agent hyperparameters of `config` (a single variant) as scalar arrays."""
     soft = config.target_update == "soft"
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
     option = {f.selector: f.option(config) for f in SELECTORS}  # config/choices.py: the per-agent table
     return HParams(
         td_target=jnp.asarray(losses.td_target_id(option["td_target"]), jnp.int32),
@@ -312,7 +312,7 @@ class Agent(NamedTuple):
         if self.replay.set_priorities:
             weights = per.importance_weights(samples.probs, state.buffer.size, per.beta(new.hp.per, state.env_steps))
         learner, out = jax.lax.cond(
-            learn, self.learn, lambda l, b, h, w: (l, skipped), Learner.of(new), samples.batch, new.hp, weights
+            learn, self.learn, lambda lrn, b, h, w: (lrn, skipped), Learner.of(new), samples.batch, new.hp, weights
         )
         new = _keep_if_inactive(learner.into(new), state, active)
         if self.replay.set_priorities:  # the rows just learned from get their new TD errors' priorities
@@ -350,7 +350,7 @@ def _keep_if_inactive(new: AgentState, old: AgentState, active) -> AgentState:
     change are selected; the buffer is not touched by either."""
     if active is True:  # static: nothing to select
         return new
-    keep = lambda a, b: jnp.where(active, a, b)  # noqa: E731
+    keep = lambda a, b: jnp.where(active, a, b)
     return new.replace(
         key=keep(new.key, old.key),
         **{f: jax.tree.map(keep, getattr(new, f), getattr(old, f)) for f in Learner._fields},

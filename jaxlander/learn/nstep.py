@@ -50,7 +50,7 @@ def fold(rows, done, gamma, obs_dim: int) -> replay.Transition:
     powers = jnp.power(gamma, jnp.arange(k, dtype=jnp.float32))  # (K,)
     reward = jnp.sum(jnp.where(alive, powers[:, None] * t.reward, 0.0), axis=0)
     last = jnp.sum(alive.astype(jnp.int32), axis=0) - 1  # (N,) m
-    pick = lambda x: jnp.take_along_axis(x, last.reshape((1, -1) + (1,) * (x.ndim - 2)), axis=0)[0]  # noqa: E731
+    pick = lambda x: jnp.take_along_axis(x, last.reshape((1, -1) + (1,) * (x.ndim - 2)), axis=0)[0]
     return replay.Transition(
         obs=t.obs[0],
         action=t.action[0],

@@ -24,7 +24,7 @@ class PERParams(struct.PyTreeNode):
 
 def per_params(config) -> PERParams:
     """The PERParams of `config` (a single variant)."""
-    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
     return PERParams(
         alpha=f32(config.per_alpha),
         beta=f32(config.per_beta),

@@ -46,7 +46,7 @@ def row_width(obs_dim: int, discount: bool = False) -> int:
 
 def to_rows(batch: Transition, xp=jnp) -> jnp.ndarray:
     """Transitions (..., fields) as rows (..., row_width) float32; `xp` may be numpy on the host."""
-    f32 = lambda x: xp.asarray(x, xp.float32)  # noqa: E731
+    f32 = lambda x: xp.asarray(x, xp.float32)
     extra = [] if batch.discount is None else [f32(batch.discount)[..., None]]
     return xp.concatenate(
         [

@@ -220,7 +220,7 @@ class _Run:
                 s.packed, learned = learned
             try:
                 step = s.step_envs(s.actions.reshape(-1) + self.spec.action_start, quiet=self.execution.async_envs)
-            except Exception as exc:
+            except Exception as exc:  # noqa: BLE001 - any error of the user's env ends the run in one line
                 raise _env_failure(self, exc) from None
             if not self._rewards_finite(step, active):
                 continue

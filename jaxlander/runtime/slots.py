@@ -162,7 +162,7 @@ class Slots:
         self.population = Population(self.full.agent, len(keep), self.full.max_devices)
         self.packed = self.population.pack(state)
         self.index = [self.index[int(i)] for i in keep]
-        sub = lambda x: x.reshape((-1, n) + x.shape[1:])[keep].reshape((-1,) + x.shape[1:])  # noqa: E731
+        sub = lambda x: x.reshape((-1, n) + x.shape[1:])[keep].reshape((-1,) + x.shape[1:])
         self.obs, self.actions, self.eps = sub(self.obs), self.actions[keep], self.eps[keep]
         self.tracker.returns, self.tracker.lengths = sub(self.tracker.returns), sub(self.tracker.lengths)
 
