@@ -35,7 +35,7 @@ class Config:
     """Modules to import before the env is made (in env worker processes too), such as one that
     registers your env with gymnasium.register; looked up on sys.path and in the working directory."""
     env_kwargs: str = "{}"
-    """Keyword arguments of the env's constructor, a JSON object: gym.make(env_id, **kwargs), or
+    """Keyword arguments of the env's constructor, a JSON object: `gym.make(env_id, **kwargs)`, or
     the --env-fn function's (the library also takes a dict; an experiment file a table)."""
     env_fn: Optional[str] = None
     """MODULE:FUNCTION that returns the env (a gymnasium.Env, wrappers included), called with
@@ -81,7 +81,7 @@ class Config:
     per_beta_steps: int = 100_000
     """Env steps (per agent) over which --per-beta is annealed to 1."""
     per_eps: float = 1e-6
-    """Added to each |TD error| to give a row's priority p, so that no row's is 0 (--prioritized)."""
+    """Added to each absolute TD error to give a row's priority p, so that no row's is 0 (--prioritized)."""
     eps_schedule: Literal["exp", "linear"] = "exp"
     """Exploration schedule: multiplicative decay (`exp`) or linear over env steps (`linear`)."""
     eps_start: float = 1.0
