@@ -1,24 +1,21 @@
 """`jaxlander export` (api/export.py): one agent's params by layer, its config and a model card;
-load_policy reads the directory alone, and the README's numpy forward pass gives the same actions."""
+load_policy reads the directory alone, and the docs' numpy forward pass gives the same actions."""
 
 import json
-import re
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
+from docblocks import block
 from support import pinned_config
 
 import jaxlander
 from jaxlander import cli
 from jaxlander.errors import PolicyError
 
-README = Path(__file__).parent.parent / "README.md"
-
 
 def readme_numpy_policy():
-    (code,) = [b for b in re.findall(r"```python\n(.*?)```", README.read_text(), re.S) if "def load_numpy_policy" in b]
+    code = block("python", "def load_numpy_policy")
     scope = {}
     exec(code, scope)
     return scope["load_numpy_policy"]

@@ -1,10 +1,8 @@
-"""The README's library examples as notebook cells, run twice in a row in one Jupyter kernel (nbclient
+"""The library examples of the README and the docs as notebook cells, run twice in a row in one Jupyter kernel (nbclient
 and ipykernel, of the test extra): what a newcomer does in a notebook, where a cell runs again in
 the same process (its run directory already there, its TD target already registered)."""
 
-import re
-from pathlib import Path
-
+import docblocks
 import pytest
 
 nbformat = pytest.importorskip("nbformat")
@@ -13,7 +11,6 @@ pytest.importorskip("ipykernel")
 
 pytestmark = pytest.mark.slow  # each example trains: the full tier
 
-README = Path(__file__).parent.parent / "README.md"
 # The library examples a notebook runs as they are (the Execution and study fragments go on from
 # the first example's `config` into a 4-shard study: the study tests run those).
 EXAMPLES = [
@@ -24,7 +21,7 @@ EXAMPLES = [
     "class StopAt(jaxlander.Callback)",
     "register_td_target(",
 ]
-# After the examples: the numpy forward pass of the README gives load_policy's actions.
+# After the examples: the numpy forward pass of the docs gives load_policy's actions.
 CHECK = """
 import tempfile
 import numpy as np
@@ -37,9 +34,7 @@ print("numpy policy agrees")
 
 
 def block(marker: str) -> str:
-    blocks = [b for b in re.findall(r"```python\n(.*?)```", README.read_text(), re.S) if marker in b]
-    assert len(blocks) == 1, marker
-    return blocks[0]
+    return docblocks.block("python", marker)
 
 
 def test_the_readme_examples_run_twice_in_one_kernel(tmp_path):
