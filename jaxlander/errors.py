@@ -31,7 +31,7 @@ class ConfigError(ValueError):
 
 
 class InsufficientMemory(ConfigError):
-    """The run cannot fit in this machine's (or device's) memory; one line, exit code 2."""
+    """The run cannot fit in the machine's (or device's) memory; one line, exit code 2."""
 
 
 class EnvError(ValueError):

@@ -21,7 +21,7 @@ import jax  # noqa: E402 - after the cache's environment
 jax.config.update("jax_numpy_rank_promotion", "raise")
 # Subprocess tests (CLI) inherit the same setting through the environment.
 os.environ["JAX_NUMPY_RANK_PROMOTION"] = "raise"
-# Core claims (jaxlander/cores.py) of this session only: another test session on the machine must
+# Core claims (jaxlander/system/cores.py) of this session only: another test session on the machine must
 # not take the cores a pin_cpu="worker" test expects (it would step its envs in-process instead).
 if "JAXLANDER_CORES_DIR" not in os.environ:
     os.environ["JAXLANDER_CORES_DIR"] = tempfile.mkdtemp(prefix="jaxlander-cores-tests-")

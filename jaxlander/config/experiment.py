@@ -42,7 +42,7 @@ class Config:
     --env-kwargs instead of gym.make(--env-id). The library's train(config, env_fn=callable) sets it."""
     algo: str = "double_dqn"
     """TD target: `dqn` (max over the bootstrap net) or `double_dqn` (online selects, target evaluates),
-    or any target added with jaxlander.losses.register_td_target."""
+    or any target added with jaxlander.register_td_target."""
     target_update: Literal["none", "hard", "soft"] = "hard"
     """`none` bootstraps from the online net (the report's DQN); `hard` copies every --target-period
     gradient steps; `soft` is Polyak averaging with --tau every gradient step."""
@@ -65,7 +65,7 @@ class Config:
     precision: Literal["float32", "tf32", "bfloat16"] = "float32"
     """Matmul precision: `float32` (full float32 on every backend; on a GPU TF32 is turned off),
     `tf32` (TF32 matmuls where the GPU has them; float32 on a CPU) or `bfloat16` (bf16 matmul
-    inputs; params, accumulation and Adam stay float32). See jaxlander/precision.py."""
+    inputs; params, accumulation and Adam stay float32). See jaxlander/learn/precision.py."""
     max_grad_norm: Optional[float] = None
     """Clip gradients to this global norm; unset means no clipping."""
     dueling: bool = False
@@ -152,7 +152,7 @@ class Config:
     fills it from flags given several values (a grid)."""
     agent_subset: Tuple[int, ...] = ()
     """The agents of the study (the members of this config without this field) that this run
-    trains, by study index: a shard (--shards, --shard; see jaxlander/shards.py). Empty: all."""
+    trains, by study index: a shard (--shards, --shard; see jaxlander/runtime/shards.py). Empty: all."""
 
     def __post_init__(self):
         # env_kwargs is kept as canonical JSON (sorted keys) so the Config stays hashable and
@@ -323,11 +323,11 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
         return report
     # fast: the report's learner on 4 envs with 4 gradient steps per vector step (the same replay
     # ratio), and a target net for DQN too (BENCHMARKS.md, "How the fast preset was chosen"). It
-    # stops by evaluation (issue 12): every 10,000 env steps from 50,000 on, 30 greedy episodes
+    # stops by evaluation: every 10,000 env steps from 50,000 on, 30 greedy episodes
     # (none of seeds 0-9 lands before 60,000), and an agent stops
     # once their mean less 2 standard errors reaches 200; its best params are those of the best
     # such bound. The Config defaults are this preset's learner without the evaluations, so that a
-    # config.json from before them still reads as the run it was (tests/test_identical_results.py).
+    # config.json without evaluation fields reads as the run it was (tests/test_identical_results.py).
     return Config(algo=algo, **FAST_EVALUATION)
 
 
@@ -337,7 +337,7 @@ def check_run(config: Config, execution: Execution | None = None, saved: dict | 
     execution.json, else the defaults) and checked, and the rules across the two. Returns
     (config, resolved execution); raises ConfigError naming the flag. Pure: `train`, `resume` and
     the study entries call it first, so the library and the CLI refuse the same input in one line.
-    What this machine can hold (system.memory) and where it runs (system.placement) are checked
+    What the machine can hold (system.memory) and where it runs (system.placement) are checked
     where the machine is known."""
     execution = (execution or Execution()).resolved(saved)
     if execution.async_envs and execution.env_workers:
