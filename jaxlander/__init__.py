@@ -1,21 +1,18 @@
 """jaxlander: fast functional DQN and Double DQN in JAX for Gymnasium envs (LunarLander-v3 first).
 
-Library use:
-    config = jaxlander.preset("fast")            # or jaxlander.Config(...)
-    result = jaxlander.train(config, out="runs/x", callbacks=[...])
-    result = jaxlander.train(config, out="runs/x", exist_ok=True)   # a notebook cell run again: the same run
-    result = jaxlander.train(config, env_fn=make_env)   # your own env (wrappers included), made by make_env(**kwargs)
-    result = jaxlander.resume("runs/x")           # continue a stopped run exactly
+    config = jaxlander.preset("fast")             # or jaxlander.Config(...)
+    result = jaxlander.train(config, out="runs/x", callbacks=[...], exist_ok=True)
+    result = jaxlander.train(config, env_fn=make_env)   # your own env, made by make_env(**kwargs)
+    result = jaxlander.resume("runs/x")            # continue a stopped run exactly
     study = jaxlander.tune(config, {"lr": {"type": "float", "low": 1e-4, "high": 3e-3, "log": True}},
                            trials=16, max_live=8, out="runs/t")   # Optuna trials as one population
-    study = jaxlander.resume_tune("runs/t")       # continue a killed tune exactly
-    policy = jaxlander.load_policy("runs/x")      # policy(obs) -> greedy env action(s)
-The pure pieces (one agent; vmap them for populations) are importable too:
+    policy = jaxlander.load_policy("runs/x")       # policy(obs) -> greedy env action(s)
+
+The pure pieces of one agent (vmap them for populations) are importable too:
     agent = jaxlander.make_agent(config, obs_dim, num_actions)
     state = agent.init(key); state, actions = agent.act(state, obs)
-    state, actions, metrics = agent.step(state, transitions, done, next_obs)
-    jaxlander.register_td_target(name, fn)        # a new --algo: fn(r, discount, q_next_online, q_next_target)
-"""
+    jaxlander.register_td_target(name, fn)         # a new --algo: fn(r, discount, q_next_online, q_next_target)
+The API reference (docs/api/index.md) lists every name."""
 
 import importlib
 

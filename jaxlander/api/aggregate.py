@@ -1,21 +1,15 @@
 """Curves over seeds (`jaxlander plot --aggregate`): per configuration, the IQM or the median over
-its seeds of the 100-episode moving average, with a pointwise 95% confidence band, over env steps
-or episodes, and the run's solved threshold. The figure a paper shows, after rliable (Agarwal et
-al., 2021): the IQM is robust to one outlier seed where the mean is not, and the band is rliable's
-stratified bootstrap, so the statistics are the library researchers already cite (`[experiments]`
-extra), not written here.
+its seeds of the 100-episode moving average, with rliable's stratified-bootstrap 95% band, over env
+steps or episodes, and the run's solved threshold (Agarwal et al., 2021; the `[experiments]` extra).
 
-- **A configuration** is the agents of a run that differ only by seed: one per variant of a grid
+- A configuration is the agents of a run that differ only by seed: one per variant of a grid
   (episodes.csv's columns between `seed` and `episode`), per run directory when several are given.
-- **A seed's value at x** is its moving average at its last episode ended by x (env steps: the
-  agent's own, episodes.csv's `env_steps`; episodes: its x-th episode). A seed that stopped (it
-  solved, or its budget ran out) keeps its last value, as in `plot_study`, so a seed that solved
-  early still counts as solved later.
-- **A point is drawn** only where every seed of the configuration has a value: before a seed's
-  first episode the statistic would be over fewer seeds, and would jump.
-- The drawn values are also written beside the figure (FIG.csv: label, x, value, low, high), and
-  `aggregate_curves` returns them, so they can be tested and put in a table.
-"""
+- A seed's value at x is its moving average at its last episode ended by x. A seed that stopped
+  keeps its last value, as in `plot_study`, so a seed that solved early still counts as solved.
+- A point is drawn only where every seed of the configuration has a value, so the statistic never
+  jumps as seeds join.
+- The drawn values are written beside the figure (FIG.csv: label, x, value, low, high) and returned
+  by `aggregate_curves`."""
 
 from __future__ import annotations
 

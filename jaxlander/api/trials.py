@@ -1,29 +1,16 @@
 """The runtime's trials hook for `jaxlander tune` (runtime/loop.py `_Run(trials=...)`).
 
-One run of a tune is a population whose agent g is trial number `offset + g`: a flat tune has one
-run (offset 0), a tune that searches shapes has one run per shape group (api/tune.py). Agents
-start in index order and each start asks once, so the trial numbers follow the agents. An agent's
-per-agent hyperparameters are its trial's params, asked when its slot frees; in a shape group the
-shape fields are fixed to the group's (Optuna's PartialFixedSampler), so every trial of the run
-fits its program. Each evaluation during training reports its score (the --eval-lcb-z score) at
-its env step; the pruner may stop the trial there. A trial that stops otherwise is told its best
-evaluation score, the score that picks its best params, so "best" means what it means in `train`.
+Agent g of a tune's run is trial `offset + g` (one run for a flat tune, one per shape group:
+api/tune.py). Each start asks Optuna once for the agent's per-agent params (the shape fixed to
+the group's with PartialFixedSampler); each evaluation reports its --eval-lcb-z score and may be
+pruned; a trial that stops otherwise is told its best evaluation score, as `train` picks best.
 
-Exact resume: asks depend only on the study's history, which is deterministic given the env
-steps: the sampler is made afresh for each ask, seeded by (study seed, trial number), and TPE and
-the random sampler hold nothing else. Each pruning decision is written to the trial (user attr
-`prune@STEP`) before its report, so a replayed evaluation repeats the decision instead of asking
-a pruner that now sees a later history. Successive halving (and Hyperband, made of it) keeps
-state in the storage too: each rung a trial passes is a system attr, written inside `prune()`.
-Its writes are held back while it decides and stored with the decision, then applied; a replay
-applies any a kill left unwritten. Its min_resource is the first evaluation's env step, not
-Optuna's "auto" (an estimate from the history at a process's first call, which a resume would
-make from another history). After a kill:
-- a trial in storage that the checkpoint does not know (killed between the ask and the checkpoint
-  that records it) is taken by its agent when the replay starts it, with its stored params;
-- a trial told in storage but live in the checkpoint (killed between the tell and the checkpoint)
-  is replayed bitwise, its reports and its tell not written twice.
-"""
+Exact resume: the sampler is made afresh for each ask, seeded by (study seed, trial number), so
+an ask depends only on the study's history. Each pruning decision is written to the trial
+(`prune@STEP`) before its report, and a halving pruner's rung writes are stored with it, so a
+replayed evaluation repeats the decision; min_resource is the first evaluation's env step. After
+a kill, a trial asked after the checkpoint is taken back by its agent with its stored params, and
+one told after it is replayed without being reported or told twice."""
 
 from __future__ import annotations
 

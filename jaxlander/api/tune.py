@@ -1,28 +1,17 @@
 """`jaxlander.tune`: Optuna trials as the agents of one vmapped population, pruned by evaluation.
 
-A tune of N trials is a run of N agents under --max-live K (runtime/loop.py): K slots train at
-once, and each agent's per-agent hyperparameters are decided when a slot frees and it starts, by
-an Optuna ask (api/trials.py: the hook, its pruning and its exact resume). Agent g is trial g, its
-seed the base seed + g. The tune directory is the run's directory, plus optuna.db, tune.json and
-the outputs (trials.csv, best.toml, the plots: api/tune_report.py), so `plot`, `evaluate`,
-`export` and TensorBoard read it as a run.
+    study = jaxlander.tune(base, space, trials=16, max_live=8, out="runs/t")
+    study = jaxlander.resume_tune("runs/t")
 
-A space that searches a field of the program's shapes (config.space.SHAPE_FIELDS: hidden sizes,
-batch size, buffer size, number of envs, ...) runs as shape groups, one after the other: group j
-is a run in TUNE_DIR/group-<j> of M trials (--group-trials, default --max-live) that share one
-shape. Its first trial is asked from the whole space, so the sampler picks the group's shape from
-the history of the groups before; its other trials are asked with the shape fields fixed to it
-(Optuna's PartialFixedSampler) and search the per-agent fields in its slots. One after the other,
-not as shards side by side, because (1) each later group's shape is then chosen by TPE from the
-results of the earlier ones, where shards would need every shape drawn before any result; (2) a
-population already uses the machine's cores (one program on a 2-core CPU; wider ones as learner
-processes, study/learners.py), so side-by-side groups would share the same cores and finish no
-sooner; (3) exact resume stays the run's own: the groups before the kill are finished runs, the
-one at the kill resumes from its checkpoint, and each group's shape is read back from its first
-trial in the storage. A group whose shape breaks a rule of the config (a batch size above the
-buffer size, say) fails its first trial (FAIL, with the reason as its user attr "error"),
-and the next trial opens the group instead; failed trials count against N, as in Optuna.
-"""
+A tune of N trials is a run of N agents under --max-live K: each agent's per-agent params are an
+Optuna ask made as its slot frees (api/trials.py). Agent g is trial g, seeded base seed + g. The
+tune directory is a run directory plus optuna.db, tune.json and the outputs (api/tune_report.py).
+A space that searches a shape field (config.space.SHAPE_FIELDS) runs as shape groups one after
+the other, each a run in TUNE_DIR/group-<j> of --group-trials trials of one shape: its first trial
+is asked from the whole space (so TPE picks the shape from the earlier groups), the others with
+the shape fixed. Sequential, not side by side: TPE learns from each group, one population already
+uses the cores, and each group resumes as the run it is. A shape that breaks a rule (a batch above
+the buffer size) fails that trial alone, and the next trial opens the group."""
 
 from __future__ import annotations
 

@@ -1,23 +1,15 @@
 """Videos during training: `jaxlander train --capture-video [--video-every N] [--video-agents A ...]`.
 
-Every N episodes of agent 0 (or of each agent listed), `VideoRecorder` plays one episode with that
-agent's current params on a render env of its own (render_mode="rgb_array") and writes it to
-RUN_DIR/videos/agent<a>-ep<k>.mp4, k being the training episode just ended (1-based).
+Every N episodes of agent 0 (or of each agent listed), `VideoRecorder` plays one greedy episode
+with that agent's current params on a render env of its own and writes it to
+RUN_DIR/videos/agent<a>-ep<k>.mp4, k the training episode just ended (from 1). Greedy, because a
+video answers "what has the agent learned by episode k" (early on ε is near 1), and it then needs
+no random key.
 
-The episode is greedy, not ε-greedy: a video answers "what has the agent learned by episode k",
-the question the final evaluation and `jaxlander evaluate --video` answer, and early in training
-the current ε (near 1) would film random actions. The render env is not a training env, so an
-ε-noisy episode would not show what training saw either. Greedy also needs no random key, so a
-video depends only on the params and its reset seed.
-
-Recording never changes training: it is a callbacks.Callback that reads a host copy of the
-params (RunView.params), steps its own env, reset from its own seed stream (3; training uses 0,
-evaluation 1, `evaluate --video` 2), and draws nothing from the agents' keys. A resumed run replays
-the episodes after its checkpoint with the same params, so it rewrites those videos identically.
-
-Encoding needs the `[video]` extra: imageio with imageio-ffmpeg, whose wheel bundles an ffmpeg
-binary (no system ffmpeg, no moviepy). Without it, --capture-video is a one-line error.
-"""
+Recording never changes training: it is a callbacks.Callback that reads a host copy of the params
+(RunView.params), resets its env from a seed stream of its own (3; training uses 0, evaluation 1,
+`evaluate --video` 2) and draws nothing from the agents' keys; a resume rewrites the replayed
+episodes' videos identically. Encoding needs the `[video]` extra (imageio, imageio-ffmpeg)."""
 
 from __future__ import annotations
 

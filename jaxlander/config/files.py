@@ -1,27 +1,15 @@
 """Experiment files: `jaxlander train --config FILE` (TOML, YAML or JSON) and `--print-config`.
 
-A file holds Config fields by name (dashes or underscores), and may hold an Execution's run-layout
-fields (execution.RUN_FIELDS: env workers, checkpoint cadence, ...) beside them. It overrides the
-preset and explicit flags override it, so a file is a reusable set of flags. A field of config.VARIABLE_FIELDS given
-a list is a grid, as several values of its flag are. A run's own config.json (every field, its
-grid as `variants`) is a valid file, so a run can be repeated from its directory. Values are
-checked against the field's type here, so a typo is one line naming the key, not a TypeError
-deep in training. The TOML writer is a few lines (the values are flat), so no dependency.
+A file holds Config fields by name (dashes or underscores), and may hold Execution's run-layout
+fields (execution.RUN_FIELDS) beside them. It overrides the preset and explicit flags override it.
+A list for a field of config.VARIABLE_FIELDS is a grid. A run's own config.json is a valid file,
+and `zoo:ENV_ID` reads the packaged zoo file of that env (config/zoo/). Values are checked against
+each field's type here, so a typo is one line naming the file and the key.
 
-Newcomers bring habits from elsewhere, so the errors meet them there:
-- YAML reads `1e-3` as a string (YAML 1.1 wants `1.0e-3`); the loader here reads it as the float
-  YAML 1.2 and every other format mean.
-- Stable-Baselines3 and rl-baselines3-zoo names (`learning_rate`, `exploration_final_eps`,
-  `target_update_interval`, ...) are answered with jaxlander's name, and what differs where the
-  two count in other units (env steps against gradient steps).
-- A list for a field that cannot vary in a grid says so, and names the fields that can.
-- Errors name the file and its key; a value a file gave that a rule refuses (config.rules names
-  flags) is reworded in cli.args to name the file and key, not a flag never given.
-
-The zoo's tuned files (rl-baselines3-zoo's DQN settings mapped onto jaxlander, one per classic
-env) ship inside the package, in config/zoo/, so an installed jaxlander finds them as
-`--config zoo:CartPole-v1` without the repository.
-"""
+The errors meet newcomers' habits: YAML's `1e-3` is read as the float YAML 1.2 means;
+Stable-Baselines3 and rl-baselines3-zoo names (`learning_rate`, `target_update_interval`, ...)
+are answered with jaxlander's name and what differs in units; a list for a field that cannot vary
+says which fields can; a value a rule refuses is reworded in cli.args to name the file and key."""
 
 from __future__ import annotations
 

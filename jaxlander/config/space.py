@@ -1,29 +1,18 @@
 """A tuning search space: `jaxlander tune --space SPACE.toml`, one table per searched field.
 
     [lr]
-    type = "float"          # Optuna's FloatDistribution
+    type = "float"          # Optuna's FloatDistribution; log = true for log-uniform
     low = 1e-4
     high = 3e-3
-    log = true               # log-uniform ("log_uniform" is the same)
-    [target_period]
-    type = "int"            # IntDistribution (step, log optional)
-    low = 100
-    high = 1000
     [algo]
-    type = "categorical"    # CategoricalDistribution
+    type = "categorical"    # CategoricalDistribution; "int" is IntDistribution (step, log)
     choices = ["dqn", "double_dqn"]
 
-Any per-agent field of a population (config.choices.PER_AGENT) may be searched: those trials are
-agents of one vmapped program. A field that changes the program's shapes (SHAPE_FIELDS: hidden
-sizes, batch size, buffer size, number of envs, ...) may be searched too; the trials that share a
-shape then train as one population, the groups one after the other (api/tune.py says why).
-`hidden` is a categorical of layer lists (choices = [[64, 64], [256, 256]]). What every agent of
-a run shares (total steps, the evaluation cadence, the env) is refused with one line. Each bound
-and choice is checked by the Config's own rules against the base config here, so a bad range is
-one line before anything runs. This module knows no Optuna (the config layer imports nothing of
-the tuner's); api/trials.py turns a `Param` into its distribution, through `optuna_choices` and
-`config_value` for a choice Optuna cannot store (a list of layer widths).
-"""
+Any per-agent field (config.choices.PER_AGENT) may be searched, and so may a shape field
+(SHAPE_FIELDS: then trials run in shape groups, api/tune.py); `hidden` is a categorical of layer
+lists. What every agent of a run shares is refused in one line, and each bound is checked by the
+Config's rules against the base config. This module knows no Optuna: api/trials.py turns a
+`Param` into its distribution (`optuna_choices`, `config_value` for a list of layer widths)."""
 
 from __future__ import annotations
 
