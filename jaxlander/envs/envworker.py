@@ -1,28 +1,17 @@
 """Sub-envs stepped in a child process on a core of their own, handed over through shared memory.
 
-The exact schedule is serial: the envs step, then the device call learns and picks the next
-actions, then the envs step again. On one core the two halves evict each other's caches: on this
-machine a LunarLander step takes ~40 µs alone and ~110 µs between device calls, and the device call
-~265 µs alone and ~320 µs between env steps (BENCHMARKS.md). Putting the envs on the other core
-keeps both warm. Waking a sleeping process on another core costs more than the env step itself
-here (AsyncVectorEnv's pipes: ~250 µs a step), so each side spin-waits on a sequence number in
-shared memory while the other works. That costs a second core running flat out, which is why this
-is for a single training process (`jaxlander train` on a machine with at least 2 cores), not for
-several pinned side by side.
+The exact schedule is serial (envs step, the device call learns and acts, envs step again), and on
+one core the two halves evict each other's caches; on another core both stay warm. Waking a process
+costs more than an env step, so each side spin-waits on a sequence number in shared memory: that
+keeps a second core busy, so this is for one training process on 2+ cores (BENCHMARKS.md, "Speed
+and ceilings", has the figures). `EnvWorker` is a `gym.vector.VectorEnv` whose sub-envs are
+`make_vector_env`'s, built in the child, so results are bitwise the in-process ones.
 
-`EnvWorker` is a `gym.vector.VectorEnv` whose sub-envs are `make_vector_env`'s (SyncVectorEnv of
-`Replayable` sub-envs, SAME_STEP autoreset), built in the child, so every result is bitwise the
-in-process one. `step` goes through shared memory; `reset`, `call`, `set_attr`, `get_attr` and the
-infos of steps that end an episode through a pipe. An exception in the child is re-raised here as
-itself (a SubEnvError still names its sub-env); a child that dies is an EnvWorkerError, and a step
-that takes longer than `timeout` seconds an EnvStepTimeout naming the sub-env it is stuck in (the
-child writes each sub-env's index into the header before stepping it: one store, no syscall); the
-child is then killed. The parent checks the clock only every _LIVENESS_EVERY spins, from the first
-check on, so a step pays nothing for the timeout. A child whose parent died (kill -9) notices it
-(it polls os.getppid()), unlinks the shared memory and exits; otherwise the parent unlinks it.
-The hand-over relies on x86's ordered stores (the data is written before the sequence number),
-so `supported()` is False elsewhere.
-"""
+`step` goes through shared memory; `reset`, `call`, attributes and the infos of episode ends
+through a pipe. A child's exception is re-raised here as itself; a dead child is an
+EnvWorkerError, and a step longer than `timeout` an EnvStepTimeout naming the stuck sub-env (the
+child is then killed). A child whose parent died unlinks the shared memory and exits. The
+hand-over relies on x86's ordered stores, so `supported()` is False elsewhere."""
 
 from __future__ import annotations
 

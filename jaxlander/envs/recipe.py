@@ -2,21 +2,15 @@
 first (`--env-import`), the constructor's kwargs (`--env-kwargs`) or a function that makes it
 (`--env-fn module:function`, or `train(config, env_fn=callable)`).
 
-The recipe lives in the Config (`env_id`, `env_imports`, `env_kwargs`, `env_fn`), not in the run's
-execution: the env decides the numbers of a run as much as its learning rate does, so a resume, an
-`evaluate` and a `load_policy` must rebuild exactly it from config.json, and a resume that would
-make another env is refused as any other config change is. What is stored is therefore *names*
-(importable modules and functions) and JSON kwargs, never a callable: a name can be imported
-again by another process (an env worker, a later `jaxlander evaluate`), a pickled callable cannot
-be trusted to. A callable given to `train` in the library is kept under its `module:qualname` in
-this process (so a lambda or a notebook's function trains as it is); another process imports
-that name, and says in one line when it cannot (pass `env_fn=` to `resume` again).
+The recipe lives in the Config (`env_id`, `env_imports`, `env_kwargs`, `env_fn`): the env decides a
+run's numbers, so a resume, `evaluate` and `load_policy` rebuild exactly it from config.json, and a
+resume that would make another env is refused. It stores names (importable modules and functions)
+and JSON kwargs, never a callable, since another process (an env worker, a later `evaluate`) can
+import a name again. A callable given to `train` is kept under its `module:qualname` in this
+process, so a lambda trains as it is; another process says in one line when it cannot import it.
 
-Imports are resolved from `sys.path` with the working directory added at its end: the console
-script's `sys.path` starts with its own bin directory, not the directory it was run from, so a
-user's `mycustom.py` beside them would otherwise not be found (`python -m` has it anyway). It is
-appended, not prepended, so a local file never shadows an installed package.
-"""
+Imports look on `sys.path` with the working directory appended (the console script's `sys.path`
+lacks it; appended, so a local file never shadows an installed package)."""
 
 from __future__ import annotations
 

@@ -4,15 +4,14 @@ optional dueling head (Wang et al. 2016).
 `dtype` is the matmuls' input type (the precision policy, see precision.py). With bfloat16 the
 params stay float32 (flax's `param_dtype`), the inputs of each Dense are cast to bf16, every dot
 accumulates and returns float32 (`bf16_dot_general`), and the Q-values are float32, so the loss,
-the gradients and Adam run in float32. `dtype=None` keeps the float32 path exactly as it was
-(same HLO, bit-for-bit results).
+the gradients and Adam run in float32. `dtype=None` is the plain float32 path (its HLO has no
+casts).
 
-Why a dot of our own: on this CPU (AMX, jax 0.10.2) a 64x128x128 bf16 dot with a float32 result
-takes ~6-11 µs against ~18 µs in float32, but only in the plain (M,K)x(K,N) layout. A bf16 dot
-with a bf16 result (flax's default with dtype=bf16) took ~19 µs, and the backward pass's dots
-with a transposed operand ~40 µs, so flax's own bf16 Dense made a gradient step 2.7x slower.
-`bf16_matmul`'s backward pass materializes the transposes (an optimization barrier stops XLA
-folding them back into the dot) and keeps every dot in the fast layout (BENCHMARKS.md).
+Why a dot of our own: on an AMX CPU a bf16 dot with a float32 result is fast only in the plain
+(M,K)x(K,N) layout; a bf16 result (flax's default with dtype=bf16) and the backward pass's
+transposed operands are slower than float32 (BENCHMARKS.md, "Scaling"). `bf16_matmul`'s backward
+pass materializes the transposes (an optimization barrier stops XLA folding them back into the
+dot) and keeps every dot in the fast layout.
 """
 
 from __future__ import annotations

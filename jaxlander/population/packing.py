@@ -1,11 +1,11 @@
 """Few-array packing of a pytree, for cheap calls across the jit boundary.
 
-A jitted call costs about 1.3 µs per argument leaf on this CPU, before any work: the 44 leaves of
-an AgentState cost ~60 µs a call, as much as a third of a gradient step. `Packer` groups the small
-leaves by dtype into one flat array each; the jitted step unpacks them with static slices. Large
-leaves (replay storage, the flat param, target and Adam vectors) travel as they are: they are
-updated in place under donation, and slicing them out and concatenating them back cost more
-(kernels and copies of every weight, ~60 µs a step for the report's network) than an argument.
+A jitted call costs about a microsecond per argument leaf before any work, so the many leaves of
+an AgentState would cost as much as a third of a gradient step (BENCHMARKS.md, "Speed and
+ceilings"). `Packer` groups the small leaves by dtype into one flat array each; the jitted step
+unpacks them with static slices. Large leaves (replay storage, the flat param, target and Adam
+vectors) travel as they are: they are updated in place under donation, and slicing them out and
+concatenating them back cost more (kernels and copies of every weight) than an argument.
 """
 
 from __future__ import annotations

@@ -1,25 +1,16 @@
 """A population: P agents of one `Agent` on a stacked state, vmapped, jitted and donated.
 
-The training loop keeps the state packed (a few arrays, see `packing.Packer`) between calls,
-because dispatch cost grows with the number of argument leaves. A vector step's inputs cross to
-the device as one float32 array (`host_rows`) and its outputs come back as one (`Outputs`, read by
-name). A population of one is packed without the agent axis and runs unbatched: XLA's CPU code
-for a batch of one is slower, and reshaping the donated buffer inside the call made XLA copy it.
+The loop keeps the state packed (a few arrays, `packing.Packer`) between calls, because dispatch
+cost grows with the number of argument leaves. A vector step's inputs cross to the device as one
+float32 array (`host_rows`) and its outputs come back as one (`Outputs`, read by name). A
+population of one runs unbatched (XLA's CPU code for a batch of one is slower).
 
-An agent's float results depend on the program it runs in: the batched matmuls of this CPU round
-alike for some population sizes and not others (2 agents differ from 8 by ~1e-7 after 400 steps,
-4 and 8 agree bitwise), and a population of one differs from all of them. Equal-size programs are
-bitwise equal; actions, and so returns and replay contents, part only once a near-tie flips.
-
-With several local devices (GPUs, or XLA's forced host devices) the agent axis of the packed
-state and of each call's rows is sharded over them (`NamedSharding(Mesh(devices, ("agents",)),
-P("agents"))`); the jitted calls follow their inputs' sharding, donation included, and agents
-never talk to each other, so the results equal the unsharded run's where the per-device
-programs round alike (tests/test_sharding.py: bitwise). The population is not
-padded: it uses the largest device count (at most --devices) that divides its number of agents
-(a padded agent would train for nothing). Outputs are read with np.asarray, which gathers the
-shards this process holds: all of them, as there is one process per host.
-"""
+An agent's floats depend on the width of the program it runs in: batched matmuls round alike for
+some widths and not others, so equal-width programs are bitwise equal and others may part in the
+last bits (BENCHMARKS.md, "Scaling"). With several local devices the agent axis is sharded over
+them (`NamedSharding(Mesh(devices, ("agents",)), P("agents"))`), donation included; the results
+equal the unsharded run's (tests/test_sharding.py). There is no padding: the largest device count
+(at most --devices) that divides the number of agents is used."""
 
 from __future__ import annotations
 

@@ -2,27 +2,16 @@
 
 `tree` has 2L entries for L = the next power of two >= capacity: entry 1 is the root, node i has
 children 2i and 2i+1, and the leaves (one per buffer row) are entries L..2L-1 (entry 0 is unused).
-Every update recomputes each touched parent as the sum of its two children, never by adding a
-difference, so the tree is always a function of its leaves alone: `build` from the leaves gives
-bitwise the same tree (what a checkpoint relies on to store the leaves only), and float error
-cannot accumulate over millions of updates.
+Each update recomputes a touched parent as the sum of its children, so the tree is a function of
+its leaves alone (`build` gives it bitwise; a checkpoint stores the leaves) and float error never
+accumulates. A leaf repeated in one update gets the largest value given for it (deterministic).
 
-Updates with repeated indices (a minibatch drawn with replacement) are deterministic: each leaf
-touched gets the largest of the values given for it (XLA leaves the order of duplicate
-scatter-sets unspecified, so every copy of a repeated leaf is given that largest value).
-
-In place, or copied twice. Under jit, XLA updates the donated tree in place only when every read
-of it in the same call comes before the first write by data dependence; otherwise it copies the
-whole tree, twice, to keep the reads' view. With a 1M-row buffer that is 2 x 8 MB per agent per
-step: a 10-agent `--prioritized` population ran its fused step at 260 env steps/s instead of ~2,900
-(device-only, this 2-core CPU). Hence three rules, each needed (checked on the compiled HLO):
-- `update` sorts its indices: XLA does not fuse through a sort, so every level's scatter takes its
-  indices from that one array, instead of re-reading the tree in a fused copy of `find`'s last step;
-- the leaves are written by one scatter of the values, not zeroed first and scatter-maxed (the
-  zeroing would not wait for the reads that feed the values);
-- callers make every other read of the tree in the call (the importance weights of the sampled
-  rows, say) feed what they write.
-"""
+In place or copied: XLA updates the donated tree in place only when every read of it in the call
+comes before the first write by data dependence, else it copies it twice per step (BENCHMARKS.md,
+"Speed and ceilings", measures the cost). Hence three rules, checked on the compiled HLO:
+- `update` sorts its indices, so every level's scatter reads that one array;
+- the leaves are written by one scatter of the values, not zeroed first and scatter-maxed;
+- callers make every other read of the tree in the call feed what they write."""
 
 from __future__ import annotations
 
