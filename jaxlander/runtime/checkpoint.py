@@ -5,19 +5,12 @@ A run directory holds `checkpoints/ckpt-<env steps>/`, each with
   host.npz    the host loop's arrays (current observations, pending actions, ...)
   host.json   the host loop's bookkeeping (episode returns, counters, env snapshots, log offsets)
   meta.json   format version, config and its hash, env spec, leaf names, and a SHA-256 per file
-It is written to `.tmp-ckpt-*`, each file and the directory fsynced, then renamed into place, so a
-reader never sees half a checkpoint; leftovers of an interrupted save are removed by the next
-save or resume (the run directory's writer, see rundir), never by a reader such as `evaluate`, which
-may be looking while a save is in progress. `load_latest` verifies every checksum, skips a bad
-checkpoint with a warning naming it, and raises CheckpointError (never restarts silently) when
-none is usable. A save and a load call `progress` (the run's heartbeat) as they go.
-
-Orbax's CheckpointManager was considered (it is installed anyway, as a dependency of flax). It
-gives the temporary-directory commit and keep-last-K. It does not verify content checksums on
-restore or fall back to an older checkpoint when the newest is damaged, so both would still be
-ours, wrapped around it. Its asynchronous, multi-host machinery buys nothing for one CPU process,
-and this format is a few hundred lines of numpy and JSON, readable with numpy alone.
-"""
+It is written to `.tmp-ckpt-*`, fsynced and renamed into place, so a reader never sees half a
+checkpoint; the run's writer removes leftovers, never a reader such as `evaluate`. `load_latest`
+verifies every checksum, skips a bad checkpoint with a warning naming it, and raises
+CheckpointError when none is usable. A save and a load call `progress` (the heartbeat) as they go.
+Not Orbax: it neither verifies checksums on restore nor falls back to an older checkpoint, and
+this format is numpy and JSON, readable with numpy alone."""
 
 from __future__ import annotations
 

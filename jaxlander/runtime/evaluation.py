@@ -1,22 +1,16 @@
 """Evaluation during training, the best params, the final evaluation, and the divergence warning.
 
-"Solved" by the mean of the last 100 ε-greedy episodes says little about the greedy agent taken
-at that moment (issue 12: of five seeds solved so, one evaluated at −74). So every `--eval-every`
-env steps an agent plays `--eval-during-episodes` greedy episodes on evaluation envs of its own,
-and its best params by evaluation score are kept, stacked over agents, on the device. The score
-is the mean or, with --eval-lcb-z z, the mean less z standard errors: a lower confidence bound, so
-that ten lucky episodes of a lander that sometimes crashes neither stop it (--solved-by eval) nor
-become its best (a seed scored 231.7 on 10 episodes and 96.5 on 100).
+"Solved" by the mean of the last 100 ε-greedy episodes says little about the greedy agent at that
+moment (BENCHMARKS.md, "Learning results"). So every `--eval-every` env steps an agent plays
+`--eval-during-episodes` greedy episodes on evaluation envs of its own, and its best params by
+score are kept on the device. The score is the mean or, with --eval-lcb-z z, the mean less z
+standard errors, so a few lucky episodes neither stop an agent (--solved-by eval) nor become its best.
 
-- The evaluation envs are fresh envs seeded from a stream of their own (the agent's seed and the
-  evaluation's number; rollout.evaluate), and the evaluation reads the params without touching
-  the agent state or its keys, so switching evaluation on changes no training result.
-- Agents due at the same vector step (a population in lockstep: all of them) are evaluated
-  together in one vmapped call.
-- The evaluation bookkeeping lives in the agents' records (checkpointed with them); the best
-  params and the divergence watch's arrays go into the checkpoint's host arrays, so a resumed run
-  evaluates, keeps and warns exactly as an uninterrupted one.
-"""
+- The evaluation envs are seeded from a stream of their own (rollout.evaluate), and evaluating
+  reads the params without touching the agent state or its keys: training results are unchanged.
+- Agents due at the same vector step are evaluated together in one vmapped call.
+- The bookkeeping lives in the agents' records and the checkpoint's host arrays, so a resumed
+  run evaluates, keeps and warns exactly as an uninterrupted one."""
 
 from __future__ import annotations
 

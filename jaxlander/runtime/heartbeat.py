@@ -1,42 +1,17 @@
 """A run's heartbeat: RUN_DIR/heartbeat.json, rewritten by the run's process as it makes progress,
-so that a supervisor (a study's watchdog, study/watchdog.py; or a SLURM or Kubernetes probe) can
-tell a run that is slow from one that is stuck.
+so that a supervisor (a study's watchdog, study/watchdog.py; a SLURM or Kubernetes probe) can tell
+a run that is slow from one that is stuck.
 
     {"pid": 4242, "host": "node7", "seq": 118, "time": 1767225600.0, "phase": "training",
      "what": null, "env_steps": 42000}
 
-- **Who beats.** The run's main thread, at its progress points: each vector step of the loop
-  (`beat`: a monotonic-clock check per step, a write at most once every EVERY_S; 0.1 µs a call,
-  0.35 µs at load 17, against the 265 µs a step of the default command takes: BENCHMARKS.md), each step of an
-  evaluation's episodes, each 16 MiB of a checkpoint saved or loaded (runtime/checkpoint.py), and
-  each change of phase (written at once). A thread of its own would beat on while the main
-  thread hangs, which is exactly what must show.
-- **Phases.** "starting" (the process has the run directory: loading a checkpoint, making and
-  replaying the envs, env workers spawning, here and after compaction), "training",
-  "evaluating" (during training and the final evaluation), "checkpointing", and "compiling".
-  Compiling a program (tracing it, lowering it, XLA's compile) is blocking calls that cannot
-  beat: each is announced as it starts (`compiling`, named by `what`: "tracing _step",
-  "lowering jit(_step)", "jit(_step)") and ended as it returns (`compiled`), from JAX's own
-  compile events (system/compiles.py), so every compile is covered (the first step's, the
-  evaluation's, those after compaction or a --max-live start) without the loop guessing which
-  call compiles. The watchdog gives "starting" and "compiling" a budget of their own
-  (--compile-timeout); the other phases beat, so one stall timeout bounds them.
-- **Budgets live with the watcher, not in the file.** The file says what the run is doing; the
-  launcher decides how long each phase may stay silent (Launch.stall_timeout, compile_timeout).
-  So a shard needs no timeout flags, a resume or a second launcher may choose others, and
-  `--shard I/N` under SLURM writes the same file for any probe.
-- **Time.** `time` is the writer's wall clock, for people. A watcher on another node must not
-  compare it with its own clock (skew): study/watchdog.py times a beat by when it saw `seq` (or
-  `pid`) change, on its own monotonic clock.
-- **Every run with a run directory writes it** (not only a study's shards): one file, at most once
-  a second, lets any supervisor watch any run with the same contract. A run without a directory
-  (`train(config)`) beats into nothing.
-
-The file is replaced whole (a temporary file, then os.replace), so a reader never sees half of
-it. A failed write (a full disk, a vanished directory) costs one warning, never the run. Nothing
-here changes what a run computes: beats read counters, they never touch the state or its keys.
-This module imports no JAX (tests plant faults in it from a child's sitecustomize, before JAX).
-"""
+The main thread beats at its progress points: each vector step (`beat`: a clock check, a write at
+most once every EVERY_S; its cost is in BENCHMARKS.md, "What reliability costs"), each evaluation
+episode, each 16 MiB of a checkpoint saved or loaded, each phase change. Phases: "starting",
+"training", "evaluating", "checkpointing" and "compiling", the last announced per compile stage
+from JAX's compile events (system/compiles.py). Budgets live with the watcher, not in the file;
+`time` is for people (a watcher times `seq` changes on its own clock). The file is replaced whole;
+a failed write costs one warning, never the run. No JAX here: tests plant faults in it early."""
 
 from __future__ import annotations
 

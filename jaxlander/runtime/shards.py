@@ -1,29 +1,18 @@
 """A study cut into shards: independent populations, each its own run directory, merged at the end.
 
-Agents never exchange gradients, so a study (every agent of a config: its variants × its seeds)
-scales out as populations that share nothing but a directory. A shard is a run of the study's
-config with `agent_subset` set to its agents, so it builds the same agent (the same per-agent
-choices) as the whole study would, and every run-directory tool (resume, evaluate, plot) works on
-it as it is. The layout of a study directory OUT:
+A shard is a run of the study's config with `agent_subset` set to its agents, so it builds the same
+agents as the whole study would, and resume, evaluate and plot work on it as they are. A study OUT:
 
     config.json      the study's config (all its agents)
-    study.json       {"shards": N, "agents": [[study indices of shard 0], ...]}
-    shards/<i>/      shard i's run directory (config.json with agent_subset, logs, checkpoints)
+    study.json       {"shards": N, "agents": [[study indices of shard 0], ...]} (and a learner "placement")
+    shards/<i>/      shard i's run directory
     launch/<i>.jsonl one line per attempt at shard i: host, Ray node, pid, what it resumed from
-    launch/<i>.log   shard i's output under the local launcher; the stacks of a stalled attempt (any launcher)
-    (study.json also holds "placement" where `jaxlander train` cut one run into learners, system/learners.py)
-    episodes.csv, metrics.csv, summary.json   the merged results, once every shard is done (study/merged.py)
+    launch/<i>.log   shard i's output under the local launcher; the stacks of a stalled attempt
+    episodes.csv, metrics.csv, summary.json   the merged results, once every shard is done
 
-The split is seed-major: the agents are ordered seed by seed (every variant of seed 0, then of seed
-1, ...) and cut into N contiguous runs whose sizes differ by at most one. Where N divides the
-seeds, each shard is every variant × a block of seeds, so the shards cost alike.
-
-Exactness: an agent's float results depend on the width of the vmapped program it runs in
-(population.py: equal widths are bitwise equal; 2 and 8 agents differ). A sharded study equals
-one population only where the widths match: shards of k agents against a population trained
-with --max-live k, or the same shards run by another launcher or by hand. Shards of unequal sizes
-(a study that N does not divide) train in programs of two widths.
-"""
+The split is seed-major (every variant of seed 0, then of seed 1, ...), cut into N contiguous
+runs whose sizes differ by at most one. A sharded study equals one population only where the
+program widths match (population/vmapped.py): shards of k agents against --max-live k."""
 
 from __future__ import annotations
 
@@ -192,7 +181,7 @@ def attempts(study: Study, i: int) -> list:
 
 
 def node_local(path) -> str | None:
-    """Why `path` looks like storage of this machine only (other nodes would not see it), or None."""
+    """Why `path` looks like storage of the local machine only (other nodes would not see it), or None."""
     p = str(Path(path).resolve())
     for prefix in NODE_LOCAL:
         if p == prefix or p.startswith(prefix + "/"):

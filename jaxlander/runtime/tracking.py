@@ -1,50 +1,17 @@
 """Experiment trackers (`--track tensorboard|wandb`): more sinks of runlog's rows, never a source.
 
-The CSV files stay the source of truth; a tracker gets the same row dicts, through the same
-`runlog.Sink` interface, so it cannot disagree with them. Which trackers a run uses is an
-operational choice, not a result: it lives in RUN_DIR/tracking.json, outside Config (and its
-hash), so `--resume` keeps tracking without the flag.
-
-TensorBoard: one writer per agent in RUN_DIR/tb/<agent label>/ (TensorBoard's runs, so agents
-overlay and filter by seed and varied hyperparameters), each column of a row a scalar at the
-agent's env step. Written with tensorboardX: the leanest writer of standard event files (numpy and
-protobuf, both already here); torch.utils.tensorboard needs torch and tf.summary TensorFlow.
-
-After a kill, the event files lack what tensorboardX had not written yet (it writes from a queue
-in a thread and flushes every 10 s; the last record is often torn) and hold what was logged after
-the checkpoint. On resume, with the CSVs cut back to the checkpoint, each agent's series as
-TensorBoard reads them (tracked.tensorboard_steps) are compared with its rows: its writer starts
-with `purge_step` at the lowest step where a series differs, so TensorBoard drops every point of
-that agent from there, and its rows from there are written again from the CSVs (to their
-precision) before training goes on. Every row is then one point, whenever the kill fell: the
-comparison is made at each resume from what the files hold, so a kill inside a save, right before
-or after one, or inside an earlier resume's writing only moves where it starts. A step may carry
-several points of a series (two envs of an agent ending episodes in one vector step; the metrics
-rows of an agent stopped while others train, all at its last step): a purge at it drops them all
-and all are written again. TensorBoard reads a run's files in name order, which tensorboardX
-makes the second each was opened: a resume on a machine whose clock is behind the one that wrote
-the newest file would be read out of order.
-
-Chosen over flushing every sink before a checkpoint commits. That would also survive a kill at any
-moment (before the rename, the older checkpoint's points were flushed at its own commit), but it
-needs a full drain of every agent's writer per checkpoint (tensorboardX's flush() writes the file
-and leaves the queue, so close() and a new writer): a median 8 ms an agent here (3-66 ms), 0.7 s a
-checkpoint for 50 agents, on the loop's path (benchmarks/tracking_resume.py). Nor is it exact alone:
-an agent stopped before the checkpoint logs metrics rows after it at its own last step, which a
-purge_step after the checkpoint keeps, so they double (3 of 4 did before this). Comparing
-costs nothing per step or per checkpoint; once per resume, 34 µs (29-41) a point the agent's files
-hold (pure-Python CRC-32C; tensorboardX spent ~145 µs writing it): 0.3 s for an agent of 1M env
-steps in ~1,500 episodes (~9,000 points). It also repairs the series of runs written before it.
-
-W&B: one run for the population (its id kept in tracking.json, resumed by id), keys prefixed by
-the agent's label, each with its own `env_steps` step metric. W&B cannot drop logged points, and a
-killed process's W&B service dies with it, with the rows it had not written. In offline mode
-(WANDB_MODE=offline, one RUN_DIR/wandb/offline-run-*-<id>/ per process) a resume reads the rows
-the run's earlier offline directories hold (tracked.wandb_rows) and logs a row, from the CSVs or
-as training goes on, only where they do not hold it yet (counted per agent, table and env step), so
-together they hold each row once. Online, rows up to what the run's summary last received are
-skipped, and rows lost before the checkpoint are not logged again (not testable here).
-"""
+The CSVs stay the source of truth; a tracker gets the same rows through `runlog.Sink`. The choice
+lives in RUN_DIR/tracking.json, outside Config, so `--resume` keeps tracking without the flag.
+TensorBoard: one tensorboardX writer per agent in RUN_DIR/tb/<agent label>/, each column a scalar
+at the agent's env step. On resume each agent's series as TensorBoard reads them
+(tracked.tensorboard_steps) are compared with its rows: the writer starts with `purge_step` at the
+first step where they differ and the rows from there are written again from the CSVs, so every row
+is one point however the run was killed. This costs nothing per step or checkpoint, where flushing
+every writer at each checkpoint would (BENCHMARKS.md, "What reliability costs").
+W&B: one run for the population (its id in tracking.json), keys prefixed by the agent's label. W&B
+cannot drop points: offline, a resume reads the rows the earlier offline directories hold
+(tracked.wandb_rows) and logs only those they lack; online, rows up to the summary's last are
+skipped."""
 
 from __future__ import annotations
 
