@@ -3,7 +3,7 @@ summary once every shard is done.
 
 A study (runtime/shards.py) is N independent populations, each its own run directory
 OUT/shards/<i>/. The launchers only decide where the shards run and restart the ones that die:
-`local` (study/local.py: processes on this machine) or `ray` (study/on_ray.py: one Ray task per
+`local` (study/local.py: processes on the launcher's machine) or `ray` (study/on_ray.py: one Ray task per
 shard). One launcher per study: the study directory's lock (runtime/rundir.py) is held while it
 waits. When every shard is done, merged.py writes OUT's merged logs and summary.
 """

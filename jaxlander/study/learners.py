@@ -2,21 +2,14 @@
 processes (system/learners.py says how many and why), run by the local launcher as the shards
 of a study, and merged into one run directory.
 
-    summary = jaxlander.study.train(config, out="runs/x")            # the rule decides
-    summary = jaxlander.study.train(config, out="runs/x", learners=1)  # today's one program
+    summary = jaxlander.study.train(config, out="runs/x")              # the rule decides
+    summary = jaxlander.study.train(config, out="runs/x", learners=1)  # one program
 
-A run of K > 1 learners is a study of K shards whose study.json records the plan (its
-"placement"); its merged episodes.csv, metrics.csv, evals.csv and summary.json have a single
-run's format, so `evaluate`, `plot`, `export` and `--resume` (each learner bitwise from its own
-newest checkpoint) read it as one run, and its lock is the study's. A run of one learner is
-`jaxlander.train`'s, with the plan added to its summary.json; it also keeps the plan in
-RUN_DIR/placement.json from its first checkpoint on (KeepPlan), so that a resume of it (from a
-checkpoint) records the same plan (record_resumed) where the plan of the resuming machine and
-flags could differ (its cores, or --learners 1, which a resume does not take).
-
-Here, above the façade, because it launches processes (study/local.py, with its retries and the
-stall watchdog); api/ cannot import study/.
-"""
+A run of K > 1 learners is a study of K shards whose study.json records the plan ("placement");
+its merged files have a single run's format, so `evaluate`, `plot`, `export` and `--resume` read
+it as one run. A run of one learner is `jaxlander.train`'s, with the plan added to summary.json and
+kept in RUN_DIR/placement.json (KeepPlan), so that a resume records the same plan. It lives above
+the façade because it launches processes (study/local.py); api/ cannot import study/."""
 
 from __future__ import annotations
 
@@ -116,7 +109,7 @@ def _add_placement(out, placement: dict, summary: dict) -> dict:
 
 
 def train(config: Config, out=None, learners: int | None = None, execution: Execution = Execution(), **launch) -> dict:
-    """Train every agent of `config` on this machine's cores (system/learners.py: K learner
+    """Train every agent of `config` on the local machine's cores (system/learners.py: K learner
     programs of widths fixed by the agents alone) in the one run directory `out`; returns its
     summary (what OUT/summary.json holds, "placement" included)."""
     chosen = plan(config, execution, learners)

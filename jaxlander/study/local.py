@@ -1,20 +1,15 @@
-"""The local launcher: a study's shards as processes on this machine, restarted when they die.
+"""The local launcher: a study's shards as processes on the launcher's machine, restarted when they die.
 
-Every shard runs the same way: `jaxlander train --resume OUT --shard i/N`, which starts shard i
-or continues it from its newest checkpoint (checkpoints resume bitwise), in one process of its
-own, as many at once as the cores allow, each confined to `--cpus-per-shard` cores claimed
-through system.cores (so shards, and other jaxlander runs, never share a core); inside them the
-one-host placement (system.placement.plan) puts the loop and env workers as it would for a run
-alone on those cores.
+Each shard runs as `jaxlander train --resume OUT --shard i/N`, which starts shard i or continues
+it from its newest checkpoint, in a process of its own, as many at once as the cores allow, each
+confined to `--cpus-per-shard` cores claimed through system.cores (so no two share a core), with
+the one-host placement (system.placement.plan) inside them.
 
-A shard that dies (killed) is started again, up to `retries` times, and resumes from its newest
-checkpoint; one that fails (an env error, bad input) is not, as it would fail again. A shard that
-stalls (no heartbeat past its budget, study/watchdog.py) is asked for its stacks, killed, and
-counted and restarted as one that died. SIGINT,
-SIGTERM and SIGUSR2 (SLURM's preemption warning) sent to the launcher are passed on to its shards,
-which checkpoint and exit; `study.resume(OUT)` (`jaxlander train --resume OUT`) continues every
-unfinished shard. on_ray.py launches the same shards as Ray tasks.
-"""
+A shard that dies is started again, up to `retries` times, from its newest checkpoint; one that
+fails (an env error, bad input) is not. A shard that stalls (study/watchdog.py) is asked for its
+stacks, killed, and restarted as one that died. SIGINT, SIGTERM and SIGUSR2 to the launcher are
+passed on to its shards, which checkpoint and exit; `study.resume(OUT)` continues every unfinished
+shard. on_ray.py launches the same shards as Ray tasks."""
 
 from __future__ import annotations
 
@@ -63,7 +58,7 @@ def shard_argv(study: shards.Study, i: int, cpus: int, execution: Execution) -> 
 
 
 def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -> None:
-    """Run the shards in `todo` as processes on this machine (--cpus-per-shard cores each).
+    """Run the shards in `todo` as processes on the local machine (--cpus-per-shard cores each).
     Raises StudyFailed (a shard failed, or died or stalled past the retries) or StudyInterrupted
     (a stop signal)."""
     allowed = cores.allowed() or [0]

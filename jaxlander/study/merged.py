@@ -1,30 +1,16 @@
 """Merge a finished study's shards into OUT's own episodes.csv, metrics.csv, evals.csv (where the
 shards evaluated during training) and summary.json.
 
-The merged files have a single run's format (the same columns, the same summary keys), with each
-agent under its study index (shards.py: shard i's agent j is study agent agents[i][j]), so
-`jaxlander plot OUT`, `jaxlander evaluate OUT` and experiments/ read a study as they read a run.
-Rows are ordered by agent, each agent's rows in the order it logged them: a single run interleaves
-its agents by time, which shards trained apart cannot reproduce, and which no reader depends on.
-The cells are copied as the shards wrote them (only the agent column changes), so the merge adds
-no rounding. Files are written atomically, summary.json last: its presence marks the study done.
+The merged files have a single run's format, each agent under its study index (shards.py), so
+`plot`, `evaluate` and experiments/ read a study as a run. Rows are ordered by agent, each agent's
+in the order it logged them; cells are copied as written (only the agent column changes). Files
+are written atomically, summary.json last: its presence marks the study done.
 
-The summary's run-level values: env_steps, peak_training_agents and env_workers are the shards'
-added; devices counts every shard's; cores, which differ by shard, are under `shards`, one entry
-each, beside each shard's own wall_s, compile_s and env_steps_per_s. The run's timings come from
-those (each shard's own clock, resumed sessions included; the launcher keeps none, as a resumed
-study's sessions lie apart), laid out as the local launcher runs the shards: in order, `at_once`
-side by side (study.json's placement; a study of --shards records none and counts as all at
-once), each next one started where one ends. That makes lanes, run side by side, of shards run
-one after the other:
-
-    wall_s           the longest lane's: the longest shard's wall_s where all ran at once, their
-                     sum where one ran at a time (a run of learners on one core)
-    compile_s        that lane's compiling: a part of wall_s, as in one run's summary.json
-    env_steps_per_s  the lanes' rates added, a lane's being its env steps over its shards'
-                     training times (a shard's: its env steps at its own env_steps_per_s); where
-                     all ran at once, the shards' rates added
-"""
+The summary adds the shards' env_steps, peak_training_agents and env_workers; cores are per shard,
+under `shards`. The timings come from each shard's own clock, laid out as the local launcher runs
+them: lanes of `at_once` shards side by side (study.json's placement; none: all at once), each lane
+its shards one after another. `wall_s` is the longest lane's, `compile_s` that lane's compiling,
+and `env_steps_per_s` the lanes' rates added."""
 
 from __future__ import annotations
 

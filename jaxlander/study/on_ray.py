@@ -1,29 +1,17 @@
 """`--launcher ray`: each shard of a study is one Ray task, resubmitted when it dies or stalls.
 
-A task runs shard i (study.shard.run_shard) in its worker process (`max_calls=1`, so
-every attempt gets a fresh process whose JAX threads can still be pinned, and whose memory is
-returned when it ends). It asks Ray for --cpus-per-shard CPUs (default 1 + --env-workers, or 2:
-the loop and one env worker) and --gpus-per-shard GPUs, and claims that many free cores of its
-node (cores.py), so shards that Ray puts on one node do not share cores. A local Ray (no cluster
-address) shares this machine's cores out as the local launcher does.
+A task runs shard i (study.shard.run_shard) in a fresh worker process (`max_calls=1`), asks Ray for
+--cpus-per-shard CPUs (default 1 + --env-workers, or 2) and --gpus-per-shard GPUs, and claims that
+many free cores of its node (cores.py). A local Ray (no cluster address) shares the local cores
+out as the local launcher does.
 
-The launcher, not Ray, retries (`max_retries=0`), so one count (--retries) covers every way an
-attempt ends early and the watchdog can resubmit what it kills (Ray never retries a cancelled
-task): a task whose worker or node died, or whose shard a signal stopped on its node (preemption:
-ShardInterrupted), is submitted again and resumes from the shard's newest checkpoint; one that
-fails (exit 1 or 2: an env error, bad input: ShardFailed) is not. A task that stalls
-(study/watchdog.py: watched from its first heartbeat, as a task may wait for a node for long) is
-asked for its stacks and SIGKILLed by a zero-CPU task pinned to its node (directly, where it runs
-on this machine), cancelled with force, and submitted again. SIGINT, SIGTERM or SIGUSR2 to the
-launcher cancels the tasks: Ray then interrupts each one's main thread as a SIGINT would, so the
-shard checkpoints and stops, for `--resume OUT` to continue. A retry may start while the dead
-attempt's process is still exiting on its node; it waits up to LOCK_WAIT_S for the shard
-directory's lock instead of failing on it.
-
-OUT must be on storage every node sees (a shared filesystem); a path that looks node-local is
-named in a warning when the launcher joins a cluster. Without --ray-address or RAY_ADDRESS a local
-Ray starts, so the same command runs on a laptop. Ray is the optional extra `jaxlander[ray]`.
-"""
+The launcher retries, not Ray (`max_retries=0`), so --retries counts every early end: a lost
+worker or node, or a signal on its node (ShardInterrupted), is submitted again and resumes from the
+shard's checkpoint; a failure (exit 1 or 2: ShardFailed) is not. A stalled task (study/watchdog.py,
+watched from its first beat) is asked for its stacks, SIGKILLed by a zero-CPU task on its node,
+cancelled and submitted again. SIGINT, SIGTERM or SIGUSR2 to the launcher cancels the tasks, which
+checkpoint and stop. OUT must be on storage every node sees (a node-local path is warned about).
+Without --ray-address or RAY_ADDRESS a local Ray starts. Ray is the extra `jaxlander[ray]`."""
 
 from __future__ import annotations
 
@@ -111,7 +99,7 @@ def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -
             file=sys.stderr,
             flush=True,
         )
-    # A local Ray shares this machine's cores out as the local launcher does.
+    # A local Ray shares the local machine's cores out as the local launcher does.
     cpus = how.cpus_per_shard or (default_cpus(execution) if address else max(1, len(cores.allowed()) // len(todo)))
     ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING, log_to_driver=True)
     try:
@@ -248,7 +236,7 @@ def _ended(ray, ref):
 
 def _stop_stalled(ray, study: shards.Study, stall: Stall, ref) -> tuple:
     """Ask a stalled task's process for its stacks and kill it (through a task on its node, or
-    here if it runs on this machine), then cancel the task. Returns what became of the stacks and
+    here if it runs on the launcher's machine), then cancel the task. Returns what became of the stacks and
     where the task ran, for the launcher's line."""
     node = next(
         (a.get("node") for a in reversed(shards.attempts(study, stall.shard)) if a.get("pid") == stall.pid), None

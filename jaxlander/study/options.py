@@ -7,7 +7,8 @@ from dataclasses import dataclass
 from jaxlander.errors import UsageError
 
 LAUNCHERS = ("local", "ray")
-# The watchdog's budgets (study/watchdog.py); README "Scaling out" gives the measurements behind them.
+# The watchdog's budgets (study/watchdog.py); BENCHMARKS.md, "What reliability costs", gives the
+# measurements behind them.
 STALL_TIMEOUT_S = 120.0
 COMPILE_TIMEOUT_S = 600.0
 
@@ -17,11 +18,11 @@ class Launch:
     """Where a study's shards run and how often one that dies is restarted."""
 
     launcher: str = "local"
-    """`local` (processes on this machine) or `ray` (one Ray task per shard; `jaxlander[ray]`)."""
+    """`local` (processes on the launcher's machine) or `ray` (one Ray task per shard; `jaxlander[ray]`)."""
     ray_address: str | None = None
     """The Ray cluster (None: $RAY_ADDRESS, or else a local Ray)."""
     cpus_per_shard: int | None = None
-    """Cores each shard claims and runs on (None: this machine's cores / shards; on a Ray cluster
+    """Cores each shard claims and runs on (None: the local machine's cores / shards; on a Ray cluster
     1 + env workers, or 2)."""
     gpus_per_shard: float | None = None
     """GPUs (or a fraction) each Ray task asks for."""

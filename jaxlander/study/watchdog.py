@@ -1,47 +1,17 @@
 """The stall watchdog of both launchers: a shard that stops beating is stopped, its stacks kept,
 and retried like a shard that died.
 
-A shard that hangs never dies, so a launcher that only restarts dead shards waits forever for it
-(a hung XLA compile, a deadlocked worker, a process stopped by SIGSTOP) while the study looks
-alive. Each shard's process beats into its run directory (runtime/heartbeat.py); the launcher
-watches the beats of each attempt it started (`Watch`) and declares it stalled when the newest
-is older than its phase's budget (`budget`): --compile-timeout while it starts (until its loop
-beats: the process's start, loading its checkpoint) and while it compiles, the blocking calls
-that cannot beat; --stall-timeout while it trains, evaluates or saves a checkpoint. The launcher
-then (`dump_and_kill`) asks the process for its Python stacks (SIGUSR1: study/shard.py registers
-faulthandler on it, writing into OUT/launch/<i>.log; a stopped process cannot answer, so it is
-not waited for), kills it (SIGKILL), prints one line naming the shard, its pid (and Ray node and
-task), its phase and its silence, and restarts it from its newest checkpoint, as a shard that
-died, up to --retries times. After them the study ends in StudyFailed (one line, exit 1) once
-the other shards are done; `--resume OUT` continues it.
-
-Why two budgets, and these defaults (study/options.py; measured on 2 cores at load averages up
-to 19, README "Scaling out" and BENCHMARKS.md): the phases that beat were never silent for more
-than 1.8 s while training, 1.2 s while evaluating (100 LunarLander episodes, 142 s in all) and
-11 s while saving 8 agents' full 1M-row buffers (610 MB, the first save's trim compile
-included), so --stall-timeout 120 s is ten times the worst. The blocking phases are longer: a
-process's start to its first beat took up to 31.5 s, the train step's XLA compile up to 31.6 s,
-and loading those 610 MB was silent for up to 46 s in one step (untrim, its compile included);
---compile-timeout 600 s is thirteen times the worst. Until its loop beats, a shard runs one
-blocking step after another (importing JAX, loading and replaying its checkpoint, spawning env
-workers, compiling), none of which can beat, so "starting" shares the compile budget.
-
-- **Whose beat.** The local launcher knows its child's pid and counts only beats of that pid;
-  before the first, the attempt is timed from the child's start, as "starting" (imports,
-  waiting for the run directory's lock). A Ray task's pid is unknown until it beats, and a task
-  may wait for a node for hours, so a Ray attempt is watched from its first beat: a beat whose
-  (pid, seq) differ from what the file held when the task was submitted.
-- **Whose clock.** A beat is timed by when this process first saw it (its own monotonic clock),
-  never by the writer's `time`: a Ray node's clock may be minutes off the driver's.
-- **Stacks.** The launcher appends to OUT/launch/<i>.log a header line and the state of each of
-  the process's threads (/proc: state, kernel wait channel, CPU seconds), then sends SIGUSR1: the
-  shard's faulthandler writes every thread's Python stack there, from its C signal handler, so
-  even a main thread blocked inside XLA answers. A stall in a compile also gets every thread's
-  native stack from gdb where gdb is installed (the hang is then in XLA's C++ threads, which
-  Python's stacks do not show; attaching costs about 10 s, so other stalls skip it). A process in
-  state T (stopped) is killed at once: the signal would wait for a SIGCONT. DUMP_WAIT_S bounds
-  the wait for a live one's Python stacks, NATIVE_WAIT_S gdb.
-"""
+A shard that hangs (a hung XLA compile, a deadlock, SIGSTOP) never dies, so restarting dead shards
+alone would wait for it forever. The launcher watches each attempt's beats (runtime/heartbeat.py;
+`Watch`) and calls it stalled when the newest is older than its phase's `budget`:
+--compile-timeout while it starts and compiles (blocking calls that cannot beat), --stall-timeout
+while it trains, evaluates or checkpoints. `dump_and_kill` then appends each thread's /proc state
+to OUT/launch/<i>.log, sends SIGUSR1 (the shard's faulthandler writes its Python stacks; a stalled
+compile also gets gdb's native stacks where gdb exists), SIGKILLs it, prints one line, and the
+shard restarts from its newest checkpoint, up to --retries times, then StudyFailed (exit 1).
+A beat is timed by when this process saw it change, on its own clock; a local attempt counts only
+its child's pid, a Ray attempt is watched from its first beat. The defaults are ten times the
+longest silences measured on healthy, loaded runs (BENCHMARKS.md, "What reliability costs")."""
 
 from __future__ import annotations
 

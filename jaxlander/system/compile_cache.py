@@ -1,38 +1,18 @@
 """JAX's persistent compilation cache, on by default: a second run loads its programs from disk.
 
-XLA compiles every jitted program of a run afresh in each process; a cached executable is read
-back instead (same results: the bytes XLA produced). `apply` makes the process's choice: True (the
-CLI's and the library's default) is the default place, False is off, a path is that directory.
-The choice never changes a result, so it is not a Config field and `--resume` takes either.
-
-- **Where.** `$JAX_COMPILATION_CACHE_DIR` as it is, if set; else
-  `${XDG_CACHE_HOME:-~/.cache}/jaxlander/xla/<cpu>`, where <cpu> hashes platform.machine(), the
-  flags line of /proc/cpuinfo, and the jax and jaxlib versions. jax's key (jax/_src/cache_key.py,
-  0.10.2) hashes the program, jaxlib's version, the platform ("cpu"), XLA_FLAGS and the
-  compile options, and the device topology's fingerprint. It names no CPU feature itself, but on
-  CPU that fingerprint changes with `--xla_cpu_max_isa` (measured: 4 values for none, AVX2,
-  SSE4_2, AVX512; XLA's CpuTopology carries the target machine's attributes), so today it does
-  tell CPUs apart. That is XLA's present behaviour, not jax's promise (older jaxlibs hash only the
-  device kind "cpu", and jax falls back to that where a topology cannot be had). A home directory
-  shared between machines (NFS) must never load another CPU's executable, so the directory names
-  the CPU as well. The key also holds the cache directory's path (jax puts XLA's GPU autotune cache
-  under it, a compile option, even on CPU): a cache moved elsewhere is a cache of misses.
-- **What.** `jax_persistent_cache_min_compile_time_secs` 0: jax's default, 1 s, skips the programs
-  that compile faster, most of ours (the default command writes 3 entries instead of 58, and its
-  second run's compile_s is 2.69 s instead of 1.06-2.85 s; BENCHMARKS.md). 58 entries are 0.34 MB.
-- **Never fails a run.** The directory is probed first (made, a temporary file written): where
-  it cannot be written, one warning and the run goes on without the cache. jax itself turns a
-  failed read or write of an entry into one `warnings.warn` per program; those become at most one
-  `jaxlander: warning:` line for the process. jax writes an entry in place and never rewrites
-  one that exists, so an entry cut short (a full disk, a killed process) would fail every later
-  run: a failed read or write removes that program's entries, and the program is compiled and
-  written afresh (it costs a recompile of the program's other cached shapes, nothing else). An
-  entry written in the last minute is left alone: a read may have caught another process (a
-  shard started beside this one) in the middle of writing it, and that is no fault.
-- **One process, one choice at a time.** jax initialises its cache once per process and caches
-  whether it is used; `apply` resets it (compilation_cache.reset_cache) whenever the choice
-  changes, so `train(compile_cache=False)` after a `train()` really compiles without it.
-"""
+`apply` makes the process's choice: True (the default place), False (off) or a directory. It never
+changes a result (the bytes XLA produced), so it is not a Config field and `--resume` takes either.
+- Where: `$JAX_COMPILATION_CACHE_DIR` if set, else `${XDG_CACHE_HOME:-~/.cache}/jaxlander/xla/<cpu>`,
+  <cpu> a hash of platform.machine(), /proc/cpuinfo's flags and the jax and jaxlib versions: jax's
+  own key tells CPUs apart only through XLA's topology fingerprint, which is not a promise, and a
+  shared home directory must never load another CPU's executable.
+- What: every program (`jax_persistent_cache_min_compile_time_secs` 0; jax's 1 s would skip most of
+  ours: BENCHMARKS.md, "Speed and ceilings").
+- Never fails a run: an unwritable directory is one warning and no cache; jax's per-entry warnings
+  become at most one line; an entry that fails to read or write is removed and compiled afresh
+  (one written in the last minute is left alone: another process may be writing it).
+- `apply` resets jax's cache whenever the choice changes, so `train(compile_cache=False)` after a
+  `train()` really compiles without it."""
 
 from __future__ import annotations
 
@@ -51,7 +31,7 @@ from jaxlander.errors import warn
 
 ENV_DIR = "JAX_COMPILATION_CACHE_DIR"
 ENV_MIN_COMPILE_S = "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"
-# What jax/_src/compiler.py warns, once per program, when an entry cannot be read or written.
+# What jax's own compiler module (jax/_src/compiler) warns, once per program, when an entry cannot be read or written.
 _ENTRY_ERROR = re.compile(r"Error (reading|writing) persistent compilation cache entry for '([^']*)'")
 _VERBS = {"reading": "read", "writing": "write"}
 # A write of an entry (a few kB to a few MB) takes far less; an older entry that fails to read is broken.

@@ -2,21 +2,13 @@
 compile of this process starts (tracing a jitted function, lowering it to MLIR, XLA's backend
 compile) and on_end() as it returns, for the `with` block.
 
-The run's heartbeat (runtime/heartbeat.py) announces a compile this way, so a watchdog bounds it
-by a compile budget of its own instead of taking a long compile for a hang, and every compile is
-covered (the first step's, an evaluation's, those after compaction) without the loop guessing
-which call compiles. All three stages, not XLA's alone: measured under load (BENCHMARKS.md),
-tracing and lowering the train step took 9 s before its 32 s XLA compile, and a watchdog that
-saw only the compile took those 9 s for a silent loop. The source is jax.monitoring: jax times
-each stage with `dispatch.log_elapsed_time(event=...)`, which records a scalar (its start time)
-on entry and the duration on exit, exceptions included (jax 0.10.2, jax/_src/dispatch.py;
-tracing only at the top level, where no other trace is running). This is the one module that
-depends on those event names; tests/test_heartbeat.py checks that a compile still announces
-itself, so a jax upgrade that moves them fails there, not in a study.
-
-jax's listeners are process-wide and some older releases cannot remove one, so they are
-installed once and call whatever pair the innermost `announced` block set (none: nothing).
-"""
+The run's heartbeat (runtime/heartbeat.py) announces a compile this way, so a watchdog bounds it by
+a compile budget of its own, and every compile is covered without the loop guessing which call
+compiles. All three stages, not XLA's alone: tracing and lowering take seconds of their own
+(BENCHMARKS.md, "What reliability costs"). The source is jax.monitoring's duration events
+(`dispatch.log_elapsed_time`, jax 0.10.2); this is the one module that depends on their names, and
+tests/test_heartbeat.py fails if a jax upgrade moves them. jax's listeners are process-wide, so
+they are installed once and call whatever pair the innermost `announced` block set."""
 
 from __future__ import annotations
 

@@ -1,43 +1,27 @@
 """How many learner programs a run's population trains in, and how many run at once: the rule of
-"Every core learns" (README "Scaling up"; the measurements in BENCHMARKS.md, issue 29).
+"Every core learns" (docs/guide/scaling.md; the measurements in BENCHMARKS.md, "Scaling").
 
-A learner is compute-bound per sub-env: on one core a vmapped program of 8 report-preset agents
-(1 env each) computes only 1.23x faster than one agent (benchmarks/throughput.py), and 10
-fast-preset agents (4 envs each) in one program train slower in aggregate than one alone (1,628
-against 1,906 env steps/s, DESIGN.md). A second core, by contrast, nearly doubles the rate: 8
-report agents as 2 processes of 4 ran 1.4-1.6x faster than one program on this 2-core machine
-(issue 29). So a population wider than one chunk of CHUNK_ROWS sub-envs is cut into chunks of
-at most `chunk_width` agents, each its own learner process (a local shard, study/local.py), and
-the cores run as many chunks at once as they hold. benchmarks/widths.py measures one core's rate
-by program width on another machine.
-
-The rule, from the agents A, the sub-envs per agent N and the allowed cores C:
-
-    width W    = max(1, min(CHUNK_AGENTS, CHUNK_ROWS // N))   agents per learner program, from measurement
-    learners K = ceil(A / W)                      chunks of sizes within one of each other
+A learner is compute-bound per sub-env: past a few agents a wider program gains little on its core,
+while a second core nearly doubles the rate. So a population wider than one chunk is cut into
+chunks, each its own learner process (a local shard, study/local.py). From the agents A, the
+sub-envs per agent N and the allowed cores C:
+    width W    = max(1, min(CHUNK_AGENTS, CHUNK_ROWS // N))   agents per learner program
+    learners K = ceil(A / W)                                   chunks of sizes within one of each other
     at once    = min(K, C), each on max(1, C // K) cores (its loop, and env workers if it has 2+)
 
-K and the chunk widths depend on A and N only, never on C: an agent's floats depend on the width
-of the program it runs in (population/vmapped.py), so the same command gives the same
-episodes.csv on 1, 2 or 16 cores; the cores only decide how many chunks run side by side. A run
-of K = 1 is today's run: one program, its loop on one core and its envs in a worker process.
-
-One learner is kept (today's placement) where the run asked for something only one process
-gives: a GPU (one wide program is what it is for), --max-live (the user chose the width), a
-tracker or videos, async envs. `--learners K` chooses K by hand; `--learners 1` is today's run,
-bit for bit.
-"""
+K and the widths never depend on C: an agent's floats depend on its program's width, so the same
+command gives the same episodes.csv on 1, 2 or 16 cores. One learner is kept where only one process
+will do: a GPU, --max-live, a tracker or videos, async envs. `--learners K` chooses K by hand, and
+`--learners 1` is one program, as `jaxlander.train` runs it."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
-# Agents, and sub-envs, per learner program (BENCHMARKS.md, issue 29): a program's fixed cost per
-# vector step (the host loop, dispatch, the act call) is spread over its agents, so a program of
-# one fast-preset agent ran at 423-847 env steps/s on a core where one of 10 ran at 1,731; past
-# about 5 agents the gain per core is small (8 report agents: 1.23x one, learner alone), and a
-# second core gives up to 2x (8 report agents as 2 programs of 4 on 2 cores: 1.5x).
+# Agents, and sub-envs, per learner program (BENCHMARKS.md, "Scaling"): a program's fixed cost per
+# vector step (the host loop, dispatch, the act call) is spread over its agents, but past about 5
+# agents the gain per core is small, and a second core gives up to 2x.
 CHUNK_AGENTS = 5
 CHUNK_ROWS = 20
 

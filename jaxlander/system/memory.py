@@ -1,29 +1,17 @@
 """A run's memory, estimated before anything is allocated, and refused up front if it cannot fit.
 
-`--buffer-size 2000000000` asked for 152 GB of replay on a 24 GB machine and died minutes later in
-an XLA traceback. `check` now compares an estimate with what the machine (or GPU) has: a run that
-cannot fit is a one-line ConfigError naming both figures and the flag to change (exit 2); one that
-leaves under 10% free is a warning.
-
-The estimate of the training process's peak, and the measurement behind each term (peak RSS,
-VmHWM, of `jaxlander train --preset report --env-id LunarLander-v3`, CPU, jax 0.10.2):
-  baseline  470 MiB: the interpreter with jax, gymnasium and Box2D (262 MiB) plus XLA compiling
-            the fused step. Measured 450-475 MiB (1 agent and 8, with 1,000 and 1M-row buffers).
-  replay    rows x (2 obs_dim + 3, +1 with --n-step > 1) float32 x agents, plus a 2L-float sum tree per
-            agent with --prioritized (not measured), held `copies` times: twice for a population of
-            one (packing it drops the agent axis, and that reshape copies the buffer; so does
-            unpacking it at a checkpoint), once for a population (vmapped, donated in place).
-            Measured: +149 MiB per million rows for 1 agent (2 x 72.5), +571 MiB for 8 x 1M rows
-            (1 x 580). Compacting stopped agents away (8 agents, --max-episodes 12) added 16 MiB.
-  learner   params, target params, Adam's two moments and the gradient: 5 float32 vectors.
-  staging   a checkpoint slices the filled rows out of each buffer (a copy, unless the buffer is
-            full): up to min(buffer, total steps) rows per agent. On CPU the slice reaches numpy
-            without a further copy (measured: slicing 8 x 999,999 rows added 582 MiB, np.asarray
-            nothing).
-A resume also holds the loaded rows on the host while they go to the device: one more replay
-(read from checkpoint._read, which fills the whole buffer in numpy first; not measured).
-The env worker is a process of its own (its peak RSS: 218 MiB) and is not counted here.
-"""
+`check` compares an estimate of the training process's peak with what the machine (or GPU) has: a
+run that cannot fit is a one-line ConfigError naming both figures and the flag to change (exit 2),
+and one that leaves under 10% free is a warning. The terms (each measured as peak RSS;
+BENCHMARKS.md, "Scaling", has the figures):
+  baseline  the interpreter with jax, gymnasium and Box2D, plus XLA compiling the fused step;
+  replay    rows x (2 obs_dim + 3, +1 with --n-step > 1) float32 x agents, plus a 2L-float sum tree
+            per agent with --prioritized, held twice for a population of one (packing it copies the
+            buffer) and once for a population (vmapped, donated in place);
+  learner   params, target params, Adam's two moments and the gradient: 5 float32 vectors;
+  staging   a checkpoint's slice of the filled rows of each buffer (a copy unless the buffer is full).
+A resume also holds the loaded rows on the host while they go to the device: one more replay.
+The env worker is a process of its own and is not counted here."""
 
 from __future__ import annotations
 

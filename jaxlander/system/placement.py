@@ -1,28 +1,18 @@
 """Where a run's threads and processes go on the CPU: one pinned core, the env workers' cores, or
 the host loop and JAX's threads split over two; and which backend that logic applies to.
 
-The exact loop is serial (envs, then device). On this 2-core machine cross-core hand-offs cost
-more than XLA's parallel kernels gain, so a pinned run was 25-35% faster than an unpinned one, and
-the env worker on the other core (spin-waited hand-overs) faster still (BENCHMARKS.md). Pinning
-reaches JAX's threads only if JAX has not run anything yet in the process.
+The exact loop is serial (envs, then device), and cross-core hand-offs cost more than XLA's
+parallel kernels gain, so a pinned run beats an unpinned one and the env worker on another core
+beats both (BENCHMARKS.md, "Speed and ceilings"). Pinning reaches JAX's threads only if JAX has
+not run anything yet. `pin_cpu`: False; True (this thread on one core); an int (that allowed core);
+"worker" (as True, the envs in EnvWorker processes on other cores); "split" (for --overlap).
 
-`pin_cpu` values: False (no pinning); True (this thread on one core); an int (that one of the
-allowed cores); "worker" (as True, with the envs in EnvWorker processes on other cores); "split"
-(this thread on one core, JAX's threads on the others, for --overlap).
-
-Cores are picked from the process's affinity mask, and only among those no other jaxlander process
-has claimed (cores.py: a flock per core, dropped by the kernel when a process exits): the loop
-takes the highest free core, the env workers the lowest free ones. `jaxlander train` claims its
-loop's core as soon as it starts and its workers' cores only once the run is set up (after JAX's
-import, a second or more later), so processes started together each get a core of their own
-before any takes a second one. With no free core left, a process shares the highest allowed core
-(a warning says so) and steps its envs in-process.
-
-Pinning and the core logic apply to the CPU backend only (`backend()`): on a GPU the loop is not
-pinned (CUDA's threads would share its core); env workers still take free cores. There
-`jaxlander train` also sets XLA_PYTHON_CLIENT_PREALLOCATE=false unless the user set it, so
-processes sharing a GPU do not each reserve 75% of its memory (`gpu_memory_default`).
-"""
+Cores come from the affinity mask, among those no other jaxlander process has claimed (cores.py):
+the loop takes the highest free core, the env workers the lowest. `jaxlander train` claims its
+loop's core at once and its workers' after JAX's import, so processes started together each get
+one core before any takes two; with none free a process shares the highest core (a warning).
+CPU only (`backend()`): on a GPU the loop is not pinned, and `jaxlander train` sets
+XLA_PYTHON_CLIENT_PREALLOCATE=false unless the user set it (`gpu_memory_default`)."""
 
 from __future__ import annotations
 
