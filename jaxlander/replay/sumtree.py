@@ -8,7 +8,7 @@ accumulates. A leaf repeated in one update gets the largest value given for it (
 
 In place or copied: XLA updates the donated tree in place only when every read of it in the call
 comes before the first write by data dependence, else it copies it twice per step (BENCHMARKS.md,
-"Speed and ceilings", measures the cost). Hence three rules, checked on the compiled HLO:
+"Algorithms", measures the cost). Hence three rules, checked on the compiled HLO:
 - `update` sorts its indices, so every level's scatter reads that one array;
 - the leaves are written by one scatter of the values, not zeroed first and scatter-maxed;
 - callers make every other read of the tree in the call feed what they write."""
