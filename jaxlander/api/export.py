@@ -108,8 +108,8 @@ def model_card(policy: Policy, run_dir: Path, arrays: dict, command: str | None)
             made,
             "```",
             "",
-            "Load it with `jaxlander.load_policy(DIR)`, or with numpy alone (see jaxlander's README, "
-            '"Handing on a trained agent").',
+            "Load it with `jaxlander.load_policy(DIR)`, or with numpy alone (see jaxlander's docs, "
+            'docs/guide/evaluation.md, "Handing on a trained agent").',
             "",
         ]
     )

@@ -246,8 +246,8 @@ def _add_train_parser(sub) -> None:
         help="train the population as K learner processes of balanced chunks, run side by side "
         "on the cores, in one run directory (default: one per 5 agents, fewer per program for "
         "agents of over 4 envs, whatever the core count, so results do not depend on it; "
-        'README "Scaling up"). '
-        "1: one program, as before",
+        'docs/guide/scaling.md, "Scaling up"). '
+        "1: one program, as jaxlander.train runs it",
     )
     how = tr.add_argument_group("how it runs (never changes a result; --resume may change it)")
     how.add_argument(

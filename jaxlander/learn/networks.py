@@ -80,7 +80,7 @@ class QNetwork(nn.Module):
     @nn.compact
     def __call__(self, obs: jnp.ndarray) -> jnp.ndarray:
         x = obs.astype(jnp.float32)
-        if self.dtype is None:  # the float32 path, exactly as before the precision policy
+        if self.dtype is None:  # the plain float32 path: no casts in its HLO
             kw, out = {}, (lambda y: y)
         else:
             kw, out = dict(dtype=self.dtype, param_dtype=_F32, dot_general=bf16_dot_general), (lambda y: y.astype(_F32))

@@ -8,7 +8,7 @@ backend's default matmul precision.
 - `tf32`: float32 storage, TF32 matmuls where the hardware has them ("tensorfloat32"); on a CPU
   (no TF32) it is float32.
 - `bfloat16`: bf16 matmul inputs, float32 params, accumulation, loss and optimizer (networks.py).
-  On this 2-core CPU (AMX) a 64x128x128 dot drops from ~17 to ~5 µs; end to end see BENCHMARKS.md.
+  On an AMX CPU a 64x128x128 dot drops from ~17 to ~5 µs; end to end see BENCHMARKS.md, "Scaling".
 
 The matmul precision is a process-wide JAX setting read when a function is traced, so
 `apply_backend_precision` runs before anything is jitted (train() calls it first).

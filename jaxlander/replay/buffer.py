@@ -190,7 +190,7 @@ class Replay:
     trim: Callable[[ReplayBuffer], ReplayBuffer]  # what a checkpoint stores (host side)
     untrim: Callable[[ReplayBuffer], ReplayBuffer]  # a stored buffer back to its full shape
     # (state, indices, priorities, write) -> state, for a prioritized buffer; None: the learner need
-    # not compute per-sample TD errors (the uniform buffer's program stays as small as before)
+    # not compute per-sample TD errors (the uniform buffer's program then has no priority updates)
     set_priorities: Callable[..., ReplayBuffer] | None = None
 
 

@@ -30,7 +30,7 @@ PLAN_FILE = "placement.json"  # a one-learner run's plan, for the summary.json o
 
 
 def single_because(config: Config, execution: Execution = Execution()) -> str | None:
-    """Why a run of `config` keeps one learner (today's placement) whatever its width, or None."""
+    """Why a run of `config` keeps one learner (one program, as jaxlander.train runs it) whatever its width, or None."""
     if config.agent_subset:
         return "this config is one shard of a study already"
     if backend() != "cpu":
