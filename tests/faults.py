@@ -13,7 +13,7 @@ SIGKILLing it in its N-th checkpoint save:
 - `kill-in-prune=N`: in a tune's N-th pruning decision that moves a halving pruner's rungs: after
   the decision is in its storage, before the rungs it holds are (api/trials.py's order).
 
-The seams are `jaxlander.checkpoint.save_run`, `_write` and `save`, and `api.trials.Trials.ask`,
+The seams are `jaxlander.runtime.checkpoint.save_run`, `_write` and `save`, and `api.trials.Trials.ask`,
 `finished` and `_decide`, wrapped here; the library carries no hook of its own.
 """
 

@@ -4,7 +4,7 @@ STUDY is 4 CartPole agents (2 learning rates x 2 seeds), evaluated every 500 env
 `--shards 2` cuts it seed-major into shards of 2 agents (study agents 0, 2 and 1, 3), each one program of width 2.
 The reference trains
 the same 4 agents as one population with --max-live 2, so it too runs them in programs of width
-2: only programs of equal width are bitwise equal (jaxlander/population.py), so this is the
+2: only programs of equal width are bitwise equal (jaxlander/population/vmapped.py), so this is the
 comparison that can hold exactly. (Its final evaluation runs all 4 agents in one program, the
 shards' 2 each; greedy actions agree here.)
 """

@@ -1,4 +1,4 @@
-"""The persistent compilation cache (jaxlander/compile_cache.py): the same results without it, with
+"""The persistent compilation cache (jaxlander/system/compile_cache.py): the same results without it, with
 an empty one and with one an earlier run filled; a corrupted, unwritable or full cache costs at
 most one warning line, never the run; `--no-compile-cache` writes nothing.
 
@@ -264,7 +264,7 @@ def test_default_dir(monkeypatch, tmp_path):
 
 
 def test_jax_entry_warnings_are_one_line_and_never_errors(tmp_path):
-    """jax's per-program warnings, as jax/_src/compiler.py words them, under `-W error`: no
+    """jax's per-program warnings, as jax's compiler module (jax/_src/compiler) words them, under `-W error`: no
     exception, one line; a failed read removes that program's entries and no other's, but not an
     entry written in the last minute (another process may be writing it: jax writes in place)."""
     names = {

@@ -190,7 +190,7 @@ def test_every_field_has_help_text():
 def test_learning_starts_beyond_buffer_is_rejected():
     """The buffer never holds more than buffer_size rows, and learning waits for learning_starts
     rows, so learning_starts > buffer_size trains nothing: 0 gradient steps, silently.
-    (Fails against jaxlander/config.py validate(), which has no such check: library bug.)"""
+    (config/rules.py refuses it, naming the flag.)"""
     with pytest.raises(ConfigError, match="--learning-starts"):
         validate(pinned_config(buffer_size=100, batch_size=32, learning_starts=1000))
 

@@ -17,6 +17,8 @@ import pytest
 ROOT = Path(__file__).parent.parent
 PACKAGE = ROOT / "jaxlander"
 MODULES = sorted(PACKAGE.rglob("*.py"))
+# The tests' docstrings and comments name modules too; this file names made-up ones on purpose.
+TESTS = sorted(p for p in (ROOT / "tests").glob("*.py") if p.name != "test_docs.py")
 PAGES = [ROOT / "README.md", *sorted(p for p in (ROOT / "docs").rglob("*.md") if "_build" not in p.parts)]
 # Files a run, a tune or a user writes, and names the docs use as examples: not repository files.
 RUN_OUTPUTS = {
@@ -98,6 +100,8 @@ def sources():
         yield str(page.relative_to(ROOT)), page.read_text(), page.parent
     for module in MODULES:
         yield str(module.relative_to(ROOT)), comments_and_docstrings(module), module.parent
+    for test in TESTS:
+        yield str(test.relative_to(ROOT)), comments_and_docstrings(test), test.parent
 
 
 @lru_cache(maxsize=None)

@@ -1,6 +1,6 @@
 """load_policy: one trained agent maps one observation or a batch to greedy env actions, as its
 Q-values say; "best" params of a run without evaluations during training are a one-line error
-(tests/test_evaluation.py covers runs with them); evaluate uses the policies."""
+(tests/test_eval_during_training.py covers runs with them); evaluate uses the policies."""
 
 import gymnasium as gym
 import numpy as np

@@ -1,4 +1,4 @@
-"""Evaluation during training (jaxlander/evaluation.py): it changes no training result, logs
+"""Evaluation during training (jaxlander/runtime/evaluation.py): it changes no training result, logs
 evals.csv, keeps each agent's best params (on resume too), reports them in summary.json and to
 load_policy/evaluate, stops agents with --solved-by eval, and warns of diverging Q-values."""
 

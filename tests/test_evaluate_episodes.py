@@ -1,6 +1,7 @@
-"""Evaluation: quotas and summaries on the scripted Counter env (returns 5, 7, 5, ... whatever the
-actions), and the policy itself on RewardedActionEnv (the return counts one action), with params
-built so that each agent's greedy action is known."""
+"""Greedy evaluation episodes (runtime/rollout.py's evaluate and summarize): quotas and summaries
+on the scripted Counter env (returns 5, 7, 5, ... whatever the actions), and the policy itself on
+RewardedActionEnv (the return counts one action), with params built so that each agent's greedy
+action is known."""
 
 import jax
 import jax.numpy as jnp

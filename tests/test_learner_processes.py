@@ -163,7 +163,7 @@ def test_same_results_on_one_core_and_on_two(tmp_path):
 
 
 @pytest.mark.slow
-def test_learners_1_is_todays_one_program(tmp_path):
+def test_learners_1_is_one_program_as_jaxlander_train_runs_it(tmp_path):
     out = _train(tmp_path, "single", ",".join(map(str, sorted(os.sched_getaffinity(0)))), "--learners", "1")
     assert not (out / shards.STUDY_FILE).exists() and (out / "checkpoints").is_dir()
     s = json.loads((out / "summary.json").read_text())

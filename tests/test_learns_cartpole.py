@@ -2,7 +2,7 @@
 
 Settings: the report's Double DQN (hard target copy every 100 gradient steps, MSE loss, lr 1e-3,
 ε decayed x0.996 per gradient step) with a 64x64 network and 1000 warm-up transitions. Checked
-on this machine: seeds 0-11 (batched) and seeds 0-3 trained alone all solved within 21k-35k env
+on the 2-core Xeon: seeds 0-11 (batched) and seeds 0-3 trained alone all solved within 21k-35k env
 steps (about 15-20 s per agent); the budget below is 60k steps.
 """
 
