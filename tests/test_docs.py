@@ -232,6 +232,21 @@ def test_the_words_check_catches_them():
 README_MAX_LINES = 200
 
 
+def ci_commands() -> list:
+    """The commands .ci/run runs after making its venv, as a user types them (pip's --quiet dropped)."""
+    lines = (ROOT / ".ci/run").read_text().splitlines()
+    run = [line.replace(" --quiet", "") for line in lines if line.startswith(("python -m", "ruff "))]
+    return [line for line in run if "--upgrade pip" not in line]
+
+
+def test_the_readme_tests_and_installs_as_ci_does():
+    readme = (ROOT / "README.md").read_text()
+    commands = ci_commands()
+    assert any("pip install -e" in c for c in commands) and commands[-1] == "python -m pytest -q"
+    missing = [c for c in commands if c not in readme.splitlines()]
+    assert not missing, f"README.md lacks .ci/run's commands, line for line: {missing}"
+
+
 def test_readme_is_short():
     lines = len((ROOT / "README.md").read_text().splitlines())
     assert lines <= README_MAX_LINES, f"README.md has {lines} lines (at most {README_MAX_LINES}: prose goes into docs/)"
