@@ -1,16 +1,15 @@
 """The runtime's trials hook for `jaxlander tune` (runtime/loop.py `_Run(trials=...)`).
 
-Agent g of a tune's run is trial `offset + g` (one run for a flat tune, one per shape group:
-api/tune.py). Each start asks Optuna once for the agent's per-agent params (the shape fixed to
-the group's with PartialFixedSampler); each evaluation reports its --eval-lcb-z score and may be
-pruned; a trial that stops otherwise is told its best evaluation score, as `train` picks best.
+Agent g of a tune's run is trial `offset + g` (one run per shape group: api/tune.py). Each start
+asks Optuna once for the agent's per-agent params (the shape fixed with PartialFixedSampler); each
+evaluation reports its --eval-lcb-z score and may be pruned; a trial that stops otherwise is told
+its best evaluation score.
 
-Exact resume: the sampler is made afresh for each ask, seeded by (study seed, trial number), so
-an ask depends only on the study's history. Each pruning decision is written to the trial
-(`prune@STEP`) before its report, and a halving pruner's rung writes are stored with it, so a
-replayed evaluation repeats the decision; min_resource is the first evaluation's env step. After
-a kill, a trial asked after the checkpoint is taken back by its agent with its stored params, and
-one told after it is replayed without being reported or told twice."""
+Exact resume: each ask's sampler is made afresh, seeded by (study seed, trial number), so an ask
+depends only on the study's history. Each pruning decision (and a halving pruner's rung writes) is
+stored with the trial (`prune@STEP`) before its report, so a replay repeats it; min_resource is the
+first evaluation's env step. After a kill, a trial asked or told after the checkpoint is taken
+back by its agent, never reported or told twice."""
 
 from __future__ import annotations
 

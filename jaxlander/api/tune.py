@@ -3,15 +3,12 @@
     study = jaxlander.tune(base, space, trials=16, max_live=8, out="runs/t")
     study = jaxlander.resume_tune("runs/t")
 
-A tune of N trials is a run of N agents under --max-live K: each agent's per-agent params are an
-Optuna ask made as its slot frees (api/trials.py). Agent g is trial g, seeded base seed + g. The
-tune directory is a run directory plus optuna.db, tune.json and the outputs (api/tune_report.py).
-A space that searches a shape field (config.space.SHAPE_FIELDS) runs as shape groups one after
-the other, each a run in TUNE_DIR/group-<j> of --group-trials trials of one shape: its first trial
-is asked from the whole space (so TPE picks the shape from the earlier groups), the others with
-the shape fixed. Sequential, not side by side: TPE learns from each group, one population already
-uses the cores, and each group resumes as the run it is. A shape that breaks a rule (a batch above
-the buffer size) fails that trial alone, and the next trial opens the group."""
+A tune of N trials is a run of N agents under --max-live K: each agent's params are an Optuna ask
+made as its slot frees (api/trials.py); agent g is trial g, seeded base seed + g. The tune
+directory is a run directory plus optuna.db, tune.json and the outputs (api/tune_report.py). A
+space that searches a shape field (config.space.SHAPE_FIELDS) runs as shape groups one after the
+other (TUNE_DIR/group-<j>, --group-trials each): a group's first trial picks its shape from the
+whole space, so TPE learns from the earlier groups. A shape that breaks a rule fails that trial."""
 
 from __future__ import annotations
 

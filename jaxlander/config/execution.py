@@ -2,18 +2,13 @@
 speed and placement on a machine but never its results.
 
 `Config` decides every number a run produces, and a resume must keep it; an `Execution` may change
-from one process to the next, so a run started on a laptop can continue on a bigger machine:
-`train(config, execution=...)`, `resume(run_dir, execution=...)`, `jaxlander train --resume RUN
---env-workers 8`. Tracking was the first such choice ("an operational choice, not a result").
-
-Two kinds of field:
+from one process to the next: `train(config, execution=...)`, `resume(run_dir, execution=...)`,
+`jaxlander train --resume RUN --env-workers 8`. Two kinds of field:
 - the run's layout (RUN_FIELDS: env workers, devices, async envs, compaction, the env step
-  timeout, checkpoint cadence and retention), saved in RUN_DIR/execution.json. Left at None they
-  are the run's own on a resume (execution.json, or, for a run from before it, its config.json)
-  and DEFAULTS for a new run;
+  timeout, checkpoint cadence and retention), saved in RUN_DIR/execution.json; left at None they
+  are the run's own on a resume (execution.json, else its config.json) and DEFAULTS for a new run;
 - this process's choices (pinning, the env worker, the progress bar, the compilation cache,
-  trackers), never saved.
-"""
+  trackers), never saved."""
 
 from __future__ import annotations
 

@@ -8,11 +8,9 @@
     type = "categorical"    # CategoricalDistribution; "int" is IntDistribution (step, log)
     choices = ["dqn", "double_dqn"]
 
-Any per-agent field (config.choices.PER_AGENT) may be searched, and so may a shape field
-(SHAPE_FIELDS: then trials run in shape groups, api/tune.py); `hidden` is a categorical of layer
-lists. What every agent of a run shares is refused in one line, and each bound is checked by the
-Config's rules against the base config. This module knows no Optuna: api/trials.py turns a
-`Param` into its distribution (`optuna_choices`, `config_value` for a list of layer widths)."""
+Any per-agent field (config.choices.PER_AGENT) or shape field (SHAPE_FIELDS: shape groups,
+api/tune.py) may be searched; a shared field is refused in one line, and each bound is checked by
+the Config's rules. No Optuna here: api/trials.py turns a `Param` into its distribution."""
 
 from __future__ import annotations
 

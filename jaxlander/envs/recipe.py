@@ -2,15 +2,12 @@
 first (`--env-import`), the constructor's kwargs (`--env-kwargs`) or a function that makes it
 (`--env-fn module:function`, or `train(config, env_fn=callable)`).
 
-The recipe lives in the Config (`env_id`, `env_imports`, `env_kwargs`, `env_fn`): the env decides a
-run's numbers, so a resume, `evaluate` and `load_policy` rebuild exactly it from config.json, and a
-resume that would make another env is refused. It stores names (importable modules and functions)
-and JSON kwargs, never a callable, since another process (an env worker, a later `evaluate`) can
-import a name again. A callable given to `train` is kept under its `module:qualname` in this
-process, so a lambda trains as it is; another process says in one line when it cannot import it.
-
-Imports look on `sys.path` with the working directory appended (the console script's `sys.path`
-lacks it; appended, so a local file never shadows an installed package)."""
+The recipe lives in the Config: the env decides a run's numbers, so a resume, `evaluate` and
+`load_policy` rebuild exactly it from config.json. It stores names (importable modules and
+functions) and JSON kwargs, never a callable, so another process (an env worker, a later
+`evaluate`) can import it again; a callable given to `train` is kept under its `module:qualname`
+in this process. Imports look on `sys.path` with the working directory appended (the console
+script's `sys.path` lacks it; appended, so a local file never shadows an installed package)."""
 
 from __future__ import annotations
 

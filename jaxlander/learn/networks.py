@@ -1,18 +1,15 @@
 """The Q-network: an MLP from a flat observation to one value per discrete action, with an
 optional dueling head (Wang et al. 2016).
 
-`dtype` is the matmuls' input type (the precision policy, see precision.py). With bfloat16 the
-params stay float32 (flax's `param_dtype`), the inputs of each Dense are cast to bf16, every dot
-accumulates and returns float32 (`bf16_dot_general`), and the Q-values are float32, so the loss,
-the gradients and Adam run in float32. `dtype=None` is the plain float32 path (its HLO has no
-casts).
+`dtype` is the matmuls' input type (the precision policy, precision.py). With bfloat16 the params
+stay float32, each Dense's inputs are cast to bf16, every dot accumulates and returns float32
+(`bf16_dot_general`), and so the loss, the gradients and Adam run in float32. `dtype=None` is the
+plain float32 path (no casts in its HLO).
 
 Why a dot of our own: on an AMX CPU a bf16 dot with a float32 result is fast only in the plain
-(M,K)x(K,N) layout; a bf16 result (flax's default with dtype=bf16) and the backward pass's
-transposed operands are slower than float32 (BENCHMARKS.md, "Scaling"). `bf16_matmul`'s backward
-pass materializes the transposes (an optimization barrier stops XLA folding them back into the
-dot) and keeps every dot in the fast layout.
-"""
+(M,K)x(K,N) layout, and flax's bf16 result and the backward pass's transposed operands are slower
+than float32 (BENCHMARKS.md, "Scaling"). `bf16_matmul`'s backward pass materializes the
+transposes behind an optimization barrier, so every dot keeps the fast layout."""
 
 from __future__ import annotations
 

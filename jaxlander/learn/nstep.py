@@ -1,19 +1,16 @@
 """n-step returns, folded on the device before transitions reach the replay buffer.
 
 The agent keeps, per sub-env, its last K-1 one-step transitions (`Window`, in the agent state, so
-checkpoints and compaction carry it). Each vector step appends the N new ones and emits, for every
+checkpoints and compaction carry it). Each vector step appends the N new ones and emits, per
 sub-env, the K-step transition that starts at the oldest of its window:
 
     reward   = sum_{k<=m} gamma^k r_k      m: the first step of the window whose episode ended
     next_obs = next_obs_m                   (the true last observation at an episode end)
     terminated = terminated_m               discount = gamma^(m+1)    (m = K-1 if none ended)
 
-so a return never crosses an episode boundary, and the target bootstraps on truncation but not on
-termination, exactly as the one-step target does (with discount gamma^(m+1) for gamma). A fixed N
-transitions per vector step keep the buffer's add one scatter: the K-step transition of step t is
-stored at step t+K-1. Nothing is stored during the first K-1 steps; the last K-1 of a run are never
-stored.
-"""
+So a return never crosses an episode boundary, and bootstraps on truncation only, as the one-step
+target does. The K-step transition of step t is stored at step t+K-1 (one scatter per add); the
+first K-1 steps store nothing, and a run's last K-1 are never stored."""
 
 from __future__ import annotations
 

@@ -2,17 +2,14 @@
 backend's default matmul precision.
 
 - `float32` (the default): full float32 on every backend. JAX runs float32 matmuls on recent
-  NVIDIA GPUs as TF32 by default, so there `jax_default_matmul_precision` is set to "highest".
-  The CPU backend already computes float32 dots in float32: nothing is changed there, so CPU
-  results stay bit for bit what they were.
-- `tf32`: float32 storage, TF32 matmuls where the hardware has them ("tensorfloat32"); on a CPU
-  (no TF32) it is float32.
-- `bfloat16`: bf16 matmul inputs, float32 params, accumulation, loss and optimizer (networks.py).
-  On an AMX CPU a 64x128x128 dot drops from ~17 to ~5 µs; end to end see BENCHMARKS.md, "Scaling".
+  NVIDIA GPUs as TF32 by default, so there `jax_default_matmul_precision` is set to "highest";
+  a CPU already computes float32 dots in float32, so nothing changes there.
+- `tf32`: float32 storage, TF32 matmuls where the hardware has them; float32 on a CPU.
+- `bfloat16`: bf16 matmul inputs, float32 params, accumulation, loss and optimizer (networks.py);
+  on an AMX CPU a 64x128x128 dot drops from ~17 to ~5 µs (BENCHMARKS.md, "Scaling").
 
 The matmul precision is a process-wide JAX setting read when a function is traced, so
-`apply_backend_precision` runs before anything is jitted (train() calls it first).
-"""
+`apply_backend_precision` runs before anything is jitted (train() calls it first)."""
 
 from __future__ import annotations
 

@@ -1,17 +1,15 @@
 """A sum tree of priorities as one flat array, for proportional prioritized replay.
 
 `tree` has 2L entries for L = the next power of two >= capacity: entry 1 is the root, node i has
-children 2i and 2i+1, and the leaves (one per buffer row) are entries L..2L-1 (entry 0 is unused).
-Each update recomputes a touched parent as the sum of its children, so the tree is a function of
-its leaves alone (`build` gives it bitwise; a checkpoint stores the leaves) and float error never
-accumulates. A leaf repeated in one update gets the largest value given for it (deterministic).
+children 2i and 2i+1, and the leaves (one per buffer row) are entries L..2L-1. An update
+recomputes each touched parent as the sum of its children, so the tree is a function of its
+leaves (`build` gives it bitwise; a checkpoint stores the leaves) and float error never
+accumulates; a leaf repeated in one update gets its largest value.
 
-In place or copied: XLA updates the donated tree in place only when every read of it in the call
-comes before the first write by data dependence, else it copies it twice per step (BENCHMARKS.md,
-"Algorithms", measures the cost). Hence three rules, checked on the compiled HLO:
-- `update` sorts its indices, so every level's scatter reads that one array;
-- the leaves are written by one scatter of the values, not zeroed first and scatter-maxed;
-- callers make every other read of the tree in the call feed what they write."""
+XLA updates the donated tree in place only when every read of it in the call comes before the
+first write, else it copies it twice a step (BENCHMARKS.md, "Algorithms"). Hence, checked on the
+compiled HLO: `update` sorts its indices, the leaves are written by one scatter of the values, and
+callers make every other read of the tree feed what they write."""
 
 from __future__ import annotations
 

@@ -1,17 +1,15 @@
-"""A run's heartbeat: RUN_DIR/heartbeat.json, rewritten by the run's process as it makes progress,
-so that a supervisor (a study's watchdog, study/watchdog.py; a SLURM or Kubernetes probe) can tell
-a run that is slow from one that is stuck.
+"""A run's heartbeat: RUN_DIR/heartbeat.json, rewritten as the run makes progress, so that a
+supervisor (study/watchdog.py; a SLURM or Kubernetes probe) can tell a slow run from a stuck one.
 
     {"pid": 4242, "host": "node7", "seq": 118, "time": 1767225600.0, "phase": "training",
      "what": null, "env_steps": 42000}
 
-The main thread beats at its progress points: each vector step (`beat`: a clock check, a write at
-most once every EVERY_S; its cost is in BENCHMARKS.md, "What reliability costs"), each evaluation
-episode, each 16 MiB of a checkpoint saved or loaded, each phase change. Phases: "starting",
-"training", "evaluating", "checkpointing" and "compiling", the last announced per compile stage
-from JAX's compile events (system/compiles.py). Budgets live with the watcher, not in the file;
-`time` is for people (a watcher times `seq` changes on its own clock). The file is replaced whole;
-a failed write costs one warning, never the run. No JAX here: tests plant faults in it early."""
+The main thread beats at each vector step (`beat`: a clock check, a write at most once every
+EVERY_S; BENCHMARKS.md, "What reliability costs"), evaluation episode, 16 MiB of a checkpoint and
+phase change. Phases: "starting", "training", "evaluating", "checkpointing" and "compiling" (per
+compile stage, system/compiles.py). Budgets live with the watcher, which times `seq` changes on
+its own clock. The file is replaced whole, and a failed write costs one warning, never the run.
+No JAX is imported here, so tests can plant faults in it before JAX starts."""
 
 from __future__ import annotations
 

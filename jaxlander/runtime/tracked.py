@@ -1,19 +1,16 @@
-"""What the trackers already hold, read back from their files as their own readers read them: the
-steps of each TensorBoard series (`tensorboard_steps`) and the rows in a W&B run's offline
-transaction logs (`wandb_rows`). tracking.py compares them with the CSVs on resume.
+"""What the trackers already hold, read back as their own readers read it: the steps of each
+TensorBoard series (`tensorboard_steps`) and the rows of a W&B run's offline transaction logs
+(`wandb_rows`). tracking.py compares them with the CSVs on resume.
 
-TensorBoard (tensorboard's EventAccumulator and DirectoryWatcher, mirrored): the event files of
-a run directory (names holding `tfevents`) are read in name order, each up to its first torn or
-corrupt record (a kill -9 tears the last one: the writer's buffer is flushed in pieces); a
+TensorBoard (EventAccumulator and DirectoryWatcher, mirrored): a run directory's event files are
+read in name order, each up to its first torn or corrupt record (a kill -9 tears the last one); a
 `SessionLog.START` at step P (tensorboardX's `purge_step`) drops every point read before it at a
-step >= P, in every series of that directory (TensorBoard purges by START in files of version 2,
-the only version tensorboardX writes; older files' out-of-order purges are not mirrored).
+step >= P in every series of that directory (file version 2, the one tensorboardX writes).
 
-W&B (wandb 0.31; `wandb sync` reads the same files): each `run-<id>.wandb` is a LevelDB-style log
-of `wandb_internal_pb2.Record`s (a 7-byte header, then 32 KiB blocks of records, each with a CRC-32
-of its type and data); it is read up to its first torn or corrupt record. A `history` record is
-one `run.log` call: one row of one table of one agent, found by its `<label>/<table>/env_steps`.
-"""
+W&B (wandb 0.31; what `wandb sync` reads): each `run-<id>.wandb` is a LevelDB-style log of
+`wandb_internal_pb2.Record`s (a 7-byte header, then 32 KiB blocks of CRC-32-checked records), read
+up to its first torn or corrupt record. A `history` record is one `run.log` call: one row of one
+table of one agent, found by its `<label>/<table>/env_steps`."""
 
 from __future__ import annotations
 

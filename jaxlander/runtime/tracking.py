@@ -2,16 +2,13 @@
 
 The CSVs stay the source of truth; a tracker gets the same rows through `runlog.Sink`. The choice
 lives in RUN_DIR/tracking.json, outside Config, so `--resume` keeps tracking without the flag.
-TensorBoard: one tensorboardX writer per agent in RUN_DIR/tb/<agent label>/, each column a scalar
-at the agent's env step. On resume each agent's series as TensorBoard reads them
-(tracked.tensorboard_steps) are compared with its rows: the writer starts with `purge_step` at the
-first step where they differ and the rows from there are written again from the CSVs, so every row
-is one point however the run was killed. This costs nothing per step or checkpoint, where flushing
-every writer at each checkpoint would (BENCHMARKS.md, "What reliability costs").
-W&B: one run for the population (its id in tracking.json), keys prefixed by the agent's label. W&B
-cannot drop points: offline, a resume reads the rows the earlier offline directories hold
-(tracked.wandb_rows) and logs only those they lack; online, rows up to the summary's last are
-skipped."""
+TensorBoard: one tensorboardX writer per agent in RUN_DIR/tb/<agent label>/. On resume each
+agent's series as TensorBoard reads them (tracked.tensorboard_steps) are compared with its rows,
+and the writer restarts with `purge_step` at the first difference, rewriting from the CSVs, so
+every row is one point however the run was killed, at no cost per step or checkpoint
+(BENCHMARKS.md, "What reliability costs"). W&B: one run for the population, keys prefixed by the
+agent's label; it cannot drop points, so offline a resume logs only the rows the earlier offline
+directories lack (tracked.wandb_rows), and online it skips rows up to the summary's last."""
 
 from __future__ import annotations
 

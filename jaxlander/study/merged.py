@@ -3,14 +3,11 @@ shards evaluated during training) and summary.json.
 
 The merged files have a single run's format, each agent under its study index (shards.py), so
 `plot`, `evaluate` and experiments/ read a study as a run. Rows are ordered by agent, each agent's
-in the order it logged them; cells are copied as written (only the agent column changes). Files
-are written atomically, summary.json last: its presence marks the study done.
-
-The summary adds the shards' env_steps, peak_training_agents and env_workers; cores are per shard,
-under `shards`. The timings come from each shard's own clock, laid out as the local launcher runs
-them: lanes of `at_once` shards side by side (study.json's placement; none: all at once), each lane
-its shards one after another. `wall_s` is the longest lane's, `compile_s` that lane's compiling,
-and `env_steps_per_s` the lanes' rates added."""
+in its logging order, cells copied as written; files are written atomically, summary.json last
+(its presence marks the study done). The summary adds the shards' env_steps, peak_training_agents
+and env_workers. Timings come from each shard's clock, laid out as the local launcher runs them:
+lanes of `at_once` shards side by side, each lane's shards one after another; `wall_s` is the
+longest lane's, `compile_s` that lane's compiling, `env_steps_per_s` the lanes' rates added."""
 
 from __future__ import annotations
 

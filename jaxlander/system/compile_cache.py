@@ -1,18 +1,15 @@
 """JAX's persistent compilation cache, on by default: a second run loads its programs from disk.
 
 `apply` makes the process's choice: True (the default place), False (off) or a directory. It never
-changes a result (the bytes XLA produced), so it is not a Config field and `--resume` takes either.
-- Where: `$JAX_COMPILATION_CACHE_DIR` if set, else `${XDG_CACHE_HOME:-~/.cache}/jaxlander/xla/<cpu>`,
-  <cpu> a hash of platform.machine(), /proc/cpuinfo's flags and the jax and jaxlib versions: jax's
-  own key tells CPUs apart only through XLA's topology fingerprint, which is not a promise, and a
-  shared home directory must never load another CPU's executable.
-- What: every program (`jax_persistent_cache_min_compile_time_secs` 0; jax's 1 s would skip most of
-  ours: BENCHMARKS.md, "Speed and ceilings").
-- Never fails a run: an unwritable directory is one warning and no cache; jax's per-entry warnings
-  become at most one line; an entry that fails to read or write is removed and compiled afresh
-  (one written in the last minute is left alone: another process may be writing it).
-- `apply` resets jax's cache whenever the choice changes, so `train(compile_cache=False)` after a
-  `train()` really compiles without it."""
+changes a result, so it is not a Config field and `--resume` takes either.
+- Where: `$JAX_COMPILATION_CACHE_DIR`, else `${XDG_CACHE_HOME:-~/.cache}/jaxlander/xla/<cpu>`, <cpu>
+  a hash of platform.machine(), /proc/cpuinfo's flags and the jax and jaxlib versions, so a shared
+  home directory never loads another CPU's executable (jax's own key does not promise that).
+- What: every program (min compile time 0; jax's 1 s would skip most of ours: BENCHMARKS.md,
+  "Speed and ceilings").
+- Never fails a run: an unwritable directory is one warning and no cache; an entry that fails to
+  read or write is removed and compiled afresh (unless written in the last minute).
+- `apply` resets jax's cache whenever the choice changes."""
 
 from __future__ import annotations
 

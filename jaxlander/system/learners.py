@@ -1,18 +1,15 @@
 """How many learner programs a run's population trains in, and how many run at once: the rule of
 "Every core learns" (docs/guide/scaling.md; the measurements in BENCHMARKS.md, "Scaling").
 
-A learner is compute-bound per sub-env: past a few agents a wider program gains little on its core,
-while a second core nearly doubles the rate. So a population wider than one chunk is cut into
-chunks, each its own learner process (a local shard, study/local.py). From the agents A, the
-sub-envs per agent N and the allowed cores C:
+Past a few agents a wider program gains little on its core, while a second core nearly doubles the
+rate, so a population wider than one chunk is cut into chunks, each a learner process (a local
+shard, study/local.py). From the agents A, the sub-envs per agent N and the allowed cores C:
     width W    = max(1, min(CHUNK_AGENTS, CHUNK_ROWS // N))   agents per learner program
     learners K = ceil(A / W)                                   chunks of sizes within one of each other
     at once    = min(K, C), each on max(1, C // K) cores (its loop, and env workers if it has 2+)
-
-K and the widths never depend on C: an agent's floats depend on its program's width, so the same
-command gives the same episodes.csv on 1, 2 or 16 cores. One learner is kept where only one process
-will do: a GPU, --max-live, a tracker or videos, async envs. `--learners K` chooses K by hand, and
-`--learners 1` is one program, as `jaxlander.train` runs it."""
+K never depends on C (an agent's floats depend on its program's width), so the same command gives
+the same episodes.csv on 1, 2 or 16 cores. One learner is kept for a GPU, --max-live, a tracker or
+videos, and async envs; `--learners K` chooses K (`1`: one program, as `jaxlander.train` runs it)."""
 
 from __future__ import annotations
 

@@ -1,18 +1,14 @@
 """Where a run's threads and processes go on the CPU: one pinned core, the env workers' cores, or
 the host loop and JAX's threads split over two; and which backend that logic applies to.
 
-The exact loop is serial (envs, then device), and cross-core hand-offs cost more than XLA's
-parallel kernels gain, so a pinned run beats an unpinned one and the env worker on another core
-beats both (BENCHMARKS.md, "Speed and ceilings"). Pinning reaches JAX's threads only if JAX has
-not run anything yet. `pin_cpu`: False; True (this thread on one core); an int (that allowed core);
+The exact loop is serial, and cross-core hand-offs cost more than XLA's parallel kernels gain, so a
+pinned run beats an unpinned one and the env worker on another core beats both (BENCHMARKS.md,
+"Speed and ceilings"). `pin_cpu`: False; True (this thread on one core); an int (that core);
 "worker" (as True, the envs in EnvWorker processes on other cores); "split" (for --overlap).
-
 Cores come from the affinity mask, among those no other jaxlander process has claimed (cores.py):
-the loop takes the highest free core, the env workers the lowest. `jaxlander train` claims its
-loop's core at once and its workers' after JAX's import, so processes started together each get
-one core before any takes two; with none free a process shares the highest core (a warning).
-CPU only (`backend()`): on a GPU the loop is not pinned, and `jaxlander train` sets
-XLA_PYTHON_CLIENT_PREALLOCATE=false unless the user set it (`gpu_memory_default`)."""
+the loop takes the highest free core, the env workers the lowest, the loop's claimed first so
+processes started together each get one; with none free a process shares (a warning). CPU only:
+on a GPU the loop is not pinned, and XLA_PYTHON_CLIENT_PREALLOCATE defaults to false."""
 
 from __future__ import annotations
 
