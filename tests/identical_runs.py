@@ -1,4 +1,4 @@
-"""The runs whose results must stay bit for bit what commit 6986649 produced (issue 11's refactor).
+"""The runs whose results must stay bit for bit what commit 6986649 produced.
 
 A fixture set, tests/fixtures/identical/<set>/, holds for each case the config.json, episodes.csv,
 metrics.csv and summary.json that 6986649 trained, and numerics.json: the fingerprint of the machine
@@ -12,7 +12,7 @@ recorded later on the same kind of machine, whose runs still match the set bit f
 `train` reads each case's config from SET/<case>/config.json (so a retuned preset cannot move it),
 trains it into OUT/runs/<case> and copies the logs to OUT/<case>/. It imports only `Config.from_dict`
 and `train`, which 6986649 has too, so it runs under that tree as well (`PYTHONPATH=<tree>`). Where
-the tree has `Execution` (today's), the run-layout keys of config.json (checkpoint cadence and
+the tree has `Execution` (the current one), the run-layout keys of config.json (checkpoint cadence and
 retention, compaction, ...) are given as one, so each case checkpoints as 6986649 did.
 
 Making fixtures for a new kind of machine (another ISA, ARM, another jax/jaxlib): on that machine, in
@@ -20,7 +20,7 @@ a clone with history, run `python tests/identical_runs.py make NAME` (NAME says 
 `epyc-avx2-jax0.10.2`). It extracts 6986649 with `git archive` into a temporary directory, trains
 every case of the existing set with that tree's code, and writes the new set with this machine's
 numerics.json. Check that `python -m pytest tests/test_identical_results.py` then compares exactly
-there, and commit the set. Fixtures are only ever made by 6986649, never by today's code.
+there, and commit the set. Fixtures are only ever made by 6986649, never by the working tree's code.
 """
 
 from __future__ import annotations

@@ -329,7 +329,7 @@ def test_cli_bad_input_subprocess(tmp_path, case):
         assert not out.exists()
 
 
-# ---- packaging basics (issue 26) -----------------------------------------------------------------
+# ---- packaging basics --------------------------------------------------------------------------
 
 
 def test_version(capsys):

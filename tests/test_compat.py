@@ -1,5 +1,5 @@
 """A run directory written before the subpackages and Execution (commit 6b8902e: checkpoint format
-5, the run layout inside config.json, TD targets by registry position) resumes with today's code,
+5, the run layout inside config.json, TD targets by registry position) resumes with the working tree's code,
 bit for bit equal to that tree's uninterrupted run."""
 
 import json

@@ -145,7 +145,7 @@ def test_fast_preset_and_unknown_presets():
 def test_fast_preset_is_the_report_learner_on_four_envs():
     # The tuned preset measured in BENCHMARKS.md: the report's learner with a target net for DQN
     # too, on 4 envs with 4 gradient steps per vector step (the report's replay ratio of 1), that
-    # stops by a greedy evaluation's lower bound (issue 12).
+    # stops by a greedy evaluation's lower bound.
     for algo in ("dqn", "double_dqn"):
         expected = preset("report", algo).replace(
             target_update="hard",

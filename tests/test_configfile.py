@@ -68,7 +68,7 @@ def test_to_toml_writes_every_field():
     assert 'algo = "dqn"' in text and 'max_episodes = "none"' in text and "variants" not in text
 
 
-# ---- a newcomer's files (issue 26) -----------------------------------------------------------------
+# ---- a newcomer's files --------------------------------------------------------------------------
 
 
 def test_yaml_reads_1e_3_as_a_number(tmp_path):

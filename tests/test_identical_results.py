@@ -8,8 +8,8 @@ that made them (tests/identical_runs.py, tests/numerics.py). Three kinds of guar
   differs.
 - **Same machine**, always: each fixture config trained in two fresh processes gives identical
   results, and a run rewound to a middle checkpoint and resumed equals the uninterrupted run.
-- **6986649 beside today's tree**, only where no fixture set matches: 6986649 is extracted with
-  `git archive` and trains the same configs on this machine (in the same venv), and today's runs
+- **6986649 beside the working tree**, only where no fixture set matches: 6986649 is extracted with
+  `git archive` and trains the same configs on this machine (in the same venv), and the working tree's runs
   must equal its runs exactly: the fixtures' comparison, made here.
 
 The comparison is exact: every CSV cell (wall-clock columns aside) and every summary value (timings
@@ -86,7 +86,7 @@ def finished(proc: subprocess.Popen, out: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory, numerics):
-    """Every case trained by today's code in two fresh processes at once, and, where no fixture set
+    """Every case trained by the working tree's code in two fresh processes at once, and, where no fixture set
     matches this machine, by 6986649 beside them: {"first", "second", "reference"} -> their OUT."""
     root = tmp_path_factory.mktemp("identical")
     procs = {k: (train_in(root / k), root / k) for k in ("first", "second")}

@@ -1,4 +1,4 @@
-"""Library use from a notebook (issue 26): a cell run again with train(..., exist_ok=True) reads the
+"""Library use from a notebook: a cell run again with train(..., exist_ok=True) reads the
 finished run back, continues an unfinished one and never removes one of another config; the lazy
 exports show in dir() and help()."""
 

@@ -49,7 +49,7 @@ def test_the_bar_has_no_total_when_agents_stop_early():
     bar.close()
 
 
-# ---- issue 26: one rate, integer counts, waiting agents, plain lines off a terminal, the end line ----
+# ---- one rate, integer counts, waiting agents, plain lines off a terminal, the end line ----
 
 
 def test_counts_are_integers_and_waiting_agents_say_so():

@@ -362,7 +362,7 @@ def track_kill_plan(rng: random.Random) -> list:
     return [(k, rng.choice([1, 2]) if k == "kill-after-save" else rng.choice([2, 3])) for k in kinds]
 
 
-@pytest.mark.slow  # 21 processes, compiled once: ~2.5 min on this 2-core machine
+@pytest.mark.slow  # 21 processes, compiled once: ~2.5 min on a 2-core machine
 def test_tensorboard_holds_every_csv_row_once_after_kill_9_ten_times(tmp_path):
     pytest.importorskip("tensorboardX")
     pytest.importorskip("tensorboard")
