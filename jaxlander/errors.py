@@ -106,7 +106,8 @@ class StudyFailed(TrainingError):
 
 
 class Interrupted(Exception):
-    """SIGINT, SIGTERM or SIGUSR2 (SLURM's preemption warning): a checkpoint was saved, training stopped."""
+    """SIGINT, SIGTERM, SIGUSR2 (SLURM's preemption warning) or SIGHUP (a hang-up): a checkpoint was
+    saved, training stopped."""
 
     def __init__(self, signum: int, path):
         self.signum, self.path = signum, path
@@ -115,7 +116,7 @@ class Interrupted(Exception):
 
 
 class StudyInterrupted(Interrupted):
-    """SIGINT, SIGTERM or SIGUSR2 to a study's launcher: every running shard saved a checkpoint."""
+    """SIGINT, SIGTERM, SIGUSR2 or SIGHUP to a study's launcher: every running shard saved a checkpoint."""
 
     def __init__(self, signum: int, out):
         self.signum, self.path, self.out = signum, None, out

@@ -151,14 +151,14 @@ def resume(
     where = plan(pin_cpu, saved, execution)  # before pinning, which hides the other cores
     precision.apply_backend_precision(saved.precision, where.backend)
     with claimed(where), pinned_to(where.learner), rundir.run_lock(run_dir):  # one writer: a second resume stops here
+        if check is not None:  # first: a differing flag is refused whether or not the run has finished
+            check(saved)
         if (run_dir / "summary.json").exists():
             raise AlreadyFinished(f"{run_dir} has already finished (summary.json is written); nothing to resume")
         if (run_dir / "checkpoint").is_dir():
             raise checkpoint.CheckpointError(
                 f"{run_dir} was written by jaxlander 0.1 (checkpoint/ without host state); it cannot be resumed"
             )
-        if check is not None:
-            check(saved)
         with beating(run_dir) as beat:  # a watchdog sees it from here on: loading, replaying, training
             return _continue(run_dir, saved, execution, pin_cpu, where, callbacks, beat, trials)
 

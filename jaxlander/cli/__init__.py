@@ -13,12 +13,13 @@ flags, and only then imports the commands, which import JAX.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 
 from jaxlander.cli.parser import build_parser
 from jaxlander.errors import AlreadyFinished, Interrupted, StudyInterrupted, UsageError, exit_code
-from jaxlander.system import placement
+from jaxlander.system import lifeline, placement
 
 __all__ = ["UsageError", "build_parser", "main"]
 
@@ -27,8 +28,9 @@ def main(argv=None) -> int:
     """Exit codes: 0 done (or nothing left to resume), 1 training failed (env error, every agent
     diverged, a checkpoint could not be written, out of memory mid-run, a shard failed), 2 bad input
     (a run that cannot fit in memory, a run directory another process is training in), 128 + signal
-    after SIGINT/SIGTERM/SIGUSR2."""
+    after SIGINT/SIGTERM/SIGUSR2/SIGHUP (a learner whose launcher died stops as on SIGTERM)."""
     args = sys.argv[1:] if argv is None else [str(a) for a in argv]
+    lifeline.follow_launcher()  # a launcher's learner or shard: SIGTERM to it when the launcher is gone
     if args[:1] in (["train"], ["tune"]) and "--no-pin-cpu" not in args:
         placement.claim_loop_core()  # before JAX's import: processes started together each get a core
     try:
@@ -45,7 +47,8 @@ def main(argv=None) -> int:
         if isinstance(exc, BrokenPipeError):  # `jaxlander evaluate RUN | head`: the reader has what it wanted
             _silence_stdout()
             return code
-        print(_message(exc), file=sys.stdout if isinstance(exc, AlreadyFinished) else sys.stderr, flush=True)
+        with contextlib.suppress(OSError):  # after a hang-up the terminal may be gone; the exit code still tells
+            print(_message(exc), file=sys.stdout if isinstance(exc, AlreadyFinished) else sys.stderr, flush=True)
         return code
 
 

@@ -20,6 +20,8 @@ child writes each sub-env's index into the header before stepping it: one store,
 child is then killed. The parent checks the clock only every _LIVENESS_EVERY spins, from the first
 check on, so a step pays nothing for the timeout. A child whose parent died (kill -9) notices it
 (it polls os.getppid()), unlinks the shared memory and exits; otherwise the parent unlinks it.
+The child ignores the stop signals (SIGINT, SIGTERM, SIGHUP: a terminal's hang-up reaches the
+whole process group): its parent checkpoints, then closes it.
 The hand-over relies on x86's ordered stores (the data is written before the sequence number),
 so `supported()` is False elsewhere.
 """
@@ -79,7 +81,8 @@ def _views(buf, layout):
 
 
 def _child(shm_name: str, layout, conn, env, num_envs: int, make_kwargs: dict, core, parent: int) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and closes us
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # stop requests are the parent's: it closes us
+        signal.signal(signum, signal.SIG_IGN)
     if core is not None:
         os.sched_setaffinity(0, {core})
     shm = shared_memory.SharedMemory(name=shm_name)
@@ -337,7 +340,7 @@ class EnvWorker(gym.vector.VectorEnv):
     def _cleanup(self):
         self.closed = True
         if self._process.is_alive():
-            self._process.terminate()
+            self._process.kill()  # it ignores SIGTERM: stop requests are its parent's
         self._process.join(timeout=5)
         self._conn.close()
         self._a = self._hdr = None

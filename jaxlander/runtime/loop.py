@@ -39,6 +39,7 @@ from jaxlander.runtime.runlog import CsvSink, ProgressBar, RunLog, write_summary
 from jaxlander.runtime.schedule import Clock, Schedule
 from jaxlander.runtime.slots import EnvStep, Slots
 from jaxlander.runtime.tuning import Tuning
+from jaxlander.system.lifeline import stop_signals
 from jaxlander.system.placement import split_threads
 
 # Every agent is evaluated on the same seeded episodes, whatever population it trained in.
@@ -60,7 +61,8 @@ class TrainResult:
 
 @contextlib.contextmanager
 def _signals_to(run: "_Run"):
-    """SIGINT, SIGTERM and SIGUSR2 set a flag the loop checks once per vector step (main thread only)."""
+    """The stop signals (system/lifeline.py: SIGINT, SIGTERM, SIGUSR2, SIGHUP unless ignored) set a
+    flag the loop checks once per vector step (main thread only); one that comes twice is one stop."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -68,7 +70,7 @@ def _signals_to(run: "_Run"):
     def handler(signum, frame):
         run.stop_signal = signum
 
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR2)}
+    old = {s: signal.signal(s, handler) for s in stop_signals()}
     try:
         yield
     finally:

@@ -41,6 +41,24 @@ def holder(run_dir) -> int | None:
     return int(text) if text.isdigit() else None
 
 
+def held_by(run_dir) -> int | None:
+    """The pid of the process that holds `run_dir`'s lock now (None: nobody holds it, or no lock
+    file). Probes with a lock of its own, released at once."""
+    try:
+        fd = os.open(Path(run_dir) / LOCK_FILE, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return holder(run_dir)
+    except OSError:  # no working flock here: nothing can tell
+        return None
+    finally:
+        os.close(fd)  # releases the probe's lock, if it got one
+    return None
+
+
 def _refusal(run_dir: Path) -> RunDirLocked:
     # The holder writes its pid right after locking; give it a moment if we came in between.
     for _ in range(20):

@@ -11,6 +11,7 @@ it as it is. The layout of a study directory OUT:
     shards/<i>/      shard i's run directory (config.json with agent_subset, logs, checkpoints)
     launch/<i>.jsonl one line per attempt at shard i: host, Ray node, pid, what it resumed from
     launch/<i>.log   shard i's output under the local launcher; the stacks of a stalled attempt (any launcher)
+    launch/<i>.task.json  a Ray task's start on its node (its pid and host), for the watchdog
     (study.json also holds "placement" where `jaxlander train` cut one run into learners, system/learners.py)
     episodes.csv, metrics.csv, summary.json   the merged results, once every shard is done (study/merged.py)
 
@@ -173,6 +174,22 @@ def record_attempt(study: Study, i: int, **fields) -> int:
     with open(path, "a") as f:
         f.write(json.dumps(line) + "\n")
     return attempt
+
+
+def task_marker(study: Study, i: int) -> Path:
+    """OUT/launch/<i>.task.json: where a Ray task says it has started shard i on its node."""
+    return study.out / "launch" / f"{i}.task.json"
+
+
+def mark_task_start(study: Study, i: int) -> None:
+    """Say (task_marker) that this process, a launcher's task, starts shard i now: the watchdog
+    counts the compile budget from here (study/watchdog.py), before the shard's first heartbeat."""
+    path = task_marker(study, i)
+    path.parent.mkdir(exist_ok=True)
+    mark = {"pid": os.getpid(), "host": socket.gethostname(), "seq": time.time_ns(), "time": round(time.time(), 3)}
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(mark) + "\n")
+    os.replace(tmp, path)  # whole or not at all
 
 
 def placement(study: Study) -> dict | None:

@@ -10,10 +10,13 @@ alone on those cores.
 A shard that dies (killed) is started again, up to `retries` times, and resumes from its newest
 checkpoint; one that fails (an env error, bad input) is not, as it would fail again. A shard that
 stalls (no heartbeat past its budget, study/watchdog.py) is asked for its stacks, killed, and
-counted and restarted as one that died. SIGINT,
-SIGTERM and SIGUSR2 (SLURM's preemption warning) sent to the launcher are passed on to its shards,
-which checkpoint and exit; `study.resume(OUT)` (`jaxlander train --resume OUT`) continues every
-unfinished shard. on_ray.py launches the same shards as Ray tasks.
+counted and restarted as one that died. The stop signals (SIGINT, SIGTERM, SIGUSR2: SLURM's
+preemption warning, and SIGHUP unless ignored) sent to the launcher are passed on to its shards,
+which checkpoint and exit (a shard that got the signal itself too stops once); each shard follows
+the launcher (system/lifeline.py), so one killed outright leaves none running.
+`study.resume(OUT)` (`jaxlander train --resume OUT`) continues every unfinished shard, after
+waiting for any shard an earlier launcher left still stopping (study/leftovers.py).
+on_ray.py launches the same shards as Ray tasks.
 """
 
 from __future__ import annotations
@@ -27,9 +30,11 @@ import time
 from jaxlander.config import Execution
 from jaxlander.errors import StudyFailed, StudyInterrupted
 from jaxlander.runtime import heartbeat, shards
+from jaxlander.study import leftovers
 from jaxlander.study.options import Launch
 from jaxlander.study.watchdog import Stall, Watch, dump_and_kill
 from jaxlander.system import cores
+from jaxlander.system.lifeline import child_env, stop_signals
 
 PROGRESS_EVERY_S = 10.0  # a run cut into learners prints their progress this often (one line each time)
 KILL_WAIT_S = 30.0  # the longest wait for a killed process to be gone before its shard is retried
@@ -68,6 +73,9 @@ def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -
     (a stop signal)."""
     allowed = cores.allowed() or [0]
     cpus = how.cpus_per_shard or max(1, len(allowed) // len(todo))
+    noun = "learner" if shards.placement(study) else "shard"
+    for i in todo:  # an earlier launcher's shard still stopping (study/leftovers.py): waited for
+        leftovers.wait_for(study, i, how, noun)
     run_local(study, todo, cpus, max(1, len(allowed) // cpus), how, lambda i: shard_argv(study, i, cpus, execution))
 
 
@@ -194,9 +202,13 @@ def outcome(study: shards.Study, signum, failed: list, where: str = "", stalled=
 def _start(study: shards.Study, i: int, argv: list) -> subprocess.Popen:
     log = shards.log_path(study, i)
     log.parent.mkdir(exist_ok=True)
-    with open(log, "a") as f:  # the child keeps its own descriptor
+    with open(log, "a") as f:  # the child keeps its own descriptor; child_env: it follows this process
         return subprocess.Popen(
-            [sys.executable, "-m", "jaxlander.cli", *argv], stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+            [sys.executable, "-m", "jaxlander.cli", *argv],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=child_env(),
         )
 
 
@@ -207,16 +219,15 @@ def _last_line(study: shards.Study, i: int) -> str:
 
 
 class StopSignals:
-    """While a launcher waits: SIGINT, SIGTERM and SIGUSR2 are recorded in `signum` and handed to
-    `forward(signum)` (the local launcher passes them on to its shards); no shard starts after."""
-
-    SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGUSR2)
+    """While a launcher waits: the stop signals (system/lifeline.py: SIGINT, SIGTERM, SIGUSR2, and
+    SIGHUP unless ignored) are recorded in `signum` and handed to `forward(signum)` (the local
+    launcher passes them on to its shards); no shard starts after."""
 
     def __init__(self, forward=None):
         self.forward, self.signum, self.old = forward, None, {}
 
     def __enter__(self):
-        self.old = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        self.old = {s: signal.signal(s, self._handle) for s in stop_signals()}
         return self
 
     def __exit__(self, *exc):

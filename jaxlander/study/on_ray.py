@@ -12,7 +12,8 @@ attempt ends early and the watchdog can resubmit what it kills (Ray never retrie
 task): a task whose worker or node died, or whose shard a signal stopped on its node (preemption:
 ShardInterrupted), is submitted again and resumes from the shard's newest checkpoint; one that
 fails (exit 1 or 2: an env error, bad input: ShardFailed) is not. A task that stalls
-(study/watchdog.py: watched from its first heartbeat, as a task may wait for a node for long) is
+(study/watchdog.py: watched from its start on its node, which it marks first thing, as it may
+wait for a node for long; silent before its first heartbeat past the compile budget) is
 asked for its stacks and SIGKILLed by a zero-CPU task pinned to its node (directly, where it runs
 on this machine), cancelled with force, and submitted again. SIGINT, SIGTERM or SIGUSR2 to the
 launcher cancels the tasks: Ray then interrupts each one's main thread as a SIGINT would, so the
@@ -56,6 +57,7 @@ def shard_task(out: str, i: int, cpus: int, execution: Execution) -> None:
     on `cpus` cores. A signal's stop raises ShardInterrupted (Ray retries it: it resumes), a
     failure ShardFailed (not retried: it would fail again); each prints its one line first."""
     study = shards.open_study(out)
+    shards.mark_task_start(study, i)  # the watchdog times a silent start from here
     _wait_unlocked(study.shard_dir(i), LOCK_WAIT_S)
     try:
         result = run_shard(study, i, cpus, execution)
@@ -168,7 +170,8 @@ class _Tasks:
 
     def start(self, i: int) -> None:
         self.tries[i] += 1
-        self.running[self.submit(i)] = Watch(i, self.study.shard_dir(i), time.monotonic())
+        marker = shards.task_marker(self.study, i)
+        self.running[self.submit(i)] = Watch(i, self.study.shard_dir(i), time.monotonic(), start_marker=marker)
 
     def cancel(self) -> None:
         """A stop signal came: cancel every running task (once)."""

@@ -46,6 +46,7 @@ workers, compiling), none of which can beat, so "starting" shares the compile bu
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import shutil
 import signal
@@ -116,17 +117,26 @@ class Watch:
 
     pid: the attempt's process, if the launcher knows it (only its beats count; before the first,
     the attempt is timed from `started`); None (a Ray task): only beats that differ from the file's
-    content now count, and the attempt is not judged before its first."""
+    content now count, and the attempt is not judged before its first, or before its task's start
+    on its node appears in `start_marker` (runtime/shards.py's mark_task_start): from then on,
+    a silence is "starting", under the compile budget."""
 
-    def __init__(self, shard: int, run_dir: Path, started: float, pid: int | None = None):
+    def __init__(self, shard: int, run_dir: Path, started: float, pid: int | None = None, start_marker=None):
         self.shard, self.run_dir, self.pid = shard, Path(run_dir), pid
         self.before = _key(heartbeat.read(self.run_dir))  # an earlier attempt's last beat, if any
         self.beat: dict | None = None
         self.seen_at = started
+        self.marker = Path(start_marker) if start_marker is not None else None
+        self.marked_before = _key(_read_json(self.marker))  # an earlier task's start
+        self.task: dict | None = None  # this attempt's task start, once seen
 
     def poll(self, now: float) -> None:
         """Read the heartbeat; a new beat of this attempt restarts its silence at `now`."""
         beat = heartbeat.read(self.run_dir)
+        if self.beat is None and self.task is None and self.marker is not None:
+            task = _read_json(self.marker)
+            if task is not None and _key(task) != self.marked_before:
+                self.task, self.seen_at = task, now
         if beat is None or (self.pid is not None and beat["pid"] != self.pid):
             return
         key = _key(beat)
@@ -135,14 +145,23 @@ class Watch:
         self.beat, self.seen_at = beat, now
 
     def check(self, now: float, stall_timeout: float, compile_timeout: float) -> Stall | None:
-        """poll, then the decision (None for a Ray attempt that has not beaten yet)."""
+        """poll, then the decision (None for a Ray attempt that has neither started nor beaten yet)."""
         self.poll(now)
-        if self.beat is None and self.pid is None:
+        if self.beat is None and self.pid is None and self.task is None:
             return None
         stall = stalled(self.beat, self.seen_at, now, stall_timeout, compile_timeout, self.shard)
         if stall is not None and stall.pid is None:
-            stall = dataclasses.replace(stall, pid=self.pid)
+            task = self.task or {}
+            stall = dataclasses.replace(stall, pid=self.pid or task.get("pid"), host=task.get("host"))
         return stall
+
+
+def _read_json(path: Path | None) -> dict | None:
+    try:
+        found = json.loads(path.read_text()) if path is not None else None
+    except (OSError, ValueError):
+        return None
+    return found if isinstance(found, dict) else None
 
 
 def process_state(pid: int) -> str | None:
