@@ -48,7 +48,7 @@ def runs_shard(pid: int, out, i: int, n: int) -> bool:
         cwd = os.readlink(f"/proc/{pid}/cwd")
     except OSError:
         return False
-    if not any("jaxlander" in a for a in argv[:3]) or "train" not in argv:
+    if "train" not in argv or not any("jaxlander" in a for a in argv[: argv.index("train")]):
         return False
     given = dict(_flags(argv))
     where = given.get("--resume") or given.get("--out")

@@ -11,6 +11,11 @@ JAXLANDER_TEST_STALL=<shard I/N>:<where>:<marker file>:
   JAXLANDER_TEST_STALLS (default 1): each stall adds a line first, so the fault fires on the
   first attempts only and the later ones (a retry, a resume) run clean.
 The hang is a sleep in the main thread: the process stays alive, beating no more, as a hung one.
+
+JAXLANDER_TEST_SLOW_ORPHAN=<seconds>:<marker file>, for tests/test_orphans.py: a launcher's child
+whose launcher has gone (its parent is no longer the pid the launcher named, system/lifeline.py)
+sleeps that long in each checkpoint save, once in the "checkpointing" phase, after adding a line
+to the marker file: an orphan still saving when a resume starts.
 """
 
 import os
@@ -51,6 +56,31 @@ def _install(shard: str, where: str, marker: str, times: int) -> None:
 
         heartbeat.Heartbeat.beat = hanging_beat
 
+
+def _install_slow_orphan(seconds: float, marker: str, launcher: str) -> None:
+    import contextlib
+
+    from jaxlander.runtime import heartbeat
+
+    during = heartbeat.Heartbeat.during
+
+    @contextlib.contextmanager
+    def slow_during(self, phase):
+        with during(self, phase) as beat:
+            if phase == "checkpointing" and str(os.getppid()) != launcher:
+                with open(marker, "a") as f:
+                    f.write(f"{os.getpid()}\n")
+                time.sleep(seconds)
+            yield beat
+
+    heartbeat.Heartbeat.during = slow_during
+
+
+_SLOW = os.environ.get("JAXLANDER_TEST_SLOW_ORPHAN")
+_LAUNCHER = os.environ.get("JAXLANDER_LAUNCHER_PID")  # before the CLI takes it out
+if _SLOW and _LAUNCHER:
+    _seconds, _slow_marker = _SLOW.split(":", 1)
+    _install_slow_orphan(float(_seconds), _slow_marker, _LAUNCHER)
 
 if _SPEC:
     _shard, _where, _marker = _SPEC.split(":", 2)

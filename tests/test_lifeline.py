@@ -1,0 +1,112 @@
+"""Stop signals and children that follow their launcher (system/lifeline.py), a lock's live holder
+(runtime/rundir.py's held_by) and a run's own leftover shard (study/leftovers.py): each in a child
+process without JAX."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from jaxlander.runtime import rundir
+from jaxlander.study import leftovers
+from jaxlander.system import lifeline
+
+CHILD = [sys.executable, "-c"]
+
+
+def test_sighup_is_a_stop_signal_unless_ignored():
+    assert signal.SIGHUP in lifeline.stop_signals()
+    old = signal.signal(signal.SIGHUP, signal.SIG_IGN)  # as nohup leaves it
+    try:
+        assert lifeline.stop_signals() == (signal.SIGINT, signal.SIGTERM, signal.SIGUSR2)
+    finally:
+        signal.signal(signal.SIGHUP, old)
+
+
+def test_child_env_names_this_process_and_follow_launcher_takes_it_out():
+    env = lifeline.child_env({"A": "1"})
+    assert env == {"A": "1", lifeline.ENV: str(os.getpid())}
+    assert lifeline.follow_launcher({}) is None  # no launcher: nothing to follow
+    environ = {lifeline.ENV: "not a pid"}
+    assert lifeline.follow_launcher(environ) is None and environ == {}  # taken out all the same
+
+
+@pytest.mark.parametrize("how", ["follow_launcher({lifeline.ENV: '1'})", "_watch(1, every=0.05)"])
+def test_a_child_whose_launcher_is_already_gone_gets_sigterm(how):
+    # pid 1 is never this child's parent: the launcher died before the child could ask.
+    code = f"import time; from jaxlander.system import lifeline; lifeline.{how}; time.sleep(20)"
+    done = subprocess.run([*CHILD, code], timeout=20)
+    assert done.returncode == -signal.SIGTERM
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_a_launcher_killed_with_sigkill_takes_its_child_with_it(tmp_path):
+    # The launcher starts a child with child_env and is killed; the child gets SIGTERM and says so.
+    child = (
+        "import signal, sys, time; from jaxlander.system import lifeline; "
+        "signal.signal(signal.SIGTERM, lambda *a: (print('stop', flush=True), sys.exit(7))); "
+        "print(lifeline.follow_launcher(), flush=True); time.sleep(20)"
+    )
+    out = tmp_path / "child.txt"
+    launcher = (
+        "import subprocess, sys, time; from jaxlander.system import lifeline; "
+        f"p = subprocess.Popen([sys.executable, '-c', {child!r}], env=lifeline.child_env(), "
+        f"stdout=open({str(out)!r}, 'w')); print(p.pid, flush=True); time.sleep(20)"
+    )
+    p = subprocess.Popen([*CHILD, launcher], stdout=subprocess.PIPE, text=True)
+    pid = int(p.stdout.readline())
+    deadline = time.monotonic() + 10
+    while "pdeathsig" not in out.read_text() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    p.kill()
+    p.wait()
+    while _alive(pid) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not _alive(pid) and out.read_text().split() == ["pdeathsig", "stop"]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = open(f"/proc/{pid}/stat").read().rpartition(")")[2].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+def _holding(run_dir, *argv):
+    """A child holding run_dir's lock, its argv ending in `argv`; returns it once it holds."""
+    code = (
+        "import sys, time; from jaxlander.runtime import rundir\n"
+        f"with rundir.run_lock({str(run_dir)!r}):\n print('held', flush=True); time.sleep(20)"
+    )
+    p = subprocess.Popen([*CHILD, code, *argv], stdout=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "held"
+    return p
+
+
+def test_held_by_names_a_live_holder_only(tmp_path):
+    assert rundir.held_by(tmp_path) is None  # no lock file
+    p = _holding(tmp_path)
+    try:
+        assert rundir.held_by(tmp_path) == p.pid
+    finally:
+        p.kill()
+        p.wait()
+    assert rundir.held_by(tmp_path) is None and rundir.holder(tmp_path) == p.pid  # a pid left, no holder
+
+
+def test_a_shard_of_this_run_is_told_from_another_command(tmp_path):
+    out = tmp_path / "study"
+    (out / "shards" / "1").mkdir(parents=True)
+    ours = _holding(out / "shards" / "1", "jaxlander", "train", "--resume", str(out), "--shard", "1/2")
+    try:
+        assert leftovers.runs_shard(ours.pid, out, 1, 2)
+        assert not leftovers.runs_shard(ours.pid, out, 0, 2)  # another shard
+        assert not leftovers.runs_shard(ours.pid, tmp_path / "other", 1, 2)  # another study
+        assert not leftovers.runs_shard(os.getpid(), out, 1, 2)  # not a jaxlander train at all
+    finally:
+        ours.kill()
+        ours.wait()

@@ -1,0 +1,185 @@
+"""No orphans and no lost hang-up (system/lifeline.py, study/leftovers.py), on the tiny study of
+study_support.py, each stop driven by events (heartbeats, checkpoints, log lines), then resumed
+and compared bit for bit with the uninterrupted run: kill -9 of the launcher alone leaves no live
+shard within the stall budget; SIGHUP to the whole process group, to the launcher alone and to a
+one-learner run is exit 129 with a checkpoint at the signal; under nohup SIGHUP changes nothing;
+a resume started while an orphan is still saving waits for it; `--resume --lr` on a finished run
+is refused with exit 2 (an execution flag there is "nothing to resume", exit 0)."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from study_support import STUDY, TESTS, assert_same_results, cli_env, reference, run_cli  # noqa: F401
+
+from jaxlander.runtime import checkpoint, heartbeat
+
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.skipif(not hasattr(os, "killpg") or not sys.platform.startswith("linux"), reason="Linux signals"),
+]
+CONTINUE = "continue with: jaxlander train --resume"
+STALL_S = 60  # the stall budget the launchers here run with (--stall-timeout)
+
+
+def launch(*args, log: Path, env=None, nohup=False) -> subprocess.Popen:
+    """`jaxlander ARGS` as the leader of a process group of its own (a terminal's session), its
+    output in `log`; nohup: started as `nohup` starts it (SIGHUP ignored)."""
+    head = ["nohup"] if nohup else []
+    with open(log, "w") as f:
+        return subprocess.Popen(
+            [*head, sys.executable, "-m", "jaxlander.cli", *map(str, args)],
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            env=env or cli_env(),
+            start_new_session=True,
+        )
+
+
+def study_args(out: Path) -> list:
+    return ["train", *STUDY, "--shards", "2", "--out", out, "--stall-timeout", STALL_S]
+
+
+def training(run_dirs: list, proc, log: Path) -> list:
+    """Once every run dir in `run_dirs` has a checkpoint and beats as it trains: their beats."""
+    deadline, beats = time.monotonic() + 600, {}
+    while len(beats) < len(run_dirs):
+        assert proc.poll() is None, log.read_text()
+        assert time.monotonic() < deadline, f"no checkpoints: {log.read_text()}"
+        for d in run_dirs:
+            beat = heartbeat.read(d) if d.is_dir() else None
+            if beat and beat["phase"] == "training" and checkpoint.checkpoints(d):
+                beats[d] = beat
+        time.sleep(0.005)
+    assert not any((d / "summary.json").exists() for d in run_dirs), "a run finished before the signal"
+    return [beats[d] for d in run_dirs]
+
+
+def shard_dirs(out: Path) -> list:
+    return [out / "shards" / str(i) for i in range(2)]
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
+
+
+def gone_within(pids: list, seconds: float) -> float:
+    """Seconds until none of `pids` is alive (fails past `seconds`)."""
+    t0 = time.monotonic()
+    while any(alive(p) for p in pids):
+        assert time.monotonic() - t0 < seconds, f"still alive after {seconds} s: {[p for p in pids if alive(p)]}"
+        time.sleep(0.05)
+    return time.monotonic() - t0
+
+
+def stop_lines(text: str) -> list:
+    return [line for line in text.splitlines() if line.startswith("jaxlander: interrupted by")]
+
+
+def resume_identical(out: Path, reference: Path, env=None):
+    p = run_cli("train", "--resume", out, env=env)
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert_same_results(out, reference)
+    return p
+
+
+def test_kill_9_of_the_launcher_alone_leaves_no_live_shard_and_the_resume_is_identical(reference, tmp_path):
+    out, log = tmp_path / "study", tmp_path / "launcher.log"
+    proc = launch(*study_args(out), log=log)
+    beats = training(shard_dirs(out), proc, log)
+    os.kill(proc.pid, signal.SIGKILL)  # the launcher only; its shards are told by the kernel
+    proc.wait()
+    gone_within([b["pid"] for b in beats], STALL_S)
+    stopped = [i for i in range(2) if not (shard_dirs(out)[i] / "summary.json").exists()]
+    assert stopped, "both shards finished before they noticed"
+    for i in stopped:  # each saved at the stop request it sent itself, then stopped
+        (line,) = stop_lines((out / "launch" / f"{i}.log").read_text())
+        assert line.startswith("jaxlander: interrupted by SIGTERM: checkpoint saved to"), line
+    resume_identical(out, reference)
+
+
+@pytest.mark.parametrize("to", ["group", "launcher"])
+def test_sighup_stops_a_study_with_a_checkpoint_and_exit_129(reference, tmp_path, to):
+    out, log = tmp_path / "study", tmp_path / "launcher.log"
+    proc = launch(*study_args(out), log=log)
+    beats = training(shard_dirs(out), proc, log)
+    if to == "group":  # a closed terminal: the launcher and every shard get it, and the launcher forwards it
+        os.killpg(proc.pid, signal.SIGHUP)
+    else:
+        os.kill(proc.pid, signal.SIGHUP)
+    assert proc.wait(timeout=300) == 128 + signal.SIGHUP, log.read_text()
+    (line,) = stop_lines(log.read_text())
+    assert line == f"jaxlander: interrupted by SIGHUP; the shards saved checkpoints; {CONTINUE} {out}", line
+    gone_within([b["pid"] for b in beats], 30)
+    for i, beat in enumerate(beats):  # once each, with a checkpoint past what it had trained when signalled
+        (stopped,) = stop_lines((out / "launch" / f"{i}.log").read_text())
+        assert stopped.startswith("jaxlander: interrupted by SIGHUP: checkpoint saved to"), stopped
+        assert int(checkpoint.checkpoints(shard_dirs(out)[i])[0].name.split("-")[1]) >= beat["env_steps"]
+    resume_identical(out, reference)
+
+
+def test_sighup_stops_a_one_learner_run_and_its_env_worker_waits_for_the_save(reference, tmp_path):
+    out, log = tmp_path / "run", tmp_path / "run.log"
+    proc = launch("train", *STUDY, "--out", out, log=log)  # --max-live 2: one learner, its envs in a worker
+    (beat,) = training([out], proc, log)
+    os.killpg(proc.pid, signal.SIGHUP)  # the env worker gets it too, and ignores it
+    assert proc.wait(timeout=300) == 128 + signal.SIGHUP, log.read_text()
+    (line,) = stop_lines(log.read_text())
+    assert line.startswith("jaxlander: interrupted by SIGHUP: checkpoint saved to") and "--resume" in line, line
+    assert int(checkpoint.checkpoints(out)[0].name.split("-")[1]) >= beat["env_steps"]
+    resume_identical(out, reference)
+
+
+@pytest.mark.skipif(shutil.which("nohup") is None, reason="needs nohup")
+def test_under_nohup_sighup_changes_nothing(reference, tmp_path):
+    out, log = tmp_path / "study", tmp_path / "launcher.log"
+    proc = launch(*study_args(out), log=log, nohup=True)
+    training(shard_dirs(out), proc, log)
+    os.killpg(proc.pid, signal.SIGHUP)
+    assert proc.wait(timeout=600) == 0, log.read_text()
+    texts = [log.read_text()] + [(out / "launch" / f"{i}.log").read_text() for i in range(2)]
+    assert not any(stop_lines(t) for t in texts), texts
+    assert_same_results(out, reference)
+
+
+def test_a_resume_started_while_an_orphan_is_saving_waits_for_it(reference, tmp_path):
+    out, log, marker = tmp_path / "study", tmp_path / "launcher.log", tmp_path / "saving"
+    env = cli_env(
+        PYTHONPATH=os.pathsep.join([str(TESTS / "stall_site"), cli_env()["PYTHONPATH"]]),
+        JAXLANDER_TEST_SLOW_ORPHAN=f"8:{marker}",  # an orphan's save takes 8 s (stall_site/sitecustomize.py)
+    )
+    proc = launch(*study_args(out), log=log, env=env)
+    beats = training(shard_dirs(out), proc, log)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + STALL_S
+    while not (marker.exists() and marker.read_text()):  # an orphan is in its save
+        assert time.monotonic() < deadline, "no orphan began to save"
+        time.sleep(0.01)
+    saving = int(marker.read_text().split()[0])
+    assert alive(saving) and saving in [b["pid"] for b in beats]
+    p = resume_identical(out, reference, env=env)
+    waited = [line for line in p.stdout.splitlines() if "is still held by pid" in line]
+    assert any(f"pid {saving}, its own process left by an earlier launcher (checkpointing)" in w for w in waited), (
+        p.stdout
+    )
+    assert "killed" not in p.stdout  # it stopped of itself, within its budget
+
+
+def test_resume_of_a_finished_run_refuses_a_differing_flag_and_ignores_an_execution_flag(reference, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(reference, run)
+    p = run_cli("train", "--resume", run, "--lr", "0.5")
+    assert p.returncode == 2 and p.stderr.count("\n") == 1, p.stdout + p.stderr
+    assert p.stderr.startswith("jaxlander: error: --lr 0.5 differs from the run's 0.001 0.003"), p.stderr
+    p = run_cli("train", "--resume", run, "--no-pin-cpu")
+    assert p.returncode == 0 and "nothing to resume" in p.stdout, p.stdout + p.stderr
