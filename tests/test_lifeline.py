@@ -110,3 +110,55 @@ def test_a_shard_of_this_run_is_told_from_another_command(tmp_path):
     finally:
         ours.kill()
         ours.wait()
+
+
+LEFTOVER = """
+import json, os, sys, time
+from jaxlander.runtime import heartbeat, rundir
+run_dir, hold = sys.argv[1], float(sys.argv[2])
+with rundir.run_lock(run_dir):
+    beat = {"pid": os.getpid(), "host": "h", "seq": 1, "phase": "checkpointing"}
+    open(os.path.join(run_dir, heartbeat.FILE), "w").write(json.dumps(beat))
+    print("held", flush=True)
+    time.sleep(hold)
+"""
+
+
+def _leftover(out, hold: float):
+    """A process that looks like shard 1/2 of the study in `out` left by a killed launcher: it holds
+    the shard's lock, its heartbeat names it, in its save, for `hold` seconds."""
+    argv = ["jaxlander", "train", "--resume", str(out), "--shard", "1/2"]
+    p = subprocess.Popen([*CHILD, LEFTOVER, str(out / "shards" / "1"), str(hold), *argv], stdout=subprocess.PIPE)
+    assert p.stdout.readline().strip() == b"held"
+    return p
+
+
+@pytest.mark.parametrize("hold, limit, killed", [(0.3, 10.0, False), (60.0, 1.0, True)])
+def test_a_resume_waits_for_its_runs_leftover_shard_up_to_its_phases_budget(tmp_path, capsys, hold, limit, killed):
+    from jaxlander.runtime import shards
+    from jaxlander.study.options import Launch
+
+    out = tmp_path / "study"
+    (out / "shards" / "1").mkdir(parents=True)
+    study = shards.Study(out, None, ((0,), (1,)))
+    p = _leftover(out, hold)
+    try:
+        t0 = time.monotonic()
+        leftovers.wait_for(study, 0, Launch(stall_timeout=limit))  # shard 0 is nobody's: nothing to wait for
+        assert capsys.readouterr().out == ""
+        leftovers.wait_for(study, 1, Launch(stall_timeout=limit), poll=0.05)
+        waited = time.monotonic() - t0
+        assert rundir.held_by(out / "shards" / "1") is None  # it let go, of itself or killed
+    finally:
+        p.kill()
+        p.wait()
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == (
+        f"jaxlander: shard 1/2 is still held by pid {p.pid}, its own process left by an earlier launcher "
+        f"(checkpointing); waiting up to {limit:g} s for it to stop"
+    )
+    if killed:  # held on past the budget: killed as a stalled shard is (its stacks asked for first)
+        assert len(lines) == 2 and lines[1].endswith("killed, continuing from its newest checkpoint"), lines
+        assert limit <= waited < 20.0
+    else:
+        assert len(lines) == 1 and waited < limit, (lines, waited)

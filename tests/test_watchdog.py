@@ -107,6 +107,20 @@ def test_a_ray_watch_waits_for_a_beat_newer_than_its_submission(tmp_path):
     assert w.check(1031.5, 10.0, 30.0).pid == 5
 
 
+def test_a_ray_watch_times_a_silent_start_from_its_tasks_start_on_its_node(tmp_path):
+    marker = tmp_path / "0.task.json"
+    marker.write_text(json.dumps({"pid": 1, "host": "h", "seq": 1}))  # an earlier task's start
+    w = Watch(0, tmp_path, started=0.0, start_marker=marker)
+    assert w.check(1000.0, 10.0, 30.0) is None  # queued for a node: not judged, however long
+    marker.write_text(json.dumps({"pid": 7, "host": "node7", "seq": 2}))  # this attempt starts on its node
+    assert w.check(1001.0, 10.0, 30.0) is None
+    stall = w.check(1031.5, 10.0, 30.0)  # silent since its start past the compile budget: hung in its start
+    assert (stall.phase, stall.pid, stall.host, stall.limit_s) == ("starting", 7, "node7", 30.0)
+    beat(tmp_path, pid=7, seq=1, phase="training")  # once it beats, its beats are what count
+    assert w.check(1032.0, 10.0, 30.0) is None
+    assert w.check(1042.5, 10.0, 30.0).phase == "training"
+
+
 # ---- stacks and the kill -----------------------------------------------------------------------------
 
 CHILD = textwrap.dedent("""

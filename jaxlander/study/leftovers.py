@@ -85,7 +85,9 @@ def wait_for(study: shards.Study, i: int, how: Launch, noun: str = "shard", poll
     if _released(run_dir, pid, limit, poll):
         return
     header = f"jaxlander: {noun} {i}/{study.n} (pid {pid}) did not stop within {limit:g} s while {phase}"
-    stacks = dump_and_kill(pid, str(shards.log_path(study, i)), header, native=False)
+    log = shards.log_path(study, i)
+    log.parent.mkdir(exist_ok=True)
+    stacks = dump_and_kill(pid, str(log), header, native=False)
     print(f"{header}; {stacks}; killed, continuing from its newest checkpoint", flush=True)
     _released(run_dir, pid, KILL_WAIT_S, poll)
 
