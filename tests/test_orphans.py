@@ -2,7 +2,8 @@
 study_support.py, each stop driven by events (heartbeats, checkpoints, log lines), then resumed
 and compared bit for bit with the uninterrupted run: kill -9 of the launcher alone leaves no live
 shard within the stall budget; SIGHUP to the whole process group, to the launcher alone and to a
-one-learner run is exit 129 with a checkpoint at the signal; under nohup SIGHUP changes nothing;
+one-learner run is exit 129 with a checkpoint at the signal, and so is a closed terminal (a pty);
+under nohup SIGHUP changes nothing;
 a resume started while an orphan is still saving waits for it; `--resume --lr` on a finished run
 is refused with exit 2 (an execution flag there is "nothing to resume", exit 0)."""
 
@@ -155,7 +156,8 @@ def test_a_resume_started_while_an_orphan_is_saving_waits_for_it(reference, tmp_
     out, log, marker = tmp_path / "study", tmp_path / "launcher.log", tmp_path / "saving"
     env = cli_env(
         PYTHONPATH=os.pathsep.join([str(TESTS / "stall_site"), cli_env()["PYTHONPATH"]]),
-        JAXLANDER_TEST_SLOW_ORPHAN=f"8:{marker}",  # an orphan's save takes 8 s (stall_site/sitecustomize.py)
+        # an orphan's save lasts until marker.go exists, at most STALL_S - 10 (stall_site/sitecustomize.py)
+        JAXLANDER_TEST_SLOW_ORPHAN=f"{STALL_S - 10}:{marker}",
     )
     proc = launch(*study_args(out), log=log, env=env)
     beats = training(shard_dirs(out), proc, log)
@@ -167,12 +169,21 @@ def test_a_resume_started_while_an_orphan_is_saving_waits_for_it(reference, tmp_
         time.sleep(0.01)
     saving = int(marker.read_text().split()[0])
     assert alive(saving) and saving in [b["pid"] for b in beats]
-    p = resume_identical(out, reference, env=env)
-    waited = [line for line in p.stdout.splitlines() if "is still held by pid" in line]
-    assert any(f"pid {saving}, its own process left by an earlier launcher (checkpointing)" in w for w in waited), (
-        p.stdout
-    )
-    assert "killed" not in p.stdout  # it stopped of itself, within its budget
+    resume_log = tmp_path / "resume.log"
+    again = launch("train", "--resume", out, log=resume_log, env=env)
+    while "is still held by pid" not in resume_log.read_text():  # the resume found an orphan saving
+        assert again.poll() is None and alive(saving), resume_log.read_text()
+        time.sleep(0.01)
+    Path(f"{marker}.go").touch()  # the orphans' saves end now
+    assert again.wait(timeout=600) == 0, resume_log.read_text()
+    text, orphans = resume_log.read_text(), {int(pid) for pid in marker.read_text().split()}
+    waited = [line for line in text.splitlines() if "is still held by pid" in line]
+    assert waited and all(
+        any(f"pid {pid}, its own process left by an earlier launcher (checkpointing)" in w for pid in orphans)
+        for w in waited
+    ), text
+    assert "killed" not in text  # each stopped of itself, within its budget
+    assert_same_results(out, reference)
 
 
 def test_resume_of_a_finished_run_refuses_a_differing_flag_and_ignores_an_execution_flag(reference, tmp_path):
@@ -183,3 +194,44 @@ def test_resume_of_a_finished_run_refuses_a_differing_flag_and_ignores_an_execut
     assert p.stderr.startswith("jaxlander: error: --lr 0.5 differs from the run's 0.001 0.003"), p.stderr
     p = run_cli("train", "--resume", run, "--no-pin-cpu")
     assert p.returncode == 0 and "nothing to resume" in p.stdout, p.stdout + p.stderr
+
+
+def test_a_closed_terminal_stops_a_one_learner_run_with_a_checkpoint(reference, tmp_path):
+    # The run on a terminal of its own (a pty, its controlling terminal, a progress bar on it): the
+    # terminal goes away (its master is closed), so the kernel hangs up the session, and every
+    # write to the terminal fails from then on.
+    import fcntl
+    import pty
+    import select
+    import termios
+
+    out = tmp_path / "run"
+    master, slave = pty.openpty()
+
+    def on_the_terminal():  # a session of its own, the pty its controlling terminal
+        os.setsid()
+        fcntl.ioctl(0, termios.TIOCSCTTY, 0)
+
+    args = [a for a in STUDY if a != "--no-progress"]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(out)],
+        stdin=slave,
+        stdout=slave,
+        stderr=slave,
+        env=cli_env(),
+        preexec_fn=on_the_terminal,
+    )
+    os.close(slave)
+    shown, deadline = b"", time.monotonic() + 600
+    while True:
+        if select.select([master], [], [], 0.01)[0]:
+            shown += os.read(master, 1 << 16)  # read what it shows, as a terminal does
+        beat = heartbeat.read(out) if out.is_dir() else None
+        if beat and beat["phase"] == "training" and checkpoint.checkpoints(out):
+            break
+        assert proc.poll() is None and time.monotonic() < deadline, shown.decode(errors="replace")[-3000:]
+    os.close(master)
+    assert proc.wait(timeout=300) == 128 + signal.SIGHUP
+    assert not (out / "summary.json").exists()
+    assert int(checkpoint.checkpoints(out)[0].name.split("-")[1]) >= beat["env_steps"]
+    resume_identical(out, reference)

@@ -14,8 +14,9 @@ The hang is a sleep in the main thread: the process stays alive, beating no more
 
 JAXLANDER_TEST_SLOW_ORPHAN=<seconds>:<marker file>, for tests/test_orphans.py: a launcher's child
 whose launcher has gone (its parent is no longer the pid the launcher named, system/lifeline.py)
-sleeps that long in each checkpoint save, once in the "checkpointing" phase, after adding a line
-to the marker file: an orphan still saving when a resume starts.
+adds a line to the marker file in its checkpoint save (the "checkpointing" phase), then waits
+there until the file `<marker file>.go` exists, at most that long: an orphan still saving when a
+resume starts, for as long as the test needs.
 """
 
 import os
@@ -70,7 +71,9 @@ def _install_slow_orphan(seconds: float, marker: str, launcher: str) -> None:
             if phase == "checkpointing" and str(os.getppid()) != launcher:
                 with open(marker, "a") as f:
                     f.write(f"{os.getpid()}\n")
-                time.sleep(seconds)
+                deadline = time.monotonic() + seconds
+                while not os.path.exists(marker + ".go") and time.monotonic() < deadline:
+                    time.sleep(0.01)
             yield beat
 
     heartbeat.Heartbeat.during = slow_during
