@@ -173,9 +173,14 @@ def test_learners_1_is_todays_one_program(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "killpg"), reason="needs process groups")
-def test_a_run_of_learners_killed_with_sigkill_resumes_bit_for_bit(tmp_path):
+@pytest.mark.parametrize("whom", ["group", "launcher"])
+def test_a_run_of_learners_killed_with_sigkill_resumes_bit_for_bit(tmp_path, whom):
+    # group: the launcher and both learners, mid-run. launcher: the launcher alone; each learner
+    # follows it (system/lifeline.py): it saves a checkpoint and exits, and none is left running.
     import signal
     import time
+
+    from jaxlander.runtime import heartbeat
 
     args = [
         "--preset",
@@ -212,11 +217,26 @@ def test_a_run_of_learners_killed_with_sigkill_resumes_bit_for_bit(tmp_path):
         start_new_session=True,
     )
     deadline = time.monotonic() + 300
-    while not list(killed.glob("shards/*/checkpoints/ckpt-*")) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    os.killpg(p.pid, signal.SIGKILL)  # the launcher and both learners, mid-run
+    beats = []
+    while not (list(killed.glob("shards/*/checkpoints/ckpt-*")) and (whom == "group" or len(beats) == 2)):
+        assert time.monotonic() < deadline, "no checkpoint"
+        beats = [b for d in sorted(killed.glob("shards/*")) if (b := heartbeat.read(d)) and b["phase"] == "training"]
+        time.sleep(0.05)
+    if whom == "group":
+        os.killpg(p.pid, signal.SIGKILL)
+    else:
+        os.kill(p.pid, signal.SIGKILL)
     p.wait()
     assert not (killed / "summary.json").exists()
+    if whom == "launcher":
+        learners = [b["pid"] for b in beats]
+        while any(_alive(pid) for pid in learners):
+            assert time.monotonic() < deadline + 120, f"learners {learners} still running"
+            time.sleep(0.05)
+        for i, log in enumerate(sorted(killed.glob("launch/*.log"))):
+            if not (killed / "shards" / str(i) / "summary.json").exists():
+                lines = [x for x in log.read_text().splitlines() if x.startswith("jaxlander: interrupted by")]
+                assert len(lines) == 1 and lines[0].startswith("jaxlander: interrupted by SIGTERM: checkpoint"), lines
     again = subprocess.run(
         [sys.executable, "-m", "jaxlander.cli", "train", "--resume", str(killed), "--no-progress"],
         capture_output=True,
@@ -229,6 +249,14 @@ def test_a_run_of_learners_killed_with_sigkill_resumes_bit_for_bit(tmp_path):
     assert any(a["resumes_from"] for i in range(study.n) for a in shards.attempts(study, i))
     for name in ("episodes.csv", "metrics.csv"):
         assert rows(tmp_path / "a" / name) == rows(killed / name), name
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rpartition(")")[2].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"  # an orphan that exited is a zombie until its new parent reaps it
 
 
 def test_a_run_cut_into_learners_prints_each_learners_phase_and_steps(tmp_path):

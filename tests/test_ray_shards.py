@@ -1,7 +1,8 @@
 """`--launcher ray` on a Ray cluster of two nodes of one CPU each (ray.cluster_utils.Cluster, plus
 a head without CPUs that runs no shard): the merged study equals one population; a shard whose
 node is removed while it trains, and one whose worker is stopped by SIGSTOP (the watchdog kills
-it), is retried, resumes from its checkpoint, and the study still equals the uninterrupted one.
+it), is retried, resumes from its checkpoint, and the study still equals the uninterrupted one;
+the tasks of a driver killed with SIGKILL are ended by Ray, and a resume finishes the study.
 Skipped only where the `[ray]` extra is not installed."""
 
 import os
@@ -18,7 +19,7 @@ from study_support import (  # noqa: F401
     stop_shard_while_it_trains,
 )
 
-from jaxlander.runtime import checkpoint, shards
+from jaxlander.runtime import checkpoint, heartbeat, shards
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.slow
@@ -121,3 +122,44 @@ def test_sigusr2_to_the_driver_stops_the_tasks_and_resume_finishes_the_study(clu
     for i in stopped:  # continued from a checkpoint, not started again
         assert shards.attempts(shards.open_study(out), i)[-1]["resumes_from"] is not None
     assert_same_results(out, reference)
+
+
+def test_shard_tasks_whose_driver_is_killed_are_ended_by_ray_and_resume_finishes_the_study(
+    cluster, reference, tmp_path
+):
+    # kill -9 of the driver alone: Ray sees its job end and kills the job's workers, so no shard
+    # goes on training in the study; a resume on the same cluster continues each from its checkpoint.
+    out, log = tmp_path / "study", tmp_path / "driver.log"
+    proc = start_cli(*ray_args(cluster, out), log=log)
+    t, beats = time.time(), {}
+    while len(beats) < 2:  # both shards train and have checkpointed
+        assert proc.poll() is None, log.read_text()
+        assert time.time() - t < 600, "no checkpoints"
+        for i in range(2):
+            beat = heartbeat.read(out / "shards" / str(i)) if out.is_dir() else None
+            if beat and beat["phase"] == "training" and checkpoint.checkpoints(out / "shards" / str(i)):
+                beats[i] = beat
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    t = time.monotonic()
+    while any(_alive(b["pid"]) for b in beats.values()):  # the nodes are processes of this machine
+        assert time.monotonic() - t < 120, f"Ray left the shard tasks running: {beats}"
+        time.sleep(0.1)
+    stopped = [i for i in range(2) if not (out / "shards" / str(i) / "summary.json").exists()]
+    assert stopped, "both shards finished before Ray ended them"
+    p = run_cli(
+        "train", "--resume", out, "--launcher", "ray", "--ray-address", cluster.address, "--cpus-per-shard", "1"
+    )
+    assert p.returncode == 0, p.stdout + p.stderr
+    for i in stopped:
+        assert shards.attempts(shards.open_study(out), i)[-1]["resumes_from"] is not None
+    assert_same_results(out, reference)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = open(f"/proc/{pid}/stat").read().rpartition(")")[2].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"
