@@ -3,9 +3,9 @@ study_support.py, each stop driven by events (heartbeats, checkpoints, log lines
 and compared bit for bit with the uninterrupted run: kill -9 of the launcher alone leaves no live
 shard within the stall budget; SIGHUP to the whole process group, to the launcher alone and to a
 one-learner run is exit 129 with a checkpoint at the signal, and so is a closed terminal (a pty);
-under nohup SIGHUP changes nothing;
-a resume started while an orphan is still saving waits for it; `--resume --lr` on a finished run
-is refused with exit 2 (an execution flag there is "nothing to resume", exit 0)."""
+under nohup SIGHUP changes nothing; a resume started while an orphan is still saving waits for
+it; `--resume --lr` on a finished run is refused with exit 2 (an execution flag there is "nothing
+to resume", exit 0)."""
 
 import os
 import shutil
