@@ -196,30 +196,23 @@ def test_resume_of_a_finished_run_refuses_a_differing_flag_and_ignores_an_execut
     assert p.returncode == 0 and "nothing to resume" in p.stdout, p.stdout + p.stderr
 
 
+@pytest.mark.skipif(shutil.which("setsid") is None, reason="needs setsid")
 def test_a_closed_terminal_stops_a_one_learner_run_with_a_checkpoint(reference, tmp_path):
     # The run on a terminal of its own (a pty, its controlling terminal, a progress bar on it): the
     # terminal goes away (its master is closed), so the kernel hangs up the session, and every
     # write to the terminal fails from then on.
-    import fcntl
     import pty
     import select
-    import termios
 
     out = tmp_path / "run"
     master, slave = pty.openpty()
-
-    def on_the_terminal():  # a session of its own, the pty its controlling terminal
-        os.setsid()
-        fcntl.ioctl(0, termios.TIOCSCTTY, 0)
-
     args = [a for a in STUDY if a != "--no-progress"]
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(out)],
+    proc = subprocess.Popen(  # setsid -c: a session of its own, the pty (its stdin) its controlling terminal
+        ["setsid", "-c", sys.executable, "-m", "jaxlander.cli", "train", *args, "--out", str(out)],
         stdin=slave,
         stdout=slave,
         stderr=slave,
         env=cli_env(),
-        preexec_fn=on_the_terminal,
     )
     os.close(slave)
     shown, deadline = b"", time.monotonic() + 600
