@@ -67,7 +67,7 @@ RUN_OUTPUTS = {
     "dqn_jax.py",
     "README.md",
 }
-FILE = re.compile(r"(?<![\w./<-])((?:\.\./)*[\w.-]+(?:/[\w.-]+)*\.(?:py|md|toml|json|csv|txt|yaml|yml|png|sh))\b")
+FILE = re.compile(r"(?<![\w./<>-])((?:\.\./)*[\w.-]+(?:/[\w.-]+)*\.(?:py|md|toml|json|csv|txt|yaml|yml|png|sh))\b")
 PATH = re.compile(r"(?<![\w/.-])(jaxlander/[\w/]+\.py)\b")
 DOTTED = re.compile(r"(?<![\w.])(jaxlander(?:\.[A-Za-z_]\w*)+)")
 

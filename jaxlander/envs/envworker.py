@@ -1,17 +1,16 @@
 """Sub-envs stepped in a child process on a core of their own, handed over through shared memory.
 
-The exact schedule is serial (envs step, the device call learns and acts, envs step again), and on
-one core the two halves evict each other's caches; on another core both stay warm. Waking a process
-costs more than an env step, so each side spin-waits on a sequence number in shared memory: that
-keeps a second core busy, so this is for one training process on 2+ cores (BENCHMARKS.md, "Speed
-and ceilings", has the figures). `EnvWorker` is a `gym.vector.VectorEnv` whose sub-envs are
-`make_vector_env`'s, built in the child, so results are bitwise the in-process ones.
-
-`step` goes through shared memory; `reset`, `call`, attributes and the infos of episode ends
-through a pipe. A child's exception is re-raised here as itself; a dead child is an
-EnvWorkerError, and a step longer than `timeout` an EnvStepTimeout naming the stuck sub-env (the
-child is then killed). A child whose parent died unlinks the shared memory and exits. The
-hand-over relies on x86's ordered stores, so `supported()` is False elsewhere."""
+On one core the serial halves (envs step, the device call learns and acts) evict each other's
+caches; on two both stay warm. Each side spin-waits on a sequence number in shared memory, so this
+is for one training process on 2+ cores (BENCHMARKS.md, "Speed and ceilings"). `EnvWorker` is a
+`gym.vector.VectorEnv` of `make_vector_env`'s sub-envs, built in the child: results are bitwise
+the in-process ones. `step` goes through shared memory; `reset`, `call`, attributes and the infos
+of episode ends through a pipe. A child's exception is re-raised here as itself; a dead child is
+an EnvWorkerError, and a step longer than `timeout` an EnvStepTimeout naming the stuck sub-env
+(the child is then killed). A child whose parent died unlinks the shared memory and exits. The
+child ignores the stop signals (a hang-up reaches the whole process group): its parent
+checkpoints, then closes it. The hand-over relies on x86's ordered stores, so `supported()` is
+False elsewhere."""
 
 from __future__ import annotations
 
@@ -68,7 +67,8 @@ def _views(buf, layout):
 
 
 def _child(shm_name: str, layout, conn, env, num_envs: int, make_kwargs: dict, core, parent: int) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and closes us
+    for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):  # stop requests are the parent's: it closes us
+        signal.signal(signum, signal.SIG_IGN)
     if core is not None:
         os.sched_setaffinity(0, {core})
     shm = shared_memory.SharedMemory(name=shm_name)
@@ -326,7 +326,7 @@ class EnvWorker(gym.vector.VectorEnv):
     def _cleanup(self):
         self.closed = True
         if self._process.is_alive():
-            self._process.terminate()
+            self._process.kill()  # it ignores SIGTERM: stop requests are its parent's
         self._process.join(timeout=5)
         self._conn.close()
         self._a = self._hdr = None

@@ -8,11 +8,12 @@ agents as the whole study would, and resume, evaluate and plot work on it as the
     shards/<i>/      shard i's run directory
     launch/<i>.jsonl one line per attempt at shard i: host, Ray node, pid, what it resumed from
     launch/<i>.log   shard i's output under the local launcher; the stacks of a stalled attempt
+    launch/<i>.task.json  a Ray task's start on its node (its pid and host), for the watchdog
     episodes.csv, metrics.csv, summary.json   the merged results, once every shard is done
 
-The split is seed-major (every variant of seed 0, then of seed 1, ...), cut into N contiguous
-runs whose sizes differ by at most one. A sharded study equals one population only where the
-program widths match (population/vmapped.py): shards of k agents against --max-live k."""
+The split is seed-major, cut into N contiguous runs whose sizes differ by at most one. A sharded
+study equals one population only where the program widths match (population/vmapped.py): shards
+of k agents against --max-live k."""
 
 from __future__ import annotations
 
@@ -162,6 +163,22 @@ def record_attempt(study: Study, i: int, **fields) -> int:
     with open(path, "a") as f:
         f.write(json.dumps(line) + "\n")
     return attempt
+
+
+def task_marker(study: Study, i: int) -> Path:
+    """OUT/launch/<i>.task.json: where a Ray task says it has started shard i on its node."""
+    return study.out / "launch" / f"{i}.task.json"
+
+
+def mark_task_start(study: Study, i: int) -> None:
+    """Say (task_marker) that this process, a launcher's task, starts shard i now: the watchdog
+    counts the compile budget from here (study/watchdog.py), before the shard's first heartbeat."""
+    path = task_marker(study, i)
+    path.parent.mkdir(exist_ok=True)
+    mark = {"pid": os.getpid(), "host": socket.gethostname(), "seq": time.time_ns(), "time": round(time.time(), 3)}
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(mark) + "\n")
+    os.replace(tmp, path)  # whole or not at all
 
 
 def placement(study: Study) -> dict | None:

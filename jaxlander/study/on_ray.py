@@ -8,10 +8,11 @@ out as the local launcher does.
 The launcher retries, not Ray (`max_retries=0`), so --retries counts every early end: a lost
 worker or node, or a signal on its node (ShardInterrupted), is submitted again and resumes from the
 shard's checkpoint; a failure (exit 1 or 2: ShardFailed) is not. A stalled task (study/watchdog.py,
-watched from its first beat) is asked for its stacks, SIGKILLed by a zero-CPU task on its node,
-cancelled and submitted again. SIGINT, SIGTERM or SIGUSR2 to the launcher cancels the tasks, which
-checkpoint and stop. OUT must be on storage every node sees (a node-local path is warned about).
-Without --ray-address or RAY_ADDRESS a local Ray starts. Ray is the extra `jaxlander[ray]`."""
+watched from its start on its node, which it marks first thing) is asked for its stacks, SIGKILLed
+by a zero-CPU task on its node, cancelled and submitted again. SIGINT, SIGTERM or SIGUSR2 to the
+launcher cancels the tasks, which checkpoint and stop. OUT must be on storage every node sees (a
+node-local path is warned about). Without --ray-address or RAY_ADDRESS a local Ray starts. Ray is
+the extra `jaxlander[ray]`."""
 
 from __future__ import annotations
 
@@ -44,6 +45,7 @@ def shard_task(out: str, i: int, cpus: int, execution: Execution) -> None:
     on `cpus` cores. A signal's stop raises ShardInterrupted (Ray retries it: it resumes), a
     failure ShardFailed (not retried: it would fail again); each prints its one line first."""
     study = shards.open_study(out)
+    shards.mark_task_start(study, i)  # the watchdog times a silent start from here
     _wait_unlocked(study.shard_dir(i), LOCK_WAIT_S)
     try:
         result = run_shard(study, i, cpus, execution)
@@ -156,7 +158,8 @@ class _Tasks:
 
     def start(self, i: int) -> None:
         self.tries[i] += 1
-        self.running[self.submit(i)] = Watch(i, self.study.shard_dir(i), time.monotonic())
+        marker = shards.task_marker(self.study, i)
+        self.running[self.submit(i)] = Watch(i, self.study.shard_dir(i), time.monotonic(), start_marker=marker)
 
     def cancel(self) -> None:
         """A stop signal came: cancel every running task (once)."""
