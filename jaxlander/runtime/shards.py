@@ -7,13 +7,12 @@ agents as the whole study would, and resume, evaluate and plot work on it as the
     study.json       {"shards": N, "agents": [[study indices of shard 0], ...]} (and a learner "placement")
     shards/<i>/      shard i's run directory
     launch/<i>.jsonl one line per attempt at shard i: host, Ray node, pid, what it resumed from
-    launch/<i>.log   shard i's output under the local launcher; the stacks of a stalled attempt
-    launch/<i>.task.json  a Ray task's start on its node (its pid and host), for the watchdog
+    launch/<i>.log   shard i's output under the local launcher; the stacks of a stalled attempt;
+                     <i>.task.json: a Ray task's start on its node (pid and host), for the watchdog
     episodes.csv, metrics.csv, summary.json   the merged results, once every shard is done
 
-The split is seed-major, cut into N contiguous runs whose sizes differ by at most one. A sharded
-study equals one population only where the program widths match (population/vmapped.py): shards
-of k agents against --max-live k."""
+The split is seed-major, into N contiguous runs whose sizes differ by at most one; it equals one
+population only where the program widths match (shards of k agents against --max-live k)."""
 
 from __future__ import annotations
 
