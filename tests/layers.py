@@ -18,6 +18,7 @@ LAYERS = (
     "api",
     "runtime",
     "population",
+    "algorithms",
     "learn",
     "replay",
     "system",

@@ -1,11 +1,13 @@
 """TD targets and the TD loss, checked against hand-computed values."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxlander.config import choices
+from jaxlander.config import families
 from jaxlander.learn import losses
 
 JIT = [pytest.param(False, id="eager"), pytest.param(True, id="jit")]
@@ -77,7 +79,9 @@ def test_a_notebook_cell_run_again_redefines_its_target_in_place(monkeypatch):
     old one at the same registry id. Another function under the name, or the same name with the
     other target-net need, is still refused."""
     monkeypatch.setattr(losses, "TD_TARGETS", dict(losses.TD_TARGETS))
-    monkeypatch.setattr(choices, "ALGOS", dict(choices.ALGOS))
+    monkeypatch.setattr(families, "FAMILY_OF", dict(families.FAMILY_OF))
+    decl = families.DECLARED["dqn"]
+    monkeypatch.setitem(families.DECLARED, "dqn", dataclasses.replace(decl, algos=dict(decl.algos)))
 
     def cell():
         def mine(reward, discount, q_next_online, q_next_target):

@@ -8,8 +8,11 @@ both, so a config naming it validates here without importing JAX.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Callable
+
+from jaxlander.config import families
 
 TARGET_UPDATES = ("none", "hard", "soft")
 LOSSES = ("mse", "huber")
@@ -63,6 +66,10 @@ PER_AGENT = (
     PerAgent("per_beta", applies=_per),
     PerAgent("per_beta_steps", applies=_per),
     PerAgent("per_eps", applies=_per),
+) + tuple(  # the families' own per-agent hyperparameters apply to their own family only
+    PerAgent(h.name, applies=lambda c, fam=fam: families.FAMILY_OF.get(c.algo) == fam)
+    for h, fam in ((h, fam) for fam, decl in families.DECLARED.items() for h in decl.hypers)
+    if h.kind == "per_agent"
 )
 VARIABLE_FIELDS = tuple(f.name for f in PER_AGENT)
 SELECTORS = tuple(f for f in PER_AGENT if f.selector)
@@ -73,12 +80,28 @@ def relevant(c, name: str) -> bool:
     return next((f.applies(c) for f in PER_AGENT if f.name == name), True)
 
 
-# --algo name -> whether the target needs a target network (learn/losses.py: the functions).
-ALGOS: dict[str, bool] = {"dqn": False, "double_dqn": True}
+class _Algos(Mapping):
+    """Every `--algo` name -> whether it needs a target network: a read-only view of the one
+    registry of algorithms, config/families (in registration order)."""
+
+    def __getitem__(self, name: str) -> bool:
+        if name not in families.FAMILY_OF:
+            raise KeyError(name)
+        return families.needs_target_net(name)
+
+    def __iter__(self):
+        return iter(families.FAMILY_OF)
+
+    def __len__(self) -> int:
+        return len(families.FAMILY_OF)
+
+
+ALGOS = _Algos()
 
 
 def register_algo(name: str, needs_target_net: bool) -> None:
-    """Make `name` a valid --algo (learn.losses.register_td_target calls it with the function)."""
-    if name in ALGOS:
-        raise ValueError(f"a TD target named {name!r} is already registered")
-    ALGOS[name] = bool(needs_target_net)
+    """Make `name` a valid --algo of the DQN family (its `register_td_target` calls it)."""
+    try:
+        families.add_algo("dqn", name, needs_target_net)
+    except ValueError:
+        raise ValueError(f"a TD target named {name!r} is already registered") from None

@@ -15,6 +15,7 @@ import textwrap
 from dataclasses import dataclass
 from typing import Any, Literal, Optional, Tuple
 
+from jaxlander.config import families
 from jaxlander.config.choices import ALGOS, PRESET_NAMES, VARIABLE_FIELDS, relevant
 from jaxlander.config.execution import Execution, split_legacy
 from jaxlander.config.rules import check_one
@@ -153,8 +154,26 @@ class Config:
     agent_subset: Tuple[int, ...] = ()
     """The agents of the study (the members of this config without this field) that this run
     trains, by study index: a shard (--shards, --shard; see jaxlander/shards.py). Empty: all."""
+    algo_options: Tuple[Tuple[str, Any], ...] = ()
+    """The algorithm families' own hyperparameters (config/families) that differ from their
+    defaults, as sorted (name, value) pairs; each reads as a field, `config.atoms`, and is set as
+    one, `config.replace(atoms=21)`, `--atoms 21`, `atoms = 21` in a file."""
+
+    def __getattr__(self, name):
+        # Only names that are not fields land here: a family's hyperparameter reads as a field.
+        if name in families.HYPERS:
+            return dict(self.__dict__.get("algo_options", ())).get(name, families.hyper_default(name))
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     def __post_init__(self):
+        options = {str(k): v for k, v in self.algo_options}  # canonical: sorted, defaults left out
+        object.__setattr__(
+            self,
+            "algo_options",
+            tuple(
+                sorted((k, v) for k, v in options.items() if k not in families.HYPERS or v != families.hyper_default(k))
+            ),
+        )
         # env_kwargs is kept as canonical JSON (sorted keys) so the Config stays hashable and
         # compares by value; a dict (the library, a file's table) is written so here.
         kwargs = self.env_kwargs
@@ -176,10 +195,20 @@ class Config:
             )
 
     def replace(self, **changes) -> "Config":
+        options = {k: changes.pop(k) for k in list(changes) if k in families.HYPERS}
+        if options:
+            changes["algo_options"] = tuple({**dict(changes.get("algo_options", self.algo_options)), **options}.items())
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
+        """The config as config.json holds it: every field, and the hyperparameters of its families
+        (each its own key, defaults included) in place of `algo_options`."""
         d = dataclasses.asdict(self)
+        del d["algo_options"]
+        names = [f for v in variant_configs(self) for f in families.hypers_of(v.algo)] + [
+            k for k, _ in self.algo_options
+        ]
+        d.update({name: getattr(self, name) for name in dict.fromkeys(names)})
         try:
             d["env_kwargs"] = json.loads(self.env_kwargs)  # a JSON object in config.json, not a string in it
         except ValueError:
@@ -196,7 +225,7 @@ class Config:
         """The config of `d` (a config.json). The run-layout keys a config.json held before
         Execution (execution.RUN_FIELDS) are left out: they never decided a result."""
         d, _ = split_legacy(d)
-        names = {f.name for f in dataclasses.fields(cls)}
+        names = {f.name for f in dataclasses.fields(cls)} | set(families.HYPERS)
         unknown = set(d) - names
         if unknown:
             raise ConfigError(f"unknown config keys: {', '.join(sorted(unknown))}")
@@ -206,7 +235,14 @@ class Config:
                 d[key] = tuple(d[key])
         if "variants" in d:
             d["variants"] = tuple(tuple((str(k), v) for k, v in variant) for variant in d["variants"])
-        return cls(**d)
+        options = {k: d.pop(k) for k in list(d) if k in families.HYPERS}
+        d["algo_options"] = tuple(
+            (str(k), tuple(v) if isinstance(v, list) else v) for k, v in d.get("algo_options", ())
+        )
+        return cls(**d).replace(**options)
+
+
+families.CONFIG_FIELDS.update(f.name for f in dataclasses.fields(Config))
 
 
 def differing_fields(config: Config, saved: Config) -> list:
@@ -297,9 +333,10 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
         raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
     if algo not in ALGOS:
         raise ConfigError(f"unknown algo {algo!r} (--algo); choose one of {', '.join(ALGOS)}")
+    own = families.of(algo).preset(name, algo)  # what the algorithm's family sets on top of the preset
     report = Config(
         algo=algo,
-        target_update="none" if algo == "dqn" else "hard",
+        target_update="hard",
         target_period=100,
         loss="mse",
         lr=1e-3,
@@ -320,7 +357,7 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
         preset="report",
     )
     if name == "report":
-        return report
+        return report.replace(**own)
     # fast: the report's learner on 4 envs with 4 gradient steps per vector step (the same replay
     # ratio), and a target net for DQN too (BENCHMARKS.md, "How the fast preset was chosen"). It
     # stops by evaluation (issue 12): every 10,000 env steps from 50,000 on, 30 greedy episodes
@@ -328,7 +365,7 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
     # once their mean less 2 standard errors reaches 200; its best params are those of the best
     # such bound. The Config defaults are this preset's learner without the evaluations, so that a
     # config.json from before them still reads as the run it was (tests/test_identical_results.py).
-    return Config(algo=algo, **FAST_EVALUATION)
+    return Config(algo=algo, **FAST_EVALUATION).replace(**own)
 
 
 def check_run(config: Config, execution: Execution | None = None, saved: dict | None = None):

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 
+from jaxlander.config import families
 from jaxlander.config.choices import (
     ALGOS,
     EPS_DECAY_UNITS,
@@ -34,6 +35,7 @@ def check_one(c):
     """Return Config `c` if one agent of it can be trained; raise ConfigError naming the flag otherwise."""
     _check_env_recipe(c)
     check(c.algo in ALGOS, f"--algo must be one of {', '.join(ALGOS)}, got {c.algo!r}")
+    families.check(c)  # its family's own hyperparameters, and the flags it refuses
     check(
         c.target_update in TARGET_UPDATES,
         f"--target-update must be one of {', '.join(TARGET_UPDATES)}, got {c.target_update!r}",
