@@ -36,10 +36,10 @@ _LAZY = {
     "preset": "jaxlander.config.experiment",
     "validate": "jaxlander.config.experiment",
     "varied": "jaxlander.config.experiment",
-    "TD_TARGETS": "jaxlander.learn.losses",
+    "TD_TARGETS": "jaxlander.algorithms.dqn",
     "double_q_target": "jaxlander.learn.losses",
     "q_learning_target": "jaxlander.learn.losses",
-    "register_td_target": "jaxlander.learn.losses",
+    "register_td_target": "jaxlander.algorithms.dqn",
     "td_loss": "jaxlander.learn.losses",
     "epsilon_greedy": "jaxlander.learn.exploration",
     "exponential_epsilon": "jaxlander.learn.exploration",
@@ -55,6 +55,11 @@ _LAZY = {
     "Tracking": "jaxlander.runtime.tracking",
     "tune": "jaxlander.api.tune",
     "resume_tune": "jaxlander.api.tune",
+    "Algorithm": "jaxlander.algorithms.protocol",
+    "Family": "jaxlander.algorithms.protocol",
+    "register_algorithm": "jaxlander.algorithms.registry",
+    "Declaration": "jaxlander.config.families",
+    "Hyper": "jaxlander.config.families",
 }
 
 
@@ -74,11 +79,15 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AgentState",
+    "Algorithm",
     "Callback",
     "Config",
     "ConfigError",
+    "Declaration",
     "Execution",
+    "Family",
     "HParams",
+    "Hyper",
     "Policy",
     "Population",
     "ReplayBuffer",
@@ -97,6 +106,7 @@ __all__ = [
     "members",
     "preset",
     "q_learning_target",
+    "register_algorithm",
     "register_td_target",
     "resume",
     "resume_tune",

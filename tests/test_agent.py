@@ -64,7 +64,7 @@ def test_same_seed_same_params_different_seed_different_params():
     one = lambda i: jax.tree.map(lambda x: x[i], state.params)
     assert leaves_equal(one(0), one(1))
     # Flax initialises biases to zero; every kernel differs between seeds.
-    tree = pop.agent.param_tree
+    tree = pop.algorithm.param_tree
     kernels = lambda p: [
         x for path, x in jax.tree_util.tree_flatten_with_path(tree(p))[0] if "kernel" in jax.tree_util.keystr(path)
     ]
@@ -310,8 +310,8 @@ def test_td_targets_and_loss_equal_numpy_with_per_agent_selectors_in_a_mixed_pop
     branch and target-net select give its own numpy targets, and the compiled-in agent's values."""
     variants = tuple((("algo", a), ("target_update", t)) for a, t in [ALGORITHMS[2], ALGORITHMS[0], ALGORITHMS[1]])
     cfg = tiny_config(seeds=(0,), variants=variants, **HAND)
-    pop = Population(make_agent(cfg, OBS_DIM, N_ACTIONS), 3)
-    agent = pop.agent
+    agent = make_agent(cfg, OBS_DIM, N_ACTIONS)
+    pop = Population(agent, 3)
     assert agent.choices.td_target == ("double_dqn", "dqn") and agent.choices.use_target == (True, False)
     ms = members(cfg)
     hps = pop.init_members(ms).hp

@@ -172,7 +172,7 @@ def test_the_compiled_population_calls_update_the_tree_in_place():
     active = np.ones(2, bool)
     tree = "f32[2,8192]{1,0}"
     step = pop._step_jit.lower(packed, rows, active).compile().as_text()
-    learn = pop._train_jit.lower(packed, active).compile().as_text()
+    learn = pop._learn_jit.lower(packed, active).compile().as_text()
     assert step.count(tree) > 0 and learn.count(tree) > 0  # the tree is in both calls, under this name
     assert step.count(tree + " copy(") == 0
     assert learn.count(tree + " copy(") == 0

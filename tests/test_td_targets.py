@@ -169,11 +169,11 @@ def test_a_checkpoint_keeps_each_agents_td_target_by_name(tmp_path):
 
 
 def test_a_checkpoint_naming_an_unregistered_target_is_one_line(tmp_path):
+    from jaxlander.algorithms import dqn
     from jaxlander.errors import CheckpointError
-    from jaxlander.runtime import checkpoint
 
     with pytest.raises(CheckpointError, match="TD target nobody_registered_this, not registered in this process"):
-        checkpoint.td_target_ids(np.asarray([1, 0]), ["double_dqn", "nobody_registered_this"])
+        dqn.td_target_ids(np.asarray([1, 0]), ["double_dqn", "nobody_registered_this"])
 
 
 class _Stop(Exception):

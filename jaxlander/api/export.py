@@ -26,7 +26,7 @@ from jaxlander.errors import PolicyError
 
 def layer_arrays(policy: Policy) -> dict:
     """{"Dense_0/kernel": (in, out) float32, "Dense_0/bias": (out,), ...}: the agent's params by name."""
-    tree = policy.agent.param_tree(policy.params)
+    tree = policy.algorithm.param_tree(policy.params)
     flat = jax.tree_util.tree_flatten_with_path(tree["params"])[0]
     return {"/".join(k.key for k in path): np.asarray(leaf, np.float32) for path, leaf in flat}
 
@@ -55,6 +55,7 @@ def export(run_dir, out, agent: int = 0, params: str | None = None, command: str
             "action_start": spec.action_start,
         },
         "layers": sorted({k.split("/")[0] for k in arrays}),
+        **policy.algorithm.export_meta(policy.config),  # what reading the params needs (a support)
     }
     (out / POLICY_FILE).write_text(json.dumps(meta, indent=2) + "\n")
     (out / "README.md").write_text(model_card(policy, Path(run_dir), arrays, command))

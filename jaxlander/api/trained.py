@@ -25,7 +25,7 @@ from jaxlander.config import Config, members
 from jaxlander.envs.recipe import EnvRecipe
 from jaxlander.envs.vector import EnvSpec
 from jaxlander.errors import PolicyError
-from jaxlander.learn.agent import make_agent
+from jaxlander.algorithms import registry
 from jaxlander.runtime import checkpoint, shards
 from jaxlander.runtime.evaluation import best_params
 
@@ -40,11 +40,16 @@ class Policy:
     (num_actions,) or (B, num_actions). `config` is the agent's own config (its seed and variant).
     """
 
-    def __init__(self, agent, params, spec, config, index: int, params_source: str):
-        self.agent, self.params, self.spec, self.config = agent, params, spec, config
+    def __init__(self, algorithm, params, spec, config, index: int, params_source: str):
+        self.algorithm, self.params, self.spec, self.config = algorithm, params, spec, config
         self.index, self.params_source = index, params_source
-        self._q = jax.jit(agent.q_values)
-        self._greedy = jax.jit(agent.greedy_action)
+        self._q = jax.jit(algorithm.q_values)
+        self._greedy = jax.jit(algorithm.greedy)
+
+    @property
+    def agent(self):
+        """The policy's Algorithm (algorithms.protocol; the name `algorithm` is preferred)."""
+        return self.algorithm
 
     def _batch(self, obs):
         obs = np.asarray(obs, dtype=np.float32)
@@ -81,7 +86,7 @@ def load_policies(run_dir, params: str | None = None) -> list:
             key=lambda p: p.index,
         )
     loaded = checkpoint.load_latest(Path(run_dir))
-    agent, final = loaded.population.agent, loaded.state.params
+    algorithm, final = loaded.population.algorithm, loaded.population.params(loaded.state)
     best = best_params(loaded.host_arrays, final)
     policies = []
     tuned = (loaded.host.get("trials") or {}).get("params", {})  # a tune's agents: each its trial's params
@@ -98,7 +103,7 @@ def load_policies(run_dir, params: str | None = None) -> list:
             raise PolicyError(f"agent {i} of {run_dir} has no best params ({why}); use params='final'")
         source = "best" if has_best and params != "final" else "final"
         stacked = best if source == "best" else final
-        policies.append(Policy(agent, jax.tree.map(lambda x, i=i: x[i], stacked), loaded.spec, m, i, source))
+        policies.append(Policy(algorithm, jax.tree.map(lambda x, i=i: x[i], stacked), loaded.spec, m, i, source))
     return policies
 
 
@@ -132,8 +137,9 @@ def load_export(path) -> Policy:
     config = Config.from_dict(json.loads((path / "config.json").read_text()))
     env = meta["env"]
     spec = EnvSpec(env["env_id"], env["obs_dim"], env["num_actions"], env["action_start"], recipe=EnvRecipe.of(config))
-    agent = make_agent(config, spec.obs_dim, spec.num_actions)
-    template = agent.param_tree(agent.init(jax.random.PRNGKey(0)).params)
+    algorithm = registry.build(config, spec.obs_dim, spec.num_actions)
+    a = algorithm
+    template = jax.eval_shape(lambda k: a.param_tree(a.params(a.init(k, a.hparams(config)))), jax.random.PRNGKey(0))
     with np.load(path / PARAMS_FILE) as data:
         arrays = {k: data[k] for k in data.files}
     paths = jax.tree_util.tree_flatten_with_path(template["params"])[0]
@@ -142,4 +148,4 @@ def load_export(path) -> Policy:
     except KeyError as exc:
         raise PolicyError(f"{path / PARAMS_FILE} lacks layer {exc}; it does not fit config.json") from None
     tree = {"params": jax.tree.unflatten(jax.tree.structure(template["params"]), leaves)}
-    return Policy(agent, agent.flatten(tree), spec, config, meta["agent"], meta["params"])
+    return Policy(algorithm, algorithm.params_of_tree(tree), spec, config, meta["agent"], meta["params"])

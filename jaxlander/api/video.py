@@ -31,7 +31,7 @@ from jaxlander.config import Config, members
 from jaxlander.envs.recipe import EnvRecipe
 from jaxlander.envs.vector import check_env
 from jaxlander.errors import MissingDependency
-from jaxlander.learn.agent import make_agent
+from jaxlander.algorithms import registry
 from jaxlander.runtime.callbacks import Callback
 from jaxlander.runtime.rollout import record_video
 
@@ -72,7 +72,7 @@ class VideoRecorder(Callback):
     def _policy(self, agent: int):
         if agent not in self._policies:
             spec = check_env(EnvRecipe.of(self.config))
-            net = make_agent(self.config, spec.obs_dim, spec.num_actions)
+            net = registry.build(self.config, spec.obs_dim, spec.num_actions)
             self._policies[agent] = Policy(net, None, spec, members(self.config)[agent], agent, "training")
         return self._policies[agent]
 

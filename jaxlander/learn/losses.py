@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from jaxlander.config import families
 from jaxlander.config.choices import register_algo
 
 
@@ -53,10 +54,14 @@ def _double_dqn(reward, discount, q_next_online, q_next_target):
     return double_q_target(reward, discount, q_next_target, q_next_online)
 
 
+# The DQN family's target functions by --algo name. The names, and whether each needs a target
+# net, are the one registry's (config/families/dqn.py declares them); this is their functions.
 TD_TARGETS: dict[str, TDTarget] = {
-    "dqn": TDTarget(_dqn, needs_target_net=False),
-    "double_dqn": TDTarget(_double_dqn, needs_target_net=True),
+    name: TDTarget(fn, needs_target_net=families.needs_target_net(name))
+    for name, fn in (("dqn", _dqn), ("double_dqn", _double_dqn))
 }
+if list(TD_TARGETS) != list(families.of("dqn").algos)[: len(TD_TARGETS)]:
+    raise ValueError(f"the DQN family declares {list(families.of('dqn').algos)}, its targets are {list(TD_TARGETS)}")
 BUILT_IN = tuple(TD_TARGETS)
 
 

@@ -1,4 +1,4 @@
-"""A population: P agents of one `Agent` on a stacked state, vmapped, jitted and donated.
+"""A population: P agents of one `Algorithm` on a stacked state, vmapped, jitted and donated.
 
 The training loop keeps the state packed (a few arrays, see `packing.Packer`) between calls,
 because dispatch cost grows with the number of argument leaves. A vector step's inputs cross to
@@ -24,6 +24,7 @@ shards this process holds: all of them, as there is one process per host.
 from __future__ import annotations
 
 import functools
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -31,7 +32,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxlander import replay
-from jaxlander.learn.agent import Agent, AgentState, HParams, hparams
+from jaxlander.algorithms import registry
+from jaxlander.algorithms.protocol import Algorithm
 from jaxlander.population.packing import Packer
 
 STEP_FIELDS = ("epsilon", "loss", "q_mean", "learned", "finite", "grad_steps")
@@ -89,21 +91,23 @@ class Outputs:
 
 
 class Population:
-    """P agents of one `Agent`, stacked on a leading axis, with jitted vmapped functions.
+    """P agents of one `Algorithm` (algorithms.protocol), stacked on a leading axis, with jitted
+    vmapped functions.
 
-    `step`, `act`, `observe_act` and `train` donate the packed state: use the returned one and
+    `step`, `act`, `observe_act` and `learn` donate the packed state: use the returned one and
     drop the old.
     """
 
-    def __init__(self, agent: Agent, num_agents: int, devices: int = 0):
-        """devices: the most local devices to shard the agent axis over (0: all; agent_sharding)."""
-        self.agent = agent
+    def __init__(self, algorithm: Algorithm, num_agents: int, devices: int = 0):
+        """devices: the most local devices to shard the agent axis over (0: all; agent_sharding).
+        `algorithm` may also be a learn.agent.Agent (make_agent's), taken as the DQN family's."""
+        self.algorithm = agent = registry.as_algorithm(algorithm)
         self.num_agents = num_agents
         self.batched = num_agents > 1
         self.max_devices = devices
         self.sharding = agent_sharding(num_agents, devices) if self.batched else None
         self._init = jax.jit(jax.vmap(agent.init))
-        template = jax.eval_shape(agent.init, jax.random.PRNGKey(0))
+        template = jax.eval_shape(agent.init, jax.random.PRNGKey(0), agent.hparams(agent.config))
         if self.batched:
             template = jax.tree.map(lambda x: jax.ShapeDtypeStruct((num_agents,) + x.shape, x.dtype), template)
         self.packer = Packer(template, batch_ndim=int(self.batched))
@@ -111,27 +115,41 @@ class Population:
         # `active` (the last argument) is static for a population of one (always True), traced otherwise.
         self._step_jit = self._jit_with_active(self._step, 2)
         self._observe_act_jit = self._jit_with_active(self._observe_act, 2)
-        self._train_jit = self._jit_with_active(self._train, 1)
-        self.greedy_action = jax.jit(jax.vmap(agent.greedy_action))
+        self._learn_jit = self._jit_with_active(self._learn, 1)
+        self.greedy_action = jax.jit(jax.vmap(agent.greedy))
         self.q_values = jax.jit(jax.vmap(agent.q_values))
+
+    @property
+    def agent(self) -> Algorithm:
+        """The population's Algorithm (the name `algorithm` is preferred)."""
+        return self.algorithm
 
     def _jit_with_active(self, fn, active_index: int):
         static = () if self.batched else (active_index,)
         return jax.jit(fn, donate_argnums=0, static_argnums=static)
 
-    def init_from_seeds(self, seeds, hps: HParams | None = None) -> AgentState:
+    def init_from_seeds(self, seeds, hps=None):
         """Stacked initial states, agent i from PRNGKey(seeds[i]); the same seed gives the same agent.
         `hps` (stacked) defaults to the config's own hyperparameters for every agent."""
         keys = jnp.stack([jax.random.PRNGKey(int(s)) for s in seeds])
         if hps is None:
-            hps = stack([hparams(self.agent.config)] * len(seeds))
+            hps = stack([self.algorithm.hparams(self.algorithm.config)] * len(seeds))
         return self._init(keys, hps)
 
-    def init_members(self, members) -> AgentState:
+    def init_members(self, members):
         """Stacked initial states of `config.members(...)`: each agent from its seed and its variant."""
-        return self.init_from_seeds([m.seeds[0] for m in members], stack([hparams(m) for m in members]))
+        return self.init_from_seeds([m.seeds[0] for m in members], stack([self.algorithm.hparams(m) for m in members]))
 
-    def pack(self, state: AgentState):
+    def params(self, state):
+        """The params greedy evaluation uses, of a stacked (unpacked) state: (P, ...)."""
+        return self.algorithm.params(state)
+
+    def params_template(self):
+        """The shapes and dtypes (jax.ShapeDtypeStruct) of one agent's `params`."""
+        a = self.algorithm
+        return jax.eval_shape(lambda k: a.params(a.init(k, a.hparams(a.config))), jax.random.PRNGKey(0))
+
+    def pack(self, state):
         """The training loop's form of a stacked state."""
         if not self.batched:
             state = jax.tree.map(lambda x: jnp.squeeze(x, 0), state)
@@ -146,8 +164,8 @@ class Population:
         devs = list(self.sharding.mesh.devices.flat) if self.sharding is not None else jax.local_devices()[:1]
         return {"count": len(devs), "kind": devs[0].device_kind, "platform": devs[0].platform}
 
-    def unpack(self, packed) -> AgentState:
-        """The stacked AgentState of a packed one."""
+    def unpack(self, packed):
+        """The stacked state of a packed one."""
         state = self.packer.unpack(packed)
         if not self.batched:
             state = jax.tree.map(lambda x: jnp.expand_dims(x, 0), state)
@@ -174,11 +192,16 @@ class Population:
         packed, out = self._call(self._observe_act_jit, packed, rows, active=active)
         return packed, Outputs(out, ("epsilon",), rows.shape[-2])
 
-    def train(self, packed, active):
+    def learn(self, packed, active):
         """Overlapped schedule, second half: the gradient steps, dispatched while the host steps
         the envs. Returns (packed, Outputs with LEARN_FIELDS)."""
-        packed, out = self._call(self._train_jit, packed, active=active)
+        packed, out = self._call(self._learn_jit, packed, active=active)
         return packed, Outputs(out, LEARN_FIELDS, 0)
+
+    def train(self, packed, active):
+        """`learn` (deprecated name: it is only the gradient half of a step)."""
+        warnings.warn("Population.train is deprecated; use Population.learn", DeprecationWarning, stacklevel=2)
+        return self.learn(packed, active)
 
     def _call(self, jitted, packed, *per_agent, active):
         """Call a jitted population function (its last argument is `active`). A population of one
@@ -197,42 +220,34 @@ class Population:
         return x if self.batched else x[None]
 
     def _act(self, packed, obs):
-        fn = self._vmapped(self.agent.act, (0, 0))
+        fn = self._vmapped(self.algorithm.act, (0, 0))
         state, actions = fn(self.packer.unpack(packed), obs)
         return self.packer.pack(state), self._lead(actions)
 
     def _out(self, *columns):
         return self._lead(jnp.stack([jnp.asarray(c).astype(jnp.float32) for c in columns], axis=-1))
 
-    def _learn_columns(self, state, m):
-        return (m.loss, m.q_mean, m.learned, m.finite, state.grad_steps)  # LEARN_FIELDS
+    def _learn_columns(self, m):
+        return (m.loss, m.q_mean, m.learned, m.finite, m.grad_steps)  # LEARN_FIELDS
 
     def _step(self, packed, rows, active):
-        batch, done, next_obs = split_rows(rows, self.agent.obs_dim)
-        fn = self._vmapped(self.agent.step, (0, 0, 0, 0, 0 if self.batched else None))
+        batch, done, next_obs = split_rows(rows, self.algorithm.obs_dim)
+        fn = self._vmapped(self.algorithm.step, (0, 0, 0, 0, 0 if self.batched else None))
         state, actions, m = fn(self.packer.unpack(packed), batch, done, next_obs, active)
-        out = [self._lead(actions.astype(jnp.float32)), self._out(m.epsilon, *self._learn_columns(state, m))]
+        out = [self._lead(actions.astype(jnp.float32)), self._out(m.epsilon, *self._learn_columns(m))]
         return self.packer.pack(state), jnp.concatenate(out, axis=-1)
 
     def _observe_act(self, packed, rows, active):
-        batch, done, next_obs = split_rows(rows, self.agent.obs_dim)
-        ax = 0 if self.batched else None
-
-        def one(state, batch, done, next_obs, active):
-            state = self.agent.observe(state, batch, done, active)
-            state, actions = self.agent.act_if_active(state, next_obs, active)
-            return state, actions, self.agent.epsilon(state)
-
-        state, actions, eps = self._vmapped(one, (0, 0, 0, 0, ax))(
-            self.packer.unpack(packed), batch, done, next_obs, active
-        )
+        batch, done, next_obs = split_rows(rows, self.algorithm.obs_dim)
+        fn = self._vmapped(self.algorithm.observe_act, (0, 0, 0, 0, 0 if self.batched else None))
+        state, actions, eps = fn(self.packer.unpack(packed), batch, done, next_obs, active)
         out = [self._lead(actions.astype(jnp.float32)), self._out(eps)]
         return self.packer.pack(state), jnp.concatenate(out, axis=-1)
 
-    def _train(self, packed, active):
-        fn = self._vmapped(self.agent.train_step, (0, 0 if self.batched else None))
+    def _learn(self, packed, active):
+        fn = self._vmapped(self.algorithm.learn, (0, 0 if self.batched else None))
         state, m = fn(self.packer.unpack(packed), active)
-        return self.packer.pack(state), self._out(*self._learn_columns(state, m))
+        return self.packer.pack(state), self._out(*self._learn_columns(m))
 
 
 def agent_sharding(num_agents: int, max_devices: int = 0):
@@ -252,12 +267,12 @@ def stack(trees):
     return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
 
 
-def member(state: AgentState, i: int) -> AgentState:
+def member(state, i: int):
     """Agent `i` of a stacked state."""
     return jax.tree.map(lambda x: x[i], state)
 
 
 @functools.partial(jax.jit, donate_argnums=0)
-def put_member(state: AgentState, one: AgentState, p) -> AgentState:
+def put_member(state, one, p):
     """`state` (stacked) with agent `p` replaced by `one`, in place."""
     return jax.tree.map(lambda x, y: x.at[p].set(y), state, one)

@@ -22,7 +22,6 @@ and this format is a few hundred lines of numpy and JSON, readable with numpy al
 from __future__ import annotations
 
 import errno
-import functools
 import hashlib
 import json
 import os
@@ -30,6 +29,7 @@ import shutil
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
@@ -38,15 +38,17 @@ from jaxlander.config import Config, members
 from jaxlander.envs.recipe import EnvRecipe
 from jaxlander.envs.vector import EnvSpec
 from jaxlander.errors import CheckpointError, CheckpointSaveError
-from jaxlander.learn.agent import Agent, AgentState, make_agent
-from jaxlander.learn.losses import TD_TARGETS, td_target_id
+from jaxlander.algorithms import registry
+from jaxlander.algorithms.protocol import Algorithm
 from jaxlander.population.vmapped import Population
 
 # 4: per-agent TD target ids (losses.TD_TARGETS) replaced the Double-DQN flag in the agent state.
 # 5: evaluation during training: records gain their evaluations; host.npz the best params and the
 # divergence watch (evaluation.Evaluation.host_arrays). meta.json's "td_targets" (added within 5;
 # readers before it ignore it) names the registry's targets by id, so a resume maps each agent's
-# id to the same target by name, whatever order the targets are registered in now.
+# id to the same target by name, whatever order the targets are registered in now. meta.json's
+# "algorithm" (added within 5; absent: "dqn") names the family whose state it holds, and the rest
+# of what it holds beyond the leaves comes from that family (protocol.Checkpointing.meta).
 FORMAT_VERSION = 5
 FILES = ("state.npz", "host.npz", "host.json")
 PREFIX = "ckpt-"
@@ -62,7 +64,7 @@ class Loaded:
     config: Config
     spec: EnvSpec
     population: Population
-    state: AgentState
+    state: Any  # the stacked state of the run's algorithm
     host: dict  # host.json
     host_arrays: dict  # host.npz
 
@@ -177,18 +179,15 @@ def _remove_leftovers(root: Path) -> None:
                 shutil.rmtree(p, ignore_errors=True)
 
 
-@functools.lru_cache(maxsize=8)
-def _agent(config: Config, spec: EnvSpec) -> Agent:
-    return make_agent(config, spec.obs_dim, spec.num_actions)
+def _algorithm(config: Config, spec: EnvSpec) -> Algorithm:
+    return registry.build(config, spec.obs_dim, spec.num_actions)
 
 
-def save_run(
-    run_dir, state: AgentState, config: Config, spec: EnvSpec, host: HostState, keep: int, warn, progress=None
-):
+def save_run(run_dir, state, config: Config, spec: EnvSpec, host: HostState, keep: int, warn, progress=None):
     """`save` of a training run's state at its slot step, unless a parameter is not finite (then
     the previous checkpoint is kept, `warn` says so, and None is returned). progress(): called as
     the files are written and checksummed (the run's heartbeat)."""
-    learner = jax.device_get((state.params, state.target_params, state.opt_state))
+    learner = jax.device_get(_algorithm(config, spec).checkpoint.learned(state))
     if not all(np.isfinite(x).all() for x in jax.tree.leaves(learner) if np.issubdtype(x.dtype, np.floating)):
         warn(
             f"not saving the checkpoint at env step {host.slot_steps}: an agent's parameters are not finite; "
@@ -202,7 +201,7 @@ def save_run(
 
 def save(
     run_dir,
-    state: AgentState,
+    state,
     config: Config,
     spec: EnvSpec,
     host: dict,
@@ -223,9 +222,9 @@ def save(
         root.mkdir(parents=True, exist_ok=True)
         _remove_leftovers(root)
         tmp.mkdir()
-        capacity = state.buffer.capacity
+        algorithm = _algorithm(config, spec)
         beat = progress or (lambda: None)
-        trimmed = state.replace(buffer=_agent(config, spec).replay.trim(state.buffer))
+        trimmed = algorithm.checkpoint.trim(state)
         leaves = [(beat(), np.asarray(jax.device_get(x)))[1] for x in jax.tree.leaves(trimmed)]  # leaf by leaf, beating
         arrays = {f"{i:04d}": x for i, x in enumerate(leaves)}
         _write(tmp / "state.npz", lambda f: np.savez(_progressing(f, progress), **arrays))
@@ -243,8 +242,8 @@ def save(
                 "action_start": spec.action_start,
             },
             "leaves": _leaf_names(state),
-            "td_targets": list(TD_TARGETS),
-            "buffer_capacity": capacity,
+            "algorithm": algorithm.family,
+            **algorithm.checkpoint.meta(state),  # the DQN family: td_targets, buffer_capacity
             "sha256": {f: _sha256(tmp / f, progress) for f in FILES},
         }
         _write(tmp / "meta.json", lambda f: f.write(json.dumps(meta, indent=1).encode()))
@@ -292,7 +291,13 @@ def _read(path: Path, meta: dict, progress=None) -> Loaded:
     config = Config.from_dict(meta["config"])
     spec = EnvSpec(**meta["env"], recipe=EnvRecipe.of(config))  # the env is rebuilt from the config's recipe
     agents = members(config)
-    population = Population(make_agent(config, spec.obs_dim, spec.num_actions), len(agents))
+    algorithm = _algorithm(config, spec)
+    saved_family = meta.get("algorithm", "dqn")  # checkpoints from before the algorithm protocol: DQN's
+    if saved_family != algorithm.family:
+        raise CheckpointError(
+            f"its agents are of algorithm family {saved_family}, its config trains {algorithm.family}"
+        )
+    population = Population(algorithm, len(agents))
     template = jax.eval_shape(lambda: population.init_members(agents))
     names = _leaf_names(template)
     if names != meta["leaves"]:
@@ -302,37 +307,18 @@ def _read(path: Path, meta: dict, progress=None) -> Loaded:
     beat = progress or (lambda: None)
     beat()
     try:
-        stored = stored.replace(buffer=population.agent.replay.untrim(stored.buffer))
+        stored = population.algorithm.checkpoint.untrim(stored)
     except ValueError as exc:
         raise CheckpointError(f"its replay buffer does not fit: {exc}") from None
     for name, got, want in zip(names, jax.tree.leaves(stored), jax.tree.leaves(template)):
         if got.shape != want.shape or got.dtype != want.dtype:
             raise CheckpointError(f"leaf {name} is {got.dtype}{got.shape}, expected {want.dtype}{want.shape}")
-    if "td_targets" in meta:  # ids by name: a checkpoint from before it holds the registry order it had
-        stored = stored.replace(hp=stored.hp.replace(td_target=td_target_ids(stored.hp.td_target, meta["td_targets"])))
+    stored = population.algorithm.checkpoint.restore(stored, meta)  # registry ids by name, as saved
     state = jax.tree.map(lambda x: (beat(), jax.numpy.asarray(x))[1], stored)  # leaf by leaf, beating
     host = json.loads((path / "host.json").read_text())
     with np.load(path / "host.npz") as data:
         host_arrays = {k: data[k] for k in data.files}
     return Loaded(path, config, spec, population, state, host, host_arrays)
-
-
-def td_target_ids(ids, saved_names: list) -> np.ndarray:
-    """Each agent's TD target id in this process's registry, from `ids` in the registry of names
-    `saved_names` (ids by position) that the checkpoint was saved with. An id outside it is kept
-    (a config of one algorithm never reads its id)."""
-    ids = np.asarray(ids)
-    if list(saved_names) == list(TD_TARGETS):
-        return ids
-    known = (ids >= 0) & (ids < len(saved_names))
-    missing = sorted({saved_names[i] for i in np.unique(ids[known])} - set(TD_TARGETS))
-    if missing:
-        raise CheckpointError(
-            f"its agents train TD target{'s' * (len(missing) > 1)} {', '.join(missing)}, not "
-            f"registered in this process (jaxlander.register_td_target before resuming)"
-        )
-    now = np.array([td_target_id(n) if n in TD_TARGETS else -1 for n in saved_names], ids.dtype)
-    return np.where(known, now[np.clip(ids, 0, len(saved_names) - 1)], ids)
 
 
 def load(path, progress=None) -> Loaded:

@@ -70,7 +70,7 @@ class Evaluation:
         self.act = make_eval_act(population) if self.every else None
         self.best = None  # stacked params of every agent, zeros until its first evaluation
         if self.every:
-            template = jax.eval_shape(population.agent.init, jax.random.PRNGKey(0)).params
+            template = population.params_template()
             self.best = jax.tree.map(lambda x: jnp.zeros((len(records),) + x.shape, x.dtype), template)
         gamma = np.array([m.gamma for m in agent_configs], np.float64)
         self.horizon = np.divide(Q_FACTOR, 1.0 - gamma, out=np.full_like(gamma, np.inf), where=gamma < 1.0)
@@ -142,7 +142,8 @@ class Evaluation:
     def evaluate_slots(self, slots, due: list, log, wall: float) -> None:
         """Evaluate the agents of slots `due` in one vmapped call; keep each one's best params,
         log a row of evals.csv each, and apply --solved-by eval."""
-        params = slots.population.unpack(slots.packed).params  # (slots, ...); read before the next donation
+        # (slots, ...); read before the next donation
+        params = slots.population.params(slots.population.unpack(slots.packed))
         agents = [slots.index[p] for p in due]
         recs = [self.records[g] for g in agents]
         if (

@@ -21,6 +21,7 @@ import signal
 import threading
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -28,7 +29,7 @@ from jaxlander.config import Config, Execution, members, varied
 from jaxlander.envs import workerpool
 from jaxlander.envs.vector import EnvSpec, failed_sub_env, make_vector_env, snapshot
 from jaxlander.errors import Interrupted, TrainingError, warn
-from jaxlander.learn.agent import AgentState, make_agent
+from jaxlander.algorithms import registry
 from jaxlander.population.vmapped import Population
 from jaxlander.runtime import checkpoint, tracking
 from jaxlander.runtime.callbacks import EpisodeView, RunView, notify
@@ -52,7 +53,7 @@ class TrainResult:
     config: Config
     spec: EnvSpec
     population: Population
-    state: AgentState
+    state: Any  # the stacked state of the run's algorithm (algorithms.protocol)
     agents: list
     summary: dict
     run_dir: Path | None
@@ -98,7 +99,7 @@ class _Run:
         # trials (api/trials.py's Trials, or None): each agent's config is decided as it starts (runtime/tuning.py)
         program = trials.program(config) if trials is not None else config  # the choices it compiles in
         self.population = Population(
-            make_agent(program, spec.obs_dim, spec.num_actions), self.num_agents, devices=execution.devices
+            registry.build(program, spec.obs_dim, spec.num_actions), self.num_agents, devices=execution.devices
         )
         self.records = [AgentRecord(i, m.seeds[0], m) for i, m in enumerate(self.agent_configs)]
         self.rules = StopRules.of(config)
@@ -107,7 +108,8 @@ class _Run:
         self.finished, self.stop_signal = False, None
         self.slots: Slots | None = None  # set by start() or restore(), with the log
         self.log: RunLog | None = None
-        self.solo = Population(self.population.agent, 1, execution.devices)  # a waiting agent's first action, as alone
+        # a waiting agent's first action, as alone
+        self.solo = Population(self.population.algorithm, 1, execution.devices)
         self.callbacks, self.track = list(callbacks), track
         self.latest_metrics: dict = {}  # agent -> its latest metrics row, for the callbacks' view
         self.view = RunView(self.records, self.latest_metrics, lambda g: self.slots.params_of(g))
@@ -215,7 +217,7 @@ class _Run:
         while (active := self._active()).any():
             if self.stop_signal is not None and not getattr(s.envs, "in_flight", False):
                 raise Interrupted(self.stop_signal, self.save_checkpoint())
-            learned = s.population.train(s.packed, active) if overlap else None  # learner works during the env step
+            learned = s.population.learn(s.packed, active) if overlap else None  # learner works during the env step
             if learned is not None:
                 s.packed, learned = learned
             try:
@@ -377,7 +379,7 @@ def _finish(run: _Run) -> TrainResult:
     result = summary(
         records,
         run.columns,
-        run.evals.final(state.params, EVAL_SEED),
+        run.evals.final(run.population.params(state), EVAL_SEED),
         {
             "wall_s": wall_train,
             "compile_s": run.clock.compile_s,

@@ -78,11 +78,11 @@ def evaluate(
 
 def make_eval_act(population: Population):
     """act(params (P, ...), obs (P, M, obs_dim), key, epsilon) -> (P, M) ε-greedy actions, jitted."""
-    agent = population.agent
+    q_values = population.algorithm.q_values
 
     @jax.jit
     def act(params, obs, key, epsilon):
-        q = jax.vmap(agent.q_values)(params, obs)
+        q = jax.vmap(q_values)(params, obs)
         return exploration.epsilon_greedy(key, q, epsilon)
 
     return act
@@ -102,7 +102,7 @@ def summarize(returns: np.ndarray) -> dict:
 def evaluate_policies(policies, episodes: int, seed: int = 0, epsilon: float = 0.0) -> np.ndarray:
     """`evaluate` of trained.Policy objects of one run (the same agent and env), vmapped together."""
     params = jax.tree.map(lambda *x: jnp.stack(x), *[p.params for p in policies])
-    population = Population(policies[0].agent, len(policies))
+    population = Population(policies[0].algorithm, len(policies))
     return evaluate(population, params, policies[0].spec, episodes, seed=seed, epsilon=epsilon)
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import Callable, NamedTuple
 
 import gymnasium as gym
+import jax
 import numpy as np
 
 from jaxlander.envs import vector as envs_lib
@@ -57,7 +58,9 @@ class Slots:
     ):
         self.full = full  # the Population of every agent (its Agent builds the smaller ones)
         if population is None:
-            population = full if len(index) == full.num_agents else Population(full.agent, len(index), full.max_devices)
+            population = (
+                full if len(index) == full.num_agents else Population(full.algorithm, len(index), full.max_devices)
+            )
         self.population = population  # the program of the agents in the slots
         self.index = list(index)  # global agent index of each slot
         self.envs, self.packed, self.n = envs, packed, n
@@ -71,7 +74,7 @@ class Slots:
         """The first `k` of `members` (config.members) in the slots, from their initial states and
         freshly seeded envs, with their first actions taken; the others parked until a slot frees."""
         obs, _ = envs.reset(seed=envs_lib.env_seeds([m.seeds[0] for m in members[:k]], n))
-        live = full if k == full.num_agents else Population(full.agent, k, full.max_devices)
+        live = full if k == full.num_agents else Population(full.algorithm, k, full.max_devices)
         packed, actions = live.act(live.pack(full.init_members(members[:k])), obs.reshape(k, n, -1))
         slots = cls(full, list(range(k)), envs, packed, obs, actions, np.full(k, eps_start), n, population=live)
         for g in range(k, len(members)):
@@ -115,10 +118,10 @@ class Slots:
         """Agent `g`'s current flat params (num_params,) as a host numpy copy (the device arrays are
         donated to the next step, so a caller keeps a copy, never a view)."""
         if g in self.parked:
-            params = self.parked[g].params
-        else:
-            params = self.population.unpack(self.packed).params[self.index.index(g)]  # not its whole buffer
-        return np.array(params, copy=True)
+            params = self.population.params(self.parked[g])
+        else:  # the params only, not the agent's whole buffer
+            params = member(self.population.params(self.population.unpack(self.packed)), self.index.index(g))
+        return jax.tree.map(lambda x: np.array(x, copy=True), params)
 
     def step_envs(self, actions: np.ndarray, quiet: bool = False) -> EnvStep:
         """Step every sub-env with `actions`, or collect the step already started with them
@@ -159,7 +162,7 @@ class Slots:
         self.envs.close()
         self.envs = make_envs(len(keep) * n)
         envs_lib.restore(self.envs, [snapshots[int(i) * n + j] for i in keep for j in range(n)])
-        self.population = Population(self.full.agent, len(keep), self.full.max_devices)
+        self.population = Population(self.full.algorithm, len(keep), self.full.max_devices)
         self.packed = self.population.pack(state)
         self.index = [self.index[int(i)] for i in keep]
         sub = lambda x: x.reshape((-1, n) + x.shape[1:])[keep].reshape((-1,) + x.shape[1:])

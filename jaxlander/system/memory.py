@@ -31,7 +31,7 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from jaxlander.config import Config, members
+from jaxlander.config import Config, families, members
 from jaxlander.errors import InsufficientMemory, warn
 
 MiB = 1 << 20
@@ -55,10 +55,10 @@ class Estimate:
     device: int  # on an accelerator: buffers, learner and staging (0 on the CPU backend)
 
 
-def param_count(hidden, obs_dim: int, num_actions: int) -> int:
-    """Weights and biases of the MLP obs_dim -> hidden... -> num_actions."""
-    widths = [obs_dim, *hidden, num_actions]
-    return sum((a + 1) * b for a, b in zip(widths[:-1], widths[1:]))
+def param_count(config: Config, obs_dim: int, num_actions: int) -> int:
+    """The float32 weights of the networks of every agent of `config`, each as its algorithm's
+    family declares them (config/families: `Declaration.param_count`, a dueling head included)."""
+    return sum(families.of(m.algo).param_count(m, obs_dim, num_actions) for m in members(config))
 
 
 def estimate(
@@ -71,7 +71,7 @@ def estimate(
     if config.prioritized:  # the sum tree: 2L float32, L the power of two at or above the capacity
         replay += agents * 2 * (1 << max(config.buffer_size - 1, 0).bit_length()) * FLOAT_BYTES
     copies = 1 if agents > 1 else 2
-    learner = agents * LEARNER_COPIES * param_count(config.hidden, obs_dim, num_actions) * FLOAT_BYTES
+    learner = LEARNER_COPIES * param_count(config, obs_dim, num_actions) * FLOAT_BYTES
     staging = agents * min(config.buffer_size, config.total_steps) * row
     on_device = copies * replay + learner + staging
     loading = replay if resume else 0
