@@ -26,6 +26,12 @@ LAYERS = (
     "config",
     "errors",
 )
+# The algorithms behind one protocol (algorithms/protocol.py): outside the algorithms' package only
+# its protocol and its registry are imported, and the layers above it reach learn/ (the DQN family's
+# agent, losses, networks, n-step and PER parts) only for its two family-free helpers, ε-greedy
+# actions (evaluation with --eval-epsilon) and the backend's matmul precision.
+ALGORITHMS_PUBLIC = ("algorithms.protocol", "algorithms.registry")
+LEARN_SHARED = ("learn.exploration", "learn.precision")
 # The one place a module may import one of ours inside a function: the CLI, which must claim its
 # core and parse its flags before JAX is imported (system/placement.py says why).
 LOCAL_IMPORTS_ALLOWED = ("cli",)
@@ -104,12 +110,102 @@ def violations(root: Path, package: str = "jaxlander") -> list[str]:
             continue
         if LAYERS.index(dst) < LAYERS.index(src):
             out.append(f"{where} imports {package}.{imp.target}: {dst} is above {src}")
+        if dst == "algorithms" and src != "algorithms" and imp.target not in ALGORITHMS_PUBLIC:
+            out.append(
+                f"{where} imports {package}.{imp.target}: outside the algorithms only "
+                f"{' and '.join(package + '.' + m for m in ALGORITHMS_PUBLIC)} are imported"
+            )
+        above = LAYERS.index(src) < LAYERS.index("algorithms")
+        if dst == "learn" and above and imp.target not in LEARN_SHARED:
+            out.append(
+                f"{where} imports {package}.{imp.target}: above the algorithms, learn/ is reached through "
+                f"the algorithm protocol (only {', '.join(package + '.' + m for m in LEARN_SHARED)} are shared)"
+            )
         if imp.local and src not in LOCAL_IMPORTS_ALLOWED:
             out.append(f"{where} imports {package}.{imp.target} inside a function")
         elif imp.local and not imp.reason:
             out.append(f"{where} imports {package}.{imp.target} inside a function without a one-line reason")
     out += [f"import circle: {' -> '.join(package + '.' + m for m in c)}" for c in cycles(found)]
+    out += [
+        f"{package}.{r.module}:{r.line} reads {r.text}: an algorithm's field, read through the protocol instead"
+        for r in field_reads(root)
+    ]
     return out
+
+
+# What the DQN family's agent holds (learn.agent: AgentState, HParams, Agent), which no module
+# outside the algorithms reads: the import graph cannot see `state.buffer`, so `field_reads` looks
+# at attribute reads. A name the protocol also has (`Algorithm.params`, `Metrics.grad_steps`) is read
+# through it: as a call (`algorithm.params(state)`) or on a protocol record (RECEIVERS).
+# tests/test_layers.py checks that this list covers every field of the family's classes that no
+# Config field, protocol member or generic name shares.
+AGENT_FIELDS = (
+    "params",
+    "target_params",
+    "opt_state",
+    "buffer",
+    "grad_steps",
+    "nstep",
+    "hp",
+    "td_target",
+    "use_target",
+    "eps_per_episode",
+    "per",
+    "replay",
+    "network",
+    "optimizer",
+    "unravel",
+    "train_step",
+    "act_if_active",
+    "observe",
+)
+# Receivers (as written) of a read of one of those names that are not an agent: the name is theirs.
+RECEIVERS = {
+    "params": (
+        "self",  # trained.Policy's, trials.Trials' own
+        "self.config",  # Config.params: "best" or "final"
+        "config",
+        "c",  # a Config (config/rules.py)
+        "ns",  # argparse
+        "policy",  # trained.Policy.params: one agent's greedy params
+        "p",  # a Policy (rollout.evaluate_policies)
+        "first",  # an Optuna trial
+        "trial",
+        "t",
+        "b",
+        "study.best_trial",
+        "trials[number]",
+    ),
+    "grad_steps": ("m",),  # protocol.Metrics
+    "replay": ("est",),  # system.memory.Estimate
+}
+# Where an algorithm's fields are read freely: the algorithms and their parts.
+FIELDS_READ_IN = ("algorithms", "learn", "replay")
+
+
+@dataclass(frozen=True)
+class Read:
+    module: str
+    line: int
+    text: str  # the read as written, e.g. "state.buffer"
+
+
+def field_reads(root: Path, names=AGENT_FIELDS, receivers=RECEIVERS, exempt=FIELDS_READ_IN) -> list[Read]:
+    """Every read `x.name` of an agent field `name` in a module outside `exempt`'s layers, except
+    a call of it (`x.params(state)`: the protocol's function) and a read on one of `receivers[name]`."""
+    found = []
+    for module, path in modules(root).items():
+        if module and layer(module) in exempt:
+            continue
+        tree = ast.parse(path.read_text())
+        called = {id(n.func) for n in ast.walk(tree) if isinstance(n, ast.Call)}
+        for node in ast.walk(tree):
+            if not isinstance(node, ast.Attribute) or node.attr not in names or id(node) in called:
+                continue
+            owner = ast.unparse(node.value)
+            if owner not in receivers.get(node.attr, ()):
+                found.append(Read(module, node.lineno, f"{owner}.{node.attr}"))
+    return found
 
 
 def cycles(found: list[Import]) -> list[list[str]]:

@@ -1,10 +1,12 @@
 """The package's layers (tests/layers.py): the real tree keeps them, and the check fails for each
 way of breaking them, shown on small trees written here."""
 
+import dataclasses
+import shutil
 from pathlib import Path
 
 import pytest
-from layers import LAYERS, violations
+from layers import AGENT_FIELDS, LAYERS, violations
 
 PACKAGE = Path(__file__).resolve().parent.parent / "jaxlander"
 
@@ -34,7 +36,16 @@ GOOD = {
     "learn/__init__.py": "",
     "learn/agent.py": "from jaxlander.config import Config\nfrom jaxlander.learn import losses\n",
     "learn/losses.py": "import jaxlander.errors\n",
-    "cli/__init__.py": "def main():\n    from jaxlander.learn import agent  # JAX-free boundary\n",
+    "learn/exploration.py": "",
+    "algorithms/__init__.py": "",
+    "algorithms/registry.py": "from jaxlander.algorithms import dqn\n",
+    "algorithms/dqn.py": "from jaxlander.learn import agent\n\ndef f(state):\n    return state.buffer\n",
+    "runtime/__init__.py": "",
+    "runtime/loop.py": (
+        "from jaxlander.algorithms import registry\nfrom jaxlander.learn import exploration\n\n"
+        "def f(algorithm, state, m, config):\n    return algorithm.params(state), m.grad_steps, config.params\n"
+    ),
+    "cli/__init__.py": "def main():\n    from jaxlander.algorithms import registry  # JAX-free boundary\n",
 }
 
 
@@ -63,6 +74,24 @@ def test_a_tree_that_keeps_the_layers_passes(tmp_path):
             "import circle: jaxlander.learn.agent -> jaxlander.learn.losses",
         ),
         ({"utils.py": ""}, "jaxlander.utils: in no layer"),
+        (
+            {"runtime/loop.py": "from jaxlander.algorithms import dqn\n"},
+            "jaxlander.runtime.loop:1 imports jaxlander.algorithms.dqn: outside the algorithms only",
+        ),
+        (
+            {"runtime/loop.py": "from jaxlander.learn import agent\n"},
+            "jaxlander.runtime.loop:1 imports jaxlander.learn.agent: above the algorithms, learn/ is reached",
+        ),
+        (
+            {"runtime/loop.py": "def f(state):\n    return state.buffer\n"},
+            "jaxlander.runtime.loop:2 reads state.buffer",
+        ),
+        ({"runtime/loop.py": "def f(s):\n    return s.hp.td_target\n"}, "jaxlander.runtime.loop:2 reads s.hp"),
+        (
+            {"runtime/loop.py": "def f(loaded):\n    return loaded.state.params[0]\n"},
+            "jaxlander.runtime.loop:2 reads loaded.state.params",
+        ),
+        ({"runtime/loop.py": "def f(state):\n    return state.grad_steps\n"}, "reads state.grad_steps"),
     ],
 )
 def test_each_way_of_breaking_the_layers_is_named(tmp_path, files, fragment):
@@ -73,3 +102,40 @@ def test_each_way_of_breaking_the_layers_is_named(tmp_path, files, fragment):
 def test_a_relative_import_is_refused(tmp_path):
     with pytest.raises(ValueError, match="relative import"):
         violations(write(tmp_path, {**GOOD, "learn/agent.py": "from . import losses\n"}))
+
+
+def test_a_read_of_an_agent_field_planted_in_the_real_tree_is_named(tmp_path):
+    """The attribute check on the package itself, with one read of the DQN agent's insides added
+    to the training loop: the real tree passes (above), the planted read does not."""
+    pkg = tmp_path / "jaxlander"
+    shutil.copytree(PACKAGE, pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    loop = pkg / "runtime" / "loop.py"
+    loop.write_text(loop.read_text() + "\n\ndef _planted(result):\n    return result.state.target_params\n")
+    line = len(loop.read_text().splitlines())
+    assert violations(pkg) == [
+        f"jaxlander.runtime.loop:{line} reads result.state.target_params: an algorithm's field, read through the "
+        "protocol instead"
+    ]
+
+
+# Names of the DQN agent's classes that other objects share, so a read of one says nothing: a
+# tuple's count and index, numpy's flatten, JAX's key, the records' episodes and env_steps, an
+# Optuna distribution's choices, a replay's sample, Population's own greedy_action.
+SHARED_NAMES = {"count", "index", "flatten", "key", "episodes", "env_steps", "choices", "sample", "greedy_action"}
+
+
+def test_the_attribute_check_names_every_field_of_the_dqn_agent():
+    """AGENT_FIELDS covers the DQN family's state, hyperparameters and agent, less the names a
+    Config, the protocol or Population also has (those are read through them), so a field added
+    to the agent is checked without anyone remembering to list it."""
+    from jaxlander.algorithms import protocol
+    from jaxlander.config import Config
+    from jaxlander.learn import agent
+    from jaxlander.population.vmapped import Population
+
+    fields = set(agent.AgentState.__dataclass_fields__) | set(agent.HParams.__dataclass_fields__)
+    fields |= {n for n in agent.Agent._fields} | {n for n in dir(agent.Agent) if not n.startswith("_")}
+    others = {f.name for f in dataclasses.fields(Config)} | {n for n in dir(Population) if not n.startswith("_")}
+    others |= set(protocol.Algorithm._fields) | set(protocol.Checkpointing._fields) | set(protocol.Metrics._fields)
+    assert fields - others - SHARED_NAMES <= set(AGENT_FIELDS)
+    assert {"params", "grad_steps"} <= set(AGENT_FIELDS)  # a state's own, though the protocol names them too
