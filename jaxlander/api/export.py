@@ -20,7 +20,7 @@ import jax
 import numpy as np
 
 from jaxlander.api.trained import FORMAT, PARAMS_FILE, POLICY_FILE, Policy, load_policy
-from jaxlander.config import describe
+from jaxlander.config import describe, families
 from jaxlander.errors import PolicyError
 
 
@@ -89,8 +89,8 @@ def model_card(policy: Policy, run_dir: Path, arrays: dict, command: str | None)
             f"# {c.algo} agent for {spec.env_id}",
             "",
             f"Trained with jaxlander ({describe(c) or c.algo}, seed {c.seeds[0]}, preset "
-            f"{c.preset}): a {' → '.join(str(n) for n in (spec.obs_dim, *c.hidden, spec.num_actions))} ReLU MLP "
-            f"Q-network{' with a dueling head' if c.dueling else ''}, greedy actions argmax_a Q(obs, a)"
+            f"{c.preset}): {families.of(c.algo).network(c, spec.obs_dim, spec.num_actions)}, "
+            f"greedy actions argmax_a Q(obs, a)"
             f"{f' + {spec.action_start}' if spec.action_start else ''}.",
             "",
             f"- env: `{spec.env_id}`" + (f" with kwargs `{c.env_kwargs}`" if c.env_kwargs != "{}" else ""),

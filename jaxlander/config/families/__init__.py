@@ -55,6 +55,7 @@ class Declaration:
     param_count(config, obs_dim, num_actions) -> the number of float32 weights of one agent's
         network (the memory estimate counts params, target params and Adam's two moments).
     implementation: the module whose `FAMILY` (an `algorithms.protocol.Family`) builds it.
+    network(config, obs_dim, num_actions) -> its network in words, for an export's model card.
     """
 
     name: str
@@ -65,6 +66,7 @@ class Declaration:
     refuse: Callable = lambda config: None
     preset: Callable = lambda name, algo: {}
     summary: str = ""  # one line for --help and the docs
+    network: Callable = lambda config, obs_dim, num_actions: "Q-network"
 
 
 DECLARED: dict[str, Declaration] = {}  # family name -> declaration

@@ -17,6 +17,12 @@ def mlp_param_count(config, obs_dim: int, num_actions: int, outputs_per_action: 
     return count
 
 
+def mlp_description(config, obs_dim: int, num_actions: int) -> str:
+    """'a 8 → 128 → 128 → 4 ReLU MLP Q-network[ with a dueling head]' (an export's model card)."""
+    widths = " → ".join(str(n) for n in (obs_dim, *config.hidden, num_actions))
+    return f"a {widths} ReLU MLP Q-network{' with a dueling head' if config.dueling else ''}"
+
+
 def _preset(name: str, algo: str) -> dict:
     # The report's DQN has no target network; its Double DQN copies it every 100 steps.
     return {"target_update": "none" if algo == "dqn" else "hard"} if name == "report" else {}
@@ -28,5 +34,6 @@ DECLARATION = Declaration(
     implementation="jaxlander.algorithms.dqn",
     param_count=mlp_param_count,
     preset=_preset,
+    network=mlp_description,
     summary="DQN and Double DQN (scalar TD targets; jaxlander.register_td_target adds one)",
 )
