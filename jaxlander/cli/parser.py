@@ -17,6 +17,7 @@ from jaxlander.config import (
     VARIABLE_FIELDS,
     Config,
     Execution,
+    families,
     field_docs,
     preset,
 )
@@ -165,13 +166,15 @@ def _default_text(name: str) -> str:
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
+    top = parser
     docs = field_docs()
     hints = typing.get_type_hints(Config)
     groups = {name: parser.add_argument_group(f"experiment: {name}") for name in CONFIG_GROUPS}
     other = parser.add_argument_group("experiment: other")
     group_of = {f: groups[g] for g, fields in CONFIG_GROUPS.items() for f in fields}
     for f in dataclasses.fields(Config):
-        if f.name in ("preset", "variants", "agent_subset"):  # agent_subset: set by --shards / --shard
+        # agent_subset: set by --shards / --shard; algo_options: each family's own flags, below
+        if f.name in ("preset", "variants", "agent_subset", "algo_options"):
             continue
         hint = hints[f.name]
         help_text = docs.get(f.name, "").replace("%", "%%") + _default_text(f.name)
@@ -197,6 +200,25 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(flag_of(f.name), type=_optional(inner), metavar=inner.__name__.upper(), **kw)
         else:
             parser.add_argument(flag_of(f.name), type=hint, metavar=hint.__name__.upper(), **kw)
+    for decl in families.DECLARED.values():  # each family's own hyperparameters (config/families)
+        if decl.hypers:
+            title = f"experiment: {decl.name} (--algo {' '.join(decl.algos)})"
+            _add_family_flags(top.add_argument_group(title, decl.summary or None), decl)
+
+
+def _add_family_flags(group, decl) -> None:
+    """A flag `--name-with-dashes` for each of a family's hyperparameters (`families.Hyper`)."""
+    for h in decl.hypers:
+        help_text = f"{h.help} (default {_shown(h.default)})".replace("%", "%%")
+        kw = dict(dest=h.name, default=argparse.SUPPRESS, help=help_text)
+        if h.kind == "per_agent":  # several values train a grid, as every per-agent field
+            kw.update(nargs="+", help=help_text + " Several values: one agent per combination (a grid).")
+        if h.type is bool:
+            group.add_argument(flag_of(h.name), action=argparse.BooleanOptionalAction, **kw)
+        elif h.choices:
+            group.add_argument(flag_of(h.name), type=h.type, choices=h.choices, **kw)
+        else:
+            group.add_argument(flag_of(h.name), type=h.type, metavar=h.type.__name__.upper(), **kw)
 
 
 COMPILE_CACHE_HELP = (
