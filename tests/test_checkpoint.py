@@ -183,3 +183,18 @@ def test_changed_state_layout_is_refused(tmp_path, state):
     (path / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(checkpoint.CheckpointError, match="layout"):
         checkpoint.load(path)
+
+
+def test_a_checkpoint_names_its_algorithm_family_and_another_familys_is_refused(tmp_path, state):
+    path = save(tmp_path, state, 10)
+    meta = json.loads((path / "meta.json").read_text())
+    assert meta["algorithm"] == "dqn" and meta["td_targets"][:2] == ["dqn", "double_dqn"]  # the family's own keys
+    del meta["algorithm"]  # a checkpoint from before the protocol: DQN's
+    (path / "meta.json").write_text(json.dumps(meta))
+    assert_trees_identical(checkpoint.load(path).state, state)
+    meta["algorithm"] = "c51"
+    (path / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(
+        checkpoint.CheckpointError, match="its agents are of algorithm family c51, its config trains dqn"
+    ):
+        checkpoint.load(path)
