@@ -15,6 +15,7 @@ The pure pieces (one agent; vmap them for populations) are importable too:
     state = agent.init(key); state, actions = agent.act(state, obs)
     state, actions, metrics = agent.step(state, transitions, done, next_obs)
     jaxlander.register_td_target(name, fn)        # a new --algo: fn(r, discount, q_next_online, q_next_target)
+    jaxlander.register_algorithm(declaration, family)   # a new family (docs/concepts/new-algorithm.md)
 """
 
 import importlib
@@ -40,6 +41,7 @@ _LAZY = {
     "double_q_target": "jaxlander.learn.losses",
     "q_learning_target": "jaxlander.learn.losses",
     "register_td_target": "jaxlander.learn.losses",
+    "register_algorithm": "jaxlander.algorithms.registry",
     "td_loss": "jaxlander.learn.losses",
     "epsilon_greedy": "jaxlander.learn.exploration",
     "exponential_epsilon": "jaxlander.learn.exploration",
@@ -97,6 +99,7 @@ __all__ = [
     "members",
     "preset",
     "q_learning_target",
+    "register_algorithm",
     "register_td_target",
     "resume",
     "resume_tune",

@@ -200,7 +200,7 @@ def test_every_config_field_is_a_flag_with_help(capsys):
     for f in dataclasses.fields(Config):
         if f.name in ("variants", "agent_subset"):  # filled from flags given several values / by --shards
             continue
-        flag = {"env_imports": "env_import"}.get(f.name, f.name)  # one module a flag, repeatable
+        flag = {"env_imports": "env_import", "imports": "import"}.get(f.name, f.name)  # one module a flag, repeatable
         assert "--" + flag.replace("_", "-") in help_text, f.name
     assert "--no-stop-when-solved" in help_text
     assert "Polyak rate of soft target updates" in help_text

@@ -14,9 +14,10 @@ from jaxlander.algorithms.protocol import Algorithm, Checkpointing, Family, Metr
 from jaxlander.config import Config
 from jaxlander.errors import CheckpointError
 from jaxlander.learn import agent as agents
+from jaxlander.learn.agent import Agent, make_agent  # a family of the user's may subclass the agent
 from jaxlander.learn.losses import TD_TARGETS, register_td_target, td_target_id
 
-__all__ = ["FAMILY", "TD_TARGETS", "adopt", "build", "register_td_target", "td_target_ids"]
+__all__ = ["FAMILY", "TD_TARGETS", "Agent", "adopt", "build", "make_agent", "register_td_target", "td_target_ids"]
 
 
 def build(config: Config, obs_dim: int, num_actions: int) -> Algorithm:

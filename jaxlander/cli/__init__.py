@@ -17,6 +17,7 @@ import os
 import sys
 
 from jaxlander.cli.parser import build_parser
+from jaxlander.config import families
 from jaxlander.errors import AlreadyFinished, Interrupted, StudyInterrupted, UsageError, exit_code
 from jaxlander.system import placement
 
@@ -32,6 +33,7 @@ def main(argv=None) -> int:
     if args[:1] in (["train"], ["tune"]) and "--no-pin-cpu" not in args:
         placement.claim_loop_core()  # before JAX's import: processes started together each get a core
     try:
+        families.import_modules(_imports(args))  # a user's family first: its --algo and flags join the parser
         ns = build_parser().parse_args(args)
         from jaxlander.cli import commands  # JAX-free boundary: the commands import JAX, after the claim above
 
@@ -47,6 +49,12 @@ def main(argv=None) -> int:
             return code
         print(_message(exc), file=sys.stdout if isinstance(exc, AlreadyFinished) else sys.stderr, flush=True)
         return code
+
+
+def _imports(args: list) -> list:
+    """The modules of each `--import MODULE` (or `--import=MODULE`) among `args`."""
+    found = [b for a, b in zip(args, args[1:]) if a == "--import"]
+    return found + [a.split("=", 1)[1] for a in args if a.startswith("--import=")]
 
 
 def _silence_stdout() -> None:

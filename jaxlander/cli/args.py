@@ -86,8 +86,9 @@ def _config_from_args(ns: argparse.Namespace) -> Config:
             given["seeds"] = seed_list(given["seeds"])
         if "hidden" in given:
             given["hidden"] = tuple(int(h) for h in given["hidden"])
-        if "env_imports" in given:
-            given["env_imports"] = tuple(given["env_imports"])
+        for key in ("env_imports", "imports"):
+            if key in given:
+                given[key] = tuple(given[key])
     except ValueError as exc:
         raise UsageError(f"--seeds and --hidden take integers (seeds also ranges like 0-9): {exc}") from None
     file = _config_file(ns)

@@ -102,6 +102,7 @@ def _add_execution_flags(parser: argparse.ArgumentParser) -> None:
 CONFIG_GROUPS = {
     "environment": ("env_id", "env_imports", "env_kwargs", "env_fn", "num_envs"),
     "algorithm and network": (
+        "imports",
         "algo",
         "target_update",
         "target_period",
@@ -179,6 +180,9 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
         parser = group_of.get(f.name, other)
         if f.name == "env_imports":  # one module a flag, repeatable: --env-import a --env-import b
             parser.add_argument("--env-import", action="append", metavar="MODULE", **kw)
+            continue
+        if f.name == "imports":  # likewise: --import a --import b
+            parser.add_argument("--import", action="append", metavar="MODULE", **kw)
             continue
         if f.name == "env_kwargs":
             parser.add_argument("--env-kwargs", metavar="JSON", **kw)

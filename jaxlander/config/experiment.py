@@ -35,6 +35,11 @@ class Config:
     env_imports: Tuple[str, ...] = ()
     """Modules to import before the env is made (in env worker processes too), such as one that
     registers your env with gymnasium.register; looked up on sys.path and in the working directory."""
+    imports: Tuple[str, ...] = ()
+    """Modules to import before anything else, such as one of yours that registers an algorithm
+    with jaxlander.register_algorithm (`--import mymodule --algo mine`); looked up on sys.path and
+    in the working directory. config.json records them, so every process of a run, a resume,
+    `evaluate`, `export` and load_policy import them again."""
     env_kwargs: str = "{}"
     """Keyword arguments of the env's constructor, a JSON object: gym.make(env_id, **kwargs), or
     the --env-fn function's (the library also takes a dict; an experiment file a table)."""
@@ -187,12 +192,10 @@ class Config:
                 object.__setattr__(self, "env_kwargs", json.dumps(kwargs, sort_keys=True))
             except (TypeError, ValueError) as exc:
                 raise ConfigError(f"--env-kwargs must be JSON-serializable: {exc}") from None
-        if isinstance(self.env_imports, (list, str)):
-            object.__setattr__(
-                self,
-                "env_imports",
-                (self.env_imports,) if isinstance(self.env_imports, str) else tuple(self.env_imports),
-            )
+        for name in ("env_imports", "imports"):
+            value = getattr(self, name)
+            if isinstance(value, (list, str)):
+                object.__setattr__(self, name, (value,) if isinstance(value, str) else tuple(value))
 
     def replace(self, **changes) -> "Config":
         options = {k: changes.pop(k) for k in list(changes) if k in families.HYPERS}
@@ -205,6 +208,8 @@ class Config:
         (each its own key, defaults included) in place of `algo_options`."""
         d = dataclasses.asdict(self)
         del d["algo_options"]
+        if not d["imports"]:  # written only where given, so every config.json before --import reads the same
+            del d["imports"]
         names = [f for v in variant_configs(self) for f in families.hypers_of(v.algo)] + [
             k for k, _ in self.algo_options
         ]
@@ -225,12 +230,13 @@ class Config:
         """The config of `d` (a config.json). The run-layout keys a config.json held before
         Execution (execution.RUN_FIELDS) are left out: they never decided a result."""
         d, _ = split_legacy(d)
+        families.import_modules(d.get("imports", ()))  # a family of the user's: its algo and keys exist after
         names = {f.name for f in dataclasses.fields(cls)} | set(families.HYPERS)
         unknown = set(d) - names
         if unknown:
             raise ConfigError(f"unknown config keys: {', '.join(sorted(unknown))}")
         d = dict(d)
-        for key in ("hidden", "seeds", "agent_subset", "env_imports"):
+        for key in ("hidden", "seeds", "agent_subset", "env_imports", "imports"):
             if key in d:
                 d[key] = tuple(d[key])
         if "variants" in d:
@@ -387,7 +393,8 @@ def check_run(config: Config, execution: Execution | None = None, saved: dict | 
 def validate(c: Config) -> Config:
     """Return `c` if it can be trained; raise ConfigError with a one-line reason otherwise (each
     config's own rules are in rules.py; this checks a shard's agents, a grid's variants, then
-    each member)."""
+    each member). Imports `c.imports` first: they may register the algorithm it names."""
+    families.import_modules(c.imports)
     study = len(c.seeds) * max(1, len(c.variants))  # agent_subset indexes the study's agents
     if not (list(c.agent_subset) == sorted(set(c.agent_subset)) and all(0 <= g < study for g in c.agent_subset)):
         raise ConfigError(

@@ -76,7 +76,7 @@ SB3_NAMES = {
     "exploration_rate": ("eps_start", ""),
     "double_q": ("algo", 'algo = "double_dqn"'),
 }
-ALIASES = {"env_import": "env_imports"}  # the flag's name (--env-import) in a file
+ALIASES = {"env_import": "env_imports", "import": "imports"}  # the flags' names (--env-import, --import) in a file
 
 
 class _Loader(yaml.SafeLoader):

@@ -52,7 +52,10 @@ def hparams(config: Config) -> HParams:
     f32 = lambda x: jnp.asarray(x, jnp.float32)
     option = {f.selector: f.option(config) for f in SELECTORS}  # config/choices.py: the per-agent table
     return HParams(
-        td_target=jnp.asarray(losses.td_target_id(option["td_target"]), jnp.int32),
+        # -1: an algo of a family built on this agent (its own loss), which no TD target names
+        td_target=jnp.asarray(
+            losses.td_target_id(option["td_target"]) if option["td_target"] in losses.TD_TARGETS else -1, jnp.int32
+        ),
         use_target=jnp.asarray(option["use_target"]),
         eps_per_episode=jnp.asarray(option["eps_per_episode"]),
         lr=f32(config.lr),

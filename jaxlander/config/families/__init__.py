@@ -16,6 +16,8 @@ A family's own hyperparameters (`Hyper`) are fields of a `Config` like any other
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -140,6 +142,33 @@ def check(config) -> None:
     reason = decl.refuse(config)
     if reason:
         raise ConfigError(reason)
+
+
+def import_modules(names) -> None:
+    """Import each of `names` (`--import`: a user's module that registers its family with
+    jaxlander.register_algorithm), from sys.path and the working directory (appended, so a local
+    file never shadows an installed package). ConfigError in one line if one fails."""
+    for name in names:
+        if not (isinstance(name, str) and name and all(p.isidentifier() for p in name.split("."))):
+            raise ConfigError(f"--import takes a module name such as mypackage.algos, got {name!r}")
+        if name in sys.modules:
+            continue
+        if os.getcwd() not in sys.path and "" not in sys.path:
+            sys.path.append(os.getcwd())
+        try:
+            importlib.import_module(name)
+        except ConfigError as exc:
+            raise ConfigError(f"--import {name}: {exc}") from None
+        except ModuleNotFoundError as exc:
+            if exc.name and name.split(".")[0] != exc.name.split(".")[0]:  # the module is there; what it imports is not
+                raise ConfigError(f"cannot import {name!r} (--import): {exc}") from None
+            raise ConfigError(
+                f"cannot import {name!r} (--import): no module named {exc.name!r} in the working directory "
+                f"({os.getcwd()}) or on PYTHONPATH"
+            ) from None
+        except Exception as exc:  # noqa: BLE001 - the user's module raised while importing
+            text = " ".join(str(exc).split())
+            raise ConfigError(f"cannot import {name!r} (--import): it raised {type(exc).__name__}: {text}") from None
 
 
 def _load_built_in() -> None:
