@@ -338,7 +338,10 @@ def preset(name: str, algo: str = "double_dqn") -> Config:
     if name not in PRESET_NAMES:
         raise ConfigError(f"unknown preset {name!r}; choose one of {', '.join(PRESET_NAMES)}")
     if algo not in ALGOS:
-        raise ConfigError(f"unknown algo {algo!r} (--algo); choose one of {', '.join(ALGOS)}")
+        raise ConfigError(
+            f"unknown algo {algo!r} (--algo); choose one of {', '.join(ALGOS)} "
+            f"(a module of yours that registers one: --import MODULE)"
+        )
     own = families.of(algo).preset(name, algo)  # what the algorithm's family sets on top of the preset
     report = Config(
         algo=algo,
