@@ -56,13 +56,7 @@ def test_the_module_is_at_most_120_lines_of_public_api():
     code = block("python", f"# {MODULE}.py")
     assert len(code.splitlines()) <= 120
     imported = set(re.findall(r"^(?:from|import) (jaxlander[\w.]*)", code, re.M))
-    assert imported == {
-        "jaxlander",
-        "jaxlander.algorithms",
-        "jaxlander.algorithms.protocol",
-        "jaxlander.config.families",
-        "jaxlander.config.families.dqn",
-    }
+    assert imported == {"jaxlander", "jaxlander.algorithms", "jaxlander.config.families.dqn"}
 
 
 def test_the_module_registers_its_algo_with_its_hyperparameters(tmp_path):
@@ -223,3 +217,18 @@ def test_a_run_resumes_bitwise_after_kill_9_evaluates_exports_and_loads(tmp_path
     proc = run([sys.executable, "-c", load], cwd)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.split() == ["munchausen", "(1,)", "True"]
+
+
+@pytest.mark.slow
+def test_learner_processes_import_the_module_from_config_json(tmp_path):
+    """`--learners 2`: each learner is a `jaxlander train --resume` process of its own, which knows
+    the algo only by importing the module that config.json names."""
+    cwd = fresh(tmp_path)
+    args = [a if a != "1500" else "500" for a in RUN if a not in ("--checkpoint-every", "250")]
+    proc = cli("train", *args, "--learners", "2", "--out", "runs/l", cwd=cwd)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    shards = sorted((cwd / "runs/l/shards").glob("*/config.json"))
+    assert len(shards) == 2
+    assert all(json.loads(p.read_text())["imports"] == [MODULE] for p in shards)
+    evaluated = cli("evaluate", "runs/l", "--episodes", "2", cwd=cwd)
+    assert evaluated.returncode == 0, evaluated.stderr[-2000:]
