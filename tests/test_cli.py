@@ -198,7 +198,7 @@ def test_every_config_field_is_a_flag_with_help(capsys):
     assert info.value.code == 0
     help_text = capsys.readouterr().out
     for f in dataclasses.fields(Config):
-        if f.name in ("variants", "agent_subset"):  # filled from flags given several values / by --shards
+        if f.name in ("variants", "agent_subset", "algo_options"):  # grids / --shards / each family's own flags
             continue
         flag = {"env_imports": "env_import", "imports": "import"}.get(f.name, f.name)  # one module a flag, repeatable
         assert "--" + flag.replace("_", "-") in help_text, f.name

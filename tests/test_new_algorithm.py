@@ -78,14 +78,23 @@ def test_the_module_registers_its_algo_with_its_hyperparameters(tmp_path):
         (["--import", "munchausen_dqm", "--algo", "munchausen"], "cannot import 'munchausen_dqm' (--import)"),
         (["--algo", "munchausen"], "unknown algo 'munchausen' (--algo)"),
         (["--import", "not-a-module"], "--import takes a module name"),
+        (["--import", MODULE, "--algo", "munchausen", "--m-tau", "0"], "--m-tau must be > 0, got 0.0"),
+        (["--import", MODULE, "--m-tau", "0.1"], "--m-tau is a hyperparameter of munchausen, not of --algo double_dqn"),
     ],
-    ids=["misspelled-module", "no-import", "bad-name"],
+    ids=["misspelled-module", "no-import", "bad-name", "bad-value", "other-family"],
 )
 def test_a_bad_import_is_one_line_and_exit_2(tmp_path, args, message):
     proc = cli("train", *args, "--out", "runs/x", cwd=fresh(tmp_path))
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
     assert not (tmp_path / "runs").exists()
+
+
+def test_the_modules_hyperparameters_are_flags_in_its_own_help_group(tmp_path):
+    proc = cli("train", "--import", MODULE, "--help", cwd=fresh(tmp_path))
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    group = proc.stdout.split("munchausen (--algo munchausen)", 1)[1]
+    assert all(f"--m-{name}" in group for name in ("alpha", "tau", "clip"))
 
 
 def test_a_module_that_raises_is_one_line_and_exit_2(tmp_path):
@@ -125,7 +134,7 @@ def test_the_pages_blocks_run_as_written_from_a_fresh_directory(tmp_path):
         )
         assert proc.returncode == 0, (line, proc.stderr[-2000:])
     config = json.loads((cwd / "runs/munchausen-cli/config.json").read_text())
-    assert (config["algo"], config["imports"], config["m_tau"]) == ("munchausen", [MODULE], 0.03)
+    assert (config["algo"], config["imports"], config["m_tau"]) == ("munchausen", [MODULE], 0.05)
     assert json.loads((cwd / "exports/munchausen/config.json").read_text())["imports"] == [MODULE]
     load = (
         "import jaxlander\n"
