@@ -66,10 +66,15 @@ def test_the_module_registers_its_algo_with_its_hyperparameters(tmp_path):
         "d = c.to_dict()\n"
         "print(d['imports'], d['m_tau'], d['m_alpha'], jaxlander.Config.from_dict(d) == c)\n"
         "print('imports' in jaxlander.Config().to_dict())\n"
+        "from jaxlander.config import families\n"
+        "print(families.unrecorded_import(c), families.unrecorded_import(c.replace(imports=())))\n"
     )
     proc = run([sys.executable, "-c", code], fresh(tmp_path))
     assert proc.returncode == 0, proc.stderr[-2000:]
-    assert proc.stdout.splitlines() == ["('munchausen_dqn',) 0.1 0.9 True", "False"]
+    lines = proc.stdout.splitlines()
+    assert lines[:2] == ["('munchausen_dqn',) 0.1 0.9 True", "False"]
+    assert lines[2].startswith("None --algo munchausen is registered by module munchausen_dqn, which the config's")
+    assert lines[2].endswith("add imports=('munchausen_dqn',)")
 
 
 @pytest.mark.parametrize(

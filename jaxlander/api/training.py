@@ -13,7 +13,7 @@ from pathlib import Path
 
 import jax
 
-from jaxlander.config import Config, ConfigError, Execution, check_run, differing_fields, members
+from jaxlander.config import Config, ConfigError, Execution, check_run, differing_fields, families, members
 from jaxlander.config import validate as validate_config
 from jaxlander.config.execution import split_legacy
 from jaxlander.envs.recipe import EnvRecipe, fn_name, register_fn
@@ -97,6 +97,9 @@ def train(
         run_dir = prepare_run_dir(out) if out is not None else None
         if note:  # once the run is sure to start: bad input is one line and nothing else
             warn(note)
+        unrecorded = families.unrecorded_import(config) if run_dir is not None else None
+        if unrecorded:
+            warn(unrecorded)
         with rundir.run_lock(run_dir) if run_dir is not None else contextlib.nullcontext():
             if run_dir is not None:
                 (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")

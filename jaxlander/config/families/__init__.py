@@ -173,6 +173,28 @@ def import_modules(names) -> None:
             raise ConfigError(f"cannot import {name!r} (--import): it raised {type(exc).__name__}: {text}") from None
 
 
+def unrecorded_import(config) -> str | None:
+    """A one-line warning where `config` trains an algo of a family registered from a module
+    that `config.imports` does not name (another process, a resume or `evaluate`, would not
+    know the algo), else None."""
+    algos = [dict(v).get("algo", config.algo) for v in config.variants] or [config.algo]
+    for algo in dict.fromkeys(algos):
+        module = of(algo).implementation
+        if module.startswith("jaxlander.") or module in config.imports:
+            continue
+        if module == "__main__":
+            return (
+                f"--algo {algo} is registered in __main__ (a script or a notebook), which no other process "
+                f"can import: a resume or `jaxlander evaluate` of this run will not know it; register it "
+                f"in a module and name that module in imports"
+            )
+        return (
+            f"--algo {algo} is registered by module {module}, which the config's imports do not name: "
+            f"a resume or `jaxlander evaluate` of this run will not know it; add imports=({module!r},)"
+        )
+    return None
+
+
 def _load_built_in() -> None:
     for module in BUILT_IN:
         declare(importlib.import_module(f"jaxlander.config.families.{module}").DECLARATION)
