@@ -8,11 +8,11 @@
                            trials=16, max_live=8, out="runs/t")   # Optuna trials as one population
     policy = jaxlander.load_policy("runs/x")       # policy(obs) -> greedy env action(s)
 
-The pure pieces of one agent (vmap them for populations) are importable too:
+The pure pieces of one agent (vmap them for populations; every name is in docs/api/index.md):
     agent = jaxlander.make_agent(config, obs_dim, num_actions)
     state = agent.init(key); state, actions = agent.act(state, obs)
     jaxlander.register_td_target(name, fn)         # a new --algo: fn(r, discount, q_next_online, q_next_target)
-The API reference (docs/api/index.md) lists every name."""
+    jaxlander.register_algorithm(declaration, family)  # a new family (docs/concepts/new-algorithm.md)"""
 
 import importlib
 

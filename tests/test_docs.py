@@ -53,6 +53,7 @@ RUN_OUTPUTS = {
     "SPACE.toml",
     "FILE.yaml",
     "mycustom.py",
+    "munchausen_dqn.py",  # the module docs/concepts/new-algorithm.md writes
     "study.sbatch",
     "ep.mp4",
     "agent0-ep50.mp4",
