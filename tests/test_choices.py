@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 from support import pinned_config
 
-from jaxlander.config import ALGOS, PER_AGENT, VARIABLE_FIELDS, Config, relevant
+from jaxlander.algorithms import registry
+from jaxlander.config import ALGOS, PER_AGENT, VARIABLE_FIELDS, Config, families, relevant
 from jaxlander.learn import losses
-from jaxlander.learn.agent import Choices, hparams
+from jaxlander.learn.agent import Choices
 
 # A change of each per-agent field, from a config where it has an effect.
 CHANGES = {
@@ -32,22 +33,34 @@ CHANGES = {
     "per_beta": (dict(prioritized=True, per_beta=0.4), dict(prioritized=True, per_beta=0.5)),
     "per_beta_steps": (dict(prioritized=True, per_beta_steps=100), dict(prioritized=True, per_beta_steps=200)),
     "per_eps": (dict(prioritized=True, per_eps=1e-6), dict(prioritized=True, per_eps=1e-5)),
+    # the distributional families' own (config/families)
+    "v_min": (dict(algo="c51", v_min=-10.0), dict(algo="c51", v_min=-20.0)),
+    "v_max": (dict(algo="c51", v_max=10.0), dict(algo="c51", v_max=20.0)),
+    "double": (dict(algo="c51", double=False), dict(algo="c51", double=True)),
+    "sigma0": (dict(algo="qrdqn", noisy=True, sigma0=0.5), dict(algo="qrdqn", noisy=True, sigma0=0.4)),
+    "kappa": (dict(algo="qrdqn", kappa=1.0), dict(algo="qrdqn", kappa=2.0)),
 }
 
 
 def test_the_table_names_config_fields_in_the_grids_order():
     assert VARIABLE_FIELDS == tuple(f.name for f in PER_AGENT)
-    assert set(VARIABLE_FIELDS) <= {f.name for f in dataclasses.fields(Config)}
+    assert set(VARIABLE_FIELDS) <= {f.name for f in dataclasses.fields(Config)} | set(families.HYPERS)
     assert set(CHANGES) == set(VARIABLE_FIELDS)
+
+
+def _config(**changes) -> Config:
+    """pinned_config with a family's own hyperparameters set on top."""
+    own = {k: changes.pop(k) for k in list(changes) if k in families.HYPERS}
+    return pinned_config(**changes).replace(**own)
 
 
 @pytest.mark.parametrize("name", VARIABLE_FIELDS)
 def test_every_per_agent_field_reaches_the_agent(name):
     """Two configs that differ in one per-agent field only: the agent's per-agent arrays (HParams)
     differ, so a population can tell its agents apart by it."""
-    a, b = (pinned_config(**c) for c in CHANGES[name])
+    a, b = (_config(**c) for c in CHANGES[name])
     assert relevant(a, name) and relevant(b, name)
-    ha, hb = (jax.tree.leaves(hparams(c)) for c in (a, b))
+    ha, hb = (jax.tree.leaves(registry.build(c, 4, 2).hparams(c)) for c in (a, b))
     assert len(ha) == len(hb) and any(not np.array_equal(x, y) for x, y in zip(ha, hb)), name
 
 
@@ -74,4 +87,5 @@ def test_choices_hold_each_selectors_options_in_order_of_first_use():
 
 
 def test_algo_names_agree_with_the_td_target_registry():
-    assert {n: t.needs_target_net for n, t in losses.TD_TARGETS.items()} == ALGOS
+    dqn = {n: ALGOS[n] for n in ALGOS if families.FAMILY_OF[n] == "dqn"}
+    assert {n: t.needs_target_net for n, t in losses.TD_TARGETS.items()} == dqn

@@ -67,7 +67,7 @@ def adopt(agent: agents.Agent) -> Algorithm:
         param_tree=agent.param_tree,
         params_of_tree=agent.flatten,
         checkpoint=checkpoint,
-        export_meta=lambda: {},
+        export_meta=lambda config: {},
     )
 
 

@@ -63,7 +63,7 @@ class Algorithm(NamedTuple):
     param_tree: Callable  # params -> nested dict of named arrays (export's npz)
     params_of_tree: Callable  # the inverse of param_tree
     checkpoint: Checkpointing
-    export_meta: Callable  # () -> dict an export's policy.json carries (a distribution's support)
+    export_meta: Callable  # (agent's Config) -> dict an export's policy.json carries (a support)
 
 
 class Family(NamedTuple):

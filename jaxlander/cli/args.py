@@ -21,6 +21,7 @@ from jaxlander.config import (
     validate,
     variant_configs,
 )
+from jaxlander.config import families
 from jaxlander.config.execution import RUN_FIELDS
 from jaxlander.config.files import read_config_file
 from jaxlander.errors import UsageError
@@ -47,10 +48,10 @@ def wanted(ns) -> bool:
 
 
 def explicit_config_flags(ns) -> dict:
-    """The Config fields given as flags (not --preset, which has its own default)."""
-    return {
-        f.name: getattr(ns, f.name) for f in dataclasses.fields(Config) if f.name != "preset" and hasattr(ns, f.name)
-    }
+    """The Config fields given as flags (not --preset, which has its own default), and the
+    algorithm families' own hyperparameters (config/families)."""
+    names = [f.name for f in dataclasses.fields(Config) if f.name != "preset"] + list(families.HYPERS)
+    return {name: getattr(ns, name) for name in names if hasattr(ns, name)}
 
 
 def config_from_args(ns: argparse.Namespace) -> Config:

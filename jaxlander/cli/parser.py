@@ -20,6 +20,7 @@ from jaxlander.config import (
     field_docs,
     preset,
 )
+from jaxlander.config import families
 from jaxlander.config.execution import DEFAULTS, RUN_FIELDS
 from jaxlander.config.space import PRUNERS, SAMPLERS
 from jaxlander.errors import UsageError
@@ -165,16 +166,19 @@ def _default_text(name: str) -> str:
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
+    top = parser
     docs = field_docs()
     hints = typing.get_type_hints(Config)
     groups = {name: parser.add_argument_group(f"experiment: {name}") for name in CONFIG_GROUPS}
     other = parser.add_argument_group("experiment: other")
     group_of = {f: groups[g] for g, fields in CONFIG_GROUPS.items() for f in fields}
     for f in dataclasses.fields(Config):
-        if f.name in ("preset", "variants", "agent_subset"):  # agent_subset: set by --shards / --shard
-            continue
+        if f.name in ("preset", "variants", "agent_subset", "algo_options"):  # agent_subset: set by --shards
+            continue  # algo_options: each family's hyperparameters are flags of their own (below)
         hint = hints[f.name]
         help_text = docs.get(f.name, "").replace("%", "%%") + _default_text(f.name)
+        if f.name == "algo":
+            help_text += " " + _families_text()
         kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_text)
         parser = group_of.get(f.name, other)
         if f.name == "env_imports":  # one module a flag, repeatable: --env-import a --env-import b
@@ -197,6 +201,37 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(flag_of(f.name), type=_optional(inner), metavar=inner.__name__.upper(), **kw)
         else:
             parser.add_argument(flag_of(f.name), type=hint, metavar=hint.__name__.upper(), **kw)
+    _add_family_flags(top)
+
+
+def _families_text() -> str:
+    """What each family trains, for --algo's help (with what --preset means for it)."""
+    lines = [f"{'/'.join(d.algos)}: {d.summary}" for d in families.DECLARED.values() if d.summary]
+    return ("Families: " + "; ".join(lines) + ".").replace("%", "%%")
+
+
+def _add_family_flags(parser: argparse.ArgumentParser) -> None:
+    """Each family's own hyperparameters (config/families), a flag each, in a group per family: a
+    per-agent one takes several values (a grid), a static one (a shape: atoms, noisy) one."""
+    seen = set()
+    for decl in families.DECLARED.values():
+        hypers = [h for h in decl.hypers if h.name not in seen]
+        if not hypers:
+            continue
+        group = parser.add_argument_group(f"algorithm: {decl.name} (--algo {' '.join(decl.algos)})")
+        for h in hypers:
+            seen.add(h.name)
+            text = f"{h.help} (default {_shown(h.default)}"
+            own = [d.name for d in families.DECLARED.values() if h in d.hypers]
+            text += f"; for {', '.join(own)})" if len(own) > 1 else ")"
+            kw = dict(dest=h.name, default=argparse.SUPPRESS, help=text.replace("%", "%%"))
+            if h.kind == "per_agent":
+                kw.update(nargs="+", help=kw["help"] + " Several values: one agent per value (a grid).")
+            if h.type is families.bool_flag and h.kind == "static":
+                group.add_argument(flag_of(h.name), action=argparse.BooleanOptionalAction, **kw)
+            else:
+                metavar = "BOOL" if h.type is families.bool_flag else getattr(h.type, "__name__", "X").upper()
+                group.add_argument(flag_of(h.name), type=h.type, metavar=metavar, choices=h.choices or None, **kw)
 
 
 COMPILE_CACHE_HELP = (

@@ -67,9 +67,8 @@ PER_AGENT = (
     PerAgent("per_beta_steps", applies=_per),
     PerAgent("per_eps", applies=_per),
 ) + tuple(  # the families' own per-agent hyperparameters apply to their own family only
-    PerAgent(h.name, applies=lambda c, fam=fam: families.FAMILY_OF.get(c.algo) == fam)
-    for h, fam in ((h, fam) for fam, decl in families.DECLARED.items() for h in decl.hypers)
-    if h.kind == "per_agent"
+    PerAgent(name, applies=lambda c, name=name: name in families.hypers_of(c.algo))
+    for name in dict.fromkeys(h.name for d in families.DECLARED.values() for h in d.hypers if h.kind == "per_agent")
 )
 VARIABLE_FIELDS = tuple(f.name for f in PER_AGENT)
 SELECTORS = tuple(f for f in PER_AGENT if f.selector)

@@ -22,7 +22,19 @@ from typing import Any, Callable
 from jaxlander.errors import ConfigError
 
 # The built-in families: config/families/<name>.py each declares one (its DECLARATION).
-BUILT_IN = ("dqn",)
+BUILT_IN = ("dqn", "c51", "qrdqn", "rainbow")
+
+
+def bool_flag(text) -> bool:
+    """A boolean hyperparameter's value from a flag's text (true/false, yes/no, on/off, 1/0) or a bool."""
+    if isinstance(text, bool):
+        return text
+    low = str(text).strip().lower()
+    if low in ("1", "true", "yes", "on"):
+        return True
+    if low in ("0", "false", "no", "off"):
+        return False
+    raise ValueError(f"expected true or false, got {text!r}")
 
 
 @dataclass(frozen=True)
@@ -47,7 +59,8 @@ class Declaration:
     """A family: its `--algo` names, hyperparameters, rules and JAX implementation module.
 
     algos: each `--algo` name it trains -> whether that name needs a target network.
-    hypers: its own hyperparameters (none may share a name with a Config field or another family's).
+    hypers: its own hyperparameters (none may share a name with a Config field; a family may declare
+        another family's Hyper object again, to share it: Rainbow and QR-DQN share C51's).
     refuse(config) -> a one-line reason a config cannot train with this family (a flag that does
         not apply: `--loss` for C51, `--eps-*` with noisy nets), or None.
     preset(name, algo) -> the Config fields the preset `name` sets for `algo` on top of its own
@@ -69,7 +82,7 @@ class Declaration:
 
 DECLARED: dict[str, Declaration] = {}  # family name -> declaration
 FAMILY_OF: dict[str, str] = {}  # --algo name -> family name
-HYPERS: dict[str, tuple] = {}  # hyperparameter name -> (family name, Hyper)
+HYPERS: dict[str, tuple] = {}  # hyperparameter name -> (the first family declaring it, Hyper)
 CONFIG_FIELDS: set = set()  # Config's own fields (experiment.py fills it): no hyperparameter may take one
 
 
@@ -79,13 +92,13 @@ def declare(decl: Declaration) -> Declaration:
         if algo in FAMILY_OF:
             raise ValueError(f"an algorithm named {algo!r} is already registered")
     for h in decl.hypers:
-        if h.name in HYPERS or h.name in CONFIG_FIELDS:
+        if h.name in CONFIG_FIELDS or (h.name in HYPERS and HYPERS[h.name][1] is not h):
             raise ValueError(f"hyperparameter {h.name!r} of family {decl.name!r} is already a config field")
     DECLARED[decl.name] = decl
     for algo in decl.algos:
         FAMILY_OF[algo] = decl.name
     for h in decl.hypers:
-        HYPERS[h.name] = (decl.name, h)
+        HYPERS.setdefault(h.name, (decl.name, h))  # a shared Hyper keeps its first family's name
     return decl
 
 
@@ -130,7 +143,7 @@ def check(config) -> None:
     for name, value in config.algo_options:
         family, h = HYPERS[name]
         flag = "--" + name.replace("_", "-")
-        if family != decl.name:
+        if h not in decl.hypers:
             raise ConfigError(f"{flag} is a hyperparameter of {family}, not of --algo {config.algo}")
         if h.choices and value not in h.choices:
             raise ConfigError(f"{flag} must be one of {', '.join(map(str, h.choices))}, got {value!r}")
