@@ -101,10 +101,15 @@ def _config_from_args(ns: argparse.Namespace) -> Config:
     lists = {k: tuple(given.pop(k)) for k in VARIABLE_FIELDS if k in given and len(given[k]) > 1}
     given.update({k: given[k][0] for k in VARIABLE_FIELDS if k in given})
     if variants:
-        return validate(preset(name, given.get("algo", "double_dqn")).replace(**given, variants=variants))
-    if lists:
-        return validate(grid(lambda algo: preset(name, algo), given, lists))
-    return validate(preset(name, given.get("algo", "double_dqn")).replace(**given))
+        config = validate(preset(name, given.get("algo", "double_dqn")).replace(**given, variants=variants))
+    elif lists:
+        config = validate(grid(lambda algo: preset(name, algo), given, lists))
+    else:
+        config = validate(preset(name, given.get("algo", "double_dqn")).replace(**given))
+    # a flag its family does not take even at its default value (--loss for C51); a file's keys are
+    # not checked so (a run's config.json holds every field), only their values (validate)
+    families.check_given(config, [k for k in explicit_config_flags(ns) if k != "preset"])
+    return config
 
 
 def check_same_config(ns, saved: Config) -> None:

@@ -37,9 +37,10 @@ from pathlib import Path
 
 import yaml
 
+from jaxlander.config import families
 from jaxlander.config.choices import VARIABLE_FIELDS
 from jaxlander.config.execution import RUN_FIELDS, Execution
-from jaxlander.config.experiment import Config, ConfigError
+from jaxlander.config.experiment import Config, ConfigError, variant_configs
 
 _NONE = ("none", "null", "")  # how an unset Optional field is written (TOML has no null)
 
@@ -140,7 +141,8 @@ def read_config_file(path) -> dict:
 
 
 def _field(path: Path, key) -> str:
-    names = [f.name for f in dataclasses.fields(Config)] + list(RUN_FIELDS)
+    names = [f.name for f in dataclasses.fields(Config) if f.name != "algo_options"] + list(RUN_FIELDS)
+    names += list(families.HYPERS)  # the families' own hyperparameters, a key each
     name = str(key).replace("-", "_")
     name = ALIASES.get(name, name)
     if name not in names and name in SB3_NAMES:
@@ -156,6 +158,21 @@ def _field(path: Path, key) -> str:
     return name
 
 
+def _hyper(path: Path, h: families.Hyper, value):
+    """A family's hyperparameter `h` as its type takes it (a per-agent one's list item by item)."""
+    if isinstance(value, list) and h.kind == "per_agent":
+        if not value:
+            raise ConfigError(f"--config {path}: {h.name} is an empty list")
+        return [_hyper(path, h, v) for v in value]
+    kind = "bool" if h.type is families.bool_flag else getattr(h.type, "__name__", "value")
+    if isinstance(value, (list, dict)) or (isinstance(value, bool) and h.type in (int, float)):
+        raise ConfigError(f"--config {path}: {h.name} takes one {kind}, got {value!r}")
+    try:
+        return h.type(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"--config {path}: {h.name} takes a {kind}, got {value!r}") from None
+
+
 def _checked(path: Path, name: str, value):
     """`value` as field `name` takes it (lists of a VARIABLE_FIELDS field checked item by item)."""
     if name == "variants":
@@ -167,6 +184,8 @@ def _checked(path: Path, name: str, value):
         if not isinstance(value, (dict, str)):
             raise ConfigError(f"--config {path}: env_kwargs must be a table of keyword arguments, got {value!r}")
         return value
+    if name in families.HYPERS:
+        return _hyper(path, families.HYPERS[name][1], value)
     hint = typing.get_type_hints(Execution if name in RUN_FIELDS else Config)[name]
     if name in VARIABLE_FIELDS and isinstance(value, list):
         if not value:
@@ -222,6 +241,10 @@ def to_toml(config: Config, run_fields: dict | None = None) -> str:
     lines = [f"{k} = {_toml(v)}" for k, v in (run_fields or {}).items()]
     for f in dataclasses.fields(Config):
         value = getattr(config, f.name)
+        if f.name == "algo_options":  # each family hyperparameter its own key (as config.json holds them)
+            names = [n for v in variant_configs(config) for n in families.hypers_of(v.algo)]
+            lines += [f"{n} = {_toml(getattr(config, n))}" for n in dict.fromkeys(names + [k for k, _ in value])]
+            continue
         if f.name == "variants":
             if value:
                 lines.append("variants = [" + ", ".join(_toml([list(kv) for kv in v]) for v in value) + "]")

@@ -63,6 +63,9 @@ class Declaration:
         another family's Hyper object again, to share it: Rainbow and QR-DQN share C51's).
     refuse(config) -> a one-line reason a config cannot train with this family (a flag that does
         not apply: `--loss` for C51, `--eps-*` with noisy nets), or None.
+    refuse_flag(name, config) -> a one-line reason the Config field `name`, given explicitly (a flag
+        or a file key), does not apply to `config` of this family, or None: what `refuse` cannot
+        tell from the values alone (`--loss mse` for C51 is the default value, and still refused).
     preset(name, algo) -> the Config fields the preset `name` sets for `algo` on top of its own
         (`--preset fast|report`; `{}` keeps the preset as it is).
     param_count(config, obs_dim, num_actions) -> the number of float32 weights of one agent's
@@ -76,6 +79,7 @@ class Declaration:
     param_count: Callable
     hypers: tuple = ()
     refuse: Callable = lambda config: None
+    refuse_flag: Callable = lambda name, config: None
     preset: Callable = lambda name, algo: {}
     summary: str = ""  # one line for --help and the docs
 
@@ -153,6 +157,19 @@ def check(config) -> None:
     reason = decl.refuse(config)
     if reason:
         raise ConfigError(reason)
+
+
+def check_given(config, names) -> None:
+    """Refuse (ConfigError, one line) a Config field of `names`, given explicitly, that does not
+    apply to the family of one of `config`'s agents (Declaration.refuse_flag)."""
+    from jaxlander.config.experiment import variant_configs  # experiment imports this module
+
+    for member in variant_configs(config):
+        decl = of(member.algo)
+        for name in names:
+            reason = decl.refuse_flag(name, member)
+            if reason:
+                raise ConfigError(reason)
 
 
 def _load_built_in() -> None:

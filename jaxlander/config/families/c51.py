@@ -49,6 +49,15 @@ def refuse_common(config, algo_text: str, loss_text: str) -> str | None:
     return None
 
 
+def refuse_flag_common(name: str, config, algo_text: str, loss_text: str) -> str | None:
+    """`--loss` and, with noisy nets, ε's flags, given at all (even at their default value)."""
+    if name == "loss":
+        return f"--loss does not apply to {algo_text} (its loss is {loss_text})"
+    if name in EPS_FIELDS and config.noisy:
+        return f"--{name.replace('_', '-')} does not apply with --noisy (noisy nets explore; ε is off)"
+    return None
+
+
 def param_count(config, obs_dim: int, num_actions: int, outputs_per_action: int) -> int:
     """One agent's weights: the MLP with `outputs_per_action` outputs per action (a dueling value
     stream of as many), twice over with noisy layers (means and scales)."""
@@ -68,6 +77,9 @@ DECLARATION = Declaration(
     param_count=lambda config, obs_dim, num_actions: param_count(config, obs_dim, num_actions, config.atoms),
     hypers=(ATOMS, V_MIN, V_MAX, DOUBLE, NOISY, SIGMA0),
     refuse=_refuse,
+    refuse_flag=lambda name, config: refuse_flag_common(
+        name, config, f"--algo {config.algo}", "the cross-entropy to the projected target"
+    ),
     summary="C51: a categorical return distribution (--atoms on [--v-min, --v-max]); "
     "--preset fast|report keeps the preset's learner, replay and ε",
 )

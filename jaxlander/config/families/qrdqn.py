@@ -6,7 +6,16 @@ acting greedily on their mean. It shares C51's `--double`, `--noisy` and `--sigm
 from __future__ import annotations
 
 from jaxlander.config.families import Declaration, Hyper
-from jaxlander.config.families.c51 import DOUBLE, NOISY, SIGMA0, _at_least, _positive, param_count, refuse_common
+from jaxlander.config.families.c51 import (
+    DOUBLE,
+    NOISY,
+    SIGMA0,
+    _at_least,
+    _positive,
+    param_count,
+    refuse_common,
+    refuse_flag_common,
+)
 
 QUANTILES = Hyper(
     "quantiles", 51, "return quantiles each action's head estimates (QR-DQN)", "static", int, _at_least(1)
@@ -20,6 +29,7 @@ DECLARATION = Declaration(
     param_count=lambda config, obs_dim, num_actions: param_count(config, obs_dim, num_actions, config.quantiles),
     hypers=(QUANTILES, KAPPA, DOUBLE, NOISY, SIGMA0),
     refuse=lambda config: refuse_common(config, "--algo qrdqn", "the quantile Huber loss"),
+    refuse_flag=lambda name, config: refuse_flag_common(name, config, "--algo qrdqn", "the quantile Huber loss"),
     summary="QR-DQN: --quantiles return quantiles and the quantile Huber loss (--kappa); "
     "--preset fast|report keeps the preset's learner, replay and ε",
 )

@@ -24,6 +24,7 @@ DECLARATION = Declaration(
     param_count=c51.DECLARATION.param_count,
     hypers=c51.DECLARATION.hypers,
     refuse=c51.DECLARATION.refuse,
+    refuse_flag=c51.DECLARATION.refuse_flag,
     preset=_preset,
     summary="Rainbow: C51 + double selection + prioritized replay + dueling + 3-step returns + noisy nets "
     "(--preset fast|report adds these to the preset's learner)",
