@@ -281,6 +281,13 @@ def describe(c: Config, fields=None) -> str:
     return " ".join(f"{f}={getattr(c, f)}" for f in fields if relevant(c, f))
 
 
+def _shared_differ(a: Config, b: Config) -> list:
+    """The fields that agents of one population share (all but the per-agent ones) where `a` and `b` differ."""
+    names = [f.name for f in dataclasses.fields(Config) if f.name not in ("variants", "algo_options")]
+    names += [n for n, (_, h) in families.HYPERS.items() if h.kind == "static"]
+    return [n for n in names if n not in VARIABLE_FIELDS and getattr(a, n) != getattr(b, n)]
+
+
 def grid(base_for, given: dict, lists: dict) -> Config:
     """The Config of the product of `lists` (field -> values; fields of VARIABLE_FIELDS).
 
@@ -305,6 +312,12 @@ def grid(base_for, given: dict, lists: dict) -> Config:
             label = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in combo.items())
             raise ConfigError(f"the combination {label} cannot be trained: {exc}") from None
         member = member.replace(**{f: getattr(base, f) for f in VARIABLE_FIELDS if not relevant(member, f)})
+        differ = _shared_differ(member, combos[0]) if combos else []
+        if differ:  # what its preset sets beyond the per-agent fields (Rainbow's PER, n-step, dueling, noisy)
+            raise ConfigError(
+                f"--algo {member.algo} and --algo {combos[0].algo} differ in {', '.join(differ)}, which the agents "
+                f"of one population share (one program): train them as runs of their own"
+            )
         combos.append(member)
         variant = tuple((f, getattr(member, f)) for f in VARIABLE_FIELDS)
         if variant not in variants:
@@ -412,6 +425,13 @@ def validate(c: Config) -> Config:
             check_one(v)
         except ConfigError as exc:
             raise ConfigError(f"variant {describe(v)}: {exc}") from None
+    keys = {families.static_key(v): v for v in variant_configs(c)}
+    if len(keys) > 1:  # agents of one vmapped program share its family and static hyperparameters
+        (a, va), (b, vb) = list(keys.items())[:2]
+        raise ConfigError(
+            f"--algo {va.algo} and --algo {vb.algo} train as different programs ({a[0]} {dict(a[1:])} and "
+            f"{b[0]} {dict(b[1:])}); one population takes agents of one program: train them as runs of their own"
+        )
     return c
 
 
