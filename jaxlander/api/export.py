@@ -20,13 +20,13 @@ import jax
 import numpy as np
 
 from jaxlander.api.trained import FORMAT, PARAMS_FILE, POLICY_FILE, Policy, load_policy
-from jaxlander.config import describe
+from jaxlander.config import describe, families
 from jaxlander.errors import PolicyError
 
 
 def layer_arrays(policy: Policy) -> dict:
     """{"Dense_0/kernel": (in, out) float32, "Dense_0/bias": (out,), ...}: the agent's params by name."""
-    tree = policy.agent.param_tree(policy.params)
+    tree = policy.algorithm.param_tree(policy.params)
     flat = jax.tree_util.tree_flatten_with_path(tree["params"])[0]
     return {"/".join(k.key for k in path): np.asarray(leaf, np.float32) for path, leaf in flat}
 
@@ -55,6 +55,7 @@ def export(run_dir, out, agent: int = 0, params: str | None = None, command: str
             "action_start": spec.action_start,
         },
         "layers": sorted({k.split("/")[0] for k in arrays}),
+        **policy.algorithm.export_meta(policy.config),  # what reading the params needs (a support)
     }
     (out / POLICY_FILE).write_text(json.dumps(meta, indent=2) + "\n")
     (out / "README.md").write_text(model_card(policy, Path(run_dir), arrays, command))
@@ -88,8 +89,8 @@ def model_card(policy: Policy, run_dir: Path, arrays: dict, command: str | None)
             f"# {c.algo} agent for {spec.env_id}",
             "",
             f"Trained with jaxlander ({describe(c) or c.algo}, seed {c.seeds[0]}, preset "
-            f"{c.preset}): a {' → '.join(str(n) for n in (spec.obs_dim, *c.hidden, spec.num_actions))} ReLU MLP "
-            f"Q-network{' with a dueling head' if c.dueling else ''}, greedy actions argmax_a Q(obs, a)"
+            f"{c.preset}): {families.of(c.algo).network(c, spec.obs_dim, spec.num_actions)}, "
+            f"greedy actions argmax_a Q(obs, a)"
             f"{f' + {spec.action_start}' if spec.action_start else ''}.",
             "",
             f"- env: `{spec.env_id}`" + (f" with kwargs `{c.env_kwargs}`" if c.env_kwargs != "{}" else ""),

@@ -16,12 +16,12 @@ from jaxlander.config import (
     Config,
     ConfigError,
     Execution,
+    families,
     grid,
     preset,
     validate,
     variant_configs,
 )
-from jaxlander.config import families
 from jaxlander.config.execution import RUN_FIELDS
 from jaxlander.config.files import read_config_file
 from jaxlander.errors import UsageError
@@ -48,8 +48,8 @@ def wanted(ns) -> bool:
 
 
 def explicit_config_flags(ns) -> dict:
-    """The Config fields given as flags (not --preset, which has its own default), and the
-    algorithm families' own hyperparameters (config/families)."""
+    """The Config fields given as flags (not --preset, which has its own default), the algorithm
+    families' own hyperparameters (config/families) included."""
     names = [f.name for f in dataclasses.fields(Config) if f.name != "preset"] + list(families.HYPERS)
     return {name: getattr(ns, name) for name in names if hasattr(ns, name)}
 

@@ -17,10 +17,10 @@ from jaxlander.config import (
     VARIABLE_FIELDS,
     Config,
     Execution,
+    families,
     field_docs,
     preset,
 )
-from jaxlander.config import families
 from jaxlander.config.execution import DEFAULTS, RUN_FIELDS
 from jaxlander.config.space import PRUNERS, SAMPLERS
 from jaxlander.errors import UsageError
@@ -218,7 +218,9 @@ def _add_family_flags(parser: argparse.ArgumentParser) -> None:
         hypers = [h for h in decl.hypers if h.name not in seen]
         if not hypers:
             continue
-        group = parser.add_argument_group(f"algorithm: {decl.name} (--algo {' '.join(decl.algos)})")
+        group = parser.add_argument_group(
+            f"experiment: {decl.name} (--algo {' '.join(decl.algos)})", decl.summary or None
+        )
         for h in hypers:
             seen.add(h.name)
             text = f"{h.help} (default {_shown(h.default)}"
@@ -227,7 +229,7 @@ def _add_family_flags(parser: argparse.ArgumentParser) -> None:
             kw = dict(dest=h.name, default=argparse.SUPPRESS, help=text.replace("%", "%%"))
             if h.kind == "per_agent":
                 kw.update(nargs="+", help=kw["help"] + " Several values: one agent per value (a grid).")
-            if h.type is families.bool_flag and h.kind == "static":
+            if h.type is bool or (h.type is families.bool_flag and h.kind == "static"):
                 group.add_argument(flag_of(h.name), action=argparse.BooleanOptionalAction, **kw)
             else:
                 metavar = "BOOL" if h.type is families.bool_flag else getattr(h.type, "__name__", "X").upper()

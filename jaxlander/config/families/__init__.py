@@ -71,6 +71,7 @@ class Declaration:
     param_count(config, obs_dim, num_actions) -> the number of float32 weights of one agent's
         network (the memory estimate counts params, target params and Adam's two moments).
     implementation: the module whose `FAMILY` (an `algorithms.protocol.Family`) builds it.
+    network(config, obs_dim, num_actions) -> its network in words, for an export's model card.
     """
 
     name: str
@@ -82,6 +83,7 @@ class Declaration:
     refuse_flag: Callable = lambda name, config: None
     preset: Callable = lambda name, algo: {}
     summary: str = ""  # one line for --help and the docs
+    network: Callable = lambda config, obs_dim, num_actions: "Q-network"
 
 
 DECLARED: dict[str, Declaration] = {}  # family name -> declaration
@@ -162,9 +164,7 @@ def check(config) -> None:
 def check_given(config, names) -> None:
     """Refuse (ConfigError, one line) a Config field of `names`, given explicitly, that does not
     apply to the family of one of `config`'s agents (Declaration.refuse_flag)."""
-    from jaxlander.config.experiment import variant_configs  # experiment imports this module
-
-    for member in variant_configs(config):
+    for member in [config.replace(variants=(), **dict(v)) for v in config.variants] or [config]:
         decl = of(member.algo)
         for name in names:
             reason = decl.refuse_flag(name, member)

@@ -64,6 +64,20 @@ def param_count(config, obs_dim: int, num_actions: int, outputs_per_action: int)
     return mlp_param_count(config, obs_dim, num_actions, outputs_per_action) * (2 if config.noisy else 1)
 
 
+def network_text(config, obs_dim: int, num_actions: int, outputs: int, what: str) -> str:
+    """'a 8 → 128 → 4×51 ReLU MLP of return atoms[, noisy][, dueling over atoms]' (an export's model card)."""
+    widths = " → ".join(str(n) for n in (obs_dim, *config.hidden, f"{num_actions}×{outputs}"))
+    extras = ["factorised noisy layers (exported as their mean weights)"] * bool(config.noisy)
+    extras += [f"a dueling head over {what}"] * bool(config.dueling)
+    return f"a {widths} ReLU MLP of {what}" + "".join(f", {e}" for e in extras)
+
+
+def describe(config, obs_dim: int, num_actions: int) -> str:
+    """C51's (and Rainbow's) network in words."""
+    what = f"return-distribution logits on [{config.v_min}, {config.v_max}]"
+    return network_text(config, obs_dim, num_actions, config.atoms, what)
+
+
 def _refuse(config) -> str | None:
     if config.v_min >= config.v_max:
         return f"--v-min must be below --v-max, got {config.v_min} and {config.v_max}"
@@ -77,6 +91,7 @@ DECLARATION = Declaration(
     param_count=lambda config, obs_dim, num_actions: param_count(config, obs_dim, num_actions, config.atoms),
     hypers=(ATOMS, V_MIN, V_MAX, DOUBLE, NOISY, SIGMA0),
     refuse=_refuse,
+    network=describe,
     refuse_flag=lambda name, config: refuse_flag_common(
         name, config, f"--algo {config.algo}", "the cross-entropy to the projected target"
     ),

@@ -12,6 +12,7 @@ from jaxlander.config.families.c51 import (
     SIGMA0,
     _at_least,
     _positive,
+    network_text,
     param_count,
     refuse_common,
     refuse_flag_common,
@@ -28,6 +29,9 @@ DECLARATION = Declaration(
     implementation="jaxlander.algorithms.qrdqn",
     param_count=lambda config, obs_dim, num_actions: param_count(config, obs_dim, num_actions, config.quantiles),
     hypers=(QUANTILES, KAPPA, DOUBLE, NOISY, SIGMA0),
+    network=lambda config, obs_dim, num_actions: network_text(
+        config, obs_dim, num_actions, config.quantiles, "return quantiles"
+    ),
     refuse=lambda config: refuse_common(config, "--algo qrdqn", "the quantile Huber loss"),
     refuse_flag=lambda name, config: refuse_flag_common(name, config, "--algo qrdqn", "the quantile Huber loss"),
     summary="QR-DQN: --quantiles return quantiles and the quantile Huber loss (--kappa); "
