@@ -319,7 +319,8 @@ def grid(base_for, given: dict, lists: dict) -> Config:
                 f"of one population share (one program): train them as runs of their own"
             )
         combos.append(member)
-        variant = tuple((f, getattr(member, f)) for f in VARIABLE_FIELDS)
+        own = families.hypers_of(member.algo)  # another family's hyperparameters are no part of its variant
+        variant = tuple((f, getattr(member, f)) for f in VARIABLE_FIELDS if f not in families.HYPERS or f in own)
         if variant not in variants:
             variants.append(variant)
     for f in names:
