@@ -20,9 +20,14 @@ SMALL = [
 
 FAMILIES = [
     pytest.param(["--algo", "c51", "--atoms", "11", "--v-min", "0", "--v-max", "100", "--double", "true"], id="c51"),
-    pytest.param(["--algo", "qrdqn", "--quantiles", "8", "--kappa", "2", "--noisy"], id="qrdqn-noisy"),
+    # ~40 s each on the shared 2-core machine (compiling most of it): the full tier
+    pytest.param(
+        ["--algo", "qrdqn", "--quantiles", "8", "--kappa", "2", "--noisy"], id="qrdqn-noisy", marks=pytest.mark.slow
+    ),
     # Rainbow: its preset's PER, 3-step returns, dueling and noisy nets (the slowest to compile)
-    pytest.param(["--algo", "rainbow", "--atoms", "11", "--v-min", "0", "--v-max", "100"], id="rainbow"),
+    pytest.param(
+        ["--algo", "rainbow", "--atoms", "11", "--v-min", "0", "--v-max", "100"], id="rainbow", marks=pytest.mark.slow
+    ),
 ]
 
 
