@@ -36,6 +36,7 @@ from typing import NamedTuple
 
 import yaml
 
+from jaxlander.config import families
 from jaxlander.config.choices import VARIABLE_FIELDS, relevant
 from jaxlander.config.experiment import Config, ConfigError, validate
 
@@ -56,7 +57,9 @@ SHAPE_FIELDS = (
     "dueling",
     "precision",
 )
-CATEGORICAL_ONLY = ("hidden", "prioritized", "dueling", "precision")
+# ... and each family's static hyperparameters (atoms, quantiles, noisy): another program each too.
+STATIC_HYPERS = tuple(name for name, (_, h) in families.HYPERS.items() if h.kind == "static")
+CATEGORICAL_ONLY = ("hidden", "prioritized", "dueling", "precision", "noisy")
 
 
 class Param(NamedTuple):
@@ -83,7 +86,7 @@ class Param(NamedTuple):
     @property
     def shape(self) -> bool:
         """Whether its values change the program's shapes (a tune runs a group per value)."""
-        return self.name in SHAPE_FIELDS
+        return self.name in SHAPE_FIELDS or self.name in STATIC_HYPERS
 
     def optuna_choices(self) -> tuple:
         """The choices as Optuna stores them: a layer list (64, 64) as the string "64-64"."""
@@ -125,20 +128,20 @@ def parse_space(data: dict, base: Config, where: str = "--space") -> tuple:
     `base`: the field exists, may be searched, and its bounds or choices are valid values there."""
     if not data:
         raise ConfigError(f"{where}: the space is empty; name at least one field to search")
-    fields = {f.name for f in dataclasses.fields(Config)}
+    fields = {f.name for f in dataclasses.fields(Config)} | set(families.HYPERS)
+    searchable = VARIABLE_FIELDS + SHAPE_FIELDS + STATIC_HYPERS
     params = []
     for name, spec in data.items():
         key = str(name).replace("-", "_")
         if key not in fields:
             raise ConfigError(
-                f"{where}: unknown field {name!r}; the fields that may be searched are "
-                f"{', '.join(VARIABLE_FIELDS + SHAPE_FIELDS)}"
+                f"{where}: unknown field {name!r}; the fields that may be searched are {', '.join(searchable)}"
             )
-        if key not in VARIABLE_FIELDS and key not in SHAPE_FIELDS:
+        if key not in searchable:
             raise ConfigError(
                 f"{where}: {key} cannot be searched (it is shared by every agent of the population); "
                 f"tune once per value of it instead. The fields that may be searched are "
-                f"{', '.join(VARIABLE_FIELDS + SHAPE_FIELDS)}"
+                f"{', '.join(searchable)}"
             )
         params.append(_param(key, spec, base, where))
     _check_effect(params, base, where)
