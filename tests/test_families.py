@@ -11,6 +11,7 @@ import pytest
 from jaxlander import replay
 from jaxlander.algorithms import c51, distributional, qrdqn, registry
 from jaxlander.config import ConfigError, families, preset, validate
+from jaxlander.config.space import parse_space
 from jaxlander.learn import distributional as D
 from jaxlander.learn import per
 from jaxlander.replay import sumtree
@@ -137,3 +138,21 @@ def test_programs_split_by_family_and_static_fields():
     assert families.static_key(small("qrdqn", quantiles=8)) == ("qrdqn", ("quantiles", 8), ("noisy", False))
     with pytest.raises(ConfigError, match="different programs"):
         validate(small("c51", variants=((("algo", "c51"),), (("algo", "dqn"),))))
+
+
+def test_tune_spaces_search_a_familys_hyperparameters():
+    """A per-agent one is searched within a program, a static one by shape groups (a program each)."""
+    space = {
+        "v_max": {"type": "float", "low": 50.0, "high": 200.0},
+        "atoms": {"type": "categorical", "choices": [11, 21]},
+        "noisy": {"type": "categorical", "choices": [True, False]},
+    }
+    assert [(p.name, p.shape) for p in parse_space(space, small("c51"))] == [
+        ("v_max", False),
+        ("atoms", True),
+        ("noisy", True),
+    ]
+    with pytest.raises(ConfigError, match="--quantiles is a hyperparameter of qrdqn, not of --algo c51"):
+        parse_space({"quantiles": {"type": "categorical", "choices": [8, 21]}}, small("c51"))
+    with pytest.raises(ConfigError, match="--atoms must be at least 2"):
+        parse_space({"atoms": {"type": "categorical", "choices": [1, 21]}}, small("c51"))
