@@ -12,7 +12,7 @@ import pytest
 from jaxlander import cli
 from jaxlander.cli import args as cli_args
 from jaxlander.cli import parser
-from jaxlander.config import Config, preset
+from jaxlander.config import Config, families, preset
 
 EXIT_USAGE = 2
 
@@ -198,12 +198,14 @@ def test_every_config_field_is_a_flag_with_help(capsys):
     assert info.value.code == 0
     help_text = capsys.readouterr().out
     for f in dataclasses.fields(Config):
-        if f.name in ("variants", "agent_subset"):  # filled from flags given several values / by --shards
-            continue
+        if f.name in ("variants", "agent_subset", "algo_options"):  # filled from flags given several values
+            continue  # / by --shards / from each family's own flags (below)
         flag = {"env_imports": "env_import"}.get(f.name, f.name)  # one module a flag, repeatable
         assert "--" + flag.replace("_", "-") in help_text, f.name
     assert "--no-stop-when-solved" in help_text
     assert "Polyak rate of soft target updates" in help_text
+    for name in families.HYPERS:  # each family's own hyperparameters (config/families)
+        assert "--" + name.replace("_", "-") in help_text, name
 
 
 # ---- subprocess ----------------------------------------------------------------------------------
