@@ -5,7 +5,8 @@ Settings: test_learning.py's (hard target copy every 100 gradient steps, lr 1e-3
 transitions, batch 64, one env and one update per step, 64x64), with each family's own head on a
 support that covers CartPole's discounted returns (γ = 0.99, reward 1 a step: at most 100).
 ε is decayed x0.996 per gradient step where the family explores by ε; Rainbow explores by its
-noisy nets. Seed 0 of C51 checked on this machine (the report of the change that added it).
+noisy nets. C51, QR-DQN and Rainbow (seed 0) each passed once on the shared 2-core machine under
+heavy load (about 4, 5 and 9 minutes); C51 with double selection was not run.
 """
 
 import pytest
