@@ -12,7 +12,7 @@ import pytest
 from jaxlander import cli
 from jaxlander.cli import args as cli_args
 from jaxlander.cli import parser
-from jaxlander.config import Config, preset
+from jaxlander.config import Config, families, preset
 
 EXIT_USAGE = 2
 
@@ -205,6 +205,8 @@ def test_every_config_field_is_a_flag_with_help(capsys):
         assert "--" + flag.replace("_", "-") in help_text, f.name
     assert "--no-stop-when-solved" in help_text
     assert "Polyak rate of soft target updates" in help_text
+    for name in families.HYPERS:  # each family's own hyperparameters (config/families)
+        assert "--" + name.replace("_", "-") in help_text, name
 
 
 # ---- subprocess ----------------------------------------------------------------------------------
