@@ -4,7 +4,7 @@
 
 The report preset's agent with its buffer filled to capacity (random rows), saved with
 `jaxlander.checkpoint.save` (write, fsync, SHA-256 of every file, rename) and read back with
-`load_latest` (checksums verified). Prints the medians and writes checkpoint_io.json next to this file.
+`load_latest` (checksums verified). Prints the medians and writes results/checkpoint_io.json beside this file.
 """
 
 from __future__ import annotations
@@ -79,7 +79,7 @@ def main():
         f"(medians of {args.repeats}; runs {', '.join(f'{s:.2f}' for s in saves)} / "
         f"{', '.join(f'{s:.2f}' for s in loads)})"
     )
-    out = Path(__file__).with_name("checkpoint_io.json")
+    out = Path(__file__).parent / "results" / "checkpoint_io.json"
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")
 

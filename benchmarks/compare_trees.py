@@ -7,7 +7,7 @@ Each run is `jaxlander.train` in a fresh process whose PYTHONPATH is the tree's 
 learner on the other, where supported; else one pinned core). Runs alternate old, new, old, new...
 within each round, so both trees see the same machine; this machine is shared and noisy, so only
 ratios measured in the same session mean anything. Compile and evaluation are excluded (the
-summary's env_steps_per_s). Prints a table of medians and writes compare-trees.json next to this file.
+summary's env_steps_per_s). Prints a table of medians and writes results/compare-trees.json beside this file.
 Settings are built from the preset in each tree (its own Config), so trees with different Config
 fields compare.
 """
@@ -100,7 +100,7 @@ def main() -> None:
         "rounds": args.rounds,
         "results": results,
     }
-    path = Path(__file__).with_name("compare-trees.json")
+    path = Path(__file__).parent / "results" / "compare-trees.json"
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {path}")
 

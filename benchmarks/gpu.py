@@ -1,7 +1,7 @@
 """Aggregate agent-steps/s of populations on a GPU machine (runs on a CPU too, for a smoke check).
 
     python benchmarks/gpu.py [--sizes 1 8 64 256 1024] [--steps 5000] [--precisions float32 bfloat16]
-                             [--rounds 1] [--out benchmarks/gpu.json]
+                             [--rounds 1] [--out benchmarks/results/gpu.json]
     python benchmarks/gpu.py --sizes 1 8 --steps 500            # CPU smoke check
 
 Each population (the report preset, Double DQN, 1 env per agent, one gradient step per env step)
@@ -77,7 +77,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=5_000, help="env steps per agent per run")
     ap.add_argument("--precisions", nargs="+", default=["float32", "bfloat16"])
     ap.add_argument("--rounds", type=int, default=1)
-    ap.add_argument("--out", type=Path, default=Path(__file__).with_name("gpu.json"))
+    ap.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "gpu.json")
     args = ap.parse_args()
     rows = measure(args.sizes, args.precisions, args.steps, args.rounds)
     print(table(rows, args.precisions))

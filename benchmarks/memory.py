@@ -6,7 +6,7 @@ Runs `jaxlander train --preset report` (Double DQN, checkpoints included) in a c
 reads the child's peak RSS from the kernel (ru_maxrss: the largest process, the training one).
 The CLI steps the envs in a worker process of its own (x86-64, 2+ cores), so the env worker's peak
 (VmHWM of an EnvWorker of the same env stepped 2,000 times) is measured too and added: the run's
-total is the sum. Writes memory.json next to this file.
+total is the sum. Writes results/memory.json beside this file.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def main():
         f"peak RSS {peak_mb:,.0f} MiB (training process) + {worker_mb:,.0f} MiB (env worker) = "
         f"{peak_mb + worker_mb:,.0f} MiB"
     )
-    out = Path(__file__).with_name("memory.json")
+    out = Path(__file__).parent / "results" / "memory.json"
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")
 

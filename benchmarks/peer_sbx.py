@@ -19,7 +19,7 @@ Its side runs benchmarks/_sbx_child.py there. Differences left in: SBX's DQN boo
 target net's max (plain DQN) and a Huber loss, jaxlander's Double DQN with MSE (one more 64-row
 forward pass per update); SBX's epsilon is linear over the first 1% of the steps, jaxlander's
 multiplies by 0.996 per update (at 0.01 after ~1,150 updates): both sit at 0.01 for >93% of 20k steps.
-Writes peer_sbx.json next to this file.
+Writes results/peer_sbx.json beside this file.
 """
 
 from __future__ import annotations
@@ -168,7 +168,7 @@ def main():
         print(f"{name:<16}{median[name]:>20,.0f}   {', '.join(f'{r:,.0f}' for r in rates[name])}")
     for k, v in ratio.items():
         print(f"{k}: {v:.2f}")
-    out = HERE / "peer_sbx.json"
+    out = HERE / "results" / "peer_sbx.json"
     out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {out}")
 

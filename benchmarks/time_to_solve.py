@@ -8,7 +8,7 @@ Double DQN, stop when solved, at most 1,000 episodes, no final evaluation). Solv
 preset's 100-episode training mean reaching 200; the fast preset's greedy evaluation during
 training (30 episodes every 10,000 env steps, their mean less 2 standard errors reaching 200; its
 evaluations count in the time). `solved_wall_s` counts from the start of the run, compilation
-included. Prints the median and range per preset; writes time_to_solve.json here (or --json).
+included. Prints the median and range per preset; writes results/time_to_solve.json here (or --json).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--presets", nargs="+", choices=["fast", "report"], default=["fast", "report"])
     ap.add_argument("--seeds", default="0-4", help="inclusive range, e.g. 0-4")
-    ap.add_argument("--json", default=None, help="where to write the results (default time_to_solve.json here)")
+    ap.add_argument("--json", default=None, help="where to write the results (default results/time_to_solve.json here)")
     args = ap.parse_args()
     lo, _, hi = args.seeds.partition("-")
     seeds = list(range(int(lo), int(hi or lo) + 1))
@@ -64,7 +64,7 @@ def main():
                 f"{s['solved_env_steps']['max']:,}]",
                 flush=True,
             )
-    path = Path(args.json) if args.json else Path(__file__).with_name("time_to_solve.json")
+    path = Path(args.json) if args.json else Path(__file__).parent / "results" / "time_to_solve.json"
     out["placement"] = "env worker + learner, one core each" if placement == "worker" else "one core"
     path.write_text(json.dumps(out, indent=2) + "\n")
     print(f"wrote {path}")

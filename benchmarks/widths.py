@@ -7,7 +7,7 @@ for the report preset (1 env per agent) and the fast preset (4 envs per agent).
 A check of system/learners.py's CHUNK_ROWS on a quiet machine: on this shared 2-core one, at load
 averages of 3-7, the same width's repeats differed by 2x (BENCHMARKS.md, issue 29), too noisy to
 decide; the rule rests on throughput.py's learner-alone rates instead.
-Writes widths.json next to this file.
+Writes results/widths.json beside this file.
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def main():
             out["rows"].append(row)
             print(json.dumps(row), flush=True)
     out["load_after"] = os.getloadavg()
-    Path(__file__).with_name("widths.json").write_text(json.dumps(out, indent=2) + "\n")
+    (Path(__file__).parent / "results" / "widths.json").write_text(json.dumps(out, indent=2) + "\n")
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""`jaxlander train | tune | evaluate | export | plot`: the command line, a thin main over the library.
+"""`jaxlander train | tune | evaluate | export | plot | bench`: the command line, a thin main over the library.
 
 `cli.parser` defines the flags, `cli.args` turns them into a Config, an Execution and a launcher, `cli.commands`
 hands them

@@ -25,6 +25,7 @@ from jaxlander.api.training import out_of_memory_is_one_line, resume
 from jaxlander.api.training import train as train_run
 from jaxlander.api.tune_report import describe_best
 from jaxlander.api.video import DEFAULT_EVERY, VideoRecorder
+from jaxlander.cli import bench as bench_command
 from jaxlander.cli.args import (
     check_same_config,
     check_study_flags,
@@ -252,4 +253,11 @@ def tune(ns) -> int:
     return 0
 
 
-COMMANDS = {"train": train, "evaluate": evaluate, "plot": plot, "export": export, "tune": tune}
+COMMANDS = {
+    "train": train,
+    "evaluate": evaluate,
+    "plot": plot,
+    "export": export,
+    "tune": tune,
+    "bench": bench_command.command,  # cli/bench.py
+}

@@ -12,6 +12,7 @@ import dataclasses
 import typing
 
 from jaxlander import __version__
+from jaxlander.cli import bench as bench_flags
 from jaxlander.config import (
     PRESET_NAMES,
     VARIABLE_FIELDS,
@@ -216,6 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_export_parser(sub)
     _add_tune_parser(sub)
     _add_plot_parser(sub)
+    bench_flags.add_parser(sub)
     return parser
 
 
