@@ -236,8 +236,9 @@ class _Run:
             s.eps = out["epsilon"]
             rate, wall = self.clock.tick(int(active.sum()) * self.n), self.clock.wall()
             events = account(self.records, s.index, finished, active, self.n, self.rules, wall)
-            for p in np.flatnonzero(active & (finite < 0.5)):
-                _freeze(self, int(p), "non-finite loss; the step was discarded")
+            if finite.min() < 0.5:  # the common case tested first: one call
+                for p in np.flatnonzero(active & (finite < 0.5)):
+                    _freeze(self, int(p), "non-finite loss; the step was discarded")
             self._log(events, out, active, rate, wall)
             self.evals.after_step(s, step.reward, out, active, self.log, wall)
             if self.tuning is not None:

@@ -196,23 +196,36 @@ class ProgressBar:
         return f"train {done} env steps"
 
     def update(self, steps: int, records, eps_by_agent, rate: float) -> None:
+        """Count `steps` more. eps_by_agent: ε by agent (NaN: not in a slot), or a function that
+        returns it, called only when the text is redrawn (at most twice a second), not every step."""
         self.n += steps
         now = time.perf_counter()
         if self.bar is not None:
             self.bar.update(steps)
             if now - self.last_postfix > 0.5:
-                text = postfix(records, eps_by_agent, rate, self.by_index, self.each_to)
+                text = postfix(records, _eps(eps_by_agent), rate, self.by_index, self.each_to)
                 self.bar.set_description_str(f"{self._counts()} | {text}", refresh=False)
                 self.last_postfix = now
         elif now - self.last_line >= PLAIN_EVERY_S:
             pct = f" ({100 * self.n / self.total:.0f}%)" if self.total else ""
-            text = postfix(records, eps_by_agent, rate, self.by_index, self.each_to)
+            text = postfix(records, _eps(eps_by_agent), rate, self.by_index, self.each_to)
             print(f"jaxlander: {self._counts()}{pct}, {now - self.t0:.0f} s | {text}", file=self.stream, flush=True)
             self.last_line = now
 
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()
+
+
+def _eps(eps_by_agent) -> np.ndarray:
+    return eps_by_agent() if callable(eps_by_agent) else eps_by_agent
+
+
+def _by_agent(num_agents: int, index: list, eps) -> np.ndarray:
+    """ε of each agent: the slots' agents (`index`) theirs, NaN for the others."""
+    by_agent = np.full(num_agents, np.nan)
+    by_agent[index] = eps
+    return by_agent
 
 
 def _isatty(stream) -> bool:
@@ -317,10 +330,8 @@ class RunLog:
 
     def progress(self, steps: int, records, index: list, eps, rate: float) -> None:
         """Advance the progress bar (if any) by `steps`; ε of the slots' agents (`index`)."""
-        if self.bar is not None:
-            by_agent = np.full(len(records), np.nan)
-            by_agent[index] = eps
-            self.bar.update(steps, records, by_agent, rate)
+        if self.bar is not None:  # ε by agent made only when the bar redraws its text
+            self.bar.update(steps, records, lambda: _by_agent(len(records), index, eps), rate)
 
     def flush(self) -> None:
         if self.csv is not None:

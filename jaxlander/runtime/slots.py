@@ -18,10 +18,10 @@ from typing import Callable, NamedTuple
 import gymnasium as gym
 import numpy as np
 
+from jaxlander import replay
 from jaxlander.envs import vector as envs_lib
-from jaxlander.envs.vector import EpisodeTracker, true_next_obs
-from jaxlander.population.vmapped import Population, host_rows, member, put_member, stack
-from jaxlander.replay.buffer import Transition
+from jaxlander.envs.vector import EpisodeTracker
+from jaxlander.population.vmapped import Population, member, put_member, stack
 
 
 class EnvStep(NamedTuple):
@@ -134,16 +134,23 @@ class Slots:
             gym.logger.min_level = level
 
     def rows(self, step: EnvStep) -> np.ndarray:
-        """The device step's input (slots, n, ...) for `step`, taken with the pending actions."""
-        p, n = len(self.index), self.n
-        batch = Transition(
-            obs=self.obs.reshape(p, n, -1),
-            action=self.actions,
-            reward=step.reward.astype(np.float32).reshape(p, n),
-            next_obs=true_next_obs(step.next_obs, step.done, step.info).reshape(p, n, -1),
-            terminated=step.terminated.reshape(p, n),
-        )
-        return host_rows(batch, step.done.reshape(p, n), step.next_obs.reshape(p, n, -1))
+        """The device step's input (slots, n, ...) for `step`, taken with the pending actions: what
+        `host_rows` makes of the step's Transition (next_obs the true one where an episode ended),
+        written column by column into one array, with no intermediate copies (this runs every step)."""
+        d = self.obs.shape[-1]
+        w = replay.row_width(d)
+        rows = np.empty((len(self.obs), w + 1 + d), np.float32)
+        rows[:, :d] = self.obs
+        rows[:, d] = self.actions.reshape(-1)
+        rows[:, d + 1] = step.reward
+        rows[:, d + 2 : 2 * d + 2] = step.next_obs
+        rows[:, 2 * d + 2] = step.terminated
+        rows[:, w] = step.done
+        rows[:, w + 1 :] = step.next_obs
+        if step.done.any():
+            for i in np.flatnonzero(step.done):
+                rows[i, d + 2 : 2 * d + 2] = step.info["final_obs"][i]
+        return rows.reshape(len(self.index), self.n, -1)
 
     def take(self, keep: np.ndarray, make_envs: Callable[[int], object]) -> None:
         """Keep only slots `keep` (sorted local indices): park the others' states, shrink the
