@@ -115,11 +115,10 @@ def account(
     agent of each slot, `n` sub-envs each), count the env steps of the slots that `stepped`, and
     apply the stop rules. An agent stopped earlier in the same step closes no more episodes."""
     episodes, solved = [], []
-    slots = [records[g] for g in index]
-    was_active = [rec.active for rec in slots]
+    was_active = [records[g].active for g in index]
     for i, ret, length in finished:
         p = i // n
-        rec = slots[p]
+        rec = records[index[p]]
         if not rec.active:
             continue
         rec.returns.append(ret)
@@ -136,12 +135,12 @@ def account(
             solved.append(rec.index)
         if rules.max_episodes is not None and len(rec.returns) >= rules.max_episodes:
             rec.active = False
-    for rec, steps in zip(slots, stepped.tolist()):  # plain bools: no numpy scalar per slot
-        if steps:
-            rec.env_steps += n
-            if rec.env_steps >= rules.total_steps:
-                rec.active = False
-    stopped = [rec.index for rec, was in zip(slots, was_active) if was and not rec.active]
+    for p, g in enumerate(index):
+        if stepped[p]:
+            records[g].env_steps += n
+            if records[g].env_steps >= rules.total_steps:
+                records[g].active = False
+    stopped = [g for p, g in enumerate(index) if was_active[p] and not records[g].active]
     return Events(episodes, solved, stopped)
 
 
