@@ -175,6 +175,7 @@ def test_a_stub_sized_run_in_process_has_the_record_shape(monkeypatch):
     said = []
     record = bench.run(machine, ["report"], [2, 1], sizes, log=said.append)
     assert set(record) == {"machine", "sizes", "presets", "population", "compile", "bench_s"}
+    assert record["machine"]["usable_cores"] == 1 and record["machine"]["cpu"]  # the Machine's cores
     assert record["sizes"] == dataclasses.asdict(sizes)
     (setting,) = record["presets"]
     assert set(setting) == SETTING_KEYS | {"fraction_of_ceiling"} and setting["setting"] == "report"

@@ -47,11 +47,24 @@ DEFAULT = Sizes(steps=20_000, repeats=3, calls=2000, population_steps=15_000, co
 QUICK = Sizes(steps=2000, repeats=1, calls=200, population_steps=500, compile_steps=100)
 
 
-def machine_record() -> dict:
+def cpu_name() -> str:
+    """The CPU's model name (Linux's /proc/cpuinfo), else what `platform` knows."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_record(machine: Machine) -> dict:
+    """The machine and versions; `usable_cores` those the runs may use (read before the pinning)."""
     return {
-        "cpu": platform.processor() or platform.machine(),
+        "cpu": cpu_name(),
         "cores": os.cpu_count(),
-        "usable_cores": len(os.sched_getaffinity(0)),
+        "usable_cores": len(machine.cores),
         "python": platform.python_version(),
         "jax": jax.__version__,
         "jaxlander": __version__,
@@ -133,7 +146,7 @@ def run(machine: Machine, presets=PRESETS, agents=AGENTS, sizes: Sizes = DEFAULT
     say("compile time, cold and cached")
     compiled = compile_times(sizes.compile_steps, machine)
     return {
-        "machine": machine_record(),
+        "machine": machine_record(machine),
         "sizes": asdict(sizes),
         "presets": results,
         "population": {"preset": "report", "steps_per_agent": sizes.population_steps, "runs": scaling(runs)},
