@@ -54,6 +54,7 @@ RUN_OUTPUTS = {
     "FILE.yaml",
     "mycustom.py",
     "munchausen_dqn.py",  # the module docs/concepts/new-algorithm.md writes
+    "bench.json",  # `jaxlander bench --json` in docs/guide/bench.md
     "study.sbatch",
     "ep.mp4",
     "agent0-ep50.mp4",
