@@ -340,4 +340,5 @@ def build(family: str, config: Config, obs_dim: int, num_actions: int, head: Hea
         params_of_tree=lambda tree: params_of_tree(p, tree),
         checkpoint=checkpoint,
         export_meta=head.export_meta,
+        fill=lambda state, key: state.replace(buffer=replay.filled_at_random(state.buffer, key, obs_dim, num_actions)),
     )

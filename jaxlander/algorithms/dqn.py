@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from jaxlander import replay
 from jaxlander.algorithms.protocol import Algorithm, Checkpointing, Family, Metrics
 from jaxlander.config import Config
 from jaxlander.errors import CheckpointError
@@ -69,6 +70,9 @@ def adopt(agent: agents.Agent) -> Algorithm:
         params_of_tree=agent.flatten,
         checkpoint=checkpoint,
         export_meta=lambda config: {},
+        fill=lambda state, key: state.replace(
+            buffer=replay.filled_at_random(state.buffer, key, agent.obs_dim, agent.num_actions)
+        ),
     )
 
 

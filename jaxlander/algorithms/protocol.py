@@ -64,6 +64,7 @@ class Algorithm(NamedTuple):
     params_of_tree: Callable  # the inverse of param_tree
     checkpoint: Checkpointing
     export_meta: Callable  # (agent's Config) -> dict an export's policy.json carries (a support)
+    fill: Callable | None = None  # (state, key) -> state whose replay is full of random rows (benchmarks)
 
 
 class Family(NamedTuple):

@@ -25,13 +25,12 @@ import time
 from dataclasses import dataclass
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from jaxlander.config import Config, preset
 from jaxlander.envs import envworker
 from jaxlander.envs.vector import make_vector_env
-from jaxlander.learn.agent import make_agent
+from jaxlander.algorithms import registry
 from jaxlander.population.vmapped import Population, host_rows
 from jaxlander.replay.buffer import Transition
 
@@ -86,14 +85,14 @@ def _random_rows(p: int, n: int, obs_dim: int, num_actions: int):
 
 
 def _full_population(config: Config, obs_dim: int, num_actions: int):
-    """A population whose buffers are full of random transitions (sampling spans every row)."""
-    pop = Population(make_agent(config, obs_dim, num_actions), len(config.seeds))
+    """A population whose replay buffers are full of random transitions (sampling spans every row)."""
+    algorithm = registry.build(config, obs_dim, num_actions)
+    if algorithm.fill is None:
+        raise ValueError(f"--algo {config.algo}: its family cannot fill a replay buffer for the learner's ceiling")
+    pop = Population(algorithm, len(config.seeds))
     state = pop.init_from_seeds(config.seeds)
-    rows = jax.random.normal(jax.random.PRNGKey(1), state.buffer.rows.shape, jnp.float32)
-    rows = rows.at[..., obs_dim].set(jnp.floor(jnp.abs(rows[..., obs_dim])) % num_actions)  # valid actions
-    rows = rows.at[..., 2 * obs_dim + 2].set(0.0)  # not terminated
-    full = jnp.full(state.buffer.size.shape, config.buffer_size, jnp.int32)
-    state = state.replace(buffer=state.buffer.replace(rows=rows, size=full))
+    keys = jax.random.split(jax.random.PRNGKey(1), len(config.seeds))
+    state = jax.vmap(algorithm.fill)(state, keys)
     return pop, pop.pack(state)
 
 
@@ -126,7 +125,7 @@ def device_rates(config: Config, obs_dim: int, num_actions: int, calls: int, war
         return once
 
     return {
-        "learner_grad_steps_per_s": _rate(call(pop.train, active), calls, warmup) * u * p,
+        "learner_grad_steps_per_s": _rate(call(pop.learn, active), calls, warmup) * u * p,
         "act_calls_per_s": _rate(call(pop.act, next_obs), calls, warmup),
         "device_env_steps_per_s": _rate(call(pop.step, rows, active), calls, warmup) * n * p,
     }

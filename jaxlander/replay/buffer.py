@@ -179,6 +179,15 @@ def untrim(buffer: ReplayBuffer, capacity: int) -> ReplayBuffer:
     return buffer.replace(rows=full)
 
 
+def filled_at_random(buffer: ReplayBuffer, key: jax.Array, obs_dim: int, num_actions: int) -> ReplayBuffer:
+    """`buffer` full of random transitions with valid actions and none terminated, so sampling spans
+    every row: what a benchmark of the learner's ceiling trains on (api/ceilings.py)."""
+    rows = jax.random.normal(key, buffer.rows.shape, jnp.float32)
+    rows = rows.at[..., obs_dim].set(jnp.floor(jnp.abs(rows[..., obs_dim])) % num_actions)
+    rows = rows.at[..., 2 * obs_dim + 2].set(0.0)
+    return buffer.replace(rows=rows, size=jnp.full(buffer.size.shape, buffer.rows.shape[-2], jnp.int32))
+
+
 @dataclass(frozen=True)
 class Replay:
     """A replay buffer as a record of pure functions over its state (see `uniform`)."""
