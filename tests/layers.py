@@ -155,6 +155,7 @@ AGENT_FIELDS = (
     "network",
     "optimizer",
     "unravel",
+    "gradient_steps",
     "train_step",
     "act_if_active",
     "observe",
@@ -168,7 +169,7 @@ RECEIVERS = {
         "c",  # a Config (config/rules.py)
         "ns",  # argparse
         "policy",  # trained.Policy.params: one agent's greedy params
-        "p",  # a Policy (rollout.evaluate_policies)
+        "p",  # a Policy (episodes.evaluate_policies)
         "first",  # an Optuna trial
         "trial",
         "t",

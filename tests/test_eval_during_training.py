@@ -21,7 +21,7 @@ from jaxlander.runtime import checkpoint, evaluation
 from jaxlander.runtime.evaluation import Evaluation, best_params
 from jaxlander.runtime.loop import EVAL_SEED
 from jaxlander.runtime.records import AgentRecord
-from jaxlander.runtime.rollout import evaluate_policies
+from jaxlander.runtime.episodes import evaluate_policies
 from jaxlander.runtime.runlog import EVAL_COLUMNS, postfix
 
 EVERY = 300

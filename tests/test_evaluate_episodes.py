@@ -1,4 +1,4 @@
-"""Greedy evaluation episodes (runtime/rollout.py's evaluate and summarize): quotas and summaries
+"""Greedy evaluation episodes (runtime/episodes.py's evaluate and summarize): quotas and summaries
 on the scripted Counter env (returns 5, 7, 5, ... whatever the actions), and the policy itself on
 RewardedActionEnv (the return counts one action), with params built so that each agent's greedy
 action is known."""
@@ -14,7 +14,7 @@ from test_envs import COUNTER_ID, small_config
 
 from jaxlander import Population, make_agent
 from jaxlander.envs.vector import check_env
-from jaxlander.runtime.rollout import evaluate, summarize
+from jaxlander.runtime.episodes import evaluate, summarize
 
 
 def test_evaluate_quota_per_sub_env():

@@ -116,7 +116,7 @@ def test_learning_steps_set_each_sampled_rows_priority_from_its_td_error():
     rows = transitions(np.arange(4))
     state = agent.observe(state, rows, jnp.zeros(4, bool))
     _, samples = agent.sample(state)
-    new, metrics = agent.train_step(state)
+    new, metrics = agent.gradient_steps(state)
     assert bool(metrics.learned)
     # The same minibatch's TD errors at the params before the step, as the scan computed them.
     w = per.importance_weights(samples.probs, state.buffer.size, per.beta(state.hp.per, state.env_steps))

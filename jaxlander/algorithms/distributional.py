@@ -29,7 +29,7 @@ from jaxlander import replay
 from jaxlander.algorithms.protocol import Algorithm, Checkpointing, Metrics
 from jaxlander.config import Config, variant_configs
 from jaxlander.learn import exploration, nstep, per, precision
-from jaxlander.learn.agent import Learner
+from jaxlander.learn.agent import LearnedState
 from jaxlander.learn.heads import DistributionalQNetwork
 
 
@@ -67,7 +67,7 @@ class State(struct.PyTreeNode):
     params: jnp.ndarray  # (num_params,) float32, the flat network weights
     target_params: jnp.ndarray
     opt_state: Any
-    buffer: replay.ReplayBuffer
+    buffer: replay.ReplayState
     key: jnp.ndarray
     env_steps: jnp.ndarray
     grad_steps: jnp.ndarray
@@ -173,10 +173,10 @@ def _loss(p: _Parts, params, target_params, batch: replay.Transition, hp: HParam
     return jnp.mean(scaled), (q_taken, per_sample)
 
 
-def _learn(p: _Parts, learner: Learner, batches, hp: HParams, weights, keys):
+def _learn(p: _Parts, learner: LearnedState, batches, hp: HParams, weights, keys):
     """One gradient step per leading slice of `batches` (with its `weights` and noise `keys`), scanned."""
 
-    def sgd_step(learner: Learner, xs):
+    def sgd_step(learner: LearnedState, xs):
         batch, w, k = xs
         (loss, (q_taken, per_sample)), grads = jax.value_and_grad(
             lambda prm: _loss(p, prm, learner.target_params, batch, hp, w, k), has_aux=True
@@ -186,7 +186,7 @@ def _learn(p: _Parts, learner: Learner, batches, hp: HParams, weights, keys):
         grad_steps = learner.grad_steps + 1
         rate = jnp.where(grad_steps % hp.target_period == 0, hp.tau, 0.0)
         t = learner.target_params
-        new = Learner(params, jnp.where(rate >= 1.0, params, t + rate * (params - t)), opt_state, grad_steps)
+        new = LearnedState(params, jnp.where(rate >= 1.0, params, t + rate * (params - t)), opt_state, grad_steps)
         ok = jnp.isfinite(loss)  # a non-finite loss discards the step (as DQN's learn does)
         new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, learner)
         return new, (loss, jnp.mean(q_taken), ok, per_sample if p.replay.set_priorities else None)
@@ -200,11 +200,12 @@ def _keep_if_inactive(new: State, old: State, active) -> State:
         return new
     keep = lambda a, b: jnp.where(active, a, b)
     return new.replace(
-        key=keep(new.key, old.key), **{f: jax.tree.map(keep, getattr(new, f), getattr(old, f)) for f in Learner._fields}
+        key=keep(new.key, old.key),
+        **{f: jax.tree.map(keep, getattr(new, f), getattr(old, f)) for f in LearnedState._fields},
     )
 
 
-def _train_step(p: _Parts, state: State, active=True):
+def _gradient_steps(p: _Parts, state: State, active=True):
     """`updates_per_step` gradient steps once the buffer can be sampled; returns (state, Metrics)."""
     c = p.config
     learn = jnp.asarray(active, jnp.bool_) & p.replay.can_sample(state.buffer)
@@ -223,7 +224,7 @@ def _train_step(p: _Parts, state: State, active=True):
         learn,
         lambda *a: _learn(p, *a),
         lambda lrn, *a: (lrn, skipped),
-        Learner.of(new),
+        LearnedState.of(new),
         samples.batch,
         new.hp,
         weights,
@@ -307,7 +308,7 @@ def build(family: str, config: Config, obs_dim: int, num_actions: int, head: Hea
 
     def step(state, rows, done, next_obs, active=True):
         state = _observe(p, state, rows, done, active)
-        state, metrics = _train_step(p, state, active)
+        state, metrics = _gradient_steps(p, state, active)
         state, actions = _act_if_active(p, state, next_obs, active)
         return state, actions, metrics
 
@@ -331,7 +332,7 @@ def build(family: str, config: Config, obs_dim: int, num_actions: int, head: Hea
         init=lambda key, hp=None: _init(p, key, hp),
         step=step,
         observe_act=observe_act,
-        learn=lambda state, active=True: _train_step(p, state, active),
+        learn=lambda state, active=True: _gradient_steps(p, state, active),
         act=lambda state, obs: _act(p, state, obs),
         params=lambda state: (state.params, state.hp.head),
         greedy=lambda params, obs: jnp.argmax(q_values(params, obs), axis=-1).astype(jnp.int32),

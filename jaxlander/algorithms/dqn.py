@@ -1,7 +1,7 @@
 """The DQN family: `--algo dqn`, `double_dqn` and every `register_td_target` name, each with a
 hard, soft or no target net, over the MLP of `--hidden` (dueling optional), with prioritized
 replay and n-step returns as options. The fused step is `learn.agent.Agent.step`: observe (add the
-transitions), `train_step` (K scanned gradient steps, the target update inside each), act.
+transitions), `gradient_steps` (K scanned gradient steps, the target update inside each), act.
 The TD targets are one function each in `TD_TARGETS`, selected per agent where a population
 mixes them; `register_td_target` adds one.
 """
@@ -42,7 +42,7 @@ def adopt(agent: agents.Agent) -> Algorithm:
         return state, actions, agent.epsilon(state)
 
     def learn(state, active):
-        state, m = agent.train_step(state, active)
+        state, m = agent.gradient_steps(state, active)
         return state, metrics(state, m)
 
     checkpoint = Checkpointing(

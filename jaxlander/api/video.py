@@ -25,7 +25,7 @@ from jaxlander.envs.vector import check_env
 from jaxlander.errors import MissingDependency
 from jaxlander.algorithms import registry
 from jaxlander.runtime.callbacks import Callback
-from jaxlander.runtime.rollout import record_video
+from jaxlander.runtime.episodes import record_video
 
 VIDEO_STREAM = 3  # reset-seed stream of the training videos (see envs.env_seeds)
 DEFAULT_EVERY = 100  # as --video-every's help says (cli/parser.py)

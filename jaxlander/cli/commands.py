@@ -41,7 +41,7 @@ from jaxlander.config import Config, validate
 from jaxlander.config.files import to_toml
 from jaxlander.errors import UsageError
 from jaxlander.runtime import shards
-from jaxlander.runtime.rollout import evaluate_policies, record_video, summarize
+from jaxlander.runtime.episodes import evaluate_policies, record_video, summarize
 from jaxlander.runtime.rundir import check_creatable, refuse_existing, refuse_shape_groups
 from jaxlander.runtime.runlog import print_summary
 from jaxlander.study import learners

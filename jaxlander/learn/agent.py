@@ -14,6 +14,8 @@ from __future__ import annotations
 
 from typing import Any, Callable, NamedTuple
 
+import warnings
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -76,7 +78,7 @@ class AgentState(struct.PyTreeNode):
     params: jnp.ndarray  # (num_params,) float32: the Q-network's weights as one vector (Agent.param_tree)
     target_params: jnp.ndarray  # (num_params,) float32
     opt_state: Any  # optax state over the flat vector (Adam: two vectors of num_params)
-    buffer: replay.ReplayBuffer
+    buffer: replay.ReplayState
     key: jnp.ndarray  # PRNGKey (2,) uint32: exploration and minibatch sampling
     env_steps: jnp.ndarray  # () int32, transitions added
     grad_steps: jnp.ndarray  # () int32, gradient steps taken
@@ -95,7 +97,7 @@ class StepMetrics(struct.PyTreeNode):
     finite: jnp.ndarray  # bool: every gradient step had a finite loss (the others were discarded)
 
 
-class Learner(NamedTuple):
+class LearnedState(NamedTuple):
     """The parts of AgentState that gradient steps change."""
 
     params: Any
@@ -104,7 +106,7 @@ class Learner(NamedTuple):
     grad_steps: jnp.ndarray
 
     @classmethod
-    def of(cls, state: AgentState) -> "Learner":
+    def of(cls, state: AgentState) -> "LearnedState":
         return cls(*(getattr(state, f) for f in cls._fields))
 
     def into(self, state: AgentState) -> AgentState:
@@ -249,15 +251,15 @@ class Agent(NamedTuple):
         key, k_sample = jax.random.split(state.key)
         return state.replace(key=key), self.replay.sample(state.buffer, k_sample, (c.updates_per_step, c.batch_size))
 
-    def learn(self, learner: Learner, batches: replay.Transition, hp: HParams, weights=None):
+    def learn(self, learner: LearnedState, batches: replay.Transition, hp: HParams, weights=None):
         """One gradient step per leading slice of `batches` (and of `weights` (updates, B), the
-        importance weights, if given), scanned; returns (Learner, LearnOut).
+        importance weights, if given), scanned; returns (LearnedState, LearnOut).
 
         The target net follows each gradient step: a copy every `target_period` steps (hard) or
         Polyak averaging with `tau` (soft), with no Python branch on traced values.
         """
 
-        def sgd_step(learner: Learner, xs):
+        def sgd_step(learner: LearnedState, xs):
             batch, w = xs
             (loss, (q_taken, td_error)), grads = jax.value_and_grad(self.loss, has_aux=True)(
                 learner.params, learner.target_params, batch, hp, w
@@ -268,7 +270,7 @@ class Agent(NamedTuple):
             rate = jnp.where(grad_steps % hp.target_period == 0, hp.tau, 0.0)
             t = learner.target_params
             target_params = jnp.where(rate >= 1.0, params, t + rate * (params - t))
-            new = Learner(params, target_params, opt_state, grad_steps)
+            new = LearnedState(params, target_params, opt_state, grad_steps)
             # A non-finite loss discards the step, so the state stays the last finite one: a
             # diverged agent is frozen there. The select fuses into the elementwise update; a
             # gradient norm check as well cost ~10% of the step (its reductions do not fuse), and
@@ -301,6 +303,11 @@ class Agent(NamedTuple):
         )
 
     def train_step(self, state: AgentState, active=True):
+        """`gradient_steps` (deprecated name)."""
+        warnings.warn("Agent.train_step is deprecated; use Agent.gradient_steps", DeprecationWarning, stacklevel=2)
+        return self.gradient_steps(state, active)
+
+    def gradient_steps(self, state: AgentState, active=True):
         """`updates_per_step` gradient steps once the buffer can be sampled (`learning_starts`).
 
         Returns (state, StepMetrics); inactive agents are left as they were.
@@ -315,7 +322,7 @@ class Agent(NamedTuple):
         if self.replay.set_priorities:
             weights = per.importance_weights(samples.probs, state.buffer.size, per.beta(new.hp.per, state.env_steps))
         learner, out = jax.lax.cond(
-            learn, self.learn, lambda lrn, b, h, w: (lrn, skipped), Learner.of(new), samples.batch, new.hp, weights
+            learn, self.learn, lambda lrn, b, h, w: (lrn, skipped), LearnedState.of(new), samples.batch, new.hp, weights
         )
         new = _keep_if_inactive(learner.into(new), state, active)
         if self.replay.set_priorities:  # the rows just learned from get their new TD errors' priorities
@@ -337,13 +344,13 @@ class Agent(NamedTuple):
         return _keep_if_inactive(new, state, active), actions
 
     def step(self, state: AgentState, batch, done, next_obs, active=True):
-        """The fused per-vector-step call: observe, train_step, then act on `next_obs`.
+        """The fused per-vector-step call: observe, gradient_steps, then act on `next_obs`.
 
         next_obs (N, obs_dim): the observations to act on next (already reset where done).
         Returns (state, actions (N,) int32, StepMetrics).
         """
         state = self.observe(state, batch, done, active)
-        state, metrics = self.train_step(state, active)
+        state, metrics = self.gradient_steps(state, active)
         state, actions = self.act_if_active(state, next_obs, active)
         return state, actions, metrics
 
@@ -356,7 +363,7 @@ def _keep_if_inactive(new: AgentState, old: AgentState, active) -> AgentState:
     keep = lambda a, b: jnp.where(active, a, b)
     return new.replace(
         key=keep(new.key, old.key),
-        **{f: jax.tree.map(keep, getattr(new, f), getattr(old, f)) for f in Learner._fields},
+        **{f: jax.tree.map(keep, getattr(new, f), getattr(old, f)) for f in LearnedState._fields},
     )
 
 
@@ -388,3 +395,14 @@ def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
         unravel=unravel,
         replay=buffer,
     )
+
+
+_RENAMED = {"Learner": "LearnedState"}
+
+
+def __getattr__(name):
+    if name in _RENAMED:
+        new = _RENAMED[name]
+        warnings.warn(f"jaxlander.learn.agent.{name} is deprecated; use {new}", DeprecationWarning, stacklevel=2)
+        return globals()[new]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,10 +1,12 @@
 """Replay memory as a record of pure functions over device arrays (buffer.py), uniform or
 prioritized by a flat sum tree (sumtree.py). The package re-exports buffer.py's names."""
 
+import warnings
+
 from jaxlander.replay.buffer import (
-    PrioritizedBuffer,
+    PrioritizedState,
     Replay,
-    ReplayBuffer,
+    ReplayState,
     Sample,
     Transition,
     add,
@@ -30,9 +32,9 @@ from jaxlander.replay.buffer import (
 )
 
 __all__ = [
-    "PrioritizedBuffer",
+    "PrioritizedState",
     "Replay",
-    "ReplayBuffer",
+    "ReplayState",
     "Sample",
     "Transition",
     "add",
@@ -56,3 +58,14 @@ __all__ = [
     "untrim_prioritized",
     "write_rows",
 ]
+
+
+_RENAMED = {"ReplayBuffer": "ReplayState", "PrioritizedBuffer": "PrioritizedState"}
+
+
+def __getattr__(name):
+    if name in _RENAMED:
+        new = _RENAMED[name]
+        warnings.warn(f"jaxlander.replay.{name} is deprecated; use {new}", DeprecationWarning, stacklevel=2)
+        return globals()[new]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

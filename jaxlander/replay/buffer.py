@@ -17,6 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
+import warnings
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -86,7 +88,7 @@ def from_rows(rows: jnp.ndarray, obs_dim: int) -> Transition:
     )
 
 
-class ReplayBuffer(struct.PyTreeNode):
+class ReplayState(struct.PyTreeNode):
     """Ring-buffer state: `rows` of transitions, the next write position and the filled count."""
 
     rows: jnp.ndarray  # (capacity, row_width) float32
@@ -102,17 +104,17 @@ class ReplayBuffer(struct.PyTreeNode):
         return (self.rows.shape[-1] - 3) // 2  # also for rows with the n-step discount column (2d+4)
 
 
-def init(capacity: int, obs_dim: int, discount: bool = False) -> ReplayBuffer:
+def init(capacity: int, obs_dim: int, discount: bool = False) -> ReplayState:
     """An empty buffer of `capacity` rows of `obs_dim`-dimensional observations (and, with
     `discount`, the n-step discount column)."""
-    return ReplayBuffer(
+    return ReplayState(
         rows=jnp.zeros((capacity, row_width(obs_dim, discount)), jnp.float32),
         index=jnp.zeros((), jnp.int32),
         size=jnp.zeros((), jnp.int32),
     )
 
 
-def add(buffer: ReplayBuffer, batch: Transition | jnp.ndarray, write: jnp.ndarray | bool = True) -> ReplayBuffer:
+def add(buffer: ReplayState, batch: Transition | jnp.ndarray, write: jnp.ndarray | bool = True) -> ReplayState:
     """Append the n transitions of `batch` (a Transition or rows (n, row_width)), overwriting the oldest.
 
     `write` (a scalar bool, may be traced) turns the whole add into a no-op without a Python branch.
@@ -142,7 +144,7 @@ class Sample(NamedTuple):
     probs: jnp.ndarray  # float32: the probability that row had of being drawn (1/size, uniform)
 
 
-def sample(buffer: ReplayBuffer, key: jax.Array, shape: tuple[int, ...]) -> Sample:
+def sample(buffer: ReplayState, key: jax.Array, shape: tuple[int, ...]) -> Sample:
     """Transitions drawn uniformly with replacement from the filled rows; fields lead with `shape`.
 
     The buffer must hold at least one row; callers gate learning on `size` (see `agent.step`).
@@ -157,19 +159,19 @@ def sample(buffer: ReplayBuffer, key: jax.Array, shape: tuple[int, ...]) -> Samp
     return Sample(from_rows(buffer.rows[idx], buffer.obs_dim), idx, probs)
 
 
-def can_sample(buffer: ReplayBuffer, min_size: int) -> jnp.ndarray:
+def can_sample(buffer: ReplayState, min_size: int) -> jnp.ndarray:
     """() bool: the buffer holds at least `min_size` transitions."""
     return buffer.size >= min_size
 
 
-def trim(buffer: ReplayBuffer) -> ReplayBuffer:
+def trim(buffer: ReplayState) -> ReplayState:
     """The buffer (possibly stacked over agents) without the rows past the fullest one: those were
     never written, so a checkpoint need not store them. `untrim` restores the capacity."""
     filled = int(np.max(np.asarray(buffer.size))) if buffer.size.size else 0
     return buffer.replace(rows=buffer.rows[..., : max(filled, 1), :])
 
 
-def untrim(buffer: ReplayBuffer, capacity: int) -> ReplayBuffer:
+def untrim(buffer: ReplayState, capacity: int) -> ReplayState:
     """Inverse of `trim`: zero rows appended up to `capacity` (host arrays in, host arrays out)."""
     rows = np.asarray(buffer.rows)
     if rows.shape[-2] > capacity:
@@ -179,7 +181,7 @@ def untrim(buffer: ReplayBuffer, capacity: int) -> ReplayBuffer:
     return buffer.replace(rows=full)
 
 
-def filled_at_random(buffer: ReplayBuffer, key: jax.Array, obs_dim: int, num_actions: int) -> ReplayBuffer:
+def filled_at_random(buffer: ReplayState, key: jax.Array, obs_dim: int, num_actions: int) -> ReplayState:
     """`buffer` full of random transitions with valid actions and none terminated, so sampling spans
     every row: what a benchmark of the learner's ceiling trains on (api/ceilings.py)."""
     rows = jax.random.normal(key, buffer.rows.shape, jnp.float32)
@@ -192,15 +194,15 @@ def filled_at_random(buffer: ReplayBuffer, key: jax.Array, obs_dim: int, num_act
 class Replay:
     """A replay buffer as a record of pure functions over its state (see `uniform`)."""
 
-    init: Callable[[], ReplayBuffer]
-    add: Callable[..., ReplayBuffer]  # (state, transitions or rows (n, row_width), write) -> state
+    init: Callable[[], ReplayState]
+    add: Callable[..., ReplayState]  # (state, transitions or rows (n, row_width), write) -> state
     sample: Callable[..., Sample]  # (state, key, shape) -> Sample
-    can_sample: Callable[[ReplayBuffer], jnp.ndarray]  # state -> () bool: learning may start
-    trim: Callable[[ReplayBuffer], ReplayBuffer]  # what a checkpoint stores (host side)
-    untrim: Callable[[ReplayBuffer], ReplayBuffer]  # a stored buffer back to its full shape
+    can_sample: Callable[[ReplayState], jnp.ndarray]  # state -> () bool: learning may start
+    trim: Callable[[ReplayState], ReplayState]  # what a checkpoint stores (host side)
+    untrim: Callable[[ReplayState], ReplayState]  # a stored buffer back to its full shape
     # (state, indices, priorities, write) -> state, for a prioritized buffer; None: the learner need
     # not compute per-sample TD errors (the uniform buffer's program then has no priority updates)
-    set_priorities: Callable[..., ReplayBuffer] | None = None
+    set_priorities: Callable[..., ReplayState] | None = None
 
 
 def uniform(capacity: int, obs_dim: int, min_size: int, discount: bool = False) -> Replay:
@@ -216,7 +218,7 @@ def uniform(capacity: int, obs_dim: int, min_size: int, discount: bool = False) 
     )
 
 
-def contents(buffer: ReplayBuffer) -> Transition:
+def contents(buffer: ReplayState) -> Transition:
     """The filled rows, oldest first (for tests and inspection; not for the hot path)."""
     start = jnp.where(buffer.size < buffer.capacity, 0, buffer.index)
     order = (start + jnp.arange(buffer.capacity)) % buffer.capacity
@@ -226,7 +228,7 @@ def contents(buffer: ReplayBuffer) -> Transition:
 # ---- prioritized replay (Schaul et al. 2016, proportional) --------------------------------------
 
 
-class PrioritizedBuffer(ReplayBuffer):
+class PrioritizedState(ReplayState):
     """A ring buffer with a sum tree of the rows' priorities (sumtree.py): row i is drawn with
     probability tree leaf i / total. Leaves hold p_i^alpha (the agent applies alpha), so sampling is
     one descent of the tree."""
@@ -235,15 +237,15 @@ class PrioritizedBuffer(ReplayBuffer):
     max_priority: jnp.ndarray  # () float32: the largest leaf value set so far, given to new rows
 
 
-def init_prioritized(capacity: int, obs_dim: int, discount: bool = False) -> PrioritizedBuffer:
+def init_prioritized(capacity: int, obs_dim: int, discount: bool = False) -> PrioritizedState:
     """An empty prioritized buffer; the first rows get priority 1."""
     b = init(capacity, obs_dim, discount)
-    return PrioritizedBuffer(
+    return PrioritizedState(
         rows=b.rows, index=b.index, size=b.size, tree=sumtree.init(capacity), max_priority=jnp.ones((), jnp.float32)
     )
 
 
-def add_prioritized(buffer: PrioritizedBuffer, batch, write=True) -> PrioritizedBuffer:
+def add_prioritized(buffer: PrioritizedState, batch, write=True) -> PrioritizedState:
     """`add`, and the new rows get the largest priority so far (so each is likely drawn soon)."""
     n = batch.shape[0] if not isinstance(batch, Transition) else batch.reward.shape[0]
     idx = (buffer.index + jnp.arange(n, dtype=jnp.int32)) % buffer.capacity
@@ -251,7 +253,7 @@ def add_prioritized(buffer: PrioritizedBuffer, batch, write=True) -> Prioritized
     return add(buffer, batch, write).replace(tree=sumtree.update(buffer.tree, idx, values))
 
 
-def sample_prioritized(buffer: PrioritizedBuffer, key: jax.Array, shape: tuple[int, ...]) -> Sample:
+def sample_prioritized(buffer: PrioritizedState, key: jax.Array, shape: tuple[int, ...]) -> Sample:
     """Rows drawn with replacement in proportion to their tree leaves; fields lead with `shape`.
     `probs` are leaf / total, for the importance weights."""
     idx, probs = sumtree.sample(buffer.tree, key, shape)
@@ -259,7 +261,7 @@ def sample_prioritized(buffer: PrioritizedBuffer, key: jax.Array, shape: tuple[i
     return Sample(from_rows(buffer.rows[idx], buffer.obs_dim), idx, probs)
 
 
-def set_priorities(buffer: PrioritizedBuffer, indices, priorities, write=True) -> PrioritizedBuffer:
+def set_priorities(buffer: PrioritizedState, indices, priorities, write=True) -> PrioritizedState:
     """The buffer with rows `indices` given leaf values `priorities` (same shape, p^alpha). Where
     `write` is False or a priority is not finite, the row keeps its value."""
     old = sumtree.leaves(buffer.tree)[indices]
@@ -270,7 +272,7 @@ def set_priorities(buffer: PrioritizedBuffer, indices, priorities, write=True) -
     )
 
 
-def trim_prioritized(buffer: PrioritizedBuffer) -> PrioritizedBuffer:
+def trim_prioritized(buffer: PrioritizedState) -> PrioritizedState:
     """`trim`, and the tree cut to its filled leaves (the inner nodes follow from them)."""
     trimmed = trim(buffer)
     filled = trimmed.rows.shape[-2]
@@ -278,7 +280,7 @@ def trim_prioritized(buffer: PrioritizedBuffer) -> PrioritizedBuffer:
     return trimmed.replace(tree=buffer.tree[..., half : half + filled])
 
 
-def untrim_prioritized(buffer: PrioritizedBuffer, capacity: int) -> PrioritizedBuffer:
+def untrim_prioritized(buffer: PrioritizedState, capacity: int) -> PrioritizedState:
     """Inverse of `trim_prioritized`: the rows back to `capacity`, the tree rebuilt from the leaves
     (bitwise the tree it was, since every update recomputes parents from children)."""
     full = untrim(buffer, capacity)
@@ -299,3 +301,14 @@ def prioritized(capacity: int, obs_dim: int, min_size: int, discount: bool = Fal
         untrim=lambda buffer: untrim_prioritized(buffer, capacity),
         set_priorities=set_priorities,
     )
+
+
+_RENAMED = {"ReplayBuffer": "ReplayState", "PrioritizedBuffer": "PrioritizedState"}
+
+
+def __getattr__(name):
+    if name in _RENAMED:
+        new = _RENAMED[name]
+        warnings.warn(f"jaxlander.replay.{name} is deprecated; use {new}", DeprecationWarning, stacklevel=2)
+        return globals()[new]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

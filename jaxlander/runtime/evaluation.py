@@ -6,7 +6,7 @@ moment (BENCHMARKS.md, "Learning results"). So every `--eval-every` env steps an
 score are kept on the device. The score is the mean or, with --eval-lcb-z z, the mean less z
 standard errors, so a few lucky episodes neither stop an agent (--solved-by eval) nor become its best.
 
-- The evaluation envs are seeded from a stream of their own (rollout.evaluate), and evaluating
+- The evaluation envs are seeded from a stream of their own (episodes.evaluate), and evaluating
   reads the params without touching the agent state or its keys: training results are unchanged.
 - Agents due at the same vector step are evaluated together in one vmapped call.
 - The bookkeeping lives in the agents' records and the checkpoint's host arrays, so a resumed
@@ -23,7 +23,7 @@ import numpy as np
 
 from jaxlander.runtime.heartbeat import Heartbeat
 from jaxlander.runtime.records import StopRules, mark_solved
-from jaxlander.runtime.rollout import evaluate, make_eval_act
+from jaxlander.runtime.episodes import evaluate, make_eval_act
 
 STREAM = 1000  # evaluation k of an agent resets its envs from stream STREAM + k (training is 0, the final 1)
 BEST = "best_params."  # host-array key prefix of the best params' leaves
