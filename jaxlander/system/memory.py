@@ -3,7 +3,7 @@
 `check` compares an estimate of the training process's peak with what the machine (or GPU) has: a
 run that cannot fit is a one-line ConfigError naming both figures and the flag to change (exit 2),
 and one that leaves under 10% free is a warning. The terms (each measured as peak RSS;
-BENCHMARKS.md, "Scaling", has the figures):
+BENCHMARKS.md, "Memory and checkpoints", has the figures):
   baseline  the interpreter with jax, gymnasium and Box2D, plus XLA compiling the fused step;
   replay    rows x (2 obs_dim + 3, +1 with --n-step > 1) float32 x agents, plus a 2L-float sum tree
             per agent with --prioritized, held twice for a population of one (packing it copies the
