@@ -58,6 +58,18 @@ def _install(shard: str, where: str, marker: str, times: int) -> None:
         heartbeat.Heartbeat.beat = hanging_beat
 
 
+def _orphaned(launcher: str, wait: float = 2.0) -> bool:
+    """Whether this process's launcher has gone. The death signal fires when the launcher's forking
+    thread exits, which can be before its last thread has torn the process down and this process
+    is reparented, so getppid() may still name the launcher for a moment: wait for the change."""
+    deadline = time.monotonic() + wait
+    while str(os.getppid()) == launcher:
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
 def _install_slow_orphan(seconds: float, marker: str, launcher: str) -> None:
     import contextlib
 
@@ -68,7 +80,7 @@ def _install_slow_orphan(seconds: float, marker: str, launcher: str) -> None:
     @contextlib.contextmanager
     def slow_during(self, phase):
         with during(self, phase) as beat:
-            if phase == "checkpointing" and str(os.getppid()) != launcher:
+            if phase == "checkpointing" and _orphaned(launcher):
                 with open(marker, "a") as f:
                     f.write(f"{os.getpid()}\n")
                 deadline = time.monotonic() + seconds
