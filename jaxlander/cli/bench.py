@@ -37,9 +37,9 @@ def add_parser(sub) -> None:
     """`jaxlander bench [--quick] [--json PATH] [--presets ...] [--agents ...] [size flags]`."""
     be = sub.add_parser(
         "bench",
-        help="measure this machine's training speed against its ceilings",
+        help="measure the local machine's training speed against its ceilings",
         description="Measure env-only, learner and device-only rates, the serial and overlapped "
-        "ceilings, end to end, population scaling and compile time on this machine, and print "
+        "ceilings, end to end, population scaling and compile time on the local machine, and print "
         "each rate as a fraction of its ceiling (docs: guide/bench).",
     )
     be.add_argument("--quick", action="store_true", help="short measurements (under 2 minutes on 2 cores)")

@@ -518,7 +518,7 @@ def _add_video_flags(parser) -> None:
 
 def _add_study_flags(parser) -> None:
     """The study flags of `jaxlander train`."""
-    parser = parser.add_argument_group("studies: shards of a population, on this machine, Ray or SLURM")
+    parser = parser.add_argument_group("studies: shards of a population, on the local machine, Ray or SLURM")
     parser.add_argument(
         "--shards",
         type=int,
@@ -551,7 +551,7 @@ def _add_study_flags(parser) -> None:
         type=int,
         default=None,
         metavar="K",
-        help="cores each shard claims and runs on (local default: this machine's cores / "
+        help="cores each shard claims and runs on (local default: the local machine's cores / "
         "shards, a local Ray too; on a Ray cluster: 1 + --env-workers, or 2)",
     )
     parser.add_argument(
