@@ -242,7 +242,22 @@ def episodes_to_solve(agents, cap: int) -> np.ndarray:
     return np.array([a["solved_episode"] if a["solved_episode"] is not None else cap for a in agents], float)
 
 
-def analyze(out: Path, cap: int, wall_s: float | None, eps_unit: str, eval_episodes: int) -> dict:
+def machine_here() -> dict:
+    """The CPU the agents trained on: its floats are those of its kind (AVX-512 or not)."""
+    from jaxlander.api.bench import cpu_name
+
+    try:
+        flags = next((ln for ln in open("/proc/cpuinfo") if ln.startswith("flags")), "").split()
+    except OSError:
+        flags = []
+    return {"cpu": cpu_name(), "avx512": "avx512f" in flags, "cores": os.cpu_count()}
+
+
+def analyze(
+    out: Path, cap: int, wall_s: float | None, eps_unit: str, eval_episodes: int, machine: dict | None = None
+) -> dict:
+    """The tables, verdicts and figures of the runs under `out`. machine: the CPU they trained on
+    (None: the one results.json already names, for --analyze-only)."""
     from jaxlander.api.plot import plot_study
 
     np.random.seed(0)  # rliable's bootstrap draws from numpy's global RNG: the same CIs every time
@@ -279,7 +294,10 @@ def analyze(out: Path, cap: int, wall_s: float | None, eps_unit: str, eval_episo
         out,
         cap=cap,
     )
+    if machine is None and (out / "results.json").exists():
+        machine = json.loads((out / "results.json").read_text()).get("machine")
     result = {
+        "machine": machine,
         "wall_s": wall,
         "env_steps": steps,
         "env_steps_per_s": steps / wall if wall else None,
@@ -330,6 +348,7 @@ def judge(groups, stats, cap) -> list[dict]:
                 "claim": "DQN (no target network) solves LunarLander, in 451 episodes, evaluating at 208",
                 "verdict": v,
                 "why": f"{s['solved']}/{s['n']} seeds solved; {why}",
+                "cis": {"episodes IQM": [lo, hi], "evaluation IQM": [elo, ehi]},
             }
         )
     if has("DQN", "DDQN hard 100"):
@@ -354,6 +373,7 @@ def judge(groups, stats, cap) -> list[dict]:
                 "verdict": v,
                 "why": f"IQM difference DDQN-100 minus DQN, 95% CI: episodes [{e_lo:+.0f}, {e_hi:+.0f}], "
                 f"evaluation [{v_lo:+.1f}, {v_hi:+.1f}]",
+                "cis": {"episodes IQM difference": [e_lo, e_hi], "evaluation IQM difference": [v_lo, v_hi]},
             }
         )
     if has("DQN", "DDQN hard 200"):
@@ -367,6 +387,7 @@ def judge(groups, stats, cap) -> list[dict]:
                 "verdict": v,
                 "why": f"IQM difference DDQN-200 minus DQN, 95% CI: episodes [{e_lo:+.0f}, {e_hi:+.0f}], "
                 f"evaluation [{v_lo:+.1f}, {v_hi:+.1f}]; 'no difference found' is not proof of equality",
+                "cis": {"episodes IQM difference": [e_lo, e_hi], "evaluation IQM difference": [v_lo, v_hi]},
             }
         )
     if has("DDQN hard 100", "DDQN hard 400"):
@@ -391,6 +412,11 @@ def judge(groups, stats, cap) -> list[dict]:
                 f"minus DDQN-100, 95% CI: evaluation [{v_lo:+.1f}, {v_hi:+.1f}], episodes to solve "
                 f"[{e_lo:+.0f}, {e_hi:+.0f}]; interquartile range of evaluations across seeds "
                 f"{iqr400:.0f} (DDQN-400) vs {iqr100:.0f} (DDQN-100)",
+                "cis": {
+                    "DDQN-400 evaluation IQM": [lo400, hi400],
+                    "evaluation IQM difference": [v_lo, v_hi],
+                    "episodes IQM difference": [e_lo, e_hi],
+                },
             }
         )
     return out
@@ -407,6 +433,11 @@ def markdown(r: dict) -> str:
         f"greedy evaluation over {r['eval_episodes']} episodes per agent.",
         f"All agents trained in {fmt(r['wall_s'])} s wall-clock, {r['env_steps']:,} env steps in all "
         f"({fmt(r['env_steps_per_s'])} env steps/s aggregate).",
+        *(
+            [f"Trained on {m['cpu']} ({'AVX-512' if m['avx512'] else 'no AVX-512'}), {m['cores']} cores."]
+            if (m := r.get("machine"))
+            else []
+        ),
         "",
         "Episodes to solve count an unsolved seed as the cap (a lower bound on its true value). "
         "IQM = interquartile mean over seeds; [CI] = 95% stratified-bootstrap interval (rliable). "
@@ -557,6 +588,12 @@ def main():
         help="results folder (default experiments/results/report, or report-eps-episode)",
     )
     ap.add_argument("--analyze-only", action="store_true", help="only redo results.md and figures")
+    ap.add_argument(
+        "--machine",
+        default=None,
+        help='the CPU the runs trained on, as JSON (e.g. \'{"cpu": "Intel Xeon", "avx512": true, "cores": 2}\'; '
+        "default: this CPU when training, results.json's with --analyze-only)",
+    )
     args = ap.parse_args()
     try:
         import rliable  # noqa: F401
@@ -571,7 +608,10 @@ def main():
         args.out.mkdir(parents=True, exist_ok=True)
         wall = run(args, labels, seeds)
         print(f"trained in {wall:.0f} s", flush=True)
-    result = analyze(args.out, args.max_episodes, wall, args.eps_decay_unit, args.eval_episodes)
+    machine = None if args.analyze_only else machine_here()
+    if args.machine:
+        machine = json.loads(args.machine)
+    result = analyze(args.out, args.max_episodes, wall, args.eps_decay_unit, args.eval_episodes, machine)
     print((args.out / "results.md").read_text())
     print(f"wrote {args.out / 'results.md'}")
     return result
