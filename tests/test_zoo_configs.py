@@ -44,3 +44,40 @@ def test_zoo_config_resolves_to_its_budget(env_id, capsys):
     assert resolved["total_steps"] == zoo.PUBLISHED[env_id][2]
     assert resolved["seeds"] == list(range(10))
     assert resolved["eval_episodes"] == 100 and resolved["stop_when_solved"] is False
+
+
+USED_FOR_TUNING = set(range(32)) | set(range(100, 110))  # the tunes' trials and their held-out check
+
+
+@pytest.mark.parametrize("env_id", sorted(zoo.PUBLISHED))
+def test_each_zoo_file_names_its_tuning_and_held_out_seeds_apart(env_id):
+    about = zoo.provenance(env_id)
+    assert about["tuning_seeds"] and len(about["heldout_seeds"]) >= 10
+    assert not set(about["heldout_seeds"]) & set(about["tuning_seeds"])
+    assert not set(about["heldout_seeds"]) & USED_FOR_TUNING  # held-out seeds are taken from 1000 on
+    assert about["heldout_score"]
+
+
+def test_seed_lists_parse_as_the_headers_write_them():
+    assert zoo.parse_seeds("1000-1003") == [1000, 1001, 1002, 1003]
+    assert zoo.parse_seeds("0-2, 7 9") == [0, 1, 2, 7, 9]
+    assert zoo.span([1000, 1001, 1002]) == "1000-1002" and zoo.span([3, 5]) == "3 5"
+
+
+def test_the_verdict_rule_judges_the_ci_against_the_published_mean():
+    assert zoo.verdict(160.0, 230.0, 154.4) == "beats"  # the whole CI above it
+    assert zoo.verdict(111.2, 192.7, 154.4) == "matches"  # the CI holds it
+    assert zoo.verdict(154.4, 190.0, 154.4) == "matches"
+    assert zoo.verdict(90.0, 150.0, 154.4) == "below"
+
+
+def test_seeds_that_chose_the_settings_never_score_them(tmp_path):
+    with pytest.raises(SystemExit, match="seeds 5-9 chose CartPole-v1's settings"):
+        zoo.main(["--envs", "CartPole-v1", "--seeds", "5-14", "--out", str(tmp_path)])
+    kept = EXPERIMENTS / "results" / "zoo" / "runs" / "CartPole-v1" / "seeds-0-9"  # trained on its tuning seeds
+    out = tmp_path / "zoo"
+    import shutil
+
+    shutil.copytree(kept, out / "runs" / "CartPole-v1" / "seeds-0-9")
+    rows, missing = zoo.scored(out)
+    assert rows == [] and "CartPole-v1" in missing
