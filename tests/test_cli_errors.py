@@ -168,3 +168,21 @@ def test_a_log_shorter_than_its_checkpoint_is_one_line_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "shorter than at the checkpoint" in err, err
     assert not (tmp_path / "copy" / "summary.json").exists()
+
+
+def test_an_interrupted_learner_names_its_study_to_resume_not_its_shard(tmp_path):
+    """A study's learner (shard OUT/shards/<i>) that is stopped says to resume OUT: resuming the
+    shard alone would train it outside the study."""
+    import signal
+
+    from jaxlander.errors import Interrupted
+
+    study = tmp_path / "study"
+    saved = study / "shards" / "1" / "checkpoints" / "step_100"
+    saved.mkdir(parents=True)
+    (study / "study.json").write_text("{}")
+    line = cli._message(Interrupted(signal.SIGTERM, saved))
+    assert line.endswith(f"continue with: jaxlander train --resume {study}"), line
+    alone = tmp_path / "run" / "checkpoints" / "step_100"  # a run of its own names itself
+    alone.mkdir(parents=True)
+    assert cli._message(Interrupted(signal.SIGTERM, alone)).endswith(f"--resume {tmp_path / 'run'}")

@@ -79,6 +79,11 @@ def _message(exc: BaseException) -> str:
         run_dir = exc.path.parent.parent if exc.path is not None else "RUN_DIR"
         if os.path.isfile(os.path.join(os.path.dirname(str(run_dir)), "tune.json")):  # a tune's shape group
             run_dir = os.path.dirname(str(run_dir))
+        study = os.path.dirname(os.path.dirname(str(run_dir)))  # a learner is shard OUT/shards/<i> of study OUT
+        if os.path.basename(os.path.dirname(str(run_dir))) == "shards" and os.path.isfile(
+            os.path.join(study, "study.json")
+        ):
+            run_dir = study
         command = "tune" if os.path.isfile(os.path.join(str(run_dir), "tune.json")) else "train"  # api/tune.py's
         return f"jaxlander: {text}; continue with: jaxlander {command} --resume {run_dir}"
     if isinstance(exc, KeyboardInterrupt):
