@@ -162,3 +162,46 @@ def test_a_resume_waits_for_its_runs_leftover_shard_up_to_its_phases_budget(tmp_
         assert limit <= waited < 20.0
     else:
         assert len(lines) == 1 and waited < limit, (lines, waited)
+
+
+def test_async_sub_env_workers_ignore_the_stop_signals_their_run_handles():
+    """A group-wide Ctrl-C or SIGTERM reaches the workers too: they keep serving, so the run's
+    checkpoint can still snapshot its sub-envs through them."""
+    from jaxlander.envs.vector import make_vector_env, snapshot
+
+    envs = make_vector_env("CartPole-v1", 2, async_envs=True)
+    try:
+        envs.reset(seed=0)
+        for p in envs.processes:
+            for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGUSR2):
+                os.kill(p.pid, s)
+        time.sleep(0.5)
+        assert all(p.is_alive() for p in envs.processes)
+        envs.step([0, 1])
+        assert len(snapshot(envs)) == 2
+    finally:
+        envs.close()
+
+
+@pytest.mark.slow
+def test_ctrl_c_to_the_process_group_of_an_async_envs_run_saves_a_checkpoint(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "jaxlander.cli", "train", "--env-id", "CartPole-v1", "--seeds", "0"]
+    cmd += ["--num-envs", "2", "--async-envs", "--total-steps", "500000", "--learning-starts", "100"]
+    p = subprocess.Popen(
+        [*cmd, "--out", str(out), "--no-progress"], start_new_session=True, text=True, stderr=subprocess.PIPE
+    )
+    try:
+        deadline = time.monotonic() + 300
+        while not (out / "metrics.csv").exists() and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.5)
+        os.killpg(p.pid, signal.SIGINT)  # the terminal's Ctrl-C: the run and its env workers at once
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 130, err[-2000:]
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("jaxlander: interrupted by SIGINT: checkpoint saved to"), err[-2000:]
+    assert last.endswith(f"continue with: jaxlander train --resume {out}")
+    assert "Traceback" not in err

@@ -163,3 +163,25 @@ def _alive(pid: int) -> bool:
     except FileNotFoundError:
         return False
     return state != "Z"
+
+
+def test_ray_tasks_import_a_users_algorithm_module_from_config_json(cluster, tmp_path):
+    """`--import MODULE` with `--launcher ray` and a relative --out: each shard task, a Ray worker
+    process, knows the algo only by importing the module that config.json names, and finds the
+    study by its path made absolute (a worker's working directory is not the driver's)."""
+    import json
+    import subprocess
+    import sys
+
+    from test_new_algorithm import MODULE, RUN, env, fresh
+
+    cwd = fresh(tmp_path)
+    args = [a if a != "1500" else "500" for a in RUN if a not in ("--checkpoint-every", "250")]
+    ray = ["--shards", "2", "--launcher", "ray", "--ray-address", cluster.address, "--cpus-per-shard", "1"]
+    cmd = [sys.executable, "-m", "jaxlander.cli", "train", *args, *ray, "--out", "runs/r"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=cwd, env=env())
+    assert proc.returncode == 0, (proc.stdout[-3000:], proc.stderr[-3000:])
+    shards = sorted((cwd / "runs/r/shards").glob("*/summary.json"))
+    assert len(shards) == 2
+    config = json.loads((cwd / "runs/r/config.json").read_text())
+    assert (config["algo"], config["imports"]) == ("munchausen", [MODULE])

@@ -9,11 +9,13 @@ from __future__ import annotations
 
 import copy
 import re
+import signal
 from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode
+from gymnasium.vector.async_vector_env import _async_worker
 
 from jaxlander.envs.recipe import EnvRecipe
 from jaxlander.errors import EnvError, SubEnvError
@@ -139,7 +141,7 @@ def make_vector_env(env, num_envs: int, async_envs: bool = False, **make_kwargs)
     mode = "async" if async_envs else "sync"
     vector_kwargs = {"autoreset_mode": AutoresetMode.SAME_STEP}
     if async_envs:  # forking a process that runs JAX's threads can deadlock; spawn fresh workers
-        vector_kwargs["context"] = "spawn"
+        vector_kwargs.update(context="spawn", worker=_deaf_worker)
     if recipe.fn is not None:  # a user function: no registry entry, so make_vec cannot build it
         make_one = _SubEnv(recipe, make_kwargs)
         cls = gym.vector.AsyncVectorEnv if async_envs else gym.vector.SyncVectorEnv
@@ -158,6 +160,20 @@ def make_vector_env(env, num_envs: int, async_envs: bool = False, **make_kwargs)
         raise EnvError(f"vector env for {env_id!r} does not use SAME_STEP autoreset")
     envs.set_attr("env_index", list(range(num_envs)))
     return envs
+
+
+# The signals a run stops on (system/lifeline.py's stop signals), which a sub-env's worker ignores.
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGUSR2, signal.SIGHUP)
+
+
+def _deaf_worker(*args) -> None:
+    """AsyncVectorEnv's worker, deaf to the stop signals. A signal to the whole process group
+    (Ctrl-C, a closed terminal, a scheduler's SIGTERM) then reaches the run alone: it saves a
+    checkpoint, which snapshots the sub-envs through these workers, and closes them. A worker whose
+    run dies reads the end of its pipe and exits."""
+    for s in _STOP_SIGNALS:
+        signal.signal(s, signal.SIG_IGN)
+    _async_worker(*args)
 
 
 class _SubEnv:

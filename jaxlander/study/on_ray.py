@@ -114,7 +114,8 @@ def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -
             f"CPU{'s' * (cpus != 1)} each",
             flush=True,
         )
-        _wait(ray, study, todo, how, lambda i: task.remote(str(study.out), i, cpus, execution))
+        out = os.path.abspath(study.out)  # a task's working directory is its worker's, not the driver's
+        _wait(ray, study, todo, how, lambda i: task.remote(out, i, cpus, execution))
     finally:
         ray.shutdown()
 
