@@ -22,7 +22,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxlander import Population, make_agent
+from jaxlander import Population
+from jaxlander.algorithms.dqn import make_agent
 from jaxlander.config import preset
 from jaxlander.envs.vector import check_env
 from jaxlander.runtime import checkpoint

@@ -8,22 +8,23 @@
                            trials=16, max_live=8, out="runs/t")   # Optuna trials as one population
     policy = jaxlander.load_policy("runs/x")       # policy(obs) -> greedy env action(s)
 
-The pure pieces of one agent (vmap them for populations; every name is in docs/api/index.md):
-    agent = jaxlander.make_agent(config, obs_dim, num_actions)
+The pure pieces of one DQN agent (vmap them for populations; every name is in docs/api/index.md):
+    from jaxlander.algorithms import dqn; agent = dqn.make_agent(config, obs_dim, num_actions)
     state = agent.init(key); state, actions = agent.act(state, obs)
     jaxlander.register_td_target(name, fn)         # a new --algo: fn(r, discount, q_next_online, q_next_target)
     jaxlander.register_algorithm(declaration, family)  # a new family (docs/concepts/new-algorithm.md)"""
 
 import importlib
+import warnings
 
 # Names resolve on first use (PEP 562), so `import jaxlander.cli` does not import JAX: the CLI
 # claims its CPU core before the import's second or more (system/placement.py explains why).
 _LAZY = {
-    "AgentState": "jaxlander.learn.agent",
-    "HParams": "jaxlander.learn.agent",
-    "StepMetrics": "jaxlander.learn.agent",
-    "hparams": "jaxlander.learn.agent",
-    "make_agent": "jaxlander.learn.agent",
+    "AgentState": "jaxlander.algorithms.dqn",
+    "HParams": "jaxlander.algorithms.dqn",
+    "StepMetrics": "jaxlander.algorithms.dqn",
+    "hparams": "jaxlander.algorithms.dqn",
+    "make_agent": "jaxlander.algorithms.dqn",
     "Callback": "jaxlander.runtime.callbacks",
     "RunView": "jaxlander.runtime.callbacks",
     "Config": "jaxlander.config.experiment",
@@ -34,10 +35,10 @@ _LAZY = {
     "validate": "jaxlander.config.experiment",
     "varied": "jaxlander.config.experiment",
     "TD_TARGETS": "jaxlander.algorithms.dqn",
-    "double_q_target": "jaxlander.learn.losses",
-    "q_learning_target": "jaxlander.learn.losses",
+    "double_q_target": "jaxlander.algorithms.dqn",
+    "q_learning_target": "jaxlander.algorithms.dqn",
     "register_td_target": "jaxlander.algorithms.dqn",
-    "td_loss": "jaxlander.learn.losses",
+    "td_loss": "jaxlander.algorithms.dqn",
     "epsilon_greedy": "jaxlander.learn.exploration",
     "exponential_epsilon": "jaxlander.learn.exploration",
     "linear_epsilon": "jaxlander.learn.exploration",
@@ -60,10 +61,19 @@ _LAZY = {
 }
 
 
+# The DQN family's agent, once top-level names: they warn, naming their place in its module.
+# (`register_td_target`, `q_learning_target` and `double_q_target` stay: the scalar TD-target seam.)
+_DEPRECATED = ("AgentState", "HParams", "StepMetrics", "hparams", "make_agent", "TD_TARGETS", "td_loss")
+
+
 def __getattr__(name):
     if name not in _LAZY:
         raise AttributeError(f"module 'jaxlander' has no attribute {name!r}")
-    value = globals()[name] = getattr(importlib.import_module(_LAZY[name]), name)
+    value = getattr(importlib.import_module(_LAZY[name]), name)
+    if name in _DEPRECATED:  # not cached: every read warns
+        warnings.warn(f"jaxlander.{name} is deprecated; use {_LAZY[name]}.{name}", DeprecationWarning, stacklevel=2)
+    else:
+        globals()[name] = value
     return value
 
 
@@ -75,7 +85,6 @@ def __dir__():
 __version__ = "0.1.0"
 
 __all__ = [
-    "AgentState",
     "Algorithm",
     "Callback",
     "Config",
@@ -83,23 +92,18 @@ __all__ = [
     "Declaration",
     "Execution",
     "Family",
-    "HParams",
     "Hyper",
     "Policy",
     "Population",
     "ReplayState",
     "RunView",
-    "StepMetrics",
-    "TD_TARGETS",
     "TrainResult",
     "Transition",
     "double_q_target",
     "epsilon_greedy",
     "exponential_epsilon",
-    "hparams",
     "linear_epsilon",
     "load_policy",
-    "make_agent",
     "members",
     "preset",
     "q_learning_target",
@@ -107,7 +111,6 @@ __all__ = [
     "register_td_target",
     "resume",
     "resume_tune",
-    "td_loss",
     "Tracking",
     "train",
     "tune",

@@ -35,6 +35,12 @@ LEARN_SHARED = ("learn.exploration", "learn.precision")
 # The one place a module may import one of ours inside a function: the CLI, which must claim its
 # core and parse its flags before JAX is imported (system/placement.py says why).
 LOCAL_IMPORTS_ALLOWED = ("cli",)
+# Deprecated aliases: a module whose contents moved keeps its old names for one release through
+# a module `__getattr__` that warns and reads the name from the new module, imported there (on
+# first use, `importlib.import_module` of a literal name). That one import, from the new place's
+# layer (above or beside), is the exception: only in the module listed, only of its new place,
+# only inside its `__getattr__`, and the module holds nothing else but its name tables (`forwarders`).
+FORWARDS = {"learn.agent": "algorithms.dqn", "learn.losses": "algorithms.dqn"}
 
 
 @dataclass(frozen=True)
@@ -44,6 +50,7 @@ class Import:
     line: int
     local: bool  # inside a function
     reason: str  # the comment on the import's line (local imports must give one)
+    function: str = ""  # the module-level function it is in ("" at the top level or in a class)
 
 
 def modules(root: Path) -> dict[str, Path]:
@@ -66,11 +73,17 @@ def imports(root: Path, package: str = "jaxlander") -> list[Import]:
         lines = text.splitlines()
         tree = ast.parse(text)
 
-        def visit(node, local):
+        def visit(node, local, function):
             for child in ast.iter_child_nodes(node):
                 inner = local or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+                if node is tree and isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    function = child.name
+                elif node is tree:
+                    function = ""
                 targets = []
-                if isinstance(child, ast.Import):
+                if is_import_module_call(child):  # importlib.import_module of a literal name: an import too
+                    targets = [child.args[0].value]
+                elif isinstance(child, ast.Import):
                     targets = [a.name for a in child.names]
                 elif isinstance(child, ast.ImportFrom) and child.level == 0 and child.module:
                     targets = [
@@ -85,11 +98,56 @@ def imports(root: Path, package: str = "jaxlander") -> list[Import]:
                     if t == package or t.startswith(package + "."):
                         line = lines[child.lineno - 1]
                         reason = line.split("#", 1)[1].strip() if "#" in line else ""
-                        found.append(Import(name, t[len(package) + 1 :], child.lineno, local, reason))
-                visit(child, inner)
+                        found.append(Import(name, t[len(package) + 1 :], child.lineno, inner, reason, function))
+                visit(child, inner, function)
 
-        visit(tree, False)
+        visit(tree, False, "")
     return found
+
+
+def is_import_module_call(node) -> bool:
+    """`importlib.import_module("<literal>")` (or a bare `import_module("<literal>")`)."""
+    if not isinstance(node, ast.Call) or len(node.args) != 1 or not isinstance(node.args[0], ast.Constant):
+        return False
+    func = ast.unparse(node.func)
+    return func in ("importlib.import_module", "import_module") and isinstance(node.args[0].value, str)
+
+
+def is_forward(imp: Import) -> bool:
+    """The one import a deprecated alias module makes (FORWARDS): its new place, in `__getattr__`."""
+    return FORWARDS.get(imp.source) == imp.target and imp.local and imp.function == "__getattr__"
+
+
+def forwarders(root: Path, package: str = "jaxlander") -> list[str]:
+    """What a module of FORWARDS holds beyond forwarding: anything at its top level but its
+    docstring, imports of the standard library, assignments of literal name tables, `__getattr__`
+    and `__dir__`; and any other import of ours in it."""
+    out = []
+    mods = modules(root)
+    for module in FORWARDS:
+        if module not in mods:
+            out.append(f"{package}.{module}: a forwarding module (FORWARDS) that is not there")
+            continue
+        for node in ast.parse(mods[module].read_text()).body:
+            where = f"{package}.{module}:{node.lineno}"
+            if isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant):
+                continue
+            if isinstance(node, ast.Import) and all(not a.name.startswith(package) for a in node.names):
+                continue
+            if isinstance(node, ast.Assign) and _literal(node.value):
+                continue
+            if isinstance(node, ast.FunctionDef) and node.name in ("__getattr__", "__dir__"):
+                continue
+            out.append(f"{where} holds {ast.unparse(node).splitlines()[0]} (a forwarding module only forwards)")
+    return out
+
+
+def _literal(node) -> bool:
+    try:
+        ast.literal_eval(node)
+    except ValueError:
+        return False
+    return True
 
 
 def layer(module: str) -> str:
@@ -108,6 +166,8 @@ def violations(root: Path, package: str = "jaxlander") -> list[str]:
         where = f"{package}.{imp.source}:{imp.line}"
         if imp.source == "" or src not in LAYERS or dst not in LAYERS:
             continue
+        if is_forward(imp):
+            continue
         if LAYERS.index(dst) < LAYERS.index(src):
             out.append(f"{where} imports {package}.{imp.target}: {dst} is above {src}")
         if dst == "algorithms" and src != "algorithms" and imp.target not in ALGORITHMS_PUBLIC:
@@ -125,7 +185,11 @@ def violations(root: Path, package: str = "jaxlander") -> list[str]:
             out.append(f"{where} imports {package}.{imp.target} inside a function")
         elif imp.local and not imp.reason:
             out.append(f"{where} imports {package}.{imp.target} inside a function without a one-line reason")
-    out += [f"import circle: {' -> '.join(package + '.' + m for m in c)}" for c in cycles(found)]
+    out += forwarders(root, package)
+    out += [
+        f"import circle: {' -> '.join(package + '.' + m for m in c)}"
+        for c in cycles([i for i in found if not is_forward(i)])
+    ]
     out += [
         f"{package}.{r.module}:{r.line} reads {r.text}: an algorithm's field, read through the protocol instead"
         for r in field_reads(root)
@@ -133,7 +197,7 @@ def violations(root: Path, package: str = "jaxlander") -> list[str]:
     return out
 
 
-# What the DQN family's agent holds (learn.agent: AgentState, HParams, Agent), which no module
+# What the DQN family's agent holds (algorithms.dqn: AgentState, HParams, Agent), which no module
 # outside the algorithms reads: the import graph cannot see `state.buffer`, so `field_reads` looks
 # at attribute reads. A name the protocol also has (`Algorithm.params`, `Metrics.grad_steps`) is read
 # through it: as a call (`algorithm.params(state)`) or on a protocol record (RECEIVERS).

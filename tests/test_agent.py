@@ -9,8 +9,8 @@ from support import assert_same_agent_to_float_tolerance, pinned_config
 from jaxlander import replay
 from jaxlander.api.training import train
 from jaxlander.config import members
-from jaxlander.learn import agent as agent_lib
-from jaxlander.learn.agent import Agent, make_agent
+from jaxlander.algorithms import dqn as agent_lib
+from jaxlander.algorithms.dqn import Agent, make_agent
 from jaxlander.population.vmapped import STEP_FIELDS, Population, host_rows
 
 OBS_DIM, N_ACTIONS = 3, 2

@@ -11,7 +11,8 @@ import pytest
 from support import pinned_config
 from test_packing import assert_trees_identical, randomized
 
-from jaxlander import Population, cli, make_agent
+from jaxlander import Population, cli
+from jaxlander.algorithms.dqn import make_agent
 from jaxlander.envs.vector import EnvSpec
 from jaxlander.runtime import checkpoint
 

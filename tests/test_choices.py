@@ -10,8 +10,8 @@ from support import pinned_config
 
 from jaxlander.algorithms import registry
 from jaxlander.config import ALGOS, PER_AGENT, VARIABLE_FIELDS, Config, families, relevant
-from jaxlander.learn import losses
-from jaxlander.learn.agent import Choices
+from jaxlander.algorithms import dqn as dqn_family
+from jaxlander.algorithms.dqn import Choices
 
 # A change of each per-agent field, from a config where it has an effect.
 CHANGES = {
@@ -88,4 +88,4 @@ def test_choices_hold_each_selectors_options_in_order_of_first_use():
 
 def test_algo_names_agree_with_the_td_target_registry():
     dqn = {n: ALGOS[n] for n in ALGOS if families.FAMILY_OF[n] == "dqn"}
-    assert {n: t.needs_target_net for n, t in losses.TD_TARGETS.items()} == dqn
+    assert {n: t.needs_target_net for n, t in dqn_family.TD_TARGETS.items()} == dqn

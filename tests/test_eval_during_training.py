@@ -174,7 +174,7 @@ def test_lcb_score_decides_the_stop_and_the_best_params():
     300, 300, 100, 100 (mean 200, std 100: score 200 − 200/√3 = 84.5) neither solve nor stay best
     once 215, 225, 215, 225 come (mean 220, std 5: score 214.2, solved); a later 400, 400, 0, 400
     (mean 300, std 173.2: score 100) has the higher mean but is not the best."""
-    from jaxlander.learn.agent import make_agent
+    from jaxlander.algorithms.dqn import make_agent
     from jaxlander.population.vmapped import Population
 
     cfg = pinned_config(
@@ -335,7 +335,7 @@ def test_agents_at_different_evaluation_numbers_each_get_their_own_episodes_and_
     """--max-live can make two agents due at once at different evaluation numbers: each is then
     evaluated on its own number's start states, and only an agent that improved gets new best params."""
     from jaxlander.envs.vector import check_env
-    from jaxlander.learn.agent import make_agent
+    from jaxlander.algorithms.dqn import make_agent
     from jaxlander.population.vmapped import Population
     from jaxlander.runtime.slots import Slots
 

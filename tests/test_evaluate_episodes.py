@@ -12,7 +12,8 @@ from scripted_envs import EPISODE_LENGTH, NUM_ACTIONS, REWARDED_ACTION, REWARDED
 from support import pinned_config
 from test_envs import COUNTER_ID, small_config
 
-from jaxlander import Population, make_agent
+from jaxlander import Population
+from jaxlander.algorithms.dqn import make_agent
 from jaxlander.envs.vector import check_env
 from jaxlander.runtime.episodes import evaluate, summarize
 

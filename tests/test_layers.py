@@ -30,16 +30,24 @@ def write(root: Path, files: dict) -> Path:
     return pkg
 
 
+# A deprecated alias (layers.FORWARDS): it reads its old names from their new place, one layer up.
+FORWARDER = (
+    '"""Deprecated: moved to jaxlander.algorithms.dqn."""\n\nimport importlib\nimport warnings\n\n'
+    '_MOVED = ("Agent",)\n\n\ndef __getattr__(name):\n    warnings.warn(name, DeprecationWarning)\n'
+    '    return getattr(importlib.import_module("jaxlander.algorithms.dqn"), name)\n'
+)
 GOOD = {
     "errors.py": "",
     "config/__init__.py": "from jaxlander import errors\n",
     "learn/__init__.py": "",
-    "learn/agent.py": "from jaxlander.config import Config\nfrom jaxlander.learn import losses\n",
-    "learn/losses.py": "import jaxlander.errors\n",
+    "learn/nstep.py": "from jaxlander.config import Config\nfrom jaxlander.learn import per\n",
+    "learn/per.py": "import jaxlander.errors\n",
     "learn/exploration.py": "",
+    "learn/agent.py": FORWARDER,
+    "learn/losses.py": FORWARDER,
     "algorithms/__init__.py": "",
     "algorithms/registry.py": "from jaxlander.algorithms import dqn\n",
-    "algorithms/dqn.py": "from jaxlander.learn import agent\n\ndef f(state):\n    return state.buffer\n",
+    "algorithms/dqn.py": "from jaxlander.learn import nstep\n\ndef f(state):\n    return state.buffer\n",
     "runtime/__init__.py": "",
     "runtime/loop.py": (
         "from jaxlander.algorithms import registry\nfrom jaxlander.learn import exploration\n\n"
@@ -62,16 +70,40 @@ def test_a_tree_that_keeps_the_layers_passes(tmp_path):
         ),
         ({"errors.py": "import jaxlander.cli\n"}, "jaxlander.errors:1 imports jaxlander.cli: cli is above errors"),
         (
-            {"learn/agent.py": "def f():\n    from jaxlander.learn import losses\n"},
-            "jaxlander.learn.agent:2 imports jaxlander.learn.losses inside a function",
+            {"learn/nstep.py": "def f():\n    from jaxlander.learn import per\n"},
+            "jaxlander.learn.nstep:2 imports jaxlander.learn.per inside a function",
+        ),
+        (
+            {"learn/nstep.py": 'import importlib\n\ndef f():\n    importlib.import_module("jaxlander.learn.per")\n'},
+            "jaxlander.learn.nstep:4 imports jaxlander.learn.per inside a function",
+        ),
+        (
+            {"learn/nstep.py": FORWARDER},
+            "jaxlander.learn.nstep:11 imports jaxlander.algorithms.dqn: algorithms is above learn",
+        ),
+        (
+            {"learn/agent.py": FORWARDER.replace("jaxlander.algorithms.dqn", "jaxlander.runtime.loop")},
+            "jaxlander.learn.agent:11 imports jaxlander.runtime.loop: runtime is above learn",
+        ),
+        (
+            {"learn/agent.py": 'import importlib\n\nimportlib.import_module("jaxlander.algorithms.dqn")\n'},
+            "jaxlander.learn.agent:3 imports jaxlander.algorithms.dqn: algorithms is above learn",
+        ),
+        (
+            {"learn/agent.py": FORWARDER + "\n\ndef make_agent():\n    return 1\n"},
+            "jaxlander.learn.agent:14 holds def make_agent(): (a forwarding module only forwards)",
+        ),
+        (
+            {"learn/losses.py": "from jaxlander.config import Config\n" + FORWARDER},
+            "jaxlander.learn.losses:1 holds from jaxlander.config import Config (a forwarding",
         ),
         (
             {"cli/__init__.py": "def main():\n    from jaxlander.learn import agent\n"},
             "jaxlander.cli:2 imports jaxlander.learn.agent inside a function without a one-line reason",
         ),
         (
-            {"learn/losses.py": "from jaxlander.learn import agent\n"},
-            "import circle: jaxlander.learn.agent -> jaxlander.learn.losses",
+            {"learn/per.py": "from jaxlander.learn import nstep\n"},
+            "import circle: jaxlander.learn.nstep -> jaxlander.learn.per",
         ),
         ({"utils.py": ""}, "jaxlander.utils: in no layer"),
         (
@@ -101,7 +133,7 @@ def test_each_way_of_breaking_the_layers_is_named(tmp_path, files, fragment):
 
 def test_a_relative_import_is_refused(tmp_path):
     with pytest.raises(ValueError, match="relative import"):
-        violations(write(tmp_path, {**GOOD, "learn/agent.py": "from . import losses\n"}))
+        violations(write(tmp_path, {**GOOD, "learn/nstep.py": "from . import per\n"}))
 
 
 def test_a_read_of_an_agent_field_planted_in_the_real_tree_is_named(tmp_path):
@@ -128,9 +160,9 @@ def test_the_attribute_check_names_every_field_of_the_dqn_agent():
     """AGENT_FIELDS covers the DQN family's state, hyperparameters and agent, less the names a
     Config, the protocol or Population also has (those are read through them), so a field added
     to the agent is checked without anyone remembering to list it."""
+    from jaxlander.algorithms import dqn as agent
     from jaxlander.algorithms import protocol
     from jaxlander.config import Config
-    from jaxlander.learn import agent
     from jaxlander.population.vmapped import Population
 
     fields = set(agent.AgentState.__dataclass_fields__) | set(agent.HParams.__dataclass_fields__)

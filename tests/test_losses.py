@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxlander.config import families
-from jaxlander.learn import losses
+from jaxlander.algorithms import dqn
 
 JIT = [pytest.param(False, id="eager"), pytest.param(True, id="jit")]
 
@@ -16,7 +16,7 @@ JIT = [pytest.param(False, id="eager"), pytest.param(True, id="jit")]
 def maybe_jit(fn, jit):
     if not jit:
         return fn
-    return jax.jit(fn, static_argnames=("kind",)) if fn is losses.td_loss else jax.jit(fn)
+    return jax.jit(fn, static_argnames=("kind",)) if fn is dqn.td_loss else jax.jit(fn)
 
 
 f32 = lambda x: jnp.asarray(x, jnp.float32)
@@ -30,7 +30,7 @@ Q_TARGET = f32([5.0, 0.5, 4.0])  # argmax 0, value at online's argmax: 0.5
 
 @pytest.mark.parametrize("jit", JIT)
 def test_q_learning_target(jit):
-    fn = maybe_jit(losses.q_learning_target, jit)
+    fn = maybe_jit(dqn.q_learning_target, jit)
     assert float(fn(R, GAMMA, Q_ONLINE)) == pytest.approx(1.0 + 0.9 * 3.0)
     assert float(fn(R, GAMMA, Q_TARGET)) == pytest.approx(1.0 + 0.9 * 5.0)
     # Terminal: discount 0 leaves the reward alone.
@@ -39,7 +39,7 @@ def test_q_learning_target(jit):
 
 @pytest.mark.parametrize("jit", JIT)
 def test_double_q_target(jit):
-    fn = maybe_jit(losses.double_q_target, jit)
+    fn = maybe_jit(dqn.double_q_target, jit)
     # The selector (online) picks action 1; the value net (target) gives 0.5 there.
     assert float(fn(R, GAMMA, Q_TARGET, Q_ONLINE)) == pytest.approx(1.0 + 0.9 * 0.5)
     # Swapped roles: target selects action 0, online evaluates it: 1.0.
@@ -59,7 +59,7 @@ def test_double_q_target(jit):
 def test_registered_td_targets(jit, algo, bootstrap, expected):
     """Each registry entry takes (reward, discount, q_next_online, q_next_target): the agent passes the
     online values as q_next_target when it has no target net."""
-    fn = maybe_jit(losses.TD_TARGETS[algo].fn, jit)
+    fn = maybe_jit(dqn.TD_TARGETS[algo].fn, jit)
     got = fn(R, GAMMA, Q_ONLINE, bootstrap)
     assert got.shape == ()
     assert float(got) == pytest.approx(expected)
@@ -68,17 +68,17 @@ def test_registered_td_targets(jit, algo, bootstrap, expected):
 
 
 def test_registry_needs_target_net_and_refuses_a_second_entry_of_a_name():
-    assert not losses.TD_TARGETS["dqn"].needs_target_net and losses.TD_TARGETS["double_dqn"].needs_target_net
-    assert [losses.td_target_id(n) for n in ("dqn", "double_dqn")] == [0, 1]
+    assert not dqn.TD_TARGETS["dqn"].needs_target_net and dqn.TD_TARGETS["double_dqn"].needs_target_net
+    assert [dqn.td_target_id(n) for n in ("dqn", "double_dqn")] == [0, 1]
     with pytest.raises(ValueError, match="already registered"):
-        losses.register_td_target("dqn", losses.TD_TARGETS["dqn"].fn)
+        dqn.register_td_target("dqn", dqn.TD_TARGETS["dqn"].fn)
 
 
 def test_a_notebook_cell_run_again_redefines_its_target_in_place(monkeypatch):
     """The cell defines the function anew (same module and name, a new object): it replaces the
     old one at the same registry id. Another function under the name, or the same name with the
     other target-net need, is still refused."""
-    monkeypatch.setattr(losses, "TD_TARGETS", dict(losses.TD_TARGETS))
+    monkeypatch.setattr(dqn, "TD_TARGETS", dict(dqn.TD_TARGETS))
     monkeypatch.setattr(families, "FAMILY_OF", dict(families.FAMILY_OF))
     decl = families.DECLARED["dqn"]
     monkeypatch.setitem(families.DECLARED, "dqn", dataclasses.replace(decl, algos=dict(decl.algos)))
@@ -91,18 +91,18 @@ def test_a_notebook_cell_run_again_redefines_its_target_in_place(monkeypatch):
 
     first, second = cell(), cell()
     assert first is not second
-    losses.register_td_target("mine", first)
-    position = losses.td_target_id("mine")
-    losses.register_td_target("mine", second)  # the cell run again
-    assert losses.TD_TARGETS["mine"].fn is second and losses.td_target_id("mine") == position
+    dqn.register_td_target("mine", first)
+    position = dqn.td_target_id("mine")
+    dqn.register_td_target("mine", second)  # the cell run again
+    assert dqn.TD_TARGETS["mine"].fn is second and dqn.td_target_id("mine") == position
     with pytest.raises(ValueError, match="already registered"):
-        losses.register_td_target("mine", second, needs_target_net=False)
+        dqn.register_td_target("mine", second, needs_target_net=False)
 
     def other(reward, discount, q_next_online, q_next_target):
         return reward
 
     with pytest.raises(ValueError, match="already registered"):
-        losses.register_td_target("mine", other)
+        dqn.register_td_target("mine", other)
 
 
 @pytest.mark.parametrize("jit", JIT)
@@ -114,7 +114,7 @@ def test_td_targets_vmapped_over_batch_with_terminal(jit):
     q_target = f32([[3.0, 2.0], [9.0, 1.0]])
 
     def batched(name):
-        fn = jax.vmap(losses.TD_TARGETS[name].fn)
+        fn = jax.vmap(dqn.TD_TARGETS[name].fn)
         return jax.jit(fn) if jit else fn
 
     np.testing.assert_allclose(batched("dqn")(reward, discount, q_online, q_online), [1.0 + 0.5 * 4.0, 2.0])
@@ -130,7 +130,7 @@ TARGET = f32([2.5, 2.0, 3.5])
 
 @pytest.mark.parametrize("jit", JIT)
 def test_td_loss_mse(jit):
-    fn = maybe_jit(losses.td_loss, jit)
+    fn = maybe_jit(dqn.td_loss, jit)
     loss, q_taken = fn(Q, ACTION, TARGET, kind="mse")
     np.testing.assert_array_equal(q_taken, [2.0, 0.0, 3.0])
     assert float(loss) == pytest.approx((0.25 + 4.0 + 0.25) / 3)
@@ -138,7 +138,7 @@ def test_td_loss_mse(jit):
 
 @pytest.mark.parametrize("jit", JIT)
 def test_td_loss_huber(jit):
-    fn = maybe_jit(losses.td_loss, jit)
+    fn = maybe_jit(dqn.td_loss, jit)
     loss, _ = fn(Q, ACTION, TARGET, kind="huber")
     # |e| <= 1: 0.5 e^2 = 0.125 (twice); |e| = 2 > 1: |e| - 0.5 = 1.5.
     assert float(loss) == pytest.approx((0.125 + 1.5 + 0.125) / 3)
@@ -147,17 +147,17 @@ def test_td_loss_huber(jit):
 def test_td_loss_huber_boundary_and_unknown_kind():
     q = f32([[1.0], [0.0]])
     a = jnp.zeros(2, jnp.int32)
-    loss, _ = losses.td_loss(q, a, f32([0.0, 0.0]), "huber")  # errors 1 and 0: 0.5 * 1 and 0
+    loss, _ = dqn.td_loss(q, a, f32([0.0, 0.0]), "huber")  # errors 1 and 0: 0.5 * 1 and 0
     assert float(loss) == pytest.approx(0.25)
     with pytest.raises(ValueError, match="unknown loss"):
-        losses.td_loss(q, a, f32([0.0, 0.0]), "l1")
+        dqn.td_loss(q, a, f32([0.0, 0.0]), "l1")
 
 
 @pytest.mark.parametrize("kind", ["mse", "huber"])
 @pytest.mark.parametrize("jit", JIT)
 def test_no_gradient_through_target(kind, jit):
     def loss_of(q, target):
-        return losses.td_loss(q, ACTION, target, kind)[0]
+        return dqn.td_loss(q, ACTION, target, kind)[0]
 
     grad = jax.grad(loss_of, argnums=(0, 1))
     grad = jax.jit(grad) if jit else grad
@@ -174,24 +174,24 @@ def test_no_gradient_through_target(kind, jit):
 def test_rank_assertions():
     """chex rank checks reject wrong ranks (they raise AssertionError), eagerly and at trace time."""
     with pytest.raises(AssertionError):
-        losses.q_learning_target(f32([1.0]), GAMMA, Q_ONLINE)  # reward must be rank 0
+        dqn.q_learning_target(f32([1.0]), GAMMA, Q_ONLINE)  # reward must be rank 0
     with pytest.raises(AssertionError):
-        losses.q_learning_target(R, GAMMA, f32([[1.0, 2.0]]))  # q_next must be rank 1
+        dqn.q_learning_target(R, GAMMA, f32([[1.0, 2.0]]))  # q_next must be rank 1
     with pytest.raises(AssertionError):
-        losses.double_q_target(R, f32([0.9]), Q_TARGET, Q_ONLINE)
+        dqn.double_q_target(R, f32([0.9]), Q_TARGET, Q_ONLINE)
     with pytest.raises(AssertionError):
-        losses.double_q_target(R, GAMMA, Q_TARGET, f32(1.0))
+        dqn.double_q_target(R, GAMMA, Q_TARGET, f32(1.0))
     with pytest.raises(AssertionError):
-        losses.TD_TARGETS["double_dqn"].fn(R, GAMMA, f32([[1.0, 2.0]]), f32([[1.0, 2.0]]))
+        dqn.TD_TARGETS["double_dqn"].fn(R, GAMMA, f32([[1.0, 2.0]]), f32([[1.0, 2.0]]))
     with pytest.raises(AssertionError):
-        losses.td_loss(f32([1.0, 2.0]), ACTION, TARGET, "mse")  # q must be rank 2
+        dqn.td_loss(f32([1.0, 2.0]), ACTION, TARGET, "mse")  # q must be rank 2
     with pytest.raises(AssertionError):
-        losses.td_loss(Q, ACTION[:, None], TARGET, "mse")  # action must be rank 1
+        dqn.td_loss(Q, ACTION[:, None], TARGET, "mse")  # action must be rank 1
     with pytest.raises(AssertionError):
-        losses.td_loss(Q, ACTION, TARGET[:2], "mse")  # batch sizes must agree
+        dqn.td_loss(Q, ACTION, TARGET[:2], "mse")  # batch sizes must agree
     # Under jit the same checks fire at trace time.
     with pytest.raises(AssertionError):
-        jax.jit(losses.q_learning_target)(f32([1.0]), GAMMA, Q_ONLINE)
+        jax.jit(dqn.q_learning_target)(f32([1.0]), GAMMA, Q_ONLINE)
 
 
 def test_rank_promotion_is_an_error_in_this_suite():
@@ -203,5 +203,5 @@ def test_rank_promotion_is_an_error_in_this_suite():
 
 def test_td_loss_importance_weights():
     """weights scale each example's loss before the mean (prioritized replay's correction)."""
-    loss, _ = losses.td_loss(Q, ACTION, TARGET, "mse", weights=f32([1.0, 0.5, 0.0]))
+    loss, _ = dqn.td_loss(Q, ACTION, TARGET, "mse", weights=f32([1.0, 0.5, 0.0]))
     assert float(loss) == pytest.approx((0.25 + 0.5 * 4.0 + 0.0) / 3)

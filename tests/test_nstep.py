@@ -12,7 +12,7 @@ from support import pinned_config
 from jaxlander import replay
 from jaxlander.api.training import train
 from jaxlander.learn import nstep
-from jaxlander.learn.agent import make_agent
+from jaxlander.algorithms.dqn import make_agent
 
 GAMMA = 0.5
 

@@ -3,6 +3,7 @@
 
 import importlib
 import re
+import warnings
 from pathlib import Path
 
 import pytest
@@ -39,11 +40,13 @@ def test_the_page_names_the_functions_of_a_step():
 
 @pytest.mark.parametrize("dotted", names())
 def test_every_named_function_exists(dotted):
-    resolve(dotted)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)  # a deprecated place (learn.agent) is no place to name
+        resolve(dotted)
 
 
 def test_a_missing_name_is_caught():
-    with pytest.raises(LookupError, match="jaxlander.learn.agent.Agent has no no_such_step"):
-        resolve("jaxlander.learn.agent.Agent.no_such_step")
+    with pytest.raises(LookupError, match="jaxlander.algorithms.dqn.Agent has no no_such_step"):
+        resolve("jaxlander.algorithms.dqn.Agent.no_such_step")
     with pytest.raises(LookupError, match="jaxlander.population has no not_a_module"):
         resolve("jaxlander.population.not_a_module.step")

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from support import pinned_config
 
-from jaxlander import Population, make_agent
+from jaxlander import Population
+from jaxlander.algorithms.dqn import make_agent
 from jaxlander.population.packing import LARGE, Packer
 
 

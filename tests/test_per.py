@@ -13,7 +13,7 @@ from jaxlander import replay
 from jaxlander.api.training import train
 from jaxlander.config import Execution
 from jaxlander.learn import per
-from jaxlander.learn.agent import make_agent
+from jaxlander.algorithms.dqn import make_agent
 from jaxlander.population.vmapped import Population
 from jaxlander.replay import sumtree
 from jaxlander.runtime import checkpoint

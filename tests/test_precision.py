@@ -10,7 +10,7 @@ from support import pinned_config
 from jaxlander.api.training import train
 from jaxlander.config import ConfigError, validate
 from jaxlander.learn import precision
-from jaxlander.learn.agent import make_agent
+from jaxlander.algorithms.dqn import make_agent
 
 
 def test_bfloat16_matmuls_with_float32_params_and_q_values():

@@ -7,7 +7,7 @@ import pytest
 
 from jaxlander.config import preset
 from jaxlander.envs.vector import true_next_obs
-from jaxlander.learn.agent import make_agent
+from jaxlander.algorithms.dqn import make_agent
 from jaxlander.population.vmapped import Population, host_rows
 from jaxlander.replay.buffer import Transition
 from jaxlander.runtime.slots import EnvStep, Slots

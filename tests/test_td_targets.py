@@ -9,8 +9,8 @@ from support import pinned_config
 
 from jaxlander.api.training import train
 from jaxlander.config import Execution, members
-from jaxlander.learn import losses
-from jaxlander.learn.agent import hparams, make_agent
+from jaxlander.algorithms import dqn
+from jaxlander.algorithms.dqn import hparams, make_agent
 from jaxlander.population.vmapped import Population
 from jaxlander.replay.buffer import Transition
 
@@ -24,8 +24,8 @@ def expected_sarsa_uniform(reward, discount, q_next_online, q_next_target):
 
 
 # Registering twice raises, and the registry lives for the whole test session.
-if NAME not in losses.TD_TARGETS:
-    losses.register_td_target(NAME, expected_sarsa_uniform, needs_target_net=True)
+if NAME not in dqn.TD_TARGETS:
+    dqn.register_td_target(NAME, expected_sarsa_uniform, needs_target_net=True)
 
 f32 = lambda x: jnp.asarray(x, jnp.float32)
 TRAIN = pinned_config(
@@ -45,7 +45,7 @@ TRAIN = pinned_config(
 
 @pytest.mark.parametrize("jit", [False, True], ids=["eager", "jit"])
 def test_the_registered_target_by_hand_on_one_transition(jit):
-    entry = losses.TD_TARGETS[NAME]
+    entry = dqn.TD_TARGETS[NAME]
     assert entry.fn is expected_sarsa_uniform and entry.needs_target_net
     fn = jax.jit(entry.fn) if jit else entry.fn
     # The online values are ignored; the target net's mean is (4 + 1 - 2) / 3 = 1.
@@ -86,7 +86,7 @@ def test_trains_as_algo_with_train():
     assert rec.config.algo == NAME and rec.env_steps == 400 and len(rec.returns) > 5
     state = jax.tree.map(lambda x: x[0], result.state)
     assert int(state.grad_steps) == 400 - TRAIN.learning_starts + 1
-    assert int(state.hp.td_target) == losses.td_target_id(NAME)
+    assert int(state.hp.td_target) == dqn.td_target_id(NAME)
     assert np.all(np.isfinite(np.asarray(state.params)))
 
 
@@ -128,8 +128,8 @@ def max_of_online(reward, discount, q_next_online, q_next_target):
     return reward + discount * jnp.max(q_next_online)
 
 
-if NAME_B not in losses.TD_TARGETS:
-    losses.register_td_target(NAME_B, max_of_online, needs_target_net=True)
+if NAME_B not in dqn.TD_TARGETS:
+    dqn.register_td_target(NAME_B, max_of_online, needs_target_net=True)
 
 SWAP = TRAIN.replace(seeds=(0,), variants=((("algo", NAME),), (("algo", NAME_B),)), total_steps=600)
 SWAP_CHECKPOINTS = Execution(checkpoint_every=300, keep_checkpoints=3)
@@ -139,17 +139,17 @@ class swapped_registration:
     """The two targets registered in the other order, as another process could have done."""
 
     def __enter__(self):
-        self.saved = dict(losses.TD_TARGETS)
-        a, b = losses.td_target_id(NAME), losses.td_target_id(NAME_B)
+        self.saved = dict(dqn.TD_TARGETS)
+        a, b = dqn.td_target_id(NAME), dqn.td_target_id(NAME_B)
         names = list(self.saved)
         names[a], names[b] = names[b], names[a]
-        losses.TD_TARGETS.clear()
-        losses.TD_TARGETS.update({n: self.saved[n] for n in names})
+        dqn.TD_TARGETS.clear()
+        dqn.TD_TARGETS.update({n: self.saved[n] for n in names})
         return self
 
     def __exit__(self, *exc):
-        losses.TD_TARGETS.clear()
-        losses.TD_TARGETS.update(self.saved)
+        dqn.TD_TARGETS.clear()
+        dqn.TD_TARGETS.update(self.saved)
 
 
 def test_a_checkpoint_keeps_each_agents_td_target_by_name(tmp_path):
@@ -159,7 +159,7 @@ def test_a_checkpoint_keeps_each_agents_td_target_by_name(tmp_path):
     spec = check_env(SWAP.env_id)
     ms = members(SWAP)
     state = Population(make_agent(SWAP, spec.obs_dim, spec.num_actions), len(ms)).init_members(ms)
-    names = lambda st: [list(losses.TD_TARGETS)[int(i)] for i in np.asarray(st.hp.td_target)]
+    names = lambda st: [list(dqn.TD_TARGETS)[int(i)] for i in np.asarray(st.hp.td_target)]
     assert names(state) == [NAME, NAME_B]
     checkpoint.save(tmp_path, state, SWAP, spec, {}, {}, step=1, keep=1)
     with swapped_registration():
@@ -169,7 +169,6 @@ def test_a_checkpoint_keeps_each_agents_td_target_by_name(tmp_path):
 
 
 def test_a_checkpoint_naming_an_unregistered_target_is_one_line(tmp_path):
-    from jaxlander.algorithms import dqn
     from jaxlander.errors import CheckpointError
 
     with pytest.raises(CheckpointError, match="TD target nobody_registered_this, not registered in this process"):

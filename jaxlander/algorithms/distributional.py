@@ -2,7 +2,7 @@
 
 A family gives a `Head`: how its network's (..., A, N) outputs read as expected Q-values and the
 per-transition loss against the target net's outputs. This module holds the rest, as in
-learn/agent.py's DQN: the state of arrays, the fused step (observe, K scanned gradient steps with
+algorithms/dqn.py's DQN: the state of arrays, the fused step (observe, K scanned gradient steps with
 the target update inside each, act), n-step windows and prioritized replay (a row's priority is
 its per-sample distributional loss), ε-greedy or noisy acting.
 
@@ -26,10 +26,10 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from jaxlander import replay
+from jaxlander.algorithms.dqn import LearnedState
 from jaxlander.algorithms.protocol import Algorithm, Checkpointing, Metrics
 from jaxlander.config import Config, variant_configs
 from jaxlander.learn import exploration, nstep, per, precision
-from jaxlander.learn.agent import LearnedState
 from jaxlander.learn.heads import DistributionalQNetwork
 
 

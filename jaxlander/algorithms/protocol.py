@@ -69,7 +69,7 @@ class Algorithm(NamedTuple):
 
 class Family(NamedTuple):
     """A family's JAX half: `build(config, obs_dim, num_actions) -> Algorithm`; `adopt(obj)`, where
-    given, makes the Algorithm of an object of the family's own (the DQN family: a learn.agent.Agent)."""
+    given, makes the Algorithm of an object of the family's own (the DQN family: an algorithms.dqn.Agent)."""
 
     name: str
     build: Callable

@@ -35,7 +35,7 @@ def build(config: Config, obs_dim: int, num_actions: int) -> Algorithm:
 
 
 def as_algorithm(obj, algo: str = "dqn") -> Algorithm:
-    """`obj` if it is an Algorithm, else its family's `adopt(obj)` (a learn.agent.Agent: DQN's)."""
+    """`obj` if it is an Algorithm, else its family's `adopt(obj)` (an algorithms.dqn.Agent: DQN's)."""
     if isinstance(obj, Algorithm):
         return obj
     adopt = family(algo).adopt

@@ -2,7 +2,7 @@
 fields, the rules, the grid, the agent and the CLI.
 
 `ALGOS` names every TD target `--algo` may choose and whether it needs a target network. The
-targets' functions (JAX) live in learn/losses.py; `jaxlander.register_td_target` adds a target to
+targets' functions (JAX) live in algorithms/dqn.py; `jaxlander.register_td_target` adds a target to
 both, so a config naming it validates here without importing JAX.
 """
 
@@ -32,7 +32,7 @@ class PerAgent:
     applies: Callable = lambda c: True
     """Whether it has any effect in a config (--tau only with soft target updates, say)."""
     selector: str | None = None
-    """The choice it makes per agent (learn.agent.Choices, HParams): a branch compiled in where the
+    """The choice it makes per agent (algorithms.dqn.Choices, HParams): a branch compiled in where the
     population's agents share it, selected per agent where they differ. None: a number in HParams."""
     option: Callable | None = None
     """The selector's option for a config (an algorithm name, a bool)."""
@@ -46,7 +46,7 @@ def _per(c) -> bool:
     return c.prioritized
 
 
-# The one table of per-agent fields: the grid (config.grid), relevant(), learn.agent's Choices and
+# The one table of per-agent fields: the grid (config.grid), relevant(), algorithms.dqn's Choices and
 # HParams selectors all read it. Its order is the grid's (and so the variants' and agents').
 PER_AGENT = (
     PerAgent("algo", selector="td_target", option=lambda c: c.algo),

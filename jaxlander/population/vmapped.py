@@ -91,7 +91,7 @@ class Population:
 
     def __init__(self, algorithm: Algorithm, num_agents: int, devices: int = 0):
         """devices: the most local devices to shard the agent axis over (0: all; agent_sharding).
-        `algorithm` may also be a learn.agent.Agent (make_agent's), taken as the DQN family's."""
+        `algorithm` may also be an algorithms.dqn.Agent (make_agent's), taken as the DQN family's."""
         self.algorithm = agent = registry.as_algorithm(algorithm)
         self.num_agents = num_agents
         self.batched = num_agents > 1

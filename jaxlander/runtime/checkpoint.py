@@ -35,7 +35,7 @@ from jaxlander.algorithms import registry
 from jaxlander.algorithms.protocol import Algorithm
 from jaxlander.population.vmapped import Population
 
-# 4: per-agent TD target ids (losses.TD_TARGETS) replaced the Double-DQN flag in the agent state.
+# 4: per-agent TD target ids (algorithms.dqn.TD_TARGETS) replaced the Double-DQN flag in the agent state.
 # 5: evaluation during training: records gain their evaluations; host.npz the best params and the
 # divergence watch (evaluation.Evaluation.host_arrays). meta.json's "td_targets" (added within 5;
 # readers before it ignore it) names the registry's targets by id, so a resume maps each agent's
