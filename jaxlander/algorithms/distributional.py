@@ -1,10 +1,11 @@
 """The learning side of the distributional families (C51, QR-DQN, Rainbow), for ONE agent.
 
 A family gives a `Head`: how its network's (..., A, N) outputs read as expected Q-values and the
-per-transition loss against the target net's outputs. This module holds the rest, as in
-algorithms/dqn.py's DQN: the state of arrays, the fused step (observe, K scanned gradient steps with
-the target update inside each, act), n-step windows and prioritized replay (a row's priority is
-its per-sample distributional loss), ε-greedy or noisy acting.
+per-transition loss against the target net's outputs. This module holds the rest, with DQN's
+parts (algorithms/dqn.py: `store`, `apply_update`, `keep_if_inactive`, `schedule_hparams`): the
+state of arrays, the fused step (observe, K scanned gradient steps with the target update inside
+each, act), n-step windows and prioritized replay (a row's priority is its per-sample
+distributional loss), ε-greedy or noisy acting.
 
 The params greedy evaluation and export use are `(weights, head)`: the flat weights (a noisy
 net's run as its mean weights) and the agent's own head values (C51's v_min/v_max, from which the
@@ -26,7 +27,7 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from jaxlander import replay
-from jaxlander.algorithms.dqn import LearnedState
+from jaxlander.algorithms.dqn import LearnedState, apply_update, keep_if_inactive, schedule_hparams, store
 from jaxlander.algorithms.protocol import Algorithm, Checkpointing, Metrics
 from jaxlander.config import Config, variant_configs
 from jaxlander.learn import exploration, nstep, per, precision
@@ -78,20 +79,11 @@ class State(struct.PyTreeNode):
 
 def hparams(config: Config, head: Head) -> HParams:
     """The per-agent hyperparameters of `config` (a single variant)."""
-    f32 = lambda x: jnp.asarray(x, jnp.float32)
-    soft = config.target_update == "soft"
     return HParams(
-        lr=f32(config.lr),
-        gamma=f32(config.gamma),
-        tau=f32(config.tau if soft else 1.0),
-        target_period=jnp.asarray(1 if soft else config.target_period, jnp.int32),
-        eps_start=f32(config.eps_start),
-        eps_min=f32(config.eps_min),
-        eps_decay=f32(config.eps_decay),
-        eps_decay_steps=f32(config.eps_decay_steps),
+        **schedule_hparams(config),
         eps_per_episode=jnp.asarray(config.eps_decay_unit == "episode"),
         double=jnp.asarray(bool(config.double)),
-        sigma0=f32(config.sigma0),
+        sigma0=jnp.asarray(config.sigma0, jnp.float32),
         head=head.hparams(config),
         per=per.per_params(config) if config.prioritized else None,
     )
@@ -181,28 +173,11 @@ def _learn(p: _Parts, learner: LearnedState, batches, hp: HParams, weights, keys
         (loss, (q_taken, per_sample)), grads = jax.value_and_grad(
             lambda prm: _loss(p, prm, learner.target_params, batch, hp, w, k), has_aux=True
         )(learner.params)
-        updates, opt_state = p.optimizer.update(grads, learner.opt_state, learner.params)
-        params = learner.params - hp.lr * updates
-        grad_steps = learner.grad_steps + 1
-        rate = jnp.where(grad_steps % hp.target_period == 0, hp.tau, 0.0)
-        t = learner.target_params
-        new = LearnedState(params, jnp.where(rate >= 1.0, params, t + rate * (params - t)), opt_state, grad_steps)
-        ok = jnp.isfinite(loss)  # a non-finite loss discards the step (as DQN's learn does)
-        new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, learner)
+        new, ok = apply_update(p.optimizer, learner, grads, loss, hp)
         return new, (loss, jnp.mean(q_taken), ok, per_sample if p.replay.set_priorities else None)
 
     learner, (loss, q_mean, ok, per_sample) = jax.lax.scan(sgd_step, learner, (batches, weights, keys))
     return learner, Learned(jnp.mean(loss), jnp.mean(q_mean), jnp.all(ok), per_sample)
-
-
-def _keep_if_inactive(new: State, old: State, active) -> State:
-    if active is True:
-        return new
-    keep = lambda a, b: jnp.where(active, a, b)
-    return new.replace(
-        key=keep(new.key, old.key),
-        **{f: jax.tree.map(keep, getattr(new, f), getattr(old, f)) for f in LearnedState._fields},
-    )
 
 
 def _gradient_steps(p: _Parts, state: State, active=True):
@@ -230,7 +205,7 @@ def _gradient_steps(p: _Parts, state: State, active=True):
         weights,
         noise,
     )
-    new = _keep_if_inactive(learner.into(new), state, active)
+    new = keep_if_inactive(learner.into(new), state, active)
     if p.replay.set_priorities:  # the rows learned from get their per-sample losses' priorities
         write = learn & jnp.all(jnp.isfinite(weights))
         priorities = per.priorities(new.hp.per, out.per_sample)
@@ -241,17 +216,7 @@ def _gradient_steps(p: _Parts, state: State, active=True):
 
 def _observe(p: _Parts, state: State, rows, done, active=True) -> State:
     """Store a vector step's transitions (through the n-step window where n_step > 1) and count."""
-    active = jnp.asarray(active, jnp.bool_)
-    window, batch, write = state.nstep, rows, active
-    if window is not None:
-        window, batch, full = nstep.push(window, rows, done, state.hp.gamma, p.obs_dim, active)
-        write = active & full
-    return state.replace(
-        nstep=window,
-        buffer=p.replay.add(state.buffer, batch, write),
-        env_steps=state.env_steps + jnp.where(active, done.shape[0], 0),
-        episodes=state.episodes + jnp.where(active, jnp.sum(done.astype(jnp.int32)), 0),
-    )
+    return store(p.replay, p.obs_dim, state, rows, done, active)
 
 
 def _act(p: _Parts, state: State, obs):
@@ -266,7 +231,7 @@ def _act(p: _Parts, state: State, obs):
 
 def _act_if_active(p: _Parts, state: State, obs, active):
     new, actions = _act(p, state, obs)
-    return _keep_if_inactive(new, state, active), actions
+    return keep_if_inactive(new, state, active), actions
 
 
 def _init(p: _Parts, key, hp: HParams | None = None) -> State:

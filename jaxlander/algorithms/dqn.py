@@ -43,12 +43,16 @@ __all__ = [
     "LearnedState",
     "StepMetrics",
     "adopt",
+    "apply_update",
     "build",
     "double_q_target",
     "hparams",
+    "keep_if_inactive",
     "make_agent",
     "q_learning_target",
     "register_td_target",
+    "schedule_hparams",
+    "store",
     "td_loss",
     "td_target_id",
     "td_target_ids",
@@ -171,18 +175,12 @@ class HParams(struct.PyTreeNode):
     per: per.PERParams | None = None  # prioritized replay's exponents (None: uniform replay)
 
 
-def hparams(config: Config) -> HParams:
-    """The per-agent hyperparameters of `config` (a single variant) as scalar arrays."""
+def schedule_hparams(config: Config) -> dict:
+    """The per-agent () arrays every family built on this learner shares: the learning rate, γ, the
+    target update (`tau`, `target_period`) and ε's schedule, by HParams field name."""
     soft = config.target_update == "soft"
     f32 = lambda x: jnp.asarray(x, jnp.float32)
-    option = {f.selector: f.option(config) for f in SELECTORS}  # config/choices.py: the per-agent table
-    return HParams(
-        # -1: an algo of a family built on this agent (its own loss), which no TD target names
-        td_target=jnp.asarray(
-            td_target_id(option["td_target"]) if option["td_target"] in TD_TARGETS else -1, jnp.int32
-        ),
-        use_target=jnp.asarray(option["use_target"]),
-        eps_per_episode=jnp.asarray(option["eps_per_episode"]),
+    return dict(
         lr=f32(config.lr),
         gamma=f32(config.gamma),
         tau=f32(config.tau if soft else 1.0),
@@ -191,6 +189,20 @@ def hparams(config: Config) -> HParams:
         eps_min=f32(config.eps_min),
         eps_decay=f32(config.eps_decay),
         eps_decay_steps=f32(config.eps_decay_steps),
+    )
+
+
+def hparams(config: Config) -> HParams:
+    """The per-agent hyperparameters of `config` (a single variant) as scalar arrays."""
+    option = {f.selector: f.option(config) for f in SELECTORS}  # config/choices.py: the per-agent table
+    return HParams(
+        # -1: an algo of a family built on this agent (its own loss), which no TD target names
+        td_target=jnp.asarray(
+            td_target_id(option["td_target"]) if option["td_target"] in TD_TARGETS else -1, jnp.int32
+        ),
+        use_target=jnp.asarray(option["use_target"]),
+        eps_per_episode=jnp.asarray(option["eps_per_episode"]),
+        **schedule_hparams(config),
         per=per.per_params(config) if config.prioritized else None,
     )
 
@@ -387,19 +399,7 @@ class Agent(NamedTuple):
             (loss, (q_taken, td_error)), grads = jax.value_and_grad(self.loss, has_aux=True)(
                 learner.params, learner.target_params, batch, hp, w
             )
-            updates, opt_state = self.optimizer.update(grads, learner.opt_state, learner.params)
-            params = learner.params - hp.lr * updates
-            grad_steps = learner.grad_steps + 1
-            rate = jnp.where(grad_steps % hp.target_period == 0, hp.tau, 0.0)
-            t = learner.target_params
-            target_params = jnp.where(rate >= 1.0, params, t + rate * (params - t))
-            new = LearnedState(params, target_params, opt_state, grad_steps)
-            # A non-finite loss discards the step, so the state stays the last finite one: a
-            # diverged agent is frozen there. The select fuses into the elementwise update; a
-            # gradient norm check as well cost ~10% of the step (its reductions do not fuse), and
-            # non-finite params show up in the next loss anyway (checkpoints check them too).
-            ok = jnp.isfinite(loss)
-            new = jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, learner)
+            new, ok = apply_update(self.optimizer, learner, grads, loss, hp)
             return new, (loss, jnp.mean(q_taken), ok, td_error if self.replay.set_priorities else None)
 
         learner, (loss, q_mean, ok, td_error) = jax.lax.scan(sgd_step, learner, (batches, weights))
@@ -411,19 +411,7 @@ class Agent(NamedTuple):
         batch: a Transition with leading dim N, or replay rows (N, row_width); done (N,) bool: the
         episode ended there. active () bool: False stores and counts nothing.
         """
-        n = done.shape[0]
-        active = jnp.asarray(active, jnp.bool_)
-        window, write = state.nstep, active
-        if window is not None:  # store the n-step transition that starts n_step-1 steps back
-            rows = replay.to_rows(batch) if isinstance(batch, replay.Transition) else batch
-            window, batch, full = nstep.push(window, rows, done, state.hp.gamma, self.obs_dim, active)
-            write = active & full
-        return state.replace(
-            nstep=window,
-            buffer=self.replay.add(state.buffer, batch, write),
-            env_steps=state.env_steps + jnp.where(active, n, 0),
-            episodes=state.episodes + jnp.where(active, jnp.sum(done.astype(jnp.int32)), 0),
-        )
+        return store(self.replay, self.obs_dim, state, batch, done, active)
 
     def train_step(self, state: AgentState, active=True):
         """`gradient_steps` (deprecated name)."""
@@ -447,7 +435,7 @@ class Agent(NamedTuple):
         learner, out = jax.lax.cond(
             learn, self.learn, lambda lrn, b, h, w: (lrn, skipped), LearnedState.of(new), samples.batch, new.hp, weights
         )
-        new = _keep_if_inactive(learner.into(new), state, active)
+        new = keep_if_inactive(learner.into(new), state, active)
         if self.replay.set_priorities:  # the rows just learned from get their new TD errors' priorities
             # Non-finite weights (never seen: a sampled row has a positive priority) keep the old ones. Reading
             # the weights here also orders their reads of the tree before its update, else XLA copies it.
@@ -464,7 +452,7 @@ class Agent(NamedTuple):
     def act_if_active(self, state: AgentState, obs, active=True):
         """`act`, except that an inactive agent's key does not advance."""
         new, actions = self.act(state, obs)
-        return _keep_if_inactive(new, state, active), actions
+        return keep_if_inactive(new, state, active), actions
 
     def step(self, state: AgentState, batch, done, next_obs, active=True):
         """The fused per-vector-step call: observe, gradient_steps, then act on `next_obs`.
@@ -478,9 +466,50 @@ class Agent(NamedTuple):
         return state, actions, metrics
 
 
-def _keep_if_inactive(new: AgentState, old: AgentState, active) -> AgentState:
-    """`new`, or `old` where the agent is frozen. Only the small leaves that learning and acting
-    change are selected; the buffer is not touched by either."""
+def apply_update(optimizer: optax.GradientTransformation, learner: LearnedState, grads, loss, hp) -> tuple:
+    """One gradient step's update of `learner` by `grads` of `loss` (the flat params' Adam step
+    with the agent's `hp.lr`, then the target update: a copy every `hp.target_period` steps, or
+    Polyak averaging by `hp.tau`, with no Python branch); returns (LearnedState, finite ()).
+
+    A non-finite loss discards the step, so the state stays the last finite one: a diverged agent
+    is frozen there. The select fuses into the elementwise update; a gradient norm check as well
+    cost ~10% of the step (its reductions do not fuse), and non-finite params show up in the next
+    loss anyway (checkpoints check them too)."""
+    updates, opt_state = optimizer.update(grads, learner.opt_state, learner.params)
+    params = learner.params - hp.lr * updates
+    grad_steps = learner.grad_steps + 1
+    rate = jnp.where(grad_steps % hp.target_period == 0, hp.tau, 0.0)
+    t = learner.target_params
+    target_params = jnp.where(rate >= 1.0, params, t + rate * (params - t))
+    new = LearnedState(params, target_params, opt_state, grad_steps)
+    ok = jnp.isfinite(loss)
+    return jax.tree.map(lambda a, b: jnp.where(ok, a, b), new, learner), ok
+
+
+def store(record: replay.Replay, obs_dim: int, state, batch, done, active=True):
+    """`state` (with `buffer`, `nstep`, `hp.gamma` and the counters) with the N transitions of
+    `batch` (a Transition or replay rows) added to its replay `record`, through its n-step window
+    if it has one (the n-step transition that starts n_step-1 steps back is stored), and its env
+    steps and finished episodes (`done` (N,)) counted. `active` False stores and counts nothing."""
+    n = done.shape[0]
+    active = jnp.asarray(active, jnp.bool_)
+    window, write = state.nstep, active
+    if window is not None:
+        rows = replay.to_rows(batch) if isinstance(batch, replay.Transition) else batch
+        window, batch, full = nstep.push(window, rows, done, state.hp.gamma, obs_dim, active)
+        write = active & full
+    return state.replace(
+        nstep=window,
+        buffer=record.add(state.buffer, batch, write),
+        env_steps=state.env_steps + jnp.where(active, n, 0),
+        episodes=state.episodes + jnp.where(active, jnp.sum(done.astype(jnp.int32)), 0),
+    )
+
+
+def keep_if_inactive(new, old, active):
+    """`new`, or `old` where the agent is frozen (a state with `key` and LearnedState's fields).
+    Only the small leaves that learning and acting change are selected; the buffer is not touched
+    by either."""
     if active is True:  # static: nothing to select
         return new
     keep = lambda a, b: jnp.where(active, a, b)
