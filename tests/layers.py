@@ -215,6 +215,7 @@ AGENT_FIELDS = (
     "use_target",
     "eps_per_episode",
     "per",
+    "sigma0",
     "replay",
     "network",
     "optimizer",

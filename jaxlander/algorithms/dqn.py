@@ -1,6 +1,6 @@
 """The DQN family, its whole learning side for ONE agent: `--algo dqn`, `double_dqn` and every
 `register_td_target` name, each with a hard, soft or no target net, over the MLP of `--hidden`
-(dueling optional), with prioritized replay and n-step returns as options.
+(dueling, noisy layers optional), with prioritized replay and n-step returns as options.
 
 The TD targets are one function each, `target(reward, discount, q_next_online, q_next_target)
 -> ()` for one transition (rlax style), in the registry `TD_TARGETS`; `register_td_target` adds
@@ -8,8 +8,10 @@ one, and a population that mixes algorithms selects per agent with `lax.switch`
 (`Agent.td_target`). `Agent.step` is the fused step: `observe` (add the transitions, through an
 n-step window), `gradient_steps` (`learn`: K scanned gradient steps, the target update inside
 each; with PER the importance weights scale the loss and the new priorities are set after), and
-`act` (ε-greedy). `population.Population` vmaps and jits it over a stacked state. `adopt` makes
-the `algorithms.protocol.Algorithm` of an Agent, which is all the runtime calls.
+`act` (ε-greedy). With `--noisy` ε is 0 and the agent's key is split once more (only then): a
+draw per act call, and per gradient step one each for the online net at s, the target net at s'
+and the online net at s'; greedy evaluation and export run the mean weights. `adopt` makes the
+`algorithms.protocol.Algorithm` of an Agent, which is all the runtime calls.
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ from jaxlander.config import Config, families, variant_configs
 from jaxlander.config.choices import SELECTORS, register_algo
 from jaxlander.errors import CheckpointError
 from jaxlander.learn import exploration, nstep, per, precision
+from jaxlander.learn.heads import DistributionalQNetwork
 from jaxlander.learn.networks import QNetwork
 
 __all__ = [
@@ -173,6 +176,7 @@ class HParams(struct.PyTreeNode):
     use_target: jnp.ndarray  # () bool: bootstrap from the target net (False: the report's DQN)
     eps_per_episode: jnp.ndarray  # () bool: exponential ε decays per episode (False: per gradient step)
     per: per.PERParams | None = None  # prioritized replay's exponents (None: uniform replay)
+    sigma0: jnp.ndarray | None = None  # noisy layers' initial σ₀, read at init (None: no noisy layers)
 
 
 def schedule_hparams(config: Config) -> dict:
@@ -204,6 +208,7 @@ def hparams(config: Config) -> HParams:
         eps_per_episode=jnp.asarray(option["eps_per_episode"]),
         **schedule_hparams(config),
         per=per.per_params(config) if config.prioritized else None,
+        sigma0=jnp.asarray(config.sigma0, jnp.float32) if config.noisy else None,
     )
 
 
@@ -286,7 +291,7 @@ class Agent(NamedTuple):
     config: Config
     obs_dim: int
     num_actions: int
-    network: QNetwork
+    network: QNetwork | DistributionalQNetwork  # the latter with noisy nets (plain Q-values, noisy layers)
     optimizer: optax.GradientTransformation
     choices: Choices
     unravel: Callable  # flat params (num_params,) -> the flax params tree
@@ -310,7 +315,8 @@ class Agent(NamedTuple):
         """A fresh agent: params from `key`, empty buffer, counters at zero."""
         hp = hparams(self.config) if hp is None else hp
         k_params, k_run = jax.random.split(key)
-        params = self.flatten(self.network.init(k_params, jnp.zeros((1, self.obs_dim), jnp.float32)))
+        network = self.network.clone(sigma0=hp.sigma0) if self.config.noisy else self.network
+        params = self.flatten(network.init(k_params, jnp.zeros((1, self.obs_dim), jnp.float32)))
         zero = jnp.zeros((), jnp.int32)
         c = self.config
         window = nstep.init(c.n_step, c.num_envs, self.obs_dim) if c.n_step > 1 else None
@@ -328,8 +334,10 @@ class Agent(NamedTuple):
         )
 
     def epsilon(self, state: AgentState) -> jnp.ndarray:
-        """The current exploration rate ()."""
+        """The current exploration rate () (0 with noisy nets: they explore by their noise)."""
         hp = state.hp
+        if self.config.noisy:
+            return jnp.zeros((), jnp.float32)
         if self.config.eps_schedule == "linear":
             return exploration.linear_epsilon(state.env_steps, hp.eps_start, hp.eps_min, hp.eps_decay_steps)
         per_episode = self._choice("eps_per_episode", hp)
@@ -339,19 +347,25 @@ class Agent(NamedTuple):
             count = jnp.where(per_episode, state.episodes, state.grad_steps)
         return exploration.exponential_epsilon(count, hp.eps_start, hp.eps_min, hp.eps_decay)
 
-    def q_values(self, params, obs: jnp.ndarray) -> jnp.ndarray:
-        """Q-values (..., num_actions) for obs (..., obs_dim); `params` is the flat vector."""
-        return self.network.apply(self.unravel(params), obs)
+    def q_values(self, params, obs: jnp.ndarray, key: jax.Array | None = None) -> jnp.ndarray:
+        """Q-values (..., num_actions) for obs (..., obs_dim); `params` is the flat vector. `key`: a
+        noisy net's draw (None: its mean weights; a plain net takes none)."""
+        if key is None:
+            return self.network.apply(self.unravel(params), obs)
+        return self.network.apply(self.unravel(params), obs, key)
 
     def act(self, state: AgentState, obs: jnp.ndarray):
-        """ε-greedy actions (N,) int32 for obs (N, obs_dim); returns (state with advanced key, actions)."""
+        """Exploring actions (N,) int32 for obs (N, obs_dim): ε-greedy, or with noisy nets greedy on
+        a fresh draw of the noise; returns (state with advanced key, actions)."""
         key, k_act = jax.random.split(state.key)
+        if self.config.noisy:
+            return state.replace(key=key), self.greedy_action(state.params, obs, k_act)
         actions = exploration.epsilon_greedy(k_act, self.q_values(state.params, obs), self.epsilon(state))
         return state.replace(key=key), actions
 
-    def greedy_action(self, params, obs: jnp.ndarray) -> jnp.ndarray:
-        """argmax_a Q(obs, a) as int32, shape obs.shape[:-1]."""
-        return jnp.argmax(self.q_values(params, obs), axis=-1).astype(jnp.int32)
+    def greedy_action(self, params, obs: jnp.ndarray, key: jax.Array | None = None) -> jnp.ndarray:
+        """argmax_a Q(obs, a) as int32, shape obs.shape[:-1] (`key` as in q_values)."""
+        return jnp.argmax(self.q_values(params, obs, key), axis=-1).astype(jnp.int32)
 
     def td_target(self, hp: HParams, reward, discount, q_next_online, q_next_target):
         """One transition's TD target from the agent's registered algorithm (lax.switch where the
@@ -364,14 +378,17 @@ class Agent(NamedTuple):
             local[td_target_id(name)] = i
         return jax.lax.switch(jnp.asarray(local)[hp.td_target], fns, reward, discount, q_next_online, q_next_target)
 
-    def loss(self, params, target_params, batch: replay.Transition, hp: HParams, weights=None):
+    def loss(self, params, target_params, batch: replay.Transition, hp: HParams, weights=None, key=None):
         """TD loss of a minibatch (B rows), each row's term scaled by `weights` (B,) if given;
-        returns (loss, (q_taken (B,), td_error (B,))). An n-step batch carries its discounts."""
+        returns (loss, (q_taken (B,), td_error (B,))). An n-step batch carries its discounts.
+        `key` (noisy nets only): split three ways, one draw each for the online net at s, the target
+        net at s' and the online net at s'."""
         use_target = self._choice("use_target", hp)
-        q = self.q_values(params, batch.obs)
-        q_next_online = jax.lax.stop_gradient(self.q_values(params, batch.next_obs))
+        k_online, k_target, k_next = (None, None, None) if key is None else jax.random.split(key, 3)
+        q = self.q_values(params, batch.obs, k_online)
+        q_next_online = jax.lax.stop_gradient(self.q_values(params, batch.next_obs, k_next))
         # With no target net anywhere in the population the online values stand in, computed once.
-        q_next_target = q_next_online if use_target is False else self.q_values(target_params, batch.next_obs)
+        q_next_target = q_next_online if use_target is False else self.q_values(target_params, batch.next_obs, k_target)
         if not isinstance(use_target, bool):
             q_next_target = jnp.where(use_target, q_next_target, q_next_online)
         gamma = hp.gamma if batch.discount is None else batch.discount
@@ -386,23 +403,25 @@ class Agent(NamedTuple):
         key, k_sample = jax.random.split(state.key)
         return state.replace(key=key), self.replay.sample(state.buffer, k_sample, (c.updates_per_step, c.batch_size))
 
-    def learn(self, learner: LearnedState, batches: replay.Transition, hp: HParams, weights=None):
+    def learn(self, learner: LearnedState, batches: replay.Transition, hp: HParams, weights=None, keys=None):
         """One gradient step per leading slice of `batches` (and of `weights` (updates, B), the
-        importance weights, if given), scanned; returns (LearnedState, LearnOut).
+        importance weights, and `keys` (updates,), a noisy net's noise, if given), scanned;
+        returns (LearnedState, LearnOut).
 
         The target net follows each gradient step: a copy every `target_period` steps (hard) or
         Polyak averaging with `tau` (soft), with no Python branch on traced values.
         """
 
         def sgd_step(learner: LearnedState, xs):
-            batch, w = xs
+            batch, w, k = xs
+            noise = () if k is None else (k,)  # a loss of one's own without noise takes no key
             (loss, (q_taken, td_error)), grads = jax.value_and_grad(self.loss, has_aux=True)(
-                learner.params, learner.target_params, batch, hp, w
+                learner.params, learner.target_params, batch, hp, w, *noise
             )
             new, ok = apply_update(self.optimizer, learner, grads, loss, hp)
             return new, (loss, jnp.mean(q_taken), ok, td_error if self.replay.set_priorities else None)
 
-        learner, (loss, q_mean, ok, td_error) = jax.lax.scan(sgd_step, learner, (batches, weights))
+        learner, (loss, q_mean, ok, td_error) = jax.lax.scan(sgd_step, learner, (batches, weights, keys))
         return learner, LearnOut(jnp.mean(loss), jnp.mean(q_mean), jnp.all(ok), td_error)
 
     def observe(self, state: AgentState, batch, done, active=True) -> AgentState:
@@ -426,14 +445,28 @@ class Agent(NamedTuple):
         c = self.config
         learn = jnp.asarray(active, jnp.bool_) & self.replay.can_sample(state.buffer)
         # Sample outside the cond so the buffer never enters it: XLA copies large cond operands.
-        new, samples = self.sample(state)
+        noise = ()
+        if c.noisy:  # the key split three ways only here: the third gives each gradient step its noise
+            key, k_sample, k_noise = jax.random.split(state.key, 3)
+            new = state.replace(key=key)
+            samples = self.replay.sample(state.buffer, k_sample, (c.updates_per_step, c.batch_size))
+            noise = (jax.random.split(k_noise, c.updates_per_step),)
+        else:
+            new, samples = self.sample(state)
         no_errors = jnp.zeros((c.updates_per_step, c.batch_size)) if self.replay.set_priorities else None
         skipped = LearnOut(jnp.zeros(()), jnp.zeros(()), jnp.ones((), jnp.bool_), no_errors)
         weights = None
         if self.replay.set_priorities:
             weights = per.importance_weights(samples.probs, state.buffer.size, per.beta(new.hp.per, state.env_steps))
         learner, out = jax.lax.cond(
-            learn, self.learn, lambda lrn, b, h, w: (lrn, skipped), LearnedState.of(new), samples.batch, new.hp, weights
+            learn,
+            self.learn,
+            lambda lrn, *_: (lrn, skipped),
+            LearnedState.of(new),
+            samples.batch,
+            new.hp,
+            weights,
+            *noise,
         )
         new = keep_if_inactive(learner.into(new), state, active)
         if self.replay.set_priorities:  # the rows just learned from get their new TD errors' priorities
@@ -527,12 +560,17 @@ def make_agent(config: Config, obs_dim: int, num_actions: int) -> Agent:
     if config.max_grad_norm is not None:
         chain.append(optax.clip_by_global_norm(config.max_grad_norm))
     chain.append(optax.scale_by_adam())  # the learning rate is per agent, applied in `learn`
-    network = QNetwork(
-        num_actions=num_actions,
-        hidden=tuple(config.hidden),
-        dueling=config.dueling,
-        dtype=precision.compute_dtype(config.precision),
-    )
+    if config.noisy:  # every layer a factorised noisy one (float32): the distributional torso's, one output each
+        network = DistributionalQNetwork(
+            num_actions=num_actions, hidden=tuple(config.hidden), dueling=config.dueling, noisy=True
+        )
+    else:
+        network = QNetwork(
+            num_actions=num_actions,
+            hidden=tuple(config.hidden),
+            dueling=config.dueling,
+            dtype=precision.compute_dtype(config.precision),
+        )
     template = jax.eval_shape(network.init, jax.random.PRNGKey(0), jnp.zeros((1, obs_dim), jnp.float32))
     _, unravel = ravel_pytree(jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), template))
     record = replay.prioritized if config.prioritized else replay.uniform

@@ -68,7 +68,13 @@ PER_AGENT = (
     PerAgent("per_eps", applies=_per),
 ) + tuple(  # the families' own per-agent hyperparameters apply to their own family only
     PerAgent(name, applies=lambda c, name=name: name in families.hypers_of(c.algo))
-    for name in dict.fromkeys(h.name for d in families.DECLARED.values() for h in d.hypers if h.kind == "per_agent")
+    for name in dict.fromkeys(
+        # DQN's (σ₀, which the distributional families declared first) last: a grid keeps its axes' order
+        h.name
+        for d in sorted(families.DECLARED.values(), key=lambda d: d.name == "dqn")
+        for h in d.hypers
+        if h.kind == "per_agent"
+    )
 )
 VARIABLE_FIELDS = tuple(f.name for f in PER_AGENT)
 SELECTORS = tuple(f for f in PER_AGENT if f.selector)

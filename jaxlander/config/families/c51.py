@@ -2,8 +2,9 @@
 distribution on `--atoms` evenly spaced atoms from `--v-min` to `--v-max`, learned by the
 cross-entropy to the projected target, acting greedily on the mean. `--double` selects the next
 action with the online net (Rainbow's); `--noisy` swaps every layer for a factorised noisy one
-(ε off). Its pieces (`DOUBLE`, `NOISY`, `SIGMA0`, `refuse_common`) are shared with QR-DQN and
-Rainbow, which declare the same Hyper objects again.
+(ε off; `NOISY` and `SIGMA0` are the DQN family's Hyper objects, declared again). Its pieces
+(`DOUBLE`, `refuse_common`) are shared with QR-DQN and Rainbow, which declare the same Hyper
+objects again.
 """
 
 from __future__ import annotations
@@ -11,25 +12,17 @@ from __future__ import annotations
 import dataclasses
 
 from jaxlander.config.families import Declaration, Hyper, bool_flag
-from jaxlander.config.families.dqn import mlp_param_count
-
-EPS_FIELDS = ("eps_schedule", "eps_start", "eps_min", "eps_decay", "eps_decay_unit", "eps_decay_steps")
+from jaxlander.config.families.dqn import NOISY, SIGMA0, mlp_param_count, refuse_noisy, refuse_noisy_flag
 
 
 def _at_least(low):
     return lambda v: None if v >= low else f"must be at least {low}, got {v}"
 
 
-def _positive(v):
-    return None if v > 0 else f"must be positive, got {v}"
-
-
 ATOMS = Hyper("atoms", 51, "atoms of the return distribution's support (C51, Rainbow)", "static", int, _at_least(2))
 V_MIN = Hyper("v_min", -100.0, "lowest return of the support (C51, Rainbow)")
 V_MAX = Hyper("v_max", 100.0, "highest return of the support (C51, Rainbow)")
 DOUBLE = Hyper("double", False, "the online net selects the next action, the target net evaluates it", type=bool_flag)
-NOISY = Hyper("noisy", False, "factorised Gaussian noisy layers (Fortunato et al. 2018); ε is off", "static", bool_flag)
-SIGMA0 = Hyper("sigma0", 0.5, "noisy layers' initial noise scale σ₀ (σ = σ₀/√inputs)", check=_positive)
 
 
 def refuse_common(config, algo_text: str, loss_text: str) -> str | None:
@@ -40,22 +33,14 @@ def refuse_common(config, algo_text: str, loss_text: str) -> str | None:
         return f"--loss does not apply to {algo_text} (its loss is {loss_text})"
     if config.target_update == "none":
         return f"--target-update none does not apply to {algo_text} (it bootstraps from a target net)"
-    if config.noisy:
-        changed = [f for f in EPS_FIELDS if getattr(config, f) != defaults[f]]
-        if changed:
-            return f"--{changed[0].replace('_', '-')} does not apply with --noisy (noisy nets explore; ε is off)"
-        if config.precision == "bfloat16":
-            return "--precision bfloat16 does not apply with --noisy (noisy layers compute in float32)"
-    return None
+    return refuse_noisy(config)
 
 
 def refuse_flag_common(name: str, config, algo_text: str, loss_text: str) -> str | None:
     """`--loss` and, with noisy nets, ε's flags, given at all (even at their default value)."""
     if name == "loss":
         return f"--loss does not apply to {algo_text} (its loss is {loss_text})"
-    if name in EPS_FIELDS and config.noisy:
-        return f"--{name.replace('_', '-')} does not apply with --noisy (noisy nets explore; ε is off)"
-    return None
+    return refuse_noisy_flag(name, config)
 
 
 def param_count(config, obs_dim: int, num_actions: int, outputs_per_action: int) -> int:

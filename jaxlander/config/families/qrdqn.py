@@ -1,6 +1,6 @@
 """The QR-DQN family's declaration (Dabney et al. 2018): `--algo qrdqn`, `--quantiles` return
 quantiles at the midpoints τ̂ᵢ = (2i−1)/2N, learned by the quantile Huber loss with `--kappa`,
-acting greedily on their mean. It shares C51's `--double`, `--noisy` and `--sigma0`.
+acting greedily on their mean. It shares C51's `--double`, and the DQN family's `--noisy` and `--sigma0`.
 """
 
 from __future__ import annotations
@@ -8,15 +8,13 @@ from __future__ import annotations
 from jaxlander.config.families import Declaration, Hyper
 from jaxlander.config.families.c51 import (
     DOUBLE,
-    NOISY,
-    SIGMA0,
     _at_least,
-    _positive,
     network_text,
     param_count,
     refuse_common,
     refuse_flag_common,
 )
+from jaxlander.config.families.dqn import NOISY, SIGMA0, _positive
 
 QUANTILES = Hyper(
     "quantiles", 51, "return quantiles each action's head estimates (QR-DQN)", "static", int, _at_least(1)
