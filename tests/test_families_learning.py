@@ -35,6 +35,8 @@ FAMILIES = {
     "rainbow": dict(
         algo="rainbow", v_min=0.0, v_max=100.0, double=True, prioritized=True, dueling=True, n_step=3, noisy=True
     ),
+    # the DQN family with noisy nets (σ₀ 0.5): Double DQN exploring by its noise alone, ε off
+    "double_dqn-noisy": dict(algo="double_dqn", noisy=True),
 }
 
 

@@ -1,11 +1,10 @@
 """The learning side of the distributional families (C51, QR-DQN, Rainbow), for ONE agent.
 
 A family gives a `Head`: how its network's (..., A, N) outputs read as expected Q-values and the
-per-transition loss against the target net's outputs. This module holds the rest, with DQN's
-parts (algorithms/dqn.py: `store`, `apply_update`, `keep_if_inactive`, `schedule_hparams`): the
-state of arrays, the fused step (observe, K scanned gradient steps with the target update inside
-each, act), n-step windows and prioritized replay (a row's priority is its per-sample
-distributional loss), ε-greedy or noisy acting.
+per-transition loss against the target net's outputs. This module holds the rest (the state, the
+fused step: observe, K scanned gradient steps with the target update inside each, act; PER with
+the per-sample loss as priority; ε-greedy or noisy acting), built on DQN's parts in
+algorithms/dqn.py (`store`, `apply_update`, `keep_if_inactive`, `schedule_hparams`).
 
 The params greedy evaluation and export use are `(weights, head)`: the flat weights (a noisy
 net's run as its mean weights) and the agent's own head values (C51's v_min/v_max, from which the

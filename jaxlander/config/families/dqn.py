@@ -17,7 +17,14 @@ def _positive(v):
     return None if v > 0 else f"must be positive, got {v}"
 
 
-NOISY = Hyper("noisy", False, "factorised Gaussian noisy layers (Fortunato et al. 2018); ε is off", "static", bool_flag)
+NOISY = Hyper(
+    "noisy",
+    False,
+    "every layer a factorised Gaussian noisy one (Fortunato et al. 2018): it explores in place of ε (ε off, its "
+    "flags refused); greedy evaluation and export use the mean weights",
+    "static",
+    bool_flag,
+)
 SIGMA0 = Hyper("sigma0", 0.5, "noisy layers' initial noise scale σ₀ (σ = σ₀/√inputs)", check=_positive)
 
 
@@ -84,5 +91,5 @@ DECLARATION = Declaration(
     refuse_flag=refuse_noisy_flag,
     preset=_preset,
     network=description,
-    summary="DQN and Double DQN (scalar TD targets; jaxlander.register_td_target adds one)",
+    summary="DQN and Double DQN (scalar TD targets; jaxlander.register_td_target adds one), optionally noisy",
 )
