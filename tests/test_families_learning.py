@@ -5,8 +5,9 @@ Settings: test_learns_cartpole.py's (hard target copy every 100 gradient steps, 
 transitions, batch 64, one env and one update per step, 64x64), with each family's own head on a
 support that covers CartPole's discounted returns (γ = 0.99, reward 1 a step: at most 100).
 ε is decayed x0.996 per gradient step where the family explores by ε; Rainbow explores by its
-noisy nets. C51, QR-DQN and Rainbow (seed 0) each passed once on the shared 2-core machine under
-heavy load (about 4, 5 and 9 minutes); C51 with double selection was not run.
+noisy nets, and so does the noisy Double DQN (σ₀ 0.5). C51, QR-DQN, Rainbow and the noisy Double
+DQN (seed 0) each passed once on the shared 2-core machine under heavy load (about 4, 5, 9 and
+4.5 minutes); C51 with double selection was not run.
 """
 
 import pytest

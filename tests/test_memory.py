@@ -34,19 +34,20 @@ def test_estimate_by_hand():
     assert gpu.host == memory.BASELINE_BYTES + one.staging + one.replay  # a resume loads rows on the host
 
 
-@pytest.mark.parametrize("dueling", [False, True])
-def test_the_learner_term_counts_what_the_algorithm_builds(dueling):
+@pytest.mark.parametrize("dueling, noisy", [(False, False), (True, False), (True, True)])
+def test_the_learner_term_counts_what_the_algorithm_builds(dueling, noisy):
     """param_count is the family's declared count (config/families), which must be the size of the
-    params its Algorithm initialises: a dueling head's value stream included."""
+    params its Algorithm initialises: a dueling head's value stream included, and a noisy net's
+    scales beside its means."""
     from jaxlander.algorithms import registry
 
-    cfg = pinned_config(hidden=(32, 16), dueling=dueling)
+    cfg = pinned_config(hidden=(32, 16), dueling=dueling).replace(noisy=noisy)
     algorithm = registry.build(cfg, LUNAR["obs_dim"], LUNAR["num_actions"])
     shapes = jax.eval_shape(
         lambda k: algorithm.params(algorithm.init(k, algorithm.hparams(cfg))), jax.random.PRNGKey(0)
     )
     built = sum(x.size for x in jax.tree.leaves(shapes))
-    assert memory.param_count(cfg, **LUNAR) == built == 9 * 32 + 33 * 16 + 17 * 4 + 17 * dueling
+    assert memory.param_count(cfg, **LUNAR) == built == (9 * 32 + 33 * 16 + 17 * 4 + 17 * dueling) * (1 + noisy)
     assert memory.param_count(cfg.replace(seeds=(0, 1, 2)), **LUNAR) == 3 * built
 
 

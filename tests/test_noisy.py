@@ -3,6 +3,7 @@ the distributional heads (dueling over atoms) by hand; and the DQN family's nois
 (algorithms/dqn.py with --noisy): layer shapes and σ₀, a draw per act call, per gradient step and
 per agent, ε off, greedy on the means, the flags through the CLI and files."""
 
+import dataclasses
 import json
 
 import jax
@@ -255,6 +256,28 @@ def test_noisy_dqn_draws_new_noise_at_each_gradient_step_of_the_scan():
     one = lambda k: float(agent.loss(state.params, state.target_params, batch_0(batch), hp, None, k)[0])
     np.testing.assert_allclose(float(out.loss), (one(keys[0]) + one(keys[1])) / 2, rtol=1e-5)
     assert one(keys[0]) != one(keys[1])
+
+
+def test_a_registered_td_target_trains_noisy_beside_dqn_in_one_program(monkeypatch):
+    """A population of `dqn` and a registered target, noisy: one program, each agent its target."""
+    monkeypatch.setattr(dqn, "TD_TARGETS", dict(dqn.TD_TARGETS))
+    monkeypatch.setattr(families, "FAMILY_OF", dict(families.FAMILY_OF))
+    decl = families.DECLARED["dqn"]
+    monkeypatch.setitem(families.DECLARED, "dqn", dataclasses.replace(decl, algos=dict(decl.algos)))
+
+    def online_max(reward, discount, q_next_online, q_next_target):
+        return reward + discount * jnp.max(q_next_online)
+
+    dqn.register_td_target("online_max_noisy", online_max)
+    cfg = small_dqn("dqn", noisy=True, variants=((("algo", "dqn"),), (("algo", "online_max_noisy"),)))
+    a = registry.build(cfg, OBS, ACTIONS)
+    members = [cfg.replace(variants=(), algo=n) for n in ("dqn", "online_max_noisy")]
+    hps = jax.tree.map(lambda *x: jnp.stack(x), *[a.hparams(m) for m in members])
+    states = jax.vmap(a.init)(jnp.stack([jax.random.PRNGKey(0)] * 2), hps)
+    states = jax.vmap(a.fill, in_axes=(0, None))(states, jax.random.PRNGKey(1))  # the same random rows each
+    _, m = jax.jit(jax.vmap(lambda s: a.learn(s, True)))(states)
+    assert np.all(np.asarray(m.learned)) and np.all(np.asarray(m.finite)) and np.all(np.asarray(m.epsilon) == 0)
+    assert float(m.loss[0]) != float(m.loss[1])  # the same weights and minibatch key, another target
 
 
 def batch_0(batch):
