@@ -11,6 +11,7 @@ import pytest
 from jaxlander import replay
 from jaxlander.algorithms import c51, distributional, qrdqn, registry
 from jaxlander.config import ConfigError, families, preset, validate
+from jaxlander.config.programs import check_one_program
 from jaxlander.config.space import parse_space
 from jaxlander.learn import distributional as D
 from jaxlander.learn import per
@@ -136,8 +137,9 @@ def test_programs_split_by_family_and_static_fields():
     assert registry.program_key(small("c51")) != registry.program_key(small("c51", noisy=True))
     assert registry.program_key(small("c51")) != registry.program_key(small("qrdqn"))
     assert families.static_key(small("qrdqn", quantiles=8)) == ("qrdqn", ("quantiles", 8), ("noisy", False))
-    with pytest.raises(ConfigError, match="different programs"):
-        validate(small("c51", variants=((("algo", "c51"),), (("algo", "dqn"),))))
+    mixed = validate(small("c51", variants=((("algo", "c51"),), (("algo", "dqn"),))))  # two programs, one run
+    with pytest.raises(ConfigError, match="train as 2 programs .*jaxlander.study.train"):
+        check_one_program(mixed)
 
 
 def test_tune_spaces_search_a_familys_hyperparameters():

@@ -54,7 +54,7 @@ def test_members_are_variant_major_with_one_seed_each():
     "variants, fragment",
     [
         (((("algo", "double_dqn"), ("target_update", "none")),), "needs a target network"),
-        (((("batch_size", 16),),), "cannot vary batch_size"),
+        (((("total_steps", 16),),), "cannot vary total_steps"),
         (((("lr", 0.1),), (("lr", 0.1),)), "listed twice"),
         (((("lr", -1.0),),), "--lr must be > 0"),
     ],

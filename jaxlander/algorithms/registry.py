@@ -11,7 +11,7 @@ import functools
 import importlib
 
 from jaxlander.algorithms.protocol import Algorithm, Family
-from jaxlander.config import Config, families
+from jaxlander.config import Config, families, programs
 
 FAMILIES: dict[str, Family] = {}  # family name -> its JAX half (built-in ones filled on first use)
 
@@ -57,6 +57,6 @@ def register_algorithm(declaration: families.Declaration, implementation: Family
 
 
 def program_key(config: Config) -> tuple:
-    """Agents share one compiled program only where this agrees (with the shape fields): the
-    family and its static hyperparameters."""
-    return families.static_key(config)
+    """Agents share one compiled program only where this agrees: the family, its static
+    hyperparameters and the shape fields (config/programs.py, which groups a population by it)."""
+    return programs.program_key(config)

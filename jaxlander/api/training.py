@@ -15,6 +15,7 @@ import jax
 
 from jaxlander.config import Config, ConfigError, Execution, check_run, differing_fields, families, members
 from jaxlander.config import validate as validate_config
+from jaxlander.config.programs import check_one_program
 from jaxlander.config.execution import split_legacy
 from jaxlander.envs.recipe import EnvRecipe, fn_name, register_fn
 from jaxlander.envs.vector import EnvSpec, check_env
@@ -47,6 +48,9 @@ def train(
 ) -> TrainResult:
     """Train one agent per seed in `config.seeds` (and per variant in `config.variants`) together,
     as one vmapped program; write the run to `out` if given (with checkpoints to resume from).
+    A config whose agents train as several programs (config/programs.py: `--algo dqn c51`) is a
+    ConfigError here: `jaxlander.study.train(config, out=...)` and the CLI train each program as
+    learners of its own in one run directory.
 
     env_fn: a callable returning the env (a gymnasium.Env, wrappers included), called with
     `config.env_kwargs`; the run records its `module:qualname` as `config.env_fn`, which a resume or
@@ -85,6 +89,7 @@ def train(
     config, execution = check_run(
         config, _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track, compile_cache=compile_cache)
     )
+    check_one_program(config)  # agents of several programs: jaxlander.study.train runs each as learners
     track = tracking.checked(execution.track)
     apply_compile_cache(execution.compile_cache)
     pin_cpu = pin_choice(execution, config)

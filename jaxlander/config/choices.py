@@ -74,6 +74,27 @@ VARIABLE_FIELDS = tuple(f.name for f in PER_AGENT)
 SELECTORS = tuple(f for f in PER_AGENT if f.selector)
 
 
+# The shared fields whose values change a program's array shapes or its compiled structure: agents
+# that differ in one (or in their family's static hyperparameters, families.static_key) train as
+# separate programs (config/programs.py), and a tune searches them by shape group (config/space.py).
+SHAPE_FIELDS = (
+    "hidden",
+    "batch_size",
+    "buffer_size",
+    "num_envs",
+    "updates_per_step",
+    "n_step",
+    "prioritized",
+    "dueling",
+    "precision",
+)
+
+
+def static_hypers() -> tuple:
+    """The names of every registered family's static hyperparameters (atoms, quantiles, noisy)."""
+    return tuple(name for name, (_, h) in families.HYPERS.items() if h.kind == "static")
+
+
 def relevant(c, name: str) -> bool:
     """Whether hyperparameter `name` has any effect in config `c`."""
     return next((f.applies(c) for f in PER_AGENT if f.name == name), True)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from typing import Any, Literal, Optional, Tuple
 
 from jaxlander.config import families
-from jaxlander.config.choices import ALGOS, PRESET_NAMES, VARIABLE_FIELDS, relevant
+from jaxlander.config.choices import ALGOS, PRESET_NAMES, SHAPE_FIELDS, VARIABLE_FIELDS, relevant, static_hypers
 from jaxlander.config.execution import Execution, split_legacy
 from jaxlander.config.rules import check_one
 from jaxlander.errors import ConfigError
@@ -262,10 +262,23 @@ def differing_fields(config: Config, saved: Config) -> list:
 
 
 def variant_configs(c: Config) -> list:
-    """One Config per variant (all seeds, no variants of its own)."""
+    """One Config per variant (all seeds, no variants of its own). A variant of another family
+    than the config's own leaves out the hyperparameters of the config's family that its own
+    family does not declare (a `--algo dqn c51` grid's DQN agent has no atoms)."""
     if not c.variants:
         return [c]
-    return [c.replace(variants=(), **dict(v)) for v in c.variants]
+    base_own = set(families.hypers_of(c.algo))
+    out = []
+    for v in c.variants:
+        member = c.replace(variants=(), **dict(v))
+        own = set(families.hypers_of(member.algo))
+        foreign = {k for k, _ in member.algo_options if k in base_own and k not in own}
+        if foreign:
+            member = dataclasses.replace(
+                member, algo_options=tuple((k, x) for k, x in member.algo_options if k not in foreign)
+            )
+        out.append(member)
+    return out
 
 
 def members(c: Config) -> list:
@@ -301,32 +314,47 @@ def grid(base_for, given: dict, lists: dict) -> Config:
     Values of a field that has no effect in a combination (a --target-period without hard target
     updates, say) are set to the preset's, so such combinations collapse into one. A field given
     several values that has an effect in no combination, a duplicate value, or a combination that
-    cannot be trained is a ConfigError.
+    cannot be trained is a ConfigError. A family's own hyperparameters, given once or listed, apply
+    to that family's combinations only. Combinations that differ in a shape field or a static
+    hyperparameter (`--algo c51 rainbow`: Rainbow's preset adds PER, n-step, dueling and noisy nets)
+    keep those fields in their variants: they train as separate programs (config/programs.py).
     """
     names = [f for f in VARIABLE_FIELDS if f in lists]
     for f in names:
         if len(set(lists[f])) != len(lists[f]):
             raise ConfigError(f"--{f.replace('_', '-')} lists a value twice: {list(lists[f])}")
     combos, variants = [], []
+    algos = list(lists.get("algo", [given.get("algo", "double_dqn")]))
+    anyone = {h for a in algos for h in families.hypers_of(a)}  # the hyperparameters some family listed has
+    program_fields = set(SHAPE_FIELDS) | set(static_hypers())
     for values in itertools.product(*(lists[f] for f in names)):
         combo = dict(zip(names, values))
-        base = base_for(combo.get("algo", given.get("algo", "double_dqn")))
-        member = base.replace(**given, **combo)
+        algo = combo.get("algo", given.get("algo", "double_dqn"))
+        base = base_for(algo)
+        own = families.hypers_of(algo)
+        # another family's hyperparameter is no part of this combination (a bad name still reaches check_one)
+        theirs = {k for k in families.HYPERS if k in anyone and k not in own}
+        member = base.replace(
+            **{k: v for k, v in given.items() if k not in theirs},
+            **{k: v for k, v in combo.items() if k not in theirs},
+        )
         try:
             check_one(member)
         except ConfigError as exc:
             label = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in combo.items())
             raise ConfigError(f"the combination {label} cannot be trained: {exc}") from None
         member = member.replace(**{f: getattr(base, f) for f in VARIABLE_FIELDS if not relevant(member, f)})
+        # what its preset sets beyond the per-agent fields (Rainbow's PER, n-step, dueling, noisy): another program
         differ = _shared_differ(member, combos[0]) if combos else []
-        if differ:  # what its preset sets beyond the per-agent fields (Rainbow's PER, n-step, dueling, noisy)
+        shared = [f for f in differ if f not in program_fields]
+        if shared:
             raise ConfigError(
-                f"--algo {member.algo} and --algo {combos[0].algo} differ in {', '.join(differ)}, which the agents "
-                f"of one population share (one program): train them as runs of their own"
+                f"--algo {member.algo} and --algo {combos[0].algo} differ in {', '.join(shared)}, which every "
+                f"agent of one run shares; train them as runs of their own"
             )
         combos.append(member)
-        own = families.hypers_of(member.algo)  # another family's hyperparameters are no part of its variant
         variant = tuple((f, getattr(member, f)) for f in VARIABLE_FIELDS if f not in families.HYPERS or f in own)
+        variant += tuple((f, getattr(member, f)) for f in differ)
         if variant not in variants:
             variants.append(variant)
     for f in names:
@@ -420,11 +448,12 @@ def validate(c: Config) -> Config:
     if not c.variants:
         return check_one(c)
     seen = set()
+    variable = VARIABLE_FIELDS + SHAPE_FIELDS + static_hypers()  # the last two: another program (config/programs.py)
     for variant in c.variants:
         names = [k for k, _ in variant]
-        bad = sorted(set(names) - set(VARIABLE_FIELDS))
+        bad = sorted(set(names) - set(variable))
         if bad:
-            raise ConfigError(f"a population cannot vary {', '.join(bad)}; only {', '.join(VARIABLE_FIELDS)}")
+            raise ConfigError(f"a population cannot vary {', '.join(bad)}; only {', '.join(variable)}")
         if len(set(names)) != len(names):
             raise ConfigError(f"variant {dict(variant)} names a field twice")
         key = tuple(sorted(variant, key=lambda kv: kv[0]))
@@ -436,13 +465,6 @@ def validate(c: Config) -> Config:
             check_one(v)
         except ConfigError as exc:
             raise ConfigError(f"variant {describe(v)}: {exc}") from None
-    keys = {families.static_key(v): v for v in variant_configs(c)}
-    if len(keys) > 1:  # agents of one vmapped program share its family and static hyperparameters
-        (a, va), (b, vb) = list(keys.items())[:2]
-        raise ConfigError(
-            f"--algo {va.algo} and --algo {vb.algo} train as different programs ({a[0]} {dict(a[1:])} and "
-            f"{b[0]} {dict(b[1:])}); one population takes agents of one program: train them as runs of their own"
-        )
     return c
 
 

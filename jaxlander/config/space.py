@@ -24,7 +24,7 @@ from typing import NamedTuple
 import yaml
 
 from jaxlander.config import families
-from jaxlander.config.choices import VARIABLE_FIELDS, relevant
+from jaxlander.config.choices import SHAPE_FIELDS, VARIABLE_FIELDS, relevant
 from jaxlander.config.experiment import Config, ConfigError, validate
 
 # Optuna's samplers and pruners a tune may name (api/tune.py builds them; cli/parser.py offers them).
@@ -32,19 +32,8 @@ SAMPLERS = ("tpe", "random")
 PRUNERS = ("median", "halving", "hyperband", "none")
 
 KINDS = ("float", "uniform", "log_uniform", "int", "categorical")
-# The fields a tune may search by shape group: each value is another compiled program.
-SHAPE_FIELDS = (
-    "hidden",
-    "batch_size",
-    "buffer_size",
-    "num_envs",
-    "updates_per_step",
-    "n_step",
-    "prioritized",
-    "dueling",
-    "precision",
-)
-# ... and each family's static hyperparameters (atoms, quantiles, noisy): another program each too.
+# The fields a tune may search by shape group (SHAPE_FIELDS: each value is another compiled
+# program), and each family's static hyperparameters (atoms, quantiles, noisy): another program each too.
 STATIC_HYPERS = tuple(name for name, (_, h) in families.HYPERS.items() if h.kind == "static")
 CATEGORICAL_ONLY = ("hidden", "prioritized", "dueling", "precision", "noisy")
 

@@ -11,8 +11,8 @@ agents as the whole study would, and resume, evaluate and plot work on it as the
                      <i>.task.json: a Ray task's start on its node (pid and host), for the watchdog
     episodes.csv, metrics.csv, summary.json   the merged results, once every shard is done
 
-The split is seed-major, into N contiguous runs whose sizes differ by at most one; it equals one
-population only where the program widths match (shards of k agents against --max-live k)."""
+The split is seed-major, into N contiguous runs whose sizes differ by at most one (per program,
+config/programs.py); it equals one population only where the program widths match."""
 
 from __future__ import annotations
 
@@ -21,9 +21,11 @@ import os
 import socket
 import time
 from dataclasses import dataclass
+from fractions import Fraction
 from pathlib import Path
 
 from jaxlander.config import Config, ConfigError, members, validate
+from jaxlander.config.programs import label, program_config, programs
 
 STUDY_FILE = "study.json"
 # Where a path is almost surely on one machine's own storage (other nodes see another directory).
@@ -41,8 +43,40 @@ def split(config: Config, n: int) -> list:
             f"{n} shards of a study of {num_agents} agent{'s' * (num_agents != 1)}: at most "
             f"{num_agents} (one agent each)"
         )
-    order = [v * num_seeds + s for s in range(num_seeds) for v in range(num_agents // num_seeds)]
-    size, extra = divmod(num_agents, n)
+    groups = programs(config)
+    if len(groups) == 1:
+        return _cut([v * num_seeds + s for s in range(num_seeds) for v in range(num_agents // num_seeds)], n)
+    if n < len(groups):
+        names = "; ".join(label(config, p) for p in groups)
+        raise ConfigError(
+            f"{n} shard{'s' * (n != 1)} of a study whose agents train as {len(groups)} programs ({names}): "
+            f"at least {len(groups)}, one per program"
+        )
+    return [
+        a
+        for p, k in zip(groups, program_shards([len(p.agents) for p in groups], n))
+        for a in _cut(_seed_major(p, num_seeds), k)
+    ]
+
+
+def program_shards(sizes: list, n: int) -> list:
+    """How many of `n` shards each program of `sizes` agents gets: one each, then one at a time to
+    the program with the most agents per shard (the first of equals). This keeps the widest shard
+    as narrow as n shards allow, so n = sum(ceil(size / w)) gives each program ceil(size / w)."""
+    counts = [1] * len(sizes)
+    for _ in range(n - len(sizes)):
+        j = max(range(len(sizes)), key=lambda j: (Fraction(sizes[j], counts[j]), -j))
+        counts[j] += 1
+    return counts
+
+
+def _seed_major(program, num_seeds: int) -> list:
+    return [v * num_seeds + s for s in range(num_seeds) for v in program.variants]
+
+
+def _cut(order: list, n: int) -> list:
+    """`order` cut into n contiguous runs whose sizes differ by at most one (largest first), each sorted."""
+    size, extra = divmod(len(order), n)
     cuts = [i * size + min(i, extra) for i in range(n + 1)]
     return [tuple(sorted(order[cuts[i] : cuts[i + 1]])) for i in range(n)]
 
@@ -74,7 +108,16 @@ class Study:
         return self.out / "shards" / str(i)
 
     def shard_config(self, i: int) -> Config:
-        return self.config.replace(agent_subset=tuple(self.agents[i]))
+        """Shard i's config: the study's with its agents (agent_subset), or, where the study's agents
+        train as several programs, the config of shard i's program (programs.program_config) with
+        its agents' indices there."""
+        groups = programs(self.config)
+        if len(groups) == 1:
+            return self.config.replace(agent_subset=tuple(self.agents[i]))
+        group = next(p for p in groups if self.agents[i][0] in p.agents)
+        seeds = len(self.config.seeds)
+        at = {v * seeds + s: j * seeds + s for j, v in enumerate(group.variants) for s in range(seeds)}
+        return program_config(self.config, group).replace(agent_subset=tuple(at[g] for g in self.agents[i]))
 
     def finished(self, i: int) -> bool:
         return (self.shard_dir(i) / "summary.json").exists()

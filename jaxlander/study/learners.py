@@ -19,11 +19,13 @@ from pathlib import Path
 
 from jaxlander.api.training import train as train_run
 from jaxlander.config import Config, Execution, members
+from jaxlander.config.programs import label, program_config, programs
 from jaxlander.runtime.callbacks import Callback
 from jaxlander.runtime.runlog import write_summary
+from jaxlander.runtime.shards import split
 from jaxlander.study.control import run as run_study
 from jaxlander.system import cores
-from jaxlander.system.learners import LearnerPlan, decide
+from jaxlander.system.learners import LearnerPlan, decide, program_learners
 from jaxlander.system.placement import backend
 
 PLAN_FILE = "placement.json"  # a one-learner run's plan, for the summary.json of a resume
@@ -48,7 +50,11 @@ def plan(
     config: Config, execution: Execution = Execution(), learners: int | None = None, because: str | None = None
 ) -> LearnerPlan:
     """The learner plan of a run of `config` on this process's allowed cores. learners: K by hand
-    (None: the rule). because: another reason to keep one learner (the CLI's videos)."""
+    (None: the rule). because: another reason to keep one learner (the CLI's videos). Agents that
+    train as several programs (config/programs.py) get at least one learner per program."""
+    groups = programs(config)
+    if len(groups) > 1:
+        return _programs_plan(config, groups, execution, learners, because)
     return decide(
         len(members(config)),
         config.num_envs,
@@ -56,6 +62,17 @@ def plan(
         learners,
         because or single_because(config, execution),
     )
+
+
+def _programs_plan(config: Config, groups: list, execution: Execution, learners, because) -> LearnerPlan:
+    cores_now = len(cores.allowed()) or 1
+    envs = [program_config(config, p).num_envs for p in groups]
+    k, limit, why = program_learners(
+        [len(p.agents) for p in groups], envs, cores_now, learners, because or single_because(config, execution)
+    )
+    shards = split(config, k)
+    owned = [(label(config, p), p.agents, tuple(i for i, a in enumerate(shards) if a[0] in p.agents)) for p in groups]
+    return LearnerPlan(tuple(len(a) for a in shards), cores_now, why, limit, tuple(owned))
 
 
 def run(config: Config, learner_plan: LearnerPlan, out, execution: Execution = Execution(), **launch) -> dict:

@@ -66,11 +66,13 @@ def launch(study: shards.Study, todo: list, how: Launch, execution: Execution) -
     Raises StudyFailed (a shard failed, or died or stalled past the retries) or StudyInterrupted
     (a stop signal)."""
     allowed = cores.allowed() or [0]
-    cpus = how.cpus_per_shard or max(1, len(allowed) // len(todo))
+    at_most = (shards.placement(study) or {}).get("at_most")  # programs one after another (system/learners.py)
+    cpus = how.cpus_per_shard or max(1, len(allowed) // min(len(todo), at_most or len(todo)))
+    parallel = min(max(1, len(allowed) // cpus), at_most or len(allowed))
     noun = "learner" if shards.placement(study) else "shard"
     for i in todo:  # an earlier launcher's shard still stopping (study/leftovers.py): waited for
         leftovers.wait_for(study, i, how, noun)
-    run_local(study, todo, cpus, max(1, len(allowed) // cpus), how, lambda i: shard_argv(study, i, cpus, execution))
+    run_local(study, todo, cpus, parallel, how, lambda i: shard_argv(study, i, cpus, execution))
 
 
 def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: Launch, argv) -> None:

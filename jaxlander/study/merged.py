@@ -7,7 +7,10 @@ in its logging order, cells copied as written; files are written atomically, sum
 (its presence marks the study done). The summary adds the shards' env_steps, peak_training_agents
 and env_workers. Timings come from each shard's clock, laid out as the local launcher runs them:
 lanes of `at_once` shards side by side, each lane's shards one after another; `wall_s` is the
-longest lane's, `compile_s` that lane's compiling, `env_steps_per_s` the lanes' rates added."""
+longest lane's, `compile_s` that lane's compiling, `env_steps_per_s` the lanes' rates added.
+
+The shards of several programs (config/programs.py) log their own varied columns; the merged
+files have the study's, each cell a shard lacks taken from the agent's config."""
 
 from __future__ import annotations
 
@@ -16,6 +19,8 @@ import json
 import os
 from pathlib import Path
 
+from jaxlander.config import members, relevant, varied
+from jaxlander.config.programs import programs
 from jaxlander.errors import MergeError
 from jaxlander.runtime.runlog import EVAL_LOG, LOG_FILES, write_summary
 from jaxlander.runtime.shards import Study, open_study, placement
@@ -52,15 +57,33 @@ def merge(out) -> dict:
     return merged
 
 
+def _study_columns(study: Study) -> list | None:
+    """The study's varied columns where its shards may log others (its agents train as several
+    programs); None where every shard logs the study's own."""
+    return varied(study.config) if len(programs(study.config)) > 1 else None
+
+
+def _cell(study: Study, g: int, field: str):
+    """Study agent g's value of a varied field, as a single run logs it (empty where it has no effect)."""
+    member = members(study.config)[g]
+    return getattr(member, field) if relevant(member, field) else ""
+
+
 def _merge_csv(study: Study, name: str) -> None:
-    header, rows = None, []
+    header, rows, columns = None, [], _study_columns(study)
     for i in range(study.n):
         with open(study.shard_dir(i) / name, newline="") as f:
             reader = csv.reader(f)
             head = next(reader)
+            if columns is not None:  # the shard's own varied columns, then the study's in their place
+                own, shard_head = varied(study.shard_config(i)), head
+                head = head[:2] + columns + head[2 + len(own) :]
             if header not in (None, head):
                 raise MergeError(f"{study.shard_dir(i) / name} has other columns than shard 0's: {head} vs {header}")
             header, col = head, head.index("agent")
+            if columns is not None:
+                rows += _relabelled(study, i, shard_head, reader, header)
+                continue
             for row in reader:
                 row[col] = str(study.agents[i][int(row[col])])
                 rows.append(row)
@@ -73,9 +96,31 @@ def _merge_csv(study: Study, name: str) -> None:
     os.replace(tmp, study.out / name)
 
 
+def _relabelled(study: Study, i: int, head: list, reader, header: list) -> list:
+    """Shard i's rows under `header` (the study's columns), each under its study agent index."""
+    out = []
+    for row in reader:
+        cells = dict(zip(head, row))
+        g = study.agents[i][int(cells["agent"])]
+        cells["agent"] = str(g)
+        out.append([cells[c] if c in cells else str(_cell(study, g, c)) for c in header])
+    return out
+
+
 def merged_summary(study: Study, summaries: list) -> dict:
     """One summary in a single run's format from the shards' (`summaries[i]`: shard i's)."""
     agents = [{**a, "agent": study.agents[i][a["agent"]]} for i, s in enumerate(summaries) for a in s["agents"]]
+    columns = _study_columns(study)
+    if columns is not None:  # each agent's varied values under the study's columns, after agent and seed
+        agents = [
+            {
+                "agent": a["agent"],
+                "seed": a["seed"],
+                **{c: a[c] if c in a else _cell(study, a["agent"], c) for c in columns},
+                **{k: v for k, v in a.items() if k not in ("agent", "seed") and k not in columns},
+            }
+            for a in agents
+        ]
     first = summaries[0]
     merged = {**first, **{k: _added([s.get(k) for s in summaries]) for k in ADDED if k in first}}
     plan = placement(study)
@@ -89,6 +134,8 @@ def merged_summary(study: Study, summaries: list) -> dict:
         }
     merged["cores"] = None  # per shard, below
     merged["agents"] = sorted(agents, key=lambda a: a["agent"])
+    if columns is not None:
+        merged["varied"] = columns
     if plan is not None:  # one run cut into learners (study/learners.py)
         merged["placement"] = plan
     merged["shards"] = [

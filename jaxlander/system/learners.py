@@ -9,7 +9,10 @@ shard, study/local.py). From the agents A, the sub-envs per agent N and the allo
     at once    = min(K, C), each on max(1, C // K) cores (its loop, and env workers if it has 2+)
 K never depends on C (an agent's floats depend on its program's width), so the same command gives
 the same episodes.csv on 1, 2 or 16 cores. One learner is kept for a GPU, --max-live, a tracker or
-videos, and async envs; `--learners K` chooses K (`1`: one program, as `jaxlander.train` runs it)."""
+videos, and async envs; `--learners K` chooses K (`1`: one program, as `jaxlander.train` runs it).
+
+Agents of several programs (config/programs.py: `--algo dqn c51`) get at least one learner per
+program (`program_learners`); where one learner would be kept, one per program, one at a time."""
 
 from __future__ import annotations
 
@@ -36,6 +39,8 @@ class LearnerPlan:
     widths: tuple
     cores: int
     why: str
+    limit: int | None = None  # at most this many at once (programs that would keep one learner: 1)
+    programs: tuple = ()  # where the agents train as several programs: (label, agents, learners) each
 
     @property
     def learners(self) -> int:
@@ -43,11 +48,11 @@ class LearnerPlan:
 
     @property
     def at_once(self) -> int:
-        return min(self.learners, max(1, self.cores))
+        return min(self.learners, max(1, self.cores), self.limit or self.learners)
 
     @property
     def cores_each(self) -> int:
-        return max(1, self.cores // self.learners)
+        return max(1, self.cores // self.at_once) if self.limit else max(1, self.cores // self.learners)
 
     def describe(self) -> dict:
         """For summary.json's "placement"."""
@@ -58,6 +63,17 @@ class LearnerPlan:
             "cores_each": self.cores_each,
             "cores": self.cores,
             "why": self.why,
+            **({"at_most": self.limit} if self.limit else {}),
+            **(
+                {
+                    "programs": [
+                        {"program": name, "agents": list(agents), "learners": list(learners)}
+                        for name, agents, learners in self.programs
+                    ]
+                }
+                if self.programs
+                else {}
+            ),
         }
 
 
@@ -94,4 +110,28 @@ def decide(
         f"ceil({agents} agents / {w} per learner) = {k} learners (at most {CHUNK_AGENTS} agents and "
         f"{CHUNK_ROWS} sub-envs per program, {num_envs} per agent); the core count decides only "
         f"how many run at once",
+    )
+
+
+def program_learners(
+    sizes: list, num_envs: list, cores: int, requested: int | None = None, single_because: str | None = None
+) -> tuple:
+    """(K learners, at most this many at once or None, why) for agents that train as several
+    programs of `sizes` agents and `num_envs` sub-envs each (the module's docstring says how)."""
+    agents, n = sum(sizes), len(sizes)
+    if requested is not None and int(requested) >= n:
+        return min(int(requested), agents), None, f"--learners {requested}, at least one per program ({n} programs)"
+    if requested is not None:
+        k = max(1, int(requested))
+        return n, k, f"--learners {requested}: one learner per program ({n} programs), {k} at once"
+    if single_because:
+        return n, 1, f"one learner per program ({n} programs), one after another: {single_because}"
+    counts = [decide(a, e, cores).learners for a, e in zip(sizes, num_envs)]
+    return (
+        sum(counts),
+        None,
+        f"{n} programs of {', '.join(map(str, sizes))} agents: "
+        + " + ".join(f"ceil({a} / {chunk_width(e)})" for a, e in zip(sizes, num_envs))
+        + f" = {sum(counts)} learners (at most {CHUNK_AGENTS} agents and {CHUNK_ROWS} sub-envs per program); "
+        f"the core count decides only how many run at once",
     )
