@@ -212,7 +212,14 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
 def _families_text() -> str:
     """What each family trains, for --algo's help (with what --preset means for it)."""
     lines = [f"{'/'.join(d.algos)}: {d.summary}" for d in families.DECLARED.values() if d.summary]
-    return ("Families: " + "; ".join(lines) + ".").replace("%", "%%")
+    mixing = (
+        " Several names train side by side: agents of one family that differ only in per-agent "
+        "hyperparameters (dqn double_dqn, or c51 with several --v-min) share one program; agents of "
+        "other families, static hyperparameters (atoms, quantiles, noisy) or shape fields (c51 "
+        "rainbow: PER, n-step, dueling) train as programs of their own, each as learners of its own "
+        'in one run directory (docs/guide/algorithms.md, "Mixing families")'
+    )
+    return ("Families: " + "; ".join(lines) + "." + mixing + ".").replace("%", "%%")
 
 
 def _add_family_flags(parser: argparse.ArgumentParser) -> None:
@@ -290,7 +297,8 @@ def _add_train_parser(sub) -> None:
         "on the cores, in one run directory (default: one per 5 agents, fewer per program for "
         "agents of over 4 envs, whatever the core count, so results do not depend on it; "
         'docs/guide/scaling.md, "Scaling up"). '
-        "1: one program, as jaxlander.train runs it",
+        "1: one program, as jaxlander.train runs it (agents of several programs, --algo dqn c51: "
+        "one learner per program, run one after another)",
     )
     how = tr.add_argument_group("how it runs (never changes a result; --resume may change it)")
     how.add_argument(

@@ -29,6 +29,7 @@ from jaxlander.config import families
 from jaxlander.config.choices import VARIABLE_FIELDS
 from jaxlander.config.execution import RUN_FIELDS, Execution
 from jaxlander.config.experiment import Config, ConfigError, variant_configs
+from jaxlander.config.programs import describe_programs
 
 _NONE = ("none", "null", "")  # how an unset Optional field is written (TOML has no null)
 
@@ -225,8 +226,16 @@ def _is_int(v) -> bool:
 
 def to_toml(config: Config, run_fields: dict | None = None) -> str:
     """`config` (and the Execution run-layout fields `run_fields`, if any) as a TOML file that
-    `read_config_file` reads back to the same Config (and fields)."""
-    lines = [f"{k} = {_toml(v)}" for k, v in (run_fields or {}).items()]
+    `read_config_file` reads back to the same Config (and fields). Agents of several programs
+    (config/programs.py) are named in comments first, each program with its agents."""
+    groups = describe_programs(config)
+    lines = (
+        [f"# the agents train as {len(groups)} programs, each as learners of its own in one run directory:"]
+        + [f"#   {name}: agents {', '.join(map(str, agents))}" for name, agents in groups]
+        if len(groups) > 1
+        else []
+    )
+    lines += [f"{k} = {_toml(v)}" for k, v in (run_fields or {}).items()]
     for f in dataclasses.fields(Config):
         value = getattr(config, f.name)
         if f.name == "algo_options":  # each family hyperparameter its own key (as config.json holds them)

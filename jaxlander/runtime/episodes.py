@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxlander.config.programs import program_key
 from jaxlander.envs.vector import EnvSpec, env_seeds, make_vector_env
 from jaxlander.errors import MissingDependency
 from jaxlander.learn import exploration
@@ -100,10 +101,22 @@ def summarize(returns: np.ndarray) -> dict:
 
 
 def evaluate_policies(policies, episodes: int, seed: int = 0, epsilon: float = 0.0) -> np.ndarray:
-    """`evaluate` of trained.Policy objects of one run (the same agent and env), vmapped together."""
-    params = jax.tree.map(lambda *x: jnp.stack(x), *[p.params for p in policies])
-    population = Population(policies[0].algorithm, len(policies))
-    return evaluate(population, params, policies[0].spec, episodes, seed=seed, epsilon=epsilon)
+    """`evaluate` of trained.Policy objects of one run (the same env), vmapped together: those of
+    one program at a time where the run's agents train as several (config/programs.py), each on
+    the same start states. Returns (len(policies), episodes) in the order of `policies`."""
+    groups: dict = {}
+    for i, p in enumerate(policies):
+        groups.setdefault(program_key(p.config), []).append(i)
+    returns = [None] * len(policies)
+    for own in groups.values():
+        params = jax.tree.map(lambda *x: jnp.stack(x), *[policies[i].params for i in own])
+        population = Population(policies[own[0]].algorithm, len(own))
+        found = evaluate(population, params, policies[0].spec, episodes, seed=seed, epsilon=epsilon)
+        if len(groups) == 1:
+            return found
+        for j, i in enumerate(own):
+            returns[i] = found[j]
+    return np.stack(returns)
 
 
 def record_video(policy, path, seed: int = 0, epsilon: float = 0.0, reset_seed: int | None = None) -> float:
