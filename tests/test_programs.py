@@ -207,7 +207,7 @@ def test_a_mixed_run_gives_each_agent_the_bits_of_its_program_alone(mixed_runs):
     assert _agents(mixed, 0, 2, varied) == _agents(mixed_runs["dqn"], 0, 2)
     assert _agents(mixed, 2, 2, varied) == _agents(mixed_runs["c51"], 0, 2)
     meta = [json.loads(next((study.shard_dir(i) / "checkpoints").glob("ckpt-*/meta.json")).read_text()) for i in (0, 1)]
-    assert [m.get("family") for m in meta] == ["dqn", "c51"]
+    assert [m["algorithm"] for m in meta] == ["dqn", "c51"]  # the family each learner saved
 
 
 @pytest.mark.slow

@@ -39,6 +39,7 @@ from jaxlander.cli.args import (
 )
 from jaxlander.config import Config, validate
 from jaxlander.config.files import to_toml
+from jaxlander.config.programs import programs
 from jaxlander.errors import UsageError
 from jaxlander.runtime import shards
 from jaxlander.runtime.episodes import evaluate_policies, record_video, summarize
@@ -87,6 +88,12 @@ def train(ns) -> int:
         check_creatable(Path(out))
         refuse_existing(out)
         execution = execution.replace(track=tracking_from_args(ns))
+        if ns.capture_video and len(programs(config)) > 1:
+            raise UsageError(
+                "--capture-video records the agents of one learner program, and these agents train as "
+                f"{len(programs(config))} programs; render an episode of agent 0 once they are trained with "
+                "`jaxlander evaluate RUN_DIR --video FILE.mp4`"
+            )
         plan = learners.plan(
             config,
             execution,
