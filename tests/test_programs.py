@@ -234,8 +234,9 @@ def test_c51_beside_rainbow_with_one_learner_runs_the_programs_one_after_another
     placement = json.loads((run / "summary.json").read_text())["placement"]
     assert placement["chunk_widths"] == [2, 2] and placement["at_once"] == 1
     assert [p["program"].split()[0] for p in placement["programs"]] == ["c51", "rainbow"]
-    drop = ("algo", "target_update")
-    assert _agents(run, 2, 2, drop) == _agents(alone, 0, 2)
+    varied = tuple(json.loads((run / "summary.json").read_text())["varied"])
+    assert varied == ("algo", "double")  # the mixed run's own columns; the rainbow run alone varies none
+    assert _agents(run, 2, 2, varied) == _agents(alone, 0, 2)
 
 
 @pytest.mark.slow
