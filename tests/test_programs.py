@@ -266,5 +266,7 @@ def test_a_mixed_run_killed_with_sigkill_resumes_bit_for_bit(mixed_runs, tmp_pat
         env=env,
     )
     assert again.returncode == 0, again.stdout[-2000:] + again.stderr[-2000:]
+    study = shards.open_study(killed)
+    assert any(a["resumes_from"] for i in range(study.n) for a in shards.attempts(study, i))
     for name in ("episodes.csv", "metrics.csv"):
         assert rows(killed / name) == rows(mixed_runs["mixed"] / name), name
