@@ -125,6 +125,16 @@ def test_print_config_names_the_programs_and_reads_back(tmp_path, capsys):
     assert cfg("--config", str(tmp_path / "c.toml")) == cfg("--algo", "c51", "rainbow", "--seeds", "0-1")
 
 
+def test_a_tune_space_searches_one_familys_algos():
+    from jaxlander.config import preset
+    from jaxlander.config.space import parse_space
+
+    one = {"algo": {"type": "categorical", "choices": ["dqn", "double_dqn"]}}
+    assert [p.choices for p in parse_space(one, preset("fast"))] == [("dqn", "double_dqn")]
+    with pytest.raises(ConfigError, match="of 2 families .dqn, c51., which train as separate programs"):
+        parse_space({"algo": {"type": "categorical", "choices": ["dqn", "c51"]}}, preset("fast"))
+
+
 # ---- slow: trained by the CLI ----------------------------------------------------------------
 TINY = [
     "--env-id",

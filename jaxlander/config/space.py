@@ -120,6 +120,13 @@ def parse_space(data: dict, base: Config, where: str = "--space") -> tuple:
                 f"{', '.join(searchable)}"
             )
         params.append(_param(key, spec, base, where))
+    for p in params:  # the agents of one trial program select their algo: one family's names only
+        names = dict.fromkeys(families.of(a).name for a in p.choices) if p.name == "algo" else {}
+        if len(names) > 1:
+            raise ConfigError(
+                f"{where}: algo's choices {', '.join(map(str, p.choices))} are of {len(names)} families "
+                f"({', '.join(names)}), which train as separate programs; tune each family on its own"
+            )
     _check_effect(params, base, where)
     return tuple(params)
 

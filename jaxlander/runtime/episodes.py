@@ -109,8 +109,9 @@ def evaluate_policies(policies, episodes: int, seed: int = 0, epsilon: float = 0
         groups.setdefault(program_key(p.config), []).append(i)
     returns = [None] * len(policies)
     for own in groups.values():
-        params = jax.tree.map(lambda *x: jnp.stack(x), *[policies[i].params for i in own])
-        population = Population(policies[own[0]].algorithm, len(own))
+        group = [policies[i] for i in own]
+        params = jax.tree.map(lambda *x: jnp.stack(x), *[p.params for p in group])
+        population = Population(group[0].algorithm, len(group))
         found = evaluate(population, params, policies[0].spec, episodes, seed=seed, epsilon=epsilon)
         if len(groups) == 1:
             return found

@@ -63,9 +63,8 @@ def _study_columns(study: Study) -> list | None:
     return varied(study.config) if len(programs(study.config)) > 1 else None
 
 
-def _cell(study: Study, g: int, field: str):
-    """Study agent g's value of a varied field, as a single run logs it (empty where it has no effect)."""
-    member = members(study.config)[g]
+def _cell(member, field: str):
+    """An agent's value of a varied field, as a single run logs it (empty where it has no effect)."""
     return getattr(member, field) if relevant(member, field) else ""
 
 
@@ -98,12 +97,12 @@ def _merge_csv(study: Study, name: str) -> None:
 
 def _relabelled(study: Study, i: int, head: list, reader, header: list) -> list:
     """Shard i's rows under `header` (the study's columns), each under its study agent index."""
-    out = []
+    every, out = members(study.config), []
     for row in reader:
         cells = dict(zip(head, row))
         g = study.agents[i][int(cells["agent"])]
         cells["agent"] = str(g)
-        out.append([cells[c] if c in cells else str(_cell(study, g, c)) for c in header])
+        out.append([cells[c] if c in cells else str(_cell(every[g], c)) for c in header])
     return out
 
 
@@ -112,11 +111,12 @@ def merged_summary(study: Study, summaries: list) -> dict:
     agents = [{**a, "agent": study.agents[i][a["agent"]]} for i, s in enumerate(summaries) for a in s["agents"]]
     columns = _study_columns(study)
     if columns is not None:  # each agent's varied values under the study's columns, after agent and seed
+        every = members(study.config)
         agents = [
             {
                 "agent": a["agent"],
                 "seed": a["seed"],
-                **{c: a[c] if c in a else _cell(study, a["agent"], c) for c in columns},
+                **{c: a[c] if c in a else _cell(every[a["agent"]], c) for c in columns},
                 **{k: v for k, v in a.items() if k not in ("agent", "seed") and k not in columns},
             }
             for a in agents
