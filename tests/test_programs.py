@@ -280,3 +280,15 @@ def test_a_mixed_run_killed_with_sigkill_resumes_bit_for_bit(mixed_runs, tmp_pat
     assert any(a["resumes_from"] for i in range(study.n) for a in shards.attempts(study, i))
     for name in ("episodes.csv", "metrics.csv"):
         assert rows(killed / name) == rows(mixed_runs["mixed"] / name), name
+
+
+@pytest.mark.slow
+def test_study_train_of_a_mixed_config_is_the_cli_run(mixed_runs, tmp_path, monkeypatch):
+    from jaxlander import study
+
+    monkeypatch.setenv("JAXLANDER_CORES_DIR", str(tmp_path / "cores"))
+    config = cfg(*TINY, "--algo", "dqn", "c51")  # its run-layout flags are no part of the config
+    summary = study.train(config, out=tmp_path / "run", execution=Execution(checkpoint_every=200))
+    assert [p["agents"] for p in summary["placement"]["programs"]] == [[0, 1], [2, 3]]
+    for name in ("episodes.csv", "metrics.csv"):
+        assert rows(tmp_path / "run" / name) == rows(mixed_runs["mixed"] / name), name
