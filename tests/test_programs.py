@@ -101,7 +101,7 @@ def test_the_learner_plan_gives_each_program_learners_of_its_own():
     assert plan.widths == (3, 3, 3, 3) and plan.limit is None
     placed = plan.describe()["programs"]
     assert [(p["program"], p["agents"], p["learners"]) for p in placed] == [
-        ("dqn", list(range(6)), [0, 1]),
+        ("dqn noisy=False", list(range(6)), [0, 1]),
         ("c51 atoms=51 noisy=False", list(range(6, 12)), [2, 3]),
     ]
     one = learners.plan(config, learners=1)  # one learner per program, one after another
