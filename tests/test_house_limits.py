@@ -12,8 +12,6 @@ PACKAGE = Path(__file__).resolve().parent.parent / "jaxlander"
 LIMITS = {"function": 60, "class": 200, "module": 400}
 # What is over today, with its size in lines: the next cuts.
 OVER = {
-    "function api/training.py:train": 77,
-    "function api/tune.py:tune": 70,
     "module cli/parser.py": 591,
     "function cli/parser.py:_add_train_parser": 70,
     "function cli/parser.py:_add_tune_parser": 78,
@@ -22,9 +20,6 @@ OVER = {
     "class config/experiment.py:Config": 223,
     "module learn/agent.py": 408,
     "class learn/agent.py:Agent": 215,
-    "function runtime/checkpoint.py:save": 63,
-    "module runtime/loop.py": 406,
-    "class runtime/loop.py:_Run": 272,
     "function study/local.py:run_local": 68,
 }
 

@@ -91,24 +91,30 @@ def train(
     where = plan(pin_cpu, config, execution)
     precision.apply_backend_precision(config.precision, where.backend)
     with claimed(where), pinned_to(where.learner):
-        spec = check_env(EnvRecipe.of(config))
-        config, note = env_defaults(config, spec)
-        memory.check(config, spec.obs_dim, spec.num_actions)  # before the run dir or any buffer exists
-        run_dir = prepare_run_dir(out) if out is not None else None
-        if note:  # once the run is sure to start: bad input is one line and nothing else
-            warn(note)
-        unrecorded = families.unrecorded_import(config) if run_dir is not None else None
-        if unrecorded:
-            warn(unrecorded)
-        with rundir.run_lock(run_dir) if run_dir is not None else contextlib.nullcontext():
-            if run_dir is not None:
-                (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-                write_execution(run_dir, execution)
-                track.save(run_dir)
-            with beating(run_dir) as beat:
-                run = _Run(config, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track, beat, trials)
-                run.start()
-                return run.execute(execution.progress)
+        return _start(config, execution, out, pin_cpu, where, callbacks, track, trials)
+
+
+def _start(config: Config, execution: Execution, out, pin_cpu, where, callbacks, track, trials) -> TrainResult:
+    """The part of `train` that runs placed and pinned: the env checked, the run directory
+    prepared and locked, its config, execution and trackers written, the loop run."""
+    spec = check_env(EnvRecipe.of(config))
+    config, note = env_defaults(config, spec)
+    memory.check(config, spec.obs_dim, spec.num_actions)  # before the run dir or any buffer exists
+    run_dir = prepare_run_dir(out) if out is not None else None
+    if note:  # once the run is sure to start: bad input is one line and nothing else
+        warn(note)
+    unrecorded = families.unrecorded_import(config) if run_dir is not None else None
+    if unrecorded:
+        warn(unrecorded)
+    with rundir.run_lock(run_dir) if run_dir is not None else contextlib.nullcontext():
+        if run_dir is not None:
+            (run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+            write_execution(run_dir, execution)
+            track.save(run_dir)
+        with beating(run_dir) as beat:
+            run = _Run(config, execution, spec, run_dir, pin_cpu == "split", where, callbacks, track, beat, trials)
+            run.start()
+            return run.execute(execution.progress)
 
 
 def resume(

@@ -67,24 +67,9 @@ def tune(
     if k < 1:
         raise ConfigError(f"--max-live must be >= 1, got {k}")
     shaped = any(p.shape for p in params)
-    if group_trials is not None and (not shaped or group_trials < 1):
-        raise ConfigError(
-            f"--group-trials {group_trials}: "
-            + (
-                "give a count >= 1"
-                if shaped
-                else "the space searches no shape field (hidden, batch_size, ...), so there are no groups"
-            )
-        )
     s0 = base.seeds[0]
     url = _storage_url(out, storage)
-    if storage:  # one the user gave: open it now, so a bad one is one line before anything runs
-        found = open_study(url)
-        if found.get_trials(deepcopy=False):
-            raise ConfigError(
-                f"--storage {storage} already holds study {STUDY_NAME!r} with trials; continue it "
-                f"with --resume {out}, or give another storage"
-            )
+    _check_groups_and_storage(shaped, group_trials, storage, url, out)
     meta = {
         "space": space_dict(params),
         "trials": trials,
@@ -104,6 +89,27 @@ def tune(
     hook = _TrialsWithMeta(out, meta, params, config)
     result = _train(config, out, hook, execution, progress)
     return _finish(out, hook, config, result)
+
+
+def _check_groups_and_storage(shaped: bool, group_trials: int | None, storage: str | None, url: str, out: Path):
+    """--group-trials only for a space with shape fields, and >= 1; a --storage the user gave opened
+    now (so a bad one is one line before anything runs), and refused if it holds trials already."""
+    if group_trials is not None and (not shaped or group_trials < 1):
+        raise ConfigError(
+            f"--group-trials {group_trials}: "
+            + (
+                "give a count >= 1"
+                if shaped
+                else "the space searches no shape field (hidden, batch_size, ...), so there are no groups"
+            )
+        )
+    if storage:
+        found = open_study(url)
+        if found.get_trials(deepcopy=False):
+            raise ConfigError(
+                f"--storage {storage} already holds study {STUDY_NAME!r} with trials; continue it "
+                f"with --resume {out}, or give another storage"
+            )
 
 
 def resume_tune(out, execution: Execution | None = None, progress: bool | None = None):

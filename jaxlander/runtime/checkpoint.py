@@ -192,6 +192,26 @@ def save_run(run_dir, state, config: Config, spec: EnvSpec, host: HostState, kee
     )
 
 
+def _meta(config: Config, spec: EnvSpec, state, algorithm, step: int, sha256: dict) -> dict:
+    """A checkpoint's meta.json: its format, step, config, env, leaf names, family and checksums."""
+    return {
+        "format_version": FORMAT_VERSION,
+        "step": step,
+        "config": config.to_dict(),
+        "config_hash": config_hash(config),
+        "env": {
+            "env_id": spec.env_id,
+            "obs_dim": spec.obs_dim,
+            "num_actions": spec.num_actions,
+            "action_start": spec.action_start,
+        },
+        "leaves": _leaf_names(state),
+        "algorithm": algorithm.family,
+        **algorithm.checkpoint.meta(state),  # the DQN family: td_targets, buffer_capacity
+        "sha256": sha256,
+    }
+
+
 def save(
     run_dir,
     state,
@@ -223,22 +243,7 @@ def save(
         _write(tmp / "state.npz", lambda f: np.savez(_progressing(f, progress), **arrays))
         _write(tmp / "host.npz", lambda f: np.savez(_progressing(f, progress), **host_arrays))
         _write(tmp / "host.json", lambda f: f.write(json.dumps(host).encode()))
-        meta = {
-            "format_version": FORMAT_VERSION,
-            "step": step,
-            "config": config.to_dict(),
-            "config_hash": config_hash(config),
-            "env": {
-                "env_id": spec.env_id,
-                "obs_dim": spec.obs_dim,
-                "num_actions": spec.num_actions,
-                "action_start": spec.action_start,
-            },
-            "leaves": _leaf_names(state),
-            "algorithm": algorithm.family,
-            **algorithm.checkpoint.meta(state),  # the DQN family: td_targets, buffer_capacity
-            "sha256": {f: _sha256(tmp / f, progress) for f in FILES},
-        }
+        meta = _meta(config, spec, state, algorithm, step, {f: _sha256(tmp / f, progress) for f in FILES})
         _write(tmp / "meta.json", lambda f: f.write(json.dumps(meta, indent=1).encode()))
         _fsync_dir(tmp)
         final = root / name

@@ -4,8 +4,9 @@ One jitted call per vector step (population.Population.step): the host sends the
 batch and gets back the actions for the next observations, with ε, loss and Q read by name. The
 loop body (`_Run._loop`) is that sequence of calls; each piece lives in a module of its own:
 slots (per-slot host state and envs), records (episode accounting and stop rules), runlog (CSV
-logs, progress, sinks), placement (CPU pinning), checkpoint (the saved run state), callbacks,
-evaluation (evaluations during training, the best params, the final evaluation, Q's divergence).
+logs, progress, sinks), admission (--max-live starts, compaction), prefetch (the env worker's step
+ahead), checkpoint (the saved run state), callbacks, evaluation (evaluations during training, the
+best params, the final evaluation, Q's divergence); placement pins the CPU.
 
 A run killed at any moment resumes exactly (`resume`): a checkpoint holds the whole AgentState,
 the host state (checkpoint.HostState: records, schedule, each sub-env's replayable snapshot, the
@@ -32,9 +33,11 @@ from jaxlander.errors import Interrupted, TrainingError, warn
 from jaxlander.algorithms import registry
 from jaxlander.population.vmapped import Population
 from jaxlander.runtime import checkpoint, tracking
+from jaxlander.runtime.admission import Admission
 from jaxlander.runtime.callbacks import EpisodeView, RunView, notify
 from jaxlander.runtime.evaluation import Evaluation
 from jaxlander.runtime.heartbeat import Heartbeat
+from jaxlander.runtime.prefetch import Prefetch
 from jaxlander.runtime.records import AgentRecord, StopRules, account, freeze, summary
 from jaxlander.runtime.runlog import CsvSink, ProgressBar, RunLog, write_summary
 from jaxlander.runtime.schedule import Clock, Schedule
@@ -110,25 +113,22 @@ class _Run:
         self.finished, self.stop_signal = False, None
         self.slots: Slots | None = None  # set by start() or restore(), with the log
         self.log: RunLog | None = None
-        # a waiting agent's first action, as alone
-        self.solo = Population(self.population.algorithm, 1, execution.devices)
         self.callbacks, self.track = list(callbacks), track
         self.latest_metrics: dict = {}  # agent -> its latest metrics row, for the callbacks' view
         self.view = RunView(self.records, self.latest_metrics, lambda g: self.slots.params_of(g))
         self.heartbeat = heartbeat if heartbeat is not None else Heartbeat(None)  # None: beats go nowhere
         self.evals = Evaluation(config, self.population, spec, self.records, self.agent_configs, warn, self.heartbeat)
         self.tuning = Tuning(self, trials) if trials is not None else None
+        self.admission = Admission(self)
+        self.prefetch = Prefetch(self) if where.env_cores and not config.overlap else None
 
     def _make_envs(self, num_envs: int):
         with self.heartbeat.during("starting"):  # env workers spawn (seconds each under load): a blocking phase
-            return self._new_envs(num_envs)
-
-    def _new_envs(self, num_envs: int):
-        if self.where.env_cores:
-            return workerpool.make(
-                self.spec.make_recipe(), num_envs, self.where.env_cores, self.execution.env_step_timeout
-            )
-        return make_vector_env(self.spec.make_recipe(), num_envs, self.execution.async_envs)
+            if self.where.env_cores:
+                return workerpool.make(
+                    self.spec.make_recipe(), num_envs, self.where.env_cores, self.execution.env_step_timeout
+                )
+            return make_vector_env(self.spec.make_recipe(), num_envs, self.execution.async_envs)
 
     # ---- starting ------------------------------------------------------------------------------
     def start(self) -> None:
@@ -145,7 +145,7 @@ class _Run:
             sink, self.columns, tracking.open_sinks(self.track, self.run_dir, self.records, self.columns, resumed=False)
         )
         if self.tuning is not None and self.schedule.waiting and not self._active().all():
-            self._start_waiting()  # a trial that failed at its ask leaves its slot to the next
+            self.admission.start_waiting()  # a trial that failed at its ask leaves its slot to the next
 
     def restore(self, loaded: checkpoint.Loaded) -> None:
         h = checkpoint.HostState.of(loaded)
@@ -171,25 +171,13 @@ class _Run:
     def save_checkpoint(self, finished: bool = False):
         if self.run_dir is None:
             return None
-        host = checkpoint.HostState(
-            records=[r.to_json() for r in self.records],
-            **self.schedule.to_host(),
-            wall_s=self.clock.wall(),
-            compile_s=self.clock.compile_s,
-            finished=finished,
-            live=list(self.slots.index),
-            logs=self.log.offsets(),
-            envs=snapshot(self.slots.envs),
-            arrays={**self.slots.host_arrays(), **self.evals.host_arrays()},
-            trials=self.tuning.host_state() if self.tuning is not None else None,
-        )
         with self.heartbeat.during("checkpointing"):
             path = checkpoint.save_run(
                 self.run_dir,
                 self.slots.state_of_all(),
                 self.config,
                 self.spec,
-                host,
+                _host_state(self, finished),
                 keep=self.execution.keep_checkpoints,
                 warn=warn,
                 progress=self.heartbeat.beat,
@@ -226,7 +214,7 @@ class _Run:
                 step = s.step_envs(s.actions.reshape(-1) + self.spec.action_start, quiet=self.execution.async_envs)
             except Exception as exc:  # noqa: BLE001 - any error of the user's env ends the run in one line
                 raise _env_failure(self, exc) from None
-            if not self._rewards_finite(step, active):
+            if not _rewards_finite(self, step, active):
                 continue
             call = s.population.observe_act if overlap else s.population.step
             s.packed, out = call(s.packed, s.rows(step), active)  # returns at once; the device works on
@@ -235,7 +223,7 @@ class _Run:
             self.schedule.advance(self.n, int(active.sum()))
             out = out.joined(learned)  # waits for the device step
             s.actions, finite = out.actions, out["finite"]
-            if self._may_prefetch(step, finite, active):
+            if self.prefetch is not None and self.prefetch.may(step, finite, active):
                 s.envs.step_async(s.actions.reshape(-1) + self.spec.action_start)
             s.eps = out["epsilon"]
             rate, wall = self.clock.tick(int(active.sum()) * self.n), self.clock.wall()
@@ -247,7 +235,7 @@ class _Run:
             self.evals.after_step(s, step.reward, out, active, self.log, wall)
             if self.tuning is not None:
                 self.tuning.tell_stopped()
-            self._schedule()
+            self.admission.after_step()
             self._checkpoint_if_due()
             beat.beat(self.schedule.slot_steps)  # a clock check; a write at most once a second
         if self.tuning is not None:
@@ -257,39 +245,6 @@ class _Run:
     def _active(self) -> np.ndarray:
         """Whether each slot's agent trains: the records decide, the device gets the mask."""
         return np.fromiter((self.records[g].active for g in self.slots.index), bool, len(self.slots.index))
-
-    def _rewards_finite(self, step: EnvStep, active: np.ndarray) -> bool:
-        """Freeze the agents whose env gave a non-finite reward (one cheap check a step). False:
-        skip the rest of this step (none is left training; the next waiting agents start)."""
-        if math.isfinite(step.reward.sum()):
-            return True
-        bad = ~np.isfinite(step.reward).reshape(len(active), self.n).all(axis=1)
-        for p in np.flatnonzero(bad & active):
-            _freeze(self, int(p), "non-finite reward from its env")
-            active[p] = False
-        if active.any():
-            return True
-        if self.schedule.waiting:
-            self._start_waiting()  # the envs are at rest: nothing was prefetched
-        return False
-
-    def _may_prefetch(self, step: EnvStep, finite, active) -> bool:
-        """With the env worker, start the next env step now, so the child steps while this process
-        does the step's bookkeeping. Only when this step can change nothing the envs depend on: no
-        episode ended (so no agent stops), no agent diverged or reaches --total-steps or its next
-        evaluation (--solved-by eval may stop it), no checkpoint is due (a snapshot needs the envs at
-        rest), no stop signal, no waiting agent to start (--max-live). So the loop never ends with a
-        step in flight."""
-        if not self.where.env_cores or self.config.overlap or step.done.any() or self.stop_signal is not None:
-            return False
-        if finite.min() < 0.5 or not self.schedule.envs_may_run_ahead(active):
-            return False
-        if self.callbacks and self.schedule.slot_steps >= self.schedule.next_log:  # a callback may stop agents
-            return False
-        return not any(
-            active[p] and self.records[g].env_steps + self.n >= self.evals.next_stop(g)
-            for p, g in enumerate(self.slots.index)
-        )
 
     def _log(self, events, out, stepped: np.ndarray, rate: float, wall: float) -> None:
         """Episode rows and callbacks; metrics rows every --log-every slot steps; the progress bar."""
@@ -313,44 +268,42 @@ class _Run:
         if self.callbacks:
             self.view.apply_requests(self.schedule.waiting)
 
-    def _schedule(self) -> None:
-        """--max-live: start waiting agents in freed slots; else compact a half-stopped program."""
-        if not self.schedule.waiting and (not self.execution.compact or len(self.slots.index) < 4):
-            return  # nothing to start, and too few slots to compact
-        active = self._active()
-        if self.schedule.waiting and not active.all():
-            self._start_waiting()
-        elif self.execution.compact and active.any() and 2 * active.sum() <= len(active) and len(active) >= 4:
-            # Not once every agent has stopped: the loop ends now, and a smaller program buys nothing.
-            # At least 2 stay, so the program remains vmapped (a population of one rounds differently).
-            keep = list(np.flatnonzero(active))
-            keep += [i for i in range(len(active)) if not active[i]][: max(0, 2 - len(keep))]
-            self.slots.take(np.array(sorted(keep)), self._make_envs)
-
-    def _start_waiting(self) -> None:
-        """Start the next waiting agents in the slots of stopped ones, each as it would start alone."""
-        wall = self.clock.wall()
-        if self.tuning is not None:
-            self.tuning.tell_stopped()  # before a slot's stopped agent leaves it
-        for p in np.flatnonzero(~self._active()):
-            g = self._next_waiting()
-            if g is None:
-                break
-            self.slots.put(int(p), g, self.records[g].seed, self.agent_configs[g].eps_start, self.solo)
-            self.records[g].started_wall_s = wall
-
-    def _next_waiting(self) -> int | None:
-        """The next waiting agent that starts (a trial whose params break a rule is failed and passed)."""
-        while self.schedule.waiting:
-            g = self.schedule.waiting.pop(0)
-            if self.tuning is None or self.tuning.configure(g):
-                return g
-        return None
-
     def _checkpoint_if_due(self) -> None:
         due = self.schedule.slot_steps >= self.schedule.next_checkpoint  # cheap test first
         if due and self.schedule.checkpoint_due(self._active().any()):
             self.save_checkpoint()
+
+
+def _host_state(run: _Run, finished: bool) -> checkpoint.HostState:
+    """What a checkpoint keeps of the run's host side (records, schedule, clock, slots, logs, envs)."""
+    return checkpoint.HostState(
+        records=[r.to_json() for r in run.records],
+        **run.schedule.to_host(),
+        wall_s=run.clock.wall(),
+        compile_s=run.clock.compile_s,
+        finished=finished,
+        live=list(run.slots.index),
+        logs=run.log.offsets(),
+        envs=snapshot(run.slots.envs),
+        arrays={**run.slots.host_arrays(), **run.evals.host_arrays()},
+        trials=run.tuning.host_state() if run.tuning is not None else None,
+    )
+
+
+def _rewards_finite(run: _Run, step: EnvStep, active: np.ndarray) -> bool:
+    """Freeze the agents whose env gave a non-finite reward (one cheap check a step). False:
+    skip the rest of this step (none is left training; the next waiting agents start)."""
+    if math.isfinite(step.reward.sum()):
+        return True
+    bad = ~np.isfinite(step.reward).reshape(len(active), run.n).all(axis=1)
+    for p in np.flatnonzero(bad & active):
+        _freeze(run, int(p), "non-finite reward from its env")
+        active[p] = False
+    if active.any():
+        return True
+    if run.schedule.waiting:
+        run.admission.start_waiting()  # the envs are at rest: nothing was prefetched
+    return False
 
 
 def _freeze(run: _Run, p: int, reason: str) -> None:
