@@ -12,10 +12,6 @@ PACKAGE = Path(__file__).resolve().parent.parent / "jaxlander"
 LIMITS = {"function": 60, "class": 200, "module": 400}
 # What is over today, with its size in lines: the next cuts.
 OVER = {
-    "module cli/parser.py": 591,
-    "function cli/parser.py:_add_train_parser": 70,
-    "function cli/parser.py:_add_tune_parser": 78,
-    "function cli/parser.py:_add_study_flags": 73,
     "module config/experiment.py": 462,
     "class config/experiment.py:Config": 223,
     "module learn/agent.py": 408,

@@ -10,7 +10,9 @@ import dataclasses
 import re
 from pathlib import Path
 
-from jaxlander.cli.parser import LAUNCHER_ONLY, SHARD_FLAGS, flag_of, seed_list
+from jaxlander.cli.config_flags import flag_of
+from jaxlander.cli.parser import seed_list
+from jaxlander.cli.study_flags import LAUNCHER_ONLY, SHARD_FLAGS
 from jaxlander.config import (
     VARIABLE_FIELDS,
     Config,

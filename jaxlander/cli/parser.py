@@ -1,5 +1,6 @@
 """The command line's flags: the parser (cli/args.py turns what it parses into a Config, an
-Execution and a launcher).
+Execution and a launcher), its commands and how each runs; the experiment's flags are
+cli/config_flags.py's, the study and video flags cli/study_flags.py's.
 
 Every Config field is a flat flag of its own name. `--preset` picks the starting values; flags
 given explicitly override them; `--config FILE` sits between the two. Nothing here imports JAX.
@@ -8,49 +9,21 @@ given explicitly override them; `--config FILE` sits between the two. Nothing he
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import typing
 
 from jaxlander import __version__
 from jaxlander.cli import bench as bench_flags
-from jaxlander.config import (
-    PRESET_NAMES,
-    VARIABLE_FIELDS,
-    Config,
-    Execution,
-    families,
-    field_docs,
-    preset,
-)
+from jaxlander.cli.config_flags import add_config_flags, flag_of
+from jaxlander.cli.study_flags import add_study_flags, add_video_flags
+from jaxlander.config import PRESET_NAMES, Execution, field_docs
 from jaxlander.config.execution import DEFAULTS, RUN_FIELDS
 from jaxlander.config.space import PRUNERS, SAMPLERS
 from jaxlander.errors import UsageError
 from jaxlander.runtime.tracking import TRACKERS
-from jaxlander.study.options import COMPILE_TIMEOUT_S, LAUNCHERS, STALL_TIMEOUT_S
-
-DEFAULT_VIDEO_EVERY = 100
-SHARD_FLAGS = (
-    "shards",
-    "shard",
-    "merge",
-    "launcher",
-    "ray_address",
-    "cpus_per_shard",
-    "gpus_per_shard",
-    "retries",
-    "stall_timeout",
-    "compile_timeout",
-)
-LAUNCHER_ONLY = ("launcher", "ray_address", "gpus_per_shard", "retries", "stall_timeout", "compile_timeout")
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line instead of usage + message
         raise UsageError(message)
-
-
-def flag_of(name: str) -> str:
-    return "--" + name.replace("_", "-")
 
 
 def _bool(text: str) -> bool:
@@ -60,14 +33,6 @@ def _bool(text: str) -> bool:
     if low in ("0", "false", "no", "off"):
         return False
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
-
-
-def _optional(kind):
-    def parse(text: str):
-        return None if text.lower() in ("none", "null", "") else kind(text)
-
-    parse.__name__ = kind.__name__
-    return parse
 
 
 def seed_list(values) -> tuple:
@@ -98,147 +63,6 @@ def _add_execution_flags(parser: argparse.ArgumentParser) -> None:
             parser.add_argument(flag_of(name), action=argparse.BooleanOptionalAction, **kw)
         else:
             parser.add_argument(flag_of(name), type=kind, metavar=kind.__name__.upper(), **kw)
-
-
-# The Config flags of `train --help`, grouped as a reader looks for them; a field not listed is "other".
-CONFIG_GROUPS = {
-    "environment": ("env_id", "env_imports", "env_kwargs", "env_fn", "num_envs"),
-    "algorithm and network": (
-        "imports",
-        "algo",
-        "target_update",
-        "target_period",
-        "tau",
-        "loss",
-        "lr",
-        "gamma",
-        "hidden",
-        "dueling",
-        "n_step",
-        "max_grad_norm",
-        "precision",
-    ),
-    "replay and updates": (
-        "batch_size",
-        "buffer_size",
-        "learning_starts",
-        "updates_per_step",
-        "overlap",
-        "prioritized",
-        "per_alpha",
-        "per_beta",
-        "per_beta_steps",
-        "per_eps",
-    ),
-    "exploration": ("eps_schedule", "eps_start", "eps_min", "eps_decay", "eps_decay_unit", "eps_decay_steps"),
-    "agents, stopping and evaluation": (
-        "seeds",
-        "max_live",
-        "total_steps",
-        "max_episodes",
-        "stop_when_solved",
-        "solved_threshold",
-        "solved_by",
-        "eval_every",
-        "eval_starts",
-        "eval_during_episodes",
-        "eval_lcb_z",
-        "eval_episodes",
-        "params",
-        "log_every",
-    ),
-}
-
-
-def _shown(value) -> str:
-    if value is None:
-        return "unset"
-    if isinstance(value, tuple):
-        return " ".join(str(v) for v in value) or "none"
-    return (
-        f"{value:,}" if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10_000 else str(value)
-    )
-
-
-def _default_text(name: str) -> str:
-    """` (default X)`, or ` (default X; --preset report: Y)` where the presets differ."""
-    fast, report = getattr(preset("fast"), name), getattr(preset("report"), name)
-    text = f"default {_shown(fast)}" + (f"; --preset report: {_shown(report)}" if report != fast else "")
-    return f" ({text})".replace("%", "%%")
-
-
-def _add_config_flags(parser: argparse.ArgumentParser) -> None:
-    top = parser
-    docs = field_docs()
-    hints = typing.get_type_hints(Config)
-    groups = {name: parser.add_argument_group(f"experiment: {name}") for name in CONFIG_GROUPS}
-    other = parser.add_argument_group("experiment: other")
-    group_of = {f: groups[g] for g, fields in CONFIG_GROUPS.items() for f in fields}
-    for f in dataclasses.fields(Config):
-        if f.name in ("preset", "variants", "agent_subset", "algo_options"):  # agent_subset: set by --shards
-            continue  # algo_options: each family's hyperparameters are flags of their own (below)
-        hint = hints[f.name]
-        help_text = docs.get(f.name, "").replace("%", "%%") + _default_text(f.name)
-        if f.name == "algo":
-            help_text += " " + _families_text()
-        kw = dict(dest=f.name, default=argparse.SUPPRESS, help=help_text)
-        parser = group_of.get(f.name, other)
-        if f.name == "env_imports":  # one module a flag, repeatable: --env-import a --env-import b
-            parser.add_argument("--env-import", action="append", metavar="MODULE", **kw)
-            continue
-        if f.name == "imports":  # likewise: --import a --import b
-            parser.add_argument("--import", action="append", metavar="MODULE", **kw)
-            continue
-        if f.name == "env_kwargs":
-            parser.add_argument("--env-kwargs", metavar="JSON", **kw)
-            continue
-        if f.name in VARIABLE_FIELDS:  # several values train a grid
-            kw.update(nargs="+", help=help_text + " Several values: one agent per combination (a grid).")
-        origin, args = typing.get_origin(hint), typing.get_args(hint)
-        if hint is bool:
-            parser.add_argument(flag_of(f.name), action=argparse.BooleanOptionalAction, **kw)
-        elif origin is typing.Literal:
-            parser.add_argument(flag_of(f.name), choices=args, **kw)
-        elif origin is tuple:
-            parser.add_argument(flag_of(f.name), nargs="+", metavar="N", **kw)
-        elif origin is typing.Union:  # Optional[x]
-            inner = next(a for a in args if a is not type(None))
-            parser.add_argument(flag_of(f.name), type=_optional(inner), metavar=inner.__name__.upper(), **kw)
-        else:
-            parser.add_argument(flag_of(f.name), type=hint, metavar=hint.__name__.upper(), **kw)
-    _add_family_flags(top)
-
-
-def _families_text() -> str:
-    """What each family trains, for --algo's help (with what --preset means for it)."""
-    lines = [f"{'/'.join(d.algos)}: {d.summary}" for d in families.DECLARED.values() if d.summary]
-    return ("Families: " + "; ".join(lines) + ".").replace("%", "%%")
-
-
-def _add_family_flags(parser: argparse.ArgumentParser) -> None:
-    """Each family's own hyperparameters (config/families), a flag each, in a group per family: a
-    per-agent one takes several values (a grid), a static one (a shape: atoms, noisy) one."""
-    seen = set()
-    for decl in families.DECLARED.values():
-        hypers = [h for h in decl.hypers if h.name not in seen]
-        if not hypers:
-            continue
-        group = parser.add_argument_group(
-            f"experiment: {decl.name} (--algo {' '.join(decl.algos)})", decl.summary or None
-        )
-        for h in hypers:
-            seen.add(h.name)
-            text = f"{h.help} (default {_shown(h.default)}"
-            own = [d.name for d in families.DECLARED.values() if h in d.hypers]
-            text += f"; for {', '.join(own)})" if len(own) > 1 else ")"
-            kw = dict(dest=h.name, default=argparse.SUPPRESS, help=text.replace("%", "%%"))
-            if h.kind == "per_agent":
-                kw.update(nargs="+", help=kw["help"] + " Several values: one agent per value (a grid).")
-            if h.type is bool or (h.type is families.bool_flag and h.kind == "static"):
-                group.add_argument(flag_of(h.name), action=argparse.BooleanOptionalAction, **kw)
-            else:
-                metavar = "BOOL" if h.type is families.bool_flag else getattr(h.type, "__name__", "X").upper()
-                group.add_argument(flag_of(h.name), type=h.type, metavar=metavar, choices=h.choices or None, **kw)
 
 
 COMPILE_CACHE_HELP = (
@@ -316,22 +140,55 @@ def _add_train_parser(sub) -> None:
         "it overrides the preset, explicit flags override it; lists make a grid",
     )
     run.add_argument("--print-config", action="store_true", help="print the resolved config as TOML and exit")
-    track = tr.add_argument_group("tracking")
+    _add_tracking_flags(tr, "RUN_DIR", "; kept for --resume")
+    add_video_flags(tr)
+    add_study_flags(tr)
+    _add_execution_flags(tr)
+    add_config_flags(tr)
+
+
+def _add_search_flags(run) -> None:
+    """The tune's search: the trial budget, shape groups, Optuna's sampler, pruner and storage."""
+    run.add_argument("--trials", type=int, default=None, help="the trial budget (default 16)")
+    run.add_argument(
+        "--group-trials",
+        type=int,
+        default=None,
+        metavar="M",
+        help="with shape fields in SPACE (hidden, batch_size, buffer_size, num_envs, ...): trials per "
+        "shape group (default --max-live). The groups run one after the other, each one "
+        "population: its first trial picks the shape from the whole space, the rest search the "
+        "per-agent fields at that shape",
+    )
+    run.add_argument("--sampler", choices=SAMPLERS, default="tpe", help="Optuna's sampler (default tpe)")
+    run.add_argument(
+        "--startup-trials", type=int, default=10, help="random trials before TPE models the history (default 10)"
+    )
+    run.add_argument(
+        "--pruner",
+        choices=PRUNERS,
+        default="median",
+        help="Optuna's pruner, judging each evaluation's score (default median: after 5 completed "
+        "trials, from a third of --total-steps on)",
+    )
+    run.add_argument(
+        "--storage", default=None, metavar="URL", help="an Optuna storage URL (default sqlite:///OUT/optuna.db)"
+    )
+
+
+def _add_tracking_flags(parser, run_dir: str, note: str = "") -> None:
+    """--track (TensorBoard into `run_dir`/tb, W&B; `note` ends what it says) and W&B's project and entity."""
+    track = parser.add_argument_group("tracking")
     track.add_argument(
         "--track",
         action="extend",
         nargs="+",
         choices=TRACKERS,
         default=[],
-        help="also log to TensorBoard (RUN_DIR/tb) and/or W&B; kept for --resume "
-        "(needs pip install 'jaxlander[track]')",
+        help=f"also log to TensorBoard ({run_dir}/tb) and/or W&B{note} (needs pip install 'jaxlander[track]')",
     )
     track.add_argument("--wandb-project", default=None, help="W&B project (with --track wandb)")
     track.add_argument("--wandb-entity", default=None, help="W&B entity (with --track wandb)")
-    _add_video_flags(tr)
-    _add_study_flags(tr)
-    _add_execution_flags(tr)
-    _add_config_flags(tr)
 
 
 def _add_evaluate_parser(sub) -> None:
@@ -430,31 +287,7 @@ def _add_tune_parser(sub) -> None:
         help="the searched fields, a table each: type (float, int, categorical; log_uniform is a "
         "float with log = true), low, high, log, step or choices",
     )
-    run.add_argument("--trials", type=int, default=None, help="the trial budget (default 16)")
-    run.add_argument(
-        "--group-trials",
-        type=int,
-        default=None,
-        metavar="M",
-        help="with shape fields in SPACE (hidden, batch_size, buffer_size, num_envs, ...): trials per "
-        "shape group (default --max-live). The groups run one after the other, each one "
-        "population: its first trial picks the shape from the whole space, the rest search the "
-        "per-agent fields at that shape",
-    )
-    run.add_argument("--sampler", choices=SAMPLERS, default="tpe", help="Optuna's sampler (default tpe)")
-    run.add_argument(
-        "--startup-trials", type=int, default=10, help="random trials before TPE models the history (default 10)"
-    )
-    run.add_argument(
-        "--pruner",
-        choices=PRUNERS,
-        default="median",
-        help="Optuna's pruner, judging each evaluation's score (default median: after 5 completed "
-        "trials, from a third of --total-steps on)",
-    )
-    run.add_argument(
-        "--storage", default=None, metavar="URL", help="an Optuna storage URL (default sqlite:///OUT/optuna.db)"
-    )
+    _add_search_flags(run)
     run.add_argument("--preset", choices=PRESET_NAMES, default=None, help="starting hyperparameters (default fast)")
     run.add_argument(
         "--config",
@@ -474,118 +307,6 @@ def _add_tune_parser(sub) -> None:
     how.add_argument("--no-pin-cpu", action="store_true", help="do not pin the training loop to one core")
     how.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
     how.add_argument("--no-env-worker", action="store_true", help="step the envs in this process")
-    track = tu.add_argument_group("tracking")
-    track.add_argument(
-        "--track",
-        action="extend",
-        nargs="+",
-        choices=TRACKERS,
-        default=[],
-        help="also log to TensorBoard (TUNE_DIR/tb) and/or W&B (needs pip install 'jaxlander[track]')",
-    )
-    track.add_argument("--wandb-project", default=None, help="W&B project (with --track wandb)")
-    track.add_argument("--wandb-entity", default=None, help="W&B entity (with --track wandb)")
+    _add_tracking_flags(tu, "TUNE_DIR")
     _add_execution_flags(tu)
-    _add_config_flags(tu)
-
-
-def _add_video_flags(parser) -> None:
-    """The train command's video flags (api/video.py records them)."""
-    parser = parser.add_argument_group("videos during training")
-    parser.add_argument(
-        "--capture-video",
-        action="store_true",
-        help="record a greedy episode on a separate render env every --video-every episodes "
-        "of each --video-agents agent, to RUN_DIR/videos/agent<a>-ep<k>.mp4 "
-        "(needs pip install 'jaxlander[video]')",
-    )
-    parser.add_argument(
-        "--video-every",
-        type=int,
-        default=None,
-        metavar="N",
-        help=f"episodes between videos (default {DEFAULT_VIDEO_EVERY})",
-    )
-    parser.add_argument(
-        "--video-agents",
-        type=int,
-        nargs="+",
-        default=None,
-        metavar="A",
-        help="the agents (population indices) to film (default 0)",
-    )
-
-
-def _add_study_flags(parser) -> None:
-    """The study flags of `jaxlander train`."""
-    parser = parser.add_argument_group("studies: shards of a population, on the local machine, Ray or SLURM")
-    parser.add_argument(
-        "--shards",
-        type=int,
-        default=None,
-        metavar="N",
-        help="split the agents (seeds x grid) into N populations, each its own run directory "
-        "OUT/shards/<i>/, run by --launcher; merged into OUT when all are done",
-    )
-    parser.add_argument(
-        "--shard",
-        default=None,
-        metavar="I/N",
-        help="run shard I of N (from 0) in this process, e.g. as a SLURM array task; it "
-        "continues the shard if it has started already",
-    )
-    parser.add_argument(
-        "--launcher",
-        choices=LAUNCHERS,
-        default=None,
-        help="where --shards run: local processes (default) or Ray tasks (pip install 'jaxlander[ray]')",
-    )
-    parser.add_argument(
-        "--ray-address",
-        default=None,
-        metavar="ADDR",
-        help="the Ray cluster (default $RAY_ADDRESS; neither: a local Ray starts)",
-    )
-    parser.add_argument(
-        "--cpus-per-shard",
-        type=int,
-        default=None,
-        metavar="K",
-        help="cores each shard claims and runs on (local default: the local machine's cores / "
-        "shards, a local Ray too; on a Ray cluster: 1 + --env-workers, or 2)",
-    )
-    parser.add_argument(
-        "--gpus-per-shard", type=float, default=None, metavar="G", help="GPUs (or a fraction) each Ray task asks for"
-    )
-    parser.add_argument(
-        "--retries",
-        "--max-retries",
-        dest="retries",
-        type=int,
-        default=None,
-        metavar="R",
-        help="times a shard that dies or stalls is restarted from its newest checkpoint (default 3); "
-        "after them the study stops (exit 1), the other shards' work kept, for --resume",
-    )
-    parser.add_argument(
-        "--stall-timeout",
-        type=float,
-        default=None,
-        metavar="S",
-        help=f"the watchdog: a shard silent for S seconds (no heartbeat; outside a compile) is "
-        f"killed, its stacks written to OUT/launch/<i>.log, and restarted like one that "
-        f"died (default {STALL_TIMEOUT_S:g}; inf: never)",
-    )
-    parser.add_argument(
-        "--compile-timeout",
-        type=float,
-        default=None,
-        metavar="S",
-        help=f"the watchdog's budget for one XLA compile of a shard (default {COMPILE_TIMEOUT_S:g})",
-    )
-    parser.add_argument(
-        "--merge",
-        default=None,
-        metavar="OUT",
-        help="merge the finished shards of study OUT into OUT's logs and summary.json",
-    )
+    add_config_flags(tu)
