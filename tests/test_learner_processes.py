@@ -329,7 +329,7 @@ def test_a_one_learner_run_resumed_has_the_plan_and_results_of_the_run_never_sto
         if int(ckpt.name.split("-")[1]) > 300:
             shutil.rmtree(ckpt)
     result = resume(copy)
-    assert "placement" not in result.summary  # jaxlander.resume knows no plan; the CLI's resume adds it:
+    assert "learners" not in result.summary["placement"]  # jaxlander.resume knows no plan; the CLI's resume adds it:
     study_learners.record_resumed(copy, result.summary)
     saved = json.loads((copy / "summary.json").read_text())
     assert result.summary["placement"] == saved["placement"] == full["placement"]

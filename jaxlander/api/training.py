@@ -25,9 +25,16 @@ from jaxlander.runtime.heartbeat import Heartbeat
 from jaxlander.runtime.loop import TrainResult, _Run
 from jaxlander.runtime.records import AgentRecord
 from jaxlander.runtime.rundir import holds_files, prepare_run_dir
-from jaxlander.system import compiles, memory
+from jaxlander.system import compiles, cores, memory
 from jaxlander.system.compile_cache import apply as apply_compile_cache
-from jaxlander.system.placement import claimed, default_pin_cpu, pinned_to, plan
+from jaxlander.system.placement import (
+    EnvWorkerChoice,
+    claimed,
+    default_pin_cpu,
+    env_worker_choice,
+    pinned_to,
+    plan,
+)
 
 EXECUTION_FILE = "execution.json"
 
@@ -87,8 +94,8 @@ def train(
     )
     track = tracking.checked(execution.track)
     apply_compile_cache(execution.compile_cache)
-    pin_cpu = pin_choice(execution, config)
-    where = plan(pin_cpu, config, execution)
+    pin_cpu, chosen = pin_choice(execution, config)
+    where = plan(pin_cpu, config, execution, env_worker=chosen)
     precision.apply_backend_precision(config.precision, where.backend)
     with claimed(where), pinned_to(where.learner):
         return _start(config, execution, out, pin_cpu, where, callbacks, track, trials)
@@ -156,8 +163,8 @@ def resume(
             )
         register_fn(env_fn)
     apply_compile_cache(execution.compile_cache)
-    pin_cpu = pin_choice(execution, saved)
-    where = plan(pin_cpu, saved, execution)  # before pinning, which hides the other cores
+    pin_cpu, chosen = pin_choice(execution, saved)
+    where = plan(pin_cpu, saved, execution, env_worker=chosen)  # before pinning, which hides the other cores
     precision.apply_backend_precision(saved.precision, where.backend)
     with claimed(where), pinned_to(where.learner), rundir.run_lock(run_dir):  # one writer: a second resume stops here
         if check is not None:  # first: a differing flag is refused whether or not the run has finished
@@ -274,15 +281,24 @@ def env_defaults(config: Config, spec: EnvSpec) -> tuple:
     return config, note
 
 
-def pin_choice(execution: Execution, config: Config):
-    """The placement (system.placement's pin_cpu) of `config` run as `execution` says; "auto" is
-    `jaxlander train`'s: the envs in a worker process where supported (else the loop pinned),
-    nothing pinned with async envs or overlap."""
+def pin_choice(execution: Execution, config: Config) -> tuple:
+    """(The placement, system.placement's pin_cpu, of `config` run as `execution` says; the
+    EnvWorkerChoice behind it). "auto" is `jaxlander train`'s: K env workers for --env-workers K,
+    nothing pinned with async envs or overlap, else the envs in a worker process where
+    --env-worker, or without that flag system.placement.env_worker_rule, says so (else the loop
+    pinned)."""
     if execution.pin_cpu != "auto":
-        return execution.pin_cpu
+        on = execution.pin_cpu == "worker" or bool(execution.env_workers)
+        return execution.pin_cpu, EnvWorkerChoice(on, f"pin_cpu={execution.pin_cpu!r}", "placement given")
+    if execution.env_workers:
+        k = execution.env_workers
+        pin = default_pin_cpu(env_worker=execution.env_worker is not False)
+        return pin, EnvWorkerChoice(True, f"--env-workers {k}", f"{k} env workers asked for")
     if execution.async_envs or config.overlap:
-        return False
-    return default_pin_cpu(env_worker=execution.env_worker)
+        flag = "--async-envs" if execution.async_envs else "--overlap"
+        return False, EnvWorkerChoice(False, flag, f"{flag}: the envs step in this process's own way, unpinned")
+    chosen = env_worker_choice(execution, config, len(cores.allowed()))
+    return ("worker" if chosen.on else True), chosen
 
 
 def saved_execution(run_dir) -> dict:

@@ -175,13 +175,13 @@ def check_study_flags(ns) -> None:
 def execution_from_args(ns) -> Execution:
     """How `jaxlander train` runs: the run-layout flags given (and those of --config FILE; the
     others stay None: the defaults, or on --resume the run's own), the loop pinned and the envs
-    in a worker process unless the flags say otherwise, the compilation cache on."""
+    in a worker process where --env-worker or the placement rule says so, the compilation cache on."""
     layout = {k: v for k, v in _config_file(ns).items() if k in RUN_FIELDS}
     layout.update({k: getattr(ns, k) for k in RUN_FIELDS if getattr(ns, k, None) is not None})
     return Execution(
         **layout,
         pin_cpu=False if ns.no_pin_cpu else "auto",
-        env_worker=not ns.no_env_worker,
+        env_worker=ns.env_worker,
         progress=not ns.no_progress,
         compile_cache=not ns.no_compile_cache,
     )

@@ -125,11 +125,12 @@ def _add_train_parser(sub) -> None:
     )
     how.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
     how.add_argument(
-        "--no-env-worker",
-        action="store_true",
-        help="step the envs in this process. By default, on an x86-64 machine with 2 or more "
-        "cores, they step in a worker process on another core, handed over through shared "
-        "memory (both cores busy; same results, faster)",
+        "--env-worker",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="step the envs in a worker process on another core (x86-64, 2+ cores), or with --no-env-worker "
+        "in this process. Neither: the placement rule decides from the env, the sub-envs per agent, the "
+        "agents in a learner and its cores (summary.json's placement says what and why). Same results",
     )
     run.add_argument(
         "--config",
@@ -306,7 +307,12 @@ def _add_tune_parser(sub) -> None:
     how = tu.add_argument_group("how it runs (never changes a result)")
     how.add_argument("--no-pin-cpu", action="store_true", help="do not pin the training loop to one core")
     how.add_argument("--no-compile-cache", action="store_true", help=COMPILE_CACHE_HELP)
-    how.add_argument("--no-env-worker", action="store_true", help="step the envs in this process")
+    how.add_argument(
+        "--env-worker",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="step the envs in a worker process on another core, or not (default: the placement rule, as in train)",
+    )
     _add_tracking_flags(tu, "TUNE_DIR")
     _add_execution_flags(tu)
     add_config_flags(tu)

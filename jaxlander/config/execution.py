@@ -62,8 +62,11 @@ class Execution:
     thread on one core), an int (that allowed core), "worker" (as True, the envs in worker processes
     on other cores), "split" (the loop on one core, JAX's threads on the others), or "auto" (what
     `jaxlander train` does: "worker" where supported, else True; False with async envs or overlap)."""
-    env_worker: bool = True
-    """With pin_cpu="auto": step the envs in a worker process on another core (`--no-env-worker`: no)."""
+    env_worker: Optional[bool] = None
+    """With pin_cpu="auto": step the envs in a worker process on another core (True, `--env-worker`)
+    or in this process (False, `--no-env-worker`); None: system.placement.env_worker_rule decides
+    from the env, the sub-envs per agent, the agents in the program and the cores (summary.json's
+    "placement" says what was chosen and why)."""
     progress: bool = False
     """A progress bar on stderr."""
     compile_cache: Union[bool, str] = True

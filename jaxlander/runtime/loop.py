@@ -344,6 +344,7 @@ def _finish(run: _Run) -> TrainResult:
             "devices": run.population.devices(),
             "env_workers": len(run.where.env_cores),
             "cores": run.where.describe(),
+            **({"placement": run.where.placement()} if run.where.placement() else {}),
             "precision": run.config.precision,
         },
     )

@@ -101,7 +101,8 @@ def record_resumed(out, summary: dict) -> dict:
 
 
 def _add_placement(out, placement: dict, summary: dict) -> dict:
-    summary["placement"] = placement
+    placement = {**placement, **{k: v for k, v in (summary.get("placement") or {}).items() if k not in placement}}
+    summary["placement"] = placement  # the plan, and the run's own env worker choice (runtime/loop.py)
     path = Path(out) / "summary.json"
     if path.exists():  # rewritten atomically, as the run wrote it, plus the plan
         write_summary(Path(out), {**json.loads(path.read_text()), "placement": placement})

@@ -39,7 +39,8 @@ def shard_argv(study: shards.Study, i: int, cpus: int, execution: Execution) -> 
     extra = [
         f
         for f, on in (
-            ("--no-env-worker", not execution.env_worker),
+            ("--env-worker", execution.env_worker is True),
+            ("--no-env-worker", execution.env_worker is False),
             ("--no-pin-cpu", not execution.pin_cpu),
             ("--no-compile-cache", not execution.compile_cache),
         )

@@ -30,6 +30,7 @@ PER_SHARD = (
     "devices",
     "env_workers",
     "cores",
+    "placement",
 )
 
 
@@ -89,13 +90,26 @@ def merged_summary(study: Study, summaries: list) -> dict:
         }
     merged["cores"] = None  # per shard, below
     merged["agents"] = sorted(agents, key=lambda a: a["agent"])
-    if plan is not None:  # one run cut into learners (study/learners.py)
-        merged["placement"] = plan
+    placed = _placement(plan, summaries)
+    if placed:
+        merged["placement"] = placed
+    else:
+        merged.pop("placement", None)
     merged["shards"] = [
         {"shard": i, "agents": list(study.agents[i]), **{k: s.get(k) for k in PER_SHARD}}
         for i, s in enumerate(summaries)
     ]
     return merged
+
+
+def _placement(plan: dict | None, summaries: list) -> dict:
+    """The study's placement: the learner plan of a run cut into learners (study/learners.py), with
+    the shards' env worker choice where every shard made the same (each shard's is under "shards")."""
+    out = dict(plan or {})
+    choices = [(s.get("placement") or {}).get("env_worker") for s in summaries]
+    if choices[0] is not None and all(c == choices[0] for c in choices):
+        out["env_worker"] = choices[0]
+    return out
 
 
 def timings(summaries: list, at_once: int) -> dict:

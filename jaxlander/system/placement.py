@@ -5,6 +5,7 @@ The exact loop is serial, and cross-core hand-offs cost more than XLA's parallel
 pinned run beats an unpinned one and the env worker on another core beats both (BENCHMARKS.md,
 "Speed and ceilings"). `pin_cpu`: False; True (this thread on one core); an int (that core);
 "worker" (as True, the envs in EnvWorker processes on other cores); "split" (for --overlap).
+Whether `jaxlander train` takes the env worker is `env_worker_rule`'s, from the config and cores alone.
 Cores come from the affinity mask, among those no other jaxlander process has claimed (cores.py):
 the loop takes the highest free core, the env workers the lowest, the loop's claimed first so
 processes started together each get one; with none free a process shares (a warning). CPU only:
@@ -21,6 +22,59 @@ from jaxlander.config import Config, ConfigError, Execution, members
 from jaxlander.envs import envworker
 from jaxlander.errors import warn
 from jaxlander.system import cores
+
+
+@dataclass(frozen=True)
+class EnvWorkerChoice:
+    """Whether a run's envs step in an env worker process (`on`), who chose (`by`: "the rule", or
+    the flag or argument that overrode it) and why; summary.json's placement records it."""
+
+    on: bool
+    by: str
+    why: str
+
+    def describe(self) -> dict:
+        return {"on": self.on, "by": self.by, "why": self.why}
+
+
+def env_worker_rule(env_id: str, envs_per_agent: int, agents: int, cores: int) -> EnvWorkerChoice:
+    """The default env placement of a learner: its env, sub-envs per agent, agents in its program
+    at once and allowed cores; a pure function of them, never of a timing taken at start.
+
+    The worker steps the envs on a second core while this process runs the device step, and keeps
+    the two from evicting each other's caches; it costs a hand-over through shared memory each
+    vector step. End to end (BENCHMARKS.md, "The env worker's placement rule") it won at every size
+    measured on the Xeon (1 agent x 1 sub-env, 1 x 8, 8 x 1), by less as a vector step holds more
+    sub-envs; on the EPYC, at 1 and 4 sub-envs, its two measurements of each size disagree in sign,
+    within the spread of repeats. Nowhere is it a clear loss, so a learner with a second core takes
+    it; a learner of one core (a population cut into more learners than cores) keeps its envs in
+    process, since a worker would share the loop's core. Only LunarLander-v3 was measured: another
+    env is placed as it is, and `why` says so."""
+    rows = envs_per_agent * agents
+    size = f"{agents} agent{'s' * (agents != 1)} x {envs_per_agent} sub-env{'s' * (envs_per_agent != 1)}"
+    if cores < 2:
+        return EnvWorkerChoice(False, "the rule", f"{size} on {cores} core: a worker would share the loop's core")
+    measured = "" if env_id.startswith("LunarLander") else f" ({env_id} placed as LunarLander-v3, the env measured)"
+    return EnvWorkerChoice(
+        True,
+        "the rule",
+        f"{size} ({rows} a vector step) on {cores} cores: the worker steps them on a core of its own{measured}",
+    )
+
+
+def env_worker_choice(execution: Execution, config: Config, cores_allowed: int) -> EnvWorkerChoice:
+    """The env placement of `config` run as `execution` says, on `cores_allowed` cores: the user's
+    --env-worker / --no-env-worker (Execution.env_worker) where given, else env_worker_rule; off
+    where the worker's spin hand-over is unsupported (not x86-64)."""
+    if execution.env_worker is not None:
+        flag = "--env-worker" if execution.env_worker else "--no-env-worker"
+        return EnvWorkerChoice(execution.env_worker, flag, f"{flag} given")
+    agents = len(members(config))
+    live = min(config.max_live, agents) if config.max_live else agents
+    rule = env_worker_rule(config.env_id, config.num_envs, live, cores_allowed)
+    if rule.on and not envworker.supported():
+        return EnvWorkerChoice(False, "the rule", "the env worker's hand-over needs an x86-64 CPU with 2+ cores")
+    return rule
 
 
 def default_pin_cpu(env_worker: bool = True):
@@ -66,10 +120,20 @@ class Plan:
     env_cores: tuple
     claimed: tuple
     backend: str = "cpu"
+    env_worker: EnvWorkerChoice | None = None  # what chose the env placement, for summary.json
 
     def describe(self) -> dict:
         """For summary.json: the cores used."""
         return {"learner": self.learner, "env_workers": list(self.env_cores)}
+
+    def placement(self) -> dict:
+        """For summary.json's "placement": the env worker's choice, and whether a worker started."""
+        if self.env_worker is None:
+            return {}
+        chosen = self.env_worker.describe()
+        if chosen["on"] and not self.env_cores:
+            chosen["why"] += "; but no core was free of other jaxlander processes, so the envs step in this one"
+        return {"env_worker": chosen}
 
 
 def claim_loop_core() -> int | None:
@@ -93,9 +157,10 @@ def confine(k: int) -> list:
     return got
 
 
-def plan(pin_cpu, config: Config, execution: Execution, backend_name: str | None = None) -> Plan:
+def plan(pin_cpu, config: Config, execution: Execution, backend_name: str | None = None, env_worker=None) -> Plan:
     """Claim the cores of a run of `config` for `pin_cpu` and execution.env_workers (0: from the free
-    cores where pin_cpu="worker"), at most one worker per sub-env. Call it before pinning."""
+    cores where pin_cpu="worker"), at most one worker per sub-env. Call it before pinning.
+    env_worker: the EnvWorkerChoice behind pin_cpu, kept in the Plan for summary.json."""
     agents = len(members(config))
     num_envs = config.num_envs * (min(config.max_live, agents) if config.max_live else agents)
     if pin_cpu == "worker":
@@ -131,7 +196,7 @@ def plan(pin_cpu, config: Config, execution: Execution, backend_name: str | None
         env_cores = tuple(free[i % len(free)] if free else None for i in range(want))
     else:
         env_cores = tuple(free)
-    return Plan(learner, env_cores, tuple(claimed), backend_name)
+    return Plan(learner, env_cores, tuple(claimed), backend_name, env_worker)
 
 
 @contextlib.contextmanager
