@@ -380,10 +380,10 @@ def test_the_cli_resumes_a_one_learner_run_with_the_plan_of_the_run_never_stoppe
         [sys.executable, "-m", "jaxlander.cli", *args], capture_output=True, text=True, timeout=600, env=cli_env()
     )
     assert p.returncode == 0, p.stdout + p.stderr
-    assert (
-        json.loads((full / study_learners.PLAN_FILE).read_text())
-        == json.loads((full / "summary.json").read_text())["placement"]
-    )
+    placed = json.loads((full / "summary.json").read_text())["placement"]  # the plan, and the env worker choice
+    assert json.loads((full / study_learners.PLAN_FILE).read_text()) == {
+        k: v for k, v in placed.items() if k != "env_worker"
+    }
     shutil.copytree(full, copy)
     (copy / "summary.json").unlink()
     for ckpt in checkpoint.checkpoints(copy):

@@ -127,13 +127,9 @@ class Plan:
         return {"learner": self.learner, "env_workers": list(self.env_cores)}
 
     def placement(self) -> dict:
-        """For summary.json's "placement": the env worker's choice, and whether a worker started."""
-        if self.env_worker is None:
-            return {}
-        chosen = self.env_worker.describe()
-        if chosen["on"] and not self.env_cores:
-            chosen["why"] += "; but no core was free of other jaxlander processes, so the envs step in this one"
-        return {"env_worker": chosen}
+        """For summary.json's "placement": the env worker's choice (whether a worker started, which
+        a core claimed by another jaxlander process prevents, is summary.json's env_workers)."""
+        return {"env_worker": self.env_worker.describe()} if self.env_worker is not None else {}
 
 
 def claim_loop_core() -> int | None:
