@@ -16,7 +16,6 @@ OVER = {
     "class config/experiment.py:Config": 223,
     "module learn/agent.py": 408,
     "class learn/agent.py:Agent": 215,
-    "function study/local.py:run_local": 68,
 }
 
 

@@ -123,25 +123,33 @@ def run_local(study: shards.Study, todo: list, cpus: int, parallel: int, how: La
                     stalled.discard(i)
                     retry = None
                 del running[i]
-                code = p.returncode
-                if retry is not None:  # stalled and killed: its line is printed
-                    if retry:
-                        pending.insert(0, i)
-                    elif stop.signum is None:
-                        failed.append(i)
-                elif code == 0:
-                    print(f"jaxlander: {noun} {i}/{study.n} finished in {time.perf_counter() - t0:.1f} s", flush=True)
-                elif (code < 0 or code >= 128) and stop.signum is None and tries[i] <= how.retries:
-                    print(
-                        f"jaxlander: {noun} {i}/{study.n} died (exit {code}); restarting it from its newest "
-                        f"checkpoint (retry {tries[i]} of {how.retries})",
-                        flush=True,
-                    )
+                if retry is None:  # it exited: its line printed here
+                    t = time.perf_counter() - t0
+                    retry = _exited(study, noun, i, p.returncode, t, tries[i], how.retries, stop.signum)
+                if retry:
                     pending.insert(0, i)
-                elif stop.signum is None:
+                elif retry is False and stop.signum is None:
                     failed.append(i)
-                    print(f"jaxlander: {noun} {i}/{study.n} failed (exit {code}): {_last_line(study, i)}", flush=True)
     outcome(study, stop.signum, failed, f" (their logs: {study.out / 'launch'})", stalled)
+
+
+def _exited(study: shards.Study, noun: str, i: int, code: int, wall: float, tries: int, retries: int, signum):
+    """Shard i's process exited with `code` after `wall` seconds (its line printed): True, restart
+    it (it died, and has retries left); False, it failed; None, it finished or a stop signal came."""
+    if code == 0:
+        print(f"jaxlander: {noun} {i}/{study.n} finished in {wall:.1f} s", flush=True)
+        return None
+    if signum is not None:
+        return None
+    if (code < 0 or code >= 128) and tries <= retries:
+        print(
+            f"jaxlander: {noun} {i}/{study.n} died (exit {code}); restarting it from its newest "
+            f"checkpoint (retry {tries} of {retries})",
+            flush=True,
+        )
+        return True
+    print(f"jaxlander: {noun} {i}/{study.n} failed (exit {code}): {_last_line(study, i)}", flush=True)
+    return False
 
 
 def progress_line(study: shards.Study, running: list) -> str:
