@@ -75,3 +75,19 @@ def test_the_merged_summary_has_the_runs_timings_and_keeps_each_shards(tmp_path,
         (30.0, 4.0, 250.0),
         (20.0, 3.0, 200.0),
     ]
+
+
+@pytest.mark.parametrize("same", [True, False], ids=["same-choice", "choices-differ"])
+def test_the_shards_env_worker_choices_are_kept_each_and_in_the_plan_where_all_agree(tmp_path, same):
+    study = Study(tmp_path, Config(), ((0, 1), (2,)))
+    plan = {"learners": 2, "chunk_widths": [2, 1], "at_once": 2}
+    (tmp_path / STUDY_FILE).write_text(json.dumps({"shards": 2, "agents": [[0, 1], [2]], "placement": plan}))
+    on = {"on": True, "by": "the rule", "why": "w"}
+    off = on if same else {"on": False, "by": "the rule", "why": "one core"}
+    shards = [
+        {**_shard_summary(A, 2), "placement": {"env_worker": on}},
+        {**_shard_summary(B, 1), "placement": {"env_worker": off}},
+    ]
+    merged = merged_summary(study, shards)
+    assert [s["placement"] for s in merged["shards"]] == [{"env_worker": on}, {"env_worker": off}]
+    assert merged["placement"] == ({**plan, "env_worker": on} if same else plan)
