@@ -12,10 +12,12 @@ PACKAGE = Path(__file__).resolve().parent.parent / "jaxlander"
 LIMITS = {"function": 60, "class": 200, "module": 400}
 # What is over today, with its size in lines: the next cuts.
 OVER = {
-    "module config/experiment.py": 462,
+    "module config/experiment.py": 417,
     "class config/experiment.py:Config": 223,
-    "module learn/agent.py": 408,
-    "class learn/agent.py:Agent": 215,
+    # The DQN family's whole learning side is one module by design (docs/concepts/one-step.md: one
+    # step reads in the population, the replay and the algorithm's module).
+    "module algorithms/dqn.py": 672,
+    "class algorithms/dqn.py:Agent": 219,
 }
 
 

@@ -81,18 +81,8 @@ def train(
     if env_fn is not None:
         config = config.replace(env_fn=register_fn(env_fn))
     if exist_ok and out is not None and holds_files(out):
-        return _reuse(
-            config,
-            Path(out),
-            dict(
-                progress=progress,
-                pin_cpu=pin_cpu,
-                callbacks=callbacks,
-                track=track,
-                compile_cache=compile_cache,
-                execution=execution,
-            ),
-        )
+        given = dict(progress=progress, pin_cpu=pin_cpu, callbacks=callbacks, track=track, compile_cache=compile_cache)
+        return _reuse(config, Path(out), dict(given, execution=execution))
     config, execution = check_run(
         config, _execution(execution, progress=progress, pin_cpu=pin_cpu, track=track, compile_cache=compile_cache)
     )

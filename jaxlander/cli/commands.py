@@ -50,6 +50,16 @@ from jaxlander.system import placement
 from jaxlander.system.compile_cache import apply as apply_compile_cache
 
 
+def _refuse_with_resume(ns) -> None:
+    """The flags a --resume cannot take: RUN_DIR keeps its own learners and config."""
+    if ns.learners is not None:
+        raise UsageError("--resume continues RUN_DIR with its own learners; do not give --learners with it")
+    if ns.config is not None or ns.print_config:
+        raise UsageError(
+            "--resume continues RUN_DIR with its own config; do not give --config or --print-config with it"
+        )
+
+
 def train(ns) -> int:
     """`jaxlander train`: one run (started or resumed; its population in one learner program or
     several, study/learners.py), or a study (--shards, --shard, --merge)."""
@@ -63,12 +73,7 @@ def train(ns) -> int:
         if ns.out is not None:
             raise UsageError("--resume continues RUN_DIR in place; do not give --out with it")
         refuse_shape_groups(ns.resume, "jaxlander tune --resume continues the tune; train --resume continues")
-        if ns.learners is not None:
-            raise UsageError("--resume continues RUN_DIR with its own learners; do not give --learners with it")
-        if ns.config is not None or ns.print_config:
-            raise UsageError(
-                "--resume continues RUN_DIR with its own config; do not give --config or --print-config with it"
-            )
+        _refuse_with_resume(ns)
         saved = _run_config(Path(ns.resume))
         with out_of_memory_is_one_line(ns.resume):
             result = resume(

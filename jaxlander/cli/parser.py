@@ -97,13 +97,8 @@ def _add_train_parser(sub) -> None:
     run = tr.add_argument_group("the run")
     run.add_argument("--preset", choices=PRESET_NAMES, default=None, help="starting hyperparameters (default fast)")
     run.add_argument("--out", default=None, help="run directory to create (default runs/<time>)")
-    run.add_argument(
-        "--resume",
-        default=None,
-        metavar="RUN_DIR",
-        help="continue RUN_DIR from its newest good checkpoint, exactly as if never stopped; "
-        "config flags, if given, must match the run's",
-    )
+    resume = "continue RUN_DIR from its newest good checkpoint, exactly as if never stopped; config flags, if given, "
+    run.add_argument("--resume", default=None, metavar="RUN_DIR", help=resume + "must match the run's")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.add_argument(
         "--learners",

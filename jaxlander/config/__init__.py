@@ -23,13 +23,13 @@ from jaxlander.config.experiment import (
     describe,
     differing_fields,
     field_docs,
-    grid,
     members,
     preset,
     validate,
     variant_configs,
     varied,
 )
+from jaxlander.config.grid import grid
 from jaxlander.errors import ConfigError
 
 __all__ = [
