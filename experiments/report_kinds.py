@@ -43,7 +43,10 @@ def moved(a: dict, b: dict) -> list[str]:
     for name, (lo, hi) in a.get("cis", {}).items():
         if name in b.get("cis", {}):
             lo2, hi2 = b["cis"][name]
-            out.append(f"{name} [{lo:+.1f}, {hi:+.1f}] → [{lo2:+.1f}, {hi2:+.1f}] ({lo2 - lo:+.1f}, {hi2 - hi:+.1f})")
+            f = "+.1f" if "difference" in name else ".1f"  # a difference's sign says which is larger
+            out.append(
+                f"{name} [{lo:{f}}, {hi:{f}}] → [{lo2:{f}}, {hi2:{f}}] (ends moved {lo2 - lo:+.1f}, {hi2 - hi:+.1f})"
+            )
     return out
 
 

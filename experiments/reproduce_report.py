@@ -494,15 +494,17 @@ def eps_comparison(ours: dict, out: Path):
             if lo <= want <= hi:
                 inside.append(unit)
         rows.append({"config": label, "report": want, "cells": cells, "inside": inside})
-    return {"other_dir": str(path.parent.relative_to(ROOT.parent)), "rows": rows}
+    link = os.path.relpath(path.parent / "results.md", out)
+    return {"other_dir": str(path.parent.relative_to(ROOT.parent)), "link": link, "rows": rows}
 
 
 def eps_section(cmp: dict) -> list:
+    link = cmp.get("link") or f"../{Path(cmp['other_dir']).name}/results.md"
     lines = [
         "## ε decay: per gradient step or per episode?",
         "",
         "The report multiplies ε by 0.996 without saying per what. Episodes to solve under each reading "
-        f"(the other reading: [{cmp['other_dir']}](../{Path(cmp['other_dir']).name}/results.md)):",
+        f"(the other reading: [{cmp['other_dir']}]({link})):",
         "",
         "| configuration | the report | ε per gradient step: median; IQM [95% CI] | "
         "ε per episode: median; IQM [95% CI] | "

@@ -39,7 +39,7 @@ def test_a_verdict_that_differs_is_named_with_how_its_interval_moved(tmp_path):
     assert cmp["kinds"] == ["Intel Xeon (AVX-512)", "AMD EPYC (AVX2)"]
     first, second = cmp["claims"]
     assert not first["agree"] and first["verdicts"] == ["refutes", "supports (no difference found)"]
-    assert first["moved"] == ["episodes IQM difference [+4.0, +205.0] → [-12.5, +150.0] (-16.5, -55.0)"]
+    assert first["moved"] == ["episodes IQM difference [+4.0, +205.0] → [-12.5, +150.0] (ends moved -16.5, -55.0)"]
     assert second["agree"]
     page = (tmp_path / "kinds.md").read_text()
     assert "| A is about as good as B | refutes | supports (no difference found) | no |" in page
