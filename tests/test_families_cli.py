@@ -22,7 +22,7 @@ SMALL = [
 FAMILIES = [
     pytest.param(["--algo", "c51", "--atoms", "11", "--v-min", "0", "--v-max", "100", "--double", "true"], id="c51"),
     # the DQN family's noisy nets: its noise in the checkpointed key, σ₀ in its state, the means exported
-    pytest.param(["--algo", "double_dqn", "--noisy", "--sigma0", "0.4"], id="double_dqn-noisy"),
+    pytest.param(["--algo", "double_dqn", "--noisy", "--sigma0", "0.4"], id="double_dqn-noisy", marks=pytest.mark.slow),
     # ~40 s each on the shared 2-core machine (compiling most of it): the full tier
     pytest.param(
         ["--algo", "qrdqn", "--quantiles", "8", "--kappa", "2", "--noisy"], id="qrdqn-noisy", marks=pytest.mark.slow
