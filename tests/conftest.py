@@ -6,10 +6,16 @@ Rank promotion is made an error at import, so any implicit broadcast between arr
 One persistent compilation cache serves the whole test session (a program that several tests
 compile is compiled once): set in the environment before jax is imported, so the in-process tests
 and every CLI subprocess read the same directory. A JAX_COMPILATION_CACHE_DIR given is used as it is.
+
+SIGHUP gets its default action back: a session started under `nohup` would otherwise pass its
+ignored SIGHUP to every run it starts, and the tests of what SIGHUP does would see it ignored.
 """
 
 import os
+import signal
 import tempfile
+
+signal.signal(signal.SIGHUP, signal.SIG_DFL)
 
 _SESSION_CACHE = None
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
