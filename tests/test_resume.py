@@ -415,7 +415,7 @@ LAYOUT = pinned_config(
 )
 LAYOUT_EVERY = 150
 # summary.json's timings, and its entries saying where the run executed (the tests check those).
-NOT_RESULTS = {"wall_s", "compile_s", "env_steps_per_s", "devices", "env_workers", "cores"}
+NOT_RESULTS = {"wall_s", "compile_s", "env_steps_per_s", "devices", "env_workers", "cores", "placement"}  # how it ran
 
 
 def summary_results(run: Path) -> dict:
