@@ -20,7 +20,11 @@ SMALL = [
 ]  # fmt: skip
 
 FAMILIES = [
-    pytest.param(["--algo", "c51", "--atoms", "11", "--v-min", "0", "--v-max", "100", "--double", "true"], id="c51"),
+    pytest.param(
+        ["--algo", "c51", "--atoms", "11", "--v-min", "0", "--v-max", "100", "--double", "true"],
+        id="c51",
+        marks=pytest.mark.slow,
+    ),
     # the DQN family's noisy nets: its noise in the checkpointed key, σ₀ in its state, the means exported
     pytest.param(["--algo", "double_dqn", "--noisy", "--sigma0", "0.4"], id="double_dqn-noisy", marks=pytest.mark.slow),
     # ~40 s each on the shared 2-core machine (compiling most of it): the full tier
