@@ -16,8 +16,8 @@ OVER = {
     "class config/experiment.py:Config": 223,
     # The DQN family's whole learning side is one module by design (docs/concepts/one-step.md: one
     # step reads in the population, the replay and the algorithm's module).
-    "module algorithms/dqn.py": 672,
-    "class algorithms/dqn.py:Agent": 219,
+    "module algorithms/dqn.py": 666,
+    "class algorithms/dqn.py:Agent": 205,
 }
 
 

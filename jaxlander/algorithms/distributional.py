@@ -26,7 +26,7 @@ from flax import struct
 from jax.flatten_util import ravel_pytree
 
 from jaxlander import replay
-from jaxlander.algorithms.dqn import LearnedState, apply_update, keep_if_inactive, schedule_hparams, store
+from jaxlander.algorithms.dqn import LearnedState, apply_update, fresh_state, keep_if_inactive, schedule_hparams, store
 from jaxlander.algorithms.protocol import Algorithm, Checkpointing, Metrics
 from jaxlander.config import Config, variant_configs
 from jaxlander.learn import exploration, nstep, per, precision
@@ -238,20 +238,7 @@ def _init(p: _Parts, key, hp: HParams | None = None) -> State:
     k_params, k_run = jax.random.split(key)
     network = p.network.clone(sigma0=hp.sigma0) if p.config.noisy else p.network
     params = ravel_pytree(network.init(k_params, jnp.zeros((1, p.obs_dim), jnp.float32)))[0]
-    zero = jnp.zeros((), jnp.int32)
-    c = p.config
-    return State(
-        params=params,
-        target_params=jnp.copy(params),
-        opt_state=p.optimizer.init(params),
-        buffer=p.replay.init(),
-        key=k_run,
-        env_steps=zero,
-        grad_steps=zero,
-        episodes=zero,
-        hp=hp,
-        nstep=nstep.init(c.n_step, c.num_envs, p.obs_dim) if c.n_step > 1 else None,
-    )
+    return fresh_state(State, params, p.optimizer, p.replay, k_run, hp, p.config, p.obs_dim)
 
 
 def params_of_tree(p: _Parts, tree: dict):

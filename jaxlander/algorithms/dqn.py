@@ -227,6 +227,14 @@ class AgentState(struct.PyTreeNode):
     nstep: nstep.Window | None = None  # the last n_step-1 steps of each sub-env (None: one-step returns)
 
 
+def fresh_state(cls, params, optimizer, record: replay.Replay, key, hp, config: Config, obs_dim: int):
+    """A new agent's state of class `cls` (AgentState, or a family's of its fields): counters at zero."""
+    zero = jnp.zeros((), jnp.int32)
+    window = nstep.init(config.n_step, config.num_envs, obs_dim) if config.n_step > 1 else None
+    # the target a distinct copy: both are donated
+    return cls(params, jnp.copy(params), optimizer.init(params), record.init(), key, zero, zero, zero, hp, window)
+
+
 class StepMetrics(struct.PyTreeNode):
     """What one fused step reports; cheap to return, fetched by the host only now and then."""
 
@@ -317,21 +325,7 @@ class Agent(NamedTuple):
         k_params, k_run = jax.random.split(key)
         network = self.network.clone(sigma0=hp.sigma0) if self.config.noisy else self.network
         params = self.flatten(network.init(k_params, jnp.zeros((1, self.obs_dim), jnp.float32)))
-        zero = jnp.zeros((), jnp.int32)
-        c = self.config
-        window = nstep.init(c.n_step, c.num_envs, self.obs_dim) if c.n_step > 1 else None
-        return AgentState(
-            params=params,
-            target_params=jnp.copy(params),  # distinct buffers: both are donated
-            opt_state=self.optimizer.init(params),
-            buffer=self.replay.init(),
-            key=k_run,
-            env_steps=zero,
-            grad_steps=zero,
-            episodes=zero,
-            hp=hp,
-            nstep=window,
-        )
+        return fresh_state(AgentState, params, self.optimizer, self.replay, k_run, hp, self.config, self.obs_dim)
 
     def epsilon(self, state: AgentState) -> jnp.ndarray:
         """The current exploration rate () (0 with noisy nets: they explore by their noise)."""
