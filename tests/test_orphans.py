@@ -1,5 +1,6 @@
 """No orphans and no lost hang-up (system/lifeline.py, study/leftovers.py), on the tiny study of
-study_support.py, each stop driven by events (heartbeats, checkpoints, log lines), then resumed
+study_support.py, each stop driven by events (heartbeats, checkpoints, log lines; every training
+process held past its first checkpoint until the stop is sent, stall_site/), then resumed
 and compared bit for bit with the uninterrupted run: kill -9 of the launcher alone leaves no live
 shard within the stall budget; SIGHUP to the whole process group, to the launcher alone and to a
 one-learner run is exit 129 with a checkpoint at the signal, and so is a closed terminal (a pty);
@@ -46,19 +47,29 @@ def study_args(out: Path) -> list:
     return ["train", *STUDY, "--shards", "2", "--out", out, "--stall-timeout", STALL_S]
 
 
-def training(run_dirs: list, proc, log: Path) -> list:
-    """Once every run dir in `run_dirs` has a checkpoint and beats as it trains: their beats."""
-    deadline, beats = time.monotonic() + 600, {}
-    while len(beats) < len(run_dirs):
+def held_env(hold: Path, **extra) -> dict:
+    """A CLI child's environment in which every training process holds once past its first
+    checkpoint until `hold`.go exists (JAXLANDER_TEST_HOLD, stall_site/sitecustomize.py)."""
+    path = os.pathsep.join([str(TESTS / "stall_site"), cli_env()["PYTHONPATH"]])
+    return cli_env(PYTHONPATH=path, JAXLANDER_TEST_HOLD=str(hold), **extra)
+
+
+def training(run_dirs: list, proc, log: Path, hold: Path) -> list:
+    """Once every run dir in `run_dirs` holds mid-training (its process launched with
+    held_env(hold)) with a checkpoint: their beats. Release them with release(hold)."""
+    deadline = time.monotonic() + 600
+    while (hold.read_text().count("\n") if hold.exists() else 0) < len(run_dirs):
         assert proc.poll() is None, log.read_text()
-        assert time.monotonic() < deadline, f"no checkpoints: {log.read_text()}"
-        for d in run_dirs:
-            beat = heartbeat.read(d) if d.is_dir() else None
-            if beat and beat["phase"] == "training" and checkpoint.checkpoints(d):
-                beats[d] = beat
+        assert time.monotonic() < deadline, f"no process held: {log.read_text()}"
         time.sleep(0.005)
+    beats = [heartbeat.read(d) for d in run_dirs]
+    assert all(b["phase"] == "training" and checkpoint.checkpoints(d) for b, d in zip(beats, run_dirs)), beats
     assert not any((d / "summary.json").exists() for d in run_dirs), "a run finished before the signal"
-    return [beats[d] for d in run_dirs]
+    return beats
+
+
+def release(hold: Path) -> None:
+    Path(f"{hold}.go").touch()
 
 
 def shard_dirs(out: Path) -> list:
@@ -94,15 +105,15 @@ def resume_identical(out: Path, reference: Path, env=None):
 
 
 def test_kill_9_of_the_launcher_alone_leaves_no_live_shard_and_the_resume_is_identical(reference, tmp_path):
-    out, log = tmp_path / "study", tmp_path / "launcher.log"
-    proc = launch(*study_args(out), log=log)
-    beats = training(shard_dirs(out), proc, log)
+    out, log, hold = tmp_path / "study", tmp_path / "launcher.log", tmp_path / "held"
+    proc = launch(*study_args(out), log=log, env=held_env(hold))
+    beats = training(shard_dirs(out), proc, log, hold)
     os.kill(proc.pid, signal.SIGKILL)  # the launcher only; its shards are told by the kernel
     proc.wait()
+    release(hold)
     gone_within([b["pid"] for b in beats], STALL_S)
-    stopped = [i for i in range(2) if not (shard_dirs(out)[i] / "summary.json").exists()]
-    assert stopped, "both shards finished before they noticed"
-    for i in stopped:  # each saved at the stop request it sent itself, then stopped
+    for i in range(2):  # each saved at the stop request it sent itself, then stopped
+        assert not (shard_dirs(out)[i] / "summary.json").exists()
         (line,) = stop_lines((out / "launch" / f"{i}.log").read_text())
         assert line.startswith("jaxlander: interrupted by SIGTERM: checkpoint saved to"), line
     resume_identical(out, reference)
@@ -110,13 +121,14 @@ def test_kill_9_of_the_launcher_alone_leaves_no_live_shard_and_the_resume_is_ide
 
 @pytest.mark.parametrize("to", ["group", "launcher"])
 def test_sighup_stops_a_study_with_a_checkpoint_and_exit_129(reference, tmp_path, to):
-    out, log = tmp_path / "study", tmp_path / "launcher.log"
-    proc = launch(*study_args(out), log=log)
-    beats = training(shard_dirs(out), proc, log)
+    out, log, hold = tmp_path / "study", tmp_path / "launcher.log", tmp_path / "held"
+    proc = launch(*study_args(out), log=log, env=held_env(hold))
+    beats = training(shard_dirs(out), proc, log, hold)
     if to == "group":  # a closed terminal: the launcher and every shard get it, and the launcher forwards it
         os.killpg(proc.pid, signal.SIGHUP)
     else:
         os.kill(proc.pid, signal.SIGHUP)
+    release(hold)
     assert proc.wait(timeout=300) == 128 + signal.SIGHUP, log.read_text()
     (line,) = stop_lines(log.read_text())
     assert line == f"jaxlander: interrupted by SIGHUP; the shards saved checkpoints; {CONTINUE} {out}", line
@@ -129,10 +141,12 @@ def test_sighup_stops_a_study_with_a_checkpoint_and_exit_129(reference, tmp_path
 
 
 def test_sighup_stops_a_one_learner_run_and_its_env_worker_waits_for_the_save(reference, tmp_path):
-    out, log = tmp_path / "run", tmp_path / "run.log"
-    proc = launch("train", *STUDY, "--out", out, log=log)  # --max-live 2: one learner, its envs in a worker
-    (beat,) = training([out], proc, log)
+    out, log, hold = tmp_path / "run", tmp_path / "run.log", tmp_path / "held"
+    # --max-live 2: one learner, its envs in a worker
+    proc = launch("train", *STUDY, "--out", out, log=log, env=held_env(hold))
+    (beat,) = training([out], proc, log, hold)
     os.killpg(proc.pid, signal.SIGHUP)  # the env worker gets it too, and ignores it
+    release(hold)
     assert proc.wait(timeout=300) == 128 + signal.SIGHUP, log.read_text()
     (line,) = stop_lines(log.read_text())
     assert line.startswith("jaxlander: interrupted by SIGHUP: checkpoint saved to") and "--resume" in line, line
@@ -142,10 +156,11 @@ def test_sighup_stops_a_one_learner_run_and_its_env_worker_waits_for_the_save(re
 
 @pytest.mark.skipif(shutil.which("nohup") is None, reason="needs nohup")
 def test_under_nohup_sighup_changes_nothing(reference, tmp_path):
-    out, log = tmp_path / "study", tmp_path / "launcher.log"
-    proc = launch(*study_args(out), log=log, nohup=True)
-    training(shard_dirs(out), proc, log)
+    out, log, hold = tmp_path / "study", tmp_path / "launcher.log", tmp_path / "held"
+    proc = launch(*study_args(out), log=log, env=held_env(hold), nohup=True)
+    training(shard_dirs(out), proc, log, hold)
     os.killpg(proc.pid, signal.SIGHUP)
+    release(hold)
     assert proc.wait(timeout=600) == 0, log.read_text()
     texts = [log.read_text()] + [(out / "launch" / f"{i}.log").read_text() for i in range(2)]
     assert not any(stop_lines(t) for t in texts), texts
@@ -153,16 +168,14 @@ def test_under_nohup_sighup_changes_nothing(reference, tmp_path):
 
 
 def test_a_resume_started_while_an_orphan_is_saving_waits_for_it(reference, tmp_path):
-    out, log, marker = tmp_path / "study", tmp_path / "launcher.log", tmp_path / "saving"
-    env = cli_env(
-        PYTHONPATH=os.pathsep.join([str(TESTS / "stall_site"), cli_env()["PYTHONPATH"]]),
-        # an orphan's save lasts until marker.go exists, at most STALL_S - 10 (stall_site/sitecustomize.py)
-        JAXLANDER_TEST_SLOW_ORPHAN=f"{STALL_S - 10}:{marker}",
-    )
+    out, log, marker, hold = tmp_path / "study", tmp_path / "launcher.log", tmp_path / "saving", tmp_path / "held"
+    # an orphan's save lasts until marker.go exists, at most STALL_S - 10 (stall_site/sitecustomize.py)
+    env = held_env(hold, JAXLANDER_TEST_SLOW_ORPHAN=f"{STALL_S - 10}:{marker}")
     proc = launch(*study_args(out), log=log, env=env)
-    beats = training(shard_dirs(out), proc, log)
+    beats = training(shard_dirs(out), proc, log, hold)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
+    release(hold)
     deadline = time.monotonic() + STALL_S
     while not (marker.exists() and marker.read_text()):  # an orphan is in its save
         assert time.monotonic() < deadline, "no orphan began to save"

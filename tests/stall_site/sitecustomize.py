@@ -17,6 +17,12 @@ whose launcher has gone (its parent is no longer the pid the launcher named, sys
 adds a line to the marker file in its checkpoint save (the "checkpointing" phase), then waits
 there until the file `<marker file>.go` exists, at most that long: an orphan still saving when a
 resume starts, for as long as the test needs.
+
+JAXLANDER_TEST_HOLD=<marker file>, for tests/test_orphans.py: each process that trains holds once in
+its loop's first beat past env step 250 (after its first checkpoint): it adds a line to the marker
+file and waits there, its heartbeat kept fresh, until the file `<marker file>.go` exists, at most
+300 s. A test sees every shard of a study held mid-training at once, so none can finish before
+the signal it sends; a signal that arrives during the hold is seen at the next step boundary.
 """
 
 import os
@@ -90,6 +96,29 @@ def _install_slow_orphan(seconds: float, marker: str, launcher: str) -> None:
 
     heartbeat.Heartbeat.during = slow_during
 
+
+def _install_hold(marker: str) -> None:
+    from jaxlander.runtime import heartbeat
+
+    beat, held = heartbeat.Heartbeat.beat, []
+
+    def holding_beat(self, env_steps=None):
+        beat(self, env_steps)
+        if env_steps is not None and env_steps > 250 and not held:
+            held.append(True)
+            with open(marker, "a") as f:
+                f.write(f"{os.getpid()}\n")
+            deadline = time.monotonic() + 300
+            while not os.path.exists(marker + ".go") and time.monotonic() < deadline:
+                beat(self)  # alive, as far as the launcher's watchdog can tell
+                time.sleep(0.01)
+
+    heartbeat.Heartbeat.beat = holding_beat
+
+
+_HOLD = os.environ.get("JAXLANDER_TEST_HOLD")
+if _HOLD:
+    _install_hold(_HOLD)
 
 _SLOW = os.environ.get("JAXLANDER_TEST_SLOW_ORPHAN")
 _LAUNCHER = os.environ.get("JAXLANDER_LAUNCHER_PID")  # before the CLI takes it out
