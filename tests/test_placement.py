@@ -45,6 +45,15 @@ def test_a_core_claimed_by_another_process_is_not_picked(claims):
     assert cores.claim([top], 1) == [top]  # the kernel dropped the dead holder's lock
 
 
+def test_an_in_process_cli_call_ends_holding_no_core_it_claimed(claims, capsys):
+    from jaxlander import cli
+
+    with pytest.raises(SystemExit):  # argparse's exit after the help; the CLI claimed its loop core first
+        cli.main(["train", "--help"])
+    assert "--total-steps" in capsys.readouterr().out
+    assert cores.held() == []  # a notebook's or a test's next call finds every core free again
+
+
 def test_no_pinning_and_no_loop_core_on_a_gpu_backend(claims):
     plan = placement.plan(True, pinned_config(num_envs=4), Execution().resolved(), backend_name="gpu")
     assert plan.learner is None and plan.env_cores == () and plan.claimed == ()

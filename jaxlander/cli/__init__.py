@@ -20,7 +20,7 @@ import sys
 from jaxlander.cli.parser import build_parser
 from jaxlander.config import families
 from jaxlander.errors import AlreadyFinished, Interrupted, StudyInterrupted, UsageError, exit_code
-from jaxlander.system import lifeline, placement
+from jaxlander.system import cores, lifeline, placement
 
 __all__ = ["UsageError", "build_parser", "main"]
 
@@ -32,8 +32,16 @@ def main(argv=None) -> int:
     after SIGINT/SIGTERM/SIGUSR2/SIGHUP (a learner whose launcher died stops as on SIGTERM)."""
     args = sys.argv[1:] if argv is None else [str(a) for a in argv]
     lifeline.follow_launcher()  # a launcher's learner or shard: SIGTERM to it when the launcher is gone
+    held = set(cores.held())
     if args[:1] in (["train"], ["tune"]) and "--no-pin-cpu" not in args:
         placement.claim_loop_core()  # before JAX's import: processes started together each get a core
+    try:
+        return _command(args)
+    finally:  # called in-process (a notebook, a test): the claims this call made end with it
+        cores.release([c for c in cores.held() if c not in held])
+
+
+def _command(args: list) -> int:
     try:
         families.import_modules(_imports(args))  # a user's family first: its --algo and flags join the parser
         ns = build_parser().parse_args(args)
