@@ -238,6 +238,7 @@ def events(listener):
     compile_cache.apply(True)
 
 
+@pytest.mark.slow  # two trainings
 def test_train_compile_cache_false_after_a_cached_train_compiles_without_it(tmp_path, events):
     small = dict(total_steps=300, learning_starts=100, batch_size=32, buffer_size=1000, log_every=100)
     train(pinned_config(**small, hidden=(12, 12)), compile_cache=tmp_path / "cache")

@@ -45,6 +45,7 @@ def _head(config):
     return (qrdqn if config.algo == "qrdqn" else c51).head(config)
 
 
+@pytest.mark.slow  # compiles Rainbow's whole gradient step (noisy, distributional, prioritized)
 def test_rainbow_priorities_are_its_per_sample_cross_entropies():
     """After one gradient step, each sampled row's leaf is (CE + eps)^alpha, the CE computed here
     from the three noisy passes (online at s, target at s', online at s' selecting) by hand."""
@@ -76,7 +77,7 @@ def test_rainbow_priorities_are_its_per_sample_cross_entropies():
     np.testing.assert_array_equal(np.asarray(sumtree.leaves(new.buffer.tree)[untouched]), 1.0)  # new rows' priority
 
 
-@pytest.mark.parametrize("algo", ["c51", "qrdqn"])
+@pytest.mark.parametrize("algo", [pytest.param("c51", marks=pytest.mark.slow), "qrdqn"])  # one in the quick tier
 def test_noisy_acting_draws_per_call_and_per_agent_greedy_runs_the_means(algo):
     cfg = small(algo, noisy=True, sigma0=5.0)
     a = registry.build(cfg, OBS, ACTIONS)
@@ -99,6 +100,7 @@ def test_noisy_acting_draws_per_call_and_per_agent_greedy_runs_the_means(algo):
     assert not np.array_equal(acts[0], acts[1])
 
 
+@pytest.mark.slow  # two C51 gradient steps, eager
 def test_noisy_turns_epsilon_off_and_its_absence_keeps_it():
     noisy, plain = small("c51", noisy=True), small("c51")
     for cfg, zero in ((noisy, True), (plain, False)):
