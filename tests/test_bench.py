@@ -149,7 +149,6 @@ def test_a_stub_sized_bench_writes_its_json(tmp_path):
     assert bench.table(record).splitlines()[1].startswith("report")  # its own tables read it back
 
 
-@pytest.mark.slow  # measures the env-only and device rates for real, if briefly
 def test_a_stub_sized_run_in_process_has_the_record_shape(monkeypatch):
     """bench.run itself at a stub size, in this process: the env-only and device rates measured for
     real (a few calls, a small network and buffer), each fresh-process run (end to end, populations,

@@ -79,7 +79,10 @@ def test_the_cli_flag_reaches_the_execution(flags, want):
         assert execution_from_args(ns).env_worker is want
 
 
-@pytest.mark.parametrize("flags, on, by", [(["--no-env-worker"], False, "--no-env-worker"), ([], None, "the rule")])
+@pytest.mark.parametrize(  # each a short training: the flag's case in the slow tier
+    "flags, on, by",
+    [pytest.param(["--no-env-worker"], False, "--no-env-worker", marks=pytest.mark.slow), ([], None, "the rule")],
+)
 def test_summary_json_records_the_choice_beside_the_learner_plan(capsys, tmp_path, flags, on, by):
     out = tmp_path / "run"
     argv = ["train", "--env-id", "CartPole-v1", "--total-steps", "200", "--learning-starts", "100", "--out", out]
