@@ -15,8 +15,9 @@ stratified-bootstrap CI (rliable, as experiments/reproduce_report.py), the final
 beside it, the env steps per agent, and the wall-clock of the whole
 population. Writes, under --out (experiments/results/zoo): runs/<env>/seeds-<first>-<last>/
 (config.json, summary.json, episodes.csv, metrics.csv and evals.csv of each run; the checkpoints
-stay in --work) and results.md. A run already kept is not trained again; `--report-only` only
-rewrites results.md.
+stay in --work) and results.md. A run already kept is not trained again, unless it trained other
+settings than its file now holds (a kept run is scored only as the file it trained); `--report-only`
+only rewrites results.md.
 
 The verdict against the published mean: "beats" where the IQM's 95% CI lies above it, "matches"
 where the CI holds it, "below" otherwise.
@@ -82,6 +83,18 @@ def span(seeds: list[int]) -> str:
 
 def keep_dir(out: Path, env_id: str, seeds: list[int]) -> Path:
     return out / "runs" / env_id / f"seeds-{span(seeds).replace(' ', '_')}"
+
+
+def differs(env_id: str, keep: Path) -> list[str]:
+    """The settings of the zoo file that the run kept at `keep` did not train with (its config.json
+    against the file, over the keys both name)."""
+    import tomllib
+
+    from jaxlander.config.files import zoo_file
+
+    want = tomllib.loads(zoo_file(env_id).read_text())
+    got = json.loads((keep / "config.json").read_text())
+    return [k for k, v in want.items() if k in got and got[k] != v]
 
 
 def verdict(lo: float, hi: float, published: float) -> str:
@@ -241,8 +254,9 @@ def markdown(rows: list, missing=()) -> str:
 
 
 def scored(out: Path) -> tuple[list, list]:
-    """(rows of the kept runs on seeds no tuning chose, envs with no run on their held-out seeds)."""
-    rows = [env_row(e, keep) for e in PUBLISHED for keep in kept_runs(e, out)]
+    """(rows of the kept runs of each file as it stands, on seeds no tuning chose; envs with no
+    such run on their held-out seeds)."""
+    rows = [env_row(e, keep) for e in PUBLISHED for keep in kept_runs(e, out) if not differs(e, keep)]
     rows = [r for r in rows if not r["tuning"]]
     missing = [e for e in PUBLISHED if not any(r["env"] == e and r["heldout"] for r in rows)]
     return rows, missing
@@ -269,7 +283,8 @@ def main(argv=None) -> int:
                     f"zoo: seeds {span(sorted(set(seeds) & set(about['tuning_seeds'])))} chose {env_id}'s settings "
                     f"(its file's tuning seeds are {span(about['tuning_seeds'])}); score it on others"
                 )
-            if not (keep_dir(args.out, env_id, seeds) / "summary.json").is_file():
+            keep = keep_dir(args.out, env_id, seeds)
+            if not (keep / "summary.json").is_file() or differs(env_id, keep):
                 train_env(env_id, seeds, args.out, args.work, args.nice)
     rows, missing = scored(args.out)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -2,6 +2,8 @@
 its env to the budget of the rl-baselines3-zoo score it is compared with (experiments/zoo.py's PUBLISHED)."""
 
 import importlib.util
+import json
+import shutil
 import tomllib
 from pathlib import Path
 
@@ -76,8 +78,20 @@ def test_seeds_that_chose_the_settings_never_score_them(tmp_path):
         zoo.main(["--envs", "CartPole-v1", "--seeds", "5-14", "--out", str(tmp_path)])
     kept = EXPERIMENTS / "results" / "zoo" / "runs" / "CartPole-v1" / "seeds-0-9"  # trained on its tuning seeds
     out = tmp_path / "zoo"
-    import shutil
-
     shutil.copytree(kept, out / "runs" / "CartPole-v1" / "seeds-0-9")
     rows, missing = zoo.scored(out)
+    assert rows == [] and "CartPole-v1" in missing
+
+
+def test_a_kept_run_of_other_settings_than_its_file_is_not_scored(tmp_path):
+    kept = EXPERIMENTS / "results" / "zoo" / "runs" / "CartPole-v1" / "seeds-1000-1009"
+    keep = tmp_path / "zoo" / "runs" / "CartPole-v1" / "seeds-1000-1009"
+    shutil.copytree(kept, keep)
+    assert zoo.differs("CartPole-v1", keep) == []
+    rows, missing = zoo.scored(tmp_path / "zoo")
+    assert [r["env"] for r in rows] == ["CartPole-v1"] and "CartPole-v1" not in missing
+    config = json.loads((keep / "config.json").read_text())
+    (keep / "config.json").write_text(json.dumps({**config, "lr": config["lr"] * 2}))  # the file has moved on
+    assert zoo.differs("CartPole-v1", keep) == ["lr"]
+    rows, missing = zoo.scored(tmp_path / "zoo")
     assert rows == [] and "CartPole-v1" in missing
