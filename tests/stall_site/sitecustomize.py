@@ -76,6 +76,17 @@ def _orphaned(launcher: str, wait: float = 2.0) -> bool:
     return True
 
 
+def _hold_until_go(marker: str, seconds: float, meanwhile=lambda: None) -> None:
+    """Add this process's pid to `marker`, then wait until `marker`.go exists, at most `seconds`,
+    calling `meanwhile` as it waits."""
+    with open(marker, "a") as f:
+        f.write(f"{os.getpid()}\n")
+    deadline = time.monotonic() + seconds
+    while not os.path.exists(marker + ".go") and time.monotonic() < deadline:
+        meanwhile()
+        time.sleep(0.01)
+
+
 def _install_slow_orphan(seconds: float, marker: str, launcher: str) -> None:
     import contextlib
 
@@ -87,11 +98,7 @@ def _install_slow_orphan(seconds: float, marker: str, launcher: str) -> None:
     def slow_during(self, phase):
         with during(self, phase) as beat:
             if phase == "checkpointing" and _orphaned(launcher):
-                with open(marker, "a") as f:
-                    f.write(f"{os.getpid()}\n")
-                deadline = time.monotonic() + seconds
-                while not os.path.exists(marker + ".go") and time.monotonic() < deadline:
-                    time.sleep(0.01)
+                _hold_until_go(marker, seconds)
             yield beat
 
     heartbeat.Heartbeat.during = slow_during
@@ -106,12 +113,7 @@ def _install_hold(marker: str) -> None:
         beat(self, env_steps)
         if env_steps is not None and env_steps > 250 and not held:
             held.append(True)
-            with open(marker, "a") as f:
-                f.write(f"{os.getpid()}\n")
-            deadline = time.monotonic() + 300
-            while not os.path.exists(marker + ".go") and time.monotonic() < deadline:
-                beat(self)  # alive, as far as the launcher's watchdog can tell
-                time.sleep(0.01)
+            _hold_until_go(marker, 300, lambda: beat(self))  # alive, as far as the launcher's watchdog can tell
 
     heartbeat.Heartbeat.beat = holding_beat
 
